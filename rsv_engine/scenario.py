@@ -1,0 +1,310 @@
+"""Scenario: the validated, JSON-serialisable description of a mission (pydantic v2 at the boundary)."""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Any, Literal
+
+import shapely
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
+from shapely.geometry import LinearRing, Point, Polygon
+
+__all__ = [
+    "MAX_DENSITY_COMPONENTS",
+    "MAX_DURATION_S",
+    "MAX_POLYGON_VERTICES",
+    "MAX_VEHICLES",
+    "BarrierGains",
+    "BatterySpec",
+    "ControlGains",
+    "DensitySpec",
+    "DifferentiatorGains",
+    "DisturbanceChannel",
+    "DisturbanceSpec",
+    "Gains",
+    "GaussianSpec",
+    "GuidanceGains",
+    "ObserverGains",
+    "Scenario",
+    "SinusoidTerm",
+    "StationSpec",
+    "VehicleSpec",
+    "VesselSpec",
+]
+
+# Documented limits of a scenario (the service may configure lower ones).
+MAX_VEHICLES = 2000
+MAX_DURATION_S = 86_400.0  # one day of simulated time
+MAX_POLYGON_VERTICES = 2000
+MAX_DENSITY_COMPONENTS = 256
+
+# Numbers refuse booleans and strings ("lax" pydantic would take `false` as 0.0) and non-finite values.
+Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+PosReal = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
+NonNegReal = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
+Point2 = tuple[Real, Real]
+Ident = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,32}$")]
+
+
+class _Model(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+# --- density -------------------------------------------------------------------------------------------
+
+
+class GaussianSpec(_Model):
+    """One axis-aligned Gaussian bump: phi += weight * exp(-((x-mx)/sx)^2/2 - ((y-my)/sy)^2/2)."""
+
+    mean: Point2 = Field(description="centre [x, y] in m")
+    sigma: tuple[PosReal, PosReal] = Field(description="standard deviations [sx, sy] in m")
+    weight: PosReal = Field(description="peak density added at the centre (density units)")
+
+
+class DensitySpec(_Model):
+    """Density phi over the region: uniform (`floor` everywhere) or `floor` + a Gaussian mixture."""
+
+    kind: Literal["uniform", "gaussian_mixture"] = "uniform"
+    floor: PosReal = Field(1.0, description="density everywhere (uniform) or the floor under the mixture")
+    components: list[GaussianSpec] = Field(default_factory=list, max_length=MAX_DENSITY_COMPONENTS)
+
+    @model_validator(mode="after")
+    def _components_match_kind(self) -> DensitySpec:
+        if self.kind == "uniform" and self.components:
+            raise ValueError("a uniform density has no components (use kind 'gaussian_mixture')")
+        return self
+
+
+# --- fleet ---------------------------------------------------------------------------------------------
+
+
+class StationSpec(_Model):
+    id: Ident
+    position: Point2 = Field(description="[x, y] in m")
+    radius_m: PosReal = Field(1.0, description="charging disk radius d_ch in m")
+
+
+class VehicleSpec(_Model):
+    id: Ident
+    position: Point2 = Field(description="initial [x, y] in m")
+    heading_rad: Real = Field(0.0, description="initial body heading psi_b(0) in rad")
+    energy_mv: Real = Field(description="initial battery level E(0) in mV")
+    station: Ident = Field(description="id of the vehicle's charging station")
+
+
+class BatterySpec(_Model):
+    """SPEC section 2 and the reserve of section 5."""
+
+    e_max_mv: PosReal = 4200.0
+    e_min_mv: PosReal = 3000.0
+    discharge_mv_per_s: PosReal = Field(0.2, description="K_dis, worst-case drain outside the station")
+    charge_mv_per_s: PosReal = Field(2.1, description="K_chg, charging rate inside the charging disk")
+    reserve_mv: NonNegReal = Field(524.0, description="E_res, energy kept in reserve on arrival")
+    return_speed_m_per_s: PosReal = Field(0.5, description="v_ret, speed assumed for the trip home")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> BatterySpec:
+        if self.e_min_mv >= self.e_max_mv:
+            raise ValueError("e_min_mv must be below e_max_mv")
+        return self
+
+
+# --- gains ---------------------------------------------------------------------------------------------
+
+
+class GuidanceGains(_Model):
+    """Position guidance (4) and yaw guidance (6)."""
+
+    k_q_m_per_s: PosReal = 1.0
+    delta_q_m: PosReal = 1.0
+    k_r_rad_per_s: PosReal = 0.5
+    delta_r_rad: PosReal = 1.0
+    r_max_rad_per_s: PosReal = 1.0
+    centroid_tau_s: PosReal = Field(0.5, description="dirty-derivative time constant of p_c'")
+    centroid_rate_max_m_per_s: NonNegReal = Field(0.5, description="saturation of the p_c' feed-forward")
+    derivative_tau_s: PosReal = Field(0.2, description="dirty-derivative time constant of beta', psi_c'")
+    heading_hold_speed_m_per_s: NonNegReal = Field(0.2, description="psi_c is held below this |q*|")
+
+
+class BarrierGains(_Model):
+    alpha_per_s: PosReal = Field(0.5, description="CBF class-K gain alpha")
+    trigger_mv: NonNegReal = Field(1.0, description="h_trig: COVER -> RETURN when h_en <= h_trig")
+
+
+class DifferentiatorGains(_Model):
+    """Tracking differentiator (8), used for both U_c and r_c."""
+
+    k1: PosReal = 10.0
+    k2: PosReal = 10.0
+    k3: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=2)] = 2.5
+
+
+class ObserverGains(_Model):
+    """Fixed-time ESO (10), used for both the U and r channels."""
+
+    k1: PosReal = 20.0
+    k2: PosReal = 20.0
+    k3: PosReal = 100.0
+    k4: PosReal = 100.0
+    k0: NonNegReal = 0.05
+    a: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.5, lt=1)] = 0.9
+    b: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=1)] = 1.1
+
+
+class ControlGains(_Model):
+    """Fixed-time kinetic laws (13): k1, k2 for surge, k3, k4 for yaw."""
+
+    k1: PosReal = 1.0
+    k2: PosReal = 1.0
+    k3: PosReal = 1.0
+    k4: PosReal = 1.0
+    a: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, lt=1)] = 0.9
+    b: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=1)] = 1.1
+
+
+class Gains(_Model):
+    guidance: GuidanceGains = GuidanceGains()
+    barrier: BarrierGains = BarrierGains()
+    differentiator: DifferentiatorGains = DifferentiatorGains()
+    observer: ObserverGains = ObserverGains()
+    control: ControlGains = ControlGains()
+
+
+# --- plant ---------------------------------------------------------------------------------------------
+
+
+class VesselSpec(_Model):
+    """Diagonal CyberShip II (Skjetne, Fossen, Kokotovic 2004): masses and damping, hidden from control."""
+
+    m_u_kg: PosReal = 25.8
+    m_v_kg: PosReal = 33.8
+    m_r_kg_m2: PosReal = 2.76
+    x_u: NonNegReal = 0.72253
+    x_uu: NonNegReal = 1.32742
+    x_uuu: NonNegReal = 5.86643
+    y_v: NonNegReal = 0.88965
+    y_vv: NonNegReal = 36.47287
+    n_r: NonNegReal = 1.900
+    n_rr: NonNegReal = 0.750
+    tau_u_max_n: PosReal | None = Field(None, description="actuator saturation (CyberShip II: 2 N); None = off")
+    tau_r_max_nm: PosReal | None = Field(None, description="actuator saturation (CyberShip II: 1.5 N m)")
+
+
+class SinusoidTerm(_Model):
+    """amplitude * sin(omega t + phase + per-vehicle phase)."""
+
+    amplitude: Real
+    omega_rad_per_s: NonNegReal
+    phase_rad: Real = 0.0
+    per_vehicle_phase: bool = Field(True, description="add the vehicle's phase phi_i")
+
+
+class DisturbanceChannel(_Model):
+    constant: Real = 0.0
+    terms: list[SinusoidTerm] = Field(default_factory=list, max_length=32)
+
+
+def _default_surge() -> DisturbanceChannel:
+    return DisturbanceChannel(
+        constant=0.5,
+        terms=[
+            SinusoidTerm(amplitude=0.3, omega_rad_per_s=0.2),
+            SinusoidTerm(amplitude=0.2, omega_rad_per_s=0.5, phase_rad=math.pi / 2, per_vehicle_phase=False),
+        ],
+    )
+
+
+def _default_sway() -> DisturbanceChannel:
+    return DisturbanceChannel(constant=0.1, terms=[SinusoidTerm(amplitude=0.2, omega_rad_per_s=0.1)])
+
+
+def _default_yaw() -> DisturbanceChannel:
+    return DisturbanceChannel(
+        terms=[
+            SinusoidTerm(amplitude=0.1, omega_rad_per_s=0.3),
+            SinusoidTerm(amplitude=0.05, omega_rad_per_s=0.1, phase_rad=math.pi / 2, per_vehicle_phase=False),
+        ]
+    )
+
+
+class DisturbanceSpec(_Model):
+    """Time-varying environmental loads tau_w (SPEC section 1): per channel a constant plus sinusoids."""
+
+    surge_n: DisturbanceChannel = Field(default_factory=_default_surge)
+    sway_n: DisturbanceChannel = Field(default_factory=_default_sway)
+    yaw_nm: DisturbanceChannel = Field(default_factory=_default_yaw)
+    vehicle_phase_step_rad: Real = Field(math.pi / 3, description="phi_i = (i-1) * step")
+    random_phase: bool = Field(False, description="add a seeded uniform random phase per vehicle")
+
+
+# --- scenario ------------------------------------------------------------------------------------------
+
+
+class Scenario(_Model):
+    """A complete mission: region, density, fleet, stations and every gain (SPEC section 12 for `paper`)."""
+
+    name: Annotated[str, StringConstraints(min_length=1, max_length=64)] = "custom"
+    region: list[Point2] = Field(
+        min_length=3, max_length=MAX_POLYGON_VERTICES, description="simple polygon [[x, y], ...] in m"
+    )
+    density: DensitySpec = DensitySpec()
+    stations: list[StationSpec] = Field(min_length=1, max_length=MAX_VEHICLES)
+    vehicles: list[VehicleSpec] = Field(min_length=1, max_length=MAX_VEHICLES)
+    battery: BatterySpec = BatterySpec()
+    gains: Gains = Gains()
+    vessel: VesselSpec = VesselSpec()
+    disturbance: DisturbanceSpec = DisturbanceSpec()
+    dt_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=0.1)] = 0.01
+    cvt_rate_hz: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=1000)] = 10.0
+    duration_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=MAX_DURATION_S)] = 700.0
+    seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)] = 0
+    coverage_tolerance_m: PosReal = Field(1.0, description="'optimal coverage' when all |p - p_c| <= this")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Scenario:
+        ring = LinearRing(self.region)
+        if not ring.is_simple:
+            raise ValueError("region: polygon is self-intersecting")
+        poly = Polygon(self.region)
+        if not poly.is_valid or poly.area <= 0:
+            raise ValueError(f"region: invalid polygon ({shapely.is_valid_reason(poly)})")
+        station_ids = [s.id for s in self.stations]
+        if len(set(station_ids)) != len(station_ids):
+            raise ValueError("stations: ids must be unique")
+        vehicle_ids = [v.id for v in self.vehicles]
+        if len(set(vehicle_ids)) != len(vehicle_ids):
+            raise ValueError("vehicles: ids must be unique")
+        # A tolerance of 1 um so vertices and edge points count as inside.
+        grown = poly.buffer(1e-6)
+        for k, s in enumerate(self.stations):
+            if not grown.covers(Point(s.position)):
+                raise ValueError(f"stations.{k}.position: station '{s.id}' is outside the region")
+        b = self.battery
+        for k, v in enumerate(self.vehicles):
+            if not grown.covers(Point(v.position)):
+                raise ValueError(f"vehicles.{k}.position: vehicle '{v.id}' is outside the region")
+            if v.station not in station_ids:
+                raise ValueError(f"vehicles.{k}.station: unknown station '{v.station}'")
+            if not b.e_min_mv <= v.energy_mv <= b.e_max_mv:
+                raise ValueError(
+                    f"vehicles.{k}.energy_mv: {v.energy_mv} mV is outside [{b.e_min_mv}, {b.e_max_mv}]"
+                )
+        if self.dt_s * self.cvt_rate_hz > 1.0 + 1e-9:
+            raise ValueError("cvt_rate_hz: the CVT cannot run faster than the control step 1/dt_s")
+        if self.density.kind == "gaussian_mixture":
+            for k, c in enumerate(self.density.components):
+                if not grown.buffer(3 * max(c.sigma)).covers(Point(c.mean)):
+                    raise ValueError(f"density.components.{k}.mean: more than 3 sigma outside the region")
+        return self
+
+    # Convenience accessors used by the engine (cheap; the model is frozen).
+    def polygon(self) -> Polygon:
+        return Polygon(self.region)
+
+    def station_index(self) -> dict[str, int]:
+        return {s.id: k for k, s in enumerate(self.stations)}
+
+
+def scenario_json_schema() -> dict[str, Any]:
+    """The JSON schema of a scenario file (also the schema of the MCAP `/scenario` channel)."""
+    return Scenario.model_json_schema()

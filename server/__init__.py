@@ -1,0 +1,1 @@
+"""rsv-coverage service."""
