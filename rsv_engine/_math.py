@@ -1,0 +1,24 @@
+"""Small numerical helpers shared by the controller modules."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["sig", "wrap"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def sig(x: FloatArray, a: FloatArray | float) -> FloatArray:
+    """sig^a(x) = |x|^a sign(x), elementwise and broadcasting (a = 0 gives sign(x), with sign(0) = +1).
+
+    Callers stack many (error, exponent) pairs into one array so that each control step pays for three
+    numpy calls instead of three per term: at N = 6 the per-call overhead dominates the arithmetic.
+    """
+    return np.copysign(np.abs(x) ** a, x)
+
+
+def wrap(angle: FloatArray | float) -> FloatArray:
+    """Map angles to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(angle), 2.0 * np.pi)

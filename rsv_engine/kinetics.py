@@ -1,0 +1,33 @@
+"""Anti-disturbance fixed-time kinetic control laws, eq. (13): surge force and yaw moment."""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+from rsv_engine._math import sig
+
+__all__ = ["control_exponents", "kinetic_law"]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def control_exponents(a: float, b: float) -> FloatArray:
+    return np.array([a, b])
+
+
+def kinetic_law(
+    x: FloatArray, x_c_hat: FloatArray, x_c_dot_hat: FloatArray, g_hat: FloatArray, *, mass: float,
+    k1: float, k2: float, a: float, b: float, limit: float | None = None, sig_terms: FloatArray | None = None,
+) -> FloatArray:
+    """tau = m (-k1 [e]^a - k2 [e]^b - g_hat + x_c_dot_hat), e = x - x_c_hat, (N,); optional saturation.
+
+    Used for tau_u (x = U, gains k1, k2) and tau_r (x = r, gains k3, k4). The command's derivative is the
+    tracking differentiator's estimate, so no numerical differentiation of the guidance is needed.
+    """
+    if sig_terms is None:
+        sig_terms = sig((x - x_c_hat)[None, :], control_exponents(a, b)[:, None])
+    tau = mass * (-k1 * sig_terms[0] - k2 * sig_terms[1] - g_hat + x_c_dot_hat)
+    if limit is not None:
+        tau = np.clip(tau, -limit, limit)
+    return tau

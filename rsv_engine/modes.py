@@ -1,0 +1,39 @@
+"""Mission modes implied by the energy barriers, latched with hysteresis [reading, SPEC 6]."""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["Mode", "next_modes"]
+
+IntArray = npt.NDArray[np.int8]
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+class Mode(IntEnum):
+    COVER = 0
+    RETURN = 1
+    CHARGE = 2
+    LEAVE = 3
+
+
+def next_modes(
+    modes: IntArray, h_en: FloatArray, energy_mv: FloatArray, inside: BoolArray, *, trigger_mv: float,
+    full_mv: float,
+) -> IntArray:
+    """One step of the latched mode logic, (N,) int8.
+
+    COVER -> RETURN when h_en <= h_trig; RETURN -> CHARGE on entering the disk; CHARGE -> LEAVE when
+    E >= E_max - K_chg / alpha (`full_mv`); LEAVE -> COVER on leaving the disk. Without the latches the pure
+    CBF made a vehicle chatter on the disk edge and never charge.
+    """
+    new = modes.copy()
+    new[(modes == Mode.COVER) & (h_en <= trigger_mv)] = Mode.RETURN
+    new[(modes == Mode.RETURN) & inside] = Mode.CHARGE
+    new[(modes == Mode.CHARGE) & (energy_mv >= full_mv)] = Mode.LEAVE
+    new[(modes == Mode.LEAVE) & ~inside] = Mode.COVER
+    return new

@@ -1,0 +1,545 @@
+"""Simulation: steps the whole controller stack and the plant for all vehicles, records events and invariants."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+
+from rsv_engine import barrier as _barrier
+from rsv_engine._math import sig, wrap
+from rsv_engine.battery import energy_rate, inside_station
+from rsv_engine.coverage import Partition, partition
+from rsv_engine.density import build_density
+from rsv_engine.differentiator import td_exponents, td_rates
+from rsv_engine.disturbance import Disturbance
+from rsv_engine.edits import ParamEdit, apply_edit
+from rsv_engine.guidance import DirtyDerivative, nominal_velocity, saturate_norm
+from rsv_engine.kinetics import control_exponents, kinetic_law
+from rsv_engine.modes import Mode, next_modes
+from rsv_engine.observer import eso_exponents, eso_rates
+from rsv_engine.scenario import Scenario
+from rsv_engine.vessel import VesselParams, course, hidden_forces
+from rsv_engine.yaw import course_command, yaw_rate_command
+
+__all__ = ["Event", "FleetState", "SimObserver", "SimObserverBase", "Simulation"]
+
+FloatArray = npt.NDArray[np.float64]
+
+# Rows of the continuous state z, shape (15, N): plant, battery, differentiators, observers.
+X, Y, PSI_B, SURGE, SWAY, YAW_RATE, ENERGY = range(7)
+UC_HAT, UC_DOT, RC_HAT, RC_DOT = range(7, 11)
+U_HAT, GU_HAT, R_HAT, GR_HAT = range(11, 15)
+N_STATES = 15
+
+ESO_SETTLE_S = 20.0  # ESO error is monitored after this time (fixed-time bound of Lemma 2, with margin)
+MONITOR_EVERY_STEPS = 10  # ESO truth and distance-outside checks run at 10 Hz of sim time
+
+
+@dataclass(frozen=True)
+class Event:
+    """A mode transition, a coverage change or an alert."""
+
+    t_s: float
+    kind: Literal["mode", "coverage_achieved", "coverage_lost", "alert"]
+    vehicle: str | None = None
+    from_mode: str | None = None
+    to_mode: str | None = None
+    energy_mv: float | None = None
+    message: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "t_s": self.t_s, "kind": self.kind, "vehicle": self.vehicle, "from": self.from_mode,
+            "to": self.to_mode, "energy_mv": self.energy_mv, "message": self.message,
+        }
+
+
+@dataclass(frozen=True)
+class FleetState:
+    """Snapshot of every vehicle; all arrays have shape (N,) unless noted."""
+
+    t_s: float
+    ids: tuple[str, ...]
+    modes: tuple[str, ...]
+    x: FloatArray
+    y: FloatArray
+    psi_b: FloatArray  # body heading, wrapped [rad]
+    psi: FloatArray  # course angle psi_b + beta [rad]
+    beta: FloatArray
+    u: FloatArray
+    v: FloatArray
+    r: FloatArray
+    U: FloatArray  # total speed [m/s]
+    E: FloatArray  # battery [mV]
+    h_en: FloatArray  # energy barrier [mV]
+    h: FloatArray  # min(h_en, h_cn) [mV]
+    target: FloatArray  # (N, 2)
+    station: FloatArray  # (N, 2)
+    station_radius: FloatArray
+    tau_u: FloatArray  # [N]
+    tau_r: FloatArray  # [N m]
+    U_c: FloatArray
+    r_c: FloatArray
+    U_c_hat: FloatArray
+    r_c_hat: FloatArray
+    U_hat: FloatArray
+    g_u_hat: FloatArray
+    r_hat: FloatArray
+    g_r_hat: FloatArray
+
+    def to_records(self) -> list[dict[str, Any]]:
+        """JSON-ready list of per-vehicle dicts."""
+        cols = {
+            k: getattr(self, k).tolist()
+            for k in ("x", "y", "psi_b", "psi", "u", "v", "r", "U", "E", "h_en", "tau_u", "tau_r", "U_c",
+                      "r_c", "U_hat", "g_u_hat", "r_hat", "g_r_hat")
+        }
+        target = self.target.tolist()
+        return [
+            {"id": vid, "mode": self.modes[i], "target": target[i], **{k: c[i] for k, c in cols.items()}}
+            for i, vid in enumerate(self.ids)
+        ]
+
+
+class SimObserver:
+    """Protocol of simulation observers (recorder, stream publisher); every hook runs on the sim thread."""
+
+    def on_start(self, sim: Simulation) -> None: ...
+    def on_step(self, sim: Simulation) -> None: ...
+    def on_coverage(self, sim: Simulation, partition: Partition) -> None: ...
+    def on_event(self, sim: Simulation, event: Event) -> None: ...
+    def on_edit(self, sim: Simulation, record: dict[str, Any]) -> None: ...
+    def on_finish(self, sim: Simulation, summary: dict[str, Any]) -> None: ...
+
+
+SimObserverBase = SimObserver
+
+
+class Simulation:
+    """The closed loop of the paper for N vehicles: CVT -> energy-aware guidance + QP -> yaw guidance ->
+    tracking differentiators -> fixed-time ESOs -> fixed-time kinetic laws -> RK4 plant.
+
+    Deterministic for a given scenario (and seed). Live edits are validated on submission and applied at the
+    start of the next step, so a replay that applies them at the same step indices reproduces the run.
+    """
+
+    def __init__(self, scenario: Scenario, *, observers: Sequence[SimObserver] = ()) -> None:
+        self.scenario = scenario
+        self.observers: list[SimObserver] = list(observers)
+        self.ids = tuple(v.id for v in scenario.vehicles)
+        n = self.n = len(self.ids)
+        self.dt_s = scenario.dt_s
+        self.step_index = 0
+        self.events: list[Event] = []
+        self.edits: list[dict[str, Any]] = []
+        self.partition: Partition | None = None
+        self.partition_ids: tuple[str, ...] = ()
+        self._lock = threading.Lock()
+        self._queued: list[tuple[ParamEdit, Scenario]] = []
+        self._scheduled: dict[int, list[ParamEdit]] = {}
+        self._started = False
+        self._finished: dict[str, Any] | None = None
+        self._wall_s = 0.0
+        self._cvt_every = max(1, round(1.0 / (scenario.cvt_rate_hz * scenario.dt_s)))
+
+        z = np.zeros((N_STATES, n))
+        z[X] = [v.position[0] for v in scenario.vehicles]
+        z[Y] = [v.position[1] for v in scenario.vehicles]
+        z[PSI_B] = [v.heading_rad for v in scenario.vehicles]
+        z[ENERGY] = [v.energy_mv for v in scenario.vehicles]
+        self._z = z
+        self._t_steps = 0
+        self.modes = np.full(n, Mode.COVER, dtype=np.int8)
+        self.active = np.ones(n, dtype=bool)
+        self._region = scenario.polygon()
+        shapely.prepare(self._region)
+        self.disturbance = Disturbance.from_spec(scenario.disturbance, n, seed=scenario.seed)
+        self.vessel = VesselParams.from_spec(scenario.vessel)
+        self._configure(scenario)
+
+        g = scenario.gains.guidance
+        p0 = z[[X, Y]].T.copy()
+        self._targets = p0.copy()
+        self._centroids = p0.copy()
+        self._pc_filter = DirtyDerivative(p0, g.centroid_tau_s)
+        self._beta_filter = DirtyDerivative(np.zeros(n), g.derivative_tau_s, angular=True)
+        self._psi_c = z[PSI_B].copy()
+        self._psic_filter = DirtyDerivative(self._psi_c, g.derivative_tau_s, angular=True)
+        self._covered = False
+        self._coverage_starts: list[float] = []
+        self._coverage_ends: list[float] = []
+        self._alerted = np.zeros(n, dtype=bool)
+        # Last guidance / control quantities, for snapshots.
+        self._U_c = np.zeros(n)
+        self._r_c = np.zeros(n)
+        self._tau_u = np.zeros(n)
+        self._tau_r = np.zeros(n)
+        self._h_en = np.zeros(n)
+        self._h = np.zeros(n)
+        self._target_now = p0.copy()
+        # Invariant monitors.
+        self._inv = {
+            "min_energy_mv": float(z[ENERGY].min()), "max_energy_mv": float(z[ENERGY].max()),
+            "min_h_mv": np.inf, "max_outside_m": 0.0,
+        }
+        self._eso_sq = np.zeros(2)
+        self._eso_max = np.zeros(2)
+        self._eso_count = 0
+
+    # ----------------------------------------------------------------------------------- configuration
+
+    def _configure(self, sc: Scenario) -> None:
+        """(Re)derive every parameter array from the scenario; runs at start and after each live edit."""
+        idx = sc.station_index()
+        self._station = np.array([sc.stations[idx[v.station]].position for v in sc.vehicles], dtype=float)
+        self._radius = np.array([sc.stations[idx[v.station]].radius_m for v in sc.vehicles], dtype=float)
+        self.density = build_density(sc.density)
+        b, gn = sc.battery, sc.gains
+        self.battery = b
+        self.barrier = _barrier.EnergyBarrier(
+            b.e_min_mv, b.e_max_mv, b.reserve_mv, b.discharge_mv_per_s, b.return_speed_m_per_s
+        )
+        self.qp = _barrier.EnergyQP(self.n)
+        self._full_mv = b.e_max_mv - b.charge_mv_per_s / gn.barrier.alpha_per_s
+        o, c, d = gn.observer, gn.control, gn.differentiator
+        # Exponent column for the stacked sig() of the (18, N) error array built in _rates.
+        self._exps = np.concatenate(
+            [eso_exponents(o.a, o.b), eso_exponents(o.a, o.b), control_exponents(c.a, c.b),
+             control_exponents(c.a, c.b), td_exponents(d.k3), td_exponents(d.k3)]
+        )[:, None]
+        self._err = np.empty((18, self.n))
+        if hasattr(self, "_pc_filter"):
+            gg = gn.guidance
+            self._pc_filter.tau_s = gg.centroid_tau_s
+            self._beta_filter.tau_s = gg.derivative_tau_s
+            self._psic_filter.tau_s = gg.derivative_tau_s
+
+    # ----------------------------------------------------------------------------------- public API
+
+    @property
+    def t_s(self) -> float:
+        return self.step_index * self.dt_s
+
+    @property
+    def done(self) -> bool:
+        return self.t_s >= self.scenario.duration_s - 1e-9
+
+    @property
+    def positions(self) -> FloatArray:
+        """(N, 2) current positions."""
+        return self._z[[X, Y]].T.copy()
+
+    @property
+    def stations_xy(self) -> FloatArray:
+        """(N, 2) the charging station of each vehicle."""
+        return self._station.copy()
+
+    def add_observer(self, observer: SimObserver) -> None:
+        self.observers.append(observer)
+
+    def submit_edit(self, edit: ParamEdit) -> Scenario:
+        """Validate `edit` now (raises EditError naming the field) and apply it at the next step."""
+        with self._lock:
+            base = self._queued[-1][1] if self._queued else self.scenario
+            new = apply_edit(base, edit)
+            self._queued.append((edit, new))
+            return new
+
+    def schedule_edit(self, step_index: int, edit: ParamEdit) -> None:
+        """Apply `edit` just before step `step_index` (used by replay)."""
+        self._scheduled.setdefault(step_index, []).append(edit)
+
+    def state(self) -> FleetState:
+        z = self._z
+        beta, U = course(z[SURGE], z[SWAY])
+        return FleetState(
+            t_s=self.t_s, ids=self.ids, modes=tuple(Mode(m).name for m in self.modes),
+            x=z[X].copy(), y=z[Y].copy(), psi_b=wrap(z[PSI_B]), psi=wrap(z[PSI_B] + beta), beta=beta,
+            u=z[SURGE].copy(), v=z[SWAY].copy(), r=z[YAW_RATE].copy(), U=U, E=z[ENERGY].copy(),
+            h_en=self._h_en.copy(), h=self._h.copy(), target=self._target_now.copy(),
+            station=self._station.copy(), station_radius=self._radius.copy(),
+            tau_u=self._tau_u.copy(), tau_r=self._tau_r.copy(), U_c=self._U_c.copy(), r_c=self._r_c.copy(),
+            U_c_hat=z[UC_HAT].copy(), r_c_hat=z[RC_HAT].copy(), U_hat=z[U_HAT].copy(),
+            g_u_hat=z[GU_HAT].copy(), r_hat=z[R_HAT].copy(), g_r_hat=z[GR_HAT].copy(),
+        )
+
+    def run(
+        self, *, until_s: float | None = None, progress: Callable[[float], None] | None = None,
+        progress_every_s: float = 1.0,
+    ) -> dict[str, Any]:
+        """Step to `until_s` (default: the scenario's duration); finish the run if its end is reached."""
+        end = self.scenario.duration_s if until_s is None else min(until_s, self.scenario.duration_s)
+        n_steps = max(0, round(end / self.dt_s) - self.step_index)
+        report_every = max(1, round(progress_every_s / self.dt_s))
+        for k in range(n_steps):
+            self.step()
+            if progress is not None and (k % report_every == 0 or k == n_steps - 1):
+                progress(self.t_s)
+        if self.done:
+            return self.finish()
+        return self.summary()
+
+    # ----------------------------------------------------------------------------------- the step
+
+    def step(self) -> None:
+        """Advance one control step dt."""
+        t0 = time.perf_counter()
+        if not self._started:
+            self._started = True
+            for ob in self.observers:
+                ob.on_start(self)
+        self._apply_edits()
+        z, dt, sc = self._z, self.dt_s, self.scenario
+        g, bg = sc.gains.guidance, sc.gains.barrier
+        p = z[[X, Y]].T
+        energy = z[ENERGY]
+        beta, _ = course(z[SURGE], z[SWAY])
+        psi = z[PSI_B] + beta
+        inside = inside_station(p, self._station, self._radius)
+        e_dot = energy_rate(
+            energy, inside, e_max_mv=self.battery.e_max_mv, discharge_mv_per_s=self.battery.discharge_mv_per_s,
+            charge_mv_per_s=self.battery.charge_mv_per_s,
+        )
+        h_en, n_grad, h = self.barrier.evaluate(p, energy, self._station, self._radius)
+        self._h_en, self._h = h_en, h
+
+        # Modes (SPEC 6) and the active set of the partition (SPEC 3).
+        modes = next_modes(self.modes, h_en, energy, inside, trigger_mv=bg.trigger_mv, full_mv=self._full_mv)
+        repartition = self.step_index % self._cvt_every == 0 or self._edit_forces_cvt
+        self._edit_forces_cvt = False
+        if np.any(modes != self.modes):
+            for i in np.flatnonzero(modes != self.modes):
+                self._emit(Event(self.t_s, "mode", self.ids[i], Mode(self.modes[i]).name, Mode(modes[i]).name,
+                                 float(energy[i]), f"{self.ids[i]}: {Mode(self.modes[i]).name} -> "
+                                 f"{Mode(modes[i]).name} at E = {energy[i]:.1f} mV"))
+            self.modes = modes
+            active = (modes == Mode.COVER) | (modes == Mode.LEAVE)
+            if np.any(active != self.active):
+                self.active = active
+                repartition = True
+                self._pc_reset = True
+        if repartition:
+            self._update_partition(p)
+        self._check_coverage(p)
+
+        # Position guidance (4) toward the centroid, or the station in RETURN / CHARGE.
+        active = self.active
+        target = np.where(active[:, None], self._targets, self._station)
+        self._target_now = target
+        ff = saturate_norm(self._pc_filter.update(self._targets, dt), g.centroid_rate_max_m_per_s)
+        q_c = nominal_velocity(p, target, ff, active, k_q=g.k_q_m_per_s, delta_q=g.delta_q_m)
+        # Energy CBF QP (5): n . q* <= E' + alpha h_en.
+        q_star = self.qp.solve(q_c, n_grad, e_dot + bg.alpha_per_s * h_en)
+        cpsi, spsi = np.cos(psi), np.sin(psi)
+        U_c = np.maximum(0.0, q_star[:, 0] * cpsi + q_star[:, 1] * spsi)
+        # Yaw guidance (6).
+        self._psi_c = course_command(q_star, self._psi_c, hold_speed_m_per_s=g.heading_hold_speed_m_per_s)
+        psi_c_rate = self._psic_filter.update(self._psi_c, dt)
+        beta_rate = self._beta_filter.update(beta, dt)
+        r_c = yaw_rate_command(psi, self._psi_c, beta_rate, psi_c_rate, k_r=g.k_r_rad_per_s,
+                               delta_r=g.delta_r_rad, r_max=g.r_max_rad_per_s)
+        self._U_c, self._r_c = U_c, r_c
+
+        # RK4 over the plant, differentiators and observers, guidance held over the step (SPEC 11).
+        t = self.t_s
+        tw0, tw1, tw2 = self.disturbance(t), self.disturbance(t + 0.5 * dt), self.disturbance(t + dt)
+        k1, tau_u, tau_r = self._rates(z, tw0, U_c, r_c, e_dot)
+        k2, _, _ = self._rates(z + (0.5 * dt) * k1, tw1, U_c, r_c, e_dot)
+        k3, _, _ = self._rates(z + (0.5 * dt) * k2, tw1, U_c, r_c, e_dot)
+        k4, _, _ = self._rates(z + dt * k3, tw2, U_c, r_c, e_dot)
+        z_new = z + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+        np.minimum(z_new[ENERGY], self.battery.e_max_mv, out=z_new[ENERGY])
+        self._tau_u, self._tau_r = tau_u, tau_r
+        if self.step_index % MONITOR_EVERY_STEPS == 0:
+            self._monitor(z, k1, tw0, tau_u, tau_r)
+        self._z = z_new
+        self.step_index += 1
+
+        inv = self._inv
+        inv["min_energy_mv"] = min(inv["min_energy_mv"], float(z_new[ENERGY].min()))
+        inv["max_energy_mv"] = max(inv["max_energy_mv"], float(z_new[ENERGY].max()))
+        hmin = float(h.min())
+        if hmin < inv["min_h_mv"]:
+            inv["min_h_mv"] = hmin
+        if hmin < -1.0:
+            self._alert_negative_margin(h)
+        self._wall_s += time.perf_counter() - t0
+        for ob in self.observers:
+            ob.on_step(self)
+
+    def _rates(
+        self, z: FloatArray, tw: FloatArray, U_c: FloatArray, r_c: FloatArray, e_dot: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """dz/dt (15, N) and the control inputs (tau_u, tau_r) at state z."""
+        vp, gn = self.vessel, self.scenario.gains
+        o, c, d = gn.observer, gn.control, gn.differentiator
+        u, v, r, psb = z[SURGE], z[SWAY], z[YAW_RATE], z[PSI_B]
+        f_u, f_v, f_r = hidden_forces(u, v, r, vp)  # the plant's, never seen by the controller
+        _, U = course(u, v)
+        err = self._err
+        err[0:5] = z[U_HAT] - U
+        err[5:10] = z[R_HAT] - r
+        err[10:12] = U - z[UC_HAT]
+        err[12:14] = r - z[RC_HAT]
+        err[14:16] = z[UC_HAT] - U_c
+        err[16:18] = z[RC_HAT] - r_c
+        s = sig(err, self._exps)
+        tau_u = kinetic_law(U, z[UC_HAT], z[UC_DOT], z[GU_HAT], mass=vp.m_u, k1=c.k1, k2=c.k2, a=c.a, b=c.b,
+                            limit=vp.tau_u_max, sig_terms=s[10:12])
+        tau_r = kinetic_law(r, z[RC_HAT], z[RC_DOT], z[GR_HAT], mass=vp.m_r, k1=c.k3, k2=c.k4, a=c.a, b=c.b,
+                            limit=vp.tau_r_max, sig_terms=s[12:14])
+        dz = np.empty_like(z)
+        cps, sps = np.cos(psb), np.sin(psb)
+        dz[X] = u * cps - v * sps
+        dz[Y] = u * sps + v * cps
+        dz[PSI_B] = r
+        dz[SURGE] = (f_u + tau_u + tw[0]) / vp.m_u
+        dz[SWAY] = (f_v + tw[1]) / vp.m_v
+        dz[YAW_RATE] = (f_r + tau_r + tw[2]) / vp.m_r
+        dz[ENERGY] = e_dot
+        dz[UC_HAT], dz[UC_DOT] = td_rates(z[UC_HAT], z[UC_DOT], U_c, k1=d.k1, k2=d.k2, k3=d.k3, sig_terms=s[14:16])
+        dz[RC_HAT], dz[RC_DOT] = td_rates(z[RC_HAT], z[RC_DOT], r_c, k1=d.k1, k2=d.k2, k3=d.k3, sig_terms=s[16:18])
+        dz[U_HAT], dz[GU_HAT] = eso_rates(z[U_HAT], z[GU_HAT], U, tau_u / vp.m_u, k1=o.k1, k2=o.k2, k3=o.k3,
+                                          k4=o.k4, k0=o.k0, a=o.a, b=o.b, sig_terms=s[0:5])
+        dz[R_HAT], dz[GR_HAT] = eso_rates(z[R_HAT], z[GR_HAT], r, tau_r / vp.m_r, k1=o.k1, k2=o.k2, k3=o.k3,
+                                          k4=o.k4, k0=o.k0, a=o.a, b=o.b, sig_terms=s[5:10])
+        return dz, tau_u, tau_r
+
+    # ----------------------------------------------------------------------------------- helpers
+
+    _edit_forces_cvt = False
+    _pc_reset = False
+
+    def _apply_edits(self) -> None:
+        edits: list[tuple[ParamEdit, Scenario]] = []
+        if self._scheduled:
+            for e in self._scheduled.pop(self.step_index, []):
+                edits.append((e, apply_edit(edits[-1][1] if edits else self.scenario, e)))
+        if self._queued:
+            with self._lock:
+                edits.extend(self._queued)
+                self._queued = []
+        for edit, new in edits:
+            self.scenario = new
+            self._configure(new)
+            self._edit_forces_cvt = True
+            record = {"t_s": self.t_s, "step": self.step_index,
+                      "edit": edit.model_dump(mode="json", exclude_defaults=True)}
+            self.edits.append(record)
+            for ob in self.observers:
+                ob.on_edit(self, record)
+
+    def _update_partition(self, p: FloatArray) -> None:
+        idx = np.flatnonzero(self.active)
+        if idx.size == 0:
+            return
+        part = partition(p[idx], self._region, self.density)
+        self._targets = p.copy()
+        self._targets[idx] = part.targets
+        self._centroids = np.full_like(p, np.nan)
+        self._centroids[idx] = part.centroids
+        self.partition = part
+        self.partition_ids = tuple(self.ids[i] for i in idx)
+        if self._pc_reset:
+            # [reading] SPEC 4: reset the centroid derivative when the active set changes (else 8-10 m/s).
+            self._pc_filter.reset(self._targets)
+            self._pc_reset = False
+        for ob in self.observers:
+            ob.on_coverage(self, part)
+
+    def _check_coverage(self, p: FloatArray) -> None:
+        if self.active.all():
+            d = p - self._centroids
+            covered = bool(np.sqrt(np.einsum("ij,ij->i", d, d)).max() <= self.scenario.coverage_tolerance_m)
+        else:
+            covered = False
+        if covered != self._covered:
+            self._covered = covered
+            if covered:
+                self._coverage_starts.append(self.t_s)
+                self._emit(Event(self.t_s, "coverage_achieved", message="optimal coverage achieved"))
+            else:
+                self._coverage_ends.append(self.t_s)
+                self._emit(Event(self.t_s, "coverage_lost", message="optimal coverage lost"))
+
+    def _monitor(self, z: FloatArray, dz: FloatArray, tw: FloatArray, tau_u: FloatArray, tau_r: FloatArray) -> None:
+        # Distance outside the region (vectorised shapely; cheap at 10 Hz).
+        px, py = z[X], z[Y]
+        outside = ~shapely.contains_xy(self._region, px, py)
+        if outside.any():
+            pts = shapely.points(px[outside], py[outside])
+            dmax = float(shapely.distance(pts, self._region).max())
+            self._inv["max_outside_m"] = max(self._inv["max_outside_m"], dmax)
+        if self.t_s < ESO_SETTLE_S:
+            return
+        # Truth for the ESO monitor only: g_u = U' - tau_u/m_u with U' by a directional difference of U(u, v)
+        # along (u', v'); g_r = (f_r + tau_wr)/m_r. Never fed back to the controller.
+        vp = self.vessel
+        h = 1e-6
+        _, U0 = course(z[SURGE], z[SWAY])
+        _, U1 = course(z[SURGE] + h * dz[SURGE], z[SWAY] + h * dz[SWAY])
+        g_u = (U1 - U0) / h - tau_u / vp.m_u
+        g_r = dz[YAW_RATE] - tau_r / vp.m_r
+        err = np.abs(np.stack([z[GU_HAT] - g_u, z[GR_HAT] - g_r]))
+        self._eso_sq += np.sum(err * err, axis=1)
+        self._eso_max = np.maximum(self._eso_max, err.max(axis=1))
+        self._eso_count += self.n
+
+    def _alert_negative_margin(self, h: FloatArray) -> None:
+        bad = (h < -1.0) & ~self._alerted
+        for i in np.flatnonzero(bad):
+            self._emit(Event(self.t_s, "alert", self.ids[i], energy_mv=float(self._z[ENERGY, i]),
+                             message=f"{self.ids[i]}: energy margin h = {h[i]:.2f} mV below -1 mV"))
+        self._alerted |= bad
+
+    def _emit(self, event: Event) -> None:
+        self.events.append(event)
+        for ob in self.observers:
+            ob.on_event(self, event)
+
+    # ----------------------------------------------------------------------------------- results
+
+    def summary(self) -> dict[str, Any]:
+        """The run's summary (summary.json): events, coverage intervals, invariants, final state."""
+        inv = dict(self._inv)
+        if not np.isfinite(inv["min_h_mv"]):
+            inv["min_h_mv"] = None
+        cnt = max(self._eso_count, 1)
+        inv["eso_error"] = {"g_u": float(np.sqrt(self._eso_sq[0] / cnt)), "g_r": float(np.sqrt(self._eso_sq[1] / cnt))}
+        inv["eso_error_max"] = {"g_u": float(self._eso_max[0]), "g_r": float(self._eso_max[1])}
+        z = self._z
+        return {
+            "scenario": self.scenario.name,
+            "n_vehicles": self.n,
+            "sim_time_s": round(self.t_s, 9),
+            "wall_time_s": round(self._wall_s, 4),
+            "real_time_factor": round(self.t_s / self._wall_s, 2) if self._wall_s > 0 else None,
+            "coverage_achieved_s": [round(t, 3) for t in self._coverage_starts],
+            "coverage_lost_s": [round(t, 3) for t in self._coverage_ends],
+            "events": [e.to_dict() for e in self.events if e.kind == "mode"],
+            "alerts": [e.to_dict() for e in self.events if e.kind == "alert"],
+            "n_edits": len(self.edits),
+            "invariants": inv,
+            "final": {
+                "ids": list(self.ids),
+                "positions": z[[X, Y]].T.tolist(),
+                "energies_mv": z[ENERGY].tolist(),
+                "modes": [Mode(m).name for m in self.modes],
+                "H": None if self.partition is None else float(self.partition.H),
+            },
+        }
+
+    def finish(self) -> dict[str, Any]:
+        """End the run: compute the summary and tell the observers (idempotent)."""
+        if self._finished is None:
+            self._finished = self.summary()
+            for ob in self.observers:
+                ob.on_finish(self, self._finished)
+        return self._finished
