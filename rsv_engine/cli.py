@@ -1,0 +1,215 @@
+"""The `rsv` command line: simulate, reproduce the paper, list presets; other packages add subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+__all__ = ["CliError", "build_parser", "load_scenario", "main"]
+
+
+class CliError(Exception):
+    """Bad input: the CLI prints the message on one line and exits with code 2."""
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    """One line naming the first invalid field and the reason (and how many more there are)."""
+    errs = exc.errors()
+    first = errs[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    msg = first["msg"].removeprefix("Value error, ")
+    more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
+    return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
+
+
+def load_scenario(path: str | None, preset: str | None):  # -> Scenario
+    """A scenario from a JSON file or a preset name, with one-line errors for the CLI."""
+    from rsv_engine.presets import get_preset
+    from rsv_engine.scenario import Scenario
+
+    if preset is not None:
+        try:
+            return get_preset(preset)
+        except KeyError as exc:
+            raise CliError(str(exc.args[0])) from None
+    assert path is not None
+    p = Path(path)
+    if not p.is_file():
+        raise CliError(f"{path}: no such scenario file")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise CliError(f"{path}: not a UTF-8 text file") from None
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{path}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise CliError(f"{path}: invalid scenario: {format_validation_error(exc)}") from None
+
+
+def _out_dir(path: str) -> Path:
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--out {path}: cannot create the directory ({exc.strerror})") from None
+    return out
+
+
+def _progress(total_s: float, label: str):  # -> callable
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(total_s, 3), unit="sim s", desc=label, file=sys.stderr, mininterval=0.5,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+
+    def update(t_s: float) -> None:
+        bar.update(round(t_s - bar.n, 3))
+        if t_s >= total_s - 1e-9:
+            bar.close()
+
+    return update
+
+
+def run_scenario(scenario, out: Path, *, log: bool = True, extra_observers: Sequence[Any] = (),
+                 label: str = "simulate") -> tuple[Any, dict[str, Any]]:
+    """Run a scenario to its end with the MCAP recorder; write summary.json. Returns (sim, summary)."""
+    from rsv_engine.simulation import Simulation
+
+    observers: list[Any] = list(extra_observers)
+    if log:
+        from rsv_engine.recorder import McapRecorder
+
+        observers.append(McapRecorder(out / "run.mcap"))
+    sim = Simulation(scenario, observers=observers)
+    summary = sim.run(progress=_progress(scenario.duration_s, label))
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return sim, summary
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario, args.preset)
+    update: dict[str, Any] = {}
+    if args.duration is not None:
+        update["duration_s"] = args.duration
+    if args.seed is not None:
+        update["seed"] = args.seed
+    if update:
+        from rsv_engine.scenario import Scenario
+
+        try:
+            scenario = Scenario.model_validate({**scenario.model_dump(), **update})
+        except ValidationError as exc:
+            raise CliError(f"invalid option: {format_validation_error(exc)}") from None
+    out = _out_dir(args.out)
+    _, summary = run_scenario(scenario, out, log=not args.no_log)
+    print(f"{summary['scenario']}: {summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.2f} s "
+          f"({summary['real_time_factor']}x real time); wrote {out / 'summary.json'}"
+          + ("" if args.no_log else f" and {out / 'run.mcap'}"))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from rsv_engine import report
+    from rsv_engine.presets import get_preset
+
+    scenario = get_preset("paper")
+    if args.duration is not None:
+        scenario = scenario.model_copy(update={"duration_s": float(args.duration)})
+    out = _out_dir(args.out)
+    history = report.History()
+    sim, summary = run_scenario(scenario, out, log=not args.no_log, extra_observers=[history], label="reproduce")
+    report.figure_coverage(sim, history, out / "fig1a_coverage.png")
+    report.figure_energy(sim, history, out / "fig1b_energy.png")
+    print(report.timeline_table(summary))
+    print(f"wrote {out / 'summary.json'}, {out / 'fig1a_coverage.png'}, {out / 'fig1b_energy.png'}"
+          + ("" if args.no_log else f", {out / 'run.mcap'}"))
+    return 0
+
+
+def _cmd_presets(args: argparse.Namespace) -> int:
+    from rsv_engine.presets import PRESETS
+
+    for name in sorted(PRESETS):
+        doc = (PRESETS[name].__doc__ or "").strip().splitlines()[0]
+        print(f"{name:10s} {doc}")
+    return 0
+
+
+def _cmd_preset(args: argparse.Namespace) -> int:
+    scenario = load_scenario(None, args.name)
+    print(scenario.model_dump_json(indent=2))
+    return 0
+
+
+def _cmd_schema(args: argparse.Namespace) -> int:
+    from rsv_engine.scenario import scenario_json_schema
+
+    print(json.dumps(scenario_json_schema(), indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rsv", description="Long-duration energy-aware coverage control of robotic surface vehicles."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("simulate", help="run a scenario headless; writes DIR/summary.json and DIR/run.mcap")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("scenario", nargs="?", help="scenario JSON file")
+    src.add_argument("--preset", help="a built-in scenario (see `rsv presets`)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--duration", type=float, help="simulated seconds (overrides the scenario)")
+    p.add_argument("--seed", type=int, help="seed (overrides the scenario)")
+    p.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("reproduce", help="the paper's simulation (Fig. 1) with a paper-vs-this-run table")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--duration", type=float, help="simulated seconds (default 700)")
+    p.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("presets", help="list the built-in scenarios")
+    p.set_defaults(func=_cmd_presets)
+    p = sub.add_parser("preset", help="print a built-in scenario as JSON (a starting point)")
+    p.add_argument("name")
+    p.set_defaults(func=_cmd_preset)
+    p = sub.add_parser("schema", help="print the scenario JSON schema")
+    p.set_defaults(func=_cmd_schema)
+
+    from rsv_engine import logcli
+
+    logcli.register(sub)
+    # Subcommands of other installed packages (e.g. `rsv serve` from the server), without importing them here.
+    for ep in entry_points(group="rsv.commands"):
+        try:
+            ep.load()(sub)
+        except ImportError as exc:  # a broken plugin must not take the engine's commands down
+            print(f"rsv: subcommand '{ep.name}' unavailable ({exc})", file=sys.stderr)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CliError as exc:
+        print(f"rsv {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"rsv {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
