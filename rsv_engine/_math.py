@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["sig", "wrap"]
+__all__ = ["rowdot", "rownorm", "sig", "wrap"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -22,3 +22,13 @@ def sig(x: FloatArray, a: FloatArray | float) -> FloatArray:
 def wrap(angle: FloatArray | float) -> FloatArray:
     """Map angles to (-pi, pi]."""
     return np.pi - np.mod(np.pi - np.asarray(angle), 2.0 * np.pi)
+
+
+def rowdot(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise dot product of (N, 2) arrays, (N,). Cheaper than einsum for the small N of a fleet."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1]
+
+
+def rownorm(a: FloatArray) -> FloatArray:
+    """Row-wise Euclidean norm of an (N, 2) array, (N,)."""
+    return np.hypot(a[:, 0], a[:, 1])

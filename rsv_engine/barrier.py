@@ -11,6 +11,8 @@ import numpy.typing as npt
 import osqp
 import scipy.sparse as sp
 
+from rsv_engine._math import rowdot, rownorm
+
 __all__ = ["EnergyBarrier", "EnergyQP", "project_single_constraint"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -35,7 +37,7 @@ class EnergyBarrier:
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """h_en (N,), grad eps = n (N, 2) and h = min(h_en, h_cn) (N,)."""
         d = p - station
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        dist = rownorm(d)
         slope = self.discharge_mv_per_s / self.return_speed_m_per_s  # mV per m
         outside = dist > radius
         eps = self.reserve_mv + slope * np.maximum(dist - radius, 0.0)
@@ -49,8 +51,8 @@ def project_single_constraint(q_c: FloatArray, n: FloatArray, bound: FloatArray)
 
     q_c, n (N, 2), bound (N,) = E' + alpha h_en. Rows with n = 0 (inside the disk) are unconstrained.
     """
-    nn = np.einsum("ij,ij->i", n, n)
-    viol = np.einsum("ij,ij->i", n, q_c) - bound
+    nn = rowdot(n, n)
+    viol = rowdot(n, q_c) - bound
     lam = np.where(nn > 0.0, np.maximum(0.0, viol) / np.maximum(nn, 1e-300), 0.0)
     return q_c - lam[:, None] * n
 
@@ -115,7 +117,7 @@ class EnergyQP:
         Ax = self._A.data.copy()
         Ax[self._en_data_index] = n.reshape(-1)
         u = self._u.copy()
-        u[: self.n] = np.where(np.einsum("ij,ij->i", n, n) > 0, bound, np.inf)
+        u[: self.n] = np.where(rowdot(n, n) > 0, bound, np.inf)
         self._solver.update(q=-2.0 * q_c.reshape(-1), u=u, Ax=Ax)
         res = self._solver.solve(raise_error=False)
         if res.x is None or not np.all(np.isfinite(res.x)):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from rsv_engine._math import rowdot
+
 __all__ = ["energy_rate", "inside_station"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -14,7 +16,7 @@ BoolArray = npt.NDArray[np.bool_]
 def inside_station(p: FloatArray, station: FloatArray, radius: FloatArray) -> BoolArray:
     """(N,) True where |p_i - p_bi| <= d_ch,i; p and station (N, 2), radius (N,)."""
     d = p - station
-    return np.einsum("ij,ij->i", d, d) <= radius * radius
+    return rowdot(d, d) <= radius * radius
 
 
 def energy_rate(

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from rsv_engine._math import rowdot, rownorm
+
 __all__ = ["DirtyDerivative", "nominal_velocity", "saturate_norm"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -17,13 +19,13 @@ def nominal_velocity(
 ) -> FloatArray:
     """q_c = -K_q e_p / sqrt(|e_p|^2 + Delta_q^2) + p_c' (N, 2), feed-forward only where `use_feedforward`."""
     e = p - target
-    scale = k_q / np.sqrt(np.einsum("ij,ij->i", e, e) + delta_q * delta_q)
+    scale = k_q / np.sqrt(rowdot(e, e) + delta_q * delta_q)
     return -scale[:, None] * e + feedforward * use_feedforward[:, None]
 
 
 def saturate_norm(v: FloatArray, limit: float) -> FloatArray:
     """Scale rows of v (N, d) down to norm <= limit."""
-    n = np.sqrt(np.einsum("ij,ij->i", v, v))
+    n = rownorm(v)
     return v * (limit / np.maximum(n, limit))[:, None]
 
 

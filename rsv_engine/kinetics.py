@@ -17,17 +17,19 @@ def control_exponents(a: float, b: float) -> FloatArray:
 
 
 def kinetic_law(
-    x: FloatArray, x_c_hat: FloatArray, x_c_dot_hat: FloatArray, g_hat: FloatArray, *, mass: float,
-    k1: float, k2: float, a: float, b: float, limit: float | None = None, sig_terms: FloatArray | None = None,
+    x: FloatArray, x_c_hat: FloatArray, x_c_dot_hat: FloatArray, g_hat: FloatArray, *,
+    mass: float | FloatArray, k1: float | FloatArray, k2: float | FloatArray, a: float, b: float,
+    limit: float | FloatArray | None = None, sig_terms: FloatArray | None = None,
 ) -> FloatArray:
     """tau = m (-k1 [e]^a - k2 [e]^b - g_hat + x_c_dot_hat), e = x - x_c_hat, (N,); optional saturation.
 
-    Used for tau_u (x = U, gains k1, k2) and tau_r (x = r, gains k3, k4). The command's derivative is the
-    tracking differentiator's estimate, so no numerical differentiation of the guidance is needed.
+    Used for tau_u (x = U, gains k1, k2) and tau_r (x = r, gains k3, k4); the simulation runs both channels
+    as one (2, N) array with (2, 1) columns for mass and gains. The command's derivative is the tracking
+    differentiator's estimate, so no numerical differentiation of the guidance is needed.
     """
     if sig_terms is None:
         sig_terms = sig((x - x_c_hat)[None, :], control_exponents(a, b)[:, None])
     tau = mass * (-k1 * sig_terms[0] - k2 * sig_terms[1] - g_hat + x_c_dot_hat)
     if limit is not None:
-        tau = np.clip(tau, -limit, limit)
+        tau = np.minimum(np.maximum(tau, -limit), limit)
     return tau

@@ -32,8 +32,12 @@ def next_modes(
     CBF made a vehicle chatter on the disk edge and never charge.
     """
     new = modes.copy()
-    new[(modes == Mode.COVER) & (h_en <= trigger_mv)] = Mode.RETURN
-    new[(modes == Mode.RETURN) & inside] = Mode.CHARGE
-    new[(modes == Mode.CHARGE) & (energy_mv >= full_mv)] = Mode.LEAVE
-    new[(modes == Mode.LEAVE) & ~inside] = Mode.COVER
+    new[(modes == _COVER) & (h_en <= trigger_mv)] = _RETURN
+    new[(modes == _RETURN) & inside] = _CHARGE
+    new[(modes == _CHARGE) & (energy_mv >= full_mv)] = _LEAVE
+    new[(modes == _LEAVE) & ~inside] = _COVER
     return new
+
+
+# Plain ints for the hot loop (Enum attribute access costs more than the comparison).
+_COVER, _RETURN, _CHARGE, _LEAVE = (int(m) for m in Mode)

@@ -166,7 +166,7 @@ def timeline_table(summary: dict[str, Any]) -> str:
     ]
     head = ("event", "paper", "prototype", "this run", "required", "")
     widths = [max(len(str(r[k])) for r in [head, *rows]) for k in range(len(head))]
-    line = "  ".join("{:<%d}" % w for w in widths)
+    line = "  ".join(f"{{:<{w}}}" for w in widths)
     out = [line.format(*head), line.format(*["-" * w for w in widths])]
     out += [line.format(*r) for r in rows]
     return "\n".join(out)

@@ -13,7 +13,7 @@ import numpy.typing as npt
 import shapely
 
 from rsv_engine import barrier as _barrier
-from rsv_engine._math import sig, wrap
+from rsv_engine._math import rownorm, sig, wrap
 from rsv_engine.battery import energy_rate, inside_station
 from rsv_engine.coverage import Partition, partition
 from rsv_engine.density import build_density
@@ -32,10 +32,12 @@ __all__ = ["Event", "FleetState", "SimObserver", "SimObserverBase", "Simulation"
 
 FloatArray = npt.NDArray[np.float64]
 
-# Rows of the continuous state z, shape (15, N): plant, battery, differentiators, observers.
+# Rows of the continuous state z, shape (15, N): plant, battery, then the U and r channels of the
+# differentiators and observers side by side, so both channels are one (2, N) slice.
 X, Y, PSI_B, SURGE, SWAY, YAW_RATE, ENERGY = range(7)
-UC_HAT, UC_DOT, RC_HAT, RC_DOT = range(7, 11)
-U_HAT, GU_HAT, R_HAT, GR_HAT = range(11, 15)
+UC_HAT, RC_HAT, UC_DOT, RC_DOT = range(7, 11)  # tracking differentiators (8)
+U_HAT, R_HAT, GU_HAT, GR_HAT = range(11, 15)  # fixed-time ESOs (10)
+CMD_HAT, CMD_DOT, MEAS_HAT, G_HAT = slice(7, 9), slice(9, 11), slice(11, 13), slice(13, 15)
 N_STATES = 15
 
 ESO_SETTLE_S = 20.0  # ESO error is monitored after this time (fixed-time bound of Lemma 2, with margin)
@@ -209,12 +211,24 @@ class Simulation:
         self.qp = _barrier.EnergyQP(self.n)
         self._full_mv = b.e_max_mv - b.charge_mv_per_s / gn.barrier.alpha_per_s
         o, c, d = gn.observer, gn.control, gn.differentiator
-        # Exponent column for the stacked sig() of the (18, N) error array built in _rates.
+        # Exponents of the stacked sig() over the (9, 2, N) error array built in _rates.
         self._exps = np.concatenate(
-            [eso_exponents(o.a, o.b), eso_exponents(o.a, o.b), control_exponents(c.a, c.b),
-             control_exponents(c.a, c.b), td_exponents(d.k3), td_exponents(d.k3)]
-        )[:, None]
-        self._err = np.empty((18, self.n))
+            [eso_exponents(o.a, o.b), control_exponents(c.a, c.b), td_exponents(d.k3)]
+        )[:, None, None]
+        self._err = np.empty((9, 2, self.n))
+        self._meas = np.empty((2, self.n))
+        vp = VesselParams.from_spec(sc.vessel)
+        col = np.array  # gains that differ between the U and r channels are (2, 1) columns
+        self._k = {
+            "mass": col([[vp.m_u], [vp.m_r]]), "c1": col([[c.k1], [c.k3]]), "c2": col([[c.k2], [c.k4]]),
+            "ca": c.a, "cb": c.b,
+            "limit": None if vp.tau_u_max is None and vp.tau_r_max is None else col(
+                [[vp.tau_u_max or np.inf], [vp.tau_r_max or np.inf]]),
+            "d1": d.k1, "d2": d.k2, "d3": d.k3,
+            "o1": o.k1, "o2": o.k2, "o3": o.k3, "o4": o.k4, "o0": o.k0, "oa": o.a, "ob": o.b,
+        }
+        self._inv_mass2 = 1.0 / self._k["mass"]
+        self._inv_mass3 = 1.0 / np.array([[vp.m_u], [vp.m_v], [vp.m_r]])
         if hasattr(self, "_pc_filter"):
             gg = gn.guidance
             self._pc_filter.tau_s = gg.centroid_tau_s
@@ -350,15 +364,16 @@ class Simulation:
         # RK4 over the plant, differentiators and observers, guidance held over the step (SPEC 11).
         t = self.t_s
         tw0, tw1, tw2 = self.disturbance(t), self.disturbance(t + 0.5 * dt), self.disturbance(t + dt)
-        k1, tau_u, tau_r = self._rates(z, tw0, U_c, r_c, e_dot)
-        k2, _, _ = self._rates(z + (0.5 * dt) * k1, tw1, U_c, r_c, e_dot)
-        k3, _, _ = self._rates(z + (0.5 * dt) * k2, tw1, U_c, r_c, e_dot)
-        k4, _, _ = self._rates(z + dt * k3, tw2, U_c, r_c, e_dot)
+        cmd = np.stack((U_c, r_c))
+        k1, tau = self._rates(z, tw0, cmd, e_dot)
+        k2, _ = self._rates(z + (0.5 * dt) * k1, tw1, cmd, e_dot)
+        k3, _ = self._rates(z + (0.5 * dt) * k2, tw1, cmd, e_dot)
+        k4, _ = self._rates(z + dt * k3, tw2, cmd, e_dot)
         z_new = z + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
         np.minimum(z_new[ENERGY], self.battery.e_max_mv, out=z_new[ENERGY])
-        self._tau_u, self._tau_r = tau_u, tau_r
+        self._tau_u, self._tau_r = tau[0], tau[1]
         if self.step_index % MONITOR_EVERY_STEPS == 0:
-            self._monitor(z, k1, tw0, tau_u, tau_r)
+            self._monitor(z, k1, tau[0], tau[1])
         self._z = z_new
         self.step_index += 1
 
@@ -375,42 +390,42 @@ class Simulation:
             ob.on_step(self)
 
     def _rates(
-        self, z: FloatArray, tw: FloatArray, U_c: FloatArray, r_c: FloatArray, e_dot: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """dz/dt (15, N) and the control inputs (tau_u, tau_r) at state z."""
-        vp, gn = self.vessel, self.scenario.gains
-        o, c, d = gn.observer, gn.control, gn.differentiator
-        u, v, r, psb = z[SURGE], z[SWAY], z[YAW_RATE], z[PSI_B]
-        f_u, f_v, f_r = hidden_forces(u, v, r, vp)  # the plant's, never seen by the controller
-        _, U = course(u, v)
-        err = self._err
-        err[0:5] = z[U_HAT] - U
-        err[5:10] = z[R_HAT] - r
-        err[10:12] = U - z[UC_HAT]
-        err[12:14] = r - z[RC_HAT]
-        err[14:16] = z[UC_HAT] - U_c
-        err[16:18] = z[RC_HAT] - r_c
+        self, z: FloatArray, tw: FloatArray, cmd: FloatArray, e_dot: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """dz/dt (15, N) and the control inputs tau = (tau_u, tau_r) (2, N) at state z; cmd = (U_c, r_c).
+
+        Both channels (U and r) of the differentiators, observers and kinetic laws run as one (2, N) array
+        and every sig() term of the stage is one stacked call: numpy's per-call cost dominates at small N.
+        """
+        vp, k = self.vessel, self._k
+        w = z[SURGE:YAW_RATE + 1]  # (3, N) body velocities u, v, r
+        _, U = course(w[0], w[1])
+        meas = self._meas
+        meas[0] = U
+        meas[1] = w[2]
+        err = self._err  # (9, 2, N): ESO error x 5 exponents, tracking error x 2, TD error x 2
+        err[0:5] = z[MEAS_HAT] - meas
+        err[5:7] = meas - z[CMD_HAT]
+        err[7:9] = z[CMD_HAT] - cmd
         s = sig(err, self._exps)
-        tau_u = kinetic_law(U, z[UC_HAT], z[UC_DOT], z[GU_HAT], mass=vp.m_u, k1=c.k1, k2=c.k2, a=c.a, b=c.b,
-                            limit=vp.tau_u_max, sig_terms=s[10:12])
-        tau_r = kinetic_law(r, z[RC_HAT], z[RC_DOT], z[GR_HAT], mass=vp.m_r, k1=c.k3, k2=c.k4, a=c.a, b=c.b,
-                            limit=vp.tau_r_max, sig_terms=s[12:14])
+        tau = kinetic_law(meas, z[CMD_HAT], z[CMD_DOT], z[G_HAT], mass=k["mass"], k1=k["c1"], k2=k["c2"],
+                          a=k["ca"], b=k["cb"], limit=k["limit"], sig_terms=s[5:7])
         dz = np.empty_like(z)
-        cps, sps = np.cos(psb), np.sin(psb)
-        dz[X] = u * cps - v * sps
-        dz[Y] = u * sps + v * cps
-        dz[PSI_B] = r
-        dz[SURGE] = (f_u + tau_u + tw[0]) / vp.m_u
-        dz[SWAY] = (f_v + tw[1]) / vp.m_v
-        dz[YAW_RATE] = (f_r + tau_r + tw[2]) / vp.m_r
+        cps, sps = np.cos(z[PSI_B]), np.sin(z[PSI_B])
+        dz[X] = w[0] * cps - w[1] * sps
+        dz[Y] = w[0] * sps + w[1] * cps
+        dz[PSI_B] = w[2]
+        forces = hidden_forces(w, vp) + tw  # the plant's, never seen by the controller
+        forces[0] += tau[0]
+        forces[2] += tau[1]
+        dz[SURGE:YAW_RATE + 1] = forces * self._inv_mass3
         dz[ENERGY] = e_dot
-        dz[UC_HAT], dz[UC_DOT] = td_rates(z[UC_HAT], z[UC_DOT], U_c, k1=d.k1, k2=d.k2, k3=d.k3, sig_terms=s[14:16])
-        dz[RC_HAT], dz[RC_DOT] = td_rates(z[RC_HAT], z[RC_DOT], r_c, k1=d.k1, k2=d.k2, k3=d.k3, sig_terms=s[16:18])
-        dz[U_HAT], dz[GU_HAT] = eso_rates(z[U_HAT], z[GU_HAT], U, tau_u / vp.m_u, k1=o.k1, k2=o.k2, k3=o.k3,
-                                          k4=o.k4, k0=o.k0, a=o.a, b=o.b, sig_terms=s[0:5])
-        dz[R_HAT], dz[GR_HAT] = eso_rates(z[R_HAT], z[GR_HAT], r, tau_r / vp.m_r, k1=o.k1, k2=o.k2, k3=o.k3,
-                                          k4=o.k4, k0=o.k0, a=o.a, b=o.b, sig_terms=s[5:10])
-        return dz, tau_u, tau_r
+        dz[CMD_HAT], dz[CMD_DOT] = td_rates(z[CMD_HAT], z[CMD_DOT], cmd, k1=k["d1"], k2=k["d2"], k3=k["d3"],
+                                            sig_terms=s[7:9])
+        dz[MEAS_HAT], dz[G_HAT] = eso_rates(z[MEAS_HAT], z[G_HAT], meas, tau * self._inv_mass2, k1=k["o1"],
+                                            k2=k["o2"], k3=k["o3"], k4=k["o4"], k0=k["o0"], a=k["oa"],
+                                            b=k["ob"], sig_terms=s[0:5])
+        return dz, tau
 
     # ----------------------------------------------------------------------------------- helpers
 
@@ -457,7 +472,7 @@ class Simulation:
     def _check_coverage(self, p: FloatArray) -> None:
         if self.active.all():
             d = p - self._centroids
-            covered = bool(np.sqrt(np.einsum("ij,ij->i", d, d)).max() <= self.scenario.coverage_tolerance_m)
+            covered = bool(rownorm(d).max() <= self.scenario.coverage_tolerance_m)
         else:
             covered = False
         if covered != self._covered:
@@ -469,7 +484,7 @@ class Simulation:
                 self._coverage_ends.append(self.t_s)
                 self._emit(Event(self.t_s, "coverage_lost", message="optimal coverage lost"))
 
-    def _monitor(self, z: FloatArray, dz: FloatArray, tw: FloatArray, tau_u: FloatArray, tau_r: FloatArray) -> None:
+    def _monitor(self, z: FloatArray, dz: FloatArray, tau_u: FloatArray, tau_r: FloatArray) -> None:
         # Distance outside the region (vectorised shapely; cheap at 10 Hz).
         px, py = z[X], z[Y]
         outside = ~shapely.contains_xy(self._region, px, py)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
@@ -17,6 +18,8 @@ FloatArray = npt.NDArray[np.float64]
 # atan2(v, u) is undefined at U = 0 (the paper's initial condition) and flips the input gain for u < 0.
 BLEND_START_M_PER_S = 0.05
 BLEND_WIDTH_M_PER_S = 0.15
+_PAIR_A = [1, 0, 0]  # Coriolis products v r, u r, u v
+_PAIR_B = [2, 2, 1]
 
 
 @dataclass(frozen=True)
@@ -36,6 +39,23 @@ class VesselParams:
     tau_u_max: float | None
     tau_r_max: float | None
 
+    # Coefficient columns (3, 1) of hidden_forces, so all three axes are one vectorised expression.
+    @cached_property
+    def coriolis(self) -> FloatArray:
+        return np.array([[self.m_v], [-self.m_u], [self.m_u - self.m_v]])
+
+    @cached_property
+    def linear(self) -> FloatArray:
+        return np.array([[self.x_u], [self.y_v], [self.n_r]])
+
+    @cached_property
+    def quadratic(self) -> FloatArray:
+        return np.array([[self.x_uu], [self.y_vv], [self.n_rr]])
+
+    @cached_property
+    def cubic(self) -> FloatArray:
+        return np.array([[self.x_uuu], [0.0], [0.0]])
+
     @classmethod
     def from_spec(cls, s: VesselSpec) -> VesselParams:
         return cls(
@@ -44,19 +64,21 @@ class VesselParams:
         )
 
 
-def hidden_forces(
-    u: FloatArray, v: FloatArray, r: FloatArray, p: VesselParams
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """f_u, f_v, f_r of eq. (1) for arrays (N,): Coriolis and nonlinear damping."""
-    f_u = p.m_v * v * r - (p.x_u + p.x_uu * np.abs(u) + p.x_uuu * u * u) * u
-    f_v = -p.m_u * u * r - (p.y_v + p.y_vv * np.abs(v)) * v
-    f_r = (p.m_u - p.m_v) * u * v - (p.n_r + p.n_rr * np.abs(r)) * r
-    return f_u, f_v, f_r
+def hidden_forces(w: FloatArray, p: VesselParams) -> FloatArray:
+    """(f_u, f_v, f_r) of eq. (1), shape (3, N), for body velocities w = (u, v, r) of shape (3, N).
+
+    f_u =  m_v v r - (X_u + X_|u|u |u| + X_uuu u^2) u
+    f_v = -m_u u r - (Y_v + Y_|v|v |v|) v
+    f_r = (m_u - m_v) u v - (N_r + N_|r|r |r|) r
+    """
+    coriolis = p.coriolis * w[_PAIR_A] * w[_PAIR_B]
+    return coriolis - (p.linear + p.quadratic * np.abs(w) + p.cubic * w * w) * w
 
 
 def sideslip_weight(u: FloatArray) -> FloatArray:
     """w(u) in [0, 1]: 0 below 0.05 m/s surge, 1 above 0.2 m/s."""
-    return np.clip((u - BLEND_START_M_PER_S) / BLEND_WIDTH_M_PER_S, 0.0, 1.0)
+    # minimum/maximum rather than np.clip: a third of the cost for small arrays.
+    return np.minimum(np.maximum((u - BLEND_START_M_PER_S) * (1.0 / BLEND_WIDTH_M_PER_S), 0.0), 1.0)
 
 
 def course(u: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from rsv_engine._math import wrap
+from rsv_engine._math import rownorm, wrap
 
 __all__ = ["course_command", "yaw_rate_command"]
 
@@ -14,7 +14,7 @@ FloatArray = npt.NDArray[np.float64]
 
 def course_command(q_star: FloatArray, previous: FloatArray, *, hold_speed_m_per_s: float) -> FloatArray:
     """psi_c = atan2(q*_y, q*_x), held where |q*| < hold speed (else vehicles spin on their centroids)."""
-    speed = np.sqrt(np.einsum("ij,ij->i", q_star, q_star))
+    speed = rownorm(q_star)
     return np.where(speed >= hold_speed_m_per_s, np.arctan2(q_star[:, 1], q_star[:, 0]), previous)
 
 
@@ -24,4 +24,5 @@ def yaw_rate_command(
 ) -> FloatArray:
     """r_c = clip(-k_r e / sqrt(e^2 + Delta_r^2) - beta' + psi_c', +-r_max), e = wrap(psi - psi_c)."""
     e = wrap(psi - psi_c)
-    return np.clip(-k_r * e / np.sqrt(e * e + delta_r * delta_r) - beta_rate + psi_c_rate, -r_max, r_max)
+    r_c = -k_r * e / np.sqrt(e * e + delta_r * delta_r) - beta_rate + psi_c_rate
+    return np.minimum(np.maximum(r_c, -r_max), r_max)
