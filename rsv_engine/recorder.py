@@ -1,0 +1,440 @@
+"""`McapRecorder`: a simulation observer writing the run to a crash-safe, Foxglove-readable MCAP log."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from functools import cache
+from importlib import resources
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import IO, TYPE_CHECKING, Any
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from rsv_engine import foxglove
+from rsv_engine.edits import ParamEdit
+from rsv_engine.scenario import Scenario, scenario_json_schema
+
+try:  # msgspec (a dependency of viser) writes floats ~10x faster than json; same bytes semantics
+    import msgspec
+except ImportError:  # pragma: no cover - exercised only without viser installed
+    msgspec = None  # type: ignore[assignment]
+
+try:
+    from rsv_engine.simulation import SimObserverBase
+except ImportError:  # pragma: no cover - simulation.py is landing in parallel; the hooks are the contract
+
+    class SimObserverBase:  # type: ignore[no-redef]
+        def on_start(self, sim: Any) -> None: ...
+        def on_step(self, sim: Any) -> None: ...
+        def on_coverage(self, sim: Any, partition: Any) -> None: ...
+        def on_event(self, sim: Any, event: Any) -> None: ...
+        def on_edit(self, sim: Any, record: dict[str, Any]) -> None: ...
+        def on_finish(self, sim: Any, summary: dict[str, Any]) -> None: ...
+
+
+if TYPE_CHECKING:
+    from rsv_engine.simulation import Simulation
+
+__all__ = [
+    "DEFAULT_CHUNK_SIZE_BYTES",
+    "FLEET_SCALARS",
+    "SCHEMA_ENCODING",
+    "MESSAGE_ENCODING",
+    "TOPICS",
+    "McapRecorder",
+    "encode_json",
+    "engine_version",
+    "load_schema",
+    "params_schema",
+    "t_ns",
+    "topic_schemas",
+]
+
+MESSAGE_ENCODING = "json"
+SCHEMA_ENCODING = "jsonschema"
+# Chunks are closed by the wall-clock flush long before they reach this size on typical runs; it only bounds
+# memory (and the loss window) when a huge fleet makes a second of wall time very large.
+DEFAULT_CHUNK_SIZE_BYTES = 4 * 1024 * 1024
+JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+
+# Topic -> schema name. Foxglove recognises `foxglove.*` by name; `rsv.*` schemas ship in rsv_engine/schemas.
+TOPICS: dict[str, str] = {
+    "/scenario": "rsv.Scenario",
+    "/fleet": "rsv.FleetState",
+    "/coverage": "rsv.Coverage",
+    "/events": "foxglove.Log",
+    "/params": "rsv.ParamEditRecord",
+    "/scene": "foxglove.SceneUpdate",
+    "/summary": "rsv.Summary",
+}
+
+# Per-vehicle numbers on /fleet (FleetState attribute names); each record also has id, mode and target.
+FLEET_SCALARS: tuple[str, ...] = (
+    "x", "y", "psi_b", "psi", "beta", "u", "v", "r", "U", "E", "h_en", "h", "tau_u", "tau_r",
+    "U_c", "r_c", "U_c_hat", "r_c_hat", "U_hat", "g_u_hat", "r_hat", "g_r_hat",
+)  # fmt: skip
+_FLEET_KEYS: tuple[str, ...] = ("id", "mode", *FLEET_SCALARS, "target")
+
+
+def _enc_hook(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if hasattr(obj, "model_dump"):
+        return obj.model_dump(mode="json")
+    raise NotImplementedError(f"cannot encode {type(obj).__name__} as JSON")
+
+
+def _json_default(obj: Any) -> Any:
+    try:
+        return _enc_hook(obj)
+    except NotImplementedError:
+        raise TypeError(f"cannot encode {type(obj).__name__} as JSON") from None
+
+
+if msgspec is not None:
+    _encoder = msgspec.json.Encoder(enc_hook=_enc_hook)
+
+    def encode_json(obj: Any) -> bytes:
+        """Compact JSON bytes (non-finite floats become null, numpy values become numbers and lists)."""
+        return _encoder.encode(obj)
+
+else:  # pragma: no cover
+
+    def encode_json(obj: Any) -> bytes:
+        """Compact JSON bytes (non-finite floats become null, numpy values become numbers and lists)."""
+        return json.dumps(_finite(obj), separators=(",", ":"), default=_json_default).encode()
+
+    def _finite(obj: Any) -> Any:
+        if isinstance(obj, float) and not math.isfinite(obj):
+            return None
+        if isinstance(obj, dict):
+            return {k: _finite(v) for k, v in obj.items()}
+        if isinstance(obj, list | tuple):
+            return [_finite(v) for v in obj]
+        return obj
+
+
+def t_ns(t_s: float) -> int:
+    """Log time of a simulation time: integer nanoseconds (never negative)."""
+    return max(0, int(round(t_s * 1e9)))
+
+
+@cache
+def engine_version() -> str:
+    try:
+        return version("rsv-coverage")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
+        return "0+unknown"
+
+
+@cache
+def _schema_text(name: str) -> str:
+    return resources.files("rsv_engine").joinpath("schemas", f"{name}.json").read_text(encoding="utf-8")
+
+
+def load_schema(name: str) -> dict[str, Any]:
+    """A JSON schema shipped in rsv_engine/schemas (`foxglove.SceneUpdate`, `rsv.FleetState`, ...)."""
+    return json.loads(_schema_text(name))
+
+
+def _with_dialect(schema: dict[str, Any], title: str) -> dict[str, Any]:
+    return {
+        "$schema": JSON_SCHEMA_DIALECT,
+        "title": title,
+        **{k: v for k, v in schema.items() if k != "title"},
+    }
+
+
+def params_schema() -> dict[str, Any]:
+    """Schema of a /params record: `{"t_s", "step", "edit"}` with `edit` a `ParamEdit` in JSON form."""
+    edit = ParamEdit.model_json_schema()
+    defs = edit.pop("$defs", {})
+    defs["ParamEdit"] = edit
+    return {
+        "$schema": JSON_SCHEMA_DIALECT,
+        "title": "rsv.ParamEditRecord",
+        "description": "A live parameter edit as applied: its simulation time, step index and the change",
+        "type": "object",
+        "properties": {
+            "t_s": {
+                "type": "number",
+                "minimum": 0,
+                "description": "simulation time at which it was applied, s",
+            },
+            "step": {
+                "type": "integer",
+                "minimum": 0,
+                "description": "index of the step it was applied before",
+            },
+            "edit": {"$ref": "#/$defs/ParamEdit"},
+        },
+        "required": ["t_s", "step", "edit"],
+        "$defs": defs,
+    }
+
+
+def topic_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
+    """Topic -> (schema name, JSON schema) for every channel of a run log."""
+    out: dict[str, tuple[str, dict[str, Any]]] = {}
+    for topic, name in TOPICS.items():
+        if name == "rsv.Scenario":
+            schema = _with_dialect(scenario_json_schema(), name)
+        elif name == "rsv.ParamEditRecord":
+            schema = params_schema()
+        else:
+            schema = load_schema(name)
+        out[topic] = (name, schema)
+    return out
+
+
+class McapRecorder(SimObserverBase):
+    """Writes a simulation to `path` as MCAP (json messages, jsonschema schemas, zstd chunks).
+
+    Log time is simulation time in ns; publish time is the wall clock (Unix ns) when the message was written,
+    which tells how far a cut file got in real time. The file is flushed (the open chunk closed and written,
+    the stream flushed) at least every `flush_interval_s` of wall time, so a process killed at any moment
+    leaves a file readable up to its last flush (`rsv log recover` finishes it).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        fleet_rate_hz: float = 20.0,
+        scene_rate_hz: float = 5.0,
+        flush_interval_s: float = 1.0,
+        chunk_size: int = DEFAULT_CHUNK_SIZE_BYTES,
+    ) -> None:
+        for name, value in (
+            ("fleet_rate_hz", fleet_rate_hz),
+            ("scene_rate_hz", scene_rate_hz),
+            ("flush_interval_s", flush_interval_s),
+        ):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        self.path = Path(path)
+        self.fleet_rate_hz = float(fleet_rate_hz)
+        self.scene_rate_hz = float(scene_rate_hz)
+        self.flush_interval_s = float(flush_interval_s)
+        self.chunk_size = int(chunk_size)
+        self.message_counts: dict[str, int] = {topic: 0 for topic in TOPICS}
+        self.n_flushes = 0
+        self._stream: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._channels: dict[str, int] = {}
+        self._finished = False
+        self._ids: list[str] = []
+        self._style: foxglove.SceneStyle | None = None
+        self._scene_scenario: Scenario | None = None
+        self._stations: list[tuple[str, float, float, float]] = []
+        self._gaussians: list[tuple[float, float, float, float, float]] = []
+        self._next_fleet = 0  # index k of the next /fleet sample, due at k / fleet_rate_hz
+        self._next_scene = 0
+        self._last_fleet_ns = -1
+        self._next_flush = 0.0
+
+    # --- observer hooks -------------------------------------------------------------------------------
+
+    def on_start(self, sim: Simulation) -> None:
+        if self._writer is None and not self._finished:
+            self._open(sim)
+
+    def on_step(self, sim: Simulation) -> None:
+        if self._writer is None:
+            if self._finished:
+                return
+            self._open(sim)
+        t = sim.t_s
+        # k / rate with a tolerance: sim.t_s accumulates dt and may land a hair below k / rate.
+        fleet_due = t * self.fleet_rate_hz >= self._next_fleet - 1e-6
+        scene_due = t * self.scene_rate_hz >= self._next_scene - 1e-6
+        if fleet_due or scene_due:
+            state = sim.state()
+            if fleet_due:
+                self._write_fleet(state)
+                self._next_fleet = math.floor(t * self.fleet_rate_hz + 1e-6) + 1
+            if scene_due:
+                self._write_scene(sim, state)
+                self._next_scene = math.floor(t * self.scene_rate_hz + 1e-6) + 1
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self.flush(now)
+
+    def on_coverage(self, sim: Simulation, partition: Any) -> None:
+        if self._writer is None:
+            return
+        active = np.flatnonzero(np.asarray(sim.active, dtype=bool))
+        n_sites = len(partition.masses)
+        ids = (
+            [self._ids[i] for i in active] if len(active) == n_sites else [f"site{k}" for k in range(n_sites)]
+        )
+        centroids = np.asarray(partition.centroids, dtype=float).tolist()
+        targets = np.asarray(partition.targets, dtype=float).tolist()
+        masses = np.asarray(partition.masses, dtype=float).tolist()
+        costs = np.asarray(partition.costs, dtype=float).tolist()
+        cells = [
+            {
+                "id": ids[k],
+                "rings": [np.asarray(ring, dtype=float).tolist() for ring in partition.cells[k]],
+                "centroid": centroids[k],
+                "target": targets[k],
+                "mass": masses[k],
+                "cost": costs[k],
+            }
+            for k in range(n_sites)
+        ]
+        t = sim.t_s
+        self._write("/coverage", t, {"t_s": t, "H": float(partition.H), "cells": cells})
+
+    def on_event(self, sim: Simulation, event: Any) -> None:
+        if self._writer is None:
+            return
+        data = event.to_dict() if hasattr(event, "to_dict") else dict(event)
+        self._write("/events", float(data.get("t_s", sim.t_s)), foxglove.event_log(data))
+
+    def on_edit(self, sim: Simulation, record: dict[str, Any]) -> None:
+        if self._writer is None:
+            return
+        self._write("/params", float(record.get("t_s", sim.t_s)), record)
+        self._scene_scenario = None  # stations or density may have changed
+
+    def on_finish(self, sim: Simulation, summary: dict[str, Any]) -> None:
+        if self._finished:
+            return
+        if self._writer is None:
+            self._open(sim)
+        t = sim.t_s
+        if t_ns(t) != self._last_fleet_ns:  # the final state, so a replay compares the very end too
+            self._write_fleet(sim.state())
+        self._write("/summary", t, summary)
+        self.close()
+
+    # --- file -----------------------------------------------------------------------------------------
+
+    def flush(self, now: float | None = None) -> None:
+        """Close the open chunk, write it and flush the file (no fsync: it survives a killed process)."""
+        if self._writer is None:
+            return
+        flush = getattr(self._writer, "flush", None)
+        if flush is not None:
+            flush()
+        else:  # pragma: no cover - mcap < 1.6 has no Writer.flush; we then write unchunked (see _open)
+            assert self._stream is not None
+            self._stream.flush()
+        self.n_flushes += 1
+        self._next_flush = (time.monotonic() if now is None else now) + self.flush_interval_s
+
+    def close(self) -> None:
+        """Finish the MCAP (summary, indexes, footer) and close the file. Idempotent."""
+        if self._finished:
+            return
+        self._finished = True
+        if self._writer is not None:
+            self._writer.finish()
+            self._writer = None
+        if self._stream is not None:
+            self._stream.close()
+            self._stream = None
+
+    @property
+    def finished(self) -> bool:
+        return self._finished
+
+    def _open(self, sim: Simulation) -> None:
+        scenario: Scenario = sim.scenario
+        self._ids = [v.id for v in scenario.vehicles]
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._stream = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        chunked = hasattr(Writer, "flush")
+        writer = Writer(
+            self._stream,
+            chunk_size=self.chunk_size,
+            compression=CompressionType.ZSTD,
+            use_chunking=chunked,
+        )
+        writer.start(profile="", library=f"rsv-coverage/{engine_version()}")
+        for topic, (name, schema) in topic_schemas().items():
+            schema_id = writer.register_schema(name, SCHEMA_ENCODING, json.dumps(schema).encode())
+            self._channels[topic] = writer.register_channel(topic, MESSAGE_ENCODING, schema_id)
+        self._writer = writer
+        scenario_json = scenario.model_dump(mode="json")
+        writer.add_metadata("scenario", {"name": scenario.name, "json": json.dumps(scenario_json)})
+        writer.add_metadata(
+            "rsv",
+            {
+                "engine_version": engine_version(),
+                "fleet_rate_hz": repr(self.fleet_rate_hz),
+                "scene_rate_hz": repr(self.scene_rate_hz),
+                "flush_interval_s": repr(self.flush_interval_s),
+                "log_time": "simulation time, ns",
+                "publish_time": "wall clock when written, Unix ns",
+            },
+        )
+        t0 = sim.t_s
+        self._write("/scenario", t0, scenario_json)
+        state = sim.state()
+        self._write_fleet(state)
+        self._next_fleet = math.floor(t0 * self.fleet_rate_hz + 1e-6) + 1
+        self._write_scene(sim, state)
+        self._next_scene = math.floor(t0 * self.scene_rate_hz + 1e-6) + 1
+        self.flush()
+
+    def _write(self, topic: str, t_s: float, message: Any) -> None:
+        assert self._writer is not None
+        self._writer.add_message(self._channels[topic], t_ns(t_s), encode_json(message), time.time_ns())
+        self.message_counts[topic] += 1
+
+    # --- messages -------------------------------------------------------------------------------------
+
+    def _write_fleet(self, state: Any) -> None:
+        columns = [np.asarray(getattr(state, name), dtype=float).tolist() for name in FLEET_SCALARS]
+        targets = np.asarray(state.target, dtype=float).tolist()
+        vehicles = [
+            dict(zip(_FLEET_KEYS, row, strict=True))
+            for row in zip(self._ids, list(state.modes), *columns, targets, strict=True)
+        ]
+        t = float(state.t_s)
+        self._write("/fleet", t, {"t_s": t, "vehicles": vehicles})
+        self._last_fleet_ns = t_ns(t)
+
+    def _write_scene(self, sim: Simulation, state: Any) -> None:
+        scenario: Scenario = sim.scenario
+        if self._style is None or scenario is not self._scene_scenario:
+            b = scenario.battery
+            self._style = foxglove.SceneStyle(
+                scenario.region, b.e_min_mv, b.e_max_mv, scenario.gains.barrier.trigger_mv
+            )
+            self._stations = [
+                (s.id, float(s.position[0]), float(s.position[1]), float(s.radius_m))
+                for s in scenario.stations
+            ]
+            self._gaussians = [
+                (c.mean[0], c.mean[1], c.sigma[0], c.sigma[1], c.weight) for c in scenario.density.components
+            ]
+            self._scene_scenario = scenario
+        partition = sim.partition
+        t = float(state.t_s)
+        msg = foxglove.scene_update(
+            t,
+            self._style,
+            ids=self._ids,
+            modes=list(state.modes),
+            x=np.asarray(state.x, dtype=float).tolist(),
+            y=np.asarray(state.y, dtype=float).tolist(),
+            psi_b=np.asarray(state.psi_b, dtype=float).tolist(),
+            energy_mv=np.asarray(state.E, dtype=float).tolist(),
+            h_en_mv=np.asarray(state.h_en, dtype=float).tolist(),
+            cells=partition.cells if partition is not None else (),
+            centroids=partition.centroids if partition is not None else None,
+            stations=self._stations,
+            gaussians=self._gaussians,
+            H=float(partition.H) if partition is not None else None,
+        )
+        self._write("/scene", t, msg)
