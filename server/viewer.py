@@ -464,7 +464,7 @@ class FleetViewer:
     # --- runs and subscriptions ---------------------------------------------------------------------------
 
     def _run_ids(self) -> list[tuple[str, str]]:
-        """(run_id, label) for every run the manager knows, newest first."""
+        """(run_id, label) for every run the manager knows, in its order (newest first)."""
         out: list[tuple[str, str]] = []
         try:
             runs = list(self.manager.list_runs())
@@ -476,7 +476,6 @@ class FleetViewer:
             name = _field(run, "name") or _field(run, "preset") or _field(run, "scenario_name") or "run"
             if rid:
                 out.append((rid, f"{name} · {rid[:8]}"))
-        out.reverse()
         return out
 
     def _attach(self, view: _ClientView, run_id: str | None) -> None:
@@ -528,6 +527,8 @@ class FleetViewer:
             scen = _field(run, "scenario")
             if scen is not None:
                 candidates.append(_field(scen, "region"))
+        with contextlib.suppress(Exception):  # the service's registry keeps each run's scenario
+            candidates.append(_field(self.manager.registry.get(run_id).scenario, "region"))
         for getter in ("scenario", "get_scenario"):
             fn = getattr(self.manager, getter, None)
             if callable(fn):
@@ -615,7 +616,7 @@ class FleetViewer:
             try:
                 (self.manager.pause if event.target.value == "Pause" else self.manager.resume)(rid)
             except Exception as exc:
-                self._notify_error(view, "Playback", str(exc))
+                self._notify_error(view, "Playback", _error_text(exc))
 
         @g["speed"].on_update
         def _(_: Any) -> None:
@@ -728,9 +729,8 @@ class FleetViewer:
         except EditError as exc:
             self._notify_error(view, "Edit refused", f"{exc.field}: {exc.message}")
             return False
-        except Exception as exc:  # e.g. the run has finished
-            detail = getattr(exc, "detail", None) or str(exc)
-            self._notify_error(view, "Edit refused", str(detail))
+        except Exception as exc:  # RunLimitError (422 errors naming the field), RunConflict (run ended), ...
+            self._notify_error(view, "Edit refused", _error_text(exc))
             return False
         summary = edit.model_dump(mode="json", exclude_defaults=True)
         view.gui["last_edit"].content = f"**Sent** `{_short(summary)}`"
@@ -1115,6 +1115,18 @@ def _bbox_region(sf: SceneFrame) -> npt.NDArray[np.float64]:
     allp = allp[np.abs(allp).max(axis=1) < 1e6]
     lo, hi = allp.min(axis=0), allp.max(axis=0)
     return np.array([lo, (hi[0], lo[1]), hi, (lo[0], hi[1])], dtype=float)
+
+
+def _error_text(exc: Exception) -> str:
+    """A manager refusal as text: "field: message" for 422-style errors, else its detail."""
+    errors = getattr(exc, "errors", None)
+    if isinstance(errors, list) and errors:
+        parts = []
+        for err in errors:
+            loc = [str(p) for p in err.get("loc", ()) if p != "body"]
+            parts.append(f"{'.'.join(loc) or 'edit'}: {err.get('msg', '')}")
+        return "; ".join(parts)
+    return str(getattr(exc, "detail", None) or exc)
 
 
 def _short(obj: Any, limit: int = 160) -> str:

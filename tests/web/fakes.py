@@ -251,7 +251,7 @@ class FakeManager:
 
     # --- the manager API ---
     def list_runs(self) -> list[FakeRun]:
-        return list(self._runs.values())
+        return list(self._runs.values())[::-1]
 
     def get(self, run_id: str) -> FakeRun:
         return self._runs[run_id]
