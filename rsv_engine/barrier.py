@@ -120,8 +120,9 @@ class EnergyQP:
         u[: self.n] = np.where(rowdot(n, n) > 0, bound, np.inf)
         self._solver.update(q=-2.0 * q_c.reshape(-1), u=u, Ax=Ax)
         res = self._solver.solve(raise_error=False)
-        if res.x is None or not np.all(np.isfinite(res.x)):
+        solved = res.info.status in ("solved", "solved inaccurate")
+        if not solved or res.x is None or not np.all(np.isfinite(res.x)):
             # Robotarium-style fallback: warn and return the closed-form energy projection.
-            warnings.warn("OSQP failed; falling back to the closed-form energy projection", stacklevel=2)
+            warnings.warn(f"OSQP: {res.info.status}; falling back to the closed-form energy projection", stacklevel=2)
             return project_single_constraint(q_c, n, bound)
         return np.asarray(res.x).reshape(self.n, 2)

@@ -1,0 +1,115 @@
+"""Closed-loop behaviour of the Simulation: the energy cycle, determinism, live edits, invariants."""
+
+import numpy as np
+import pytest
+
+from rsv_engine.edits import EditError, ParamEdit
+from rsv_engine.presets import get_preset
+from rsv_engine.scenario import Scenario, StationSpec, VehicleSpec
+from rsv_engine.simulation import SimObserverBase, Simulation
+
+SQUARE = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)]
+
+
+def lone_vehicle(energy_mv: float = 3565.0, duration_s: float = 560.0) -> Scenario:
+    return Scenario(
+        name="lone", region=SQUARE, duration_s=duration_s,
+        stations=[StationSpec(id="home", position=(10.0, 10.0))],
+        vehicles=[VehicleSpec(id="boat", position=(50.0, 50.0), energy_mv=energy_mv, station="home")],
+    )
+
+
+class Collector(SimObserverBase):
+    def __init__(self):
+        self.events, self.edits, self.coverage, self.finished = [], [], 0, None
+
+    def on_event(self, sim, event):
+        self.events.append(event)
+
+    def on_edit(self, sim, record):
+        self.edits.append(record)
+
+    def on_coverage(self, sim, partition):
+        self.coverage += 1
+
+    def on_finish(self, sim, summary):
+        self.finished = summary
+
+
+def test_low_battery_vehicle_returns_charges_leaves_and_never_breaks_e_min():
+    obs = Collector()
+    sim = Simulation(lone_vehicle(), observers=[obs])
+    summary = sim.run()
+    modes = [e.to_mode for e in obs.events if e.kind == "mode"]
+    assert modes == ["RETURN", "CHARGE", "LEAVE", "COVER"]
+    inv = summary["invariants"]
+    assert inv["min_energy_mv"] > 3000.0
+    assert inv["max_energy_mv"] <= 4200.0
+    assert inv["min_h_mv"] >= -1.0
+    charge = next(e for e in obs.events if e.to_mode == "CHARGE")
+    leave = next(e for e in obs.events if e.to_mode == "LEAVE")
+    assert leave.energy_mv >= 4200.0 - 2.1 / 0.5 - 1e-6  # full (SPEC 6 hysteresis)
+    assert charge.energy_mv >= 3000.0 + 524.0 - 5.0  # arrives with (about) its reserve
+    assert obs.finished == summary
+
+
+def test_same_seed_gives_bit_identical_trajectory():
+    sc = get_preset("paper").model_copy(update={"duration_s": 15.0})
+    a, b = Simulation(sc), Simulation(sc)
+    a.run()
+    b.run()
+    assert np.array_equal(a._z, b._z)
+    c = Simulation(sc.model_copy(update={"seed": 5, "disturbance": sc.disturbance.model_copy(
+        update={"random_phase": True})}))
+    c.run()
+    assert not np.array_equal(a._z, c._z)
+
+
+def test_first_coverage_of_the_paper_fleet_comes_early():
+    sim = Simulation(get_preset("paper").model_copy(update={"duration_s": 60.0}))
+    s = sim.run()
+    assert s["coverage_achieved_s"] and 25.0 < s["coverage_achieved_s"][0] < 60.0
+    assert s["invariants"]["max_outside_m"] <= 0.5
+    # The ESO has settled after 20 s: its RMS error on the lumped unknowns is small.
+    assert s["invariants"]["eso_error"]["g_u"] < 0.1
+    assert s["invariants"]["eso_error"]["g_r"] < 0.2
+
+
+def test_live_edit_moves_targets_and_is_recorded_at_the_next_step():
+    obs = Collector()
+    sim = Simulation(get_preset("paper").model_copy(update={"duration_s": 30.0}), observers=[obs])
+    sim.run(until_s=10.0)
+    before = sim.state().target.copy()
+    step = sim.step_index
+    sim.submit_edit(ParamEdit.model_validate(
+        {"add_gaussians": [{"mean": [80, 80], "sigma": [6, 6], "weight": 50.0}]}))
+    assert sim.scenario.density.kind == "uniform"  # not applied before the next step
+    sim.step()
+    assert obs.edits and obs.edits[0]["step"] == step
+    assert sim.scenario.density.kind == "gaussian_mixture"
+    after = sim.state().target
+    moved = np.hypot(*(after - before).T)
+    assert moved.max() > 1.0  # the hotspot pulls at least one centroid
+
+
+def test_invalid_edit_is_refused_and_changes_nothing():
+    sim = Simulation(get_preset("paper").model_copy(update={"duration_s": 5.0}))
+    with pytest.raises(EditError) as info:
+        sim.submit_edit(ParamEdit.model_validate({"stations": [{"id": "base1", "position": [500, 0]}]}))
+    assert info.value.field == "stations.0.position"
+    sim.run()
+    assert sim.edits == [] and sim.scenario == get_preset("paper").model_copy(update={"duration_s": 5.0})
+
+
+def test_replay_of_scheduled_edits_is_deterministic():
+    sc = get_preset("paper").model_copy(update={"duration_s": 12.0})
+    edit = ParamEdit.model_validate({"stations": [{"id": "base2", "position": [30, 30]}],
+                                     "gains": {"guidance": {"k_q_m_per_s": 1.5}}})
+    live = Simulation(sc)
+    live.run(until_s=5.0)
+    live.submit_edit(edit)
+    live.run()
+    replay = Simulation(sc)
+    replay.schedule_edit(live.edits[0]["step"], ParamEdit.model_validate(live.edits[0]["edit"]))
+    replay.run()
+    assert np.array_equal(live._z, replay._z)
