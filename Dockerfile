@@ -1,0 +1,33 @@
+# rsv-coverage mission service: REST + WebSocket API on 8000, viser viewer on 8080, runs in /data.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    RSV_DATA_DIR=/data \
+    RSV_STATIC_DIR=/app/web_static
+
+WORKDIR /app
+
+# Dependencies first (a layer that survives source edits), then the project itself.
+COPY pyproject.toml README.md* ./
+COPY rsv_engine ./rsv_engine
+COPY server ./server
+RUN pip install --no-compile .
+COPY web_static ./web_static
+
+RUN useradd --system --uid 10001 --home-dir /app --shell /usr/sbin/nologin rsv \
+    && mkdir -p /data \
+    && chown rsv /data
+USER rsv
+
+VOLUME ["/data"]
+EXPOSE 8000 8080
+
+HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
+    CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4).status != 200)"]
+
+# Exec form: the server is PID 1 and gets SIGTERM itself, so the lifespan finishes every open log.
+STOPSIGNAL SIGTERM
+CMD ["rsv", "serve", "--host", "0.0.0.0"]

@@ -1,0 +1,34 @@
+"""Public routes: health (for HEALTHCHECK and probes) and the dashboard's bootstrap config."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+
+from server.api.deps import SettingsDep
+from server.models import ConfigPublic, Health, LimitsPublic
+from server.version import __version__
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/api", tags=["health"])
+
+
+@router.get("/health", response_model=Health, summary="Liveness (never needs a key)")
+def health() -> Health:
+    """The service is up."""
+    return Health(version=__version__)
+
+
+@router.get("/config", response_model=ConfigPublic, summary="What the dashboard needs (never needs a key)")
+def config(settings: SettingsDep, request: Request) -> ConfigPublic:
+    """Viewer port, whether a key is needed, the limits and the version."""
+    viewer = getattr(request.app.state, "viewer", None)
+    viser_port = getattr(viewer, "port", settings.viser_port) if viewer is not None else None
+    limits = LimitsPublic(**{name: getattr(settings, name) for name in LimitsPublic.model_fields})
+    return ConfigPublic(
+        version=__version__,
+        viser_port=viser_port,
+        auth_required=settings.api_key is not None,
+        limits=limits,
+        frame_rate_hz=settings.frame_rate_hz,
+    )

@@ -1,0 +1,162 @@
+"""Runs: create, list, read, control (pause/resume/stop), edit live, download the log, delete."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, BackgroundTasks, Body, Query, Response, status
+from fastapi.responses import FileResponse
+from pydantic import BaseModel, ValidationError
+from starlette.concurrency import run_in_threadpool
+
+from rsv_engine.edits import ParamEdit
+from rsv_engine.presets import get_preset
+from rsv_engine.scenario import Scenario
+from server.api.deps import AUTH_RESPONSES, NOT_FOUND, ApiKeyDep, ManagerDep, RunIdDep, SettingsDep
+from server.core.limits import limit_error
+from server.models import Message, RunCreate, RunDetail, RunList, RunPublic, RunStatus
+from server.runs.manager import RunLimitError
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/api/runs", tags=["runs"], dependencies=[ApiKeyDep], responses=AUTH_RESPONSES)
+
+CONFLICT = {409: {"model": Message, "description": "not possible in the run's current state"}}
+TOO_LARGE = {413: {"model": Message, "description": "request body above RSV_MAX_BODY_BYTES"}}
+
+
+class EditResult(BaseModel):
+    """An accepted edit: applied at the next step, logged to /params, echoed in the stream."""
+
+    run: RunPublic
+    scenario: Scenario
+
+
+@router.post(
+    "",
+    response_model=RunPublic,
+    status_code=status.HTTP_201_CREATED,
+    responses={
+        **TOO_LARGE,
+        409: {"model": Message, "description": "the server is shutting down"},
+        429: {"model": Message, "description": "RSV_MAX_CONCURRENT_RUNS runs are already active"},
+    },
+    summary="Start a run",
+)
+def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunPublic:
+    """Start a live (paced, streamed, editable) or batch (as fast as possible, on the pool) run."""
+    scenario = body.scenario if body.scenario is not None else get_preset(str(body.preset))
+    if body.duration_s is not None:
+        try:
+            scenario = Scenario.model_validate({**scenario.model_dump(), "duration_s": body.duration_s})
+        except ValidationError as exc:
+            errors = [limit_error(["body", "duration_s"], e["msg"], type_=e["type"]) for e in exc.errors()]
+            raise RunLimitError(errors) from None
+    run = manager.create(scenario, mode=body.mode, speed=body.speed)
+    response.headers["Location"] = f"/api/runs/{run.id}"
+    return run
+
+
+@router.get("", response_model=RunList, summary="List runs (newest first)")
+def list_runs(
+    manager: ManagerDep,
+    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    status: Annotated[RunStatus | None, Query(description="only runs with this status")] = None,
+) -> RunList:
+    """A page of runs."""
+    items = manager.list_runs(offset=offset, limit=limit, status=status)
+    return RunList(items=items, total=manager.count(status=status), offset=offset, limit=limit)
+
+
+@router.get("/{run_id}", response_model=RunDetail, responses=NOT_FOUND, summary="One run")
+def read_run(run_id: RunIdDep, manager: ManagerDep) -> RunDetail:
+    """Status, simulated time, latest metrics and events."""
+    return manager.detail(run_id)
+
+
+@router.get(
+    "/{run_id}/summary",
+    response_model=dict[str, Any],
+    responses={**NOT_FOUND, 409: {"model": Message, "description": "the run has no summary (yet)"}},
+    summary="The summary of an ended run",
+)
+def read_summary(run_id: RunIdDep, manager: ManagerDep) -> dict[str, Any]:
+    """The engine's summary (summary.json): events, coverage intervals, invariants, final state."""
+    return manager.summary(run_id)
+
+
+@router.post("/{run_id}/pause", response_model=RunPublic, responses={**NOT_FOUND, **CONFLICT}, summary="Pause")
+def pause_run(run_id: RunIdDep, manager: ManagerDep) -> RunPublic:
+    """Pause a live run after its current step (idempotent)."""
+    return manager.pause(run_id)
+
+
+@router.post("/{run_id}/resume", response_model=RunPublic, responses={**NOT_FOUND, **CONFLICT}, summary="Resume")
+def resume_run(run_id: RunIdDep, manager: ManagerDep) -> RunPublic:
+    """Resume a paused live run (idempotent)."""
+    return manager.resume(run_id)
+
+
+@router.post("/{run_id}/stop", response_model=RunPublic, responses={**NOT_FOUND, **CONFLICT}, summary="Stop")
+def stop_run(run_id: RunIdDep, manager: ManagerDep) -> RunPublic:
+    """Stop an active run; its log is finished."""
+    return manager.stop(run_id)
+
+
+@router.delete(
+    "/{run_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    response_class=Response,
+    responses=NOT_FOUND,
+    summary="Delete a run",
+)
+def delete_run(run_id: RunIdDep, manager: ManagerDep) -> Response:
+    """Stop the run if it is active, then remove it and its log."""
+    manager.delete(run_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.patch(
+    "/{run_id}/params",
+    response_model=EditResult,
+    responses={
+        **NOT_FOUND,
+        **TOO_LARGE,
+        409: {"model": Message, "description": "the run is not an active live run"},
+        422: {"description": "invalid edit: the detail names the field; the previous values are kept"},
+    },
+    summary="Edit a live run",
+)
+def edit_run(run_id: RunIdDep, edit: Annotated[ParamEdit, Body()], manager: ManagerDep) -> EditResult:
+    """Density (replace, add/remove Gaussians), stations, gains, speed: validated now, applied next step."""
+    scenario = manager.edit(run_id, edit)
+    return EditResult(run=manager.get(run_id), scenario=scenario)
+
+
+@router.get(
+    "/{run_id}/log.mcap",
+    response_class=FileResponse,
+    responses={
+        200: {
+            "description": "the MCAP log (for an active run: a valid copy up to the last flush)",
+            "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+        },
+        **NOT_FOUND,
+        409: {"model": Message, "description": "the run has not written a readable log yet"},
+    },
+    summary="Download the log",
+)
+async def download_log(
+    run_id: RunIdDep, manager: ManagerDep, settings: SettingsDep, background: BackgroundTasks
+) -> FileResponse:
+    """The run's MCAP log as a download."""
+    path, temporary = await run_in_threadpool(manager.log_for_download, run_id, settings.data_dir / "tmp")
+    if temporary:
+        background.add_task(path.unlink, missing_ok=True)
+    return FileResponse(
+        path,
+        media_type="application/octet-stream",
+        filename=f"{run_id}.mcap",
+        background=background,
+    )

@@ -1,0 +1,68 @@
+"""`rsv serve`: the REST + WebSocket service (and the viser viewer), registered through the rsv.commands entry point."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+__all__ = ["register", "serve"]
+
+
+def register(subparsers: Any) -> None:
+    """Add the `serve` subcommand to the `rsv` parser."""
+    p = subparsers.add_parser(
+        "serve",
+        help="run the mission service (REST + WebSocket API, dashboard, viser viewer)",
+        description="Run the service. Settings come from RSV_* environment variables; flags win over them.",
+    )
+    p.add_argument("--host", help="bind address (RSV_HOST, default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="API port (RSV_PORT, default 8000)")
+    p.add_argument("--viser-port", type=int, help="viser viewer port (RSV_VISER_PORT, default 8080)")
+    p.add_argument("--data-dir", help="registry and logs (RSV_DATA_DIR, default ./runs)")
+    p.add_argument("--no-viser", action="store_true", help="do not start the viser viewer")
+    p.add_argument("--log-level", choices=["critical", "error", "warning", "info", "debug"], help="(RSV_LOG_LEVEL)")
+    p.set_defaults(func=serve)
+
+
+def serve(args: argparse.Namespace) -> int:
+    """Build the settings (flags over environment) and run uvicorn until SIGTERM / Ctrl-C."""
+    import logging
+
+    import uvicorn
+    from pydantic import ValidationError
+
+    from server.core.config import Settings
+    from server.main import create_app
+
+    overrides: dict[str, Any] = {
+        name: value
+        for name, value in (
+            ("host", args.host),
+            ("port", args.port),
+            ("viser_port", args.viser_port),
+            ("data_dir", args.data_dir),
+            ("log_level", args.log_level),
+        )
+        if value is not None
+    }
+    if args.no_viser:
+        overrides["viser_enabled"] = False
+    try:
+        settings = Settings(**overrides)
+    except ValidationError as exc:
+        for err in exc.errors():
+            print(f"rsv serve: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
+        return 2
+    logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    app = create_app(settings)
+    config = uvicorn.Config(
+        app,
+        host=settings.host,
+        port=settings.port,
+        log_level=settings.log_level,
+        # Connections get this long to close on shutdown; then the lifespan finishes every open log.
+        timeout_graceful_shutdown=3,
+        proxy_headers=False,
+    )
+    uvicorn.Server(config).run()
+    return 0

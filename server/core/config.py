@@ -1,0 +1,90 @@
+"""Service settings: one `Settings` read from `RSV_*` environment variables (command-line flags win)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+__all__ = ["Settings", "default_static_dir"]
+
+_REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def default_static_dir() -> Path:
+    """`./web_static` if it exists, else the one next to the `server` package (a source checkout)."""
+    here = Path.cwd() / "web_static"
+    return here if here.is_dir() else _REPO_ROOT / "web_static"
+
+
+class Settings(BaseSettings):
+    """Every knob of the service. Limits are documented here and served at `GET /api/config`."""
+
+    model_config = SettingsConfigDict(env_prefix="RSV_", extra="ignore", env_ignore_empty=True)
+
+    host: str = Field("127.0.0.1", description="bind address of the API (and of the viser viewer)")
+    port: int = Field(8000, ge=0, le=65535, description="API port")
+    viser_port: int = Field(8080, ge=0, le=65535, description="viser viewer port")
+    viser_enabled: bool = Field(True, description="start the viser viewer (server/viewer.py) if it exists")
+    data_dir: Path = Field(Path("./runs"), description="registry (runs.sqlite3) and logs (logs/<id>.mcap)")
+    static_dir: Path = Field(default_factory=default_static_dir, description="the dashboard, served at /")
+    api_key: SecretStr | None = Field(None, description="when set, every route but health/static needs X-API-Key")
+    allowed_origins: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="extra WebSocket origins (comma-separated or JSON list; '*' allows all). The server's own "
+        "host and http(s)://127.0.0.1|localhost on any port are always allowed.",
+    )
+    log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
+
+    # Limits (documented, configurable).
+    max_vehicles: int = Field(200, ge=1, le=2000, description="vehicles per scenario")
+    max_duration_s: float = Field(86_400.0, gt=0, le=86_400.0, description="simulated duration per run (s)")
+    max_density_components: int = Field(64, ge=0, le=256, description="Gaussian components of the density")
+    max_polygon_vertices: int = Field(500, ge=3, le=2000, description="vertices of the region polygon")
+    max_body_bytes: int = Field(1_048_576, ge=1024, description="request body size (413 above)")
+    max_concurrent_runs: int = Field(8, ge=1, description="queued + running + paused runs (429 above)")
+    max_ws_clients: int = Field(64, ge=1, description="WebSocket stream clients per run")
+    max_speed: float = Field(1000.0, gt=0, description="largest pacing factor (x real time)")
+
+    # Execution.
+    batch_executor: Literal["process", "thread"] = Field("process", description="batch-run executor")
+    batch_workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, description="pool size")
+    frame_rate_hz: float = Field(20.0, gt=0, le=100, description="stream frame rate (wall time)")
+    shutdown_timeout_s: float = Field(10.0, gt=0, description="time given to runs to finish their logs")
+
+    @field_validator("allowed_origins", mode="before")
+    @classmethod
+    def _split_origins(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            text = value.strip()
+            if text.startswith("["):
+                import json
+
+                return json.loads(text)
+            return [o.strip() for o in text.split(",") if o.strip()]
+        return value
+
+    @field_validator("api_key", mode="after")
+    @classmethod
+    def _no_placeholder(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and value.get_secret_value().strip().lower() in {"changeme", "changethis", ""}:
+            raise ValueError("RSV_API_KEY is a placeholder: choose a real secret")
+        return value
+
+    @property
+    def registry_path(self) -> Path:
+        """The SQLite registry file."""
+        return self.data_dir / "runs.sqlite3"
+
+    @property
+    def logs_dir(self) -> Path:
+        """Where run logs live (`<run_id>.mcap`)."""
+        return self.data_dir / "logs"
+
+    @property
+    def control_dir(self) -> Path:
+        """Stop flags and progress files shared with batch workers."""
+        return self.data_dir / "control"

@@ -1,0 +1,107 @@
+"""Service limits: scenario checks (422 naming the field) and the request body-size ASGI middleware (413)."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from rsv_engine.scenario import Scenario
+from server.core.config import Settings
+
+__all__ = ["BodySizeLimitMiddleware", "limit_error", "scenario_limit_errors"]
+
+
+def limit_error(loc: list[str | int], msg: str, *, type_: str = "limit_exceeded") -> dict[str, Any]:
+    """One FastAPI-style validation error entry."""
+    return {"loc": loc, "msg": msg, "type": type_}
+
+
+def scenario_limit_errors(scenario: Scenario, settings: Settings, *, loc: list[str | int]) -> list[dict[str, Any]]:
+    """The limits `scenario` exceeds, as validation errors located under `loc`."""
+    errors: list[dict[str, Any]] = []
+    if len(scenario.vehicles) > settings.max_vehicles:
+        errors.append(limit_error([*loc, "vehicles"], f"at most {settings.max_vehicles} vehicles (RSV_MAX_VEHICLES)"))
+    if len(scenario.stations) > settings.max_vehicles:
+        errors.append(limit_error([*loc, "stations"], f"at most {settings.max_vehicles} stations (RSV_MAX_VEHICLES)"))
+    if scenario.duration_s > settings.max_duration_s:
+        errors.append(limit_error([*loc, "duration_s"], f"at most {settings.max_duration_s} s (RSV_MAX_DURATION_S)"))
+    if len(scenario.density.components) > settings.max_density_components:
+        errors.append(
+            limit_error(
+                [*loc, "density", "components"],
+                f"at most {settings.max_density_components} components (RSV_MAX_DENSITY_COMPONENTS)",
+            )
+        )
+    if len(scenario.region) > settings.max_polygon_vertices:
+        errors.append(
+            limit_error(
+                [*loc, "region"], f"at most {settings.max_polygon_vertices} vertices (RSV_MAX_POLYGON_VERTICES)"
+            )
+        )
+    return errors
+
+
+class _BodyTooLarge(HTTPException):
+    """Raised inside `receive` when the body passes the limit (an HTTPException, so FastAPI answers 413)."""
+
+    def __init__(self, max_bytes: int) -> None:
+        super().__init__(status_code=413, detail=f"request body larger than {max_bytes} bytes")
+
+
+class BodySizeLimitMiddleware:
+    """Refuse HTTP request bodies above `max_bytes` with 413, by Content-Length or by counting the stream."""
+
+    def __init__(self, app: ASGIApp, *, max_bytes: int) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for name, value in scope.get("headers", []):
+            if name == b"content-length":
+                try:
+                    too_large = int(value) > self.max_bytes
+                except ValueError:
+                    too_large = False
+                if too_large:
+                    await self._send_413(send)
+                    return
+        received = 0
+        started = False
+
+        async def counting_receive() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_bytes:
+                    raise _BodyTooLarge(self.max_bytes)
+            return message
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, counting_receive, tracking_send)
+        except _BodyTooLarge:
+            if not started:
+                await self._send_413(send)
+
+    async def _send_413(self, send: Send) -> None:
+        body = json.dumps({"detail": f"request body larger than {self.max_bytes} bytes"}).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 413,
+                "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())],
+            }
+        )
+        await send({"type": "http.response.body", "body": body})

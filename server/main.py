@@ -1,0 +1,100 @@
+"""The FastAPI app: `create_app(settings)` wires settings, the run manager, routers, middleware and static files."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
+
+from server.api.errors import install_error_handlers
+from server.api.routes import health, presets, runs, stream
+from server.core.config import Settings
+from server.core.limits import BodySizeLimitMiddleware
+from server.runs.broadcast import StreamHub
+from server.runs.manager import RunManager
+from server.version import __version__
+
+__all__ = ["create_app"]
+
+log = logging.getLogger(__name__)
+
+DESCRIPTION = """Mission service for fleets of robotic surface vehicles doing energy-aware coverage.
+
+Limits (configurable with `RSV_MAX_*`, served at `GET /api/config`): vehicles per scenario, simulated
+duration, density components, polygon vertices, request body size (413), concurrent runs (429), stream
+clients per run. When `RSV_API_KEY` is set, every route but `/api/health`, `/api/config` and the dashboard
+needs `X-API-Key` (WebSockets: the header or `?api_key=`).
+"""
+
+
+def _start_viewer(app: FastAPI, settings: Settings, manager: RunManager) -> Any:
+    """Start the viser viewer if server/viewer.py exists; the service runs without it otherwise."""
+    if not settings.viser_enabled:
+        return None
+    try:
+        from server.viewer import FleetViewer
+    except ImportError as exc:
+        log.warning("viser viewer unavailable: %s", exc)
+        return None
+    try:
+        viewer = FleetViewer(manager, host=settings.host, port=settings.viser_port)
+        viewer.start()
+    except Exception as exc:
+        log.error("viser viewer did not start: %s", exc)
+        return None
+    log.info("viser viewer on http://%s:%s", settings.host, getattr(viewer, "port", settings.viser_port))
+    return viewer
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """A new app for `settings` (default: from the environment)."""
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        manager = RunManager(settings)
+        n = await run_in_threadpool(manager.start)
+        if n:
+            log.warning("%d run(s) were active when the server last stopped: marked interrupted", n)
+        app.state.manager = manager
+        app.state.streams = StreamHub(manager, max_clients=settings.max_ws_clients)
+        app.state.viewer = await run_in_threadpool(_start_viewer, app, settings, manager)
+        try:
+            yield
+        finally:
+            viewer = app.state.viewer
+            if viewer is not None:
+                try:
+                    await run_in_threadpool(viewer.stop)
+                except Exception:
+                    log.exception("viser viewer did not stop cleanly")
+            # Every open log is finished here (SIGTERM / Ctrl-C run the lifespan shutdown).
+            await run_in_threadpool(manager.shutdown)
+
+    app = FastAPI(
+        title="rsv-coverage",
+        version=__version__,
+        description=DESCRIPTION,
+        lifespan=lifespan,
+        openapi_tags=[
+            {"name": "health", "description": "liveness and configuration (no key needed)"},
+            {"name": "presets", "description": "built-in scenarios"},
+            {"name": "runs", "description": "runs: live (paced, streamed, editable) and batch"},
+        ],
+    )
+    app.state.settings = settings
+    app.state.viewer = None
+    install_error_handlers(app)
+    app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
+    for module in (health, presets, runs, stream):
+        app.include_router(module.router)
+    if settings.static_dir.is_dir():
+        app.mount("/", StaticFiles(directory=settings.static_dir, html=True), name="static")
+    else:
+        log.warning("no dashboard: %s is not a directory", settings.static_dir)
+    return app

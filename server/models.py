@@ -1,0 +1,151 @@
+"""Pydantic models at the API boundary, in families (RunCreate / RunPublic / RunDetail / RunList, ...)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from rsv_engine.presets import preset_names
+from rsv_engine.scenario import Scenario
+
+__all__ = [
+    "ConfigPublic",
+    "EventPublic",
+    "Health",
+    "LimitsPublic",
+    "Message",
+    "PresetInfo",
+    "PresetList",
+    "RunCreate",
+    "RunDetail",
+    "RunList",
+    "RunMode",
+    "RunPublic",
+    "RunStatus",
+    "ACTIVE_STATUSES",
+    "ENDED_STATUSES",
+]
+
+RunStatus = Literal["queued", "running", "paused", "finished", "stopped", "failed", "interrupted"]
+RunMode = Literal["live", "batch"]
+ACTIVE_STATUSES: frozenset[str] = frozenset({"queued", "running", "paused"})
+ENDED_STATUSES: frozenset[str] = frozenset({"finished", "stopped", "failed", "interrupted"})
+
+PresetName = Literal[tuple(preset_names())]  # type: ignore[valid-type]
+Speed = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
+Duration = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
+
+
+class Message(BaseModel):
+    """An error or a short answer: {"detail": "..."}."""
+
+    detail: str
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+    version: str
+
+
+class LimitsPublic(BaseModel):
+    """The service's configured limits (RSV_MAX_*)."""
+
+    max_vehicles: int
+    max_duration_s: float
+    max_density_components: int
+    max_polygon_vertices: int
+    max_body_bytes: int
+    max_concurrent_runs: int
+    max_ws_clients: int
+    max_speed: float
+
+
+class ConfigPublic(BaseModel):
+    """What the dashboard needs to know to talk to this server."""
+
+    version: str
+    viser_port: int | None = Field(description="port of the viser viewer (None when it is not running)")
+    auth_required: bool = Field(description="True when X-API-Key (or ?api_key= on WebSockets) is needed")
+    limits: LimitsPublic
+    frame_rate_hz: float
+
+
+class PresetInfo(BaseModel):
+    name: str
+    description: str
+    n_vehicles: int
+    n_stations: int
+    duration_s: float
+
+
+class PresetList(BaseModel):
+    items: list[PresetInfo]
+
+
+class RunCreate(BaseModel):
+    """Start a run from a preset or a full scenario. `duration_s` overrides the scenario's duration."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    preset: PresetName | None = Field(None, description="a built-in scenario (see GET /api/presets)")
+    scenario: Scenario | None = Field(None, description="a full scenario (exclusive with preset)")
+    mode: RunMode = Field("live", description="live: paced, streamed, editable; batch: as fast as possible")
+    speed: Speed = Field(1.0, description="live pacing, x real time (0 = as fast as possible)")
+    duration_s: Duration | None = Field(None, description="override of the scenario's duration_s")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> RunCreate:
+        if (self.preset is None) == (self.scenario is None):
+            raise ValueError("give exactly one of 'preset' or 'scenario'")
+        return self
+
+
+class EventPublic(BaseModel):
+    """An engine event (mode switch, coverage achieved/lost, alert)."""
+
+    model_config = ConfigDict(populate_by_name=True)
+
+    t_s: float
+    kind: str
+    vehicle: str | None = None
+    from_: str | None = Field(None, alias="from")
+    to: str | None = None
+    energy_mv: float | None = None
+    message: str | None = None
+
+
+class RunPublic(BaseModel):
+    """A run as listed."""
+
+    id: str = Field(description="uuid4 hex")
+    status: RunStatus
+    mode: RunMode
+    name: str = Field(description="scenario name")
+    created: datetime
+    updated: datetime
+    speed: float
+    sim_time_s: float = Field(description="simulated time reached")
+    duration_s: float = Field(description="simulated time the run will reach")
+    error: str | None = Field(None, description="why a run failed or was interrupted")
+
+
+class RunDetail(RunPublic):
+    """A run with its latest metrics and events."""
+
+    metrics: dict[str, float | int | None] = Field(default_factory=dict)
+    n_events: int = 0
+    events: list[EventPublic] = Field(default_factory=list, description="the last events (at most 100)")
+    n_edits: int = 0
+    has_log: bool = False
+
+
+class RunList(BaseModel):
+    items: list[RunPublic]
+    total: int
+    offset: int
+    limit: int
+
+
+Summary = dict[str, Any]

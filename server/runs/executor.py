@@ -1,0 +1,148 @@
+"""Batch-run executors: a small interface (submit -> future) with a process-pool and a thread implementation.
+
+A batch run goes as fast as possible and writes its MCAP log through the engine's recorder. Stop requests and
+progress travel through tiny files in a control directory, so a worker needs nothing but the filesystem
+(a Dask executor can implement the same interface later).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import time
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any, Protocol
+
+from rsv_engine.scenario import Scenario
+
+__all__ = ["Executor", "ProcessExecutor", "RunFuture", "ThreadExecutor", "run_batch"]
+
+CHECK_PERIOD_S = 0.25  # how often a worker looks for a stop request and writes its progress
+
+
+class RunFuture(Protocol):
+    """What `Executor.submit` returns (a concurrent.futures.Future satisfies it)."""
+
+    def done(self) -> bool: ...
+    def running(self) -> bool: ...
+    def cancel(self) -> bool: ...
+    def cancelled(self) -> bool: ...
+    def result(self, timeout: float | None = None) -> dict[str, Any]: ...
+    def add_done_callback(self, fn: Any) -> None: ...
+
+
+class Executor(Protocol):
+    """Runs batch simulations somewhere else than the event loop."""
+
+    def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> RunFuture: ...
+    def request_stop(self, run_id: str) -> None: ...
+    def progress(self, run_id: str) -> float | None: ...
+    def shutdown(self, *, wait: bool = True) -> None: ...
+
+
+def _stop_file(control_dir: Path, run_id: str) -> Path:
+    return control_dir / f"{run_id}.stop"
+
+
+def _progress_file(control_dir: Path, run_id: str) -> Path:
+    return control_dir / f"{run_id}.progress"
+
+
+def run_batch(
+    run_id: str, scenario_json: str, log_path: str, control_dir: str, watch_parent: bool = False
+) -> dict[str, Any]:
+    """Worker entry point: simulate to the end (or a stop request), write the log; returns the outcome."""
+    from rsv_engine.recorder import McapRecorder
+    from rsv_engine.simulation import Simulation
+
+    scenario = Scenario.model_validate_json(scenario_json)
+    control = Path(control_dir)
+    stop_path, progress_path = _stop_file(control, run_id), _progress_file(control, run_id)
+    parent = os.getppid()
+    sim = Simulation(scenario, observers=[McapRecorder(Path(log_path))])
+    stopped = False
+    next_check = 0.0
+    try:
+        while not sim.done:
+            sim.step()
+            now = time.monotonic()
+            if now >= next_check:
+                next_check = now + CHECK_PERIOD_S
+                # A dead server (our parent re-parented away) or a stop request ends the run cleanly.
+                if stop_path.exists() or (watch_parent and os.getppid() != parent):
+                    stopped = True
+                    break
+                tmp = progress_path.with_suffix(".tmp")
+                tmp.write_text(json.dumps({"t_s": sim.t_s}))
+                os.replace(tmp, progress_path)
+    finally:
+        summary = sim.finish()
+        for p in (stop_path, progress_path):
+            p.unlink(missing_ok=True)
+    return {
+        "stopped": stopped,
+        "sim_time_s": sim.t_s,
+        "summary": summary,
+        "events": [e.to_dict() for e in sim.events],
+        "n_edits": len(sim.edits),
+        "H": None if sim.partition is None else float(sim.partition.H),
+    }
+
+
+class _FileControlled:
+    """Stop flags and progress through files in `control_dir`."""
+
+    def __init__(self, control_dir: Path) -> None:
+        self.control_dir = control_dir
+        control_dir.mkdir(parents=True, exist_ok=True)
+
+    def request_stop(self, run_id: str) -> None:
+        """Ask the worker of `run_id` to stop (it finishes its log)."""
+        _stop_file(self.control_dir, run_id).touch()
+
+    def progress(self, run_id: str) -> float | None:
+        """Simulated time reached by the worker of `run_id`, if it reported any."""
+        try:
+            return float(json.loads(_progress_file(self.control_dir, run_id).read_text())["t_s"])
+        except (OSError, ValueError, KeyError):
+            return None
+
+    def _args(self, run_id: str, scenario: Scenario, log_path: Path) -> tuple[str, str, str, str]:
+        _stop_file(self.control_dir, run_id).unlink(missing_ok=True)
+        return run_id, scenario.model_dump_json(), str(log_path), str(self.control_dir)
+
+
+class ProcessExecutor(_FileControlled):
+    """A ProcessPoolExecutor (spawned workers: the server has threads, so no fork) sized to the cores."""
+
+    def __init__(self, control_dir: Path, *, workers: int | None = None) -> None:
+        super().__init__(control_dir)
+        self.workers = workers or os.cpu_count() or 1
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+
+    def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> Future[dict[str, Any]]:
+        """Queue a batch run."""
+        return self._pool.submit(run_batch, *self._args(run_id, scenario, log_path), True)
+
+    def shutdown(self, *, wait: bool = True) -> None:
+        """Cancel queued runs and (optionally) wait for the running ones."""
+        self._pool.shutdown(wait=wait, cancel_futures=True)
+
+
+class ThreadExecutor(_FileControlled):
+    """Batch runs on threads of this process (development, tests, platforms without multiprocessing)."""
+
+    def __init__(self, control_dir: Path, *, workers: int | None = None) -> None:
+        super().__init__(control_dir)
+        self.workers = workers or os.cpu_count() or 1
+        self._pool = ThreadPoolExecutor(max_workers=self.workers, thread_name_prefix="rsv-batch")
+
+    def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> Future[dict[str, Any]]:
+        """Queue a batch run."""
+        return self._pool.submit(run_batch, *self._args(run_id, scenario, log_path))
+
+    def shutdown(self, *, wait: bool = True) -> None:
+        """Cancel queued runs and (optionally) wait for the running ones."""
+        self._pool.shutdown(wait=wait, cancel_futures=True)

@@ -1,0 +1,163 @@
+"""A live run: one background thread stepping the simulation, paced at `speed` x real time."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from rsv_engine.edits import ParamEdit
+from rsv_engine.scenario import Scenario
+from server.runs.frames import FrameHub, FrameObserver
+
+__all__ = ["LiveRun"]
+
+log = logging.getLogger(__name__)
+
+MAX_LAG_S = 0.25  # wall time a paced run may fall behind before it stops trying to catch up
+PAUSED_FRAME_PERIOD_S = 0.5  # frames keep coming while paused (status, edits queued)
+
+EndCallback = Callable[["LiveRun", str, dict[str, Any] | None, str | None], None]
+
+
+class LiveRun:
+    """Owns the Simulation (with its McapRecorder and FrameObserver) and the thread that steps it."""
+
+    def __init__(
+        self,
+        run_id: str,
+        scenario: Scenario,
+        log_path: Path,
+        *,
+        speed: float,
+        frame_rate_hz: float,
+        on_end: EndCallback,
+    ) -> None:
+        from rsv_engine.recorder import McapRecorder
+        from rsv_engine.simulation import Simulation
+
+        self.run_id = run_id
+        self.speed = speed
+        self.status = "running"
+        self.hub = FrameHub()
+        self.frames = FrameObserver(run_id, hub=self.hub, status=lambda: self.status, rate_hz=frame_rate_hz)
+        self.recorder = McapRecorder(log_path)
+        self.sim = Simulation(scenario, observers=[self.recorder, self.frames])
+        self._on_end = on_end
+        self._stop = threading.Event()
+        self._resume = threading.Event()
+        self._resume.set()
+        self._wake = threading.Event()
+        self._repace = True
+        self.stop_reason = "stopped"
+        self._thread = threading.Thread(target=self._main, name=f"rsv-live-{run_id[:8]}", daemon=True)
+
+    # --- control (any thread) ---------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Start stepping."""
+        self._thread.start()
+
+    def pause(self) -> None:
+        """Pause after the current step."""
+        if self.status == "running":
+            self.status = "paused"
+            self._resume.clear()
+            self._wake.set()
+
+    def resume(self) -> None:
+        """Resume a paused run."""
+        if self.status == "paused":
+            self.status = "running"
+            self._repace = True
+            self._resume.set()
+            self._wake.set()
+
+    def stop(self, reason: str = "stopped") -> None:
+        """Stop after the current step; the log is finished on the run's thread."""
+        self.stop_reason = reason
+        self._stop.set()
+        self._resume.set()
+        self._wake.set()
+
+    def join(self, timeout: float | None = None) -> bool:
+        """Wait for the thread; True if it ended."""
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        return not self._thread.is_alive()
+
+    def submit_edit(self, edit: ParamEdit) -> Scenario:
+        """Validate and queue an edit (applied at the next step); a speed change re-paces at once."""
+        new = self.sim.submit_edit(edit)
+        if edit.speed is not None:
+            self.speed = edit.speed
+            self._repace = True
+            self._wake.set()
+        return new
+
+    @property
+    def sim_time_s(self) -> float:
+        """Simulated time reached."""
+        return self.sim.t_s
+
+    # --- the run's thread -------------------------------------------------------------------------------
+
+    def _main(self) -> None:
+        sim = self.sim
+        summary: dict[str, Any] | None = None
+        error: str | None = None
+        final = "finished"
+        anchor_wall = anchor_sim = 0.0
+        try:
+            while not sim.done:
+                if self._stop.is_set():
+                    final = self.stop_reason
+                    break
+                if not self._resume.is_set():
+                    self._paused_loop()
+                    continue
+                if self._repace:
+                    self._repace = False
+                    anchor_wall, anchor_sim = time.monotonic(), sim.t_s
+                sim.step()
+                speed = self.speed
+                if speed > 0:
+                    delay = anchor_wall + (sim.t_s - anchor_sim) / speed - time.monotonic()
+                    if delay > 0.0005:
+                        self._wake.wait(delay)
+                        self._wake.clear()
+                    elif delay < -MAX_LAG_S:
+                        self._repace = True
+            self.status = final
+        except Exception as exc:  # the engine failed: record it, keep the service up
+            log.exception("live run %s failed", self.run_id)
+            final, error = "failed", f"{type(exc).__name__}: {exc}"
+            self.status = final
+        try:
+            summary = sim.finish()
+        except Exception as exc:
+            log.exception("live run %s: finishing failed", self.run_id)
+            final, error = "failed", error or f"{type(exc).__name__}: {exc}"
+            self.status = final
+        try:
+            if sim.step_index > 0 or sim.partition is not None:
+                self.frames.publish_now(sim, status=final)
+        except Exception:
+            log.exception("live run %s: last frame failed", self.run_id)
+        self.hub.end(final)
+        self._on_end(self, final, summary, error)
+
+    def _paused_loop(self) -> None:
+        try:
+            self.frames.publish_now(self.sim)
+        except Exception:
+            log.exception("live run %s: paused frame failed", self.run_id)
+        while not self._resume.wait(PAUSED_FRAME_PERIOD_S):
+            try:
+                self.frames.publish_now(self.sim)
+            except Exception:
+                log.exception("live run %s: paused frame failed", self.run_id)
+        self._repace = True

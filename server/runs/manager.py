@@ -1,0 +1,536 @@
+"""The run manager: creates, paces, edits, stops and persists runs; the one API for routes and the viewer."""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from rsv_engine.edits import EditError, ParamEdit, apply_edit
+from rsv_engine.scenario import Scenario
+from server.core.config import Settings
+from server.core.limits import limit_error, scenario_limit_errors
+from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunPublic
+from server.runs.executor import Executor, ProcessExecutor, RunFuture, ThreadExecutor
+from server.runs.frames import KEPT_EVENTS
+from server.runs.live import LiveRun
+from server.runs.registry import Registry, RunRecord, utcnow
+
+__all__ = [
+    "RUN_ID_RE",
+    "RunConflict",
+    "RunError",
+    "RunLimitError",
+    "RunManager",
+    "RunNotFound",
+    "TooManyRuns",
+]
+
+log = logging.getLogger(__name__)
+
+RUN_ID_RE = re.compile(r"^[0-9a-f]{32}$")
+
+
+class RunError(Exception):
+    """Base of the manager's refusals; `status_code` is the HTTP status routes answer with."""
+
+    status_code = 400
+
+    def __init__(self, detail: str) -> None:
+        super().__init__(detail)
+        self.detail = detail
+
+
+class RunNotFound(RunError):
+    status_code = 404
+
+
+class RunConflict(RunError):
+    status_code = 409
+
+
+class TooManyRuns(RunError):
+    status_code = 429
+
+
+class RunLimitError(RunError):
+    """Validation errors (FastAPI style entries with `loc`, `msg`, `type`): answered with 422."""
+
+    status_code = 422
+
+    def __init__(self, errors: list[dict[str, Any]]) -> None:
+        super().__init__("; ".join(e["msg"] for e in errors))
+        self.errors = errors
+
+
+def _loc(field: str) -> list[str | int]:
+    return [int(p) if p.isdigit() else p for p in field.split(".") if p]
+
+
+def _metrics_from_summary(summary: dict[str, Any] | None, h: float | None = None) -> dict[str, Any]:
+    """Latest metrics of an ended run, from its summary's final state."""
+    if not summary:
+        return {}
+    final = summary.get("final") or {}
+    energies = final.get("energies_mv") or []
+    modes = final.get("modes") or []
+    metrics: dict[str, Any] = {
+        "t_s": summary.get("sim_time_s"),
+        "H": final.get("H", h),
+        "min_energy_mv": min(energies) if energies else None,
+        "mean_energy_mv": sum(energies) / len(energies) if energies else None,
+        "n_vehicles": summary.get("n_vehicles", len(energies)),
+        "real_time_factor": summary.get("real_time_factor"),
+    }
+    for mode in ("COVER", "RETURN", "CHARGE", "LEAVE"):
+        metrics[f"n_{mode.lower()}"] = sum(1 for m in modes if m == mode)
+    return {k: v for k, v in metrics.items() if v is None or isinstance(v, int | float)}
+
+
+class RunManager:
+    """Runs by id: live ones on a thread each, batch ones on the executor, all recorded in the registry."""
+
+    def __init__(self, settings: Settings, *, executor: Executor | None = None) -> None:
+        self.settings = settings
+        settings.logs_dir.mkdir(parents=True, exist_ok=True)
+        settings.control_dir.mkdir(parents=True, exist_ok=True)
+        self.registry = Registry(settings.registry_path)
+        self._executor = executor
+        self._lock = threading.RLock()
+        self._live: dict[str, LiveRun] = {}
+        self._batch: dict[str, RunFuture] = {}
+        self._deleting: set[str] = set()
+        self._stopping: set[str] = set()
+        self._closing = False
+
+    # --- lifecycle --------------------------------------------------------------------------------------
+
+    @property
+    def executor(self) -> Executor:
+        """The batch executor (created on first use: spawning a pool costs a second)."""
+        with self._lock:
+            if self._executor is None:
+                cls = ProcessExecutor if self.settings.batch_executor == "process" else ThreadExecutor
+                self._executor = cls(self.settings.control_dir, workers=self.settings.batch_workers)
+            return self._executor
+
+    def start(self) -> int:
+        """Mark runs left active by a dead server as interrupted and recover their logs; returns how many."""
+        for stale in self.settings.control_dir.glob("*"):
+            stale.unlink(missing_ok=True)
+        n = 0
+        for rec in self.registry.list(limit=1_000_000, statuses=ACTIVE_STATUSES):
+            n += 1
+            note = f"the server stopped while the run was {rec.status}"
+            path = self.log_path(rec.id)
+            try:
+                if path.exists():
+                    self._recover_in_place(path)
+            except Exception as exc:
+                log.warning("run %s: log not recoverable (%s)", rec.id, exc)
+                path.unlink(missing_ok=True)
+                note += f"; its log could not be recovered ({type(exc).__name__})"
+            sim_time = rec.sim_time_s
+            self.registry.update(rec.id, status="interrupted", error=note, sim_time_s=sim_time)
+            log.info("run %s: interrupted (%s)", rec.id, note)
+        return n
+
+    def _recover_in_place(self, path: Path) -> int:
+        from rsv_engine.logfile import recover
+
+        if path.stat().st_size == 0:
+            raise ValueError("empty log")
+        return recover(path, path)
+
+    def shutdown(self, timeout_s: float | None = None) -> None:
+        """Stop every run (their logs are finished) and mark them interrupted; used by the lifespan."""
+        timeout = self.settings.shutdown_timeout_s if timeout_s is None else timeout_s
+        with self._lock:
+            self._closing = True
+            live = list(self._live.values())
+            batch = list(self._batch)
+            executor = self._executor
+        for run in live:
+            run.stop(reason="interrupted")
+        if executor is not None:
+            for run_id in batch:
+                executor.request_stop(run_id)
+        for run in live:
+            if not run.join(timeout):
+                log.error("live run %s did not stop within %.1f s", run.run_id, timeout)
+        if executor is not None:
+            executor.shutdown(wait=True)
+        self.registry.close()
+
+    # --- paths ------------------------------------------------------------------------------------------
+
+    @staticmethod
+    def check_id(run_id: str) -> str:
+        """`run_id` if it looks like a run id (uuid4 hex), else RunNotFound: nothing else reaches a path."""
+        if not isinstance(run_id, str) or not RUN_ID_RE.fullmatch(run_id):
+            raise RunNotFound("unknown run")
+        return run_id
+
+    def log_path(self, run_id: str) -> Path:
+        """Where the log of `run_id` lives."""
+        return self.settings.logs_dir / f"{self.check_id(run_id)}.mcap"
+
+    def _record(self, run_id: str) -> RunRecord:
+        rec = self.registry.get(self.check_id(run_id))
+        if rec is None:
+            raise RunNotFound("unknown run")
+        return rec
+
+    # --- creating ---------------------------------------------------------------------------------------
+
+    def validate_scenario(self, scenario: Scenario, *, loc: list[str | int]) -> None:
+        """Raise RunLimitError if `scenario` exceeds a configured limit."""
+        errors = scenario_limit_errors(scenario, self.settings, loc=loc)
+        if errors:
+            raise RunLimitError(errors)
+
+    def create(self, scenario: Scenario, *, mode: str = "live", speed: float = 1.0) -> RunPublic:
+        """Start a run (live: paced thread; batch: executor). Raises TooManyRuns, RunLimitError."""
+        self.validate_scenario(scenario, loc=["body", "scenario"])
+        if speed > self.settings.max_speed:
+            raise RunLimitError([limit_error(["body", "speed"], f"at most {self.settings.max_speed} (RSV_MAX_SPEED)")])
+        with self._lock:
+            if self._closing:
+                raise RunConflict("the server is shutting down")
+            if len(self._live) + len(self._batch) >= self.settings.max_concurrent_runs:
+                raise TooManyRuns(
+                    f"{self.settings.max_concurrent_runs} runs are active (RSV_MAX_CONCURRENT_RUNS): "
+                    "stop one or wait"
+                )
+            run_id = uuid.uuid4().hex
+            now = utcnow()
+            rec = RunRecord(
+                id=run_id,
+                mode=mode,
+                status="running" if mode == "live" else "queued",
+                name=scenario.name,
+                created=now,
+                updated=now,
+                speed=speed,
+                duration_s=scenario.duration_s,
+                scenario=scenario.model_dump(mode="json"),
+            )
+            self.registry.put(rec)
+            path = self.log_path(run_id)
+            try:
+                if mode == "live":
+                    run = LiveRun(
+                        run_id,
+                        scenario,
+                        path,
+                        speed=speed,
+                        frame_rate_hz=self.settings.frame_rate_hz,
+                        on_end=self._live_ended,
+                    )
+                    self._live[run_id] = run
+                    run.start()
+                else:
+                    fut = self.executor.submit(run_id, scenario, path)
+                    self._batch[run_id] = fut
+                    fut.add_done_callback(lambda f, rid=run_id: self._batch_ended(rid, f))
+            except Exception as exc:
+                log.exception("run %s could not start", run_id)
+                self._live.pop(run_id, None)
+                self._batch.pop(run_id, None)
+                rec = self.registry.update(run_id, status="failed", error=f"could not start: {type(exc).__name__}")
+                assert rec is not None
+        return self.get(run_id)
+
+    # --- ends (on run threads / executor callbacks) -----------------------------------------------------
+
+    def _live_ended(self, run: LiveRun, status: str, summary: dict[str, Any] | None, error: str | None) -> None:
+        frames = run.frames
+        metrics = dict(frames.metrics) or _metrics_from_summary(summary)
+        if summary and summary.get("real_time_factor") is not None:
+            metrics["real_time_factor"] = summary["real_time_factor"]
+        self._finalise(
+            run.run_id,
+            status=status,
+            error=error,
+            sim_time_s=run.sim.t_s,
+            summary=summary,
+            metrics=metrics,
+            events=list(frames.events),
+            n_events=frames.n_events,
+            n_edits=frames.n_edits,
+        )
+
+    def _batch_ended(self, run_id: str, fut: RunFuture) -> None:
+        with self._lock:
+            closing = self._closing
+        if getattr(fut, "cancelled", lambda: False)():
+            status = "interrupted" if closing else "stopped"
+            self._finalise(run_id, status=status, error="cancelled before it started" if closing else None)
+            return
+        try:
+            out = fut.result()
+        except Exception as exc:
+            log.error("batch run %s failed: %s", run_id, exc)
+            self._finalise(run_id, status="failed", error=f"{type(exc).__name__}: {exc}")
+            return
+        events = out.get("events") or []
+        status = "finished"
+        if out.get("stopped"):
+            status = "interrupted" if closing else "stopped"
+        self._finalise(
+            run_id,
+            status=status,
+            sim_time_s=float(out.get("sim_time_s", 0.0)),
+            summary=out.get("summary"),
+            metrics=_metrics_from_summary(out.get("summary"), out.get("H")),
+            events=events[-KEPT_EVENTS:],
+            n_events=len(events),
+            n_edits=int(out.get("n_edits", 0)),
+        )
+
+    def _finalise(self, run_id: str, **fields: Any) -> None:
+        with self._lock:
+            self._live.pop(run_id, None)
+            self._batch.pop(run_id, None)
+            self._stopping.discard(run_id)
+            deleting = run_id in self._deleting
+        try:
+            if deleting:
+                self.log_path(run_id).unlink(missing_ok=True)
+                self.registry.delete(run_id)
+            else:
+                self.registry.update(run_id, **fields)
+        except Exception:
+            log.exception("run %s: could not record its end", run_id)
+
+    # --- reading ----------------------------------------------------------------------------------------
+
+    def _public(self, rec: RunRecord) -> RunPublic:
+        status, sim_time, speed = rec.status, rec.sim_time_s, rec.speed
+        with self._lock:
+            live = self._live.get(rec.id)
+            fut = self._batch.get(rec.id)
+        if live is not None:
+            status, sim_time, speed = live.status, live.sim_time_s, live.speed
+        elif fut is not None:
+            if fut.running():
+                status = "running"
+                progress = self.executor.progress(rec.id)
+                sim_time = progress if progress is not None else sim_time
+        return RunPublic(
+            id=rec.id,
+            status=status,  # type: ignore[arg-type]
+            mode=rec.mode,  # type: ignore[arg-type]
+            name=rec.name,
+            created=rec.created,
+            updated=rec.updated,
+            speed=speed,
+            sim_time_s=sim_time,
+            duration_s=rec.duration_s,
+            error=rec.error,
+        )
+
+    def list_runs(self, *, offset: int = 0, limit: int = 1000, status: str | None = None) -> list[RunPublic]:
+        """Runs, newest first."""
+        statuses = None if status is None else [status]
+        return [self._public(r) for r in self.registry.list(offset=offset, limit=limit, statuses=statuses)]
+
+    def count(self, *, status: str | None = None) -> int:
+        """How many runs (with `status`)."""
+        return self.registry.count(statuses=None if status is None else [status])
+
+    def get(self, run_id: str) -> RunPublic:
+        """One run; RunNotFound if unknown."""
+        return self._public(self._record(run_id))
+
+    def detail(self, run_id: str) -> RunDetail:
+        """One run with its latest metrics and events."""
+        rec = self._record(run_id)
+        pub = self._public(rec)
+        with self._lock:
+            live = self._live.get(rec.id)
+        if live is not None:
+            frames = live.frames
+            metrics, events = dict(frames.metrics), list(frames.events)
+            n_events, n_edits = frames.n_events, frames.n_edits
+        else:
+            metrics, events, n_events, n_edits = rec.metrics or {}, rec.events, rec.n_events, rec.n_edits
+            if pub.status == "running" and pub.mode == "batch":
+                metrics = {"t_s": pub.sim_time_s}
+        return RunDetail(
+            **pub.model_dump(),
+            metrics=metrics,
+            n_events=n_events,
+            events=[EventPublic.model_validate(e) for e in events],
+            n_edits=n_edits,
+            has_log=self.log_path(rec.id).exists(),
+        )
+
+    def scenario(self, run_id: str) -> Scenario:
+        """The run's current scenario (with the live edits applied so far)."""
+        rec = self._record(run_id)
+        with self._lock:
+            live = self._live.get(run_id)
+        return live.sim.scenario if live is not None else Scenario.model_validate(rec.scenario)
+
+    def summary(self, run_id: str) -> dict[str, Any]:
+        """The summary of an ended run; RunConflict while it runs or if it has none."""
+        rec = self._record(run_id)
+        if rec.summary is None:
+            pub = self._public(rec)
+            raise RunConflict(f"no summary: the run is {pub.status}")
+        return rec.summary
+
+    def latest_frame(self, run_id: str) -> dict[str, Any] | None:
+        """The last frame of a live run (None if not live or none yet)."""
+        self._record(run_id)
+        with self._lock:
+            live = self._live.get(run_id)
+        return None if live is None else live.hub.latest
+
+    def subscribe(
+        self,
+        run_id: str,
+        callback: Callable[[Any], None],
+        *,
+        text: bool = False,
+        on_end: Callable[[str], None] | None = None,
+    ) -> Callable[[], None]:
+        """Call `callback(frame)` (or the JSON text) at the frame rate on the sim thread; returns unsubscribe.
+
+        For a run that is not live, `on_end(status)` is called at once and nothing else happens.
+        """
+        rec = self._record(run_id)
+        with self._lock:
+            live = self._live.get(run_id)
+        if live is None:
+            if on_end is not None:
+                on_end(rec.status)
+            return lambda: None
+        return live.hub.subscribe(callback, text=text, on_end=on_end)
+
+    def n_subscribers_allowed(self) -> int:
+        """WebSocket clients allowed per run."""
+        return self.settings.max_ws_clients
+
+    # --- controlling ------------------------------------------------------------------------------------
+
+    def _live_run(self, run_id: str, action: str) -> LiveRun:
+        rec = self._record(run_id)
+        with self._lock:
+            live = self._live.get(run_id)
+        if live is None or live.status not in ACTIVE_STATUSES:
+            if rec.mode == "batch" and rec.status in ACTIVE_STATUSES:
+                raise RunConflict(f"a batch run cannot {action}")
+            raise RunConflict(f"the run has ended ({self._public(rec).status})")
+        return live
+
+    def pause(self, run_id: str) -> RunPublic:
+        """Pause a live run (idempotent)."""
+        self._live_run(run_id, "be paused").pause()
+        self.registry.update(run_id, status="paused")
+        return self.get(run_id)
+
+    def resume(self, run_id: str) -> RunPublic:
+        """Resume a paused live run (idempotent)."""
+        self._live_run(run_id, "be resumed").resume()
+        self.registry.update(run_id, status="running")
+        return self.get(run_id)
+
+    def stop(self, run_id: str, *, wait_s: float = 5.0) -> RunPublic:
+        """Stop a run; its log is finished. Waits up to `wait_s` for the end to be recorded."""
+        rec = self._record(run_id)
+        with self._lock:
+            live = self._live.get(run_id)
+            fut = self._batch.get(run_id)
+            if live is None and fut is None:
+                raise RunConflict(f"the run has ended ({rec.status})")
+            self._stopping.add(run_id)
+        if live is not None:
+            live.stop()
+            live.join(wait_s)
+        elif fut is not None:
+            if not fut.cancel():
+                self.executor.request_stop(run_id)
+                try:
+                    fut.result(timeout=wait_s)
+                except Exception:
+                    pass
+        self._wait_recorded(run_id, wait_s)
+        return self.get(run_id)
+
+    def _wait_recorded(self, run_id: str, wait_s: float) -> None:
+        # The end is recorded by the run's own thread/callback right after it ends.
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                if run_id not in self._live and run_id not in self._batch:
+                    return
+            time.sleep(0.02)
+
+    def delete(self, run_id: str) -> None:
+        """Stop the run if active, then remove it and its log."""
+        self._record(run_id)
+        with self._lock:
+            active = run_id in self._live or run_id in self._batch
+            if active:
+                self._deleting.add(run_id)
+        if active:
+            self.stop(run_id)
+        with self._lock:
+            still_active = run_id in self._live or run_id in self._batch
+        if not still_active:
+            self.log_path(run_id).unlink(missing_ok=True)
+            self.registry.delete(run_id)
+            with self._lock:
+                self._deleting.discard(run_id)
+
+    def edit(self, run_id: str, edit: ParamEdit) -> Scenario:
+        """Validate `edit` (RunLimitError naming the field) and queue it for the next step of a live run."""
+        live = self._live_run(run_id, "be edited")
+        if edit.is_empty():
+            raise RunLimitError([limit_error(["body"], "the edit changes nothing", type_="value_error")])
+        if edit.speed is not None and edit.speed > self.settings.max_speed:
+            raise RunLimitError([limit_error(["body", "speed"], f"at most {self.settings.max_speed} (RSV_MAX_SPEED)")])
+        try:
+            preview = apply_edit(live.sim.scenario, edit)
+            self.validate_scenario(preview, loc=["body"])
+            new = live.submit_edit(edit)
+        except EditError as exc:
+            raise RunLimitError([limit_error(["body", *_loc(exc.field)], exc.message, type_="value_error")]) from None
+        if edit.speed is not None:
+            self.registry.update(run_id, speed=edit.speed)
+        return new
+
+    def log_for_download(self, run_id: str, scratch_dir: Path) -> tuple[Path, bool]:
+        """(path, is_temporary): the finished log, or a recovered copy up to the last flush of an active run."""
+        rec = self._record(run_id)
+        path = self.log_path(run_id)
+        with self._lock:
+            active = run_id in self._live or run_id in self._batch
+        if not path.exists():
+            if active:
+                raise RunConflict("the run has not written its log yet")
+            raise RunNotFound("this run has no log")
+        if not active:
+            return path, False
+        from rsv_engine.logfile import recover
+
+        scratch_dir.mkdir(parents=True, exist_ok=True)
+        copy = scratch_dir / f"{rec.id}-{uuid.uuid4().hex[:8]}.mcap"
+        try:
+            recover(path, copy)
+        except Exception:
+            copy.unlink(missing_ok=True)
+            with self._lock:
+                still_active = run_id in self._live or run_id in self._batch
+            if not still_active and path.exists():  # it finished meanwhile
+                return path, False
+            raise RunConflict("the log has nothing readable yet (first flush pending)") from None
+        return copy, True
