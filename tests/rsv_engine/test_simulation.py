@@ -5,17 +5,19 @@ import pytest
 
 from rsv_engine.edits import EditError, ParamEdit
 from rsv_engine.presets import get_preset
-from rsv_engine.scenario import Scenario, StationSpec, VehicleSpec
+from rsv_engine.scenario import BatterySpec, Scenario, StationSpec, VehicleSpec
 from rsv_engine.simulation import SimObserverBase, Simulation
 
 SQUARE = [(0.0, 0.0), (100.0, 0.0), (100.0, 100.0), (0.0, 100.0)]
 
 
-def lone_vehicle(energy_mv: float = 3565.0, duration_s: float = 560.0) -> Scenario:
+def lone_vehicle(energy_mv: float = 3545.0, duration_s: float = 200.0) -> Scenario:
+    """One boat 28 m from home with ~10 mV of margin; fast charging keeps the test short."""
     return Scenario(
         name="lone", region=SQUARE, duration_s=duration_s,
+        battery=BatterySpec(charge_mv_per_s=10.0),
         stations=[StationSpec(id="home", position=(10.0, 10.0))],
-        vehicles=[VehicleSpec(id="boat", position=(50.0, 50.0), energy_mv=energy_mv, station="home")],
+        vehicles=[VehicleSpec(id="boat", position=(30.0, 30.0), energy_mv=energy_mv, station="home")],
     )
 
 
@@ -48,7 +50,7 @@ def test_low_battery_vehicle_returns_charges_leaves_and_never_breaks_e_min():
     assert inv["min_h_mv"] >= -1.0
     charge = next(e for e in obs.events if e.to_mode == "CHARGE")
     leave = next(e for e in obs.events if e.to_mode == "LEAVE")
-    assert leave.energy_mv >= 4200.0 - 2.1 / 0.5 - 1e-6  # full (SPEC 6 hysteresis)
+    assert leave.energy_mv >= 4200.0 - 10.0 / 0.5 - 1e-6  # full (SPEC 6 hysteresis)
     assert charge.energy_mv >= 3000.0 + 524.0 - 5.0  # arrives with (about) its reserve
     assert obs.finished == summary
 

@@ -1,0 +1,81 @@
+"""Engine speed: wall seconds per simulated second and real-time factor for N = 6 ... 1000, and the CVT step.
+
+Run: `make bench` or `.venv/bin/python benchmarks/engine_bench.py [--quick]`. Prints tables; asserts nothing
+(these machines are noisy: compare ratios measured in one run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the targets are stated
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from rsv_engine.coverage import partition  # noqa: E402
+from rsv_engine.presets import get_preset, random_fleet  # noqa: E402
+from rsv_engine.simulation import Simulation  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+
+def time_sim(scenario, sim_s: float) -> tuple[float, float]:
+    """(wall seconds per simulated second, seconds per CVT partition) over `sim_s` after a 1 s warm-up."""
+    sim = Simulation(scenario.model_copy(update={"duration_s": sim_s + 1.0}))
+    sim.run(until_s=1.0)
+    t0 = time.perf_counter()
+    sim.run(until_s=1.0 + sim_s)
+    wall = time.perf_counter() - t0
+    p = sim.positions[sim.active]
+    reps = []
+    for _ in range(5):
+        t1 = time.perf_counter()
+        partition(p, sim._region, sim.density)
+        reps.append(time.perf_counter() - t1)
+    return wall / sim_s, float(np.median(reps))
+
+
+def engine_table(quick: bool = False) -> list[dict]:
+    rows = []
+    cases = [("paper (N=6)", get_preset("paper"), 30.0 if quick else 60.0)]
+    for n, sim_s in [(50, 10.0), (200, 5.0), (1000, 2.0 if quick else 4.0)]:
+        for mixture in (False, True):
+            cases.append((f"N={n} {'gauss-mix' if mixture else 'uniform'}", random_fleet(n, seed=1, mixture=mixture),
+                          sim_s / (2 if quick else 1)))
+    for label, sc, sim_s in cases:
+        per_s, cvt = time_sim(sc, sim_s)
+        rows.append({"case": label, "sim_s": sim_s, "wall_per_sim_s": per_s, "rtf": 1.0 / per_s,
+                     "cvt_ms": cvt * 1e3, "step_ms": per_s * sc.dt_s * 1e3})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="shorter runs")
+    args = ap.parse_args()
+    print(f"numpy {np.__version__}, {os.cpu_count()} cores, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}")
+    print()
+    print(f"{'case':24s} {'sim s':>6s} {'wall s / sim s':>15s} {'real-time x':>12s} {'step ms':>8s} {'CVT ms':>8s}")
+    for r in engine_table(args.quick):
+        print(f"{r['case']:24s} {r['sim_s']:6.1f} {r['wall_per_sim_s']:15.4f} {r['rtf']:12.1f} "
+              f"{r['step_ms']:8.3f} {r['cvt_ms']:8.2f}")
+    try:
+        from coverage_bench import coverage_table
+    except ImportError:
+        return
+    print()
+    print("coverage step alone vs a bare shapely voronoi + clip + centroid on the same points:")
+    rows = coverage_table()
+    keys = list(rows[0].keys())
+    print("  ".join(f"{k:>14s}" for k in keys))
+    for r in rows:
+        print("  ".join(f"{v:>14.3f}" if isinstance(v, float) else f"{v!s:>14s}" for v in r.values()))
+
+
+if __name__ == "__main__":
+    main()
