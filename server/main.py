@@ -8,8 +8,10 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI
+from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.api.errors import install_error_handlers
 from server.api.routes import health, presets, runs, stream
@@ -49,6 +51,19 @@ def _start_viewer(app: FastAPI, settings: Settings, manager: RunManager) -> Any:
         return None
     log.info("viser viewer on http://%s:%s", settings.host, getattr(viewer, "port", settings.viser_port))
     return viewer
+
+
+class _StaticOutsideApi:
+    """The dashboard's static files, except under /api/ where an unmatched path is a JSON 404 (any method)."""
+
+    def __init__(self, static: ASGIApp) -> None:
+        self.static = static
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and (scope["path"] + "/").startswith("/api/"):
+            await JSONResponse({"detail": "Not Found"}, status_code=404)(scope, receive, send)
+            return
+        await self.static(scope, receive, send)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -94,7 +109,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (health, presets, runs, stream):
         app.include_router(module.router)
     if settings.static_dir.is_dir():
-        app.mount("/", StaticFiles(directory=settings.static_dir, html=True), name="static")
+        app.mount("/", _StaticOutsideApi(StaticFiles(directory=settings.static_dir, html=True)), name="static")
     else:
         log.warning("no dashboard: %s is not a directory", settings.static_dir)
     return app

@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from rsv_engine.edits import ParamEdit
+from rsv_engine.edits import ParamEdit, apply_edit
 from rsv_engine.scenario import Scenario
 from server.runs.frames import FrameHub, FrameObserver
 
@@ -52,6 +52,8 @@ class LiveRun:
         self._resume.set()
         self._wake = threading.Event()
         self._repace = True
+        self._edit_lock = threading.Lock()
+        self._submitted: Scenario | None = None
         self.stop_reason = "stopped"
         self._thread = threading.Thread(target=self._main, name=f"rsv-live-{run_id[:8]}", daemon=True)
 
@@ -89,9 +91,16 @@ class LiveRun:
             self._thread.join(timeout)
         return not self._thread.is_alive()
 
-    def submit_edit(self, edit: ParamEdit) -> Scenario:
-        """Validate and queue an edit (applied at the next step); a speed change re-paces at once."""
-        new = self.sim.submit_edit(edit)
+    def submit_edit(self, edit: ParamEdit, check: Callable[[Scenario], None] | None = None) -> Scenario:
+        """Validate (`check` sees the result) and queue an edit for the next step; speed re-paces at once.
+
+        Edits are checked against the scenario after every edit submitted so far, applied or not.
+        """
+        with self._edit_lock:
+            if check is not None:
+                check(apply_edit(self._submitted or self.sim.scenario, edit))
+            new = self.sim.submit_edit(edit)
+            self._submitted = new
         if edit.speed is not None:
             self.speed = edit.speed
             self._repace = True

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from rsv_engine.edits import EditError, ParamEdit, apply_edit
+from rsv_engine.edits import EditError, ParamEdit
 from rsv_engine.scenario import Scenario
 from server.core.config import Settings
 from server.core.limits import limit_error, scenario_limit_errors
@@ -445,6 +445,10 @@ class RunManager:
 
     def stop(self, run_id: str, *, wait_s: float = 5.0) -> RunPublic:
         """Stop a run; its log is finished. Waits up to `wait_s` for the end to be recorded."""
+        self._halt(run_id, wait_s)
+        return self.get(run_id)
+
+    def _halt(self, run_id: str, wait_s: float) -> None:
         rec = self._record(run_id)
         with self._lock:
             live = self._live.get(run_id)
@@ -463,7 +467,6 @@ class RunManager:
                 except Exception:
                     pass
         self._wait_recorded(run_id, wait_s)
-        return self.get(run_id)
 
     def _wait_recorded(self, run_id: str, wait_s: float) -> None:
         # The end is recorded by the run's own thread/callback right after it ends.
@@ -482,7 +485,10 @@ class RunManager:
             if active:
                 self._deleting.add(run_id)
         if active:
-            self.stop(run_id)
+            try:
+                self._halt(run_id, 5.0)
+            except (RunConflict, RunNotFound):  # it ended (and was removed) meanwhile
+                pass
         with self._lock:
             still_active = run_id in self._live or run_id in self._batch
         if not still_active:
@@ -499,9 +505,7 @@ class RunManager:
         if edit.speed is not None and edit.speed > self.settings.max_speed:
             raise RunLimitError([limit_error(["body", "speed"], f"at most {self.settings.max_speed} (RSV_MAX_SPEED)")])
         try:
-            preview = apply_edit(live.sim.scenario, edit)
-            self.validate_scenario(preview, loc=["body"])
-            new = live.submit_edit(edit)
+            new = live.submit_edit(edit, check=lambda preview: self.validate_scenario(preview, loc=["body"]))
         except EditError as exc:
             raise RunLimitError([limit_error(["body", *_loc(exc.field)], exc.message, type_="value_error")]) from None
         if edit.speed is not None:

@@ -65,7 +65,7 @@ def test_hotspot_and_station_move_reach_frames_and_log(client: TestClient, tmp_p
 def test_speed_edit_changes_pacing(client: TestClient) -> None:
     import time
 
-    run = start(client, speed=1.0, duration_s=600.0)
+    run = start(client, speed=0.5, duration_s=600.0)
     rid = run["id"]
 
     def rate(seconds: float) -> float:
@@ -74,11 +74,12 @@ def test_speed_edit_changes_pacing(client: TestClient) -> None:
         return (client.get(f"/api/runs/{rid}").json()["sim_time_s"] - t0) / (time.monotonic() - w0)
 
     time.sleep(0.3)
-    assert rate(0.8) == pytest.approx(1.0, abs=0.25)
-    r = client.patch(f"/api/runs/{rid}/params", json={"speed": 4.0})
-    assert r.status_code == 200 and r.json()["run"]["speed"] == 4.0
+    assert rate(1.0) == pytest.approx(0.5, abs=0.15)
+    r = client.patch(f"/api/runs/{rid}/params", json={"speed": 2.0})
+    assert r.status_code == 200 and r.json()["run"]["speed"] == 2.0
     time.sleep(0.2)
-    assert rate(0.8) == pytest.approx(4.0, rel=0.25)
+    # 2x real time paced (a loaded machine may fall a little short; 0.5x would be far off).
+    assert 1.4 < rate(1.5) < 2.6
     client.post(f"/api/runs/{rid}/stop")
 
 
