@@ -1,0 +1,640 @@
+"""Coverage: Voronoi cells clipped to the region, their masses, mass centroids and locational cost, eq. (3)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import shapely
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import Delaunay, QhullError
+from scipy.special import erfc
+
+from rsv_engine.density import Density, GaussianMixtureDensity
+
+__all__ = ["Partition", "nearest_inside", "partition"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
+BoolArray = npt.NDArray[np.bool_]
+
+# --- numerical choices -----------------------------------------------------------------------------------
+# Sites closer than this (relative to the region's size) are one site: their Voronoi bisector is numerically
+# meaningless, so they share one cell and split its mass and cost equally.
+MERGE_TOL_REL = 1e-9
+# Consecutive cell vertices closer than this (relative to the problem's size) are merged: co-circular sites
+# give several circumcentres that differ only by rounding, which would leave sub-ulp "notches" in a cell.
+VERTEX_TOL_REL = 1e-11
+# Four guard sites at this many half-diagonals from the centre make every real cell bounded (also for N = 1
+# and collinear sites) while staying far enough (> 3/sqrt(2)) never to own a point of the bounding box.
+GUARD_DISTANCE = 10.0
+# Gaussian quadrature (SPEC section 3, route (b)): a bump is negligible beyond CUT_SIGMA standard
+# deviations (exp(-81/2) = 2.6e-18 of its peak); edge pieces span at most PIECE_SIGMA standard deviations.
+CUT_SIGMA = 9.0
+PIECE_SIGMA = 2.0
+# Gauss-Legendre rule by piece length (in sigma units): the worst-case error for a Gaussian integrand is
+# ~1e-12 of its peak per unit length for each (5 points up to 0.5 sigma, 6 up to 1, 8 up to 2).
+_RULE_LIMITS = np.array([0.5, 1.0, PIECE_SIGMA])
+_RULE_POINTS = (5, 6, 8)
+_RULES = tuple((0.5 * (x + 1.0), 0.5 * w) for x, w in (np.polynomial.legendre.leggauss(n) for n in _RULE_POINTS))
+# Above this many edges the convex "vertex inside region" test goes to GEOS instead of an (M, E) numpy test.
+_NUMPY_INSIDE_MAX_EDGES = 64
+_SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
+_SQRT_HALF = math.sqrt(0.5)
+
+
+@dataclass(frozen=True, eq=False)
+class Partition:
+    """Voronoi partition of the region for N sites, with the integrals of eq. (3)."""
+
+    cells: tuple[tuple[FloatArray, ...], ...]
+    """Per site, the exterior rings of its cell: one (M, 2) array per connected piece, CCW, not closed.
+    Sites at the same point share one cell (the same rings). A site whose cell misses the region has ()."""
+    centroids: FloatArray
+    """Mass centroids p_c = int_V g phi / M. Shape (N, 2)."""
+    targets: FloatArray
+    """Centroids, moved to the nearest point of the site's cell (else of the region) where a centroid
+    falls outside a non-convex region. Shape (N, 2)."""
+    masses: FloatArray
+    """M_i = int_{V_i} phi. Shape (N,)."""
+    costs: FloatArray
+    """int_{V_i} |p_i - g|^2 phi. Shape (N,)."""
+    H: float
+    """Locational cost, the sum of `costs`."""
+
+    def __post_init__(self) -> None:
+        n = len(self.cells)
+        for name, shape in (("centroids", (n, 2)), ("targets", (n, 2)), ("masses", (n,)), ("costs", (n,))):
+            arr = getattr(self, name)
+            if arr.shape != shape:
+                raise ValueError(f"{name}: expected shape {shape}, got {arr.shape}")
+            arr.flags.writeable = False
+
+    @property
+    def n(self) -> int:
+        return len(self.cells)
+
+
+# --- region ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Region:
+    geom: shapely.Geometry
+    convex: bool
+    edge_start: FloatArray  # (E, 2) CCW exterior edges, only meaningful when convex
+    edge_dir: FloatArray  # (E, 2)
+    bounds: FloatArray  # (4,) xmin, ymin, xmax, ymax
+
+
+def _region(region: shapely.Geometry) -> _Region:
+    if not isinstance(region, shapely.Polygon | shapely.MultiPolygon) or region.is_empty or region.area <= 0:
+        raise ValueError("region: expected a non-empty shapely Polygon")
+    bounds = np.asarray(region.bounds, dtype=np.float64)
+    convex = False
+    ring = np.zeros((0, 2))
+    if isinstance(region, shapely.Polygon) and not region.interiors:
+        ring = shapely.get_coordinates(shapely.orient_polygons(region, exterior_cw=False).exterior)[:-1]
+        d = np.roll(ring, -1, axis=0) - ring
+        turn = d[:, 0] * np.roll(d[:, 1], -1) - d[:, 1] * np.roll(d[:, 0], -1)
+        scale2 = float(np.ptp(bounds[[0, 2]]) ** 2 + np.ptp(bounds[[1, 3]]) ** 2)
+        convex = bool(np.all(turn >= -1e-12 * scale2))
+    d = np.roll(ring, -1, axis=0) - ring
+    return _Region(geom=region, convex=convex, edge_start=ring, edge_dir=d, bounds=bounds)
+
+
+def _inside_convex(reg: _Region, xy: FloatArray) -> BoolArray:
+    """Vertices (M, 2) in the closed convex region; shape (M,)."""
+    if reg.edge_start.shape[0] <= _NUMPY_INSIDE_MAX_EDGES:
+        rel_x = xy[:, 0:1] - reg.edge_start[:, 0]
+        rel_y = xy[:, 1:2] - reg.edge_start[:, 1]
+        return np.all(reg.edge_dir[:, 0] * rel_y - reg.edge_dir[:, 1] * rel_x >= 0.0, axis=1)
+    return shapely.intersects_xy(reg.geom, xy[:, 0], xy[:, 1])
+
+
+def nearest_inside(points: npt.ArrayLike, region: shapely.Geometry) -> FloatArray:
+    """Each point (N, 2) if the region covers it, else the nearest point of the region; shape (N, 2)."""
+    pts = np.array(points, dtype=np.float64).reshape(-1, 2)
+    if pts.shape[0] == 0:
+        return pts
+    outside = np.flatnonzero(~shapely.intersects_xy(region, pts[:, 0], pts[:, 1]))
+    if outside.size:
+        lines = shapely.shortest_line(region, shapely.points(pts[outside]))
+        pts[outside] = shapely.get_coordinates(lines)[0::2]
+    return pts
+
+
+# --- Voronoi geometry --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Cells:
+    """Clipped cells of the distinct sites as rings of vertices (ring-contiguous, CCW outside, CW holes)."""
+
+    verts: FloatArray  # (M, 2)
+    ring_start: IntArray  # (R,)
+    ring_len: IntArray  # (R,) >= 3
+    ring_site: IntArray  # (R,) index of the distinct site
+    ring_exterior: BoolArray  # (R,)
+    geoms: npt.NDArray[np.object_] | None  # (n,) clipped cell geometries where GEOS clipped every cell
+
+
+def _delaunay(pts: FloatArray) -> Delaunay:
+    try:
+        return Delaunay(pts)
+    except QhullError:
+        # Guards rule out flat input; a precision failure is left, which joggling resolves.
+        return Delaunay(pts, qhull_options="QJ Qbb Qc")
+
+
+def _guarded_delaunay(sites: FloatArray, centre: FloatArray, half_diag: float) -> Delaunay:
+    guards = centre + GUARD_DISTANCE * half_diag * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    return _delaunay(np.vstack([sites, guards]))
+
+
+def _distinct_sites(
+    pts: FloatArray, tol: float, centre: FloatArray, half_diag: float
+) -> tuple[IntArray, IntArray, Delaunay]:
+    """Representatives of sites within `tol` of each other, the representative of every site, and the
+    guarded triangulation of the representatives."""
+    n_all = pts.shape[0]
+    group = np.arange(n_all)  # representative (an index into pts) of each site
+    reps = np.arange(n_all)
+    for _ in range(8):
+        tri = _guarded_delaunay(pts[reps], centre, half_diag)
+        n = reps.size
+        s = tri.simplices
+        i = np.concatenate([s[:, 0], s[:, 1], s[:, 2]])
+        j = np.concatenate([s[:, 1], s[:, 2], s[:, 0]])
+        real = (i < n) & (j < n)
+        i, j = i[real], j[real]
+        d = tri.points[i] - tri.points[j]
+        close = np.einsum("ij,ij->i", d, d) <= tol * tol
+        # Duplicates (and near-duplicates below Qhull's precision) are left out as "coplanar" points.
+        cop = tri.coplanar
+        cop = cop[(cop[:, 0] < n) & (cop[:, 2] < n)]
+        a = np.concatenate([i[close], cop[:, 0]])
+        b = np.concatenate([j[close], cop[:, 2]])
+        if a.size == 0:
+            return reps, group, tri
+        graph = coo_matrix((np.ones(a.size), (a, b)), shape=(n, n))
+        _, label = connected_components(graph, directed=False)
+        first = np.full(label.max() + 1, n)
+        np.minimum.at(first, label, np.arange(n))
+        local = np.empty(n_all, dtype=np.intp)
+        local[reps] = np.arange(n)
+        group = reps[first[label[local[group]]]]
+        reps = np.unique(group)
+    raise RuntimeError("partition: could not separate coincident sites")  # pragma: no cover
+
+
+def _circumcentres(tri: Delaunay) -> FloatArray:
+    """Circumcentres of the triangles, shape (T, 2); degenerate triangles use Qhull's lifted plane."""
+    p = tri.points[tri.simplices]  # (T, 3, 2)
+    # Origin at the vertex opposite the longest edge: for a needle (two nearly coincident sites and a far
+    # one) the two edge vectors are then short x long, and their cross product keeps full precision.
+    opp = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)
+    o = np.argmax(np.einsum("tkd,tkd->tk", opp, opp), axis=1)
+    rows = np.arange(p.shape[0])
+    p0 = p[rows, o]
+    b = p[rows, (o + 1) % 3] - p0
+    c = p[rows, (o + 2) % 3] - p0
+    bb = np.einsum("ij,ij->i", b, b)
+    cc = np.einsum("ij,ij->i", c, c)
+    det = 2.0 * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])
+    ok = np.abs(det) > 1e-14 * np.sqrt(bb * cc)
+    safe = np.where(ok, det, 1.0)
+    out = p0 + np.stack([(c[:, 1] * bb - b[:, 1] * cc) / safe, (b[:, 0] * cc - c[:, 0] * bb) / safe], axis=1)
+    if not np.all(ok):
+        eq = tri.equations[~ok]
+        out[~ok] = -eq[:, :2] / (2.0 * eq[:, 2:3] * tri.paraboloid_scale)
+    return out
+
+
+def _ring_layout(vsite: IntArray, n: int) -> tuple[IntArray, IntArray, IntArray]:
+    """Counts (n,), starts (n,) and cyclic predecessor (M,) of vertices grouped contiguously by site."""
+    counts = np.bincount(vsite, minlength=n)
+    start = np.cumsum(counts) - counts
+    prev = np.arange(vsite.size) - 1
+    has = counts > 0
+    prev[start[has]] = (start + counts - 1)[has]
+    return counts, start, prev
+
+
+def _drop_repeated(verts: FloatArray, vsite: IntArray, n: int, tol: float) -> tuple[FloatArray, IntArray]:
+    """Merge consecutive vertices closer than tol and drop cells left with fewer than 3 vertices."""
+    _, _, prev = _ring_layout(vsite, n)
+    d = verts - verts[prev]
+    keep = np.einsum("ij,ij->i", d, d) > tol * tol
+    counts = np.bincount(vsite[keep], minlength=n)
+    keep &= (counts >= 3)[vsite]
+    return verts[keep], vsite[keep]
+
+
+def _clip_convex(verts: FloatArray, vsite: IntArray, reg: _Region) -> tuple[FloatArray, IntArray]:
+    """Sutherland-Hodgman clipping of convex CCW cells (flat, grouped by site) by the convex region."""
+    for q, e in zip(reg.edge_start, reg.edge_dir, strict=True):
+        if vsite.size == 0:
+            break
+        _, _, prev = _ring_layout(vsite, int(vsite.max()) + 1)
+        nxt = np.empty_like(prev)
+        nxt[prev] = np.arange(prev.size)
+        dist = e[0] * (verts[:, 1] - q[1]) - e[1] * (verts[:, 0] - q[0])  # > 0 inside (left of the edge)
+        inside = dist >= 0.0
+        cross = inside != inside[nxt]
+        if not np.any(~inside):
+            continue
+        t = dist / np.where(cross, dist - dist[nxt], 1.0)
+        hit = verts + t[:, None] * (verts[nxt] - verts)
+        # Each vertex emits itself if inside, then the crossing point of its outgoing edge if any.
+        both = np.stack([verts, hit], axis=1).reshape(-1, 2)
+        emit = np.stack([inside, cross], axis=1).reshape(-1)
+        verts = both[emit]
+        vsite = np.repeat(vsite, 2)[emit]
+    return verts, vsite
+
+
+def _shoelace(verts: FloatArray, vsite: IntArray, n: int) -> FloatArray:
+    _, _, prev = _ring_layout(vsite, n)
+    a, b = verts[prev], verts
+    return np.bincount(vsite, a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1], n) / 2.0
+
+
+def _touching_boundary(verts: FloatArray, vsite: IntArray, n: int, region: shapely.Geometry) -> BoolArray:
+    """Cells (n,) whose bounding box meets the bounding box of an edge of the region (conservative)."""
+    if vsite.size == 0:
+        return np.zeros(n, dtype=bool)
+    counts, start, _ = _ring_layout(vsite, n)
+    has = counts > 0
+    st = start[has]
+    lo = np.full((n, 2), np.inf)
+    hi = np.full((n, 2), -np.inf)
+    lo[has] = np.minimum.reduceat(verts, st, axis=0)
+    hi[has] = np.maximum.reduceat(verts, st, axis=0)
+    ring_coords = shapely.get_coordinates(shapely.get_rings(region))
+    idx = shapely.get_coordinates(shapely.get_rings(region), return_index=True)[1]
+    same = idx[1:] == idx[:-1]
+    e0, e1 = ring_coords[:-1][same], ring_coords[1:][same]
+    elo, ehi = np.minimum(e0, e1), np.maximum(e0, e1)
+    out = np.zeros(n, dtype=bool)
+    for k in range(0, elo.shape[0], 256):  # bounded (n, 256) temporaries for regions with many edges
+        a, b = elo[k : k + 256], ehi[k : k + 256]
+        meet = (lo[:, None, 0] <= b[:, 0]) & (hi[:, None, 0] >= a[:, 0])
+        meet &= (lo[:, None, 1] <= b[:, 1]) & (hi[:, None, 1] >= a[:, 1])
+        out |= meet.any(axis=1)
+    return out & has
+
+
+def _clip_with_geos(
+    verts: FloatArray, vsite: IntArray, n: int, region: shapely.Geometry, grid_size: float | None
+) -> tuple[FloatArray, IntArray, IntArray, BoolArray, npt.NDArray[np.object_]]:
+    """Clip cells (flat vertices grouped by site) to the region with GEOS.
+
+    Returns ring vertices (ring-contiguous, not closed), ring lengths, ring sites, exterior flags, and the
+    clipped geometry of each site ((n,) objects, None where not clipped)."""
+    sites_sel, local = np.unique(vsite, return_inverse=True)
+    polys = shapely.polygons(shapely.linearrings(verts, indices=local))
+    clipped = shapely.intersection(polys, region, grid_size=grid_size)
+    parts, idx = shapely.get_parts(clipped, return_index=True)
+    while parts.size and np.any(shapely.get_type_id(parts) > 3):  # collections inside collections
+        parts, idx2 = shapely.get_parts(parts, return_index=True)
+        idx = idx[idx2]
+    keep = (shapely.get_type_id(parts) == 3) & (shapely.area(parts) > 0.0)
+    parts = shapely.orient_polygons(parts[keep], exterior_cw=False)
+    part_site = sites_sel[idx[keep]]
+    rings, ring_part = shapely.get_rings(parts, return_index=True)
+    coords, coord_ring = shapely.get_coordinates(rings, return_index=True)
+    n_rings = rings.shape[0]
+    counts = np.bincount(coord_ring, minlength=n_rings)
+    not_closing = np.ones(coords.shape[0], dtype=bool)
+    not_closing[np.cumsum(counts) - 1] = False  # GEOS rings repeat their first vertex at the end
+    ring_len = counts - 1
+    good = ring_len >= 3
+    not_closing &= np.repeat(good, counts)
+    exterior = np.ones(n_rings, dtype=bool)
+    exterior[1:] = ring_part[1:] != ring_part[:-1]
+    geoms = np.full(n, None, dtype=object)
+    geoms[sites_sel] = clipped
+    return coords[not_closing], ring_len[good], part_site[ring_part][good], exterior[good], geoms
+
+
+def _voronoi_cells(sites: FloatArray, tri: Delaunay, reg: _Region, vertex_tol: float) -> _Cells:
+    n = sites.shape[0]
+    cc = _circumcentres(tri)
+    s = tri.simplices.ravel()
+    t = np.repeat(np.arange(tri.simplices.shape[0]), 3)
+    real = s < n
+    s, t = s[real], t[real]
+    # Each real site is strictly inside its (convex) cell, so the angle about the site orders its vertices.
+    rel = cc[t] - sites[s]
+    order = np.lexsort((np.arctan2(rel[:, 1], rel[:, 0]), s))
+    verts, vsite = _drop_repeated(cc[t[order]], s[order], n, vertex_tol)
+
+    if reg.convex:
+        # Half-plane clipping of convex cells is exact and cannot fail (GEOS overlay can, on edges that
+        # coincide up to an ulp); only cells with a vertex outside the region are touched.
+        outside = np.bincount(vsite, weights=~_inside_convex(reg, verts), minlength=n) > 0
+        sub = outside[vsite]
+        cv, cs = _clip_convex(verts[sub], vsite[sub], reg)
+        keep = np.concatenate([verts[~sub], cv]), np.concatenate([vsite[~sub], cs])
+        order = np.argsort(keep[1], kind="stable")
+        verts, vsite = _drop_repeated(keep[0][order], keep[1][order], n, vertex_tol)
+        counts = np.bincount(vsite, minlength=n)
+        ring_site = np.flatnonzero(counts)
+        ring_len = counts[ring_site]
+        return _Cells(verts, np.cumsum(ring_len) - ring_len, ring_len, ring_site, np.ones(ring_site.size, bool), None)
+
+    # Non-convex region: GEOS clips the cells near its boundary; the others are inside or outside whole.
+    near = _touching_boundary(verts, vsite, n, reg.geom)
+    counts, start, _ = _ring_layout(vsite, n)
+    far = np.flatnonzero(~near & (counts > 0))
+    inside = shapely.intersects_xy(reg.geom, verts[start[far], 0], verts[start[far], 1])
+    whole = np.zeros(n, dtype=bool)
+    whole[far[inside]] = True
+    sub = near[vsite]
+    raw_area = _shoelace(verts[sub], vsite[sub], n)
+    cv, cl, cs, ce, geoms = _clip_with_geos(verts[sub], vsite[sub], n, reg.geom, None)
+    clipped_area = shapely.area(geoms[near].astype(object)) if np.any(near) else np.zeros(0)
+    whole_area = _shoelace(verts[whole[vsite]], vsite[whole[vsite]], n)
+    total = float(clipped_area.sum() + whole_area.sum())
+    region_area = float(reg.geom.area)
+    if abs(total - region_area) > 1e-9 * region_area or np.any(clipped_area > raw_area[near] * (1 + 1e-9)):
+        # GEOS overlay can go wrong when a cell edge and a region edge coincide up to rounding; its
+        # snap-rounding mode is robust by construction (at a 1e-12 relative grid).
+        scale = float(np.max(np.abs(reg.bounds)))
+        cv, cl, cs, ce, geoms = _clip_with_geos(verts[sub], vsite[sub], n, reg.geom, 1e-12 * scale)
+    wsel = whole[vsite]
+    wv, ws = verts[wsel], vsite[wsel]
+    wcounts = np.bincount(ws, minlength=n)
+    w_sites = np.flatnonzero(wcounts)
+    ring_len = np.concatenate([wcounts[w_sites], cl])
+    ring_site = np.concatenate([w_sites, cs])
+    ring_exterior = np.concatenate([np.ones(w_sites.size, dtype=bool), ce])
+    # Whole cells are convex and inside the region, so their centroids never need their geometry.
+    return _Cells(np.concatenate([wv, cv]), np.cumsum(ring_len) - ring_len, ring_len, ring_site, ring_exterior, geoms)
+
+
+# --- integrals ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Moments:
+    """Per distinct site: area, mass, first and second moments about the site itself."""
+
+    area: FloatArray  # (n,)
+    area_first: FloatArray  # (n, 2) int (g - p) dA
+    mass: FloatArray  # (n,)
+    first: FloatArray  # (n, 2) int (g - p) phi
+    second: FloatArray  # (n,) int |g - p|^2 phi
+
+
+def _uniform_moments(a: FloatArray, b: FloatArray, site: IntArray, n: int) -> tuple[FloatArray, ...]:
+    """Exact polygon integrals of 1, x, y, x^2 + y^2 from edges a -> b (site-relative, (E, 2))."""
+    cross = a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1]
+    area = np.bincount(site, cross, n) / 2.0
+    sx = np.bincount(site, (a[:, 0] + b[:, 0]) * cross, n) / 6.0
+    sy = np.bincount(site, (a[:, 1] + b[:, 1]) * cross, n) / 6.0
+    quad = a[:, 0] ** 2 + a[:, 0] * b[:, 0] + b[:, 0] ** 2 + a[:, 1] ** 2 + a[:, 1] * b[:, 1] + b[:, 1] ** 2
+    second = np.bincount(site, quad * cross, n) / 12.0
+    return area, sx, sy, second
+
+
+def _intervals_linear(f0: FloatArray, df: FloatArray, lo: float, hi: float) -> tuple[FloatArray, FloatArray]:
+    """The t-interval of [0, 1] where lo < f0 + t df < hi (empty when start >= end); shapes (P,)."""
+    flat = df == 0.0
+    safe = np.where(flat, 1.0, df)
+    t_lo = (lo - f0) / safe
+    t_hi = (hi - f0) / safe
+    start = np.where(df > 0, t_lo, t_hi)
+    end = np.where(df > 0, t_hi, t_lo)
+    inside = (f0 > lo) & (f0 < hi)
+    start = np.where(flat, np.where(inside, 0.0, 1.0), start)
+    end = np.where(flat, np.where(inside, 1.0, 0.0), end)
+    return np.clip(start, 0.0, 1.0), np.clip(end, 0.0, 1.0)
+
+
+def _gaussian_moments(
+    cells: _Cells, v0: FloatArray, v1: FloatArray, sites: FloatArray, dens: GaussianMixtureDensity
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Mass, first moments (x, y) and second moment about the site of the bumps (without the floor), per
+    distinct site, shapes (n,): SPEC section 3 route (b), int_V f dA = boundary integral of F dy.
+
+    For one bump, phi_k = w exp(-xi^2/2) exp(-eta^2/2) with xi = (x-mx)/sx, eta = (y-my)/sy, and with
+    u = x - px, a = mx - px (site-relative) the x-antiderivatives are closed forms:
+        E0 = int^u phi_k/Y du = -s c erfc(s xi / sqrt 2),  c = sx sqrt(pi/2), Y = w exp(-eta^2/2)
+        int^u u phi_k/Y du = a E0 - sx^2 g,  int^u u^2 phi_k/Y du = (sx^2 + a^2) E0 - sx^2 (u + a) g,
+    g = exp(-xi^2/2), anchored at x = -s*inf. Any anchor works per closed ring (the difference is a function
+    of y only), so each ring takes the side of the bump nearer to it (s = +1: the ring lies right of the
+    mean): F is then small where the ring is far, instead of a difference of two near-equal numbers.
+    """
+    n = sites.shape[0]
+    out = np.zeros((4, n))
+    n_rings = cells.ring_start.size
+    if n_rings == 0:
+        return out[0], out[1], out[2], out[3]
+    mx, my = dens.means[:, 0], dens.means[:, 1]
+    sx, sy = dens.sigmas[:, 0], dens.sigmas[:, 1]
+    xs, ys = cells.verts[:, 0], cells.verts[:, 1]
+    xmin = np.minimum.reduceat(xs, cells.ring_start)
+    xmax = np.maximum.reduceat(xs, cells.ring_start)
+    ymin = np.minimum.reduceat(ys, cells.ring_start)
+    ymax = np.maximum.reduceat(ys, cells.ring_start)
+
+    # (ring, bump) pairs: anchor side, and whether the bump reaches the ring at all.
+    right = 0.5 * (xmin + xmax)[:, None] > mx  # (R, K)
+    active = (ymax[:, None] > my - CUT_SIGMA * sy) & (ymin[:, None] < my + CUT_SIGMA * sy)
+    active &= np.where(right, xmin[:, None] < mx + CUT_SIGMA * sx, xmax[:, None] > mx - CUT_SIGMA * sx)
+    r_idx, k_idx = np.nonzero(active)
+
+    # Edges that are not parallel to x (those contribute nothing to a "F dy" integral), ring-contiguous.
+    ring_of_edge = np.repeat(np.arange(n_rings), cells.ring_len)
+    dy_all = v1[:, 1] - v0[:, 1]
+    use = np.flatnonzero(dy_all != 0.0)
+    n_edges = np.bincount(ring_of_edge[use], minlength=n_rings)
+    edge_first = np.cumsum(n_edges) - n_edges
+    cnt = n_edges[r_idx]
+    off = np.cumsum(cnt) - cnt
+    pair_edge = use[np.repeat(edge_first[r_idx] - off, cnt) + np.arange(cnt.sum())]
+    pk = np.repeat(k_idx, cnt)
+    ps = np.where(np.repeat(right[r_idx, k_idx], cnt), 1.0, -1.0)
+
+    x0, y0 = v0[pair_edge, 0], v0[pair_edge, 1]
+    dx, dy = v1[pair_edge, 0] - x0, dy_all[pair_edge]
+    xi0, dxi = (x0 - mx[pk]) / sx[pk], dx / sx[pk]
+    eta0, deta = (y0 - my[pk]) / sy[pk], dy / sy[pk]
+    # Along an edge: the y-window |eta| < CUT, the x-step zone |xi| < CUT where E0 varies, and the far side
+    # (s xi < -CUT) where E0 = -2 s c is constant; on the near side E0 ~ 0 and the edge piece is skipped.
+    w_lo, w_hi = _intervals_linear(eta0, deta, -CUT_SIGMA, CUT_SIGMA)
+    st_lo, st_hi = _intervals_linear(xi0, dxi, -CUT_SIGMA, CUT_SIGMA)
+    fa_lo, fa_hi = _intervals_linear(-ps * xi0, -ps * dxi, CUT_SIGMA, np.inf)
+    a_lo, a_hi = np.maximum(w_lo, st_lo), np.minimum(w_hi, st_hi)
+    b_lo, b_hi = np.maximum(w_lo, fa_lo), np.minimum(w_hi, fa_hi)
+    a_len = np.maximum(a_hi - a_lo, 0.0)
+    b_len = np.maximum(b_hi - b_lo, 0.0)
+    # Piece length in sigma units: both axes in the step zone, only y on the far side (E0 constant there).
+    a_norm = a_len * np.hypot(dxi, deta)
+    b_norm = b_len * np.abs(deta)
+    a_n = np.where(a_len > 0, np.maximum(1, np.ceil(a_norm / PIECE_SIGMA)), 0).astype(np.intp)
+    b_n = np.where(b_len > 0, np.maximum(1, np.ceil(b_norm / PIECE_SIGMA)), 0).astype(np.intp)
+
+    n_pieces = np.concatenate([a_n, b_n])
+    seg_lo = np.concatenate([a_lo, b_lo])
+    seg_dt = np.concatenate([a_len, b_len]) / np.maximum(n_pieces, 1)
+    seg_norm = np.concatenate([a_norm, b_norm]) / np.maximum(n_pieces, 1)
+    seg = np.repeat(np.arange(n_pieces.size), n_pieces)
+    j = np.arange(seg.size) - np.repeat(np.cumsum(n_pieces) - n_pieces, n_pieces)
+    n_pairs = pair_edge.size
+    p = np.where(seg >= n_pairs, seg - n_pairs, seg)  # pair of the piece
+    t0 = seg_lo[seg] + j * seg_dt[seg]
+    dt = seg_dt[seg]
+    rule = np.minimum(np.searchsorted(_RULE_LIMITS, seg_norm[seg] * (1.0 - 1e-12)), len(_RULES) - 1)
+
+    k = pk[p]
+    site = cells.ring_site[ring_of_edge[pair_edge[p]]]
+    px, py = sites[site, 0], sites[site, 1]
+    piece = {
+        "xi": xi0[p] + t0 * dxi[p],
+        "dxi": dxi[p] * dt,
+        "eta": eta0[p] + t0 * deta[p],
+        "deta": deta[p] * dt,
+        "u": (x0[p] - px) + t0 * dx[p],
+        "du": dx[p] * dt,
+        "v": (y0[p] - py) + t0 * dy[p],
+        "dv": dy[p] * dt,
+        "s": ps[p],
+        "a": mx[k] - px,
+        "c": sx[k] * _SQRT_HALF_PI,
+        "sx2": sx[k] ** 2,
+        "w": dens.weights[k],
+    }
+    acc = np.zeros((4, seg.size))
+    for r, (tau, wq) in enumerate(_RULES):
+        sel = np.flatnonzero(rule == r)
+        if sel.size == 0:
+            continue
+        q = {name: arr[sel, None] for name, arr in piece.items()}  # (P_r, 1), broadcast against (n_r,)
+        xi = q["xi"] + tau * q["dxi"]
+        eta = q["eta"] + tau * q["deta"]
+        u = q["u"] + tau * q["du"]
+        v = q["v"] + tau * q["dv"]
+        y_fac = q["w"] * np.exp(-0.5 * eta * eta)
+        ye = y_fac * (-q["s"] * q["c"]) * erfc(q["s"] * _SQRT_HALF * xi)
+        yg = q["sx2"] * y_fac * np.exp(-0.5 * xi * xi)
+        a = q["a"]
+        acc[0, sel] = ye @ wq
+        acc[1, sel] = (a * ye - yg) @ wq
+        acc[2, sel] = (v * ye) @ wq
+        acc[3, sel] = ((q["sx2"] + a * a + v * v) * ye - (u + a) * yg) @ wq
+    acc *= piece["dv"]
+    for m in range(4):
+        out[m] = np.bincount(site, acc[m], n)
+    return out[0], out[1], out[2], out[3]
+
+
+def _moments(cells: _Cells, sites: FloatArray, density: Density) -> _Moments:
+    n = sites.shape[0]
+    m = cells.verts.shape[0]
+    nxt = np.arange(1, m + 1)
+    nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
+    site_v = np.repeat(cells.ring_site, cells.ring_len)
+    v0, v1 = cells.verts, cells.verts[nxt]
+    # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
+    a, b = v0 - sites[site_v], v1 - sites[site_v]
+    area, sx, sy, second = _uniform_moments(a, b, site_v, n)
+    floor = float(density.floor)
+    area_first = np.stack([sx, sy], axis=1)
+    mass, first, second = floor * area, floor * area_first, floor * second
+    if isinstance(density, GaussianMixtureDensity) and not density.is_uniform:
+        gm, gx, gy, gj = _gaussian_moments(cells, v0, v1, sites, density)
+        mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
+    return _Moments(area=area, area_first=area_first, mass=mass, first=first, second=second)
+
+
+# --- partition ---------------------------------------------------------------------------------------------
+
+
+def _empty_partition() -> Partition:
+    z2, z1 = np.zeros((0, 2)), np.zeros(0)
+    return Partition(cells=(), centroids=z2, targets=z2.copy(), masses=z1, costs=z1.copy(), H=0.0)
+
+
+def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Density) -> Partition:
+    """Voronoi partition of `region` among the sites `positions` (N, 2) under `density` (eq. (3)).
+
+    Cells are clipped to the region (any simple polygon; pieces of a cell in a non-convex region are all
+    kept). Masses, centroids and costs are exact polygon integrals for a uniform density and Gauss-Legendre
+    boundary integrals of closed-form antiderivatives for a Gaussian mixture. Coincident sites share a cell
+    and split its mass and cost equally.
+    """
+    pts = np.array(positions, dtype=np.float64)
+    if pts.size == 0:
+        return _empty_partition()
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"positions: expected shape (N, 2), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("positions: values must be finite")
+    n_all = pts.shape[0]
+    reg = _region(region)
+    lo = np.minimum(pts.min(axis=0), reg.bounds[:2])
+    hi = np.maximum(pts.max(axis=0), reg.bounds[2:])
+    centre, half_diag = 0.5 * (lo + hi), 0.5 * float(np.hypot(*(hi - lo)))
+    region_size = float(np.hypot(reg.bounds[2] - reg.bounds[0], reg.bounds[3] - reg.bounds[1]))
+
+    reps, group, tri = _distinct_sites(pts, MERGE_TOL_REL * region_size, centre, half_diag)
+    sites = pts[reps]
+    n = reps.size
+    cells = _voronoi_cells(sites, tri, reg, VERTEX_TOL_REL * half_diag)
+    mom = _moments(cells, sites, density)
+
+    # Zero mass cannot happen inside the region (floor > 0); an empty cell (a site outside the region whose
+    # cell misses it) or a degenerate one falls back to the geometric centroid, else the nearest region point.
+    good = np.isfinite(mom.mass) & (mom.mass > 0)
+    centroids = np.empty((n, 2))
+    centroids[good] = sites[good] + mom.first[good] / mom.mass[good, None]
+    if not np.all(good):
+        geo = ~good & (mom.area > 0)
+        centroids[geo] = sites[geo] + mom.area_first[geo] / mom.area[geo, None]
+        rest = ~good & ~geo
+        centroids[rest] = nearest_inside(sites[rest], region)
+
+    targets = centroids.copy()
+    if not reg.convex:
+        out = np.flatnonzero(~shapely.intersects_xy(region, centroids[:, 0], centroids[:, 1]))
+        if out.size:
+            own = cells.geoms[out] if cells.geoms is not None else np.full(out.size, None)
+            has = np.array([g is not None and not g.is_empty for g in own], dtype=bool)
+            if np.any(has):
+                lines = shapely.shortest_line(own[has].astype(object), shapely.points(centroids[out[has]]))
+                targets[out[has]] = shapely.get_coordinates(lines)[0::2]
+            targets[out[~has]] = nearest_inside(centroids[out[~has]], region)
+
+    rings: list[list[FloatArray]] = [[] for _ in range(n)]
+    verts = cells.verts
+    verts.flags.writeable = False
+    for r in np.flatnonzero(cells.ring_exterior):
+        s0 = cells.ring_start[r]
+        rings[cells.ring_site[r]].append(verts[s0 : s0 + cells.ring_len[r]])
+    ring_tuples = [tuple(x) for x in rings]
+
+    # Back to the input sites: members of a group share the cell and split its integrals equally.
+    local = np.empty(n_all, dtype=np.intp)
+    local[reps] = np.arange(n)
+    gi = local[group]
+    mult = np.bincount(gi, minlength=n).astype(np.float64)[gi]
+    shift = sites[gi] - pts  # |shift| <= merge tolerance: J about p = J_r + 2 (r - p).S_r + |r - p|^2 M
+    costs = (mom.second[gi] + 2.0 * np.einsum("ij,ij->i", shift, mom.first[gi])) + np.einsum(
+        "ij,ij->i", shift, shift
+    ) * mom.mass[gi]
+    costs = costs / mult
+    masses = mom.mass[gi] / mult
+    return Partition(
+        cells=tuple(ring_tuples[g] for g in gi),
+        centroids=centroids[gi],
+        targets=targets[gi],
+        masses=masses,
+        costs=costs,
+        H=float(costs.sum()),
+    )
