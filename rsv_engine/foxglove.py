@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from itertools import chain
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from rsv_engine.scenario import Scenario
 
 __all__ = [
     "AMBER_MARGIN_MV",
@@ -15,7 +19,7 @@ __all__ = [
     "LEVEL_WARNING",
     "LINE_LIST",
     "LINE_LOOP",
-    "SceneStyle",
+    "SceneBuilder",
     "event_log",
     "log_message",
     "scene_update",
@@ -148,21 +152,99 @@ def _line(
     }
 
 
-class SceneStyle:
-    """Sizes of the drawn objects, scaled to the region so a 100 m square and a 5 km bay both read well."""
+_EMPTY: tuple[()] = ()  # shared by every unused primitive list (encodes as [])
+_STAMP_PLACEHOLDER = "@@rsv-stamp@@"  # stands for the timestamp in the cached encoding of the static entities
+_STATION_COLOR = {"r": 0.2, "g": 0.9, "b": 0.4, "a": 0.45}
+_EDGE_COLOR = {"r": 0.9, "g": 0.9, "b": 0.9, "a": 0.8}
+_REGION_COLOR = {"r": 0.8, "g": 0.8, "b": 0.8, "a": 1.0}
+_MODE_COLOR_DICTS = {mode: _color(rgb) for mode, rgb in _MODE_COLORS.items()}
+_OTHER_COLOR = _color((0.7, 0.7, 0.7))
+
+
+class SceneBuilder:
+    """Builds the `foxglove.SceneUpdate` of a run; what only an edit can change is computed once.
+
+    Sizes scale with the region (a boat is 1/40 of its extent), so a 100 m square and a 5 km bay both read
+    well. Entities: `region` (LINE_LOOP), `density` (flat ellipses at 2 sigma, Gaussian mixtures only),
+    `stations` (cylinders of the charging radius, labelled), `voronoi` (cell edges as one LINE_LIST),
+    `centroids` (spheres), `status` (t and H) and one `vehicle/<id>` per boat: an arrow along psi_b coloured
+    by mode, a battery bar whose height is E (empty at E_min, 2 boat lengths at E_max) coloured green / amber
+    / red by the margin h_en, and a label.
+    """
 
     def __init__(
-        self, region: Sequence[Sequence[float]], e_min_mv: float, e_max_mv: float, trigger_mv: float
+        self,
+        region: Sequence[Sequence[float]],
+        *,
+        e_min_mv: float,
+        e_max_mv: float,
+        trigger_mv: float,
+        stations: Sequence[tuple[str, float, float, float]] = (),
+        gaussians: Sequence[tuple[float, float, float, float, float]] = (),
     ) -> None:
+        """`stations` are (id, x, y, radius_m); `gaussians` (mean x, mean y, sigma x, sigma y, weight)."""
         pts = np.asarray(region, dtype=float)
-        extent_m = float(np.max(pts.max(axis=0) - pts.min(axis=0)))
-        self.boat_m = max(extent_m / 40.0, 0.25)  # boat (arrow) length
-        self.bar_height_m = 2.0 * self.boat_m  # battery bar height at E = E_max
-        self.e_min_mv = e_min_mv
-        self.e_max_mv = e_max_mv
-        self.trigger_mv = trigger_mv
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        L = self.boat_m = max(float(np.max(hi - lo)) / 40.0, 0.25)  # boat (arrow) length, m
+        self.bar_height_m = 2.0 * L  # battery bar height at E = E_max, m
+        self.e_min_mv, self.e_max_mv, self.trigger_mv = e_min_mv, e_max_mv, trigger_mv
+        self._status_xy = (float(lo[0]), float(hi[1]) + 2.0 * L)
         ring = [{"x": float(x), "y": float(y), "z": 0.0} for x, y in pts]
-        self.region_line = _line(LINE_LOOP, ring, {"r": 0.8, "g": 0.8, "b": 0.8, "a": 1.0}, thickness_px=2.0)
+        static: list[dict[str, Any]] = [
+            _entity(_STAMP_PLACEHOLDER, "region", lines=[_line(LINE_LOOP, ring, _REGION_COLOR, thickness_px=2.0)])
+        ]  # type: ignore[arg-type]
+        if gaussians:
+            w_max = max(g[4] for g in gaussians)
+            discs = [
+                {
+                    "pose": _pose(mx, my, -0.01),
+                    "size": {"x": 4.0 * sx, "y": 4.0 * sy, "z": 0.01},
+                    "bottom_scale": 1.0,
+                    "top_scale": 1.0,
+                    "color": {"r": 0.6, "g": 0.2, "b": 0.8, "a": 0.10 + 0.25 * w / w_max},
+                }
+                for mx, my, sx, sy, w in gaussians
+            ]
+            static.append(_entity(_STAMP_PLACEHOLDER, "density", cylinders=discs))  # type: ignore[arg-type]
+        static.append(
+            _entity(
+                _STAMP_PLACEHOLDER,  # type: ignore[arg-type]
+                "stations",
+                cylinders=[
+                    {
+                        "pose": _pose(sx, sy, 0.05 * L),
+                        "size": {"x": 2.0 * r, "y": 2.0 * r, "z": 0.1 * L},
+                        "bottom_scale": 1.0,
+                        "top_scale": 1.0,
+                        "color": _STATION_COLOR,
+                    }
+                    for _sid, sx, sy, r in stations
+                ],
+                texts=[_text(sx, sy - 0.8 * L, 0.2 * L, sid, 11.0) for sid, sx, sy, _r in stations],
+            )
+        )
+        self._static = static
+        self._static_bytes: dict[Callable[[Any], bytes], bytes] = {}
+        # Per-vehicle constants.
+        self._arrow_back = 0.5 * L  # the arrow is centred on the boat: its tail half a length behind
+        self._arrow_z = 0.1 * L
+        self._bar_offset = 0.6 * L
+        self._bar_w = 0.2 * L
+        self._bar_min = 0.02 * L
+        self._label_z = self.bar_height_m + 0.5 * L
+        self._sphere = {"x": 0.3 * L, "y": 0.3 * L, "z": 0.3 * L}
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> SceneBuilder:
+        b = scenario.battery
+        return cls(
+            scenario.region,
+            e_min_mv=b.e_min_mv,
+            e_max_mv=b.e_max_mv,
+            trigger_mv=scenario.gains.barrier.trigger_mv,
+            stations=[(s.id, float(s.position[0]), float(s.position[1]), float(s.radius_m)) for s in scenario.stations],
+            gaussians=[(c.mean[0], c.mean[1], c.sigma[0], c.sigma[1], c.weight) for c in scenario.density.components],
+        )
 
     def battery_color(self, h_en_mv: float) -> dict[str, float]:
         if h_en_mv <= self.trigger_mv:
@@ -171,147 +253,132 @@ class SceneStyle:
             return _AMBER
         return _GREEN
 
+    def static_entities(self, stamp: dict[str, int]) -> list[dict[str, Any]]:
+        """Region, density and stations at `stamp`."""
+        return [{**ent, "timestamp": stamp} for ent in self._static]
 
-def scene_update(
-    t_s: float,
-    style: SceneStyle,
-    *,
-    ids: Sequence[str],
-    modes: Sequence[str],
-    x: Sequence[float],
-    y: Sequence[float],
-    psi_b: Sequence[float],
-    energy_mv: Sequence[float],
-    h_en_mv: Sequence[float],
-    cells: Sequence[Sequence[np.ndarray]] = (),
-    centroids: np.ndarray | None = None,
-    stations: Sequence[tuple[str, float, float, float]] = (),
-    gaussians: Sequence[tuple[float, float, float, float, float]] = (),
-    H: float | None = None,
-) -> dict[str, Any]:
-    """A `foxglove.SceneUpdate` of the whole scene at `t_s`.
+    def dynamic_entities(
+        self,
+        t_s: float,
+        stamp: dict[str, int],
+        *,
+        ids: Sequence[str],
+        modes: Sequence[str],
+        x: Sequence[float],
+        y: Sequence[float],
+        psi_b: Sequence[float],
+        energy_mv: Sequence[float],
+        h_en_mv: Sequence[float],
+        cells: Sequence[Sequence[np.ndarray]] = (),
+        centroids: np.ndarray | None = None,
+        H: float | None = None,
+    ) -> list[dict[str, Any]]:
+        """Voronoi edges, centroids, status and the vehicles. Per-vehicle sequences have length N; `cells`
+        are the rings (M, 2) of each cell, `centroids` (K, 2)."""
+        out: list[dict[str, Any]] = []
+        if len(cells):
+            points: list[dict[str, float]] = []
+            indices: list[int] = []
+            for rings in cells:
+                for ring in rings:
+                    # Plain lists from here: numpy's per-call cost dominates for rings of a few vertices.
+                    pts = ring.tolist() if isinstance(ring, np.ndarray) else [list(p) for p in ring]
+                    if len(pts) > 1 and pts[0] == pts[-1]:
+                        pts.pop()  # closed ring: the LINE_LIST closes it through the indices
+                    m = len(pts)
+                    if m < 2:
+                        continue
+                    k0 = len(points)
+                    points.extend([{"x": px, "y": py, "z": 0.0} for px, py, *_ in pts])
+                    nxt = list(range(k0 + 1, k0 + m))
+                    nxt.append(k0)
+                    indices.extend(chain.from_iterable(zip(range(k0, k0 + m), nxt, strict=True)))
+            out.append(_entity(stamp, "voronoi", lines=[_line(LINE_LIST, points, _EDGE_COLOR, indices=indices)]))
+        if centroids is not None and len(centroids):
+            size = self._sphere
+            spheres = [
+                {"pose": {"position": {"x": cx, "y": cy, "z": 0.0}, "orientation": _IDENTITY}, "size": size,
+                 "color": _WHITE}
+                for cx, cy in np.asarray(centroids, dtype=float).tolist()
+            ]  # fmt: skip
+            out.append(_entity(stamp, "centroids", spheres=spheres))
+        if H is not None:
+            sx, sy = self._status_xy
+            out.append(_entity(stamp, "status", texts=[_text(sx, sy, 0.0, f"t = {t_s:.1f} s   H = {H:.4g}")]))
 
-    Per-vehicle sequences have length N. `cells` are the rings (M, 2) of each cell, `centroids` (K, 2),
-    `stations` (id, x, y, radius_m), `gaussians` (mean x, mean y, sigma x, sigma y, weight). Entities:
-    `region` (LINE_LOOP), `density` (flat ellipses at 2 sigma), `stations` (cylinders of the charging radius,
-    labelled), `voronoi` (cell edges as one LINE_LIST), `centroids` (spheres) and one `vehicle/<id>` per boat
-    (an arrow along psi_b coloured by mode, a battery bar whose height is E, coloured green/amber/red by the
-    margin h_en, and a label).
-    """
-    stamp = timestamp(t_s)
-    L = style.boat_m
-    entities: list[dict[str, Any]] = [_entity(stamp, "region", lines=[style.region_line])]
-
-    if gaussians:
-        w_max = max(g[4] for g in gaussians)
-        discs = [
-            {
-                "pose": _pose(mx, my, -0.01),
-                "size": {"x": 4.0 * sx, "y": 4.0 * sy, "z": 0.01},
-                "bottom_scale": 1.0,
-                "top_scale": 1.0,
-                "color": {"r": 0.6, "g": 0.2, "b": 0.8, "a": 0.10 + 0.25 * w / w_max},
+        e_min, span = self.e_min_mv, max(self.e_max_mv - self.e_min_mv, 1e-9)
+        back, az, off, w = self._arrow_back, self._arrow_z, self._bar_offset, self._bar_w
+        L, bar_full, bar_min, label_z = self.boat_m, self.bar_height_m, self._bar_min, self._label_z
+        for vid, mode, px, py, yaw, e, h_en in zip(ids, modes, x, y, psi_b, energy_mv, h_en_mv, strict=True):
+            c, s = math.cos(yaw), math.sin(yaw)
+            bar_h = max(min(max((e - e_min) / span, 0.0), 1.0) * bar_full, bar_min)
+            arrow = {
+                "pose": {
+                    "position": {"x": px - back * c, "y": py - back * s, "z": az},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)},
+                },
+                "shaft_length": 0.65 * L,
+                "shaft_diameter": 0.18 * L,
+                "head_length": 0.35 * L,
+                "head_diameter": 0.40 * L,
+                "color": _MODE_COLOR_DICTS.get(mode, _OTHER_COLOR),
             }
-            for mx, my, sx, sy, w in gaussians
-        ]
-        entities.append(_entity(stamp, "density", cylinders=discs))
-
-    entities.append(
-        _entity(
-            stamp,
-            "stations",
-            cylinders=[
+            bar = {
+                "pose": {"position": {"x": px + off, "y": py + off, "z": bar_h / 2}, "orientation": _IDENTITY},
+                "size": {"x": w, "y": w, "z": bar_h},
+                "color": self.battery_color(h_en),
+            }
+            label = {
+                "pose": {"position": {"x": px, "y": py, "z": label_z}, "orientation": _IDENTITY},
+                "billboard": True,
+                "font_size": 13.0,
+                "scale_invariant": True,
+                "color": _WHITE,
+                "text": f"{vid} {mode} {e:.0f} mV",
+            }
+            out.append(
                 {
-                    "pose": _pose(sx, sy, 0.05 * L),
-                    "size": {"x": 2.0 * r, "y": 2.0 * r, "z": 0.1 * L},
-                    "bottom_scale": 1.0,
-                    "top_scale": 1.0,
-                    "color": {"r": 0.2, "g": 0.9, "b": 0.4, "a": 0.45},
+                    "timestamp": stamp,
+                    "frame_id": FRAME_ID,
+                    "id": f"vehicle/{vid}",
+                    "lifetime": _ZERO_DURATION,
+                    "frame_locked": False,
+                    "metadata": [
+                        {"key": "mode", "value": mode},
+                        {"key": "E_mv", "value": f"{e:.1f}"},
+                        {"key": "h_en_mv", "value": f"{h_en:.1f}"},
+                    ],
+                    "arrows": [arrow],
+                    "cubes": [bar],
+                    "spheres": _EMPTY,
+                    "cylinders": _EMPTY,
+                    "lines": _EMPTY,
+                    "triangles": _EMPTY,
+                    "texts": [label],
+                    "models": _EMPTY,
                 }
-                for _sid, sx, sy, r in stations
-            ],
-            texts=[_text(sx, sy - 0.8 * L, 0.2 * L, sid, 11.0) for sid, sx, sy, _r in stations],
-        )
-    )
+            )
+        return out
 
-    if len(cells):
-        points: list[dict[str, float]] = []
-        indices: list[int] = []
-        for rings in cells:
-            for ring in rings:
-                arr = np.asarray(ring, dtype=float)
-                if len(arr) > 1 and np.array_equal(arr[0], arr[-1]):
-                    arr = arr[:-1]
-                m = len(arr)
-                if m < 2:
-                    continue
-                k0 = len(points)
-                points.extend({"x": px, "y": py, "z": 0.0} for px, py in arr.tolist())
-                for k in range(m):
-                    indices.append(k0 + k)
-                    indices.append(k0 + (k + 1) % m)
-        entities.append(
-            _entity(
-                stamp,
-                "voronoi",
-                lines=[_line(LINE_LIST, points, {"r": 0.9, "g": 0.9, "b": 0.9, "a": 0.8}, indices=indices)],
-            )
-        )
-    if centroids is not None and len(centroids):
-        d = 0.3 * L
-        entities.append(
-            _entity(
-                stamp,
-                "centroids",
-                spheres=[
-                    {"pose": _pose(cx, cy, 0.0), "size": {"x": d, "y": d, "z": d}, "color": _WHITE}
-                    for cx, cy in np.asarray(centroids, dtype=float).tolist()
-                ],
-            )
-        )
+    def message(self, t_s: float, **dynamic: Any) -> dict[str, Any]:
+        """The whole `foxglove.SceneUpdate` at `t_s` (keyword arguments as for `dynamic_entities`)."""
+        stamp = timestamp(t_s)
+        return {"deletions": [], "entities": self.static_entities(stamp) + self.dynamic_entities(t_s, stamp, **dynamic)}
 
-    span = max(style.e_max_mv - style.e_min_mv, 1e-9)
-    for vid, mode, px, py, yaw, e, h_en in zip(ids, modes, x, y, psi_b, energy_mv, h_en_mv, strict=True):
-        frac = min(max((e - style.e_min_mv) / span, 0.0), 1.0)
-        bar_h = max(frac * style.bar_height_m, 0.02 * L)
-        entities.append(
-            _entity(
-                stamp,
-                f"vehicle/{vid}",
-                metadata=[
-                    {"key": "mode", "value": mode},
-                    {"key": "E_mv", "value": f"{e:.1f}"},
-                    {"key": "h_en_mv", "value": f"{h_en:.1f}"},
-                ],
-                arrows=[
-                    {
-                        "pose": _pose(
-                            px - 0.5 * L * math.cos(yaw), py - 0.5 * L * math.sin(yaw), 0.1 * L, yaw
-                        ),
-                        "shaft_length": 0.65 * L,
-                        "shaft_diameter": 0.18 * L,
-                        "head_length": 0.35 * L,
-                        "head_diameter": 0.40 * L,
-                        "color": _color(_MODE_COLORS.get(mode, (0.7, 0.7, 0.7))),
-                    }
-                ],
-                cubes=[
-                    {
-                        "pose": _pose(px + 0.6 * L, py + 0.6 * L, bar_h / 2),
-                        "size": {"x": 0.2 * L, "y": 0.2 * L, "z": bar_h},
-                        "color": style.battery_color(h_en),
-                    }
-                ],
-                texts=[_text(px, py, style.bar_height_m + 0.5 * L, f"{vid} {mode} {e:.0f} mV")],
-            )
-        )
-    if H is not None:
-        pts = style.region_line["points"]
-        top = max(p["y"] for p in pts)
-        left = min(p["x"] for p in pts)
-        entities.append(
-            _entity(
-                stamp, "status", texts=[_text(left, top + 2.0 * L, 0.0, f"t = {t_s:.1f} s   H = {H:.4g}")]
-            )
-        )
-    return {"deletions": [], "entities": entities}
+    def encode(self, t_s: float, encode: Callable[[Any], bytes], **dynamic: Any) -> bytes:
+        """`message(...)` as JSON bytes with `encode`; the static entities are encoded once and reused."""
+        static = self._static_bytes.get(encode)
+        if static is None:
+            static = self._static_bytes[encode] = encode(self._static)[1:-1]
+        stamp = timestamp(t_s)
+        ts = b'{"sec":%d,"nsec":%d}' % (stamp["sec"], stamp["nsec"])
+        parts = [static.replace(b'"' + _STAMP_PLACEHOLDER.encode() + b'"', ts)]
+        dyn = encode(self.dynamic_entities(t_s, stamp, **dynamic))[1:-1]
+        if dyn:
+            parts.append(dyn)
+        return b'{"deletions":[],"entities":[' + b",".join(parts) + b"]}"
+
+
+def scene_update(t_s: float, builder: SceneBuilder, **dynamic: Any) -> dict[str, Any]:
+    """A `foxglove.SceneUpdate` of the whole scene at `t_s` (see `SceneBuilder.dynamic_entities`)."""
+    return builder.message(t_s, **dynamic)

@@ -180,6 +180,11 @@ def params_schema() -> dict[str, Any]:
     }
 
 
+@cache
+def _topic_schema_bytes() -> tuple[tuple[str, str, bytes], ...]:
+    return tuple((topic, name, json.dumps(schema).encode()) for topic, (name, schema) in topic_schemas().items())
+
+
 def topic_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
     """Topic -> (schema name, JSON schema) for every channel of a run log."""
     out: dict[str, tuple[str, dict[str, Any]]] = {}
@@ -231,10 +236,8 @@ class McapRecorder(SimObserverBase):
         self._channels: dict[str, int] = {}
         self._finished = False
         self._ids: list[str] = []
-        self._style: foxglove.SceneStyle | None = None
+        self._scene: foxglove.SceneBuilder | None = None
         self._scene_scenario: Scenario | None = None
-        self._stations: list[tuple[str, float, float, float]] = []
-        self._gaussians: list[tuple[float, float, float, float, float]] = []
         self._next_fleet = 0  # index k of the next /fleet sample, due at k / fleet_rate_hz
         self._next_scene = 0
         self._last_fleet_ns = -1
@@ -360,8 +363,8 @@ class McapRecorder(SimObserverBase):
             use_chunking=chunked,
         )
         writer.start(profile="", library=f"rsv-coverage/{engine_version()}")
-        for topic, (name, schema) in topic_schemas().items():
-            schema_id = writer.register_schema(name, SCHEMA_ENCODING, json.dumps(schema).encode())
+        for topic, name, schema in _topic_schema_bytes():
+            schema_id = writer.register_schema(name, SCHEMA_ENCODING, schema)
             self._channels[topic] = writer.register_channel(topic, MESSAGE_ENCODING, schema_id)
         self._writer = writer
         scenario_json = scenario.model_dump(mode="json")
@@ -387,54 +390,47 @@ class McapRecorder(SimObserverBase):
         self.flush()
 
     def _write(self, topic: str, t_s: float, message: Any) -> None:
+        self._write_bytes(topic, t_s, encode_json(message))
+
+    def _write_bytes(self, topic: str, t_s: float, data: bytes) -> None:
         assert self._writer is not None
-        self._writer.add_message(self._channels[topic], t_ns(t_s), encode_json(message), time.time_ns())
+        self._writer.add_message(self._channels[topic], t_ns(t_s), data, time.time_ns())
         self.message_counts[topic] += 1
 
     # --- messages -------------------------------------------------------------------------------------
 
     def _write_fleet(self, state: Any) -> None:
-        columns = [np.asarray(getattr(state, name), dtype=float).tolist() for name in FLEET_SCALARS]
+        rows = np.array([getattr(state, name) for name in FLEET_SCALARS], dtype=float).T.tolist()
         targets = np.asarray(state.target, dtype=float).tolist()
-        vehicles = [
-            dict(zip(_FLEET_KEYS, row, strict=True))
-            for row in zip(self._ids, list(state.modes), *columns, targets, strict=True)
-        ]
+        vehicles = []
+        for vid, mode, row, target in zip(self._ids, state.modes, rows, targets, strict=True):
+            rec = {"id": vid, "mode": mode}
+            rec.update(zip(FLEET_SCALARS, row, strict=True))
+            rec["target"] = target
+            vehicles.append(rec)
         t = float(state.t_s)
-        self._write("/fleet", t, {"t_s": t, "vehicles": vehicles})
+        self._write_bytes("/fleet", t, encode_json({"t_s": t, "vehicles": vehicles}))
         self._last_fleet_ns = t_ns(t)
 
     def _write_scene(self, sim: Simulation, state: Any) -> None:
         scenario: Scenario = sim.scenario
-        if self._style is None or scenario is not self._scene_scenario:
-            b = scenario.battery
-            self._style = foxglove.SceneStyle(
-                scenario.region, b.e_min_mv, b.e_max_mv, scenario.gains.barrier.trigger_mv
-            )
-            self._stations = [
-                (s.id, float(s.position[0]), float(s.position[1]), float(s.radius_m))
-                for s in scenario.stations
-            ]
-            self._gaussians = [
-                (c.mean[0], c.mean[1], c.sigma[0], c.sigma[1], c.weight) for c in scenario.density.components
-            ]
+        if self._scene is None or scenario is not self._scene_scenario:
+            self._scene = foxglove.SceneBuilder.from_scenario(scenario)
             self._scene_scenario = scenario
         partition = sim.partition
         t = float(state.t_s)
-        msg = foxglove.scene_update(
+        data = self._scene.encode(
             t,
-            self._style,
+            encode_json,
             ids=self._ids,
-            modes=list(state.modes),
-            x=np.asarray(state.x, dtype=float).tolist(),
-            y=np.asarray(state.y, dtype=float).tolist(),
-            psi_b=np.asarray(state.psi_b, dtype=float).tolist(),
-            energy_mv=np.asarray(state.E, dtype=float).tolist(),
-            h_en_mv=np.asarray(state.h_en, dtype=float).tolist(),
+            modes=state.modes,
+            x=state.x.tolist(),
+            y=state.y.tolist(),
+            psi_b=state.psi_b.tolist(),
+            energy_mv=state.E.tolist(),
+            h_en_mv=state.h_en.tolist(),
             cells=partition.cells if partition is not None else (),
             centroids=partition.centroids if partition is not None else None,
-            stations=self._stations,
-            gaussians=self._gaussians,
             H=float(partition.H) if partition is not None else None,
         )
-        self._write("/scene", t, msg)
+        self._write_bytes("/scene", t, data)

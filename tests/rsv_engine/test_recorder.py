@@ -1,0 +1,270 @@
+"""The MCAP run log: schema-valid on every topic, Foxglove-readable, crash-safe under SIGKILL."""
+
+import json
+import math
+import os
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from jsonschema.validators import validator_for
+from mcap.reader import NonSeekingReader, make_reader
+from mcap.stream_reader import StreamReader
+
+from rsv_engine.presets import get_preset
+from rsv_engine.recorder import TOPICS, McapRecorder
+from rsv_engine.simulation import Simulation
+
+BIN = Path(sys.executable).parent
+RSV = (
+    [str(BIN / "rsv")] if (BIN / "rsv").exists() else [sys.executable, "-c", "from rsv_engine.cli import main; main()"]
+)
+
+
+def rsv(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([*RSV, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def read_topics(path: Path, *topics: str) -> dict[str, list[tuple[dict, int]]]:
+    """Decoded messages and log times of some topics, with the seeking reader (needs a footer)."""
+    out: dict[str, list[tuple[dict, int]]] = {t: [] for t in topics}
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(topics=list(topics), log_time_order=False):
+            out[channel.topic].append((json.loads(message.data), message.log_time))
+    return out
+
+
+def read_prefix(path: Path) -> tuple[list, list, Exception | None]:
+    """Messages and channels of a possibly cut file with the standard non-seeking reader, up to the cut."""
+    messages, error = [], None
+    reader = NonSeekingReader(open(path, "rb"))
+    channels: dict[int, str] = {}
+    try:
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            channels[channel.id] = channel.topic
+            messages.append(message)
+    except Exception as exc:  # the reader stops at the cut with an mcap/struct/zstd error
+        error = exc
+    return messages, list(channels.values()), error
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    """A whole 700 s paper run through `rsv simulate`, as every user run is recorded."""
+    out = tmp_path_factory.mktemp("paper")
+    proc = rsv("simulate", "--preset", "paper", "--out", str(out), timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out
+
+
+def test_simulate_writes_the_log_beside_the_summary(paper_run):
+    out = paper_run
+    assert (out / "summary.json").is_file() and (out / "run.mcap").is_file()
+    assert (out / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
+
+
+def test_every_message_validates_against_its_channel_schema(paper_run):
+    out = paper_run
+    validators = {}
+    n = 0
+    with open(out / "run.mcap", "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        for channel in summary.channels.values():
+            schema = summary.schemas[channel.schema_id]
+            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+            doc = json.loads(schema.data)
+            cls = validator_for(doc)
+            cls.check_schema(doc)
+            validators[channel.id] = cls(doc)
+        for _schema, channel, message in reader.iter_messages(log_time_order=False):
+            errors = list(validators[channel.id].iter_errors(json.loads(message.data)))
+            assert not errors, f"{channel.topic} at {message.log_time}: {errors[0].message} at {list(errors[0].path)}"
+            n += 1
+    assert n == summary.statistics.message_count and n > 10_000
+    assert {c.topic for c in summary.channels.values()} == set(TOPICS)
+
+
+def test_reader_reads_the_file_end_to_end(paper_run):
+    path = paper_run / "run.mcap"
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        stats = reader.get_summary().statistics
+        n = sum(1 for _ in reader.iter_messages())
+    assert n == stats.message_count
+    # The sequential reader agrees and reaches the footer without error.
+    streamed, _, error = read_prefix(path)
+    assert error is None and len(streamed) == stats.message_count
+    records = list(StreamReader(open(path, "rb"), validate_crcs=True).records)
+    assert type(records[-1]).__name__ == "Footer"
+
+
+def test_topics_rates_and_log_times(paper_run):
+    out = paper_run
+    by_topic = read_topics(out / "run.mcap", "/scenario", "/fleet", "/scene", "/coverage", "/summary")
+    summary = json.loads((out / "summary.json").read_text())
+    duration = summary["sim_time_s"]
+    # /scenario once at t = 0 and the same scenario as MCAP metadata.
+    ((scenario, t0),) = by_topic["/scenario"]
+    assert t0 == 0 and scenario == get_preset("paper").model_dump(mode="json")
+    with open(out / "run.mcap", "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert json.loads(meta["scenario"]["json"]) == scenario
+    # /fleet at 20 Hz of simulation time; log time = simulation time in ns.
+    fleet = by_topic["/fleet"]
+    times = np.array([m["t_s"] for m, _ in fleet])
+    assert len(fleet) == round(duration * 20) + 1
+    assert np.allclose(np.diff(times), 0.05, atol=1e-9)
+    assert all(lt == round(m["t_s"] * 1e9) for m, lt in fleet)
+    assert all(len(m["vehicles"]) == 6 for m, _ in fleet)
+    # /scene at ~5 Hz, /coverage at every CVT update (10 Hz), /summary = summary.json at the end.
+    assert len(by_topic["/scene"]) == round(duration * 5) + 1
+    assert abs(len(by_topic["/coverage"]) - duration * 10) <= 20
+    ((final, t_end),) = by_topic["/summary"]
+    assert t_end == round(duration * 1e9)
+    assert {k: v for k, v in final.items() if k != "wall_time_s" and k != "real_time_factor"} == {
+        k: v for k, v in summary.items() if k != "wall_time_s" and k != "real_time_factor"
+    }
+    # /coverage carries polygons, centroids, masses and H.
+    cov, _ = by_topic["/coverage"][-1]
+    assert math.isclose(cov["H"], sum(c["cost"] for c in cov["cells"]), rel_tol=1e-9)
+    assert sum(c["mass"] for c in cov["cells"]) == pytest.approx(100.0 * 100.0, rel=1e-6)
+
+
+def test_events_are_foxglove_logs_of_the_mode_changes(paper_run):
+    out = paper_run
+    logs = [m for m, _lt in read_topics(out / "run.mcap", "/events")["/events"]]
+    summary = json.loads((out / "summary.json").read_text())
+    modes = [e for e in summary["events"]]
+    mode_logs = [m for m in logs if "->" in m["message"]]
+    assert len(mode_logs) == len(modes) and modes
+    for log, event in zip(mode_logs, modes, strict=True):
+        assert log["level"] == 2 and log["name"] == event["vehicle"]  # INFO, named after the vehicle
+        assert log["timestamp"]["sec"] + log["timestamp"]["nsec"] * 1e-9 == pytest.approx(event["t_s"], abs=1e-9)
+    alerts = [m for m in logs if m["level"] == 3]
+    assert len(alerts) == len(summary["alerts"])
+
+
+def test_scene_update_draws_boats_cells_stations_and_battery_bars(paper_run):
+    got = read_topics(paper_run / "run.mcap", "/fleet", "/scene")
+    fleet = {lt: m for m, lt in got["/fleet"]}
+    scenes = got["/scene"]
+    scenario = get_preset("paper")
+    stations = {s.id: s for s in scenario.stations}
+    for scene, lt in scenes[:: max(1, len(scenes) // 40)]:
+        assert scene["deletions"] == []
+        ents = {e["id"]: e for e in scene["entities"]}
+        for e in ents.values():
+            assert e["frame_id"] == "map"
+            assert e["timestamp"]["sec"] * 10**9 + e["timestamp"]["nsec"] == lt
+        state = {v["id"]: v for v in fleet[lt]["vehicles"]}
+        for vid, v in state.items():
+            ent = ents[f"vehicle/{vid}"]
+            (arrow,) = ent["arrows"]
+            q = arrow["pose"]["orientation"]
+            assert math.isclose(q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2, 1.0, rel_tol=1e-9)
+            heading = 2 * math.atan2(q["z"], q["w"])
+            assert abs(math.remainder(heading - v["psi_b"], 2 * math.pi)) < 1e-9
+            (bar,) = ent["cubes"]
+            frac = (v["E"] - 3000.0) / 1200.0
+            assert bar["size"]["z"] == pytest.approx(max(frac, 0.01) * 2 * 2.5, rel=1e-9)
+            expected = (0.15, 0.80, 0.25) if v["h_en"] > 100 else (1.0, 0.7, 0.0) if v["h_en"] > 1 else (0.9, 0.1, 0.1)
+            assert (bar["color"]["r"], bar["color"]["g"], bar["color"]["b"]) == expected
+            (label,) = ent["texts"]
+            assert label["text"].startswith(f"{vid} {v['mode']}")
+        cyl = ents["stations"]["cylinders"]
+        assert [c["size"]["x"] for c in cyl] == [2 * s.radius_m for s in stations.values()]
+        if lt == 0:  # the first scene is drawn before the first CVT update
+            assert "voronoi" not in ents and "centroids" not in ents
+            continue
+        (edges,) = ents["voronoi"]["lines"]
+        assert edges["type"] == 2 and len(edges["indices"]) % 2 == 0
+        assert max(edges["indices"]) < len(edges["points"])
+        n_active = sum(v["mode"] in ("COVER", "LEAVE") for v in state.values())
+        assert len(ents["centroids"]["spheres"]) == n_active
+
+
+def test_timed_flush_bounds_what_a_crash_loses(tmp_path):
+    """Without finishing the file, what is on disk lags the simulation by at most the flush interval."""
+    path = tmp_path / "live.mcap"
+    interval = 0.25
+    # Chunks far larger than what a second of this run writes: only the timed flush puts data on disk.
+    rec = McapRecorder(path, flush_interval_s=interval, chunk_size=512 * 1024 * 1024)
+    sim = Simulation(get_preset("paper"), observers=[rec])
+    history: list[tuple[float, float]] = []  # (wall, sim time) after each step
+    start = time.monotonic()
+    while time.monotonic() - start < 1.5:
+        sim.step()
+        history.append((time.monotonic(), sim.t_s))
+    now = time.monotonic()
+    messages, _, _error = read_prefix(path)
+    assert rec.n_flushes >= 4
+    last_on_disk = max(m.log_time for m in messages) * 1e-9
+    # The sim time reached `interval` (plus one step of slack) before now must be on disk.
+    reached = max(t for w, t in history if w <= now - interval - 0.05)
+    assert last_on_disk >= reached - 0.05 - 1e-9, (last_on_disk, reached, sim.t_s)
+    assert last_on_disk < sim.t_s  # nothing was finished: the test really reads a prefix
+    rec.close()
+
+
+def _progress_sim_time(stderr: str) -> float | None:
+    """The last sim time in the CLI's progress output, if it prints one."""
+    found = re.findall(r"(\d+(?:\.\d+)?)/\d+(?:\.\d+)? sim s", stderr)
+    return float(found[-1]) if found else None
+
+
+def test_sigkill_at_random_moments_leaves_a_recoverable_log(tmp_path):
+    rng = random.Random(int(os.environ.get("RSV_KILL_SEED", "20261214")))
+    # Five moments spread over the first seconds of a long run: one random delay in each of five windows.
+    delays = [rng.uniform(0.3 + 0.5 * k, 0.8 + 0.5 * k) for k in range(5)]
+    for k, delay in enumerate(delays):
+        out = tmp_path / f"kill{k}"
+        proc = subprocess.Popen(
+            [*RSV, "simulate", "--preset", "paper", "--out", str(out)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        log = out / "run.mcap"
+        try:
+            deadline = time.monotonic() + 60
+            while not (log.exists() and log.stat().st_size > 0):  # the recorder has started
+                assert proc.poll() is None, proc.stderr.read()[-2000:]
+                assert time.monotonic() < deadline
+                time.sleep(0.01)
+            time.sleep(delay)
+            kill_wall_ns = time.time_ns()
+            os.kill(proc.pid, signal.SIGKILL)
+            _, stderr = proc.communicate(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+        assert proc.returncode == -signal.SIGKILL, "the run ended before the kill: use a longer run"
+        messages, _, _ = read_prefix(log)
+        assert messages, f"kill {k} after {delay:.2f} s: nothing readable"
+        last = max(messages, key=lambda m: m.publish_time)
+        lag_s = (kill_wall_ns - last.publish_time) * 1e-9
+        # Readable up to ~1 s of wall time before the kill (1 s flush interval + scheduling slack).
+        assert lag_s <= 1.5, f"kill {k} after {delay:.2f} s: the file stops {lag_s:.2f} s before the kill"
+        reached = _progress_sim_time(stderr)
+        last_t = max(m.log_time for m in messages) * 1e-9
+        if reached is not None:
+            # Cross-check on the CLI's own clock: its progress line is at most ~0.5 s old, so the log may end
+            # at most ~1.5 s of wall time (at the run's real-time factor) before the sim time it printed.
+            rtf = reached / delay
+            assert last_t >= reached - 1.5 * rtf - 1.0, (last_t, reached, rtf)
+        # `rsv log recover` writes a finished file that the standard (seeking) reader opens.
+        fixed = tmp_path / f"fixed{k}.mcap"
+        rec = rsv("log", "recover", str(log), str(fixed))
+        assert rec.returncode == 0, rec.stderr
+        kept = int(re.search(r"kept (\d+) messages", rec.stdout).group(1))
+        assert kept == len(messages)
+        with open(fixed, "rb") as f:
+            reader = make_reader(f)
+            assert reader.get_summary().statistics.message_count == kept
+            again = list(reader.iter_messages(log_time_order=False))
+        assert [m.data for _s, _c, m in again] == [m.data for m in messages]
