@@ -1,0 +1,329 @@
+"""Voronoi partition and the integrals of eq. (3): geometry, exactness, robustness on degenerate sites."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from scipy.special import erfc
+
+from rsv_engine.coverage import Partition, nearest_inside, partition
+from rsv_engine.density import Density, GaussianMixtureDensity, UniformDensity
+
+SQUARE = shapely.box(0.0, 0.0, 100.0, 100.0)
+L_SHAPE = shapely.Polygon([(0, 0), (120, 0), (120, 40), (50, 40), (50, 100), (0, 100)])
+UNIFORM = UniformDensity(floor=1.0)
+MIXTURE = GaussianMixtureDensity(
+    floor=0.2,
+    means=np.array([[70.0, 70.0], [30.0, 60.0], [95.0, 10.0]]),
+    sigmas=np.array([[12.0, 12.0], [8.0, 20.0], [5.0, 3.0]]),
+    weights=np.array([3.0, 1.5, 4.0]),
+)
+
+
+# --- helpers -------------------------------------------------------------------------------------------
+
+
+def _cell_geometry(p: Partition, i: int) -> shapely.Geometry:
+    return shapely.MultiPolygon([shapely.Polygon(r) for r in p.cells[i]])
+
+
+def _subdivide(tri: np.ndarray, levels: int) -> np.ndarray:
+    """Split triangles (T, 3, 2) into 4**levels congruent pieces each."""
+    for _ in range(levels):
+        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+        ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
+        tri = np.concatenate([np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+    return tri
+
+
+def _reference(geom: shapely.Geometry, site: np.ndarray, density: Density, levels: int = 3, m: int = 14):
+    """Mass, centroid and cost of a cell by a collapsed-square Gauss rule on its subdivided triangles."""
+    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(geom))
+    tri = np.stack([shapely.get_coordinates(t)[:3] for t in tris])
+    tri = _subdivide(tri, levels)
+    x, w = np.polynomial.legendre.leggauss(m)
+    x, w = (x + 1) / 2, w / 2
+    u, v = np.meshgrid(x, x, indexing="ij")
+    wu = np.outer(w, w) * (1 - u)  # Duffy: (u, v) -> (u, v (1 - u)), Jacobian 1 - u
+    r, s = u.ravel(), (v * (1 - u)).ravel()
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    det = np.abs((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    pts = a[:, None] + r[None, :, None] * (b - a)[:, None] + s[None, :, None] * (c - a)[:, None]
+    wts = (det[:, None] * wu.ravel()[None, :]).ravel()
+    pts = pts.reshape(-1, 2)
+    phi = density.evaluate(pts)
+    mass = float(np.sum(wts * phi))
+    first = (wts * phi) @ pts
+    cost = float(np.sum(wts * phi * np.sum((pts - site) ** 2, axis=1)))
+    return mass, first / mass, cost
+
+
+def _total_mass(region: shapely.Geometry, density: Density) -> float:
+    return _reference(region, np.zeros(2), density, levels=4)[0]
+
+
+def _assert_partition_invariants(p: Partition, pts: np.ndarray, region: shapely.Geometry, mass: float) -> None:
+    assert p.masses.sum() == pytest.approx(mass, rel=1e-9)
+    assert np.all(p.masses >= 0) and np.all(p.costs >= 0)
+    assert p.H == pytest.approx(p.costs.sum())
+    grown = region.buffer(1e-7)
+    assert all(grown.covers(shapely.Point(t)) for t in p.targets)
+    unique = {id(c): i for i, c in enumerate(p.cells)}
+    geoms = [_cell_geometry(p, i) for i in unique.values()]
+    assert sum(g.area for g in geoms) == pytest.approx(region.area, rel=1e-9)
+    # Snap-rounded union: plain GEOS overlay can misjudge edges that coincide up to an ulp.
+    assert shapely.union_all(geoms, grid_size=1e-9).area == pytest.approx(region.area, rel=1e-9)
+    for i, q in enumerate(pts):
+        if region.buffer(-1e-9).contains(shapely.Point(q)):
+            assert _cell_geometry(p, i).buffer(1e-7).covers(shapely.Point(q))
+
+
+# --- geometry with uniform density ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("region", [SQUARE, L_SHAPE], ids=["square", "l_shape"])
+def test_uniform_cells_partition_the_region(region: shapely.Polygon) -> None:
+    rng = np.random.default_rng(3)
+    pts = np.array([p.coords[0] for p in shapely.points(rng.uniform(0, 120, size=(400, 2)))])
+    pts = pts[shapely.contains_xy(region, pts[:, 0], pts[:, 1])][:40]
+    p = partition(pts, region, UNIFORM)
+    assert p.n == len(pts)
+    geoms = [_cell_geometry(p, i) for i in range(p.n)]
+    assert sum(g.area for g in geoms) == pytest.approx(region.area, rel=1e-12)
+    np.testing.assert_allclose(p.masses, [g.area for g in geoms], rtol=1e-12)
+    for i, g in enumerate(geoms):
+        assert g.buffer(1e-9).covers(shapely.Point(pts[i])), "each site lies in its own cell"
+        assert region.buffer(1e-9).covers(g)
+        for j in range(i + 1, len(geoms)):
+            assert g.intersection(geoms[j], grid_size=1e-9).area < 1e-9, "cells do not overlap"
+    for rings in p.cells:
+        for ring in rings:
+            assert ring.shape[1] == 2 and ring.shape[0] >= 3
+            assert not np.array_equal(ring[0], ring[-1]), "rings are not closed"
+            assert shapely.LinearRing(ring).is_ccw
+
+
+def test_non_convex_region_keeps_every_piece_of_a_cell() -> None:
+    # A site in the gap of a U: its cell reaches into both arms, which the gap separates.
+    u_shape = shapely.Polygon([(0, 0), (100, 0), (100, 100), (60, 100), (60, 30), (40, 30), (40, 100), (0, 100)])
+    pts = np.array([[50.0, 10.0], [50.0, 60.0], [10.0, 90.0], [90.0, 90.0]])
+    p = partition(pts, u_shape, UNIFORM)
+    assert sum(_cell_geometry(p, i).area for i in range(4)) == pytest.approx(u_shape.area, rel=1e-12)
+    assert len(p.cells[1]) == 2
+    assert p.masses[1] == pytest.approx(sum(shapely.Polygon(r).area for r in p.cells[1]), rel=1e-12)
+
+
+@pytest.mark.parametrize("region", [SQUARE, L_SHAPE], ids=["square", "l_shape"])
+def test_uniform_centroids_equal_shapely_centroids(region: shapely.Polygon) -> None:
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(1, 99, size=(30, 2))
+    p = partition(pts, region, UNIFORM)
+    for i in range(p.n):
+        g = _cell_geometry(p, i)
+        if g.area > 0:
+            np.testing.assert_allclose(p.centroids[i], g.centroid.coords[0], rtol=0, atol=1e-9)
+
+
+def test_single_site_at_square_centre_has_cost_side4_over_6() -> None:
+    side = 100.0
+    p = partition([[50.0, 50.0]], SQUARE, UniformDensity(floor=2.0))
+    assert p.masses[0] == pytest.approx(2.0 * side**2, rel=1e-15)
+    np.testing.assert_allclose(p.centroids, [[50.0, 50.0]], atol=1e-12)
+    assert p.H == pytest.approx(2.0 * side**4 / 6.0, rel=1e-14)
+
+
+def test_two_sites_split_square_in_halves() -> None:
+    p = partition([[25.0, 50.0], [75.0, 50.0]], SQUARE, UNIFORM)
+    np.testing.assert_allclose(p.masses, [5000.0, 5000.0], rtol=1e-14)
+    np.testing.assert_allclose(p.centroids, [[25.0, 50.0], [75.0, 50.0]], atol=1e-12)
+    # int over [0, 50] x [0, 100] of (x - 25)^2 + (y - 50)^2 = 100 * 50^3/12 + 50 * 100^3/12
+    np.testing.assert_allclose(p.costs, 100 * 50**3 / 12 + 50 * 100**3 / 12, rtol=1e-14)
+
+
+def test_uniform_cost_is_second_moment_about_the_site() -> None:
+    pts = np.random.default_rng(5).uniform(0, 100, size=(8, 2))
+    for region in (SQUARE, L_SHAPE):
+        p = partition(pts, region, UNIFORM)
+        for i in range(p.n):
+            g = _cell_geometry(p, i)
+            if g.area > 1e-9:
+                mass, _, cost = _reference(g, pts[i], UNIFORM, levels=0, m=4)  # degree 2: exact
+                assert p.costs[i] == pytest.approx(cost, rel=1e-11)
+                assert p.masses[i] == pytest.approx(mass, rel=1e-12)
+
+
+def test_cells_far_from_the_origin_keep_precision() -> None:
+    # Site-relative integrals: a 1 m cell at 1e6 m must not lose digits to |p|^2 M - 2 p.S + J.
+    region = shapely.box(1e6, 1e6, 1e6 + 1.0, 1e6 + 1.0)
+    p = partition([[1e6 + 0.5, 1e6 + 0.5]], region, UNIFORM)
+    assert p.H == pytest.approx(1.0 / 6.0, rel=1e-9)
+
+
+# --- Gaussian mixtures ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("region", [SQUARE, L_SHAPE], ids=["square", "l_shape"])
+def test_mixture_integrals_match_fine_reference(region: shapely.Polygon) -> None:
+    rng = np.random.default_rng(6)
+    pts = rng.uniform(2, 98, size=(12, 2))
+    p = partition(pts, region, MIXTURE)
+    for i in range(p.n):
+        g = _cell_geometry(p, i)
+        if g.area < 1e-6:
+            continue
+        mass, centroid, cost = _reference(g, pts[i], MIXTURE)
+        assert p.masses[i] == pytest.approx(mass, rel=1e-9)
+        np.testing.assert_allclose(p.centroids[i], centroid, rtol=0, atol=1e-9)
+        assert p.costs[i] == pytest.approx(cost, rel=1e-9)
+    assert p.masses.sum() == pytest.approx(_total_mass(region, MIXTURE), rel=1e-10)
+
+
+def _rect_bump_mass(x0: float, x1: float, y0: float, y1: float, m: np.ndarray, s: np.ndarray, w: float) -> float:
+    """Closed form of int over a rectangle of w exp(-((x-mx)/sx)^2/2 - ((y-my)/sy)^2/2), for x0 > mx."""
+    r2 = np.sqrt(2.0)
+    fx = s[0] * np.sqrt(np.pi / 2) * (erfc((x0 - m[0]) / (s[0] * r2)) - erfc((x1 - m[0]) / (s[0] * r2)))
+    fy = s[1] * np.sqrt(np.pi / 2) * (erfc((y0 - m[1]) / (s[1] * r2)) - erfc((y1 - m[1]) / (s[1] * r2)))
+    return float(w * fx * fy)
+
+
+@pytest.mark.parametrize("distance_sigmas", [3.0, 8.0])
+def test_far_gaussian_does_not_lose_mass_to_cancellation(distance_sigmas: float) -> None:
+    # Cells [0, 50] x [0, 100] and [50, 100] x [0, 100]; the bump sits distance_sigmas left of the right one.
+    sigma, floor, weight = 5.0, 1e-12, 1.0
+    mean = np.array([50.0 - distance_sigmas * sigma, 50.0])
+    dens = GaussianMixtureDensity(floor=floor, means=mean[None], sigmas=np.full((1, 2), sigma), weights=[weight])
+    p = partition([[25.0, 50.0], [75.0, 50.0]], SQUARE, dens)
+    bump = _rect_bump_mass(50.0, 100.0, 0.0, 100.0, mean, np.full(2, sigma), weight)
+    assert bump < 1e-12 * weight * sigma**2 or distance_sigmas < 5
+    assert p.masses[1] - floor * 5000.0 == pytest.approx(bump, rel=1e-10)
+
+
+def test_narrow_bump_is_resolved_on_long_edges() -> None:
+    # sigma = 0.05 m on cells 100 m long: pieces follow each bump's own sigma, not the edge length.
+    dens = GaussianMixtureDensity(
+        floor=0.1,
+        means=np.array([[40.0, 30.0], [50.0, 50.0]]),
+        sigmas=np.array([[0.05, 0.08], [0.2, 0.03]]),
+        weights=np.array([100.0, 50.0]),
+    )
+    p = partition([[20.0, 50.0], [80.0, 50.0], [50.0, 90.0]], SQUARE, dens)
+    total = 0.1 * 1e4 + 2 * np.pi * (100.0 * 0.05 * 0.08 + 50.0 * 0.2 * 0.03)
+    assert p.masses.sum() == pytest.approx(total, rel=1e-12)
+    # The second bump is cut by the bisector x = 50 between sites 0 and 1 and so split evenly.
+    half = np.pi * 50.0 * 0.2 * 0.03
+    assert p.masses[1] - 0.1 * _cell_geometry(p, 1).area == pytest.approx(half, rel=1e-9)
+
+
+# --- targets -------------------------------------------------------------------------------------------
+
+
+def test_targets_are_inside_a_non_convex_region() -> None:
+    # Collinear sites along the diagonal of an L: a centroid falls into the notch.
+    region = shapely.Polygon([(0, 0), (1.2, 0), (1.2, 0.4), (0.5, 0.4), (0.5, 1), (0, 1)])
+    pts = np.array([[0.2, 0.2], [0.4, 0.4], [0.6, 0.6], [0.8, 0.8]])
+    p = partition(pts, region, UNIFORM)
+    outside = ~shapely.intersects_xy(region, p.centroids[:, 0], p.centroids[:, 1])
+    assert outside.any(), "the configuration must put a centroid outside the region"
+    for i in range(p.n):
+        assert region.distance(shapely.Point(p.targets[i])) < 1e-12
+        if outside[i]:
+            assert _cell_geometry(p, i).distance(shapely.Point(p.targets[i])) < 1e-12
+            own = _cell_geometry(p, i).distance(shapely.Point(p.centroids[i]))
+            assert np.hypot(*(p.targets[i] - p.centroids[i])) == pytest.approx(own, rel=1e-9)
+        else:
+            np.testing.assert_array_equal(p.targets[i], p.centroids[i])
+
+
+def test_nearest_inside_moves_only_outside_points() -> None:
+    pts = np.array([[10.0, 10.0], [80.0, 80.0], [130.0, 20.0], [-5.0, 50.0]])
+    out = nearest_inside(pts, L_SHAPE)
+    np.testing.assert_array_equal(out[0], pts[0])
+    for q, r in zip(pts[1:], out[1:], strict=True):
+        assert L_SHAPE.distance(shapely.Point(r)) < 1e-12
+        assert np.hypot(*(q - r)) == pytest.approx(L_SHAPE.distance(shapely.Point(q)), rel=1e-12)
+    assert nearest_inside(np.zeros((0, 2)), L_SHAPE).shape == (0, 2)
+
+
+# --- degenerate sites ----------------------------------------------------------------------------------
+
+
+def _degenerate_cases() -> dict[str, np.ndarray]:
+    ang = np.arange(12) * np.pi / 6 + 0.1
+    lattice = np.stack(np.meshgrid(np.arange(5), np.arange(5)), -1).reshape(-1, 2) * 20.0 + 10.0
+    th = 0.3
+    rot = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    return {
+        "one": np.array([[30.0, 30.0]]),
+        "two": np.array([[30.0, 30.0], [31.0, 70.0]]),
+        "collinear": np.c_[np.linspace(5, 95, 7), np.linspace(5, 95, 7) * 0.5 + 20],
+        "duplicates": np.array([[30.0, 30.0], [30.0, 30.0], [30.0, 30.0], [70.0, 20.0]]),
+        "near_duplicates": np.array([[30.0, 30.0], [30.0 + 1e-13, 30.0], [30.0, 30.0 + 1e-7], [70.0, 20.0]]),
+        "all_same": np.full((5, 2), 20.0),
+        "corners_and_edges": np.array([[0.0, 0.0], [100.0, 100.0], [0.0, 50.0], [50.0, 0.0], [30.0, 90.0]]),
+        "cocircular": np.r_[np.c_[np.cos(ang), np.sin(ang)] * 30.0 + 50.0, [[50.0, 50.0]]],
+        "cocircular_corner": np.array([[0.0, 50.0], [0.0, 0.0], [100.0, 100.0], [30.0, 90.0]]),
+        "lattice": lattice,
+        "rotated_lattice": (lattice - 50.0) @ rot.T + 50.0,
+        "outside": np.array([[50.0, 50.0], [150.0, 150.0], [-40.0, 20.0], [1e5, -1e5]]),
+        "very_close": np.array([[50.0, 50.0], [50.0 + 1e-6, 50.0], [50.0, 50.0 + 1e-6], [10.0, 10.0]]),
+    }
+
+
+@pytest.mark.parametrize("density", [UNIFORM, MIXTURE], ids=["uniform", "mixture"])
+@pytest.mark.parametrize("region", [SQUARE, L_SHAPE], ids=["square", "l_shape"])
+@pytest.mark.parametrize("case", sorted(_degenerate_cases()))
+def test_degenerate_sites_partition_the_total_mass(case: str, region: shapely.Polygon, density: Density) -> None:
+    pts = _degenerate_cases()[case]
+    p = partition(pts, region, density)
+    assert p.centroids.shape == (len(pts), 2) and np.all(np.isfinite(p.centroids))
+    _assert_partition_invariants(p, pts, region, _TOTAL[(id(region), id(density))])
+
+
+_TOTAL = {(id(r), id(d)): _total_mass(r, d) for r in (SQUARE, L_SHAPE) for d in (UNIFORM, MIXTURE)}
+
+
+def test_coincident_sites_share_their_cell_and_split_it() -> None:
+    pts = np.array([[30.0, 30.0], [70.0, 70.0], [30.0, 30.0]])
+    p = partition(pts, SQUARE, UNIFORM)
+    assert p.cells[0] is p.cells[2]
+    np.testing.assert_array_equal(p.centroids[0], p.centroids[2])
+    assert p.masses[0] == p.masses[2] == pytest.approx(5000.0 / 2)
+    alone = partition(pts[:2], SQUARE, UNIFORM)
+    assert p.costs[0] + p.costs[2] == pytest.approx(alone.costs[0], rel=1e-14)
+
+
+def test_random_configurations_keep_partition_invariants() -> None:
+    rng = np.random.default_rng(7)
+    for trial in range(60):
+        region = (SQUARE, L_SHAPE)[trial % 2]
+        n = int(rng.integers(1, 40))
+        pts = rng.uniform(-5, 125, size=(n, 2))
+        if trial % 3 == 0:  # snap to a coarse grid: duplicates, collinear and co-circular sites
+            pts = np.round(pts / 25.0) * 25.0
+        p = partition(pts, region, UNIFORM)
+        _assert_partition_invariants(p, pts, region, region.area)
+
+
+# --- contract ------------------------------------------------------------------------------------------
+
+
+def test_partition_is_immutable_and_typed() -> None:
+    p = partition([[20.0, 20.0], [60.0, 70.0]], SQUARE, MIXTURE)
+    assert isinstance(p.H, float)
+    for arr in (p.centroids, p.targets, p.masses, p.costs, p.cells[0][0]):
+        with pytest.raises(ValueError):
+            arr[0] = 0.0
+    with pytest.raises(AttributeError):
+        p.H = 0.0  # type: ignore[misc]
+
+
+def test_no_sites_give_an_empty_partition() -> None:
+    p = partition(np.zeros((0, 2)), SQUARE, UNIFORM)
+    assert p.n == 0 and p.H == 0.0 and p.centroids.shape == (0, 2)
+
+
+@pytest.mark.parametrize("bad", [np.array([[np.nan, 1.0]]), np.zeros((3, 3)), np.zeros(4)])
+def test_invalid_positions_are_rejected(bad: np.ndarray) -> None:
+    with pytest.raises(ValueError):
+        partition(bad, SQUARE, UNIFORM)
