@@ -11,8 +11,10 @@ from fastapi import FastAPI
 from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
+from starlette.routing import BaseRoute, Match
 from starlette.types import ASGIApp, Receive, Scope, Send
 
+from server.api.deps import AUTH_RESPONSES, ApiKeyDep
 from server.api.errors import install_error_handlers
 from server.api.routes import health, presets, runs, stream
 from server.core.config import Settings
@@ -54,13 +56,20 @@ def _start_viewer(app: FastAPI, settings: Settings, manager: RunManager) -> Any:
 
 
 class _StaticOutsideApi:
-    """The dashboard's static files, except under /api/ where an unmatched path is a JSON 404 (any method)."""
+    """The dashboard's static files, except under /api where an unmatched path is a JSON 404 (405 if only the
+    method is wrong: the mount at / would otherwise swallow the router's 405)."""
 
-    def __init__(self, static: ASGIApp) -> None:
+    def __init__(self, static: ASGIApp, routes: list[BaseRoute]) -> None:
         self.static = static
+        self.routes = routes
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] == "http" and (scope["path"] + "/").startswith("/api/"):
+            for route in self.routes:
+                match, child_scope = route.matches(scope)
+                if match == Match.PARTIAL:  # the path exists, the method does not: the route answers 405
+                    await route.handle({**scope, **child_scope}, receive, send)
+                    return
             await JSONResponse({"detail": "Not Found"}, status_code=404)(scope, receive, send)
             return
         await self.static(scope, receive, send)
@@ -106,10 +115,17 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.viewer = None
     install_error_handlers(app)
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
-    for module in (health, presets, runs, stream):
-        app.include_router(module.router)
+    app.include_router(health.router)
+    # Security is declared (OpenAPI, 401) only when a key is configured, so the schema tells the truth.
+    keyed = settings.api_key is not None
+    for module in (presets, runs):
+        app.include_router(
+            module.router, dependencies=[ApiKeyDep] if keyed else [], responses=AUTH_RESPONSES if keyed else {}
+        )
+    app.include_router(stream.router)  # checks the key itself (header or ?api_key=)
     if settings.static_dir.is_dir():
-        app.mount("/", _StaticOutsideApi(StaticFiles(directory=settings.static_dir, html=True)), name="static")
+        static = StaticFiles(directory=settings.static_dir, html=True)
+        app.mount("/", _StaticOutsideApi(static, app.router.routes), name="static")
     else:
         log.warning("no dashboard: %s is not a directory", settings.static_dir)
     return app

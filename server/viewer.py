@@ -1052,7 +1052,9 @@ class FleetViewer:
         for m in sf.modes:
             counts[m] = counts.get(m, 0) + 1
         modes = ", ".join(f"{k.lower()} {v}" for k, v in sorted(counts.items()))
-        text = f"**{sf.status or '?'}** · t = {sf.t_s:7.1f} s · H = {sf.H:.4g}  \n{len(sf.ids)} boats: {modes}"
+        rid = (view.run_id or "")[:8]
+        text = f"**{sf.status or '?'}** · run {rid} · t = {sf.t_s:.1f} s · H = {sf.H:.4g}"
+        text += f"  \n{len(sf.ids)} boats: {modes}"
         if sf.edits:
             last = sf.edits[-1]
             when = float(last.get("t_s", 0.0))

@@ -6,12 +6,11 @@ from fastapi import APIRouter, HTTPException
 
 from rsv_engine.presets import PRESETS, get_preset, preset_names
 from rsv_engine.scenario import Scenario
-from server.api.deps import AUTH_RESPONSES, ApiKeyDep
 from server.models import Message, PresetInfo, PresetList
 
 __all__ = ["router"]
 
-router = APIRouter(prefix="/api/presets", tags=["presets"], dependencies=[ApiKeyDep], responses=AUTH_RESPONSES)
+router = APIRouter(prefix="/api/presets", tags=["presets"])
 
 
 @router.get("", response_model=PresetList, summary="List the built-in scenarios")

@@ -12,17 +12,20 @@ from starlette.concurrency import run_in_threadpool
 from rsv_engine.edits import ParamEdit
 from rsv_engine.presets import get_preset
 from rsv_engine.scenario import Scenario
-from server.api.deps import AUTH_RESPONSES, NOT_FOUND, ApiKeyDep, ManagerDep, RunIdDep, SettingsDep
+from server.api.deps import NOT_FOUND, ManagerDep, RunIdDep, SettingsDep
 from server.core.limits import limit_error
 from server.models import Message, RunCreate, RunDetail, RunList, RunPublic, RunStatus
 from server.runs.manager import RunLimitError
 
 __all__ = ["router"]
 
-router = APIRouter(prefix="/api/runs", tags=["runs"], dependencies=[ApiKeyDep], responses=AUTH_RESPONSES)
+router = APIRouter(prefix="/api/runs", tags=["runs"])
 
 CONFLICT = {409: {"model": Message, "description": "not possible in the run's current state"}}
-TOO_LARGE = {413: {"model": Message, "description": "request body above RSV_MAX_BODY_BYTES"}}
+TOO_LARGE = {
+    400: {"model": Message, "description": "the body could not be read (not UTF-8 JSON)"},
+    413: {"model": Message, "description": "request body above RSV_MAX_BODY_BYTES"},
+}
 
 
 class EditResult(BaseModel):
