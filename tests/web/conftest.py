@@ -1,0 +1,148 @@
+"""Fixtures of the browser tests: a real `rsv serve` subprocess, headless Debian chromium, an output folder."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+OUTPUT = REPO / "test-output" / "web"  # git-ignored; screenshots and downloads land here
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # `import fakes`, whatever the import mode
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(pred: Callable[[], Any], timeout: float = 20.0, period: float = 0.1, what: str = "condition") -> Any:
+    """Poll `pred` until it returns something truthy; fail after `timeout` seconds."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = pred()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} not met within {timeout} s")
+        time.sleep(period)
+
+
+class Server:
+    """`rsv serve` on free 127.0.0.1 ports with its own data dir (and the viser viewer)."""
+
+    def __init__(self, data_dir: Path, *, port: int | None = None, viser_port: int | None = None) -> None:
+        self.data_dir = data_dir
+        self.port = port or free_port()
+        self.viser_port = viser_port or free_port()
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.log_path = OUTPUT / f"server-{self.port}.log"
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def viser_url(self) -> str:
+        return f"http://127.0.0.1:{self.viser_port}"
+
+    def start(self, timeout: float = 30.0) -> Server:
+        """Start the process and wait for /api/health."""
+        OUTPUT.mkdir(parents=True, exist_ok=True)
+        env = {k: v for k, v in os.environ.items() if not k.startswith("RSV_")}
+        env.update({"RSV_BATCH_EXECUTOR": "thread", "RSV_LOG_LEVEL": "warning", "PYTHONUNBUFFERED": "1"})
+        cmd = [
+            sys.executable, "-m", "server", "serve",
+            "--port", str(self.port), "--viser-port", str(self.viser_port), "--data-dir", str(self.data_dir),
+        ]  # fmt: skip
+        log = self.log_path.open("ab")
+        self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+
+        def healthy() -> bool:
+            assert self.proc is not None and self.proc.poll() is None, self.log_path.read_text()[-3000:]
+            try:
+                return httpx.get(f"{self.url}/api/health", timeout=1.0).status_code == 200
+            except httpx.HTTPError:
+                return False
+
+        wait_for(healthy, timeout, what="server health")
+        return self
+
+    def stop(self) -> None:
+        """SIGTERM, then SIGKILL after 15 s."""
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+
+    def api(self, method: str, path: str, **kw: Any) -> httpx.Response:
+        """One request to the API."""
+        return httpx.request(method, f"{self.url}{path}", timeout=10.0, **kw)
+
+    def start_run(self, preset: str = "paper", *, speed: float = 5.0, **body: Any) -> dict[str, Any]:
+        """POST /api/runs; returns the run."""
+        r = self.api("POST", "/api/runs", json={"preset": preset, "mode": "live", "speed": speed, **body})
+        assert r.status_code == 201, r.text
+        return r.json()
+
+
+@pytest.fixture(scope="session")
+def output_dir() -> Path:
+    """Where screenshots and downloads go (test-output/web/ at the repo root)."""
+    OUTPUT.mkdir(parents=True, exist_ok=True)
+    return OUTPUT
+
+
+@pytest.fixture(scope="session")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """One real server for the browser tests."""
+    srv = Server(tmp_path_factory.mktemp("web") / "data").start()
+    yield srv
+    srv.stop()
+
+
+@pytest.fixture(scope="session")
+def browser() -> Iterator[Any]:
+    """Debian's chromium, headless, driven by Playwright."""
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        pytest.skip("chromium is not installed (apt-get install chromium; .ci/run does it)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def context(browser: Any, output_dir: Path) -> Iterator[Any]:
+    """A fresh browser context (downloads accepted)."""
+    ctx = browser.new_context(viewport={"width": 1440, "height": 1000}, accept_downloads=True)
+    yield ctx
+    ctx.close()
