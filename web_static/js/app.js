@@ -29,6 +29,8 @@ const DEFAULT_RETURN_SPEED_M_PER_S = 0.5;
 const MAX_POINTS = 4000; // chart samples kept per run (older ones are thinned)
 const RUNS_POLL_MS = 2000;
 const HEALTH_POLL_MS = 3000;
+// `?viewer=off` leaves the 3D view out (software-rendered WebGL is costly on small machines).
+const VIEWER_OFF = new URLSearchParams(location.search).get("viewer") === "off";
 
 export function vehicleColor(i) {
   if (i < PALETTE.length) return `rgb(${PALETTE[i].join(",")})`;
@@ -180,6 +182,17 @@ function fmtCost(h) {
 }
 const shortId = (id) => id.slice(0, 8);
 
+/** Axis tick labels: plain numbers, or a shared power of ten with just enough digits to tell ticks apart. */
+function sciTicks(vals) {
+  const finite = vals.filter((v) => v !== null && Number.isFinite(v));
+  const top = Math.max(...finite.map(Math.abs), 0);
+  if (top < 1e5) return vals.map((v) => (v === null ? "" : String(+v.toPrecision(6))));
+  const e = Math.floor(Math.log10(top));
+  const step = finite.length > 1 ? Math.abs(finite[1] - finite[0]) / 10 ** e : 1;
+  const digits = Math.min(6, Math.max(0, Math.ceil(-Math.log10(step || 1))));
+  return vals.map((v) => (v === null ? "" : `${(v / 10 ** e).toFixed(digits)}e${e}`));
+}
+
 // --- presets and the new-run form --------------------------------------------------------------------
 async function loadPresets() {
   const data = await api("/api/presets");
@@ -317,7 +330,7 @@ function selectRun(id) {
   $("#events").replaceChildren();
   $("#edits").replaceChildren();
   $("#gain-result").hidden = true;
-  history.replaceState(null, "", id ? `#run=${id}` : "#");
+  history.replaceState(null, "", `${location.search}${id ? `#run=${id}` : "#"}`);
   for (const li of document.querySelectorAll(".run-item")) li.classList.toggle("selected", li.dataset.run === id);
   $("#no-run").hidden = !!id;
   $("#run-view").hidden = !id;
@@ -374,9 +387,10 @@ function renderRunHead(run) {
 function setViewer(id) {
   const port = state.config && state.config.viser_port;
   const frame = $("#viser");
-  if (!port) {
+  if (!port || VIEWER_OFF) {
     frame.hidden = true;
     $("#viser-off").hidden = false;
+    if (port) $("#viser-off").textContent = "3D view off (?viewer=off in the address).";
     $("#viser-open").hidden = true;
     return;
   }
@@ -636,7 +650,7 @@ function makePlots() {
       width: cw, height: 250,
       legend: { show: false },
       scales: { x: { time: false } },
-      axes: [tAxis, { ...axisStyle, size: 64, values: (u, vals) => vals.map((v) => (Math.abs(v) >= 1e5 ? v.toExponential(3) : String(v))) }],
+      axes: [tAxis, { ...axisStyle, size: 74, values: (u, vals) => sciTicks(vals) }],
       series: [{ label: "t (s)" }, { label: "H", stroke: "#26c6da", width: 2, fill: "rgba(38,198,218,.10)", points: { show: false } }],
     },
     [h.t, h.H],
