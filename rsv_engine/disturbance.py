@@ -51,3 +51,8 @@ class Disturbance:
     def __call__(self, t_s: float) -> FloatArray:
         """tau_w at time t: array (3, N)."""
         return self.constant + self.select @ (self.amplitude * np.sin(self.omega * t_s + self.phase))
+
+    def at_times(self, t_s: FloatArray) -> FloatArray:
+        """tau_w at several times at once: t (K,) -> (K, 3, N); one set of numpy calls for all K."""
+        t = np.asarray(t_s, dtype=float)[:, None, None]
+        return self.constant + self.select @ (self.amplitude * np.sin(self.omega * t + self.phase))

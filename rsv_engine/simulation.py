@@ -150,6 +150,7 @@ class Simulation:
         self._finished: dict[str, Any] | None = None
         self._wall_s = 0.0
         self._cvt_every = max(1, round(1.0 / (scenario.cvt_rate_hz * scenario.dt_s)))
+        self._rk_offsets = np.array([0.0, 0.5, 1.0]) * scenario.dt_s
 
         z = np.zeros((N_STATES, n))
         z[X] = [v.position[0] for v in scenario.vehicles]
@@ -228,6 +229,7 @@ class Simulation:
             "o1": o.k1, "o2": o.k2, "o3": o.k3, "o4": o.k4, "o0": o.k0, "oa": o.a, "ob": o.b,
         }
         self._inv_mass2 = 1.0 / self._k["mass"]
+        self._laws = self._linear_laws()
         self._inv_mass3 = 1.0 / np.array([[vp.m_u], [vp.m_v], [vp.m_r]])
         if hasattr(self, "_pc_filter"):
             gg = gn.guidance
@@ -363,7 +365,7 @@ class Simulation:
 
         # RK4 over the plant, differentiators and observers, guidance held over the step (SPEC 11).
         t = self.t_s
-        tw0, tw1, tw2 = self.disturbance(t), self.disturbance(t + 0.5 * dt), self.disturbance(t + dt)
+        tw0, tw1, tw2 = self.disturbance.at_times(t + self._rk_offsets)
         cmd = np.stack((U_c, r_c))
         k1, tau = self._rates(z, tw0, cmd, e_dot)
         k2, _ = self._rates(z + (0.5 * dt) * k1, tw1, cmd, e_dot)
@@ -397,7 +399,7 @@ class Simulation:
         Both channels (U and r) of the differentiators, observers and kinetic laws run as one (2, N) array
         and every sig() term of the stage is one stacked call: numpy's per-call cost dominates at small N.
         """
-        vp, k = self.vessel, self._k
+        vp, n = self.vessel, self.n
         w = z[SURGE:YAW_RATE + 1]  # (3, N) body velocities u, v, r
         _, U = course(w[0], w[1])
         meas = self._meas
@@ -408,8 +410,15 @@ class Simulation:
         err[5:7] = meas - z[CMD_HAT]
         err[7:9] = z[CMD_HAT] - cmd
         s = sig(err, self._exps)
-        tau = kinetic_law(meas, z[CMD_HAT], z[CMD_DOT], z[G_HAT], mass=k["mass"], k1=k["c1"], k2=k["c2"],
-                          a=k["ca"], b=k["cb"], limit=k["limit"], sig_terms=s[5:7])
+        # (13), (8), (10) in one product: rows tau (2), TD rates (4), ESO rates (4).
+        out = self._laws @ np.concatenate((s.reshape(18, n), z[G_HAT], z[CMD_DOT]))
+        tau = out[0:2]
+        limit = self._k["limit"]
+        if limit is not None:
+            # Actuator saturation; the ESO is fed the applied input (its rate is linear in tau).
+            applied = np.minimum(np.maximum(tau, -limit), limit)
+            out[6:8] += (applied - tau) * self._inv_mass2
+            tau = applied
         dz = np.empty_like(z)
         cps, sps = np.cos(z[PSI_B]), np.sin(z[PSI_B])
         dz[X] = w[0] * cps - w[1] * sps
@@ -420,12 +429,25 @@ class Simulation:
         forces[2] += tau[1]
         dz[SURGE:YAW_RATE + 1] = forces * self._inv_mass3
         dz[ENERGY] = e_dot
-        dz[CMD_HAT], dz[CMD_DOT] = td_rates(z[CMD_HAT], z[CMD_DOT], cmd, k1=k["d1"], k2=k["d2"], k3=k["d3"],
-                                            sig_terms=s[7:9])
-        dz[MEAS_HAT], dz[G_HAT] = eso_rates(z[MEAS_HAT], z[G_HAT], meas, tau * self._inv_mass2, k1=k["o1"],
-                                            k2=k["o2"], k3=k["o3"], k4=k["o4"], k0=k["o0"], a=k["oa"],
-                                            b=k["ob"], sig_terms=s[0:5])
+        dz[UC_HAT:] = out[2:10]
         return dz, tau
+
+    def _linear_laws(self) -> FloatArray:
+        """The map (10, 22) from [sig terms (18), g_hat (2), cmd_dot (2)] to [tau (2), TD rates (4), ESO rates (4)].
+
+        Given their sig() terms, the kinetic laws (13), differentiators (8) and observers (10) are linear; the
+        matrix is obtained by evaluating the modules' own functions on unit vectors (once per gain edit), so
+        the hot loop pays for one product instead of ~30 small numpy calls and the laws live in one place.
+        """
+        k = self._k
+        basis = np.eye(22)
+        s, g_hat, cmd_dot, zero = basis[:18].reshape(9, 2, 22), basis[18:20], basis[20:22], np.zeros((2, 22))
+        tau = kinetic_law(zero, zero, cmd_dot, g_hat, mass=k["mass"], k1=k["c1"], k2=k["c2"], a=k["ca"], b=k["cb"],
+                          sig_terms=s[5:7])
+        td_hat, td_dot = td_rates(zero, cmd_dot, zero, k1=k["d1"], k2=k["d2"], k3=k["d3"], sig_terms=s[7:9])
+        eso_hat, eso_g = eso_rates(zero, g_hat, zero, tau * self._inv_mass2, k1=k["o1"], k2=k["o2"], k3=k["o3"],
+                                   k4=k["o4"], k0=k["o0"], a=k["oa"], b=k["ob"], sig_terms=s[0:5])
+        return np.concatenate([tau, td_hat, td_dot, eso_hat, eso_g])
 
     # ----------------------------------------------------------------------------------- helpers
 
