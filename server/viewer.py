@@ -9,6 +9,7 @@ import logging
 import math
 import threading
 import time
+import warnings
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -32,6 +33,9 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+# A tab that closes between a tick's start and its end gets a few updates viser can no longer deliver.
+warnings.filterwarnings("ignore", message="Queued a .* on a closed connection", category=UserWarning)
 
 # Rates. Boats, bars, edges follow the stream at UPDATE_HZ; labels are slow in viser (~18 us each) and
 # trails are the heaviest payload, so both refresh at a lower rate.
@@ -330,6 +334,7 @@ class _RunFeed:
         self.trail: deque[npt.NDArray[np.float64]] = deque(maxlen=TRAIL_MAX_SAMPLES)
         self.trail_time = 0.0
         self.heat: tuple[str, npt.NDArray[np.uint8]] | None = None
+        self.scenario: dict[str, Any] | None = None
 
     def on_frame(self, frame: dict[str, Any]) -> None:
         """Subscriber callback (simulation thread): keep the newest frame, nothing else."""
@@ -390,6 +395,8 @@ class _ClientView:
         self.components: list[GaussianSpec] = []
         self.last_status = ""
         self.camera_set_for: str | None = None
+        self.speed_known: float | None = None  # the run's speed as last seen or set
+        self.gains_known: dict[str, float] = {}  # "group.name" -> value as last seen or set
 
 
 class FleetViewer:
@@ -425,12 +432,13 @@ class FleetViewer:
         self.server = server
         server.gui.configure_theme(
             dark_mode=True,
-            control_layout="collapsible",
             control_width="medium",
             show_logo=False,
             show_share_button=False,
             brand_color=(38, 198, 218),
         )
+        with contextlib.suppress(AttributeError):  # viser >= 1.1: the panel placement API
+            server.gui.main_panel.dock_right()
         server.scene.set_up_direction("+z")
         # The bundled HDRI at full strength washes the vehicle colours out.
         server.scene.configure_environment_map(environment_intensity=0.35)
@@ -499,8 +507,11 @@ class FleetViewer:
                     feed.unsubscribe = self.manager.subscribe(run_id, feed.on_frame)
                 except Exception as exc:  # unknown or deleted run
                     log.warning("cannot watch run %s: %s", run_id, exc)
-                feed.region = self._region_of(run_id)
+                feed.scenario = self._scenario_of(run_id)
+                feed.region = self._region_of(run_id, feed.scenario)
             feed.watchers += 1
+            scenario = feed.scenario
+        self._sync_controls(view, run_id, scenario)
 
     def _detach(self, view: _ClientView) -> None:
         with self._lock:
@@ -516,31 +527,47 @@ class FleetViewer:
                         feed.unsubscribe()
                 del self._feeds[feed.run_id]
 
-    def _region_of(self, run_id: str) -> npt.NDArray[np.float64] | None:
-        """The region polygon (V, 2) of a run, from its scenario if the manager exposes it."""
-        candidates: list[Any] = []
-        frame = self.manager.latest_frame(run_id) if hasattr(self.manager, "latest_frame") else None
-        if frame and frame.get("region"):
-            candidates.append(frame["region"])
+    def _scenario_of(self, run_id: str) -> dict[str, Any] | None:
+        """The scenario (JSON-ready) a run started from, if the manager exposes it."""
+        getters: list[Callable[[], Any]] = [
+            lambda: _field(self.manager.get(run_id), "scenario"),
+            lambda: self.manager.registry.get(run_id).scenario,  # the service's registry keeps it
+            lambda: self.manager.scenario(run_id),
+        ]
+        for get in getters:
+            with contextlib.suppress(Exception):
+                scen = get()
+                if scen is not None:
+                    return scen.model_dump(mode="json") if hasattr(scen, "model_dump") else dict(scen)
+        return None
+
+    def _region_of(self, run_id: str, scenario: dict[str, Any] | None) -> npt.NDArray[np.float64] | None:
+        """The region polygon (V, 2) of a run: from its frames if they carry it, else from its scenario."""
+        frame = None
         with contextlib.suppress(Exception):
-            run = self.manager.get(run_id)
-            scen = _field(run, "scenario")
-            if scen is not None:
-                candidates.append(_field(scen, "region"))
-        with contextlib.suppress(Exception):  # the service's registry keeps each run's scenario
-            candidates.append(_field(self.manager.registry.get(run_id).scenario, "region"))
-        for getter in ("scenario", "get_scenario"):
-            fn = getattr(self.manager, getter, None)
-            if callable(fn):
-                with contextlib.suppress(Exception):
-                    candidates.append(_field(fn(run_id), "region"))
-        for c in candidates:
+            frame = self.manager.latest_frame(run_id)
+        for c in ((frame or {}).get("region"), (scenario or {}).get("region")):
             if c is not None:
                 with contextlib.suppress(Exception):
                     arr = np.asarray(c, dtype=float).reshape(-1, 2)
                     if len(arr) >= 3:
                         return arr
         return None
+
+    def _sync_controls(self, view: _ClientView, run_id: str, scenario: dict[str, Any] | None) -> None:
+        """Show the run's current speed and gains in the tab's sliders (without sending anything)."""
+        g = view.gui
+        with contextlib.suppress(Exception):
+            speed = float(_field(self.manager.get(run_id), "speed"))
+            view.speed_known = speed
+            g["speed"].value = min(max(speed, 0.0), 20.0)
+        gains = (scenario or {}).get("gains") or {}
+        for group, name, lo, hi, _step in GAIN_SLIDERS:
+            value = (gains.get(group) or {}).get(name)
+            if value is None:
+                continue
+            view.gains_known[f"{group}.{name}"] = float(value)
+            g[f"{group}.{name}"].value = min(max(float(value), lo), hi)
 
     # --- GUI -----------------------------------------------------------------------------------------------
 
@@ -620,14 +647,26 @@ class FleetViewer:
 
         @g["speed"].on_update
         def _(_: Any) -> None:
-            self._submit(view, ParamEdit(speed=float(g["speed"].value)))
+            speed = float(g["speed"].value)
+            if view.speed_known is None or abs(speed - view.speed_known) > 1e-9:  # not our own sync
+                view.speed_known = speed
+                self._submit(view, ParamEdit(speed=speed))
 
         @g["gains_apply"].on_click
         def _(_: Any) -> None:
             patch: dict[str, dict[str, float]] = {}
+            changed: dict[str, float] = {}
             for group, name, *_rest in GAIN_SLIDERS:
-                patch.setdefault(group, {})[name] = float(g[f"{group}.{name}"].value)
-            self._submit(view, ParamEdit(gains=GainsPatch.model_validate(patch)))
+                key = f"{group}.{name}"
+                value = float(g[key].value)
+                if key not in view.gains_known or abs(value - view.gains_known[key]) > 1e-12:
+                    patch.setdefault(group, {})[name] = value
+                    changed[key] = value
+            if not patch:
+                self._notify_error(view, "Gains", "no gain changed")
+                return
+            if self._submit(view, ParamEdit(gains=GainsPatch.model_validate(patch))):
+                view.gains_known.update(changed)
 
         @g["click_adds"].on_update
         def _(_: Any) -> None:
@@ -714,10 +753,18 @@ class FleetViewer:
         spec = GaussianSpec(mean=(float(p[0]), float(p[1])), sigma=(s, s), weight=float(view.gui["weight"].value))
         self._submit(view, ParamEdit(add_gaussians=[spec]))
 
-    def _on_station_moved(self, view: _ClientView, station_id: str, handle: Any) -> None:
-        view.dragging.discard(station_id)
-        x, y = float(handle.position[0]), float(handle.position[1])
-        self._submit(view, ParamEdit(stations=[StationEdit(id=station_id, position=(x, y))]))
+    def _station_drag_callback(self, view: _ClientView, station_id: str) -> Callable[[Any], Any]:
+        """A drag callback for a station's gizmo: the move is one edit, sent when the drag ends."""
+
+        async def on_drag(event: Any) -> None:  # async: viser keeps the phases in order
+            if event.phase == "start":
+                view.dragging.add(station_id)
+            elif event.phase == "end":
+                view.dragging.discard(station_id)
+                x, y = float(event.target.position[0]), float(event.target.position[1])
+                self._submit(view, ParamEdit(stations=[StationEdit(id=station_id, position=(x, y))]))
+
+        return on_drag
 
     def _submit(self, view: _ClientView, edit: ParamEdit) -> bool:
         """Send an edit through the manager (the same validated, logged path as PATCH /params)."""
@@ -942,8 +989,7 @@ class FleetViewer:
                     visible=view.drag_stations,
                 )
                 h.controls[sid] = ctl
-                ctl.on_drag_start(lambda _e, sid=sid: view.dragging.add(sid))
-                ctl.on_drag_end(lambda _e, sid=sid, ctl=ctl: self._on_station_moved(view, sid, ctl))
+                ctl.on_update(self._station_drag_callback(view, sid))
             elif sid not in view.dragging:
                 ctl.position = (float(x), float(y), 0.3)
 
@@ -1131,7 +1177,19 @@ def _error_text(exc: Exception) -> str:
     return str(getattr(exc, "detail", None) or exc)
 
 
+def _rounded(obj: Any) -> Any:
+    """`obj` with floats rounded to 4 significant digits (for display)."""
+    if isinstance(obj, float):
+        return float(f"{obj:.4g}")
+    if isinstance(obj, dict):
+        return {k: _rounded(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_rounded(v) for v in obj]
+    return obj
+
+
 def _short(obj: Any, limit: int = 160) -> str:
-    """A compact one-line JSON-ish rendering of an edit."""
+    """A compact one-line JSON rendering of an edit (floats rounded)."""
+    obj = _rounded(obj)
     text = json.dumps(obj, separators=(",", ":"), default=str)
     return text if len(text) <= limit else text[: limit - 1] + "…"

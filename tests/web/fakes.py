@@ -44,8 +44,9 @@ class FakeRun:
 class _Sim:
     """A crude Lloyd-descent fleet with a battery cycle; enough to exercise the viewer."""
 
-    def __init__(self, run: FakeRun, scenario: Scenario, speed: float) -> None:
+    def __init__(self, run: FakeRun, scenario: Scenario, speed: float, cvt_every: int = 5) -> None:
         self.run = run
+        self.cvt_every = cvt_every
         self.scenario = scenario
         self.speed = speed
         self.t_s = 0.0
@@ -71,7 +72,7 @@ class _Sim:
     def _partition(self) -> None:
         poly = self.scenario.polygon()
         pts = self.xy + 1e-6 * np.arange(len(self.xy))[:, None]
-        cells = shapely.voronoi_polygons(MultiPoint(pts), extend_to=poly.buffer(poly.length))
+        cells = shapely.voronoi_polygons(MultiPoint(pts), extend_to=poly.buffer(poly.length), ordered=True)
         xmin, ymin, xmax, ymax = poly.bounds
         gx, gy = np.meshgrid(np.linspace(xmin, xmax, GRID_PX), np.linspace(ymin, ymax, GRID_PX))
         phi = density_values(self.scenario.density, gx, gy)
@@ -87,7 +88,7 @@ class _Sim:
             if w.sum() > 0:
                 self.centroids[i] = [np.sum(gx[m] * w) / w.sum(), np.sum(gy[m] * w) / w.sum()]
                 H += float(np.sum(d2[..., i][m] * w))
-            cell = next((p for p in polys if p.contains(shapely.Point(pts[i]))), None)
+            cell = polys[i] if i < len(polys) else None
             rings: list[list[list[float]]] = []
             if cell is not None:
                 piece = cell.intersection(poly)
@@ -128,7 +129,7 @@ class _Sim:
             else:
                 self.E[i] = max(b.e_min_mv, self.E[i] - 10 * b.discharge_mv_per_s * dt)
             new = mode
-            if mode == "COVER" and self.h_en(i) <= b.reserve_mv * 0.1:
+            if mode == "COVER" and self.h_en(i, st) <= b.reserve_mv * 0.1:
                 new = "RETURN"
             elif mode == "RETURN" and dist < 1.0:
                 new = "CHARGE"
@@ -152,12 +153,12 @@ class _Sim:
                 )
         self.t_s += dt
         self.step_index += 1
-        if self.step_index % 5 == 0:
+        if self.step_index % self.cvt_every == 0:
             self._partition()
 
-    def h_en(self, i: int) -> float:
+    def h_en(self, i: int, st: np.ndarray) -> float:
         b = self.scenario.battery
-        d = float(np.hypot(*(self.xy[i] - self.station_xy()[i])))
+        d = float(np.hypot(*(self.xy[i] - st[i])))
         return float(self.E[i] - b.e_min_mv - b.reserve_mv * 0.5 - b.discharge_mv_per_s * d / b.return_speed_m_per_s)
 
     def frame(self) -> dict[str, Any]:
@@ -173,7 +174,7 @@ class _Sim:
                 "U": 1.0,
                 "E": float(self.E[i]),
                 "mode": self.modes[i],
-                "h_en": self.h_en(i),
+                "h_en": self.h_en(i, st),
                 "target": self.centroids[i].tolist(),
                 "station": st[i].tolist(),
             }
@@ -212,10 +213,10 @@ class FakeManager:
         self._stop = threading.Event()
         self.edit_calls: list[tuple[str, ParamEdit]] = []
 
-    def create(self, scenario: Scenario, *, speed: float = 1.0, start: bool = True) -> FakeRun:
+    def create(self, scenario: Scenario, *, speed: float = 1.0, start: bool = True, cvt_every: int = 5) -> FakeRun:
         """Create a run; with `start` a thread steps it in (roughly) real time x speed."""
         run = FakeRun(id=f"run{next(self._ids)}", name=scenario.name, status="running", scenario=scenario)
-        sim = _Sim(run, scenario, speed)
+        sim = _Sim(run, scenario, speed, cvt_every)
         with self._lock:
             self._runs[run.id] = run
             self._sims[run.id] = sim
