@@ -1,23 +1,25 @@
-"""Reading run logs: per-vehicle arrays from an MCAP file (finished or cut by a crash), info and recovery."""
+"""The run-log format and its readers: per-vehicle arrays from an MCAP log (finished or cut), info, recovery."""
 
 from __future__ import annotations
 
+import gc
 import json
 import os
 import struct
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import cache
+from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from mcap.exceptions import McapError
+from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
 from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
-
-from rsv_engine.recorder import DEFAULT_CHUNK_SIZE_BYTES, FLEET_SCALARS
 
 try:
     import msgspec
@@ -31,9 +33,65 @@ try:
 except ImportError:  # pragma: no cover
     ZstdError = McapError  # type: ignore[assignment,misc]
 
-__all__ = ["LogData", "LogError", "VehicleTrack", "export_csv", "load_log", "log_info", "recover", "replay"]
+__all__ = [
+    "DEFAULT_CHUNK_SIZE_BYTES",
+    "FLEET_SCALARS",
+    "MESSAGE_ENCODING",
+    "SCHEMA_ENCODING",
+    "TOPICS",
+    "LogData",
+    "LogError",
+    "VehicleTrack",
+    "engine_version",
+    "export_csv",
+    "load_log",
+    "log_info",
+    "recover",
+    "replay",
+    "t_ns",
+]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+# --- the log format (the recorder writes it) ---------------------------------------------------------
+
+MESSAGE_ENCODING = "json"
+SCHEMA_ENCODING = "jsonschema"
+# Chunks are closed by the wall-clock flush long before they reach this size on typical runs; it only bounds
+# memory (and the loss window) when a huge fleet makes a second of wall time very large.
+DEFAULT_CHUNK_SIZE_BYTES = 4 * 1024 * 1024
+
+# Topic -> schema name. Foxglove recognises `foxglove.*` by name; `rsv.*` schemas ship in rsv_engine/schemas.
+TOPICS: dict[str, str] = {
+    "/scenario": "rsv.Scenario",
+    "/fleet": "rsv.FleetState",
+    "/coverage": "rsv.Coverage",
+    "/events": "foxglove.Log",
+    "/params": "rsv.ParamEditRecord",
+    "/scene": "foxglove.SceneUpdate",
+    "/summary": "rsv.Summary",
+}
+
+# Per-vehicle numbers on /fleet (FleetState attribute names); each record also has id, mode and target.
+FLEET_SCALARS: tuple[str, ...] = (
+    "x", "y", "psi_b", "psi", "beta", "u", "v", "r", "U", "E", "h_en", "h", "tau_u", "tau_r",
+    "U_c", "r_c", "U_c_hat", "r_c_hat", "U_hat", "g_u_hat", "r_hat", "g_r_hat",
+)  # fmt: skip
+
+
+def t_ns(t_s: float) -> int:
+    """Log time of a simulation time: integer nanoseconds (never negative)."""
+    return max(0, int(round(t_s * 1e9)))
+
+
+@cache
+def engine_version() -> str:
+    try:
+        return version("rsv-coverage")
+    except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
+        return "0+unknown"
+
+
 # What a cut or damaged file can raise inside the mcap reader once its prefix has been read.
 _READ_ERRORS = (McapError, struct.error, ZstdError, ValueError, UnicodeDecodeError, EOFError, OverflowError)
 
@@ -102,9 +160,7 @@ class LogData:
         """(K, N, 2) positions of every vehicle at every /fleet sample."""
         if not self.vehicles:
             return np.zeros((0, 0, 2))
-        return np.stack(
-            [np.stack([v.values["x"], v.values["y"]], axis=-1) for v in self.vehicles.values()], axis=1
-        )
+        return np.stack([np.stack([v.values["x"], v.values["y"]], axis=-1) for v in self.vehicles.values()], axis=1)
 
 
 # --- scanning -------------------------------------------------------------------------------------------
@@ -146,28 +202,48 @@ def _records(path: Path, scan: _Scan) -> Iterator[Any]:
     f = _open_checked(path)
     scan.size = path.stat().st_size
     try:
-        reader = StreamReader(f, validate_crcs=True, record_size_limit=scan.size + 64)
-        it = iter(reader.records)
-        while True:
-            try:
-                record = next(it)
-            except StopIteration:
-                break
-            except _READ_ERRORS as exc:
-                where = f"at byte {f.tell()} of {scan.size}"
-                scan.stop_reason = (
-                    f"unreadable {where} ({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})"
-                )
-                if scan.header is None:
-                    raise LogError(f"{path}: truncated MCAP file (no complete header)") from None
-                break
-            if isinstance(record, Header):
-                scan.header = record
-            elif isinstance(record, Footer):
-                scan.finished = True
-            yield record
+        with _gc_paused():
+            yield from _scan_records(path, f, scan)
     finally:
         f.close()
+
+
+def _scan_records(path: Path, f: Any, scan: _Scan) -> Iterator[Any]:
+    end = 0
+    reader = StreamReader(f, validate_crcs=True, record_size_limit=scan.size + 64)
+    it = iter(reader.records)
+    while True:
+        try:
+            record = next(it)
+        except StopIteration:
+            break
+        except _READ_ERRORS as exc:
+            if scan.header is None:
+                raise LogError(f"{path}: truncated MCAP file (no complete header)") from None
+            if isinstance(exc, EndOfFile | RecordLengthLimitExceeded | struct.error):
+                scan.stop_reason = f"the file ends inside a record after byte {end} of {scan.size}"
+            else:
+                detail = f": {exc}" if str(exc) else ""
+                scan.stop_reason = f"damaged record after byte {end} ({type(exc).__name__}{detail})"
+            break
+        end = f.tell()
+        if isinstance(record, Header):
+            scan.header = record
+        elif isinstance(record, Footer):
+            scan.finished = True
+        yield record
+
+
+@contextmanager
+def _gc_paused() -> Iterator[None]:
+    """Reading builds many small objects that all stay alive: collecting meanwhile only costs time."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def _level_name(level: int) -> str:
@@ -196,7 +272,7 @@ def load_log(path: str | os.PathLike[str], *, require_finished: bool = False) ->
     counts: dict[str, int] = {}
     metadata: dict[str, dict[str, str]] = {}
     scenario: dict[str, Any] | None = None
-    fleet: list[tuple[float, list[dict[str, Any]]]] = []
+    fleet = _FleetTracks()
     coverage: list[dict[str, Any]] = []
     events: list[dict[str, Any]] = []
     edits: list[dict[str, Any]] = []
@@ -215,8 +291,7 @@ def load_log(path: str | os.PathLike[str], *, require_finished: bool = False) ->
             last_publish = record.publish_time
             try:
                 if topic == "/fleet":
-                    msg = _decode(record.data)
-                    fleet.append((float(msg["t_s"]), msg["vehicles"]))
+                    fleet.add(_decode(record.data))
                 elif topic == "/coverage":
                     coverage.append(_decode(record.data))
                 elif topic == "/events":
@@ -251,7 +326,7 @@ def load_log(path: str | os.PathLike[str], *, require_finished: bool = False) ->
         raise _truncated_error(path, n_messages, t_end_s, scan.stop_reason)
     if scenario is None and "scenario" in metadata and "json" in metadata["scenario"]:
         scenario = json.loads(metadata["scenario"]["json"])
-    t, vehicles = _tracks(fleet)
+    t, vehicles = fleet.build()
     return LogData(
         path=path,
         finished=scan.finished,
@@ -272,39 +347,55 @@ def load_log(path: str | os.PathLike[str], *, require_finished: bool = False) ->
     )
 
 
-def _tracks(fleet: list[tuple[float, list[dict[str, Any]]]]) -> tuple[FloatArray, dict[str, VehicleTrack]]:
-    """Per-vehicle arrays from the /fleet messages (vehicles missing from a sample get NaN there)."""
-    t = np.array([s[0] for s in fleet], dtype=float)
-    if not fleet:
-        return t, {}
-    ids: list[str] = []
-    for _, vehicles in fleet:
-        for v in vehicles:
-            if v["id"] not in ids:
-                ids.append(v["id"])
-    k, n, f = len(fleet), len(ids), len(FLEET_SCALARS)
-    values = np.full((k, n, f), np.nan)
-    targets = np.full((k, n, 2), np.nan)
-    modes = np.full((k, n), "", dtype=object)
-    index = {vid: i for i, vid in enumerate(ids)}
-    for j, (_, vehicles) in enumerate(fleet):
-        rows = [[rec.get(name) for name in FLEET_SCALARS] for rec in vehicles]
-        cols = [index[rec["id"]] for rec in vehicles]
+class _FleetTracks:
+    """Accumulates /fleet messages as compact arrays (not dicts: a long log would keep millions of objects
+    alive for the garbage collector to walk) and builds the per-vehicle tracks."""
+
+    def __init__(self) -> None:
+        self.t: list[float] = []
+        self.samples: list[tuple[tuple[str, ...], FloatArray, FloatArray, list[str]]] = []
+
+    def add(self, msg: dict[str, Any]) -> None:
+        vehicles = msg["vehicles"]
+        ids = tuple(rec["id"] for rec in vehicles)
         # None (a non-finite value written as null) becomes NaN.
-        values[j, cols] = np.array(rows, dtype=float)
-        targets[j, cols] = np.array([rec.get("target") or [np.nan, np.nan] for rec in vehicles], dtype=float)
-        modes[j, cols] = [rec.get("mode", "") for rec in vehicles]
-    tracks = {
-        vid: VehicleTrack(
-            id=vid,
-            t=t,
-            mode=modes[:, i].astype(str),
-            target=targets[:, i].copy(),
-            values={name: values[:, i, q].copy() for q, name in enumerate(FLEET_SCALARS)},
-        )
-        for vid, i in index.items()
-    }
-    return t, tracks
+        values = np.array([[rec.get(name) for name in FLEET_SCALARS] for rec in vehicles], dtype=float)
+        targets = np.array([rec.get("target") or (np.nan, np.nan) for rec in vehicles], dtype=float)
+        self.t.append(float(msg["t_s"]))
+        self.samples.append((ids, values.reshape(len(ids), len(FLEET_SCALARS)), targets.reshape(len(ids), 2),
+                             [rec.get("mode", "") for rec in vehicles]))  # fmt: skip
+
+    def build(self) -> tuple[FloatArray, dict[str, VehicleTrack]]:
+        """Per-vehicle arrays (a vehicle missing from a sample gets NaN there)."""
+        t = np.array(self.t, dtype=float)
+        ids: list[str] = []
+        seen: set[tuple[str, ...]] = set()
+        for sample_ids, *_ in self.samples:
+            if sample_ids not in seen:
+                seen.add(sample_ids)
+                ids.extend(v for v in sample_ids if v not in ids)
+        k, n, f = len(self.samples), len(ids), len(FLEET_SCALARS)
+        values = np.full((k, n, f), np.nan)
+        targets = np.full((k, n, 2), np.nan)
+        modes = np.full((k, n), "", dtype=object)
+        index = {vid: i for i, vid in enumerate(ids)}
+        same = tuple(ids)
+        for j, (sample_ids, vals, tg, md) in enumerate(self.samples):
+            cols: Any = slice(None) if sample_ids == same else [index[v] for v in sample_ids]
+            values[j, cols] = vals
+            targets[j, cols] = tg
+            modes[j, cols] = md
+        tracks = {
+            vid: VehicleTrack(
+                id=vid,
+                t=t,
+                mode=modes[:, i].astype(str),
+                target=targets[:, i].copy(),
+                values={name: values[:, i, q].copy() for q, name in enumerate(FLEET_SCALARS)},
+            )
+            for vid, i in index.items()
+        }
+        return t, tracks
 
 
 def log_info(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -348,9 +439,7 @@ def log_info(path: str | os.PathLike[str]) -> dict[str, Any]:
                 elif topic == "/summary":
                     summary = _decode(record.data)
             except (ValueError, KeyError, TypeError, AttributeError) as exc:
-                raise LogError(
-                    f"{path}: malformed {topic} message at t = {lt * 1e-9:.3f} s ({exc})"
-                ) from None
+                raise LogError(f"{path}: malformed {topic} message at t = {lt * 1e-9:.3f} s ({exc})") from None
         elif isinstance(record, Schema):
             schemas[record.id] = record.name
         elif isinstance(record, Channel):
@@ -378,8 +467,7 @@ def log_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         "wall_span_s": wall,
         "n_messages": sum(counts.values()),
         "topics": {
-            topic: {"schema": schema, "messages": counts.get(cid, 0)}
-            for cid, (topic, schema) in channels.items()
+            topic: {"schema": schema, "messages": counts.get(cid, 0)} for cid, (topic, schema) in channels.items()
         },
         "events": events,
         "n_edits": n_edits,
@@ -406,18 +494,14 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:
             channel_ids: dict[int, int] = {}
             for record in _records(src, scan):
                 if isinstance(record, Header):
-                    writer = Writer(
-                        out, chunk_size=DEFAULT_CHUNK_SIZE_BYTES, compression=CompressionType.ZSTD
-                    )
+                    writer = Writer(out, chunk_size=DEFAULT_CHUNK_SIZE_BYTES, compression=CompressionType.ZSTD)
                     writer.start(profile=record.profile, library=record.library)
                     continue
                 if writer is None:  # every MCAP starts with its header; StreamReader enforces it
                     continue
                 if isinstance(record, Schema):
                     if record.id not in schema_ids:
-                        schema_ids[record.id] = writer.register_schema(
-                            record.name, record.encoding, record.data
-                        )
+                        schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
                 elif isinstance(record, Channel):
                     if record.id not in channel_ids:
                         channel_ids[record.id] = writer.register_channel(
@@ -484,9 +568,7 @@ def export_csv(log: LogData, out_dir: str | os.PathLike[str]) -> list[Path]:
             for k in range(len(track))
         )  # fmt: skip
         write(f"{vid}.csv", ["t_s", "mode", *FLEET_SCALARS, "target_x", "target_y"], rows)
-    write(
-        "coverage.csv", ["t_s", "H", "n_cells"], [[c["t_s"], c["H"], len(c["cells"])] for c in log.coverage]
-    )
+    write("coverage.csv", ["t_s", "H", "n_cells"], [[c["t_s"], c["H"], len(c["cells"])] for c in log.coverage])
     write("events.csv", ["t_s", "level", "name", "message"],
           [[round(e["t_s"], 9), e["level"], e["name"], e["message"]] for e in log.events])  # fmt: skip
     edits = [[r.get("t_s"), r.get("step"), json.dumps(r.get("edit"), sort_keys=True)] for r in log.edits]
@@ -505,7 +587,6 @@ def replay(log: LogData, *, progress: Callable[[float], None] | None = None) -> 
     from pydantic import ValidationError
 
     from rsv_engine.edits import EditError, ParamEdit
-    from rsv_engine.recorder import engine_version, t_ns
     from rsv_engine.scenario import Scenario
     from rsv_engine.simulation import SimObserverBase, Simulation
 
@@ -514,9 +595,7 @@ def replay(log: LogData, *, progress: Callable[[float], None] | None = None) -> 
     try:
         scenario = Scenario.model_validate(log.scenario)
     except ValidationError as exc:
-        raise LogError(
-            f"{log.path}: the recorded scenario is not valid here ({exc.errors()[0]['msg']})"
-        ) from None
+        raise LogError(f"{log.path}: the recorded scenario is not valid here ({exc.errors()[0]['msg']})") from None
     ids = log.ids
     sim_ids = [v.id for v in scenario.vehicles]
     if sorted(ids) != sorted(sim_ids):

@@ -8,7 +8,6 @@ import os
 import time
 from functools import cache
 from importlib import resources
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
@@ -17,28 +16,26 @@ from mcap.writer import CompressionType, Writer
 
 from rsv_engine import foxglove
 from rsv_engine.edits import ParamEdit
+from rsv_engine.logfile import (
+    DEFAULT_CHUNK_SIZE_BYTES,
+    FLEET_SCALARS,
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    TOPICS,
+    engine_version,
+    t_ns,
+)
 from rsv_engine.scenario import Scenario, scenario_json_schema
+from rsv_engine.simulation import SimObserverBase
 
 try:  # msgspec (a dependency of viser) writes floats ~10x faster than json; same bytes semantics
     import msgspec
 except ImportError:  # pragma: no cover - exercised only without viser installed
     msgspec = None  # type: ignore[assignment]
 
-try:
-    from rsv_engine.simulation import SimObserverBase
-except ImportError:  # pragma: no cover - simulation.py is landing in parallel; the hooks are the contract
-
-    class SimObserverBase:  # type: ignore[no-redef]
-        def on_start(self, sim: Any) -> None: ...
-        def on_step(self, sim: Any) -> None: ...
-        def on_coverage(self, sim: Any, partition: Any) -> None: ...
-        def on_event(self, sim: Any, event: Any) -> None: ...
-        def on_edit(self, sim: Any, record: dict[str, Any]) -> None: ...
-        def on_finish(self, sim: Any, summary: dict[str, Any]) -> None: ...
-
-
 if TYPE_CHECKING:
     from rsv_engine.simulation import Simulation
+
 
 __all__ = [
     "DEFAULT_CHUNK_SIZE_BYTES",
@@ -55,30 +52,7 @@ __all__ = [
     "topic_schemas",
 ]
 
-MESSAGE_ENCODING = "json"
-SCHEMA_ENCODING = "jsonschema"
-# Chunks are closed by the wall-clock flush long before they reach this size on typical runs; it only bounds
-# memory (and the loss window) when a huge fleet makes a second of wall time very large.
-DEFAULT_CHUNK_SIZE_BYTES = 4 * 1024 * 1024
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
-
-# Topic -> schema name. Foxglove recognises `foxglove.*` by name; `rsv.*` schemas ship in rsv_engine/schemas.
-TOPICS: dict[str, str] = {
-    "/scenario": "rsv.Scenario",
-    "/fleet": "rsv.FleetState",
-    "/coverage": "rsv.Coverage",
-    "/events": "foxglove.Log",
-    "/params": "rsv.ParamEditRecord",
-    "/scene": "foxglove.SceneUpdate",
-    "/summary": "rsv.Summary",
-}
-
-# Per-vehicle numbers on /fleet (FleetState attribute names); each record also has id, mode and target.
-FLEET_SCALARS: tuple[str, ...] = (
-    "x", "y", "psi_b", "psi", "beta", "u", "v", "r", "U", "E", "h_en", "h", "tau_u", "tau_r",
-    "U_c", "r_c", "U_c_hat", "r_c_hat", "U_hat", "g_u_hat", "r_hat", "g_r_hat",
-)  # fmt: skip
-_FLEET_KEYS: tuple[str, ...] = ("id", "mode", *FLEET_SCALARS, "target")
 
 
 def _enc_hook(obj: Any) -> Any:
@@ -119,19 +93,6 @@ else:  # pragma: no cover
         if isinstance(obj, list | tuple):
             return [_finite(v) for v in obj]
         return obj
-
-
-def t_ns(t_s: float) -> int:
-    """Log time of a simulation time: integer nanoseconds (never negative)."""
-    return max(0, int(round(t_s * 1e9)))
-
-
-@cache
-def engine_version() -> str:
-    try:
-        return version("rsv-coverage")
-    except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
-        return "0+unknown"
 
 
 @cache
@@ -275,9 +236,7 @@ class McapRecorder(SimObserverBase):
             return
         active = np.flatnonzero(np.asarray(sim.active, dtype=bool))
         n_sites = len(partition.masses)
-        ids = (
-            [self._ids[i] for i in active] if len(active) == n_sites else [f"site{k}" for k in range(n_sites)]
-        )
+        ids = [self._ids[i] for i in active] if len(active) == n_sites else [f"site{k}" for k in range(n_sites)]
         centroids = np.asarray(partition.centroids, dtype=float).tolist()
         targets = np.asarray(partition.targets, dtype=float).tolist()
         masses = np.asarray(partition.masses, dtype=float).tolist()

@@ -2,6 +2,7 @@
 
 import json
 import math
+import multiprocessing
 import os
 import random
 import re
@@ -9,6 +10,7 @@ import signal
 import subprocess
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -69,26 +71,43 @@ def test_simulate_writes_the_log_beside_the_summary(paper_run):
     assert (out / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
 
 
-def test_every_message_validates_against_its_channel_schema(paper_run):
-    out = paper_run
+def _validate_share(path: Path, share: int, n_shares: int) -> tuple[int, str | None]:
+    """Validate messages share, share + n_shares, ... of the file with the `jsonschema` package."""
     validators = {}
-    n = 0
-    with open(out / "run.mcap", "rb") as f:
+    count = 0
+    with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
         for channel in summary.channels.values():
-            schema = summary.schemas[channel.schema_id]
-            assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
-            doc = json.loads(schema.data)
-            cls = validator_for(doc)
+            doc = json.loads(summary.schemas[channel.schema_id].data)
+            cls = validator_for(doc)  # the dialect the schema declares (draft 2020-12)
             cls.check_schema(doc)
-            validators[channel.id] = cls(doc)
-        for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            errors = list(validators[channel.id].iter_errors(json.loads(message.data)))
-            assert not errors, f"{channel.topic} at {message.log_time}: {errors[0].message} at {list(errors[0].path)}"
-            n += 1
-    assert n == summary.statistics.message_count and n > 10_000
+            validators[channel.id] = cls(doc)  # compiled once per schema
+        for i, (_schema, channel, message) in enumerate(reader.iter_messages(log_time_order=False)):
+            if i % n_shares != share:
+                continue
+            error = next(validators[channel.id].iter_errors(json.loads(message.data)), None)
+            if error is not None:
+                return count, f"{channel.topic} at {message.log_time} ns: {error.message} at {list(error.path)}"
+            count += 1
+    return count, None
+
+
+def test_every_message_validates_against_its_channel_schema(paper_run):
+    path = paper_run / "run.mcap"
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    for channel in summary.channels.values():
+        assert channel.message_encoding == "json" and summary.schemas[channel.schema_id].encoding == "jsonschema"
     assert {c.topic for c in summary.channels.values()} == set(TOPICS)
+    # Every message of the whole run, split over the cores (jsonschema is pure Python: ~1 ms per /fleet
+    # message, ~9 ms per /scene message on a slow core).
+    n = max(1, min(4, os.cpu_count() or 1))
+    with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork")) as pool:
+        results = list(pool.map(_validate_share, [path] * n, range(n), [n] * n))
+    for _count, error in results:
+        assert error is None, error
+    assert sum(c for c, _ in results) == summary.statistics.message_count > 20_000
 
 
 def test_reader_reads_the_file_end_to_end(paper_run):

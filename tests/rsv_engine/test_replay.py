@@ -19,10 +19,10 @@ BIN = Path(sys.executable).parent
 RSV = (
     [str(BIN / "rsv")] if (BIN / "rsv").exists() else [sys.executable, "-c", "from rsv_engine.cli import main; main()"]
 )
-DURATION_S = 90.0
+DURATION_S = 60.0
 EDITS = {
-    20.0: ParamEdit.model_validate({"gains": {"guidance": {"k_q_m_per_s": 1.5}}}),
-    45.0: ParamEdit.model_validate(
+    15.0: ParamEdit.model_validate({"gains": {"guidance": {"k_q_m_per_s": 1.5}}}),
+    35.0: ParamEdit.model_validate(
         {
             "add_gaussians": [{"mean": [70.0, 70.0], "sigma": [10.0, 10.0], "weight": 3.0}],
             "stations": [{"id": "base1", "position": [2.0, 80.0]}],
@@ -66,10 +66,10 @@ def test_replay_of_a_run_with_two_live_edits_deviates_by_zero(edited_run, tmp_pa
 
 def test_the_comparison_detects_a_missing_edit(edited_run):
     log = load_log(edited_run)
-    log.edits = log.edits[:1]  # drop the second edit: the replay must drift from the record after t = 45 s
+    log.edits = log.edits[:1]  # drop the second edit: the replay must drift from the record after t = 35 s
     report = replay(log)
     assert report["max_position_deviation_m"] > 0.05
-    assert report["worst"]["t_s"] > 45.0
+    assert report["worst"]["t_s"] > 35.0
 
 
 def test_params_records_hold_time_step_and_change(edited_run):
