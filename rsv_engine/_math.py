@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["rowdot", "rownorm", "sig", "wrap"]
+__all__ = ["rowdot", "rownorm", "sig", "sig_stack", "wrap"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -17,6 +17,12 @@ def sig(x: FloatArray, a: FloatArray | float) -> FloatArray:
     numpy calls instead of three per term: at N = 6 the per-call overhead dominates the arithmetic.
     """
     return np.copysign(np.abs(x) ** a, x)
+
+
+def sig_stack(x: FloatArray, exponents: FloatArray) -> FloatArray:
+    """sig^{a_k}(x) for each exponent: shape (K, *x.shape)."""
+    x = np.asarray(x, dtype=float)
+    return sig(x[None], np.asarray(exponents, dtype=float).reshape((-1,) + (1,) * x.ndim))
 
 
 def wrap(angle: FloatArray | float) -> FloatArray:

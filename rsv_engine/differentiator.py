@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from rsv_engine._math import sig
+from rsv_engine._math import sig_stack
 
 __all__ = ["td_exponents", "td_rates"]
 
@@ -27,5 +27,5 @@ def td_rates(
     `sig_terms` (2, N) may be passed precomputed (the simulation stacks all sig terms of a step).
     """
     if sig_terms is None:
-        sig_terms = sig((x_hat - command)[None, :], td_exponents(k3)[:, None])
+        sig_terms = sig_stack(x_hat - command, td_exponents(k3))
     return x_dot_hat - k1 * sig_terms[0], -k2 * sig_terms[1]

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from rsv_engine._math import sig
+from rsv_engine._math import sig_stack
 
 __all__ = ["control_exponents", "kinetic_law"]
 
@@ -28,7 +28,7 @@ def kinetic_law(
     differentiator's estimate, so no numerical differentiation of the guidance is needed.
     """
     if sig_terms is None:
-        sig_terms = sig((x - x_c_hat)[None, :], control_exponents(a, b)[:, None])
+        sig_terms = sig_stack(x - x_c_hat, control_exponents(a, b))
     tau = mass * (-k1 * sig_terms[0] - k2 * sig_terms[1] - g_hat + x_c_dot_hat)
     if limit is not None:
         tau = np.minimum(np.maximum(tau, -limit), limit)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from rsv_engine._math import sig
+from rsv_engine._math import sig_stack
 
 __all__ = ["eso_exponents", "eso_rates"]
 
@@ -29,7 +29,7 @@ def eso_rates(
     error by ~35-40%. `sig_terms` (5, N) may be passed precomputed.
     """
     if sig_terms is None:
-        sig_terms = sig((x_hat - x)[None, :], eso_exponents(a, b)[:, None])
+        sig_terms = sig_stack(x_hat - x, eso_exponents(a, b))
     x_hat_dot = -k1 * sig_terms[0] - k2 * sig_terms[1] + g_hat + input_accel
     g_hat_dot = -k3 * sig_terms[2] - k4 * sig_terms[3] - k0 * sig_terms[4]
     return x_hat_dot, g_hat_dot

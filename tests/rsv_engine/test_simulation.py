@@ -115,3 +115,44 @@ def test_replay_of_scheduled_edits_is_deterministic():
     replay.schedule_edit(live.edits[0]["step"], ParamEdit.model_validate(live.edits[0]["edit"]))
     replay.run()
     assert np.array_equal(live._z, replay._z)
+
+
+@pytest.mark.parametrize("saturated", [False, True])
+def test_fused_rates_equal_the_modules_laws(saturated):
+    """The hot loop's one-product form of (8), (10), (13) equals calling the modules directly."""
+    from rsv_engine.differentiator import td_rates
+    from rsv_engine.kinetics import kinetic_law
+    from rsv_engine.observer import eso_rates
+    from rsv_engine.vessel import course
+
+    sc = get_preset("paper")
+    if saturated:
+        sc = sc.model_copy(update={"vessel": sc.vessel.model_copy(update={"tau_u_max_n": 2.0, "tau_r_max_nm": 0.1})})
+    sim = Simulation(sc)
+    rng = np.random.default_rng(7)
+    z = rng.normal(size=sim._z.shape)
+    z[3] = np.abs(z[3]) + 0.3  # cruising surge
+    cmd = rng.normal(size=(2, sim.n))
+    tw = sim.disturbance(3.0)
+    dz, tau = sim._rates(z, tw, cmd, np.zeros(sim.n))
+    gn, vp = sc.gains, sim.vessel
+    o, c, d = gn.observer, gn.control, gn.differentiator
+    _, U = course(z[3], z[4])
+    meas = np.stack([U, z[5]])
+    lim = None if not saturated else np.array([[2.0], [0.1]])
+    tau_ref = np.stack([
+        kinetic_law(U, z[7], z[9], z[13], mass=vp.m_u, k1=c.k1, k2=c.k2, a=c.a, b=c.b,
+                    limit=None if lim is None else 2.0),
+        kinetic_law(z[5], z[8], z[10], z[14], mass=vp.m_r, k1=c.k3, k2=c.k4, a=c.a, b=c.b,
+                    limit=None if lim is None else 0.1),
+    ])
+    np.testing.assert_allclose(tau, tau_ref, rtol=1e-12, atol=1e-12)
+    td = td_rates(z[7:9], z[9:11], cmd, k1=d.k1, k2=d.k2, k3=d.k3)
+    eso = eso_rates(z[11:13], z[13:15], meas, tau_ref / np.array([[vp.m_u], [vp.m_r]]), k1=o.k1, k2=o.k2,
+                    k3=o.k3, k4=o.k4, k0=o.k0, a=o.a, b=o.b)
+    np.testing.assert_allclose(dz[7:9], td[0], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(dz[9:11], td[1], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(dz[11:13], eso[0], rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(dz[13:15], eso[1], rtol=1e-10, atol=1e-12)
+    if saturated:
+        assert np.any(np.abs(tau_ref) >= np.array([[2.0], [0.1]]) - 1e-12)  # saturation really engaged
