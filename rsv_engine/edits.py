@@ -109,7 +109,8 @@ def apply_edit(scenario: Scenario, edit: ParamEdit) -> Scenario:
     if not update:
         return scenario
     data = scenario.model_dump()
-    data.update({k: (v.model_dump() if hasattr(v, "model_dump") else [s.model_dump() for s in v]) for k, v in update.items()})
+    for key, value in update.items():
+        data[key] = value.model_dump() if hasattr(value, "model_dump") else [s.model_dump() for s in value]
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
