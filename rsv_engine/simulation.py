@@ -190,7 +190,7 @@ class Simulation:
         # Invariant monitors.
         self._inv = {
             "min_energy_mv": float(z[ENERGY].min()), "max_energy_mv": float(z[ENERGY].max()),
-            "min_h_mv": np.inf, "max_outside_m": 0.0,
+            "min_h_mv": np.inf, "min_h_en_mv": np.inf, "max_outside_m": 0.0,
         }
         self._eso_sq = np.zeros(2)
         self._eso_max = np.zeros(2)
@@ -385,6 +385,8 @@ class Simulation:
         hmin = float(h.min())
         if hmin < inv["min_h_mv"]:
             inv["min_h_mv"] = hmin
+        if hmin < inv["min_h_en_mv"]:  # h <= h_en, so only then can the minimum of h_en fall
+            inv["min_h_en_mv"] = min(inv["min_h_en_mv"], float(h_en.min()))
         if hmin < -1.0:
             self._alert_negative_margin(h)
         self._wall_s += time.perf_counter() - t0
@@ -546,8 +548,9 @@ class Simulation:
     def summary(self) -> dict[str, Any]:
         """The run's summary (summary.json): events, coverage intervals, invariants, final state."""
         inv = dict(self._inv)
-        if not np.isfinite(inv["min_h_mv"]):
-            inv["min_h_mv"] = None
+        for key in ("min_h_mv", "min_h_en_mv"):
+            if not np.isfinite(inv[key]):
+                inv[key] = None
         cnt = max(self._eso_count, 1)
         inv["eso_error"] = {"g_u": float(np.sqrt(self._eso_sq[0] / cnt)), "g_r": float(np.sqrt(self._eso_sq[1] / cnt))}
         inv["eso_error_max"] = {"g_u": float(self._eso_max[0]), "g_r": float(self._eso_max[1])}
