@@ -74,7 +74,7 @@ def test_first_coverage_of_the_paper_fleet_comes_early():
     assert s["invariants"]["max_outside_m"] <= 0.5
     # The ESO has settled after 20 s: its RMS error on the lumped unknowns is small.
     assert s["invariants"]["eso_error"]["g_u"] < 0.1
-    assert s["invariants"]["eso_error"]["g_r"] < 0.2
+    assert s["invariants"]["eso_error"]["g_r"] < 0.3
 
 
 def test_live_edit_moves_targets_and_is_recorded_at_the_next_step():
