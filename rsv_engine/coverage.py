@@ -35,11 +35,16 @@ GUARD_DISTANCE = 10.0
 # deviations (exp(-81/2) = 2.6e-18 of its peak); edge pieces span at most PIECE_SIGMA standard deviations.
 CUT_SIGMA = 9.0
 PIECE_SIGMA = 2.0
-# Gauss-Legendre rule by piece length (in sigma units): the worst-case error for a Gaussian integrand is
-# ~1e-12 of its peak per unit length for each (5 points up to 0.5 sigma, 6 up to 1, 8 up to 2).
-_RULE_LIMITS = np.array([0.5, 1.0, PIECE_SIGMA])
-_RULE_POINTS = (5, 6, 8)
+# Gauss-Legendre rule by piece length (in sigma units), each with a worst-case error of ~1e-12 of the peak
+# per unit length for a Gaussian times a quadratic: 3 points up to 0.05 sigma, 4 up to 0.2, 5 up to 0.5,
+# 6 up to 1 and 8 up to 2.
+_RULE_LIMITS = np.array([0.05, 0.2, 0.5, 1.0, PIECE_SIGMA])
+_RULE_POINTS = (3, 4, 5, 6, 8)
 _RULES = tuple((0.5 * (x + 1.0), 0.5 * w) for x, w in (np.polynomial.legendre.leggauss(n) for n in _RULE_POINTS))
+# The dense Gaussian pass (all bumps at every point) is used while it needs at most this many Gauss points
+# per edge on average; it evaluates its (points, bumps) arrays in chunks of this many elements.
+_DENSE_POINTS_PER_EDGE = 24
+_DENSE_CHUNK = 1 << 14  # ~128 kB temporaries stay in cache
 # Above this many edges the convex "vertex inside region" test goes to GEOS instead of an (M, E) numpy test.
 _NUMPY_INSIDE_MAX_EDGES = 64
 _SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
@@ -402,6 +407,151 @@ def _uniform_moments(a: FloatArray, b: FloatArray, site: IntArray, n: int) -> tu
     return area, sx, sy, second
 
 
+def _bump_antiderivatives(
+    z: FloatArray,
+    zeta: FloatArray,
+    right: BoolArray,
+    u: FloatArray,
+    a: FloatArray,
+    c: FloatArray,
+    sx2: FloatArray,
+    w: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """x-antiderivatives of phi_k, u phi_k and u^2 phi_k at points (arrays broadcast together).
+
+    One bump is phi_k = w exp(-z^2) exp(-zeta^2), z = (x-mx)/(sqrt2 sx), zeta = (y-my)/(sqrt2 sy). With
+    site-relative u = x - px, a = mx - px, Y = w exp(-zeta^2), g = exp(-z^2), c = sx sqrt(pi/2):
+        F0 = Y E0,  E0 = -s c erfc(s z)                 (int^x phi_k)
+        F1 = a F0 - sx^2 Y g                            (int^x u phi_k)
+        F2 = (sx^2 + a^2) F0 - sx^2 (u + a) Y g         (int^x u^2 phi_k)
+    anchored at x = s * inf, s = +1 where `right`. Any anchor is valid per closed ring (anchors differ by a
+    function of y only), so each ring takes the side of the bump nearer to it (right: ring right of the
+    mean): F is then small where the ring is far, not a difference of near-equal numbers (the 1 + erf
+    cancellation of SPEC section 3).
+    """
+    y_fac = w * np.exp(-zeta * zeta)
+    f0 = y_fac * np.where(right, -c, c) * erfc(np.where(right, z, -z))
+    yg = sx2 * (y_fac * np.exp(-z * z))
+    return f0, a * f0 - yg, (sx2 + a * a) * f0 - (u + a) * yg
+
+
+def _rule_of(norm_len: FloatArray) -> IntArray:
+    """Index into _RULES of the Gauss-Legendre rule for pieces of this length (in sigma units)."""
+    return np.minimum(np.searchsorted(_RULE_LIMITS, norm_len * (1.0 - 1e-12)), len(_RULES) - 1)
+
+
+def _gaussian_moments(
+    cells: _Cells, v0: FloatArray, v1: FloatArray, sites: FloatArray, dens: GaussianMixtureDensity
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Mass, first moments (x, y) and second moment about the site of the bumps (without the floor), per
+    distinct site, shapes (n,): SPEC section 3 route (b), int_V f dA = boundary integral of F dy, with the
+    closed-form F of `_bump_antiderivatives` and Gauss-Legendre points on all edges at once.
+
+    v0, v1: (M, 2) start and end of every ring edge (ring-contiguous, as `cells.verts`)."""
+    n = sites.shape[0]
+    n_rings = cells.ring_start.size
+    if n_rings == 0:
+        z = np.zeros(n)
+        return z, z.copy(), z.copy(), z.copy()
+    xs = cells.verts[:, 0]
+    xmin = np.minimum.reduceat(xs, cells.ring_start)
+    xmax = np.maximum.reduceat(xs, cells.ring_start)
+    ring_of_edge = np.repeat(np.arange(n_rings), cells.ring_len)
+    dy_all = v1[:, 1] - v0[:, 1]
+    use = np.flatnonzero(dy_all != 0.0)  # edges parallel to x add nothing to a "F dy" integral
+    e_ring = ring_of_edge[use]
+    e = _Edges(
+        x0=v0[use, 0],
+        y0=v0[use, 1],
+        dx=v1[use, 0] - v0[use, 0],
+        dy=dy_all[use],
+        ring=e_ring,
+        site=cells.ring_site[e_ring],
+        xc=0.5 * (xmin + xmax)[e_ring],
+    )
+    # Dense pass: every Gauss point meets every bump, pieces sized by the narrowest bump. When that makes
+    # too many points (a narrow bump on long edges), the windowed pass splits per (edge, bump) instead.
+    norm = np.hypot(e.dx / dens.sigmas[:, 0].min(), e.dy / dens.sigmas[:, 1].min())
+    n_pieces = np.maximum(1, np.ceil(norm / PIECE_SIGMA)).astype(np.intp)
+    rule = _rule_of(norm / n_pieces)
+    n_points = n_pieces * np.asarray(_RULE_POINTS)[rule]
+    if n_points.sum() <= _DENSE_POINTS_PER_EDGE * max(1, e.x0.size):
+        return _dense_pass(e, n_pieces, rule, sites, dens)
+    bounds = (xmin, xmax, np.minimum.reduceat(cells.verts[:, 1], cells.ring_start))
+    bounds += (np.maximum.reduceat(cells.verts[:, 1], cells.ring_start),)
+    return _windowed_pass(e, bounds, sites, dens)
+
+
+@dataclass(frozen=True)
+class _Edges:
+    """Ring edges not parallel to x, shapes (E,): start, increments, ring, site, ring centre x."""
+
+    x0: FloatArray
+    y0: FloatArray
+    dx: FloatArray
+    dy: FloatArray
+    ring: IntArray
+    site: IntArray
+    xc: FloatArray
+
+
+def _accumulate(
+    out: FloatArray, site: IntArray, wdy: FloatArray, f0: FloatArray, f1: FloatArray, f2: FloatArray, v: FloatArray
+) -> None:
+    """Add weighted node values (Q,) to the per-site sums out (4, n): int phi, int u phi, int v phi, J."""
+    n = out.shape[1]
+    out[0] += np.bincount(site, wdy * f0, n)
+    out[1] += np.bincount(site, wdy * f1, n)
+    out[2] += np.bincount(site, wdy * v * f0, n)
+    out[3] += np.bincount(site, wdy * (f2 + v * v * f0), n)
+
+
+def _dense_pass(
+    e: _Edges, n_pieces: IntArray, rule: IntArray, sites: FloatArray, dens: GaussianMixtureDensity
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    n = sites.shape[0]
+    out = np.zeros((4, n))
+    mx, my = dens.means[:, 0], dens.means[:, 1]
+    kx, ky = _SQRT_HALF / dens.sigmas[:, 0], _SQRT_HALF / dens.sigmas[:, 1]
+    c = dens.sigmas[:, 0] * _SQRT_HALF_PI
+    sx2 = dens.sigmas[:, 0] ** 2
+    k = mx.size
+    for r, (tau, wq) in enumerate(_RULES):
+        sel = np.flatnonzero(rule == r)
+        if sel.size == 0:
+            continue
+        # Edge e in n_e equal pieces; node i of piece j at t = (j + tau_i) / n_e.
+        ne = n_pieces[sel]
+        edge = np.repeat(sel, ne)
+        j = np.arange(edge.size) - np.repeat(np.cumsum(ne) - ne, ne)
+        inv = 1.0 / n_pieces[edge]
+        t = ((j[:, None] + tau) * inv[:, None]).ravel()
+        edge = np.repeat(edge, tau.size)
+        wdy = (np.outer(inv, wq).ravel()) * e.dy[edge]
+        site = e.site[edge]
+        px, py = sites[site, 0], sites[site, 1]
+        x = e.x0[edge] + t * e.dx[edge]
+        y = e.y0[edge] + t * e.dy[edge]
+        u = (e.x0[edge] - px) + t * e.dx[edge]
+        v = (e.y0[edge] - py) + t * e.dy[edge]
+        xc = e.xc[edge]
+        step = max(1, _DENSE_CHUNK // k)
+        for lo in range(0, t.size, step):  # bounded (chunk, K) temporaries
+            sl = slice(lo, lo + step)
+            f0, f1, f2 = _bump_antiderivatives(
+                (x[sl, None] - mx) * kx,
+                (y[sl, None] - my) * ky,
+                xc[sl, None] > mx,
+                u[sl, None],
+                mx - px[sl, None],
+                c,
+                sx2,
+                dens.weights,
+            )
+            _accumulate(out[:, :], site[sl], wdy[sl], f0.sum(1), f1.sum(1), f2.sum(1), v[sl])
+    return out[0], out[1], out[2], out[3]
+
+
 def _intervals_linear(f0: FloatArray, df: FloatArray, lo: float, hi: float) -> tuple[FloatArray, FloatArray]:
     """The t-interval of [0, 1] where lo < f0 + t df < hi (empty when start >= end); shapes (P,)."""
     flat = df == 0.0
@@ -416,121 +566,80 @@ def _intervals_linear(f0: FloatArray, df: FloatArray, lo: float, hi: float) -> t
     return np.clip(start, 0.0, 1.0), np.clip(end, 0.0, 1.0)
 
 
-def _gaussian_moments(
-    cells: _Cells, v0: FloatArray, v1: FloatArray, sites: FloatArray, dens: GaussianMixtureDensity
+def _windowed_pass(
+    e: _Edges, ring_bounds: tuple[FloatArray, ...], sites: FloatArray, dens: GaussianMixtureDensity
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Mass, first moments (x, y) and second moment about the site of the bumps (without the floor), per
-    distinct site, shapes (n,): SPEC section 3 route (b), int_V f dA = boundary integral of F dy.
-
-    For one bump, phi_k = w exp(-xi^2/2) exp(-eta^2/2) with xi = (x-mx)/sx, eta = (y-my)/sy, and with
-    u = x - px, a = mx - px (site-relative) the x-antiderivatives are closed forms:
-        E0 = int^u phi_k/Y du = -s c erfc(s xi / sqrt 2),  c = sx sqrt(pi/2), Y = w exp(-eta^2/2)
-        int^u u phi_k/Y du = a E0 - sx^2 g,  int^u u^2 phi_k/Y du = (sx^2 + a^2) E0 - sx^2 (u + a) g,
-    g = exp(-xi^2/2), anchored at x = -s*inf. Any anchor works per closed ring (the difference is a function
-    of y only), so each ring takes the side of the bump nearer to it (s = +1: the ring lies right of the
-    mean): F is then small where the ring is far, instead of a difference of two near-equal numbers.
-    """
+    """Per (edge, bump) pairs, each edge cut to where the bump matters (|eta| < CUT_SIGMA) and split in
+    pieces of its own sigma: the cost no longer depends on how narrow a bump is against the edges."""
     n = sites.shape[0]
     out = np.zeros((4, n))
-    n_rings = cells.ring_start.size
-    if n_rings == 0:
-        return out[0], out[1], out[2], out[3]
+    xmin, xmax, ymin, ymax = ring_bounds
     mx, my = dens.means[:, 0], dens.means[:, 1]
     sx, sy = dens.sigmas[:, 0], dens.sigmas[:, 1]
-    xs, ys = cells.verts[:, 0], cells.verts[:, 1]
-    xmin = np.minimum.reduceat(xs, cells.ring_start)
-    xmax = np.maximum.reduceat(xs, cells.ring_start)
-    ymin = np.minimum.reduceat(ys, cells.ring_start)
-    ymax = np.maximum.reduceat(ys, cells.ring_start)
-
-    # (ring, bump) pairs: anchor side, and whether the bump reaches the ring at all.
+    # (ring, bump) pairs that matter: the ring meets the bump's y-band, and is not wholly on its near side
+    # beyond CUT_SIGMA (there F ~ 0 with the near-side anchor).
     right = 0.5 * (xmin + xmax)[:, None] > mx  # (R, K)
     active = (ymax[:, None] > my - CUT_SIGMA * sy) & (ymin[:, None] < my + CUT_SIGMA * sy)
     active &= np.where(right, xmin[:, None] < mx + CUT_SIGMA * sx, xmax[:, None] > mx - CUT_SIGMA * sx)
     r_idx, k_idx = np.nonzero(active)
-
-    # Edges that are not parallel to x (those contribute nothing to a "F dy" integral), ring-contiguous.
-    ring_of_edge = np.repeat(np.arange(n_rings), cells.ring_len)
-    dy_all = v1[:, 1] - v0[:, 1]
-    use = np.flatnonzero(dy_all != 0.0)
-    n_edges = np.bincount(ring_of_edge[use], minlength=n_rings)
+    n_edges = np.bincount(e.ring, minlength=xmin.size)
     edge_first = np.cumsum(n_edges) - n_edges
     cnt = n_edges[r_idx]
     off = np.cumsum(cnt) - cnt
-    pair_edge = use[np.repeat(edge_first[r_idx] - off, cnt) + np.arange(cnt.sum())]
+    pe = np.repeat(edge_first[r_idx] - off, cnt) + np.arange(cnt.sum())  # edge of each pair
     pk = np.repeat(k_idx, cnt)
     ps = np.where(np.repeat(right[r_idx, k_idx], cnt), 1.0, -1.0)
 
-    x0, y0 = v0[pair_edge, 0], v0[pair_edge, 1]
-    dx, dy = v1[pair_edge, 0] - x0, dy_all[pair_edge]
-    xi0, dxi = (x0 - mx[pk]) / sx[pk], dx / sx[pk]
-    eta0, deta = (y0 - my[pk]) / sy[pk], dy / sy[pk]
-    # Along an edge: the y-window |eta| < CUT, the x-step zone |xi| < CUT where E0 varies, and the far side
+    xi0, dxi = (e.x0[pe] - mx[pk]) / sx[pk], e.dx[pe] / sx[pk]
+    eta0, deta = (e.y0[pe] - my[pk]) / sy[pk], e.dy[pe] / sy[pk]
+    # Along an edge: the y-band |eta| < CUT, the x-step zone |xi| < CUT where E0 varies, and the far side
     # (s xi < -CUT) where E0 = -2 s c is constant; on the near side E0 ~ 0 and the edge piece is skipped.
     w_lo, w_hi = _intervals_linear(eta0, deta, -CUT_SIGMA, CUT_SIGMA)
     st_lo, st_hi = _intervals_linear(xi0, dxi, -CUT_SIGMA, CUT_SIGMA)
     fa_lo, fa_hi = _intervals_linear(-ps * xi0, -ps * dxi, CUT_SIGMA, np.inf)
-    a_lo, a_hi = np.maximum(w_lo, st_lo), np.minimum(w_hi, st_hi)
-    b_lo, b_hi = np.maximum(w_lo, fa_lo), np.minimum(w_hi, fa_hi)
-    a_len = np.maximum(a_hi - a_lo, 0.0)
-    b_len = np.maximum(b_hi - b_lo, 0.0)
+    a_lo, a_len = np.maximum(w_lo, st_lo), np.minimum(w_hi, st_hi)
+    b_lo, b_len = np.maximum(w_lo, fa_lo), np.minimum(w_hi, fa_hi)
+    a_len = np.maximum(a_len - a_lo, 0.0)
+    b_len = np.maximum(b_len - b_lo, 0.0)
     # Piece length in sigma units: both axes in the step zone, only y on the far side (E0 constant there).
-    a_norm = a_len * np.hypot(dxi, deta)
-    b_norm = b_len * np.abs(deta)
-    a_n = np.where(a_len > 0, np.maximum(1, np.ceil(a_norm / PIECE_SIGMA)), 0).astype(np.intp)
-    b_n = np.where(b_len > 0, np.maximum(1, np.ceil(b_norm / PIECE_SIGMA)), 0).astype(np.intp)
-
-    n_pieces = np.concatenate([a_n, b_n])
+    seg_len = np.concatenate([a_len, b_len])
+    seg_norm = seg_len * np.concatenate([np.hypot(dxi, deta), np.abs(deta)])
+    n_pieces = np.where(seg_len > 0, np.maximum(1, np.ceil(seg_norm / PIECE_SIGMA)), 0).astype(np.intp)
     seg_lo = np.concatenate([a_lo, b_lo])
-    seg_dt = np.concatenate([a_len, b_len]) / np.maximum(n_pieces, 1)
-    seg_norm = np.concatenate([a_norm, b_norm]) / np.maximum(n_pieces, 1)
+    per = 1.0 / np.maximum(n_pieces, 1)
     seg = np.repeat(np.arange(n_pieces.size), n_pieces)
     j = np.arange(seg.size) - np.repeat(np.cumsum(n_pieces) - n_pieces, n_pieces)
-    n_pairs = pair_edge.size
-    p = np.where(seg >= n_pairs, seg - n_pairs, seg)  # pair of the piece
-    t0 = seg_lo[seg] + j * seg_dt[seg]
-    dt = seg_dt[seg]
-    rule = np.minimum(np.searchsorted(_RULE_LIMITS, seg_norm[seg] * (1.0 - 1e-12)), len(_RULES) - 1)
-
+    p = np.where(seg >= pe.size, seg - pe.size, seg)  # pair of each piece
+    dt = (seg_len * per)[seg]
+    t0 = seg_lo[seg] + j * dt
+    rule = _rule_of((seg_norm * per)[seg])
     k = pk[p]
-    site = cells.ring_site[ring_of_edge[pair_edge[p]]]
-    px, py = sites[site, 0], sites[site, 1]
-    piece = {
-        "xi": xi0[p] + t0 * dxi[p],
-        "dxi": dxi[p] * dt,
-        "eta": eta0[p] + t0 * deta[p],
-        "deta": deta[p] * dt,
-        "u": (x0[p] - px) + t0 * dx[p],
-        "du": dx[p] * dt,
-        "v": (y0[p] - py) + t0 * dy[p],
-        "dv": dy[p] * dt,
-        "s": ps[p],
-        "a": mx[k] - px,
-        "c": sx[k] * _SQRT_HALF_PI,
-        "sx2": sx[k] ** 2,
-        "w": dens.weights[k],
-    }
-    acc = np.zeros((4, seg.size))
+    edge = pe[p]
+    site = e.site[edge]
     for r, (tau, wq) in enumerate(_RULES):
         sel = np.flatnonzero(rule == r)
         if sel.size == 0:
             continue
-        q = {name: arr[sel, None] for name, arr in piece.items()}  # (P_r, 1), broadcast against (n_r,)
-        xi = q["xi"] + tau * q["dxi"]
-        eta = q["eta"] + tau * q["deta"]
-        u = q["u"] + tau * q["du"]
-        v = q["v"] + tau * q["dv"]
-        y_fac = q["w"] * np.exp(-0.5 * eta * eta)
-        ye = y_fac * (-q["s"] * q["c"]) * erfc(q["s"] * _SQRT_HALF * xi)
-        yg = q["sx2"] * y_fac * np.exp(-0.5 * xi * xi)
-        a = q["a"]
-        acc[0, sel] = ye @ wq
-        acc[1, sel] = (a * ye - yg) @ wq
-        acc[2, sel] = (v * ye) @ wq
-        acc[3, sel] = ((q["sx2"] + a * a + v * v) * ye - (u + a) * yg) @ wq
-    acc *= piece["dv"]
-    for m in range(4):
-        out[m] = np.bincount(site, acc[m], n)
+        ed, kk, ss = edge[sel, None], k[sel, None], site[sel]
+        t = t0[sel, None] + dt[sel, None] * tau  # (P_r, n_r)
+        x = e.x0[ed] + t * e.dx[ed]
+        y = e.y0[ed] + t * e.dy[ed]
+        px, py = sites[ss, 0][:, None], sites[ss, 1][:, None]
+        u = (e.x0[ed] - px) + t * e.dx[ed]
+        v = (e.y0[ed] - py) + t * e.dy[ed]
+        f0, f1, f2 = _bump_antiderivatives(
+            (x - mx[kk]) * (_SQRT_HALF / sx[kk]),
+            (y - my[kk]) * (_SQRT_HALF / sy[kk]),
+            ps[p[sel], None] > 0,
+            u,
+            mx[kk] - px,
+            sx[kk] * _SQRT_HALF_PI,
+            sx[kk] ** 2,
+            dens.weights[kk],
+        )
+        wdy = (dt[sel, None] * wq) * e.dy[ed]
+        site_n = np.broadcast_to(ss[:, None], t.shape).ravel()
+        _accumulate(out, site_n, wdy.ravel(), f0.ravel(), f1.ravel(), f2.ravel(), v.ravel())
     return out[0], out[1], out[2], out[3]
 
 
