@@ -198,7 +198,7 @@ class FrameObserver(SimObserverBase):
         self.hub = hub
         self.status = status
         self.period_s = 1.0 / rate_hz
-        self._last = -1e9
+        self._next = 0.0  # monotonic deadline of the next frame
         self._cache = _PartitionCache()
         self.events: deque[dict[str, Any]] = deque(maxlen=KEPT_EVENTS)
         self.n_events = 0
@@ -218,15 +218,18 @@ class FrameObserver(SimObserverBase):
             edits=self.edits,
             n_edits=self.n_edits,
         )
-        self._last = time.monotonic()
         self.metrics = frame_metrics(frame)
         self.hub.publish(frame)
         return frame
 
     def on_step(self, sim: Simulation) -> None:
+        now = time.monotonic()
         period = self.period_s if self.hub.has_subscribers() else IDLE_FRAME_PERIOD_S
-        if time.monotonic() - self._last >= period:
-            self.publish_now(sim)
+        if now < self._next and self._next - now <= period:  # (a deadline further than a period: new subscriber)
+            return
+        # Deadlines advance by whole periods, so steps that land late do not lower the mean rate.
+        self._next = self._next + period if 0.0 <= now - self._next < period else now + period
+        self.publish_now(sim)
 
     def on_event(self, sim: Simulation, event: Event) -> None:
         self.events.append(event.to_dict())
@@ -236,4 +239,4 @@ class FrameObserver(SimObserverBase):
         self.edits.append(record)
         self.n_edits += 1
         # Echo the edit at once rather than up to one period later.
-        self._last = -1e9
+        self._next = 0.0

@@ -17,7 +17,7 @@ __all__ = ["LiveRun"]
 
 log = logging.getLogger(__name__)
 
-MAX_LAG_S = 0.25  # wall time a paced run may fall behind before it stops trying to catch up
+MAX_LAG_S = 1.0  # wall time a paced run may fall behind (and catch up on) before it re-anchors its pacing
 PAUSED_FRAME_PERIOD_S = 0.5  # frames keep coming while paused (status, edits queued)
 
 EndCallback = Callable[["LiveRun", str, dict[str, Any] | None, str | None], None]

@@ -48,7 +48,7 @@ def server_factory(tmp_path: Path) -> Iterator[Callable[..., ServerProcess]]:
 
 @pytest.fixture(scope="module")
 def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
-    """One real server shared by a module's tests (process-pool batch executor)."""
-    srv = ServerProcess(tmp_path_factory.mktemp("srv") / "data").start()
+    """One real server shared by a module's tests (process-pool batch executor, viser viewer on a free port)."""
+    srv = ServerProcess(tmp_path_factory.mktemp("srv") / "data", viser=True).start()
     yield srv
     srv.stop()

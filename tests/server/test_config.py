@@ -55,3 +55,15 @@ def test_serve_flags_win_over_environment(monkeypatch: pytest.MonkeyPatch, tmp_p
     assert args.func(args) == 0
     s = seen["settings"]
     assert s.port == 9123 and s.host == "10.0.0.1" and s.data_dir == tmp_path and not s.viser_enabled
+
+
+def test_rsv_console_script_has_serve() -> None:
+    import shutil
+    import subprocess
+    import sys
+
+    rsv = shutil.which("rsv") or str(Path(sys.executable).parent / "rsv")
+    if not Path(rsv).exists():
+        pytest.skip("the rsv console script is not installed")
+    out = subprocess.run([rsv, "serve", "--help"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "--viser-port" in out.stdout and "--data-dir" in out.stdout

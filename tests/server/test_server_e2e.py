@@ -19,6 +19,13 @@ from websockets.sync.client import connect
 from rsv_engine.logfile import load_log
 
 
+def test_config_and_viewer_port(live_server: ServerProcess) -> None:
+    body = httpx.get(f"{live_server.base_url}/api/config").json()
+    assert body["viser_port"] == live_server.viser_port and body["auth_required"] is False
+    with socket.create_connection(("127.0.0.1", live_server.viser_port), timeout=5):
+        pass  # the viser viewer listens where the config says
+
+
 def test_batch_paper_run_completes_and_its_log_reads_end_to_end(live_server: ServerProcess, tmp_path: Path) -> None:
     with live_server.client() as c:
         run = start_run(c, preset="paper", mode="batch", duration_s=20.0)

@@ -14,13 +14,13 @@ router = APIRouter(prefix="/api", tags=["health"])
 
 
 @router.get("/health", response_model=Health, summary="Liveness (never needs a key)")
-def health() -> Health:
+async def health() -> Health:
     """The service is up."""
     return Health(version=__version__)
 
 
 @router.get("/config", response_model=ConfigPublic, summary="What the dashboard needs (never needs a key)")
-def config(settings: SettingsDep, request: Request) -> ConfigPublic:
+async def config(settings: SettingsDep, request: Request) -> ConfigPublic:
     """Viewer port, whether a key is needed, the limits and the version."""
     viewer = getattr(request.app.state, "viewer", None)
     viser_port = getattr(viewer, "port", settings.viser_port) if viewer is not None else None

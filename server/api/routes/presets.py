@@ -14,7 +14,7 @@ router = APIRouter(prefix="/api/presets", tags=["presets"])
 
 
 @router.get("", response_model=PresetList, summary="List the built-in scenarios")
-def list_presets() -> PresetList:
+async def list_presets() -> PresetList:
     """Name, description and size of every preset."""
     items = []
     for name in preset_names():
@@ -38,7 +38,7 @@ def list_presets() -> PresetList:
     responses={404: {"model": Message, "description": "unknown preset"}},
     summary="One built-in scenario in full",
 )
-def read_preset(name: str) -> Scenario:
+async def read_preset(name: str) -> Scenario:
     """The scenario of preset `name` (a starting point for POST /api/runs {"scenario": ...})."""
     if name not in PRESETS:
         raise HTTPException(status_code=404, detail="unknown preset")

@@ -21,6 +21,10 @@ __all__ = ["router"]
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
 
+# Reads and quick controls are `async def`: served on the event loop, not the thread pool, so a burst of
+# requests is 1 thread contending with the simulation threads for the GIL instead of 40. Routes that wait
+# (create, stop, delete, edit validation of large fleets, log copies) stay in the pool.
+
 CONFLICT = {409: {"model": Message, "description": "not possible in the run's current state"}}
 TOO_LARGE = {
     400: {"model": Message, "description": "the body could not be read (not UTF-8 JSON)"},
@@ -61,7 +65,7 @@ def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunP
 
 
 @router.get("", response_model=RunList, summary="List runs (newest first)")
-def list_runs(
+async def list_runs(
     manager: ManagerDep,
     offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
@@ -73,7 +77,7 @@ def list_runs(
 
 
 @router.get("/{run_id}", response_model=RunDetail, responses=NOT_FOUND, summary="One run")
-def read_run(run_id: RunIdDep, manager: ManagerDep) -> RunDetail:
+async def read_run(run_id: RunIdDep, manager: ManagerDep) -> RunDetail:
     """Status, simulated time, latest metrics and events."""
     return manager.detail(run_id)
 
@@ -84,19 +88,19 @@ def read_run(run_id: RunIdDep, manager: ManagerDep) -> RunDetail:
     responses={**NOT_FOUND, 409: {"model": Message, "description": "the run has no summary (yet)"}},
     summary="The summary of an ended run",
 )
-def read_summary(run_id: RunIdDep, manager: ManagerDep) -> dict[str, Any]:
+async def read_summary(run_id: RunIdDep, manager: ManagerDep) -> dict[str, Any]:
     """The engine's summary (summary.json): events, coverage intervals, invariants, final state."""
     return manager.summary(run_id)
 
 
 @router.post("/{run_id}/pause", response_model=RunPublic, responses={**NOT_FOUND, **CONFLICT}, summary="Pause")
-def pause_run(run_id: RunIdDep, manager: ManagerDep) -> RunPublic:
+async def pause_run(run_id: RunIdDep, manager: ManagerDep) -> RunPublic:
     """Pause a live run after its current step (idempotent)."""
     return manager.pause(run_id)
 
 
 @router.post("/{run_id}/resume", response_model=RunPublic, responses={**NOT_FOUND, **CONFLICT}, summary="Resume")
-def resume_run(run_id: RunIdDep, manager: ManagerDep) -> RunPublic:
+async def resume_run(run_id: RunIdDep, manager: ManagerDep) -> RunPublic:
     """Resume a paused live run (idempotent)."""
     return manager.resume(run_id)
 
