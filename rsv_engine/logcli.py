@@ -82,7 +82,8 @@ def format_info(info: dict[str, Any], *, max_events: int = 40) -> str:
         )
     else:
         lines.append("scenario:  (no /scenario message)")
-    lines.append(f"engine:    rsv-coverage {info['engine_version'] or '?'} ({info['library']})")
+    fingerprint = f", code {info['engine_fingerprint']}" if info.get("engine_fingerprint") else ""
+    lines.append(f"engine:    rsv-coverage {info['engine_version'] or '?'}{fingerprint} ({info['library']})")
     dur = info["duration_s"]
     wall = info["wall_span_s"]
     rtf = f", {dur / wall:.0f}x real time" if wall > 0 else ""
@@ -194,6 +195,13 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         f"{report['max_position_deviation_m']!r} m{where} over {report['n_compared']} samples x "
         f"{report['n_vehicles']} vehicles; wrote {out / 'replay.json'}"
     )
+    recorded = report["engine_fingerprint_recorded"]
+    if recorded is not None and recorded != report["engine_fingerprint"]:
+        print(
+            f"note: the engine code differs from the one that wrote the log (fingerprint {recorded}, now "
+            f"{report['engine_fingerprint']}): a deviation is expected",
+            file=sys.stderr,
+        )
     if args.tolerance is not None and report["max_position_deviation_m"] > args.tolerance:
         print(f"rsv replay: deviation exceeds the tolerance of {args.tolerance} m", file=sys.stderr)
         return 1

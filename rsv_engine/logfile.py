@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gc
+import hashlib
 import json
 import os
 import struct
@@ -10,6 +11,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import cache
+from importlib import resources
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any
@@ -40,6 +42,7 @@ __all__ = [
     "SCHEMA_ENCODING",
     "TOPICS",
     "LogData",
+    "engine_fingerprint",
     "LogError",
     "VehicleTrack",
     "engine_version",
@@ -90,6 +93,17 @@ def engine_version() -> str:
         return version("rsv-coverage")
     except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
         return "0+unknown"
+
+
+@cache
+def engine_fingerprint() -> str:
+    """A hash of the engine's source (rsv_engine/*.py): tells a replay whether the code that wrote a log is the
+    code that replays it, which the version number alone does not while the code is being worked on."""
+    digest = hashlib.sha256()
+    root = resources.files("rsv_engine")
+    for entry in sorted((e for e in root.iterdir() if e.name.endswith(".py")), key=lambda e: e.name):
+        digest.update(entry.name.encode() + b"\0" + entry.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
 
 
 # What a cut or damaged file can raise inside the mcap reader once its prefix has been read.
@@ -458,6 +472,7 @@ def log_info(path: str | os.PathLike[str]) -> dict[str, Any]:
         "stop_reason": None if scan.finished else (scan.stop_reason or "no footer"),
         "library": scan.header.library if scan.header else "",
         "engine_version": metadata.get("rsv", {}).get("engine_version"),
+        "engine_fingerprint": metadata.get("rsv", {}).get("engine_fingerprint"),
         "scenario": None if scenario is None else scenario.get("name"),
         "n_vehicles": None if scenario is None else len(scenario.get("vehicles", [])),
         "scenario_duration_s": None if scenario is None else scenario.get("duration_s"),
@@ -647,6 +662,8 @@ def replay(log: LogData, *, progress: Callable[[float], None] | None = None) -> 
         "scenario": scenario.name,
         "engine_version_recorded": log.metadata.get("rsv", {}).get("engine_version"),
         "engine_version": engine_version(),
+        "engine_fingerprint_recorded": log.metadata.get("rsv", {}).get("engine_fingerprint"),
+        "engine_fingerprint": engine_fingerprint(),
         "log_finished": log.finished,
         "t_end_s": t_end,
         "n_edits": len(log.edits),

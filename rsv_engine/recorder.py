@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 import time
 from functools import cache
 from importlib import resources
@@ -22,6 +23,7 @@ from rsv_engine.logfile import (
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
     TOPICS,
+    engine_fingerprint,
     engine_version,
     t_ns,
 )
@@ -203,6 +205,10 @@ class McapRecorder(SimObserverBase):
         self._next_scene = 0
         self._last_fleet_ns = -1
         self._next_flush = 0.0
+        self._dirty = False
+        self._lock = threading.Lock()  # the writer is shared with the idle flusher thread
+        self._stop = threading.Event()
+        self._flusher: threading.Thread | None = None
 
     # --- observer hooks -------------------------------------------------------------------------------
 
@@ -282,28 +288,42 @@ class McapRecorder(SimObserverBase):
 
     def flush(self, now: float | None = None) -> None:
         """Close the open chunk, write it and flush the file (no fsync: it survives a killed process)."""
-        if self._writer is None:
-            return
-        flush = getattr(self._writer, "flush", None)
-        if flush is not None:
-            flush()
-        else:  # pragma: no cover - mcap < 1.6 has no Writer.flush; we then write unchunked (see _open)
-            assert self._stream is not None
-            self._stream.flush()
-        self.n_flushes += 1
-        self._next_flush = (time.monotonic() if now is None else now) + self.flush_interval_s
+        with self._lock:
+            if self._writer is None:
+                return
+            if self._dirty:
+                flush = getattr(self._writer, "flush", None)
+                if flush is not None:
+                    flush()
+                else:  # pragma: no cover - mcap < 1.6 has no Writer.flush; we then write unchunked (see _open)
+                    assert self._stream is not None
+                    self._stream.flush()
+                self._dirty = False
+                self.n_flushes += 1
+            self._next_flush = (time.monotonic() if now is None else now) + self.flush_interval_s
 
     def close(self) -> None:
         """Finish the MCAP (summary, indexes, footer) and close the file. Idempotent."""
-        if self._finished:
-            return
-        self._finished = True
-        if self._writer is not None:
-            self._writer.finish()
-            self._writer = None
-        if self._stream is not None:
-            self._stream.close()
-            self._stream = None
+        self._stop.set()
+        with self._lock:
+            if self._finished:
+                return
+            self._finished = True
+            if self._writer is not None:
+                self._writer.finish()
+                self._writer = None
+            if self._stream is not None:
+                self._stream.close()
+                self._stream = None
+        if self._flusher is not None and self._flusher is not threading.current_thread():
+            self._flusher.join(timeout=5.0)
+
+    def _flush_while_idle(self) -> None:
+        # The simulation thread flushes after its steps; this covers the time it does not step (a paused
+        # run, a step slower than the interval) so the crash-loss bound holds whatever the simulation does.
+        while not self._stop.wait(self.flush_interval_s / 4):
+            if time.monotonic() >= self._next_flush:
+                self.flush()
 
     @property
     def finished(self) -> bool:
@@ -332,6 +352,7 @@ class McapRecorder(SimObserverBase):
             "rsv",
             {
                 "engine_version": engine_version(),
+                "engine_fingerprint": engine_fingerprint(),
                 "fleet_rate_hz": repr(self.fleet_rate_hz),
                 "scene_rate_hz": repr(self.scene_rate_hz),
                 "flush_interval_s": repr(self.flush_interval_s),
@@ -347,13 +368,17 @@ class McapRecorder(SimObserverBase):
         self._write_scene(sim, state)
         self._next_scene = math.floor(t0 * self.scene_rate_hz + 1e-6) + 1
         self.flush()
+        self._flusher = threading.Thread(target=self._flush_while_idle, name="mcap-flush", daemon=True)
+        self._flusher.start()
 
     def _write(self, topic: str, t_s: float, message: Any) -> None:
         self._write_bytes(topic, t_s, encode_json(message))
 
     def _write_bytes(self, topic: str, t_s: float, data: bytes) -> None:
-        assert self._writer is not None
-        self._writer.add_message(self._channels[topic], t_ns(t_s), data, time.time_ns())
+        with self._lock:
+            assert self._writer is not None
+            self._writer.add_message(self._channels[topic], t_ns(t_s), data, time.time_ns())
+            self._dirty = True
         self.message_counts[topic] += 1
 
     # --- messages -------------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.stream_reader import StreamReader
 
 from rsv_engine.presets import get_preset
-from rsv_engine.recorder import TOPICS, McapRecorder
+from rsv_engine.recorder import TOPICS, McapRecorder, t_ns
 from rsv_engine.simulation import Simulation
 
 BIN = Path(sys.executable).parent
@@ -222,13 +222,27 @@ def test_timed_flush_bounds_what_a_crash_loses(tmp_path):
         sim.step()
         history.append((time.monotonic(), sim.t_s))
     now = time.monotonic()
-    messages, _, _error = read_prefix(path)
+    messages, _, error = read_prefix(path)
     assert rec.n_flushes >= 4
     last_on_disk = max(m.log_time for m in messages) * 1e-9
     # The sim time reached `interval` (plus one step of slack) before now must be on disk.
     reached = max(t for w, t in history if w <= now - interval - 0.05)
     assert last_on_disk >= reached - 0.05 - 1e-9, (last_on_disk, reached, sim.t_s)
-    assert last_on_disk < sim.t_s  # nothing was finished: the test really reads a prefix
+    assert error is not None  # no footer yet: the test really reads the prefix of an unfinished file
+    rec.close()
+
+
+def test_a_paused_run_is_flushed_too(tmp_path):
+    """Data written just before the simulation stops stepping (paused, or one very slow step) reaches disk."""
+    path = tmp_path / "paused.mcap"
+    rec = McapRecorder(path, flush_interval_s=0.2, chunk_size=512 * 1024 * 1024)
+    sim = Simulation(get_preset("paper"), observers=[rec])
+    sim.step()  # the first flush (at start), then data that only a timed flush can write
+    for _ in range(99):
+        sim.step()
+    assert max(m.log_time for m in read_prefix(path)[0]) < t_ns(sim.t_s)
+    time.sleep(0.6)  # no steps: only the recorder's idle flusher can write now
+    assert max(m.log_time for m in read_prefix(path)[0]) == t_ns(sim.t_s)
     rec.close()
 
 
@@ -240,45 +254,55 @@ def _progress_sim_time(stderr: str) -> float | None:
 
 def test_sigkill_at_random_moments_leaves_a_recoverable_log(tmp_path):
     rng = random.Random(int(os.environ.get("RSV_KILL_SEED", "20261214")))
-    # Five moments spread over the first seconds of a long run: one random delay in each of five windows.
+    # Five runs side by side, each killed at a random moment of its first seconds (one per 0.5 s window).
     delays = [rng.uniform(0.3 + 0.5 * k, 0.8 + 0.5 * k) for k in range(5)]
-    for k, delay in enumerate(delays):
+    runs = []
+    for k in range(5):
         out = tmp_path / f"kill{k}"
         proc = subprocess.Popen(
             [*RSV, "simulate", "--preset", "paper", "--out", str(out)],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
-        log = out / "run.mcap"
-        try:
-            deadline = time.monotonic() + 60
-            while not (log.exists() and log.stat().st_size > 0):  # the recorder has started
-                assert proc.poll() is None, proc.stderr.read()[-2000:]
-                assert time.monotonic() < deadline
-                time.sleep(0.01)
-            time.sleep(delay)
-            kill_wall_ns = time.time_ns()
-            os.kill(proc.pid, signal.SIGKILL)
-            _, stderr = proc.communicate(timeout=30)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-        assert proc.returncode == -signal.SIGKILL, "the run ended before the kill: use a longer run"
-        messages, _, _ = read_prefix(log)
-        assert messages, f"kill {k} after {delay:.2f} s: nothing readable"
-        last = max(messages, key=lambda m: m.publish_time)
-        lag_s = (kill_wall_ns - last.publish_time) * 1e-9
-        # Readable up to ~1 s of wall time before the kill (1 s flush interval + scheduling slack).
-        assert lag_s <= 1.5, f"kill {k} after {delay:.2f} s: the file stops {lag_s:.2f} s before the kill"
-        reached = _progress_sim_time(stderr)
+        runs.append({"proc": proc, "log": out / "run.mcap", "delay": delays[k], "started": None, "killed": None})
+    try:
+        deadline = time.monotonic() + 120
+        while any(r["killed"] is None for r in runs):
+            assert time.monotonic() < deadline, "the runs did not start"
+            for r in runs:
+                if r["killed"] is not None:
+                    continue
+                assert r["proc"].poll() is None, r["proc"].stderr.read()[-2000:]
+                if r["started"] is None and r["log"].exists() and r["log"].stat().st_size > 0:
+                    r["started"] = time.monotonic()  # the recorder has written its first flush
+                if r["started"] is not None and time.monotonic() >= r["started"] + r["delay"]:
+                    r["killed"] = time.time_ns()
+                    os.kill(r["proc"].pid, signal.SIGKILL)
+            time.sleep(0.005)
+        for r in runs:
+            _, r["stderr"] = r["proc"].communicate(timeout=30)
+    finally:
+        for r in runs:
+            if r["proc"].poll() is None:
+                r["proc"].kill()
+    for k, r in enumerate(runs):
+        what = f"kill {k} after {r['delay']:.2f} s"
+        assert r["proc"].returncode == -signal.SIGKILL, f"{what}: the run ended before the kill"
+        messages, _, _ = read_prefix(r["log"])
+        assert messages, f"{what}: nothing readable"
+        # Readable up to ~1 s of wall time before the kill (the 1 s flush interval + scheduling slack), by
+        # the wall clock each message carries as its publish time.
+        lag_s = (r["killed"] - max(m.publish_time for m in messages)) * 1e-9
+        assert lag_s <= 1.5, f"{what}: the file stops {lag_s:.2f} s of wall time before the kill"
+        reached = _progress_sim_time(r["stderr"])
         last_t = max(m.log_time for m in messages) * 1e-9
         if reached is not None:
             # Cross-check on the CLI's own clock: its progress line is at most ~0.5 s old, so the log may end
             # at most ~1.5 s of wall time (at the run's real-time factor) before the sim time it printed.
-            rtf = reached / delay
-            assert last_t >= reached - 1.5 * rtf - 1.0, (last_t, reached, rtf)
+            rtf = reached / r["delay"]
+            assert last_t >= reached - 1.5 * rtf - 1.0, (what, last_t, reached, rtf)
         # `rsv log recover` writes a finished file that the standard (seeking) reader opens.
         fixed = tmp_path / f"fixed{k}.mcap"
-        rec = rsv("log", "recover", str(log), str(fixed))
+        rec = rsv("log", "recover", str(r["log"]), str(fixed))
         assert rec.returncode == 0, rec.stderr
         kept = int(re.search(r"kept (\d+) messages", rec.stdout).group(1))
         assert kept == len(messages)

@@ -55,9 +55,10 @@ def edited_run(tmp_path_factory):
 def test_replay_of_a_run_with_two_live_edits_deviates_by_zero(edited_run, tmp_path):
     proc = subprocess.run([*RSV, "replay", str(edited_run), "--out", str(tmp_path), "--tolerance", "0"],
                           capture_output=True, text=True, timeout=300)  # fmt: skip
+    report = json.loads((tmp_path / "replay.json").read_text())
+    assert report["engine_fingerprint"] == report["engine_fingerprint_recorded"], "the engine changed meanwhile"
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "largest position deviation 0.0 m" in proc.stdout
-    report = json.loads((tmp_path / "replay.json").read_text())
     assert report["max_position_deviation_m"] == 0.0
     assert report["n_edits"] == 2
     assert report["n_compared"] == report["n_samples"] == round(DURATION_S * 20) + 1
