@@ -55,7 +55,7 @@ GREEN = (46, 204, 113)
 AMBER = (255, 179, 0)
 RED = (231, 76, 60)
 
-BOAT_LENGTH_PER_EXTENT = 28.0  # drawn boat length = area extent / this (true size would be invisible)
+BOAT_LENGTH_PER_EXTENT = 22.0  # drawn boat length = area extent / this (true size would be invisible)
 HEATMAP_PX = 192  # samples along the longer side of the density image
 WATER_LOW = np.array([9, 30, 56], dtype=float)  # deep navy
 WATER_MID = np.array([18, 112, 140], dtype=float)  # teal
@@ -440,8 +440,8 @@ class FleetViewer:
         with contextlib.suppress(AttributeError):  # viser >= 1.1: the panel placement API
             server.gui.main_panel.dock_right()
         server.scene.set_up_direction("+z")
-        # The bundled HDRI at full strength washes the vehicle colours out.
-        server.scene.configure_environment_map(environment_intensity=0.35)
+        # No HDRI: under software WebGL its first render takes ~10 s, and it washes the vehicle colours out.
+        server.scene.configure_environment_map(hdri=None)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
         self._stop.clear()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 from types import SimpleNamespace
 from typing import Any
 
@@ -22,6 +21,15 @@ class _Client:
 
     def add_notification(self, title: str, body: str, **_: Any) -> None:
         self.notes.append((title, body))
+
+
+def _run(coro: Any) -> None:
+    """Run a coroutine that never awaits (Playwright's sync API keeps an event loop busy in this thread)."""
+    try:
+        coro.send(None)
+    except StopIteration:
+        return
+    raise AssertionError("the callback awaited something")
 
 
 def _view(run_id: str) -> _ClientView:
@@ -59,13 +67,13 @@ def test_station_drag_sends_one_edit_at_the_end_and_a_refusal_names_the_field() 
     drag = viewer._station_drag_callback(view, "base1")
     target = SimpleNamespace(position=(20.0, 30.0, 0.3))
     for phase in ("start", "update", "update", "end"):
-        asyncio.run(drag(SimpleNamespace(phase=phase, target=target)))
+        _run(drag(SimpleNamespace(phase=phase, target=target)))
     ((_, edit),) = manager.edit_calls
     assert edit.stations[0].id == "base1" and edit.stations[0].position == (20.0, 30.0)
     assert view.dragging == set()
 
     target.position = (500.0, 30.0, 0.3)
-    asyncio.run(drag(SimpleNamespace(phase="end", target=target)))
+    _run(drag(SimpleNamespace(phase="end", target=target)))
     title, body = view.client.notes[-1]
     assert title == "Edit refused" and body.startswith("stations.0.position")
 

@@ -6,6 +6,8 @@ import io
 import json
 import threading
 import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +18,7 @@ from PIL import Image
 from websockets.sync.client import connect
 
 CLOSE_NOTIFICATIONS = "document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())"
+LOCAL = ("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:")
 
 
 class FrameTap:
@@ -49,56 +52,63 @@ class FrameTap:
         self._ws.close()
 
 
+@dataclass
+class ViserTab:
+    """A browser tab on the viser view of one run."""
+
+    run: dict[str, Any]
+    page: Any
+    external: list[str] = field(default_factory=list)
+
+
 def _image(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"), dtype=np.float64)
 
 
-def _open_viser(
-    context: Any, server: Server, run_id: str, external: list[str], size: tuple[int, int] = (1100, 720)
-) -> Any:
+def _open_viser(context: Any, server: Server, run_id: str, size: tuple[int, int] = (1100, 720)) -> ViserTab:
     """A tab on the viser view of `run_id` (requests leaving 127.0.0.1 are noted in `external`)."""
     page = context.new_page()
     page.set_viewport_size({"width": size[0], "height": size[1]})
-
-    def note(request: Any) -> None:
-        if not request.url.startswith(("http://127.0.0.1", "ws://127.0.0.1", "data:", "blob:")):
-            external.append(request.url)
-
-    page.on("request", note)
+    tab = ViserTab({"id": run_id}, page)
+    page.on("request", lambda r: None if r.url.startswith(LOCAL) else tab.external.append(r.url))
     page.goto(f"{server.viser_url}/?websocket=ws://127.0.0.1:{server.viser_port}/run/{run_id}")
-    page.get_by_text(f"run {run_id[:8]}").first.wait_for(timeout=45_000)
+    page.get_by_text(f"run {run_id[:8]}").first.wait_for(state="attached", timeout=45_000)
     page.evaluate(CLOSE_NOTIFICATIONS)
-    return page
+    return tab
 
 
-@pytest.fixture
-def paper_run(server: Server) -> Any:
-    """A live paper run at 2x (stopped afterwards)."""
+@pytest.fixture(scope="module")
+def paper_tab(server: Server, browser: Any) -> Iterator[ViserTab]:
+    """A live paper run at 2x and one viser tab watching it (shared by this module's tests)."""
     run = server.start_run("paper", speed=2.0)
-    yield run
+    context = browser.new_context(viewport={"width": 1100, "height": 720})
+    tab = _open_viser(context, server, run["id"])
+    tab.run = run
+    yield tab
+    context.close()
     server.api("POST", f"/api/runs/{run['id']}/stop")
 
 
-def test_scene_renders_moves_and_a_clicked_hotspot_moves_a_centroid(
-    server: Server, paper_run: dict[str, Any], context: Any, output_dir: Path
-) -> None:
-    """A non-blank canvas that changes as the boats move; a click on the water adds a hotspot near a centroid."""
-    run_id = paper_run["id"]
-    external: list[str] = []
-    page = _open_viser(context, server, run_id, external)
-    canvas = page.locator("canvas").first
-    box = canvas.bounding_box()
+def test_scene_renders_and_changes_as_the_boats_move(paper_tab: ViserTab, output_dir: Path) -> None:
+    """The canvas is not blank, has many colours, and differs a second and a half later."""
+    page = paper_tab.page
+    box = page.locator("canvas").first.bounding_box()
     assert box is not None
-    page.wait_for_timeout(1500)
+    page.wait_for_timeout(1000)
     a = _image(page.screenshot(clip=box))  # a page clip: element screenshots wait ~15 s for stability here
     assert a.std() > 10.0, "the rendered view is blank"
     assert len(np.unique(a.reshape(-1, 3), axis=0)) > 100, "the rendered view has hardly any colours"
     page.wait_for_timeout(1500)
     b = _image(page.screenshot(clip=box))
     assert np.abs(a - b).mean() > 0.05, "the view did not change while the boats moved"
-    page.screenshot(path=str(output_dir / "viser.png"))
+    assert paper_tab.external == [], f"the viser client fetched from outside: {paper_tab.external[:3]}"
 
-    # Click the water in the middle of the canvas: the viewer adds a Gaussian there via manager.edit.
+
+def test_a_hotspot_clicked_on_the_water_moves_a_centroid(server: Server, paper_tab: ViserTab, output_dir: Path) -> None:
+    """Clicking the water adds a Gaussian (via manager.edit); the nearest cell's centroid moves toward it."""
+    page, run_id = paper_tab.page, paper_tab.run["id"]
+    box = page.locator("canvas").first.bounding_box()
+    assert box is not None
     tap = FrameTap(server, run_id)
     try:
         before = tap.next()
@@ -122,34 +132,38 @@ def test_scene_renders_moves_and_a_clicked_hotspot_moves_a_centroid(
         assert after["n_edits"] >= 1 and "add_gaussians" in json.dumps(after["edits"][-1])
     finally:
         tap.close()
-    page.wait_for_timeout(600)
-    page.screenshot(path=str(output_dir / "viser-hotspot.png"))
-    assert external == [], f"the viser client fetched from outside: {external[:3]}"
+    page.wait_for_timeout(800)
+    page.screenshot(path=str(output_dir / "viser.png"))
 
 
-def test_two_tabs_watch_two_runs_and_the_dashboard_embeds_the_view(
-    server: Server, paper_run: dict[str, Any], context: Any, output_dir: Path
-) -> None:
-    """Each tab shows the run it asked for; the dashboard's iframe shows the selected run."""
+def test_two_tabs_watch_two_runs(server: Server, paper_tab: ViserTab, browser: Any) -> None:
+    """A second tab on another run shows that run while the first keeps its own."""
     other = server.start_run("hotspot", speed=2.0)
+    context = browser.new_context()
     try:
-        external: list[str] = []
-        p1 = _open_viser(context, server, paper_run["id"], external, size=(720, 480))
-        p2 = _open_viser(context, server, other["id"], external, size=(720, 480))
-        assert p1.get_by_text(f"run {paper_run['id'][:8]}").count() >= 1
-        assert p1.get_by_text(f"run {other['id'][:8]}").count() == 0
-        assert p2.get_by_text(f"run {other['id'][:8]}").count() >= 1
-        p1.close()
-        p2.close()
-
-        page = context.new_page()
-        page.set_viewport_size({"width": 1440, "height": 1000})
-        page.goto(f"{server.url}/#run={other['id']}")
-        page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=20_000)
-        frame = page.frame_locator("#viser")
-        frame.get_by_text(f"run {other['id'][:8]}").first.wait_for(timeout=45_000)
-        frame.locator(".mantine-Notification-closeButton").evaluate_all("bs => bs.forEach(b => b.click())")
-        page.wait_for_timeout(2500)  # charts and trails fill in
-        page.screenshot(path=str(output_dir / "dashboard.png"), full_page=True)
+        second = _open_viser(context, server, other["id"], size=(640, 420))
+        assert second.page.get_by_text(f"run {other['id'][:8]}").count() >= 1
+        assert second.page.get_by_text(f"run {paper_tab.run['id'][:8]}").count() == 0
+        first = paper_tab.page
+        first.get_by_text(f"run {paper_tab.run['id'][:8]}").first.wait_for(state="attached", timeout=10_000)
+        assert first.get_by_text(f"run {other['id'][:8]}").count() == 0
     finally:
+        context.close()
         server.api("POST", f"/api/runs/{other['id']}/stop")
+
+
+def test_the_dashboard_embeds_the_view_of_the_selected_run(
+    server: Server, paper_tab: ViserTab, context: Any, output_dir: Path
+) -> None:
+    """The dashboard's iframe shows the selected run (screenshot for the README)."""
+    run_id = paper_tab.run["id"]
+    paper_tab.page.close()  # one software-rendered viser tab at a time is plenty for two CPUs
+    page = context.new_page()
+    page.goto(f"{server.url}/#run={run_id}")
+    page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=20_000)
+    frame = page.frame_locator("#viser")
+    frame.get_by_text(f"run {run_id[:8]}").first.wait_for(state="attached", timeout=45_000)
+    frame.locator(".mantine-Notification-closeButton").evaluate_all("bs => bs.forEach(b => b.click())")
+    page.wait_for_function("window.rsvDashboard.hist && window.rsvDashboard.hist.t.length > 30", timeout=20_000)
+    page.wait_for_timeout(1500)  # trails and charts fill in
+    page.screenshot(path=str(output_dir / "dashboard.png"), full_page=True)
