@@ -3,12 +3,9 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any
 
 __all__ = ["register", "serve"]
-
-GIL_SWITCH_INTERVAL_S = 0.001
 
 
 def register(subparsers: Any) -> None:
@@ -57,9 +54,6 @@ def serve(args: argparse.Namespace) -> int:
             print(f"rsv serve: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
         return 2
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    # Live runs are soft real time on threads: a 1 ms GIL switch interval (default 5 ms) bounds how long a
-    # simulation thread waits for the interpreter while the event loop serves a burst of requests.
-    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     app = create_app(settings)
     config = uvicorn.Config(
         app,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import sys
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
@@ -24,6 +25,8 @@ from server.runs.manager import RunManager
 from server.version import __version__
 
 __all__ = ["create_app"]
+
+GIL_SWITCH_INTERVAL_S = 0.001
 
 log = logging.getLogger(__name__)
 
@@ -76,11 +79,14 @@ class _StaticOutsideApi:
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
-    """A new app for `settings` (default: from the environment)."""
+    """A new app for `settings` (default: from the environment; `uvicorn --factory server.main:create_app`)."""
     settings = settings or Settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        # Live runs are soft real time on threads: a 1 ms GIL switch interval (default 5 ms) bounds how long
+        # a simulation thread waits for the interpreter while the event loop serves a burst of requests.
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         manager = RunManager(settings)
         n = await run_in_threadpool(manager.start)
         if n:

@@ -191,9 +191,7 @@ def build_frame(
 class FrameObserver(SimObserverBase):
     """Builds a frame every 1/rate_hz of wall time (on the simulation thread) and publishes it to `hub`."""
 
-    def __init__(
-        self, run_id: str, hub: FrameHub, *, status: Callable[[], str], rate_hz: float = 20.0
-    ) -> None:
+    def __init__(self, run_id: str, hub: FrameHub, *, status: Callable[[], str], rate_hz: float = 20.0) -> None:
         self.run_id = run_id
         self.hub = hub
         self.status = status

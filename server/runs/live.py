@@ -51,6 +51,7 @@ class LiveRun:
         self._resume = threading.Event()
         self._resume.set()
         self._wake = threading.Event()
+        self._held = threading.Event()  # set by the thread while it is paused
         self._repace = True
         self._edit_lock = threading.Lock()
         self._submitted: Scenario | None = None
@@ -63,12 +64,15 @@ class LiveRun:
         """Start stepping."""
         self._thread.start()
 
-    def pause(self) -> None:
-        """Pause after the current step."""
+    def pause(self, wait_s: float = 2.0) -> None:
+        """Pause after the current step; returns once the thread holds still (or after `wait_s`)."""
         if self.status == "running":
             self.status = "paused"
+            self._held.clear()
             self._resume.clear()
             self._wake.set()
+        if self.status == "paused" and self._thread.is_alive():
+            self._held.wait(wait_s)
 
     def resume(self) -> None:
         """Resume a paused run."""
@@ -145,6 +149,7 @@ class LiveRun:
             log.exception("live run %s failed", self.run_id)
             final, error = "failed", f"{type(exc).__name__}: {exc}"
             self.status = final
+        self._held.set()  # nobody waits for a pause that will not come
         try:
             summary = sim.finish()
         except Exception as exc:
@@ -160,6 +165,7 @@ class LiveRun:
         self._on_end(self, final, summary, error)
 
     def _paused_loop(self) -> None:
+        self._held.set()
         try:
             self.frames.publish_now(self.sim)
         except Exception:
@@ -169,4 +175,5 @@ class LiveRun:
                 self.frames.publish_now(self.sim)
             except Exception:
                 log.exception("live run %s: paused frame failed", self.run_id)
+        self._held.clear()
         self._repace = True

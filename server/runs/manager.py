@@ -205,8 +205,7 @@ class RunManager:
                 raise RunConflict("the server is shutting down")
             if len(self._live) + len(self._batch) >= self.settings.max_concurrent_runs:
                 raise TooManyRuns(
-                    f"{self.settings.max_concurrent_runs} runs are active (RSV_MAX_CONCURRENT_RUNS): "
-                    "stop one or wait"
+                    f"{self.settings.max_concurrent_runs} runs are active (RSV_MAX_CONCURRENT_RUNS): stop one or wait"
                 )
             run_id = uuid.uuid4().hex
             now = utcnow()

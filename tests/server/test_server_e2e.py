@@ -114,6 +114,28 @@ def test_stuck_clients_do_not_slow_the_run_or_others(live_server: ServerProcess)
             c.post(f"/api/runs/{rid}/stop")
 
 
+@pytest.mark.parametrize(
+    "path",
+    [
+        "/api/runs/..%2f..%2fetc%2fpasswd/log.mcap",
+        "/api/runs/%2e%2e/%2e%2e/etc/passwd",
+        "/api/runs/../../etc/passwd",
+        "/api/runs/%2e%2e%2f%2e%2e%2fruns.sqlite3/log.mcap",
+        "/api/runs/0123456789abcdef0123456789abcdef/log.mcap",
+        "/api/runs/0123456789abcdef0123456789abcdef%00/summary",
+    ],
+)
+def test_traversal_looking_ids_are_404_on_the_wire(live_server: ServerProcess, path: str) -> None:
+    import http.client
+
+    conn = http.client.HTTPConnection("127.0.0.1", live_server.port, timeout=10)
+    conn.request("GET", path)  # sent verbatim: http.client does not normalise dot segments
+    r = conn.getresponse()
+    body = r.read()
+    conn.close()
+    assert r.status == 404 and b"root:" not in body and b"SQLite" not in body
+
+
 def test_api_key_on_a_real_server(server_factory: Any) -> None:
     srv = server_factory(env={"RSV_API_KEY": "e2e-key-123456"})
     assert httpx.get(f"{srv.base_url}/api/health").status_code == 200

@@ -21,9 +21,9 @@ __all__ = ["router"]
 
 router = APIRouter(prefix="/api/runs", tags=["runs"])
 
-# Reads and quick controls are `async def`: served on the event loop, not the thread pool, so a burst of
+# Reads are `async def`: served on the event loop, not the thread pool, so a burst of
 # requests is 1 thread contending with the simulation threads for the GIL instead of 40. Routes that wait
-# (create, stop, delete, edit validation of large fleets, log copies) stay in the pool.
+# (create, pause, stop, delete, edit validation of large fleets, log copies) stay in the pool.
 
 CONFLICT = {409: {"model": Message, "description": "not possible in the run's current state"}}
 TOO_LARGE = {
@@ -94,7 +94,7 @@ async def read_summary(run_id: RunIdDep, manager: ManagerDep) -> dict[str, Any]:
 
 
 @router.post("/{run_id}/pause", response_model=RunPublic, responses={**NOT_FOUND, **CONFLICT}, summary="Pause")
-async def pause_run(run_id: RunIdDep, manager: ManagerDep) -> RunPublic:
+def pause_run(run_id: RunIdDep, manager: ManagerDep) -> RunPublic:
     """Pause a live run after its current step (idempotent)."""
     return manager.pause(run_id)
 
