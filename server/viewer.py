@@ -1045,7 +1045,7 @@ class FleetViewer:
                 ext = float(np.ptp(region, axis=0).max())
                 with contextlib.suppress(Exception):
                     client.camera.up_direction = (0.0, 0.0, 1.0)
-                    client.camera.position = (float(c[0]), float(c[1] - 0.62 * ext), 0.95 * ext)
+                    client.camera.position = (float(c[0]), float(c[1] - 0.52 * ext), 0.8 * ext)
                     client.camera.look_at = (float(c[0]), float(c[1] + 0.04 * ext), 0.0)
             self._update_status(view, sf)
             view.pushed_seq = sf.seq

@@ -173,9 +173,11 @@ function fmtDur(s) {
   if (s === null || !Number.isFinite(s)) return "—";
   if (s < 0) s = 0;
   if (s < 60) return `${s.toFixed(0)} s`;
-  if (s < 3600) return `${Math.floor(s / 60)} min ${String(Math.floor(s % 60)).padStart(2, "0")} s`;
-  return `${Math.floor(s / 3600)} h ${String(Math.floor((s % 3600) / 60)).padStart(2, "0")} min`;
+  if (s < 3600) return `${Math.floor(s / 60)}m ${String(Math.floor(s % 60)).padStart(2, "0")}s`;
+  return `${Math.floor(s / 3600)}h ${String(Math.floor((s % 3600) / 60)).padStart(2, "0")}m`;
 }
+/** JSON with numbers cut to 4 significant digits (for showing edits). */
+const compactJson = (obj) => JSON.stringify(obj, (k, v) => (typeof v === "number" && !Number.isInteger(v) ? +v.toPrecision(4) : v));
 function fmtCost(h) {
   if (h === null || h === undefined || !Number.isFinite(h)) return "—";
   return Math.abs(h) >= 1e5 ? h.toExponential(4) : h.toFixed(1);
@@ -707,7 +709,7 @@ function renderEdits(f) {
   renderedEdits = key;
   $("#edits").replaceChildren(
     ...edits.slice().reverse().map((r) =>
-      el("li", {}, el("span", { class: "t mono muted", text: `t = ${fmt(r.t_s, 2)} s  ` }), el("code", { text: JSON.stringify(r.edit) }))),
+      el("li", {}, el("span", { class: "t mono muted", text: `t = ${fmt(r.t_s, 2)} s  ` }), el("code", { text: compactJson(r.edit) }))),
   );
   if (!edits.length) $("#edits").append(el("li", { class: "muted", text: "No edits applied yet." }));
 }
