@@ -52,8 +52,11 @@ def wait_for(pred: Callable[[], Any], timeout: float = 20.0, period: float = 0.1
 class Server:
     """`rsv serve` on free 127.0.0.1 ports with its own data dir (and the viser viewer)."""
 
-    def __init__(self, data_dir: Path, *, port: int | None = None, viser_port: int | None = None) -> None:
+    def __init__(
+        self, data_dir: Path, *, port: int | None = None, viser_port: int | None = None, api_key: str | None = None
+    ) -> None:
         self.data_dir = data_dir
+        self.api_key = api_key
         self.port = port or free_port()
         self.viser_port = viser_port or free_port()
         self.proc: subprocess.Popen[bytes] | None = None
@@ -72,6 +75,8 @@ class Server:
         OUTPUT.mkdir(parents=True, exist_ok=True)
         env = {k: v for k, v in os.environ.items() if not k.startswith("RSV_")}
         env.update({"RSV_BATCH_EXECUTOR": "thread", "RSV_LOG_LEVEL": "warning", "PYTHONUNBUFFERED": "1"})
+        if self.api_key:
+            env["RSV_API_KEY"] = self.api_key
         cmd = [
             sys.executable, "-m", "server", "serve",
             "--port", str(self.port), "--viser-port", str(self.viser_port), "--data-dir", str(self.data_dir),
@@ -101,8 +106,9 @@ class Server:
             self.proc.wait(5)
 
     def api(self, method: str, path: str, **kw: Any) -> httpx.Response:
-        """One request to the API."""
-        return httpx.request(method, f"{self.url}{path}", timeout=10.0, **kw)
+        """One request to the API (with the key, if the server has one)."""
+        headers = {"X-API-Key": self.api_key} if self.api_key else {}
+        return httpx.request(method, f"{self.url}{path}", timeout=10.0, headers=headers, **kw)
 
     def start_run(self, preset: str = "paper", *, speed: float = 5.0, **body: Any) -> dict[str, Any]:
         """POST /api/runs; returns the run."""

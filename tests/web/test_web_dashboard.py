@@ -117,3 +117,22 @@ def test_disconnected_state_and_reconnect(context: Any, output_dir: Path, tmp_pa
         assert page.locator("#server-pill").inner_text() == "API online"
     finally:
         srv.stop()
+
+
+def test_api_key_field_when_the_server_needs_one(context: Any, tmp_path: Path) -> None:
+    """With RSV_API_KEY set the page asks for the key, and with it lists the runs and streams."""
+    srv = Server(tmp_path / "data", api_key="web-test-7c1f2a9e").start()
+    try:
+        run = srv.start_run(speed=2.0)
+        page = context.new_page()
+        page.goto(srv.url + "/?viewer=off")
+        page.wait_for_selector("#apikey-box.needs")
+        assert page.locator(".run-item").count() == 0
+        page.fill("#apikey", "web-test-7c1f2a9e")
+        page.click("#apikey-save")
+        page.wait_for_selector(f".run-item[data-run='{run['id']}']")
+        page.click(".run-item")
+        page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=20_000)
+        assert page.locator("#stream-pill").inner_text() == "stream: live"
+    finally:
+        srv.stop()

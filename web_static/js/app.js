@@ -160,11 +160,15 @@ function refreshBanner() {
   }
 }
 
+let keyToastAt = 0;
 function needKey(missing) {
   const box = $("#apikey-box");
   box.hidden = false;
   box.classList.toggle("needs", missing);
-  if (missing) toast("API key needed", "This server needs an API key: enter it at the top right.", "err");
+  if (missing && performance.now() - keyToastAt > 30000) { // not on every poll
+    keyToastAt = performance.now();
+    toast("API key needed", state.key ? "The API key was refused: check it at the top right." : "This server needs an API key: enter it at the top right.", "err");
+  }
 }
 
 // --- formatting --------------------------------------------------------------------------------------
@@ -870,6 +874,7 @@ function bind() {
   $("#apikey-save").addEventListener("click", () => {
     state.key = $("#apikey").value.trim();
     localStorage.setItem("rsv.apiKey", state.key);
+    keyToastAt = 0;
     $("#apikey-box").classList.toggle("needs", !state.key);
     toast("API key set", "Used for every request and the stream.", "ok");
     init(true);
