@@ -417,6 +417,9 @@ class FleetViewer:
         self._thread: threading.Thread | None = None
         self._last_runs_refresh = 0.0
         self.tick_times_ms: deque[float] = deque(maxlen=200)  # wall time of the last update ticks
+        # viser has no authentication: with an API key on the service, the 3D view only watches.
+        settings = getattr(manager, "settings", None)
+        self.read_only = getattr(settings, "api_key", None) is not None
 
     # --- lifecycle -----------------------------------------------------------------------------------------
 
@@ -627,7 +630,10 @@ class FleetViewer:
             g["labels"] = gui.add_checkbox("Labels", True)
             g["drag"] = gui.add_checkbox("Drag stations", True)
             g["reset_cam"] = gui.add_button("Reset camera", icon=viser.Icon.HOME)
-        g["last_edit"] = gui.add_markdown("", order=4)
+        g["last_edit"] = gui.add_markdown(
+            "_Read-only: the service needs an API key, so edits go through the dashboard._" if self.read_only else "",
+            order=4,
+        )
 
         @g["run"].on_update
         def _(_: Any) -> None:
@@ -639,6 +645,9 @@ class FleetViewer:
         def _(event: Any) -> None:
             rid = view.run_id
             if rid is None:
+                return
+            if self.read_only:
+                self._notify_error(view, "Read-only view", "this server needs an API key: use the dashboard")
                 return
             try:
                 (self.manager.pause if event.target.value == "Pause" else self.manager.resume)(rid)
@@ -770,6 +779,9 @@ class FleetViewer:
         """Send an edit through the manager (the same validated, logged path as PATCH /params)."""
         rid = view.run_id
         if rid is None:
+            return False
+        if self.read_only:
+            self._notify_error(view, "Read-only view", "this server needs an API key: edit through the dashboard")
             return False
         try:
             self.manager.edit(rid, edit)

@@ -88,3 +88,15 @@ def test_scene_frame_arrays_from_a_stream_frame() -> None:
     assert ((sf.energy_frac >= 0) & (sf.energy_frac <= 1)).all()
     assert sf.edges.shape[1:] == (2, 3) and len(sf.edges) >= 6 * 3
     assert sf.station_xy.shape == (6, 2)
+
+
+def test_the_view_is_read_only_when_the_service_needs_an_api_key() -> None:
+    """viser has no authentication: with RSV_API_KEY set, GUI edits are refused and nothing reaches the manager."""
+    manager = FakeManager()
+    manager.settings = SimpleNamespace(api_key="secret")  # type: ignore[attr-defined]
+    run = manager.create(get_preset("paper"), start=False)
+    viewer = FleetViewer(manager)
+    view = _view(run.id)
+    viewer._on_scene_click(view, SimpleNamespace(ray_origin=(50.0, -50.0, 100.0), ray_direction=(0.0, 0.7071, -0.7071)))
+    assert manager.edit_calls == []
+    assert view.client.notes[-1][0] == "Read-only view"
