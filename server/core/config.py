@@ -31,7 +31,9 @@ class Settings(BaseSettings):
     viser_enabled: bool = Field(True, description="start the viser viewer (server/viewer.py) if it exists")
     data_dir: Path = Field(Path("./runs"), description="registry (runs.sqlite3) and logs (logs/<id>.mcap)")
     static_dir: Path = Field(default_factory=default_static_dir, description="the dashboard, served at /")
-    api_key: SecretStr | None = Field(None, description="when set, every route but health/static needs X-API-Key")
+    api_key: SecretStr | None = Field(
+        None, description="when set, every route but /api/health, /api/config, /docs and / needs X-API-Key"
+    )
     allowed_origins: Annotated[list[str], NoDecode] = Field(
         default_factory=list,
         description="extra WebSocket origins (comma-separated or JSON list; '*' allows all). The server's own "

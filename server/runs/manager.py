@@ -106,7 +106,6 @@ class RunManager:
         self._live: dict[str, LiveRun] = {}
         self._batch: dict[str, RunFuture] = {}
         self._deleting: set[str] = set()
-        self._stopping: set[str] = set()
         self._closing = False
 
     # --- lifecycle --------------------------------------------------------------------------------------
@@ -128,25 +127,28 @@ class RunManager:
         for rec in self.registry.list(limit=1_000_000, statuses=ACTIVE_STATUSES):
             n += 1
             note = f"the server stopped while the run was {rec.status}"
+            fields: dict[str, Any] = {}
             path = self.log_path(rec.id)
             try:
                 if path.exists():
-                    self._recover_in_place(path)
+                    fields = self._recover_in_place(path)
             except Exception as exc:
                 log.warning("run %s: log not recoverable (%s)", rec.id, exc)
                 path.unlink(missing_ok=True)
                 note += f"; its log could not be recovered ({type(exc).__name__})"
-            sim_time = rec.sim_time_s
-            self.registry.update(rec.id, status="interrupted", error=note, sim_time_s=sim_time)
+            self.registry.update(rec.id, status="interrupted", error=note, **fields)
             log.info("run %s: interrupted (%s)", rec.id, note)
         return n
 
-    def _recover_in_place(self, path: Path) -> int:
-        from rsv_engine.logfile import recover
+    def _recover_in_place(self, path: Path) -> dict[str, Any]:
+        """Finish a cut log where it lies; returns what the registry learns from it (time reached, edits)."""
+        from rsv_engine.logfile import log_info, recover
 
         if path.stat().st_size == 0:
             raise ValueError("empty log")
-        return recover(path, path)
+        recover(path, path)
+        info = log_info(path)
+        return {"sim_time_s": float(info["t_end_s"]), "n_edits": int(info["n_edits"])}
 
     def shutdown(self, timeout_s: float | None = None) -> None:
         """Stop every run (their logs are finished) and mark them interrupted; used by the lifespan."""
@@ -294,10 +296,8 @@ class RunManager:
         )
 
     def _finalise(self, run_id: str, **fields: Any) -> None:
+        # The registry first, then the in-memory entry: a reader never sees the run gone and not yet recorded.
         with self._lock:
-            self._live.pop(run_id, None)
-            self._batch.pop(run_id, None)
-            self._stopping.discard(run_id)
             deleting = run_id in self._deleting
         try:
             if deleting:
@@ -307,6 +307,11 @@ class RunManager:
                 self.registry.update(run_id, **fields)
         except Exception:
             log.exception("run %s: could not record its end", run_id)
+        finally:
+            with self._lock:
+                self._live.pop(run_id, None)
+                self._batch.pop(run_id, None)
+                self._deleting.discard(run_id)
 
     # --- reading ----------------------------------------------------------------------------------------
 
@@ -454,7 +459,6 @@ class RunManager:
             fut = self._batch.get(run_id)
             if live is None and fut is None:
                 raise RunConflict(f"the run has ended ({rec.status})")
-            self._stopping.add(run_id)
         if live is not None:
             live.stop()
             live.join(wait_s)

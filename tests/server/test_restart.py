@@ -30,6 +30,7 @@ def test_sigkill_mid_run_then_restart(server_factory: Any, tmp_path: Path) -> No
     with srv2.client() as c:
         run = c.get(f"/api/runs/{rid}").json()
         assert run["status"] == "interrupted" and "server stopped" in run["error"]
+        assert run["sim_time_s"] > 3.0  # learnt from the recovered log
         assert c.get(f"/api/runs/{done}").json()["status"] == "finished"  # the registry survived
         assert {r["id"] for r in c.get("/api/runs").json()["items"]} == {rid, done}
         r = c.get(f"/api/runs/{rid}/log.mcap")
