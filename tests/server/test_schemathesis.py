@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+import atexit
 import itertools
 import shutil
 import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import pytest
 import schemathesis
 from hypothesis import HealthCheck, settings
 from rsv_server_testing import make_settings, wait_for
@@ -40,6 +39,7 @@ CHECKS = [
 
 # schemathesis runs the app's lifespan itself (once, kept for the whole test), so the app lives at module level.
 _DATA = Path(tempfile.mkdtemp(prefix="rsv-schemathesis-"))
+atexit.register(shutil.rmtree, _DATA, ignore_errors=True)
 app = create_app(make_settings(_DATA / "data", max_duration_s=2.0, max_concurrent_runs=4, batch_workers=1))
 schema = schemathesis.openapi.from_asgi("/openapi.json", app)
 _RUN_IDS: list[str] = []
@@ -61,12 +61,6 @@ def real_runs() -> list[str]:
         running = manager.create(slow, mode="live", speed=0.01).id
         _RUN_IDS.extend([finished, paused, running])
     return _RUN_IDS
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _cleanup() -> Iterator[None]:
-    yield
-    shutil.rmtree(_DATA, ignore_errors=True)
 
 
 @schema.parametrize()
