@@ -1,7 +1,8 @@
-"""Coverage: Voronoi cells clipped to the region, their masses, mass centroids and locational cost, eq. (3)."""
+"""Coverage: Voronoi cells clipped to the region, their masses, mass centroids and locational cost (eq. 3)."""
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -40,7 +41,9 @@ PIECE_SIGMA = 2.0
 # 6 up to 1 and 8 up to 2.
 _RULE_LIMITS = np.array([0.05, 0.2, 0.5, 1.0, PIECE_SIGMA])
 _RULE_POINTS = (3, 4, 5, 6, 8)
-_RULES = tuple((0.5 * (x + 1.0), 0.5 * w) for x, w in (np.polynomial.legendre.leggauss(n) for n in _RULE_POINTS))
+_RULES = tuple(
+    (0.5 * (x + 1.0), 0.5 * w) for x, w in (np.polynomial.legendre.leggauss(n) for n in _RULE_POINTS)
+)
 # The dense Gaussian pass (all bumps at every point) is used while it needs at most this many Gauss points
 # per edge on average; it evaluates its (points, bumps) arrays in chunks of this many elements.
 _DENSE_POINTS_PER_EDGE = 24
@@ -92,11 +95,22 @@ class _Region:
     convex: bool
     edge_start: FloatArray  # (E, 2) CCW exterior edges, only meaningful when convex
     edge_dir: FloatArray  # (E, 2)
+    edges: tuple[tuple[float, float, float, float], ...]  # (qx, qy, ex, ey) of each edge, as Python floats
     bounds: FloatArray  # (4,) xmin, ymin, xmax, ymax
+    area: float
 
 
 def _region(region: shapely.Geometry) -> _Region:
-    if not isinstance(region, shapely.Polygon | shapely.MultiPolygon) or region.is_empty or region.area <= 0:
+    if not isinstance(region, shapely.Polygon | shapely.MultiPolygon):
+        raise ValueError("region: expected a non-empty shapely Polygon")
+    return _region_from_wkb(region.wkb)
+
+
+@functools.lru_cache(maxsize=64)
+def _region_from_wkb(wkb: bytes) -> _Region:
+    """Region analysis, cached: the simulation passes the same region at every CVT update."""
+    region = shapely.from_wkb(wkb)
+    if region.is_empty or not region.area > 0:
         raise ValueError("region: expected a non-empty shapely Polygon")
     bounds = np.asarray(region.bounds, dtype=np.float64)
     convex = False
@@ -105,10 +119,11 @@ def _region(region: shapely.Geometry) -> _Region:
         ring = shapely.get_coordinates(shapely.orient_polygons(region, exterior_cw=False).exterior)[:-1]
         d = np.roll(ring, -1, axis=0) - ring
         turn = d[:, 0] * np.roll(d[:, 1], -1) - d[:, 1] * np.roll(d[:, 0], -1)
-        scale2 = float(np.ptp(bounds[[0, 2]]) ** 2 + np.ptp(bounds[[1, 3]]) ** 2)
+        scale2 = float((bounds[2] - bounds[0]) ** 2 + (bounds[3] - bounds[1]) ** 2)
         convex = bool(np.all(turn >= -1e-12 * scale2))
     d = np.roll(ring, -1, axis=0) - ring
-    return _Region(geom=region, convex=convex, edge_start=ring, edge_dir=d, bounds=bounds)
+    edges = tuple((float(q[0]), float(q[1]), float(e[0]), float(e[1])) for q, e in zip(ring, d, strict=True))
+    return _Region(region, convex, ring, d, edges, bounds, float(region.area))
 
 
 def _inside_convex(reg: _Region, xy: FloatArray) -> BoolArray:
@@ -155,36 +170,54 @@ def _delaunay(pts: FloatArray) -> Delaunay:
         return Delaunay(pts, qhull_options="QJ Qbb Qc")
 
 
-def _guarded_delaunay(sites: FloatArray, centre: FloatArray, half_diag: float) -> Delaunay:
-    guards = centre + GUARD_DISTANCE * half_diag * np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
-    return _delaunay(np.vstack([sites, guards]))
+@dataclass(frozen=True)
+class _Triangulation:
+    """Guarded Delaunay triangulation of the distinct sites (the first n points) and four guards."""
+
+    tri: Delaunay
+    corners: FloatArray  # (T, 3, 2)
+    sides: FloatArray  # (T, 3, 2) side opposite each corner, corners[k + 2] - corners[k + 1]
+    side2: FloatArray  # (T, 3) squared side lengths
+
+
+def _triangulate(sites: FloatArray, centre: FloatArray, half_diag: float) -> _Triangulation:
+    guards = centre + GUARD_DISTANCE * half_diag * np.array(
+        [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]
+    )
+    tri = _delaunay(np.vstack([sites, guards]))
+    corners = tri.points[tri.simplices]
+    sides = corners[:, _PREV] - corners[:, _NEXT]
+    return _Triangulation(tri, corners, sides, np.einsum("tkd,tkd->tk", sides, sides))
+
+
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
 
 
 def _distinct_sites(
     pts: FloatArray, tol: float, centre: FloatArray, half_diag: float
-) -> tuple[IntArray, IntArray, Delaunay]:
+) -> tuple[IntArray, IntArray, _Triangulation]:
     """Representatives of sites within `tol` of each other, the representative of every site, and the
     guarded triangulation of the representatives."""
     n_all = pts.shape[0]
     group = np.arange(n_all)  # representative (an index into pts) of each site
-    reps = np.arange(n_all)
+    reps = group
     for _ in range(8):
-        tri = _guarded_delaunay(pts[reps], centre, half_diag)
+        tr = _triangulate(pts[reps], centre, half_diag)
         n = reps.size
-        s = tri.simplices
-        i = np.concatenate([s[:, 0], s[:, 1], s[:, 2]])
-        j = np.concatenate([s[:, 1], s[:, 2], s[:, 0]])
-        real = (i < n) & (j < n)
-        i, j = i[real], j[real]
-        d = tri.points[i] - tri.points[j]
-        close = np.einsum("ij,ij->i", d, d) <= tol * tol
+        close = tr.side2 <= tol * tol
         # Duplicates (and near-duplicates below Qhull's precision) are left out as "coplanar" points.
-        cop = tri.coplanar
+        cop = tr.tri.coplanar
+        if not close.any() and cop.shape[0] == 0:
+            return reps, group, tr
+        simp = tr.tri.simplices
+        i, j = simp[:, _NEXT][close], simp[:, _PREV][close]
+        real = (i < n) & (j < n)
         cop = cop[(cop[:, 0] < n) & (cop[:, 2] < n)]
-        a = np.concatenate([i[close], cop[:, 0]])
-        b = np.concatenate([j[close], cop[:, 2]])
+        a = np.concatenate([i[real], cop[:, 0]])
+        b = np.concatenate([j[real], cop[:, 2]])
         if a.size == 0:
-            return reps, group, tri
+            return reps, group, tr
         graph = coo_matrix((np.ones(a.size), (a, b)), shape=(n, n))
         _, label = connected_components(graph, directed=False)
         first = np.full(label.max() + 1, n)
@@ -196,26 +229,27 @@ def _distinct_sites(
     raise RuntimeError("partition: could not separate coincident sites")  # pragma: no cover
 
 
-def _circumcentres(tri: Delaunay) -> FloatArray:
+def _circumcentres(tr: _Triangulation) -> FloatArray:
     """Circumcentres of the triangles, shape (T, 2); degenerate triangles use Qhull's lifted plane."""
-    p = tri.points[tri.simplices]  # (T, 3, 2)
-    # Origin at the vertex opposite the longest edge: for a needle (two nearly coincident sites and a far
-    # one) the two edge vectors are then short x long, and their cross product keeps full precision.
-    opp = np.stack([p[:, 2] - p[:, 1], p[:, 0] - p[:, 2], p[:, 1] - p[:, 0]], axis=1)
-    o = np.argmax(np.einsum("tkd,tkd->tk", opp, opp), axis=1)
-    rows = np.arange(p.shape[0])
-    p0 = p[rows, o]
-    b = p[rows, (o + 1) % 3] - p0
-    c = p[rows, (o + 2) % 3] - p0
-    bb = np.einsum("ij,ij->i", b, b)
-    cc = np.einsum("ij,ij->i", c, c)
-    det = 2.0 * (b[:, 0] * c[:, 1] - b[:, 1] * c[:, 0])
+    # Origin at the corner opposite the longest side: for a needle (two nearly coincident sites and a far
+    # one) the two side vectors are then short x long, and their cross product keeps full precision.
+    o = np.argmax(tr.side2, axis=1)
+    rows = np.arange(o.size)
+    p0 = tr.corners[rows, o]
+    ib, ic = _PREV[o], _NEXT[o]
+    b = tr.sides[rows, ib]  # corners[o + 1] - corners[o]
+    c = -tr.sides[rows, ic]  # corners[o + 2] - corners[o]
+    bb, cc = tr.side2[rows, ib], tr.side2[rows, ic]
+    bx, by, cx, cy = b[:, 0], b[:, 1], c[:, 0], c[:, 1]
+    det = 2.0 * (bx * cy - by * cx)
     ok = np.abs(det) > 1e-14 * np.sqrt(bb * cc)
-    safe = np.where(ok, det, 1.0)
-    out = p0 + np.stack([(c[:, 1] * bb - b[:, 1] * cc) / safe, (b[:, 0] * cc - c[:, 0] * bb) / safe], axis=1)
+    inv = 1.0 / np.where(ok, det, 1.0)
+    out = np.empty_like(p0)
+    out[:, 0] = p0[:, 0] + (cy * bb - by * cc) * inv
+    out[:, 1] = p0[:, 1] + (bx * cc - cx * bb) * inv
     if not np.all(ok):
-        eq = tri.equations[~ok]
-        out[~ok] = -eq[:, :2] / (2.0 * eq[:, 2:3] * tri.paraboloid_scale)
+        eq = tr.tri.equations[~ok]
+        out[~ok] = -eq[:, :2] / (2.0 * eq[:, 2:3] * tr.tri.paraboloid_scale)
     return out
 
 
@@ -241,25 +275,28 @@ def _drop_repeated(verts: FloatArray, vsite: IntArray, n: int, tol: float) -> tu
 
 def _clip_convex(verts: FloatArray, vsite: IntArray, reg: _Region) -> tuple[FloatArray, IntArray]:
     """Sutherland-Hodgman clipping of convex CCW cells (flat, grouped by site) by the convex region."""
-    for q, e in zip(reg.edge_start, reg.edge_dir, strict=True):
-        if vsite.size == 0:
-            break
-        _, _, prev = _ring_layout(vsite, int(vsite.max()) + 1)
-        nxt = np.empty_like(prev)
-        nxt[prev] = np.arange(prev.size)
-        dist = e[0] * (verts[:, 1] - q[1]) - e[1] * (verts[:, 0] - q[0])  # > 0 inside (left of the edge)
-        inside = dist >= 0.0
-        cross = inside != inside[nxt]
-        if not np.any(~inside):
+    x, y = verts[:, 0], verts[:, 1]
+    for qx, qy, ex, ey in reg.edges:
+        out = ex * (y - qy) - ey * (x - qx)  # signed distance, < 0 outside
+        gone = out < 0.0
+        if not gone.any():
             continue
-        t = dist / np.where(cross, dist - dist[nxt], 1.0)
-        hit = verts + t[:, None] * (verts[nxt] - verts)
+        m = x.size
+        last = np.flatnonzero(np.append(vsite[1:] != vsite[:-1], True))
+        nxt = np.arange(1, m + 1)
+        nxt[last] = np.append(0, last[:-1] + 1)
+        cross = gone != gone[nxt]
+        t = out / np.where(cross, out - out[nxt], 1.0)
         # Each vertex emits itself if inside, then the crossing point of its outgoing edge if any.
-        both = np.stack([verts, hit], axis=1).reshape(-1, 2)
-        emit = np.stack([inside, cross], axis=1).reshape(-1)
-        verts = both[emit]
+        emit = np.empty(2 * m, dtype=bool)
+        emit[0::2], emit[1::2] = ~gone, cross
+        both = np.empty(2 * m)
+        both[0::2], both[1::2] = x, x + t * (x[nxt] - x)
+        x_new = both[emit]
+        both[0::2], both[1::2] = y, y + t * (y[nxt] - y)
+        x, y = x_new, both[emit]
         vsite = np.repeat(vsite, 2)[emit]
-    return verts, vsite
+    return np.stack([x, y], axis=1), vsite
 
 
 def _shoelace(verts: FloatArray, vsite: IntArray, n: int) -> FloatArray:
@@ -326,60 +363,74 @@ def _clip_with_geos(
     return coords[not_closing], ring_len[good], part_site[ring_part][good], exterior[good], geoms
 
 
-def _voronoi_cells(sites: FloatArray, tri: Delaunay, reg: _Region, vertex_tol: float) -> _Cells:
+def _raw_cells(sites: FloatArray, tr: _Triangulation, vertex_tol: float) -> tuple[FloatArray, IntArray]:
+    """Unclipped Voronoi cells of the real sites from the guarded triangulation: vertices (M, 2) CCW,
+    grouped by site (M,). Every real site is strictly inside its convex cell, so ordering the
+    circumcentres of its triangles by their angle about the site gives the polygon."""
     n = sites.shape[0]
-    cc = _circumcentres(tri)
-    s = tri.simplices.ravel()
-    t = np.repeat(np.arange(tri.simplices.shape[0]), 3)
+    cc = _circumcentres(tr)
+    s = tr.tri.simplices.ravel()
+    t = np.repeat(np.arange(cc.shape[0]), 3)
     real = s < n
     s, t = s[real], t[real]
-    # Each real site is strictly inside its (convex) cell, so the angle about the site orders its vertices.
     rel = cc[t] - sites[s]
     order = np.lexsort((np.arctan2(rel[:, 1], rel[:, 0]), s))
-    verts, vsite = _drop_repeated(cc[t[order]], s[order], n, vertex_tol)
+    return _drop_repeated(cc[t[order]], s[order], n, vertex_tol)
 
-    if reg.convex:
-        # Half-plane clipping of convex cells is exact and cannot fail (GEOS overlay can, on edges that
-        # coincide up to an ulp); only cells with a vertex outside the region are touched.
-        outside = np.bincount(vsite, weights=~_inside_convex(reg, verts), minlength=n) > 0
-        sub = outside[vsite]
+
+def _cells_convex(verts: FloatArray, vsite: IntArray, n: int, reg: _Region, vertex_tol: float) -> _Cells:
+    """Clip to a convex region by half-planes: exact, and it cannot fail (GEOS overlay can, on edges that
+    coincide up to an ulp); only cells with a vertex outside the region are touched."""
+    outside = np.bincount(vsite, weights=~_inside_convex(reg, verts), minlength=n) > 0
+    sub = outside[vsite]
+    if np.any(sub):
         cv, cs = _clip_convex(verts[sub], vsite[sub], reg)
-        keep = np.concatenate([verts[~sub], cv]), np.concatenate([vsite[~sub], cs])
-        order = np.argsort(keep[1], kind="stable")
-        verts, vsite = _drop_repeated(keep[0][order], keep[1][order], n, vertex_tol)
-        counts = np.bincount(vsite, minlength=n)
-        ring_site = np.flatnonzero(counts)
-        ring_len = counts[ring_site]
-        return _Cells(verts, np.cumsum(ring_len) - ring_len, ring_len, ring_site, np.ones(ring_site.size, bool), None)
+        verts, vsite = np.concatenate([verts[~sub], cv]), np.concatenate([vsite[~sub], cs])
+        order = np.argsort(vsite, kind="stable")
+        verts, vsite = _drop_repeated(verts[order], vsite[order], n, vertex_tol)
+    counts = np.bincount(vsite, minlength=n)
+    ring_site = np.flatnonzero(counts)
+    ring_len = counts[ring_site]
+    ring_start = np.cumsum(ring_len) - ring_len
+    return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None)
 
-    # Non-convex region: GEOS clips the cells near its boundary; the others are inside or outside whole.
+
+def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region) -> _Cells:
+    """Clip to a non-convex region: GEOS clips the cells near its boundary, the others are inside or
+    outside whole. The clipped areas must add up to the region's area; if not, GEOS is rerun in its
+    snap-rounding mode, which is robust by construction (plain overlay can go wrong when a cell edge and a
+    region edge coincide up to rounding)."""
     near = _touching_boundary(verts, vsite, n, reg.geom)
     counts, start, _ = _ring_layout(vsite, n)
     far = np.flatnonzero(~near & (counts > 0))
-    inside = shapely.intersects_xy(reg.geom, verts[start[far], 0], verts[start[far], 1])
     whole = np.zeros(n, dtype=bool)
-    whole[far[inside]] = True
-    sub = near[vsite]
-    raw_area = _shoelace(verts[sub], vsite[sub], n)
+    whole[far[shapely.intersects_xy(reg.geom, verts[start[far], 0], verts[start[far], 1])]] = True
+    sub, wsel = near[vsite], whole[vsite]
     cv, cl, cs, ce, geoms = _clip_with_geos(verts[sub], vsite[sub], n, reg.geom, None)
-    clipped_area = shapely.area(geoms[near].astype(object)) if np.any(near) else np.zeros(0)
-    whole_area = _shoelace(verts[whole[vsite]], vsite[whole[vsite]], n)
-    total = float(clipped_area.sum() + whole_area.sum())
-    region_area = float(reg.geom.area)
-    if abs(total - region_area) > 1e-9 * region_area or np.any(clipped_area > raw_area[near] * (1 + 1e-9)):
-        # GEOS overlay can go wrong when a cell edge and a region edge coincide up to rounding; its
-        # snap-rounding mode is robust by construction (at a 1e-12 relative grid).
-        scale = float(np.max(np.abs(reg.bounds)))
-        cv, cl, cs, ce, geoms = _clip_with_geos(verts[sub], vsite[sub], n, reg.geom, 1e-12 * scale)
-    wsel = whole[vsite]
+    clipped_area = shapely.area(geoms[near].astype(object))
+    total = float(clipped_area.sum() + _shoelace(verts[wsel], vsite[wsel], n).sum())
+    raw_area = _shoelace(verts[sub], vsite[sub], n)[near]
+    if abs(total - reg.area) > 1e-9 * reg.area or np.any(clipped_area > raw_area * (1 + 1e-9)):
+        grid = 1e-12 * float(np.max(np.abs(reg.bounds)))
+        cv, cl, cs, ce, geoms = _clip_with_geos(verts[sub], vsite[sub], n, reg.geom, grid)
     wv, ws = verts[wsel], vsite[wsel]
     wcounts = np.bincount(ws, minlength=n)
     w_sites = np.flatnonzero(wcounts)
     ring_len = np.concatenate([wcounts[w_sites], cl])
     ring_site = np.concatenate([w_sites, cs])
     ring_exterior = np.concatenate([np.ones(w_sites.size, dtype=bool), ce])
-    # Whole cells are convex and inside the region, so their centroids never need their geometry.
-    return _Cells(np.concatenate([wv, cv]), np.cumsum(ring_len) - ring_len, ring_len, ring_site, ring_exterior, geoms)
+    ring_start = np.cumsum(ring_len) - ring_len
+    # Whole cells are convex and inside the region: their centroids never need their geometry.
+    return _Cells(np.concatenate([wv, cv]), ring_start, ring_len, ring_site, ring_exterior, geoms)
+
+
+def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_tol: float) -> _Cells:
+    """Voronoi cells of the distinct sites (n, 2) clipped to the region."""
+    n = sites.shape[0]
+    verts, vsite = _raw_cells(sites, tr, vertex_tol)
+    if reg.convex:
+        return _cells_convex(verts, vsite, n, reg, vertex_tol)
+    return _cells_geos(verts, vsite, n, reg)
 
 
 # --- integrals ---------------------------------------------------------------------------------------------
@@ -496,7 +547,13 @@ class _Edges:
 
 
 def _accumulate(
-    out: FloatArray, site: IntArray, wdy: FloatArray, f0: FloatArray, f1: FloatArray, f2: FloatArray, v: FloatArray
+    out: FloatArray,
+    site: IntArray,
+    wdy: FloatArray,
+    f0: FloatArray,
+    f1: FloatArray,
+    f2: FloatArray,
+    v: FloatArray,
 ) -> None:
     """Add weighted node values (Q,) to the per-site sums out (4, n): int phi, int u phi, int v phi, J."""
     n = out.shape[1]
