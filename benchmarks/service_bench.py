@@ -1,15 +1,14 @@
-"""Service benchmark: stream fan-out, run pacing under WebSocket load, and REST latency, against a real server.
+"""Service benchmark: stream fan-out, run pacing under WebSocket load, and REST latency, against a real server."""
 
-One live `paper` run at speed 1 on a `python -m server serve` subprocess (127.0.0.1, fresh data dir):
-
-1. the run's real-time factor with no stream clients;
-2. 50 WebSocket clients, 10 of which never read (raw sockets that complete the handshake, then sleep):
-   frames/s each reading client gets, and the real-time factor meanwhile (target: within 10% of 1.);
-3. REST latency (p50/p99) of 100 concurrent clients (GET /api/runs/{id}, GET /api/runs, GET /api/health)
-   while the run and the 50 clients are on.
-
-Usage: python benchmarks/service_bench.py [--seconds 10] [--clients 50] [--stuck 10] [--rest 100] [--json]
-"""
+# One live `paper` run at speed 1 on a `python -m server serve` subprocess (127.0.0.1, fresh data dir):
+#
+# 1. the run's real-time factor with no stream clients;
+# 2. 50 WebSocket clients, 10 of which never read (raw sockets that complete the handshake, then sleep):
+#    frames/s each reading client gets, and the real-time factor meanwhile (target: within 10% of 1.);
+# 3. REST latency (p50/p99) of 100 concurrent clients (GET /api/runs/{id}, GET /api/runs, GET /api/health)
+#    while the run and the 50 clients are on.
+#
+# Usage: python benchmarks/service_bench.py [--seconds 10] [--clients 50] [--stuck 10] [--rest 100] [--json]
 
 from __future__ import annotations
 
@@ -98,8 +97,9 @@ async def reader(url: str, stop: asyncio.Event, counts: list[int], sizes: list[i
 
 
 class _KeepAlive:
-    """A minimal HTTP/1.1 keep-alive GET client (httpx costs ~1 ms of client CPU per request, which on a
-    2-core machine would be measured as server latency)."""
+    """A minimal HTTP/1.1 keep-alive GET client."""
+
+    # httpx costs ~1 ms of client CPU per request, which on a 2-core machine would be measured as server latency.
 
     def __init__(self, port: int) -> None:
         self.port = port

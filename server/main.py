@@ -59,8 +59,9 @@ def _start_viewer(app: FastAPI, settings: Settings, manager: RunManager) -> Any:
 
 
 class _StaticOutsideApi:
-    """The dashboard's static files, except under /api where an unmatched path is a JSON 404 (405 if only the
-    method is wrong: the mount at / would otherwise swallow the router's 405)."""
+    """The dashboard's static files; under /api an unmatched path is a JSON 404, or the router's 405."""
+
+    # Mounted at /, StaticFiles would otherwise answer every unmatched /api path (405 for POST, HTML 404s).
 
     def __init__(self, static: ASGIApp, routes: list[BaseRoute]) -> None:
         self.static = static

@@ -22,11 +22,9 @@ def key_matches(settings: Settings, given: str | None) -> bool:
 
 
 def origin_allowed(settings: Settings, origin: str | None, host: str | None) -> bool:
-    """Whether a WebSocket handshake from `origin` may proceed on a server reached as `host`.
-
-    No Origin (a non-browser client) is allowed; browsers must come from the server's own host, from
-    http(s)://127.0.0.1|localhost on any port, or from RSV_ALLOWED_ORIGINS ('*' allows all).
-    """
+    """Whether a WebSocket handshake from `origin` may proceed on a server reached as `host`."""
+    # No Origin (a non-browser client) is allowed; browsers must come from the server's own host, from
+    # http(s)://127.0.0.1|localhost on any port, or from RSV_ALLOWED_ORIGINS ('*' allows all).
     if origin is None:
         return True
     allowed = settings.allowed_origins

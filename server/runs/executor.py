@@ -1,9 +1,8 @@
-"""Batch-run executors: a small interface (submit -> future) with a process-pool and a thread implementation.
+"""Batch-run executors: a small interface (submit -> future) with a process-pool and a thread implementation."""
 
-A batch run goes as fast as possible and writes its MCAP log through the engine's recorder. Stop requests and
-progress travel through tiny files in a control directory, so a worker needs nothing but the filesystem
-(a Dask executor can implement the same interface later).
-"""
+# A batch run goes as fast as possible and writes its MCAP log through the engine's recorder. Stop requests and
+# progress travel through tiny files in a control directory, so a worker needs nothing but the filesystem
+# (a Dask executor can implement the same interface later).
 
 from __future__ import annotations
 

@@ -32,11 +32,10 @@ def _r(a: np.ndarray) -> list[Any]:
 
 
 class FrameHub:
-    """Subscribers of one run's frames: dict callbacks (viewer) and text callbacks (WebSockets).
+    """Subscribers of one run's frames: dict callbacks (viewer) and text callbacks (WebSockets)."""
 
-    The frame is serialised once per publish, and only if a text subscriber exists. Callbacks run on the
-    publishing (simulation) thread and must be quick; one that raises is logged and kept.
-    """
+    # The frame is serialised once per publish, and only if a text subscriber exists. Callbacks run on the
+    # publishing (simulation) thread and must be quick; one that raises is logged and kept.
 
     def __init__(self) -> None:
         self._lock = threading.Lock()

@@ -96,10 +96,8 @@ class LiveRun:
         return not self._thread.is_alive()
 
     def submit_edit(self, edit: ParamEdit, check: Callable[[Scenario], None] | None = None) -> Scenario:
-        """Validate (`check` sees the result) and queue an edit for the next step; speed re-paces at once.
-
-        Edits are checked against the scenario after every edit submitted so far, applied or not.
-        """
+        """Validate (`check` sees the result) and queue an edit for the next step; speed re-paces at once."""
+        # Checked against the scenario after every edit submitted so far, applied or not.
         with self._edit_lock:
             if check is not None:
                 check(apply_edit(self._submitted or self.sim.scenario, edit))

@@ -121,7 +121,7 @@ class RunManager:
 
     def start(self) -> int:
         """Mark runs left active by a dead server as interrupted and recover their logs; returns how many."""
-        for stale in self.settings.control_dir.glob("*"):
+        for stale in [*self.settings.control_dir.glob("*"), *self.scratch_dir.glob("*.mcap")]:
             stale.unlink(missing_ok=True)
         n = 0
         for rec in self.registry.list(limit=1_000_000, statuses=ACTIVE_STATUSES):
@@ -171,6 +171,11 @@ class RunManager:
         self.registry.close()
 
     # --- paths ------------------------------------------------------------------------------------------
+
+    @property
+    def scratch_dir(self) -> Path:
+        """Where log copies of active runs are made for download (emptied at start-up)."""
+        return self.settings.data_dir / "tmp"
 
     @staticmethod
     def check_id(run_id: str) -> str:
@@ -406,10 +411,8 @@ class RunManager:
         text: bool = False,
         on_end: Callable[[str], None] | None = None,
     ) -> Callable[[], None]:
-        """Call `callback(frame)` (or the JSON text) at the frame rate on the sim thread; returns unsubscribe.
-
-        For a run that is not live, `on_end(status)` is called at once and nothing else happens.
-        """
+        """Call `callback(frame)` (or its JSON text) on the sim thread at the frame rate; returns unsubscribe."""
+        # A run that is not live calls `on_end(status)` at once and nothing else.
         rec = self._record(run_id)
         with self._lock:
             live = self._live.get(run_id)
@@ -515,7 +518,7 @@ class RunManager:
             self.registry.update(run_id, speed=edit.speed)
         return new
 
-    def log_for_download(self, run_id: str, scratch_dir: Path) -> tuple[Path, bool]:
+    def log_for_download(self, run_id: str) -> tuple[Path, bool]:
         """(path, is_temporary): the finished log, or a recovered copy up to the last flush of an active run."""
         rec = self._record(run_id)
         path = self.log_path(run_id)
@@ -529,8 +532,8 @@ class RunManager:
             return path, False
         from rsv_engine.logfile import recover
 
-        scratch_dir.mkdir(parents=True, exist_ok=True)
-        copy = scratch_dir / f"{rec.id}-{uuid.uuid4().hex[:8]}.mcap"
+        self.scratch_dir.mkdir(parents=True, exist_ok=True)
+        copy = self.scratch_dir / f"{rec.id}-{uuid.uuid4().hex[:8]}.mcap"
         try:
             recover(path, copy)
         except Exception:

@@ -12,7 +12,7 @@ from starlette.concurrency import run_in_threadpool
 from rsv_engine.edits import ParamEdit
 from rsv_engine.presets import get_preset
 from rsv_engine.scenario import Scenario
-from server.api.deps import NOT_FOUND, ManagerDep, RunIdDep, SettingsDep
+from server.api.deps import NOT_FOUND, ManagerDep, RunIdDep
 from server.core.limits import limit_error
 from server.models import Message, RunCreate, RunDetail, RunList, RunPublic, RunStatus
 from server.runs.manager import RunLimitError
@@ -154,11 +154,9 @@ def edit_run(run_id: RunIdDep, edit: Annotated[ParamEdit, Body()], manager: Mana
     },
     summary="Download the log",
 )
-async def download_log(
-    run_id: RunIdDep, manager: ManagerDep, settings: SettingsDep, background: BackgroundTasks
-) -> FileResponse:
+async def download_log(run_id: RunIdDep, manager: ManagerDep, background: BackgroundTasks) -> FileResponse:
     """The run's MCAP log as a download."""
-    path, temporary = await run_in_threadpool(manager.log_for_download, run_id, settings.data_dir / "tmp")
+    path, temporary = await run_in_threadpool(manager.log_for_download, run_id)
     if temporary:
         background.add_task(path.unlink, missing_ok=True)
     return FileResponse(
