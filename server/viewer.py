@@ -1157,6 +1157,10 @@ class FleetViewer:
                     self._attach(view, runs[0][0])
             feed = feeds.get(view.run_id or "")
             if feed is None or feed.scene is None:
+                if view.run_id is not None and refresh:
+                    note = f"run {view.run_id[:8]}: no live frames (a batch run, or one that has ended)"
+                    if view.gui["status"].content != note:
+                        view.gui["status"].content = note
                 continue
             if feed.scene.seq != view.pushed_seq or now - view.last_label >= 1.0 / LABEL_HZ:
                 try:

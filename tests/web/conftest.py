@@ -81,8 +81,8 @@ class Server:
             sys.executable, "-m", "server", "serve",
             "--port", str(self.port), "--viser-port", str(self.viser_port), "--data-dir", str(self.data_dir),
         ]  # fmt: skip
-        log = self.log_path.open("ab")
-        self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+        with self.log_path.open("ab") as log:  # the child keeps its own descriptor
+            self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
 
         def healthy() -> bool:
             assert self.proc is not None and self.proc.poll() is None, self.log_path.read_text()[-3000:]
@@ -102,6 +102,12 @@ class Server:
         try:
             self.proc.wait(15)
         except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+
+    def kill(self) -> None:
+        """SIGKILL (a crash or a cut cable, as far as the browser can tell)."""
+        if self.proc is not None and self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(5)
 

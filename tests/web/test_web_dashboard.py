@@ -108,7 +108,7 @@ def test_disconnected_state_and_reconnect(context: Any, output_dir: Path, tmp_pa
         page.wait_for_selector(".run-item")
         page.click(".run-item")
         page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=20_000)
-        srv.stop()
+        srv.kill()
         page.wait_for_selector("#banner:not([hidden])", timeout=15_000)
         assert "reconnecting" in page.inner_text("#banner")
         page.screenshot(path=str(output_dir / "dashboard-disconnected.png"))

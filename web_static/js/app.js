@@ -143,7 +143,12 @@ function setBanner(text, bad = false) {
 
 function markServer(up) {
   if (state.serverUp === up) return;
+  const back = up && state.serverUp === false;
   state.serverUp = up;
+  if (back && state.selected && state.wsTimer) { // the server is back: retry the stream now
+    clearTimeout(state.wsTimer);
+    openStream(state.selected);
+  }
   const pill = $("#server-pill");
   pill.className = `pill ${up ? "pill-ok" : "pill-bad"}`;
   pill.textContent = up ? "API online" : "API offline";
@@ -468,7 +473,7 @@ function openStream(id) {
     setStreamPill("disconnected", "pill-bad");
     state.wsTimer = setTimeout(() => openStream(id), state.wsRetryMs);
     refreshBanner();
-    state.wsRetryMs = Math.min(state.wsRetryMs * 2, 10000);
+    state.wsRetryMs = Math.min(state.wsRetryMs * 2, 5000);
   };
 }
 
