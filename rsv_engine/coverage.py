@@ -32,9 +32,9 @@ VERTEX_TOL_REL = 1e-11
 # Four guard sites at this many half-diagonals from the centre make every real cell bounded (also for N = 1
 # and collinear sites) while staying far enough (> 3/sqrt(2)) never to own a point of the bounding box.
 GUARD_DISTANCE = 10.0
-# Gaussian quadrature (SPEC section 3, route (b)): a bump is negligible beyond CUT_SIGMA standard
-# deviations (exp(-81/2) = 2.6e-18 of its peak); edge pieces span at most PIECE_SIGMA standard deviations.
-CUT_SIGMA = 9.0
+# Gaussian quadrature (SPEC section 3, route (b)): a bump is negligible beyond CUT_SIGMA standard deviations
+# (exp(-32) = 1.3e-14 of its peak, 1e-15 of its mass); edge pieces span at most PIECE_SIGMA deviations.
+CUT_SIGMA = 8.0
 PIECE_SIGMA = 2.0
 # Gauss-Legendre rule by piece length (in sigma units), each with a worst-case error of ~1e-12 of the peak
 # per unit length for a Gaussian times a quadratic: 3 points up to 0.05 sigma, 4 up to 0.2, 5 up to 0.5,
@@ -44,9 +44,9 @@ _RULE_POINTS = (3, 4, 5, 6, 8)
 _RULES = tuple(
     (0.5 * (x + 1.0), 0.5 * w) for x, w in (np.polynomial.legendre.leggauss(n) for n in _RULE_POINTS)
 )
-# The dense Gaussian pass (all bumps at every point) is used while it needs at most this many Gauss points
-# per edge on average; it evaluates its (points, bumps) arrays in chunks of this many elements.
-_DENSE_POINTS_PER_EDGE = 24
+# One (edge, bump) pair of the windowed Gaussian pass costs about this many evaluations of the dense pass
+# (all bumps at every point); both evaluate their arrays in chunks of _DENSE_CHUNK elements.
+_WINDOWED_PAIR_COST = 16
 _DENSE_CHUNK = 1 << 14  # ~128 kB temporaries stay in cache
 # Above this many edges the convex "vertex inside region" test goes to GEOS instead of an (M, E) numpy test.
 _NUMPY_INSIDE_MAX_EDGES = 64
@@ -520,17 +520,27 @@ def _gaussian_moments(
         site=cells.ring_site[e_ring],
         xc=0.5 * (xmin + xmax)[e_ring],
     )
-    # Dense pass: every Gauss point meets every bump, pieces sized by the narrowest bump. When that makes
-    # too many points (a narrow bump on long edges), the windowed pass splits per (edge, bump) instead.
-    norm = np.hypot(e.dx / dens.sigmas[:, 0].min(), e.dy / dens.sigmas[:, 1].min())
+    # (ring, bump) pairs that matter: the ring meets the bump's y-band and is not wholly on its near side
+    # beyond CUT_SIGMA (there F ~ 0 with the near-side anchor).
+    mx, my = dens.means[:, 0], dens.means[:, 1]
+    sx, sy = dens.sigmas[:, 0], dens.sigmas[:, 1]
+    ymin = np.minimum.reduceat(cells.verts[:, 1], cells.ring_start)
+    ymax = np.maximum.reduceat(cells.verts[:, 1], cells.ring_start)
+    right = 0.5 * (xmin + xmax)[:, None] > mx  # (R, K)
+    active = (ymax[:, None] > my - CUT_SIGMA * sy) & (ymin[:, None] < my + CUT_SIGMA * sy)
+    active &= np.where(right, xmin[:, None] < mx + CUT_SIGMA * sx, xmax[:, None] > mx - CUT_SIGMA * sx)
+    n_edges = np.bincount(e_ring, minlength=n_rings)
+    n_pairs = int(active.sum(axis=1) @ n_edges)
+    # Dense pass: every Gauss point meets every bump, pieces sized by the narrowest bump. The windowed pass
+    # works per active (edge, bump) pair instead; it wins with many bumps, each reaching few cells, or with
+    # narrow bumps on long edges. The cost of a pair is measured at about that of 16 dense evaluations.
+    norm = np.hypot(e.dx / sx.min(), e.dy / sy.min())
     n_pieces = np.maximum(1, np.ceil(norm / PIECE_SIGMA)).astype(np.intp)
     rule = _rule_of(norm / n_pieces)
-    n_points = n_pieces * np.asarray(_RULE_POINTS)[rule]
-    if n_points.sum() <= _DENSE_POINTS_PER_EDGE * max(1, e.x0.size):
+    n_dense = int(n_pieces @ np.asarray(_RULE_POINTS)[rule]) * mx.size
+    if n_dense <= _WINDOWED_PAIR_COST * n_pairs:
         return _dense_pass(e, n_pieces, rule, sites, dens)
-    bounds = (xmin, xmax, np.minimum.reduceat(cells.verts[:, 1], cells.ring_start))
-    bounds += (np.maximum.reduceat(cells.verts[:, 1], cells.ring_start),)
-    return _windowed_pass(e, bounds, sites, dens)
+    return _windowed_pass(e, right, active, n_edges, sites, dens)
 
 
 @dataclass(frozen=True)
@@ -624,22 +634,21 @@ def _intervals_linear(f0: FloatArray, df: FloatArray, lo: float, hi: float) -> t
 
 
 def _windowed_pass(
-    e: _Edges, ring_bounds: tuple[FloatArray, ...], sites: FloatArray, dens: GaussianMixtureDensity
+    e: _Edges,
+    right: BoolArray,
+    active: BoolArray,
+    n_edges: IntArray,
+    sites: FloatArray,
+    dens: GaussianMixtureDensity,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Per (edge, bump) pairs, each edge cut to where the bump matters (|eta| < CUT_SIGMA) and split in
-    pieces of its own sigma: the cost no longer depends on how narrow a bump is against the edges."""
+    """Per active (edge, bump) pair ((R, K) masks `right`, `active`), each edge cut to where the bump
+    matters (|eta| < CUT_SIGMA) and split in pieces of that bump's sigma: the cost no longer depends on how
+    narrow a bump is against the edges."""
     n = sites.shape[0]
     out = np.zeros((4, n))
-    xmin, xmax, ymin, ymax = ring_bounds
     mx, my = dens.means[:, 0], dens.means[:, 1]
     sx, sy = dens.sigmas[:, 0], dens.sigmas[:, 1]
-    # (ring, bump) pairs that matter: the ring meets the bump's y-band, and is not wholly on its near side
-    # beyond CUT_SIGMA (there F ~ 0 with the near-side anchor).
-    right = 0.5 * (xmin + xmax)[:, None] > mx  # (R, K)
-    active = (ymax[:, None] > my - CUT_SIGMA * sy) & (ymin[:, None] < my + CUT_SIGMA * sy)
-    active &= np.where(right, xmin[:, None] < mx + CUT_SIGMA * sx, xmax[:, None] > mx - CUT_SIGMA * sx)
     r_idx, k_idx = np.nonzero(active)
-    n_edges = np.bincount(e.ring, minlength=xmin.size)
     edge_first = np.cumsum(n_edges) - n_edges
     cnt = n_edges[r_idx]
     off = np.cumsum(cnt) - cnt
@@ -672,31 +681,29 @@ def _windowed_pass(
     rule = _rule_of((seg_norm * per)[seg])
     k = pk[p]
     edge = pe[p]
-    site = e.site[edge]
+    right_p = ps[p] > 0
     for r, (tau, wq) in enumerate(_RULES):
-        sel = np.flatnonzero(rule == r)
-        if sel.size == 0:
-            continue
-        ed, kk, ss = edge[sel, None], k[sel, None], site[sel]
-        t = t0[sel, None] + dt[sel, None] * tau  # (P_r, n_r)
-        x = e.x0[ed] + t * e.dx[ed]
-        y = e.y0[ed] + t * e.dy[ed]
-        px, py = sites[ss, 0][:, None], sites[ss, 1][:, None]
-        u = (e.x0[ed] - px) + t * e.dx[ed]
-        v = (e.y0[ed] - py) + t * e.dy[ed]
-        f0, f1, f2 = _bump_antiderivatives(
-            (x - mx[kk]) * (_SQRT_HALF / sx[kk]),
-            (y - my[kk]) * (_SQRT_HALF / sy[kk]),
-            ps[p[sel], None] > 0,
-            u,
-            mx[kk] - px,
-            sx[kk] * _SQRT_HALF_PI,
-            sx[kk] ** 2,
-            dens.weights[kk],
-        )
-        wdy = (dt[sel, None] * wq) * e.dy[ed]
-        site_n = np.broadcast_to(ss[:, None], t.shape).ravel()
-        _accumulate(out, site_n, wdy.ravel(), f0.ravel(), f1.ravel(), f2.ravel(), v.ravel())
+        pieces = np.flatnonzero(rule == r)
+        step = max(1, _DENSE_CHUNK // tau.size)
+        for lo in range(0, pieces.size, step):  # bounded (chunk, n_r) temporaries
+            sel = pieces[lo : lo + step]
+            ed, kk, ss = edge[sel, None], k[sel, None], e.site[edge[sel]]
+            t = t0[sel, None] + dt[sel, None] * tau  # (P_r, n_r)
+            px, py = sites[ss, 0][:, None], sites[ss, 1][:, None]
+            f0, f1, f2 = _bump_antiderivatives(
+                (e.x0[ed] + t * e.dx[ed] - mx[kk]) * (_SQRT_HALF / sx[kk]),
+                (e.y0[ed] + t * e.dy[ed] - my[kk]) * (_SQRT_HALF / sy[kk]),
+                right_p[sel, None],
+                (e.x0[ed] - px) + t * e.dx[ed],
+                mx[kk] - px,
+                sx[kk] * _SQRT_HALF_PI,
+                sx[kk] ** 2,
+                dens.weights[kk],
+            )
+            v = (e.y0[ed] - py) + t * e.dy[ed]
+            wdy = (dt[sel, None] * wq) * e.dy[ed]
+            site_n = np.broadcast_to(ss[:, None], t.shape).ravel()
+            _accumulate(out, site_n, wdy.ravel(), f0.ravel(), f1.ravel(), f2.ravel(), v.ravel())
     return out[0], out[1], out[2], out[3]
 
 

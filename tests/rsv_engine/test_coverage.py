@@ -7,6 +7,7 @@ import pytest
 import shapely
 from scipy.special import erfc
 
+from rsv_engine import coverage
 from rsv_engine.coverage import Partition, nearest_inside, partition
 from rsv_engine.density import Density, GaussianMixtureDensity, UniformDensity
 
@@ -33,7 +34,9 @@ def _subdivide(tri: np.ndarray, levels: int) -> np.ndarray:
     for _ in range(levels):
         a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
         ab, bc, ca = (a + b) / 2, (b + c) / 2, (c + a) / 2
-        tri = np.concatenate([np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))])
+        tri = np.concatenate(
+            [np.stack(t, axis=1) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))]
+        )
     return tri
 
 
@@ -63,7 +66,9 @@ def _total_mass(region: shapely.Geometry, density: Density) -> float:
     return _reference(region, np.zeros(2), density, levels=4)[0]
 
 
-def _assert_partition_invariants(p: Partition, pts: np.ndarray, region: shapely.Geometry, mass: float) -> None:
+def _assert_partition_invariants(
+    p: Partition, pts: np.ndarray, region: shapely.Geometry, mass: float
+) -> None:
     assert p.masses.sum() == pytest.approx(mass, rel=1e-9)
     assert np.all(p.masses >= 0) and np.all(p.costs >= 0)
     assert p.H == pytest.approx(p.costs.sum())
@@ -106,7 +111,9 @@ def test_uniform_cells_partition_the_region(region: shapely.Polygon) -> None:
 
 def test_non_convex_region_keeps_every_piece_of_a_cell() -> None:
     # A site in the gap of a U: its cell reaches into both arms, which the gap separates.
-    u_shape = shapely.Polygon([(0, 0), (100, 0), (100, 100), (60, 100), (60, 30), (40, 30), (40, 100), (0, 100)])
+    u_shape = shapely.Polygon(
+        [(0, 0), (100, 0), (100, 100), (60, 100), (60, 30), (40, 30), (40, 100), (0, 100)]
+    )
     pts = np.array([[50.0, 10.0], [50.0, 60.0], [10.0, 90.0], [90.0, 90.0]])
     p = partition(pts, u_shape, UNIFORM)
     assert sum(_cell_geometry(p, i).area for i in range(4)) == pytest.approx(u_shape.area, rel=1e-12)
@@ -163,8 +170,13 @@ def test_cells_far_from_the_origin_keep_precision() -> None:
 # --- Gaussian mixtures ---------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("quadrature", ["dense", "windowed"])
 @pytest.mark.parametrize("region", [SQUARE, L_SHAPE], ids=["square", "l_shape"])
-def test_mixture_integrals_match_fine_reference(region: shapely.Polygon) -> None:
+def test_mixture_integrals_match_fine_reference(
+    region: shapely.Polygon, quadrature: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Both Gaussian passes (all bumps at every point / per edge-bump pair), whichever the cost model picks.
+    monkeypatch.setattr(coverage, "_WINDOWED_PAIR_COST", 10**9 if quadrature == "dense" else 0)
     rng = np.random.default_rng(6)
     pts = rng.uniform(2, 98, size=(12, 2))
     p = partition(pts, region, MIXTURE)
@@ -179,7 +191,9 @@ def test_mixture_integrals_match_fine_reference(region: shapely.Polygon) -> None
     assert p.masses.sum() == pytest.approx(_total_mass(region, MIXTURE), rel=1e-10)
 
 
-def _rect_bump_mass(x0: float, x1: float, y0: float, y1: float, m: np.ndarray, s: np.ndarray, w: float) -> float:
+def _rect_bump_mass(
+    x0: float, x1: float, y0: float, y1: float, m: np.ndarray, s: np.ndarray, w: float
+) -> float:
     """Closed form of int over a rectangle of w exp(-((x-mx)/sx)^2/2 - ((y-my)/sy)^2/2), for x0 > mx."""
     r2 = np.sqrt(2.0)
     fx = s[0] * np.sqrt(np.pi / 2) * (erfc((x0 - m[0]) / (s[0] * r2)) - erfc((x1 - m[0]) / (s[0] * r2)))
@@ -192,7 +206,9 @@ def test_far_gaussian_does_not_lose_mass_to_cancellation(distance_sigmas: float)
     # Cells [0, 50] x [0, 100] and [50, 100] x [0, 100]; the bump sits distance_sigmas left of the right one.
     sigma, floor, weight = 5.0, 1e-12, 1.0
     mean = np.array([50.0 - distance_sigmas * sigma, 50.0])
-    dens = GaussianMixtureDensity(floor=floor, means=mean[None], sigmas=np.full((1, 2), sigma), weights=[weight])
+    dens = GaussianMixtureDensity(
+        floor=floor, means=mean[None], sigmas=np.full((1, 2), sigma), weights=[weight]
+    )
     p = partition([[25.0, 50.0], [75.0, 50.0]], SQUARE, dens)
     bump = _rect_bump_mass(50.0, 100.0, 0.0, 100.0, mean, np.full(2, sigma), weight)
     assert bump < 1e-12 * weight * sigma**2 or distance_sigmas < 5
@@ -273,7 +289,9 @@ def _degenerate_cases() -> dict[str, np.ndarray]:
 @pytest.mark.parametrize("density", [UNIFORM, MIXTURE], ids=["uniform", "mixture"])
 @pytest.mark.parametrize("region", [SQUARE, L_SHAPE], ids=["square", "l_shape"])
 @pytest.mark.parametrize("case", sorted(_degenerate_cases()))
-def test_degenerate_sites_partition_the_total_mass(case: str, region: shapely.Polygon, density: Density) -> None:
+def test_degenerate_sites_partition_the_total_mass(
+    case: str, region: shapely.Polygon, density: Density
+) -> None:
     pts = _degenerate_cases()[case]
     p = partition(pts, region, density)
     assert p.centroids.shape == (len(pts), 2) and np.all(np.isfinite(p.centroids))
