@@ -38,6 +38,15 @@ except ImportError:  # pragma: no cover - exercised only without viser installed
 if TYPE_CHECKING:
     from rsv_engine.simulation import Simulation
 
+# One /fleet vehicle record: id, mode, FLEET_SCALARS, target, in this order.
+_FleetRecord: Any = (
+    msgspec.defstruct(
+        "FleetRecord", [("id", str), ("mode", str), *((name, float) for name in FLEET_SCALARS), ("target", list)]
+    )
+    if msgspec is not None
+    else None
+)
+
 
 __all__ = [
     "DEFAULT_CHUNK_SIZE_BYTES",
@@ -240,9 +249,10 @@ class McapRecorder(SimObserverBase):
     def on_coverage(self, sim: Simulation, partition: Any) -> None:
         if self._writer is None:
             return
-        active = np.flatnonzero(np.asarray(sim.active, dtype=bool))
         n_sites = len(partition.masses)
-        ids = [self._ids[i] for i in active] if len(active) == n_sites else [f"site{k}" for k in range(n_sites)]
+        ids = list(getattr(sim, "partition_ids", ()))  # the vehicles of the partition, in its order
+        if len(ids) != n_sites:
+            ids = [f"site{k}" for k in range(n_sites)]
         centroids = np.asarray(partition.centroids, dtype=float).tolist()
         targets = np.asarray(partition.targets, dtype=float).tolist()
         masses = np.asarray(partition.masses, dtype=float).tolist()
@@ -250,7 +260,7 @@ class McapRecorder(SimObserverBase):
         cells = [
             {
                 "id": ids[k],
-                "rings": [np.asarray(ring, dtype=float).tolist() for ring in partition.cells[k]],
+                "rings": [ring.tolist() if isinstance(ring, np.ndarray) else ring for ring in partition.cells[k]],
                 "centroid": centroids[k],
                 "target": targets[k],
                 "mass": masses[k],
@@ -386,13 +396,19 @@ class McapRecorder(SimObserverBase):
     def _write_fleet(self, state: Any) -> None:
         rows = np.array([getattr(state, name) for name in FLEET_SCALARS], dtype=float).T.tolist()
         targets = np.asarray(state.target, dtype=float).tolist()
-        vehicles = []
-        for vid, mode, row, target in zip(self._ids, state.modes, rows, targets, strict=True):
-            rec = {"id": vid, "mode": mode}
-            rec.update(zip(FLEET_SCALARS, row, strict=True))
-            rec["target"] = target
-            vehicles.append(rec)
         t = float(state.t_s)
+        if _FleetRecord is not None:  # a struct encodes like the dict below, in half the time
+            vehicles: list[Any] = [
+                _FleetRecord(vid, mode, *row, target)
+                for vid, mode, row, target in zip(self._ids, state.modes, rows, targets, strict=True)
+            ]
+        else:  # pragma: no cover
+            vehicles = []
+            for vid, mode, row, target in zip(self._ids, state.modes, rows, targets, strict=True):
+                rec = {"id": vid, "mode": mode}
+                rec.update(zip(FLEET_SCALARS, row, strict=True))
+                rec["target"] = target
+                vehicles.append(rec)
         self._write_bytes("/fleet", t, encode_json({"t_s": t, "vehicles": vehicles}))
         self._last_fleet_ns = t_ns(t)
 

@@ -33,13 +33,17 @@ def rsv(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([*RSV, *args], capture_output=True, text=True, timeout=timeout)
 
 
-def read_topics(path: Path, *topics: str) -> dict[str, list[tuple[dict, int]]]:
-    """Decoded messages and log times of some topics, with the seeking reader (needs a footer)."""
-    out: dict[str, list[tuple[dict, int]]] = {t: [] for t in topics}
+def read_topics(path: Path, *topics: str) -> dict[str, list[tuple[bytes, int]]]:
+    """Raw messages and log times of some topics, with the seeking reader (needs a footer)."""
+    out: dict[str, list[tuple[bytes, int]]] = {t: [] for t in topics}
     with open(path, "rb") as f:
         for _schema, channel, message in make_reader(f).iter_messages(topics=list(topics), log_time_order=False):
-            out[channel.topic].append((json.loads(message.data), message.log_time))
+            out[channel.topic].append((message.data, message.log_time))
     return out
+
+
+def decoded(messages: list[tuple[bytes, int]]) -> list[tuple[dict, int]]:
+    return [(json.loads(data), log_time) for data, log_time in messages]
 
 
 def read_prefix(path: Path) -> tuple[list, list, Exception | None]:
@@ -127,6 +131,8 @@ def test_reader_reads_the_file_end_to_end(paper_run):
 def test_topics_rates_and_log_times(paper_run):
     out = paper_run
     by_topic = read_topics(out / "run.mcap", "/scenario", "/fleet", "/scene", "/coverage", "/summary")
+    for topic in ("/scenario", "/fleet", "/summary"):
+        by_topic[topic] = decoded(by_topic[topic])
     summary = json.loads((out / "summary.json").read_text())
     duration = summary["sim_time_s"]
     # /scenario once at t = 0 and the same scenario as MCAP metadata.
@@ -151,14 +157,14 @@ def test_topics_rates_and_log_times(paper_run):
         k: v for k, v in summary.items() if k != "wall_time_s" and k != "real_time_factor"
     }
     # /coverage carries polygons, centroids, masses and H.
-    cov, _ = by_topic["/coverage"][-1]
+    ((cov, _),) = decoded(by_topic["/coverage"][-1:])
     assert math.isclose(cov["H"], sum(c["cost"] for c in cov["cells"]), rel_tol=1e-9)
     assert sum(c["mass"] for c in cov["cells"]) == pytest.approx(100.0 * 100.0, rel=1e-6)
 
 
 def test_events_are_foxglove_logs_of_the_mode_changes(paper_run):
     out = paper_run
-    logs = [m for m, _lt in read_topics(out / "run.mcap", "/events")["/events"]]
+    logs = [m for m, _lt in decoded(read_topics(out / "run.mcap", "/events")["/events"])]
     summary = json.loads((out / "summary.json").read_text())
     modes = [e for e in summary["events"]]
     mode_logs = [m for m in logs if "->" in m["message"]]
@@ -172,11 +178,12 @@ def test_events_are_foxglove_logs_of_the_mode_changes(paper_run):
 
 def test_scene_update_draws_boats_cells_stations_and_battery_bars(paper_run):
     got = read_topics(paper_run / "run.mcap", "/fleet", "/scene")
-    fleet = {lt: m for m, lt in got["/fleet"]}
-    scenes = got["/scene"]
+    scenes = decoded(got["/scene"][:: max(1, len(got["/scene"]) // 40)])  # 40 scenes spread over the run
+    wanted = {lt for _, lt in scenes}
+    fleet = {lt: m for m, lt in decoded([(d, lt) for d, lt in got["/fleet"] if lt in wanted])}
     scenario = get_preset("paper")
     stations = {s.id: s for s in scenario.stations}
-    for scene, lt in scenes[:: max(1, len(scenes) // 40)]:
+    for scene, lt in scenes:
         assert scene["deletions"] == []
         ents = {e["id"]: e for e in scene["entities"]}
         for e in ents.values():
