@@ -417,6 +417,7 @@ class FleetViewer:
         self._thread: threading.Thread | None = None
         self._last_runs_refresh = 0.0
         self.tick_times_ms: deque[float] = deque(maxlen=200)  # wall time of the last update ticks
+        self.tick_cpu_ms: deque[float] = deque(maxlen=200)  # CPU time of the update thread in those ticks
         # viser has no authentication: with an API key on the service, the 3D view only watches.
         settings = getattr(manager, "settings", None)
         self.read_only = getattr(settings, "api_key", None) is not None
@@ -1134,7 +1135,7 @@ class FleetViewer:
 
     def tick(self) -> float:
         """Push the newest frame of each watched run to the tabs watching it; returns the time taken (ms)."""
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         now = time.monotonic()
         refresh = now - self._last_runs_refresh >= RUNS_REFRESH_S
         runs = self._run_ids() if refresh else None
@@ -1169,6 +1170,7 @@ class FleetViewer:
                     log.exception("scene update failed for client %s", view.client.client_id)
         ms = (time.perf_counter() - t0) * 1e3
         self.tick_times_ms.append(ms)
+        self.tick_cpu_ms.append((time.thread_time() - c0) * 1e3)
         return ms
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from conftest import CHROMIUM_ARGS, REPO, Server, wait_for  # noqa: E402
+from rsv_web_testing import CHROMIUM_ARGS, REPO, Server, wait_for  # noqa: E402
 
 IMG = REPO / "docs" / "img"
 CLOSE_NOTIFICATIONS = "document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())"

@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from conftest import Server, wait_for
+from rsv_web_testing import Server, wait_for
 
 from rsv_engine.presets import get_preset
 
@@ -98,16 +98,23 @@ def test_live_paper_run_cards_edits_errors_and_log(server: Server, context: Any,
     assert errors == []
 
 
-def test_disconnected_state_and_reconnect(context: Any, output_dir: Path, tmp_path: Path) -> None:
-    """When the server goes away the page says so, and it reconnects when the server is back."""
-    srv = Server(tmp_path / "data").start()
+def test_api_key_field_then_disconnected_state_and_reconnect(context: Any, output_dir: Path, tmp_path: Path) -> None:
+    """With RSV_API_KEY the page asks for the key; when the server dies it says so, and it reconnects."""
+    key = "web-test-7c1f2a9e"
+    srv = Server(tmp_path / "data", api_key=key).start()
     try:
-        srv.start_run(speed=2.0)
+        run = srv.start_run(speed=2.0)
         page = context.new_page()
         page.goto(srv.url + "/?viewer=off")
-        page.wait_for_selector(".run-item")
+        page.wait_for_selector("#apikey-box.needs")
+        assert page.locator(".run-item").count() == 0
+        page.fill("#apikey", key)
+        page.click("#apikey-save")
+        page.wait_for_selector(f".run-item[data-run='{run['id']}']")
         page.click(".run-item")
         page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=20_000)
+        assert page.locator("#stream-pill").inner_text() == "stream: live"
+
         srv.kill()
         page.wait_for_selector("#banner:not([hidden])", timeout=15_000)
         assert "reconnecting" in page.inner_text("#banner")
@@ -115,24 +122,5 @@ def test_disconnected_state_and_reconnect(context: Any, output_dir: Path, tmp_pa
         srv.start()
         page.wait_for_selector("#banner", state="hidden", timeout=20_000)
         assert page.locator("#server-pill").inner_text() == "API online"
-    finally:
-        srv.stop()
-
-
-def test_api_key_field_when_the_server_needs_one(context: Any, tmp_path: Path) -> None:
-    """With RSV_API_KEY set the page asks for the key, and with it lists the runs and streams."""
-    srv = Server(tmp_path / "data", api_key="web-test-7c1f2a9e").start()
-    try:
-        run = srv.start_run(speed=2.0)
-        page = context.new_page()
-        page.goto(srv.url + "/?viewer=off")
-        page.wait_for_selector("#apikey-box.needs")
-        assert page.locator(".run-item").count() == 0
-        page.fill("#apikey", "web-test-7c1f2a9e")
-        page.click("#apikey-save")
-        page.wait_for_selector(f".run-item[data-run='{run['id']}']")
-        page.click(".run-item")
-        page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=20_000)
-        assert page.locator("#stream-pill").inner_text() == "stream: live"
     finally:
         srv.stop()

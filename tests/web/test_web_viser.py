@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import Server, wait_for
 from PIL import Image
+from rsv_web_testing import Server, wait_for
 from websockets.sync.client import connect
 
 CLOSE_NOTIFICATIONS = "document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())"
@@ -138,10 +138,10 @@ def test_a_hotspot_clicked_on_the_water_moves_a_centroid(server: Server, paper_t
 
 def test_two_tabs_watch_two_runs(server: Server, paper_tab: ViserTab, browser: Any) -> None:
     """A second tab on another run shows that run while the first keeps its own."""
-    other = server.start_run("hotspot", speed=2.0)
+    other = server.start_run("hotspot", speed=0.5)
     context = browser.new_context()
     try:
-        second = _open_viser(context, server, other["id"], size=(640, 420))
+        second = _open_viser(context, server, other["id"], size=(480, 320))  # small: software WebGL
         assert second.page.get_by_text(f"run {other['id'][:8]}").count() >= 1
         assert second.page.get_by_text(f"run {paper_tab.run['id'][:8]}").count() == 0
         first = paper_tab.page

@@ -836,6 +836,7 @@ async function pollHealth() {
   } catch {
     markServer(false);
   }
+  setTimeout(pollHealth, state.serverUp === false ? 1000 : HEALTH_POLL_MS); // faster while it is down
 }
 
 async function loadConfig() {
@@ -906,5 +907,5 @@ async function init(again = false) {
 bind();
 init();
 setInterval(refreshRuns, RUNS_POLL_MS);
-setInterval(pollHealth, HEALTH_POLL_MS);
+setTimeout(pollHealth, HEALTH_POLL_MS);
 window.rsvDashboard = state; // for debugging and the browser tests
