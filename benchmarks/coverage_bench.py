@@ -29,7 +29,9 @@ N_COMPONENTS = 8
 
 def shapely_baseline(points: npt.NDArray[np.float64], region: shapely.Polygon) -> list[shapely.Point]:
     """Voronoi cells of points (N, 2) clipped to the region, and their geometric centroids."""
-    cells = shapely.get_parts(shapely.voronoi_polygons(shapely.MultiPoint(points), extend_to=region, ordered=True))
+    cells = shapely.get_parts(
+        shapely.voronoi_polygons(shapely.MultiPoint(points), extend_to=region, ordered=True)
+    )
     return [c.centroid for c in shapely.intersection(cells, region)]
 
 

@@ -35,7 +35,9 @@ def _points(xy: npt.ArrayLike) -> FloatArray:
     return pts
 
 
-def _axes(xmin: float, xmax: float, ymin: float, ymax: float, nx: int, ny: int) -> tuple[FloatArray, FloatArray]:
+def _axes(
+    xmin: float, xmax: float, ymin: float, ymax: float, nx: int, ny: int
+) -> tuple[FloatArray, FloatArray]:
     if nx < 1 or ny < 1:
         raise ValueError("grid: nx and ny must be >= 1")
     return np.linspace(xmin, xmax, nx), np.linspace(ymin, ymax, ny)
