@@ -52,6 +52,8 @@ _DENSE_CHUNK = 1 << 14  # ~128 kB temporaries stay in cache
 _NUMPY_INSIDE_MAX_EDGES = 64
 _SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
+_NEXT = np.array([1, 2, 0])  # corner k -> k + 1 (mod 3)
+_PREV = np.array([2, 0, 1])  # corner k -> k + 2 (mod 3)
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,6 +100,8 @@ class _Region:
     edges: tuple[tuple[float, float, float, float], ...]  # (qx, qy, ex, ey) of each edge, as Python floats
     bounds: FloatArray  # (4,) xmin, ymin, xmax, ymax
     area: float
+    edge_lo: FloatArray  # (B, 2) lower corner of the bounding box of each boundary edge (all rings)
+    edge_hi: FloatArray  # (B, 2) upper corner
 
 
 def _region(region: shapely.Geometry) -> _Region:
@@ -123,7 +127,11 @@ def _region_from_wkb(wkb: bytes) -> _Region:
         convex = bool(np.all(turn >= -1e-12 * scale2))
     d = np.roll(ring, -1, axis=0) - ring
     edges = tuple((float(q[0]), float(q[1]), float(e[0]), float(e[1])) for q, e in zip(ring, d, strict=True))
-    return _Region(region, convex, ring, d, edges, bounds, float(region.area))
+    coords, idx = shapely.get_coordinates(shapely.get_rings(shapely.get_parts(region)), return_index=True)
+    same = idx[1:] == idx[:-1]
+    e0, e1 = coords[:-1][same], coords[1:][same]
+    lo, hi = np.minimum(e0, e1), np.maximum(e0, e1)
+    return _Region(region, convex, ring, d, edges, bounds, float(region.area), lo, hi)
 
 
 def _inside_convex(reg: _Region, xy: FloatArray) -> BoolArray:
@@ -159,7 +167,7 @@ class _Cells:
     ring_len: IntArray  # (R,) >= 3
     ring_site: IntArray  # (R,) index of the distinct site
     ring_exterior: BoolArray  # (R,)
-    geoms: npt.NDArray[np.object_] | None  # (n,) clipped cell geometries where GEOS clipped every cell
+    geoms: npt.NDArray[np.object_] | None  # (n,) geometry of the GEOS-clipped cells, else None (convex)
 
 
 def _delaunay(pts: FloatArray) -> Delaunay:
@@ -188,10 +196,6 @@ def _triangulate(sites: FloatArray, centre: FloatArray, half_diag: float) -> _Tr
     corners = tri.points[tri.simplices]
     sides = corners[:, _PREV] - corners[:, _NEXT]
     return _Triangulation(tri, corners, sides, np.einsum("tkd,tkd->tk", sides, sides))
-
-
-_NEXT = np.array([1, 2, 0])
-_PREV = np.array([2, 0, 1])
 
 
 def _distinct_sites(
@@ -305,8 +309,9 @@ def _shoelace(verts: FloatArray, vsite: IntArray, n: int) -> FloatArray:
     return np.bincount(vsite, a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1], n) / 2.0
 
 
-def _touching_boundary(verts: FloatArray, vsite: IntArray, n: int, region: shapely.Geometry) -> BoolArray:
-    """Cells (n,) whose bounding box meets the bounding box of an edge of the region (conservative)."""
+def _touching_boundary(verts: FloatArray, vsite: IntArray, n: int, reg: _Region) -> BoolArray:
+    """Cells (n,) whose bounding box meets the bounding box of a boundary edge of the region
+    (conservative: the others lie wholly inside or wholly outside)."""
     if vsite.size == 0:
         return np.zeros(n, dtype=bool)
     counts, start, _ = _ring_layout(vsite, n)
@@ -316,14 +321,9 @@ def _touching_boundary(verts: FloatArray, vsite: IntArray, n: int, region: shape
     hi = np.full((n, 2), -np.inf)
     lo[has] = np.minimum.reduceat(verts, st, axis=0)
     hi[has] = np.maximum.reduceat(verts, st, axis=0)
-    ring_coords = shapely.get_coordinates(shapely.get_rings(region))
-    idx = shapely.get_coordinates(shapely.get_rings(region), return_index=True)[1]
-    same = idx[1:] == idx[:-1]
-    e0, e1 = ring_coords[:-1][same], ring_coords[1:][same]
-    elo, ehi = np.minimum(e0, e1), np.maximum(e0, e1)
     out = np.zeros(n, dtype=bool)
-    for k in range(0, elo.shape[0], 256):  # bounded (n, 256) temporaries for regions with many edges
-        a, b = elo[k : k + 256], ehi[k : k + 256]
+    for k in range(0, reg.edge_lo.shape[0], 256):  # bounded (n, 256) temporaries for detailed regions
+        a, b = reg.edge_lo[k : k + 256], reg.edge_hi[k : k + 256]
         meet = (lo[:, None, 0] <= b[:, 0]) & (hi[:, None, 0] >= a[:, 0])
         meet &= (lo[:, None, 1] <= b[:, 1]) & (hi[:, None, 1] >= a[:, 1])
         out |= meet.any(axis=1)
@@ -338,6 +338,9 @@ def _clip_with_geos(
     Returns ring vertices (ring-contiguous, not closed), ring lengths, ring sites, exterior flags, and the
     clipped geometry of each site ((n,) objects, None where not clipped)."""
     sites_sel, local = np.unique(vsite, return_inverse=True)
+    geoms = np.full(n, None, dtype=object)
+    if sites_sel.size == 0:
+        return np.zeros((0, 2)), np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0, bool), geoms
     polys = shapely.polygons(shapely.linearrings(verts, indices=local))
     clipped = shapely.intersection(polys, region, grid_size=grid_size)
     parts, idx = shapely.get_parts(clipped, return_index=True)
@@ -358,7 +361,6 @@ def _clip_with_geos(
     not_closing &= np.repeat(good, counts)
     exterior = np.ones(n_rings, dtype=bool)
     exterior[1:] = ring_part[1:] != ring_part[:-1]
-    geoms = np.full(n, None, dtype=object)
     geoms[sites_sel] = clipped
     return coords[not_closing], ring_len[good], part_site[ring_part][good], exterior[good], geoms
 
@@ -400,17 +402,21 @@ def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region) -> _Ce
     outside whole. The clipped areas must add up to the region's area; if not, GEOS is rerun in its
     snap-rounding mode, which is robust by construction (plain overlay can go wrong when a cell edge and a
     region edge coincide up to rounding)."""
-    near = _touching_boundary(verts, vsite, n, reg.geom)
+    near = _touching_boundary(verts, vsite, n, reg)
     counts, start, _ = _ring_layout(vsite, n)
     far = np.flatnonzero(~near & (counts > 0))
     whole = np.zeros(n, dtype=bool)
     whole[far[shapely.intersects_xy(reg.geom, verts[start[far], 0], verts[start[far], 1])]] = True
     sub, wsel = near[vsite], whole[vsite]
-    cv, cl, cs, ce, geoms = _clip_with_geos(verts[sub], vsite[sub], n, reg.geom, None)
-    clipped_area = shapely.area(geoms[near].astype(object))
-    total = float(clipped_area.sum() + _shoelace(verts[wsel], vsite[wsel], n).sum())
-    raw_area = _shoelace(verts[sub], vsite[sub], n)[near]
-    if abs(total - reg.area) > 1e-9 * reg.area or np.any(clipped_area > raw_area * (1 + 1e-9)):
+    try:
+        cv, cl, cs, ce, geoms = _clip_with_geos(verts[sub], vsite[sub], n, reg.geom, None)
+        clipped_area = shapely.area(geoms[near].astype(object))
+        total = float(clipped_area.sum() + _shoelace(verts[wsel], vsite[wsel], n).sum())
+        raw_area = _shoelace(verts[sub], vsite[sub], n)[near]
+        robust = abs(total - reg.area) <= 1e-9 * reg.area and np.all(clipped_area <= raw_area * (1 + 1e-9))
+    except shapely.errors.GEOSException:
+        robust = False
+    if not robust:
         grid = 1e-12 * float(np.max(np.abs(reg.bounds)))
         cv, cl, cs, ce, geoms = _clip_with_geos(verts[sub], vsite[sub], n, reg.geom, grid)
     wv, ws = verts[wsel], vsite[wsel]
@@ -734,6 +740,48 @@ def _empty_partition() -> Partition:
     return Partition(cells=(), centroids=z2, targets=z2.copy(), masses=z1, costs=z1.copy(), H=0.0)
 
 
+def _centroids(mom: _Moments, sites: FloatArray, region: shapely.Geometry) -> FloatArray:
+    """Mass centroids (n, 2). Zero mass cannot happen inside the region (floor > 0): an empty cell (a site
+    outside the region whose cell misses it) takes the nearest point of the region to its site."""
+    good = np.isfinite(mom.mass) & (mom.mass > 0)
+    out = np.empty_like(sites)
+    out[good] = sites[good] + mom.first[good] / mom.mass[good, None]
+    if not np.all(good):
+        geo = ~good & (mom.area > 0)
+        out[geo] = sites[geo] + mom.area_first[geo] / mom.area[geo, None]
+        rest = ~good & ~geo
+        out[rest] = nearest_inside(sites[rest], region)
+    return out
+
+
+def _targets(centroids: FloatArray, cells: _Cells, reg: _Region) -> FloatArray:
+    """Centroids (n, 2) moved inside a non-convex region: to the nearest point of their own cell (which the
+    region contains), else of the region. A centroid of a convex region's cell is in that convex cell."""
+    targets = centroids.copy()
+    if reg.convex:
+        return targets
+    out = np.flatnonzero(~shapely.intersects_xy(reg.geom, centroids[:, 0], centroids[:, 1]))
+    if out.size:
+        own = cells.geoms[out] if cells.geoms is not None else np.full(out.size, None, dtype=object)
+        has = np.array([g is not None and not g.is_empty for g in own], dtype=bool)
+        if np.any(has):
+            lines = shapely.shortest_line(own[has], shapely.points(centroids[out[has]]))
+            targets[out[has]] = shapely.get_coordinates(lines)[0::2]
+        targets[out[~has]] = nearest_inside(centroids[out[~has]], reg.geom)
+    return targets
+
+
+def _ring_tuples(cells: _Cells, n: int) -> list[tuple[FloatArray, ...]]:
+    """Per distinct site, its exterior rings as read-only views of the vertex array."""
+    rings: list[list[FloatArray]] = [[] for _ in range(n)]
+    verts = cells.verts
+    verts.flags.writeable = False
+    for r in np.flatnonzero(cells.ring_exterior):
+        s0 = cells.ring_start[r]
+        rings[cells.ring_site[r]].append(verts[s0 : s0 + cells.ring_len[r]])
+    return [tuple(x) for x in rings]
+
+
 def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Density) -> Partition:
     """Voronoi partition of `region` among the sites `positions` (N, 2) under `density` (eq. (3)).
 
@@ -749,7 +797,6 @@ def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Densit
         raise ValueError(f"positions: expected shape (N, 2), got {pts.shape}")
     if not np.all(np.isfinite(pts)):
         raise ValueError("positions: values must be finite")
-    n_all = pts.shape[0]
     reg = _region(region)
     lo = np.minimum(pts.min(axis=0), reg.bounds[:2])
     hi = np.maximum(pts.max(axis=0), reg.bounds[2:])
@@ -761,53 +808,24 @@ def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Densit
     n = reps.size
     cells = _voronoi_cells(sites, tri, reg, VERTEX_TOL_REL * half_diag)
     mom = _moments(cells, sites, density)
+    centroids = _centroids(mom, sites, reg.geom)
+    targets = _targets(centroids, cells, reg)
+    rings = _ring_tuples(cells, n)
 
-    # Zero mass cannot happen inside the region (floor > 0); an empty cell (a site outside the region whose
-    # cell misses it) or a degenerate one falls back to the geometric centroid, else the nearest region point.
-    good = np.isfinite(mom.mass) & (mom.mass > 0)
-    centroids = np.empty((n, 2))
-    centroids[good] = sites[good] + mom.first[good] / mom.mass[good, None]
-    if not np.all(good):
-        geo = ~good & (mom.area > 0)
-        centroids[geo] = sites[geo] + mom.area_first[geo] / mom.area[geo, None]
-        rest = ~good & ~geo
-        centroids[rest] = nearest_inside(sites[rest], region)
-
-    targets = centroids.copy()
-    if not reg.convex:
-        out = np.flatnonzero(~shapely.intersects_xy(region, centroids[:, 0], centroids[:, 1]))
-        if out.size:
-            own = cells.geoms[out] if cells.geoms is not None else np.full(out.size, None)
-            has = np.array([g is not None and not g.is_empty for g in own], dtype=bool)
-            if np.any(has):
-                lines = shapely.shortest_line(own[has].astype(object), shapely.points(centroids[out[has]]))
-                targets[out[has]] = shapely.get_coordinates(lines)[0::2]
-            targets[out[~has]] = nearest_inside(centroids[out[~has]], region)
-
-    rings: list[list[FloatArray]] = [[] for _ in range(n)]
-    verts = cells.verts
-    verts.flags.writeable = False
-    for r in np.flatnonzero(cells.ring_exterior):
-        s0 = cells.ring_start[r]
-        rings[cells.ring_site[r]].append(verts[s0 : s0 + cells.ring_len[r]])
-    ring_tuples = [tuple(x) for x in rings]
-
-    # Back to the input sites: members of a group share the cell and split its integrals equally.
-    local = np.empty(n_all, dtype=np.intp)
+    # Back to the input sites: members of a group share the cell and split its integrals equally; the
+    # cost moves to each member's own position, J_p = J_r + 2 (r - p).S_r + |r - p|^2 M, |r - p| <= tol.
+    local = np.empty(pts.shape[0], dtype=np.intp)
     local[reps] = np.arange(n)
     gi = local[group]
     mult = np.bincount(gi, minlength=n).astype(np.float64)[gi]
-    shift = sites[gi] - pts  # |shift| <= merge tolerance: J about p = J_r + 2 (r - p).S_r + |r - p|^2 M
-    costs = (mom.second[gi] + 2.0 * np.einsum("ij,ij->i", shift, mom.first[gi])) + np.einsum(
-        "ij,ij->i", shift, shift
-    ) * mom.mass[gi]
-    costs = costs / mult
-    masses = mom.mass[gi] / mult
+    shift = sites[gi] - pts
+    costs = mom.second[gi] + 2.0 * np.einsum("ij,ij->i", shift, mom.first[gi])
+    costs = (costs + np.einsum("ij,ij->i", shift, shift) * mom.mass[gi]) / mult
     return Partition(
-        cells=tuple(ring_tuples[g] for g in gi),
+        cells=tuple(rings[g] for g in gi),
         centroids=centroids[gi],
         targets=targets[gi],
-        masses=masses,
+        masses=mom.mass[gi] / mult,
         costs=costs,
         H=float(costs.sum()),
     )
