@@ -46,8 +46,6 @@ def test_200_vehicles_update_within_the_20hz_budget(browser: Any, output_dir: Pa
         print(note)
         assert p50 < FRAME_BUDGET_MS / 2, note
         assert view.handles.n == 200
-        page.wait_for_timeout(500)
-        page.screenshot(path=str(output_dir / "viser-200.png"))
     finally:
         page.close()
         viewer.stop()
