@@ -17,11 +17,8 @@ def rsv(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def reproduced(tmp_path_factory):
-    out = tmp_path_factory.mktemp("paper")
-    proc = rsv("reproduce", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return out, proc.stdout
+def reproduced(paper_reproduction):
+    return paper_reproduction
 
 
 def test_reproduce_matches_the_papers_timeline(reproduced):
