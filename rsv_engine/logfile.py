@@ -95,13 +95,20 @@ def engine_version() -> str:
         return "0+unknown"
 
 
+# Modules that only record, read or report a run: a change in them cannot change a trajectory.
+_NOT_SIMULATION = frozenset({"cli.py", "foxglove.py", "logcli.py", "logfile.py", "recorder.py", "report.py"})
+
+
 @cache
 def engine_fingerprint() -> str:
-    """A hash of the engine's source (rsv_engine/*.py): tells a replay whether the code that wrote a log is the
-    code that replays it, which the version number alone does not while the code is being worked on."""
+    """A hash of the simulation's source (rsv_engine/*.py but the logging and reporting modules): tells a
+    replay whether the code that wrote a log is the code that replays it, which the version number does not
+    while the code is being worked on."""
     digest = hashlib.sha256()
     root = resources.files("rsv_engine")
-    for entry in sorted((e for e in root.iterdir() if e.name.endswith(".py")), key=lambda e: e.name):
+    files = sorted((e for e in root.iterdir() if e.name.endswith(".py") and e.name not in _NOT_SIMULATION),
+                   key=lambda e: e.name)  # fmt: skip
+    for entry in files:
         digest.update(entry.name.encode() + b"\0" + entry.read_bytes() + b"\0")
     return digest.hexdigest()[:16]
 

@@ -177,7 +177,8 @@ class McapRecorder(SimObserverBase):
     Log time is simulation time in ns; publish time is the wall clock (Unix ns) when the message was written,
     which tells how far a cut file got in real time. The file is flushed (the open chunk closed and written,
     the stream flushed) at least every `flush_interval_s` of wall time, so a process killed at any moment
-    leaves a file readable up to its last flush (`rsv log recover` finishes it).
+    leaves a file readable up to its last flush (`rsv log recover` finishes it). `on_finish` finishes the
+    file; `close()` (or using the recorder as a context manager) finishes it for a run that stopped early.
     """
 
     def __init__(
@@ -338,6 +339,13 @@ class McapRecorder(SimObserverBase):
     @property
     def finished(self) -> bool:
         return self._finished
+
+    def __enter__(self) -> McapRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        # A run that died without `sim.finish()` still gets a finished file (and the flusher thread stops).
+        self.close()
 
     def _open(self, sim: Simulation) -> None:
         scenario: Scenario = sim.scenario
