@@ -12,8 +12,7 @@ from mcap.reader import NonSeekingReader, make_reader
 
 from rsv_engine.logfile import LogError, load_log, log_info, recover
 from rsv_engine.presets import get_preset
-from rsv_engine.recorder import FLEET_SCALARS, McapRecorder
-from rsv_engine.simulation import Simulation
+from rsv_engine.recorder import FLEET_SCALARS
 
 BIN = Path(sys.executable).parent
 RSV = (
@@ -28,12 +27,11 @@ def rsv(*args: str) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    """A 60 s paper run recorded in-process; returns (log path, the simulation)."""
+    """A 60 s paper run through `rsv simulate`; returns (log path, summary.json beside it)."""
     out = tmp_path_factory.mktemp("run")
-    sim = Simulation(get_preset("paper").model_copy(update={"duration_s": DURATION_S}),
-                     observers=[McapRecorder(out / "run.mcap")])  # fmt: skip
-    sim.run()
-    return out / "run.mcap", sim
+    proc = rsv("simulate", "--preset", "paper", "--duration", str(DURATION_S), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out / "run.mcap", json.loads((out / "summary.json").read_text())
 
 
 def prefix_messages(path: Path) -> list:
@@ -47,13 +45,14 @@ def prefix_messages(path: Path) -> list:
 
 
 def test_load_log_gives_arrays_per_vehicle(run):
-    path, sim = run
+    path, summary = run
     log = load_log(path)
     assert log.finished and log.stop_reason is None
     assert log.ids == [v.id for v in get_preset("paper").vehicles]
     k = round(DURATION_S * 20) + 1
     assert log.t.shape == (k,) and log.t[0] == 0.0 and log.t[-1] == pytest.approx(DURATION_S)
-    final = sim.state()
+    final = summary["final"]
+    assert final["ids"] == log.ids
     for i, vid in enumerate(log.ids):
         track = log.vehicles[vid]
         for name in FLEET_SCALARS:
@@ -61,24 +60,25 @@ def test_load_log_gives_arrays_per_vehicle(run):
         assert track.target.shape == (k, 2) and track.mode.shape == (k,)
         assert set(track.mode) <= {"COVER", "RETURN", "CHARGE", "LEAVE"}
         # Exact floats: the final sample is the simulation's final state.
-        assert track.x[-1] == final.x[i] and track.y[-1] == final.y[i] and track.E[-1] == final.E[i]
+        assert [track.x[-1], track.y[-1]] == final["positions"][i] and track.E[-1] == final["energies_mv"][i]
         assert track.x[0] == get_preset("paper").vehicles[i].position[0]
         assert np.all(np.diff(track.E) <= 1e-9)  # nobody charges in the first minute
     assert log.positions().shape == (k, 6, 2)
     assert log.scenario == get_preset("paper").model_copy(update={"duration_s": DURATION_S}).model_dump(mode="json")
-    assert log.summary is not None and log.summary["sim_time_s"] == pytest.approx(DURATION_S)
+    assert log.summary is not None and log.summary["final"] == final
     assert len(log.coverage) == log.counts["/coverage"] and log.coverage[-1]["H"] > 0
     assert log.counts["/fleet"] == k and log.n_messages == sum(log.counts.values())
 
 
 def test_log_info_reports_scenario_duration_topics_events(run):
-    path, sim = run
+    path, summary = run
     info = log_info(path)
     assert info["finished"] and info["scenario"] == "paper" and info["n_vehicles"] == 6
     assert info["duration_s"] == pytest.approx(DURATION_S)
     assert info["topics"]["/fleet"] == {"schema": "rsv.FleetState", "messages": round(DURATION_S * 20) + 1}
     assert info["topics"]["/scene"]["schema"] == "foxglove.SceneUpdate"
-    assert len(info["events"]) == len(sim.events)
+    n_events = sum(len(summary[k]) for k in ("events", "alerts", "coverage_achieved_s", "coverage_lost_s"))
+    assert len(info["events"]) == n_events
     proc = rsv("log", "info", str(path))
     assert proc.returncode == 0, proc.stderr
     text = proc.stdout

@@ -61,18 +61,15 @@ def read_prefix(path: Path) -> tuple[list, list, Exception | None]:
 
 
 @pytest.fixture(scope="module")
-def paper_run(tmp_path_factory):
-    """A whole 700 s paper run through `rsv simulate`, as every user run is recorded."""
-    out = tmp_path_factory.mktemp("paper")
-    proc = rsv("simulate", "--preset", "paper", "--out", str(out), timeout=600)
-    assert proc.returncode == 0, proc.stderr[-3000:]
+def paper_run(paper_reproduction):
+    """The suite's whole 700 s paper run (`rsv reproduce`), recorded as every user run is."""
+    out, _stdout = paper_reproduction
     return out
 
 
-def test_simulate_writes_the_log_beside_the_summary(paper_run):
-    out = paper_run
-    assert (out / "summary.json").is_file() and (out / "run.mcap").is_file()
-    assert (out / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
+def test_a_run_writes_its_log_beside_the_summary(paper_run):
+    assert (paper_run / "summary.json").is_file() and (paper_run / "run.mcap").is_file()
+    assert (paper_run / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
 
 
 def _validate_share(path: Path, share: int, n_shares: int) -> tuple[int, str | None]:
