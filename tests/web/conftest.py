@@ -4,15 +4,20 @@ from __future__ import annotations
 
 import shutil
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # rsv_web_testing and fakes, whatever the import mode
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # rsv_web_testing, whatever the import mode
+# The repo root too (as `python -m pytest` has it): with only tests/ on sys.path (`.venv/bin/pytest`, prepend mode),
+# the test folder tests/rsv_engine would make `rsv_engine` a namespace package, and importlib.resources (the
+# recorder's schemas, used by in-process live runs) fails on it. A regular package anywhere on the path wins.
+if str(Path(__file__).resolve().parents[2]) not in sys.path:
+    sys.path.append(str(Path(__file__).resolve().parents[2]))
 
-from rsv_web_testing import CHROMIUM_ARGS, OUTPUT, Server  # noqa: E402
+from rsv_web_testing import CHROMIUM_ARGS, OUTPUT, Server, manager_settings, start_manager  # noqa: E402
 
 
 @pytest.fixture(scope="session")
@@ -50,3 +55,28 @@ def context(browser: Any, output_dir: Path) -> Iterator[Any]:
     ctx = browser.new_context(viewport={"width": 1440, "height": 1000}, accept_downloads=True)
     yield ctx
     ctx.close()
+
+
+@pytest.fixture
+def make_manager(tmp_path: Path) -> Iterator[Callable[..., Any]]:
+    """`make_manager(**settings)`: a real RunManager on a tmp data dir (real SQLite registry, real MCAP logs).
+
+    Built as the service's lifespan builds it (1 ms GIL switch interval included); shut down after the test.
+    """
+    from server.main import GIL_SWITCH_INTERVAL_S
+
+    managers: list[Any] = []
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+
+    def make(**overrides: Any) -> Any:
+        manager = start_manager(manager_settings(tmp_path / f"data{len(managers)}", **overrides))
+        managers.append(manager)
+        return manager
+
+    try:
+        yield make
+    finally:
+        for manager in managers:
+            manager.shutdown(timeout_s=10.0)
+        sys.setswitchinterval(switch)

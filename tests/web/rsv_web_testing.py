@@ -1,4 +1,4 @@
-"""Helpers of the browser tests: free ports, polling, a real `rsv serve` subprocess, chromium flags."""
+"""Helpers of the browser tests: free ports, polling, a real `rsv serve` subprocess, real run managers, chromium."""
 
 from __future__ import annotations
 
@@ -117,3 +117,27 @@ class Server:
         r = self.api("POST", "/api/runs", json={"preset": preset, "mode": "live", "speed": speed, **body})
         assert r.status_code == 201, r.text
         return r.json()
+
+
+def manager_settings(data_dir: Path, **overrides: Any) -> Any:
+    """Service Settings for an in-process RunManager on `data_dir` (threads for batch runs, no viser, no key)."""
+    from server.core.config import Settings
+
+    fields: dict[str, Any] = {
+        "data_dir": data_dir,
+        "batch_executor": "thread",
+        "viser_enabled": False,
+        "api_key": None,
+        "log_level": "warning",
+    }
+    fields.update(overrides)
+    return Settings(**fields)  # explicit values win over any RSV_* in the environment
+
+
+def start_manager(settings: Any) -> Any:
+    """A real RunManager built as server/main.py's lifespan builds it: construct, then start() (stale runs)."""
+    from server.runs.manager import RunManager
+
+    manager = RunManager(settings)
+    manager.start()
+    return manager
