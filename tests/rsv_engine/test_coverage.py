@@ -264,6 +264,10 @@ def test_nearest_inside_moves_only_outside_points() -> None:
 # --- degenerate sites ----------------------------------------------------------------------------------
 
 
+# Total mass of each (region, density) pair, by the reference rule.
+_TOTAL = {(id(r), id(d)): _total_mass(r, d) for r in (SQUARE, L_SHAPE) for d in (UNIFORM, MIXTURE)}
+
+
 def _degenerate_cases() -> dict[str, np.ndarray]:
     ang = np.arange(12) * np.pi / 6 + 0.1
     lattice = np.stack(np.meshgrid(np.arange(5), np.arange(5)), -1).reshape(-1, 2) * 20.0 + 10.0
@@ -296,9 +300,6 @@ def test_degenerate_sites_partition_the_total_mass(
     p = partition(pts, region, density)
     assert p.centroids.shape == (len(pts), 2) and np.all(np.isfinite(p.centroids))
     _assert_partition_invariants(p, pts, region, _TOTAL[(id(region), id(density))])
-
-
-_TOTAL = {(id(r), id(d)): _total_mass(r, d) for r in (SQUARE, L_SHAPE) for d in (UNIFORM, MIXTURE)}
 
 
 def test_coincident_sites_share_their_cell_and_split_it() -> None:
