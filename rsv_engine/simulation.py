@@ -170,7 +170,6 @@ class Simulation:
         g = scenario.gains.guidance
         p0 = z[[X, Y]].T.copy()
         self._targets = p0.copy()
-        self._centroids = p0.copy()
         self._pc_filter = DirtyDerivative(p0, g.centroid_tau_s)
         self._beta_filter = DirtyDerivative(np.zeros(n), g.derivative_tau_s, angular=True)
         self._psi_c = z[PSI_B].copy()
@@ -482,8 +481,6 @@ class Simulation:
         part = partition(p[idx], self._region, self.density)
         self._targets = p.copy()
         self._targets[idx] = part.targets
-        self._centroids = np.full_like(p, np.nan)
-        self._centroids[idx] = part.centroids
         self.partition = part
         self.partition_ids = tuple(self.ids[i] for i in idx)
         if self._pc_reset:
@@ -495,7 +492,9 @@ class Simulation:
 
     def _check_coverage(self, p: FloatArray) -> None:
         if self.active.all():
-            d = p - self._centroids
+            # Against the targets: they are the centroids, except in a non-convex region where a centroid
+            # outside it is replaced by the nearest point inside, which a vehicle can actually reach.
+            d = p - self._targets
             covered = bool(rownorm(d).max() <= self.scenario.coverage_tolerance_m)
         else:
             covered = False

@@ -156,3 +156,12 @@ def test_fused_rates_equal_the_modules_laws(saturated):
     np.testing.assert_allclose(dz[13:15], eso[1], rtol=1e-10, atol=1e-12)
     if saturated:
         assert np.any(np.abs(tau_ref) >= np.array([[2.0], [0.1]]) - 1e-12)  # saturation really engaged
+
+
+def test_fleet_in_a_non_convex_harbour_stays_inside_and_reaches_its_targets():
+    sim = Simulation(get_preset("harbour").model_copy(update={"duration_s": 90.0}))
+    s = sim.run()
+    assert s["invariants"]["max_outside_m"] <= 0.5
+    d = np.hypot(*(sim.positions - sim.state().target).T)
+    assert np.median(d) < 3.0  # most boats sit at their (possibly projected) centroids
+    assert sim.partition is not None and np.isclose(sim.partition.masses.sum(), sim._region.area, rtol=1e-9)
