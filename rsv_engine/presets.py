@@ -75,13 +75,19 @@ def random_fleet(n: int, *, seed: int = 0, size_m: float = 1000.0, mixture: bool
     n_st = max(1, n // 10)
     st = rng.uniform(0.05 * size_m, 0.95 * size_m, size=(n_st, 2))
     stations = [StationSpec(id=f"s{k}", position=(float(p[0]), float(p[1])), radius_m=2.0) for k, p in enumerate(st)]
+    # Each vehicle charges at its nearest station and starts with at least 50 mV above its energy reserve
+    # (E_min + E_res + K_dis / v_ret * distance home), so the fleet starts in the safe set.
+    dist = np.hypot(*(pos[:, None, :] - st[None, :, :]).transpose(2, 0, 1))
+    home = dist.argmin(axis=1)
+    need = 3000.0 + 524.0 + 0.4 * dist[np.arange(n), home] + 50.0
+    energy = np.minimum(np.maximum(rng.uniform(3600.0, 4200.0, n), need), 4200.0)
     vehicles = [
         VehicleSpec(
             id=f"v{i}",
             position=(float(p[0]), float(p[1])),
             heading_rad=float(rng.uniform(-math.pi, math.pi)),
-            energy_mv=float(rng.uniform(3600.0, 4200.0)),
-            station=f"s{i % n_st}",
+            energy_mv=float(energy[i]),
+            station=f"s{home[i]}",
         )
         for i, p in enumerate(pos)
     ]

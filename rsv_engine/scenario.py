@@ -124,6 +124,10 @@ class GuidanceGains(_Model):
     centroid_rate_max_m_per_s: NonNegReal = Field(0.5, description="saturation of the p_c' feed-forward")
     derivative_tau_s: PosReal = Field(0.2, description="dirty-derivative time constant of beta', psi_c'")
     heading_hold_speed_m_per_s: NonNegReal = Field(0.2, description="psi_c is held below this |q*|")
+    max_speed_m_per_s: PosReal = Field(
+        2.0, description="|q*| is saturated at this speed (a vehicle far below its energy reserve would otherwise "
+        "be asked for an unreachable speed home)"
+    )
 
 
 class BarrierGains(_Model):

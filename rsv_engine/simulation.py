@@ -28,7 +28,7 @@ from rsv_engine.scenario import Scenario
 from rsv_engine.vessel import VesselParams, course, hidden_forces
 from rsv_engine.yaw import course_command, yaw_rate_command
 
-__all__ = ["Event", "FleetState", "SimObserver", "SimObserverBase", "Simulation"]
+__all__ = ["Event", "FleetState", "SimObserver", "SimObserverBase", "Simulation", "SimulationError"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -42,6 +42,10 @@ N_STATES = 15
 
 ESO_SETTLE_S = 20.0  # ESO error is monitored after this time (fixed-time bound of Lemma 2, with margin)
 MONITOR_EVERY_STEPS = 10  # ESO truth and distance-outside checks run at 10 Hz of sim time
+
+
+class SimulationError(RuntimeError):
+    """The closed loop failed numerically (a non-finite state); the run cannot continue."""
 
 
 @dataclass(frozen=True)
@@ -352,6 +356,9 @@ class Simulation:
         q_c = nominal_velocity(p, target, ff, active, k_q=g.k_q_m_per_s, delta_q=g.delta_q_m)
         # Energy CBF QP (5): n . q* <= E' + alpha h_en.
         q_star = self.qp.solve(q_c, n_grad, e_dot + bg.alpha_per_s * h_en)
+        # Not in the paper: with h_en far below 0 (a vehicle started below its reserve) the QP asks for
+        # (K_dis + alpha |h_en|) / |grad eps| m/s; bound it by what a boat can do. Inactive in the paper run.
+        q_star = saturate_norm(q_star, g.max_speed_m_per_s)
         cpsi, spsi = np.cos(psi), np.sin(psi)
         U_c = np.maximum(0.0, q_star[:, 0] * cpsi + q_star[:, 1] * spsi)
         # Yaw guidance (6).
@@ -374,6 +381,9 @@ class Simulation:
         np.minimum(z_new[ENERGY], self.battery.e_max_mv, out=z_new[ENERGY])
         self._tau_u, self._tau_r = tau[0], tau[1]
         if self.step_index % MONITOR_EVERY_STEPS == 0:
+            if not np.isfinite(z_new).all():
+                bad = sorted({self.ids[i] for i in np.flatnonzero(~np.isfinite(z_new).all(axis=0))})
+                raise SimulationError(f"t = {self.t_s:.2f} s: non-finite state for {', '.join(bad)}")
             self._monitor(z, k1, tau[0], tau[1])
         self._z = z_new
         self.step_index += 1

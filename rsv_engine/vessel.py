@@ -18,8 +18,8 @@ FloatArray = npt.NDArray[np.float64]
 # atan2(v, u) is undefined at U = 0 (the paper's initial condition) and flips the input gain for u < 0.
 BLEND_START_M_PER_S = 0.05
 BLEND_WIDTH_M_PER_S = 0.15
-_PAIR_A = [1, 0, 0]  # Coriolis products v r, u r, u v
-_PAIR_B = [2, 2, 1]
+_PAIR_A = np.array([1, 0, 0])  # Coriolis products v r, u r, u v (index arrays: lists convert per call)
+_PAIR_B = np.array([2, 2, 1])
 
 
 @dataclass(frozen=True)

@@ -165,3 +165,16 @@ def test_fleet_in_a_non_convex_harbour_stays_inside_and_reaches_its_targets():
     d = np.hypot(*(sim.positions - sim.state().target).T)
     assert np.median(d) < 3.0  # most boats sit at their (possibly projected) centroids
     assert sim.partition is not None and np.isclose(sim.partition.masses.sum(), sim._region.area, rtol=1e-9)
+
+
+def test_vehicle_far_below_its_reserve_heads_home_at_a_bounded_speed():
+    """Started outside the safe set (h_en ~ -300 mV), the QP alone would ask for ~375 m/s; the run stays finite."""
+    sc = lone_vehicle(energy_mv=3300.0, duration_s=60.0).model_copy(
+        update={"vehicles": [VehicleSpec(id="boat", position=(90.0, 90.0), energy_mv=3300.0, station="home")]})
+    sim = Simulation(sc)
+    s = sim.run()
+    assert np.isfinite(sim._z).all()
+    assert s["events"][0]["to"] == "RETURN" and s["events"][0]["t_s"] < 0.1
+    assert s["alerts"] and "energy margin" in s["alerts"][0]["message"]
+    assert np.hypot(*(sim.positions[0] - (10.0, 10.0))) < np.hypot(80.0, 80.0) - 30.0  # well on its way home
+    assert sim.state().U.max() <= 2.0 + 0.2
