@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -16,8 +18,6 @@ from rsv_engine.simulation import Simulation
 __all__ = ["main", "measure"]
 
 TARGET_RATIO = 1.15  # issue #3: the recorder adds under 15% to the run time
-
-
 HOOKS = ("on_start", "on_step", "on_coverage", "on_event", "on_edit", "on_finish")
 
 
@@ -48,29 +48,38 @@ def _run(duration_s: float, log_path: Path | None) -> tuple[float, float, float]
     return time.perf_counter() - wall0, time.process_time() - cpu0, recorder.cpu_s if recorder else 0.0
 
 
-def measure(duration_s: float = 120.0, repeat: int = 3) -> dict[str, Any]:
-    """Interleaved runs (off, on, off, on, ...); the ratios compare the fastest of each, which is the least
-    disturbed by other load on the machine. `ratio_in_run` is the run's CPU over its CPU less the recorder's
-    hooks, within each recorded run: it does not depend on how two separate runs were disturbed."""
-    runs: dict[str, list[tuple[float, float, float]]] = {"off": [], "on": []}
+def measure(duration_s: float = 30.0, pairs: int = 10, seed: int = 0) -> dict[str, Any]:
+    """`pairs` back-to-back pairs of runs, one without and one with the recorder, in random order.
+
+    Other load on a shared machine comes in bursts, so the two runs of a pair see about the same machine:
+    the median of the per-pair CPU ratios is the estimate (`ratio`), with its quartiles. `ratio_in_run` is,
+    within each recorded run, CPU over CPU less the recorder's hooks (it misses what the recorder costs the
+    simulation indirectly, e.g. through the caches).
+    """
+    rng = random.Random(seed)
+    off: list[tuple[float, float, float]] = []
+    on: list[tuple[float, float, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "run.mcap"
-        for _ in range(repeat):
-            runs["off"].append(_run(duration_s, None))
-            runs["on"].append(_run(duration_s, log))
+        _run(min(duration_s, 5.0), log)  # warm-up: imports, caches, the schema cache
+        for _ in range(pairs):
+            order = [None, log]
+            rng.shuffle(order)
+            for path in order:
+                (off if path is None else on).append(_run(duration_s, path))
         size = log.stat().st_size
-    best = {k: (min(r[0] for r in v), min(r[1] for r in v)) for k, v in runs.items()}
-    in_run = [cpu / (cpu - rec) for _, cpu, rec in runs["on"]]
+    ratios = sorted(b[1] / a[1] for a, b in zip(off, on, strict=True))
+    q = statistics.quantiles(ratios, n=4) if len(ratios) >= 2 else [ratios[0]] * 3
     return {
         "preset": "paper",
         "duration_s": duration_s,
-        "repeat": repeat,
-        "wall_s": {k: [round(r[0], 3) for r in v] for k, v in runs.items()},
-        "cpu_s": {k: [round(r[1], 3) for r in v] for k, v in runs.items()},
-        "recorder_cpu_s": [round(r[2], 3) for r in runs["on"]],
-        "ratio_in_run": round(min(in_run), 4),
-        "ratio_wall": round(best["on"][0] / best["off"][0], 4),
-        "ratio_cpu": round(best["on"][1] / best["off"][1], 4),
+        "pairs": pairs,
+        "cpu_s_off": [round(r[1], 3) for r in off],
+        "cpu_s_on": [round(r[1], 3) for r in on],
+        "recorder_cpu_s": [round(r[2], 3) for r in on],
+        "ratio": round(statistics.median(ratios), 4),
+        "ratio_quartiles": [round(q[0], 4), round(q[2], 4)],
+        "ratio_in_run": round(statistics.median(c / (c - rec) for _, c, rec in on), 4),
         "log_bytes": size,
         "mb_per_sim_minute": round(size / 1e6 / (duration_s / 60.0), 3),
         "target_ratio": TARGET_RATIO,
@@ -79,22 +88,25 @@ def measure(duration_s: float = 120.0, repeat: int = 3) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--duration", type=float, default=120.0, help="simulated seconds per run (default 120)")
-    parser.add_argument("--repeat", type=int, default=3, help="runs with and without the recorder (default 3)")
+    parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run (default 30)")
+    parser.add_argument("--pairs", type=int, default=10, help="pairs of runs without/with the recorder (default 10)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     args = parser.parse_args()
-    r = measure(args.duration, args.repeat)
+    r = measure(args.duration, args.pairs)
     if args.json:
         print(json.dumps(r, indent=2))
         return
-    print(f"paper preset, {r['duration_s']:g} s simulated, best of {r['repeat']} interleaved runs")
-    print(f"  without recorder: wall {min(r['wall_s']['off']):.3f} s, cpu {min(r['cpu_s']['off']):.3f} s")
-    print(f"  with recorder:    wall {min(r['wall_s']['on']):.3f} s, cpu {min(r['cpu_s']['on']):.3f} s")
-    ok = "OK" if r["ratio_in_run"] < TARGET_RATIO else "over target"
-    print(f"  ratio between runs: wall {r['ratio_wall']:.3f}, cpu {r['ratio_cpu']:.3f}")
+    print(f"paper preset, {r['duration_s']:g} s simulated, {r['pairs']} pairs of runs (CPU time)")
+    print(f"  without recorder: median {statistics.median(r['cpu_s_off']):.3f} s")
     print(
-        f"  ratio within a run (CPU / CPU less the recorder's hooks): {r['ratio_in_run']:.3f} "
-        f"(target < {TARGET_RATIO}: {ok})"
+        f"  with recorder:    median {statistics.median(r['cpu_s_on']):.3f} s "
+        f"(of which {statistics.median(r['recorder_cpu_s']):.3f} s in its hooks)"
+    )
+    ok = "OK" if r["ratio"] < TARGET_RATIO else "over target"
+    lo, hi = r["ratio_quartiles"]
+    print(
+        f"  ratio: {r['ratio']:.3f} (quartiles {lo:.3f} .. {hi:.3f}; target < {TARGET_RATIO}: {ok}); "
+        f"within a run {r['ratio_in_run']:.3f}"
     )
     print(f"  log: {r['log_bytes'] / 1e6:.2f} MB, {r['mb_per_sim_minute']:.3f} MB per simulated minute")
 
