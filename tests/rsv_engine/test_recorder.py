@@ -72,20 +72,36 @@ def test_a_run_writes_its_log_beside_the_summary(paper_run):
     assert (paper_run / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
 
 
-def _validate_share(path: Path, share: int, n_shares: int) -> tuple[int, str | None]:
-    """Validate messages share, share + n_shares, ... of the file with the `jsonschema` package."""
-    validators = {}
-    count = 0
+# The `jsonschema` package is pure Python: ~1 ms per /fleet message and ~9 ms per /scene message here, some
+# four minutes of CPU for the 24 000 messages of a paper run. It checks every message of the low-rate topics
+# and every STRIDE-th of the high-rate ones (RSV_FULL_SCHEMA_CHECK=1: every message); jsonschema_rs, a
+# compiled validator of the same drafts (installed with the test extras), checks every message.
+HIGH_RATE = {"/fleet", "/scene", "/coverage"}
+STRIDE = 1 if os.environ.get("RSV_FULL_SCHEMA_CHECK") else 10
+
+
+def _schemas(path: Path) -> dict[int, tuple[str, dict]]:
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        for channel in summary.channels.values():
-            doc = json.loads(summary.schemas[channel.schema_id].data)
-            cls = validator_for(doc)  # the dialect the schema declares (draft 2020-12)
-            cls.check_schema(doc)
-            validators[channel.id] = cls(doc)  # compiled once per schema
-        for i, (_schema, channel, message) in enumerate(reader.iter_messages(log_time_order=False)):
-            if i % n_shares != share:
+        summary = make_reader(f).get_summary()
+    return {c.id: (c.topic, json.loads(summary.schemas[c.schema_id].data)) for c in summary.channels.values()}
+
+
+def _validate_share(path: Path, share: int, n_shares: int) -> tuple[int, str | None]:
+    """Validate this worker's share of the messages chosen for the `jsonschema` package."""
+    validators = {}
+    for cid, (_topic, doc) in _schemas(path).items():
+        cls = validator_for(doc)  # the dialect the schema declares (draft 2020-12)
+        cls.check_schema(doc)
+        validators[cid] = cls(doc)  # compiled once per schema
+    seen: dict[int, int] = {}
+    chosen = count = 0
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            k = seen[channel.id] = seen.get(channel.id, -1) + 1
+            if channel.topic in HIGH_RATE and k % STRIDE:
+                continue
+            chosen += 1
+            if chosen % n_shares != share:
                 continue
             error = next(validators[channel.id].iter_errors(json.loads(message.data)), None)
             if error is not None:
@@ -101,14 +117,42 @@ def test_every_message_validates_against_its_channel_schema(paper_run):
     for channel in summary.channels.values():
         assert channel.message_encoding == "json" and summary.schemas[channel.schema_id].encoding == "jsonschema"
     assert {c.topic for c in summary.channels.values()} == set(TOPICS)
-    # Every message of the whole run, split over the cores (jsonschema is pure Python: ~1 ms per /fleet
-    # message, ~9 ms per /scene message on a slow core).
+    counts = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
     n = max(1, min(4, os.cpu_count() or 1))
     with ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("fork")) as pool:
         results = list(pool.map(_validate_share, [path] * n, range(n), [n] * n))
     for _count, error in results:
         assert error is None, error
-    assert sum(c for c, _ in results) == summary.statistics.message_count > 20_000
+    expected = sum(-(-c // STRIDE) if t in HIGH_RATE else c for t, c in counts.items())
+    assert sum(c for c, _ in results) == expected and counts["/scene"] > 3000
+    # Every message with the compiled validator.
+    jsonschema_rs = pytest.importorskip("jsonschema_rs")
+    compiled = {cid: jsonschema_rs.validator_for(doc) for cid, (_t, doc) in _schemas(path).items()}
+    n_all = 0
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            doc = json.loads(message.data)
+            if not compiled[channel.id].is_valid(doc):
+                error = next(compiled[channel.id].iter_errors(doc))
+                pytest.fail(f"{channel.topic} at {message.log_time} ns: {error}")
+            n_all += 1
+    assert n_all == summary.statistics.message_count > 20_000
+
+
+def test_both_validators_reject_a_scene_without_its_required_fields(paper_run):
+    """The schemas have teeth: a SceneUpdate entity without `frame_id`, a pose without orientation fail."""
+    ((data, _),) = read_topics(paper_run / "run.mcap", "/scene")["/scene"][-1:]
+    schema = next(doc for _cid, (t, doc) in _schemas(paper_run / "run.mcap").items() if t == "/scene")
+    good = json.loads(data)
+    no_frame = json.loads(data)
+    del no_frame["entities"][0]["frame_id"]
+    no_orientation = json.loads(data)
+    del no_orientation["entities"][-1]["arrows"][0]["pose"]["orientation"]
+    checkers = [validator_for(schema)(schema).is_valid]
+    jsonschema_rs = pytest.importorskip("jsonschema_rs")
+    checkers.append(jsonschema_rs.validator_for(schema).is_valid)
+    for is_valid in checkers:
+        assert is_valid(good) and not is_valid(no_frame) and not is_valid(no_orientation)
 
 
 def test_reader_reads_the_file_end_to_end(paper_run):
