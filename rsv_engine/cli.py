@@ -209,7 +209,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"rsv {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `rsv log info FILE | head`
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # Run the importable module's main, not this __main__ copy: subcommands raise rsv_engine.cli.CliError.
+    from rsv_engine.cli import main as _main
+
+    raise SystemExit(_main())

@@ -60,7 +60,8 @@ def run_batch(
     control = Path(control_dir)
     stop_path, progress_path = _stop_file(control, run_id), _progress_file(control, run_id)
     parent = os.getppid()
-    sim = Simulation(scenario, observers=[McapRecorder(Path(log_path))])
+    recorder = McapRecorder(Path(log_path))
+    sim = Simulation(scenario, observers=[recorder])
     stopped = False
     next_check = 0.0
     try:
@@ -77,9 +78,12 @@ def run_batch(
                 tmp.write_text(json.dumps({"t_s": sim.t_s}))
                 os.replace(tmp, progress_path)
     finally:
-        summary = sim.finish()
-        for p in (stop_path, progress_path):
-            p.unlink(missing_ok=True)
+        try:
+            summary = sim.finish()
+        finally:
+            recorder.close()  # idempotent: a finished file even when finish() raised
+            for p in (stop_path, progress_path):
+                p.unlink(missing_ok=True)
     return {
         "stopped": stopped,
         "sim_time_s": sim.t_s,

@@ -130,8 +130,10 @@ class _PartitionCache:
             self.cells, self.centroids = [], []
             return
         ids = getattr(sim, "partition_ids", sim.ids)
-        self.cells = [{"id": vid, "rings": [_r(ring) for ring in rings]} for vid, rings in zip(ids, part.cells)]
-        self.centroids = [{"id": vid, "p": p} for vid, p in zip(ids, _r(part.centroids))]
+        self.cells = [
+            {"id": vid, "rings": [_r(ring) for ring in rings]} for vid, rings in zip(ids, part.cells, strict=True)
+        ]
+        self.centroids = [{"id": vid, "p": p} for vid, p in zip(ids, _r(part.centroids), strict=True)]
 
 
 def build_frame(

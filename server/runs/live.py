@@ -154,6 +154,8 @@ class LiveRun:
             log.exception("live run %s: finishing failed", self.run_id)
             final, error = "failed", error or f"{type(exc).__name__}: {exc}"
             self.status = final
+        finally:
+            self.recorder.close()  # idempotent: a finished file even when finish() raised
         try:
             if sim.step_index > 0 or sim.partition is not None:
                 self.frames.publish_now(sim, status=final)
