@@ -161,19 +161,9 @@ def hull_mesh() -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32]]:
         faces.append((i, k + j, j))
     # Cabin: a box on the aft half of the deck.
     base = len(verts)
-    x0, x1, y0, y1, z0, z1 = -0.3, 0.05, -0.11, 0.11, 0.22, 0.38
-    verts += [
-        (x0, y0, z0),
-        (x1, y0, z0),
-        (x1, y1, z0),
-        (x0, y1, z0),
-        (x0, y0, z1),
-        (x1, y0, z1),
-        (x1, y1, z1),
-        (x0, y1, z1),
-    ]
-    for a, b, c in _BOX_FACES:
-        faces.append((base + a, base + b, base + c))
+    cabin_v, cabin_f = box_mesh(-0.3, 0.05, -0.11, 0.11, 0.22, 0.38)
+    verts += [tuple(v) for v in cabin_v.tolist()]
+    faces += [tuple(f) for f in (cabin_f + base).tolist()]
     return np.asarray(verts, dtype=np.float32), np.asarray(faces, dtype=np.uint32)
 
 
