@@ -72,12 +72,12 @@ def test_a_run_writes_its_log_beside_the_summary(paper_run):
     assert (paper_run / "run.mcap").read_bytes()[:8] == b"\x89MCAP0\r\n"
 
 
-# The `jsonschema` package is pure Python: ~1 ms per /fleet message and ~9 ms per /scene message here, some
-# four minutes of CPU for the 24 000 messages of a paper run. It checks every message of the low-rate topics
-# and every STRIDE-th of the high-rate ones (RSV_FULL_SCHEMA_CHECK=1: every message); jsonschema_rs, a
-# compiled validator of the same drafts (installed with the test extras), checks every message.
+# The `jsonschema` package is pure Python (~1 ms per /fleet message, ~9 ms per /scene message; ~47 s of the
+# suite on 2 cores for the 24 000 messages of a paper run): by default it checks every message, as the issue
+# asks. RSV_QUICK_SCHEMA_CHECK=1 (for local iterations) checks every STRIDE-th message of the high-rate
+# topics only. jsonschema_rs, a compiled validator of the same drafts, checks every message either way.
 HIGH_RATE = {"/fleet", "/scene", "/coverage"}
-STRIDE = 1 if os.environ.get("RSV_FULL_SCHEMA_CHECK") else 10
+STRIDE = 10 if os.environ.get("RSV_QUICK_SCHEMA_CHECK") else 1
 
 
 def _schemas(path: Path) -> dict[int, tuple[str, dict]]:
