@@ -44,6 +44,10 @@ ESO_SETTLE_S = 20.0  # ESO error is monitored after this time (fixed-time bound 
 MONITOR_EVERY_STEPS = 10  # ESO truth and distance-outside checks run at 10 Hz of sim time
 
 
+def _finite_or_none(a: FloatArray) -> list[Any]:
+    return np.where(np.isfinite(a), a, None).tolist()
+
+
 class SimulationError(RuntimeError):
     """The closed loop failed numerically (a non-finite state); the run cannot continue."""
 
@@ -578,8 +582,9 @@ class Simulation:
             "invariants": inv,
             "final": {
                 "ids": list(self.ids),
-                "positions": z[[X, Y]].T.tolist(),
-                "energies_mv": z[ENERGY].tolist(),
+                # None for a non-finite value (a run that failed numerically), so the summary stays valid JSON.
+                "positions": _finite_or_none(z[[X, Y]].T),
+                "energies_mv": _finite_or_none(z[ENERGY]),
                 "modes": [Mode(m).name for m in self.modes],
                 "H": None if self.partition is None else float(self.partition.H),
             },
