@@ -18,7 +18,7 @@ run: install
 	$(BIN)/rsv serve
 
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=15
 
 bench: install
 	$(BIN)/python benchmarks/engine_bench.py
