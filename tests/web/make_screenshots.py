@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/, for rsv_testing
 
 from rsv_web_testing import CHROMIUM_ARGS, REPO, Server, wait_for  # noqa: E402
 

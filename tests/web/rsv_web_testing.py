@@ -2,19 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import httpx
+from rsv_testing import REPO, ServerProcess, free_port, wait_for  # noqa: E402,F401 (re-exported)
 
-REPO = Path(__file__).resolve().parents[2]
 OUTPUT = REPO / "test-output" / "web"  # git-ignored; screenshots and downloads land here
 CHROMIUM_ARGS = [
     "--no-sandbox",
@@ -26,86 +19,22 @@ CHROMIUM_ARGS = [
 ]
 
 
-def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_for(pred: Callable[[], Any], timeout: float = 20.0, period: float = 0.1, what: str = "condition") -> Any:
-    """Poll `pred` until it returns something truthy; fail after `timeout` seconds."""
-    deadline = time.monotonic() + timeout
-    while True:
-        value = pred()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not met within {timeout} s")
-        time.sleep(period)
-
-
-class Server:
-    """`rsv serve` on free 127.0.0.1 ports with its own data dir (and the viser viewer)."""
+class Server(ServerProcess):
+    """`rsv serve` with the viser viewer on free 127.0.0.1 ports, its own data dir, its log under OUTPUT."""
 
     def __init__(
         self, data_dir: Path, *, port: int | None = None, viser_port: int | None = None, api_key: str | None = None
     ) -> None:
-        self.data_dir = data_dir
-        self.api_key = api_key
-        self.port = port or free_port()
-        self.viser_port = viser_port or free_port()
-        self.proc: subprocess.Popen[bytes] | None = None
-        self.log_path = OUTPUT / f"server-{self.port}.log"
+        super().__init__(data_dir, env={"RSV_BATCH_EXECUTOR": "thread"}, viser=True, api_key=api_key, port=port,
+                         viser_port=viser_port, log_dir=OUTPUT, clean_env=True)
 
     @property
     def url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
+        return self.base_url
 
     @property
     def viser_url(self) -> str:
         return f"http://127.0.0.1:{self.viser_port}"
-
-    def start(self, timeout: float = 30.0) -> Server:
-        """Start the process and wait for /api/health."""
-        OUTPUT.mkdir(parents=True, exist_ok=True)
-        env = {k: v for k, v in os.environ.items() if not k.startswith("RSV_")}
-        env.update({"RSV_BATCH_EXECUTOR": "thread", "RSV_LOG_LEVEL": "warning", "PYTHONUNBUFFERED": "1"})
-        if self.api_key:
-            env["RSV_API_KEY"] = self.api_key
-        cmd = [
-            sys.executable, "-m", "server", "serve",
-            "--port", str(self.port), "--viser-port", str(self.viser_port), "--data-dir", str(self.data_dir),
-        ]  # fmt: skip
-        with self.log_path.open("ab") as log:  # the child keeps its own descriptor
-            self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-
-        def healthy() -> bool:
-            assert self.proc is not None and self.proc.poll() is None, self.log_path.read_text()[-3000:]
-            try:
-                return httpx.get(f"{self.url}/api/health", timeout=1.0).status_code == 200
-            except httpx.HTTPError:
-                return False
-
-        wait_for(healthy, timeout, what="server health")
-        return self
-
-    def stop(self) -> None:
-        """SIGTERM, then SIGKILL after 15 s."""
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(5)
-
-    def kill(self) -> None:
-        """SIGKILL (a crash or a cut cable, as far as the browser can tell)."""
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.wait(5)
 
     def api(self, method: str, path: str, **kw: Any) -> httpx.Response:
         """One request to the API (with the key, if the server has one)."""
