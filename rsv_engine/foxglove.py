@@ -238,7 +238,7 @@ class SceneBuilder:
     def from_scenario(cls, scenario: Scenario) -> SceneBuilder:
         b = scenario.battery
         return cls(
-            scenario.region,
+            scenario.exterior(),
             e_min_mv=b.e_min_mv,
             e_max_mv=b.e_max_mv,
             trigger_mv=scenario.gains.barrier.trigger_mv,

@@ -53,8 +53,9 @@ def figure_coverage(sim: Simulation, history: History, path: Path) -> None:
     """Fig. 1(a): area, trajectories, final Voronoi cells and centroids, charging stations."""
     t, p, _, _ = history.arrays()
     fig, ax = plt.subplots(figsize=(7.2, 7.2), dpi=130)
-    region = np.array(sim.scenario.region + [sim.scenario.region[0]])
-    ax.plot(region[:, 0], region[:, 1], color="black", lw=1.5)
+    for ring in [sim.scenario.exterior(), *sim.scenario.holes()]:
+        closed = np.array(ring + ring[:1])
+        ax.plot(closed[:, 0], closed[:, 1], color="black", lw=1.5)
     if sim.partition is not None:
         for rings in sim.partition.cells:
             for ring in rings:

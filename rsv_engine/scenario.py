@@ -8,6 +8,7 @@ from typing import Annotated, Any, Literal
 import shapely
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 from shapely.geometry import LinearRing, Point, Polygon
+from shapely.geometry.polygon import orient
 
 __all__ = [
     "MAX_DENSITY_COMPONENTS",
@@ -23,8 +24,10 @@ __all__ = [
     "DisturbanceSpec",
     "Gains",
     "GaussianSpec",
+    "GeoOrigin",
     "GuidanceGains",
     "ObserverGains",
+    "RegionSpec",
     "Scenario",
     "SinusoidTerm",
     "StationSpec",
@@ -82,6 +85,9 @@ class StationSpec(_Model):
     id: Ident
     position: Point2 = Field(description="[x, y] in m")
     radius_m: PosReal = Field(1.0, description="charging disk radius d_ch in m")
+    capacity: Annotated[int, Field(strict=True, ge=1, le=MAX_VEHICLES)] = Field(
+        1, description="boats that may charge at once; the others wait at a holding point"
+    )
 
 
 class VehicleSpec(_Model):
@@ -241,6 +247,60 @@ class DisturbanceSpec(_Model):
     random_phase: bool = Field(False, description="add a seeded uniform random phase per vehicle")
 
 
+# --- region --------------------------------------------------------------------------------------------
+
+
+class RegionSpec(_Model):
+    """Navigable water: an exterior ring and holes (islands, exclusion zones), vertices [x, y] in m."""
+
+    exterior: list[Point2] = Field(min_length=3, max_length=MAX_POLYGON_VERTICES, description="outer ring")
+    holes: list[Annotated[list[Point2], Field(min_length=3, max_length=MAX_POLYGON_VERTICES)]] = Field(
+        default_factory=list, max_length=MAX_POLYGON_VERTICES // 3, description="rings of land inside the exterior"
+    )
+
+
+class GeoOrigin(_Model):
+    """The local metric frame of a region given in lon/lat: x east, y north, in m around the origin."""
+
+    lon_deg: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-180, le=180)]
+    lat_deg: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=-90, le=90)]
+    projection: Literal["aeqd", "tmerc"] = "aeqd"
+
+
+def _is_geojson(value: Any) -> bool:
+    return isinstance(value, dict) and value.get("type") in ("Polygon", "Feature")
+
+
+def _region_from_geojson(value: dict[str, Any], geo: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A GeoJSON Polygon (or a Feature holding one) in lon/lat -> (RegionSpec dict in m, GeoOrigin dict)."""
+    from rsv_engine.geo import GeoFrame
+
+    if value.get("type") == "Feature":
+        value = value.get("geometry") or {}
+        if value.get("type") != "Polygon":
+            raise ValueError("region: a GeoJSON Feature must hold a Polygon")
+    rings = value.get("coordinates")
+    if not isinstance(rings, list) or not rings:
+        raise ValueError("region.coordinates: a GeoJSON Polygon needs at least its exterior ring")
+    lonlat: list[list[tuple[float, float]]] = []
+    for k, ring in enumerate(rings):
+        try:
+            pts = [(float(c[0]), float(c[1])) for c in ring]
+        except (TypeError, ValueError, IndexError):
+            raise ValueError(f"region.coordinates.{k}: positions must be [lon, lat] numbers") from None
+        if len(pts) > 1 and pts[0] == pts[-1]:
+            pts = pts[:-1]  # GeoJSON rings are closed; ours are not
+        for lon, lat in pts:
+            if not (-180 <= lon <= 180 and -90 <= lat <= 90 and math.isfinite(lon + lat)):
+                raise ValueError(f"region.coordinates.{k}: ({lon}, {lat}) is not a lon/lat position in degrees")
+        if len(pts) < 3:
+            raise ValueError(f"region.coordinates.{k}: a ring needs at least 3 distinct positions")
+        lonlat.append(pts)
+    frame = GeoFrame.from_dict(geo) if geo is not None else GeoFrame.around(lonlat[0])
+    metres = [[tuple(xy) for xy in frame.to_xy(ring).tolist()] for ring in lonlat]
+    return {"exterior": metres[0], "holes": metres[1:]}, frame.origin_dict()
+
+
 # --- scenario ------------------------------------------------------------------------------------------
 
 
@@ -248,8 +308,16 @@ class Scenario(_Model):
     """A complete mission: region, density, fleet, stations and every gain (SPEC section 12 for `paper`)."""
 
     name: Annotated[str, StringConstraints(min_length=1, max_length=64)] = "custom"
-    region: list[Point2] = Field(
-        min_length=3, max_length=MAX_POLYGON_VERTICES, description="simple polygon [[x, y], ...] in m"
+    region: list[Point2] | RegionSpec = Field(
+        description="the water: a simple polygon [[x, y], ...] in m, or {exterior, holes}; a GeoJSON Polygon "
+        "in lon/lat is projected to local metres on input (its origin goes to `geo`)"
+    )
+    geo: GeoOrigin | None = Field(None, description="origin of the local frame when the region came in lon/lat")
+    clearance_m: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=1000)] = Field(
+        2.0, description="distance boats keep from land (coast and islands) in m"
+    )
+    d_safe_m: Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0, le=1000)] = Field(
+        2.0, description="minimum distance between two boats in m"
     )
     density: DensitySpec = DensitySpec()
     stations: list[StationSpec] = Field(min_length=1, max_length=MAX_VEHICLES)
@@ -264,29 +332,42 @@ class Scenario(_Model):
     seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)] = 0
     coverage_tolerance_m: PosReal = Field(1.0, description="'optimal coverage' when all |p - p_c| <= this")
 
+    @model_validator(mode="before")
+    @classmethod
+    def _project_geojson(cls, data: Any) -> Any:
+        if isinstance(data, dict) and _is_geojson(data.get("region")):
+            region, geo = _region_from_geojson(data["region"], data.get("geo"))
+            data = {**data, "region": region, "geo": geo}
+        return data
+
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
-        ring = LinearRing(self.region)
-        if not ring.is_simple:
-            raise ValueError("region: polygon is self-intersecting")
-        poly = Polygon(self.region)
-        if not poly.is_valid or poly.area <= 0:
-            raise ValueError(f"region: invalid polygon ({shapely.is_valid_reason(poly)})")
+        poly = self._validated_polygon()
         station_ids = [s.id for s in self.stations]
         if len(set(station_ids)) != len(station_ids):
             raise ValueError("stations: ids must be unique")
         vehicle_ids = [v.id for v in self.vehicles]
         if len(set(vehicle_ids)) != len(vehicle_ids):
             raise ValueError("vehicles: ids must be unique")
-        # A tolerance of 1 um so vertices and edge points count as inside.
+        # A tolerance of 1 um so vertices and edge points count as inside (and a dock exactly the clearance
+        # from the coast, like the paper's at x = 2 m, is valid).
         grown = poly.buffer(1e-6)
+        land = poly.boundary
         for k, s in enumerate(self.stations):
             if not grown.covers(Point(s.position)):
-                raise ValueError(f"stations.{k}.position: station '{s.id}' is outside the region")
+                raise ValueError(f"stations.{k}.position: station '{s.id}' is not in the water")
+            gap = land.distance(Point(s.position))
+            if gap < self.clearance_m - 1e-6:
+                raise ValueError(f"stations.{k}.position: station '{s.id}' is {gap:.3g} m from land, closer than "
+                                 f"the clearance {self.clearance_m:g} m")
         b = self.battery
         for k, v in enumerate(self.vehicles):
             if not grown.covers(Point(v.position)):
-                raise ValueError(f"vehicles.{k}.position: vehicle '{v.id}' is outside the region")
+                raise ValueError(f"vehicles.{k}.position: vehicle '{v.id}' is not in the water")
+            gap = land.distance(Point(v.position))
+            if gap < self.clearance_m - 1e-6:
+                raise ValueError(f"vehicles.{k}.position: vehicle '{v.id}' is {gap:.3g} m from land, closer than "
+                                 f"the clearance {self.clearance_m:g} m")
             if v.station not in station_ids:
                 raise ValueError(f"vehicles.{k}.station: unknown station '{v.station}'")
             if not b.e_min_mv <= v.energy_mv <= b.e_max_mv:
@@ -296,14 +377,59 @@ class Scenario(_Model):
         if self.dt_s * self.cvt_rate_hz > 1.0 + 1e-9:
             raise ValueError("cvt_rate_hz: the CVT cannot run faster than the control step 1/dt_s")
         if self.density.kind == "gaussian_mixture":
+            holes = [Polygon(h) for h in self.holes()]
             for k, c in enumerate(self.density.components):
-                if not grown.buffer(3 * max(c.sigma)).covers(Point(c.mean)):
+                if not Polygon(self.exterior()).buffer(3 * max(c.sigma) + 1e-6).covers(Point(c.mean)):
                     raise ValueError(f"density.components.{k}.mean: more than 3 sigma outside the region")
+                if any(h.contains(Point(c.mean)) for h in holes):
+                    raise ValueError(f"density.components.{k}.mean: centre on an island (not in the water)")
         return self
 
+    def _validated_polygon(self) -> Polygon:
+        """The region as a polygon with holes, or ValueError naming the offending ring."""
+        ext, holes = self.exterior(), self.holes()
+        n_vertices = len(ext) + sum(len(h) for h in holes)
+        if n_vertices > MAX_POLYGON_VERTICES:
+            raise ValueError(f"region: {n_vertices} vertices, at most {MAX_POLYGON_VERTICES}")
+        where = "region.exterior" if isinstance(self.region, RegionSpec) else "region"
+        if not LinearRing(ext).is_simple:
+            raise ValueError(f"{where}: polygon is self-intersecting")
+        outer = Polygon(ext)
+        if not outer.is_valid or outer.area <= 0:
+            raise ValueError(f"{where}: invalid polygon ({shapely.is_valid_reason(outer)})")
+        islands: list[Polygon] = []
+        for k, ring in enumerate(holes):
+            if not LinearRing(ring).is_simple:
+                raise ValueError(f"region.holes.{k}: ring is self-intersecting")
+            hole = Polygon(ring)
+            if not hole.is_valid or hole.area <= 0:
+                raise ValueError(f"region.holes.{k}: invalid ring ({shapely.is_valid_reason(hole)})")
+            if not outer.contains(hole) or hole.boundary.intersects(outer.boundary):
+                raise ValueError(f"region.holes.{k}: the hole must lie strictly inside the exterior")
+            for j, other in enumerate(islands):
+                if hole.intersects(other):
+                    raise ValueError(f"region.holes.{k}: overlaps or touches hole {j} (holes must be disjoint)")
+            islands.append(hole)
+        poly = self.polygon()
+        if not poly.is_valid:  # not expected after the checks above
+            raise ValueError(f"region: invalid polygon ({shapely.is_valid_reason(poly)})")
+        return poly
+
     # Convenience accessors used by the engine (cheap; the model is frozen).
+    def exterior(self) -> list[tuple[float, float]]:
+        """The outer ring [(x, y), ...] in m (not closed)."""
+        return list(self.region.exterior if isinstance(self.region, RegionSpec) else self.region)
+
+    def holes(self) -> list[list[tuple[float, float]]]:
+        """The rings of land inside the exterior (islands), possibly empty."""
+        return [list(h) for h in self.region.holes] if isinstance(self.region, RegionSpec) else []
+
+    def n_region_vertices(self) -> int:
+        return len(self.exterior()) + sum(len(h) for h in self.holes())
+
     def polygon(self) -> Polygon:
-        return Polygon(self.region)
+        """The water as a shapely polygon with holes, exterior CCW and holes CW."""
+        return orient(Polygon(self.exterior(), self.holes()), sign=1.0)
 
     def station_index(self) -> dict[str, int]:
         return {s.id: k for k, s in enumerate(self.stations)}

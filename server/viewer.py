@@ -541,6 +541,8 @@ class FleetViewer:
         with contextlib.suppress(Exception):
             frame = self.manager.latest_frame(run_id)
         for c in ((frame or {}).get("region"), (scenario or {}).get("region")):
+            if isinstance(c, dict):  # {exterior, holes}: the outline is the exterior (islands: _draw_water)
+                c = c.get("exterior")
             if c is not None:
                 with contextlib.suppress(Exception):
                     arr = np.asarray(c, dtype=float).reshape(-1, 2)

@@ -35,7 +35,7 @@ def scenario_limit_errors(scenario: Scenario, settings: Settings, *, loc: list[s
                 f"at most {settings.max_density_components} components (RSV_MAX_DENSITY_COMPONENTS)",
             )
         )
-    if len(scenario.region) > settings.max_polygon_vertices:
+    if scenario.n_region_vertices() > settings.max_polygon_vertices:
         errors.append(
             limit_error(
                 [*loc, "region"], f"at most {settings.max_polygon_vertices} vertices (RSV_MAX_POLYGON_VERTICES)"
