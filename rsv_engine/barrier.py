@@ -10,12 +10,15 @@ import numpy as np
 import numpy.typing as npt
 import osqp
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from rsv_engine._math import rowdot, rownorm
 
-__all__ = ["EnergyBarrier", "EnergyQP", "project_single_constraint"]
+__all__ = ["EnergyBarrier", "EnergyQP", "SafetyAlert", "SafetyFilter", "project_single_constraint"]
 
 FloatArray = npt.NDArray[np.float64]
+IntArrayT = npt.NDArray[np.intp]
+BoolArrayT = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -24,6 +27,11 @@ class EnergyBarrier:
 
     eps is the reserve plus the drain of travelling home at v_ret. h_cn = E_max - E has no gradient in p and
     is enforced by the mode logic (leave when full).
+
+    [reading] Geodesic eps (real waters): the distance home is the length of the shortest path in the water
+    shrunk by the clearance, |p - anchor| + offset with anchor = the path's first vertex and offset = the rest
+    of the path (held over a guidance interval), so the reserve covers the real trip; the gradient is along
+    (p - anchor). In convex water anchor = p_b and offset = 0: the paper's eps exactly.
     """
 
     e_min_mv: float
@@ -33,15 +41,24 @@ class EnergyBarrier:
     return_speed_m_per_s: float
 
     def evaluate(
-        self, p: FloatArray, energy_mv: FloatArray, station: FloatArray, radius: FloatArray
+        self, p: FloatArray, energy_mv: FloatArray, station: FloatArray, radius: FloatArray,
+        offset_m: FloatArray | None = None, *, reserve_mv: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """h_en (N,), grad eps = n (N, 2) and h = min(h_en, h_cn) (N,)."""
+        """h_en (N,), grad eps = n (N, 2) and h = min(h_en, h_cn) (N,).
+
+        `station` (N, 2) is the anchor of the distance home (the station itself in convex water) and
+        `offset_m` (N,) the path length beyond it (None: 0, the paper's straight-line eps); `reserve_mv` (N,)
+        replaces E_res per vehicle (0 for a boat waiting at a busy dock, see docks.py).
+        """
         d = p - station
-        dist = rownorm(d)
+        straight = dist = rownorm(d)
+        if offset_m is not None:
+            dist = straight + offset_m
         slope = self.discharge_mv_per_s / self.return_speed_m_per_s  # mV per m
         outside = dist > radius
-        eps = self.reserve_mv + slope * np.maximum(dist - radius, 0.0)
-        n = np.where(outside[:, None], slope * d / np.maximum(dist, 1e-12)[:, None], 0.0)
+        reserve = self.reserve_mv if reserve_mv is None else reserve_mv
+        eps = reserve + slope * np.maximum(dist - radius, 0.0)
+        n = np.where(outside[:, None], slope * d / np.maximum(straight, 1e-12)[:, None], 0.0)
         h_en = energy_mv - self.e_min_mv - eps
         return h_en, n, np.minimum(h_en, self.e_max_mv - energy_mv)
 
@@ -126,3 +143,186 @@ class EnergyQP:
             warnings.warn(f"OSQP: {res.info.status}; falling back to the closed-form energy projection", stacklevel=2)
             return project_single_constraint(q_c, n, bound)
         return np.asarray(res.x).reshape(self.n, 2)
+
+
+# --- keep-in and keep-apart barriers (real waters) ------------------------------------------------------
+
+K_LAND = 4  # nearest coast/island segments per boat that may enter its QP
+K_NEIGHBOURS = 4  # nearest other boats per boat that may enter its QP
+PLAN_MARGIN_M = 0.2  # slack of the "may become active this interval" test
+ROW_ENERGY, ROW_LAND, ROW_COLLISION = 0, 1, 2
+_ROW_NAMES = {ROW_ENERGY: "energy", ROW_LAND: "land", ROW_COLLISION: "collision"}
+
+
+@dataclass(frozen=True)
+class SafetyAlert:
+    """A boat whose constraints could not all be met this step (index, the constraints involved)."""
+
+    vehicle: int
+    kinds: tuple[str, ...]
+    fallback: Literal["safe_least_norm", "stop"]
+
+
+class SafetyFilter:
+    """The velocity QP of every boat with, beside the energy CBF (5), keep-in and keep-apart CBFs.
+
+    Keep-in, per nearby coast/island segment s: h_s = d_s(p) - c >= 0 with n_s the unit vector from the
+    segment's closest point to p, so h_s' = n_s . q and the CBF row is -n_s . q <= alpha_land h_s (the
+    half-plane of that segment, shifted by the clearance c).
+    Keep-apart, per neighbour j (found with a k-d tree): h_ij = |p_i - p_j| - d_safe >= 0. Each boat takes
+    half of the pair's condition, -u_ij . q_i <= alpha_col h_ij / 2 (u_ij from j to i), so the two together
+    meet h_ij' >= -alpha_col h_ij without either knowing the other's command (decentralised).
+
+    Which rows may matter is planned once per guidance interval (`plan`): a row can be active only if its
+    h is below (speed bound)/alpha plus the distance the boat can travel in the interval. Without any such
+    row the fleet takes the paper's closed-form single-constraint step. Per step, a boat whose closed-form
+    velocity violates one of its rows gets its own small OSQP problem (set up once, warm-started, 2
+    variables, 1 + K_LAND + K_NEIGHBOURS rows with a fixed dense pattern; unused rows have u = +inf).
+
+    Priority when the rows cannot all be met (OSQP reports infeasible): no constraint is dropped from the
+    problem, but the hull comes first. Land and collision are hard: grounding or a collision damages the boat
+    and others now, while an energy shortfall is recoverable (the reserve E_res is still in the battery, and
+    the boat keeps heading home as soon as the way is free). So the boat takes the least-norm velocity that
+    meets land and collision (it slows or stops; the energy row is then the one not met) and an `alert`
+    says which rows conflicted. If even land and collision conflict (squeezed between a boat and the
+    coast), it stops.
+    """
+
+    def __init__(self, n_vehicles: int, *, land_alpha_per_s: float, collision_alpha_per_s: float,
+                 d_safe_m: float) -> None:
+        self.n = n_vehicles
+        self.alpha_land = land_alpha_per_s
+        self.alpha_col = collision_alpha_per_s
+        self.d_safe = d_safe_m
+        self.k = 1 + K_LAND + K_NEIGHBOURS
+        self.segments: FloatArray = np.zeros((0, 2, 2))
+        self._seg = np.full((n_vehicles, K_LAND), -1, dtype=np.intp)
+        self._nb = np.full((n_vehicles, K_NEIGHBOURS), -1, dtype=np.intp)
+        self._solvers: dict[int, osqp.OSQP] = {}
+        self.qp_solves = 0  # OSQP solves so far (for the benchmark)
+        self.any_rows = False
+
+    # ----------------------------------------------------------------------------- planning (10 Hz)
+
+    def plan(
+        self, p: FloatArray, segments_near: tuple[FloatArray, IntArrayT], clearance: FloatArray,
+        speed_bound: FloatArray, reach_m: FloatArray, *, land_segments: FloatArray,
+    ) -> bool:
+        """Choose the rows that may become active this interval; True when any boat has one.
+
+        p (N, 2); segments_near = (distances (N, K_LAND), segment indices (N, K_LAND)) of the nearest coast
+        segments; clearance (N,) the land distance each boat keeps; speed_bound (N,) a bound on |q| this
+        interval; reach_m (N,) how far the boat can travel in it. `land_segments` (S, 2, 2).
+        """
+        self.segments = land_segments
+        dist, idx = segments_near
+        need = dist - clearance[:, None] < (speed_bound / self.alpha_land + reach_m + PLAN_MARGIN_M)[:, None]
+        self._seg.fill(-1)
+        if need.any():
+            self._seg = np.where(need & np.isfinite(dist), idx, -1)
+        self._nb.fill(-1)
+        n = len(p)
+        if n > 1 and self.d_safe > 0:
+            radius = self.d_safe + 2.0 * float(speed_bound.max()) / self.alpha_col + 2.0 * float(reach_m.max()) \
+                + PLAN_MARGIN_M
+            pairs = cKDTree(p).query_pairs(radius, output_type="ndarray")
+            if len(pairs):
+                i, j = pairs[:, 0], pairs[:, 1]
+                d = np.hypot(*(p[i] - p[j]).T)
+                # The pair's own test: its h below what either boat's speed could close this interval.
+                keep = d - self.d_safe < (2.0 * np.maximum(speed_bound[i], speed_bound[j]) / self.alpha_col
+                                          + reach_m[i] + reach_m[j] + PLAN_MARGIN_M)
+                for a_, b_, _ in sorted(zip(i[keep], j[keep], d[keep], strict=True), key=lambda t: t[2]):
+                    for x, y in ((a_, b_), (b_, a_)):
+                        free = np.flatnonzero(self._nb[x] < 0)
+                        if free.size:  # the K_NEIGHBOURS nearest, nearest first
+                            self._nb[x, free[0]] = y
+        self.any_rows = bool((self._seg >= 0).any() or (self._nb >= 0).any())
+        return self.any_rows
+
+    # ----------------------------------------------------------------------------- rows (per step)
+
+    def rows(self, p: FloatArray, clearance: FloatArray, on_land: BoolArrayT) -> tuple[FloatArray, FloatArray]:
+        """The planned land and collision rows at positions p: A (N, K_LAND + K_NEIGHBOURS, 2), b (N, ...)
+        with rows A . q <= b (unused rows: A = 0, b = +inf). on_land (N,) flips the land normals."""
+        n = len(p)
+        A = np.zeros((n, K_LAND + K_NEIGHBOURS, 2))
+        b = np.full((n, K_LAND + K_NEIGHBOURS), np.inf)
+        seg = self._seg
+        if (seg >= 0).any():
+            s = self.segments[np.clip(seg, 0, None)]  # (N, K, 2, 2)
+            a0, ab = s[:, :, 0], s[:, :, 1] - s[:, :, 0]
+            t = np.clip(np.einsum("nkd,nkd->nk", p[:, None] - a0, ab) / np.maximum(
+                np.einsum("nkd,nkd->nk", ab, ab), 1e-300), 0.0, 1.0)
+            d = p[:, None] - (a0 + t[..., None] * ab)
+            dist = np.hypot(d[..., 0], d[..., 1])
+            sign = np.where(on_land, -1.0, 1.0)[:, None]
+            normal = sign[..., None] * d / np.maximum(dist, 1e-12)[..., None]
+            h = sign * dist - clearance[:, None]
+            use = seg >= 0
+            A[:, :K_LAND] = np.where(use[..., None], -normal, 0.0)
+            b[:, :K_LAND] = np.where(use, self.alpha_land * h, np.inf)
+        nb = self._nb
+        if (nb >= 0).any():
+            d = p[:, None] - p[np.clip(nb, 0, None)]  # (N, K, 2)
+            dist = np.hypot(d[..., 0], d[..., 1])
+            u = d / np.maximum(dist, 1e-12)[..., None]
+            use = nb >= 0
+            A[:, K_LAND:] = np.where(use[..., None], -u, 0.0)
+            b[:, K_LAND:] = np.where(use, 0.5 * self.alpha_col * (dist - self.d_safe), np.inf)
+        return A, b
+
+    # ----------------------------------------------------------------------------- solve (per step)
+
+    def solve(
+        self, q0: FloatArray, q_c: FloatArray, n_en: FloatArray, b_en: FloatArray, A: FloatArray, b: FloatArray,
+    ) -> tuple[FloatArray, list[SafetyAlert]]:
+        """q* (N, 2): q0 (the closed-form energy projection of q_c) where it meets the extra rows, else the
+        boat's OSQP solution of min |q - q_c|^2 s.t. energy and extra rows (see the class docstring)."""
+        viol = np.einsum("nkd,nd->nk", A, q0) - b
+        need = np.flatnonzero((viol > 1e-9).any(axis=1))
+        if need.size == 0:
+            return q0, []
+        q = q0.copy()
+        alerts: list[SafetyAlert] = []
+        for i in need:
+            Ai = np.vstack([n_en[i][None, :], A[i]])  # (K, 2)
+            ui = np.concatenate([[b_en[i] if n_en[i] @ n_en[i] > 0 else np.inf], b[i]])
+            x = self._solve_one(int(i), Ai, ui, q_c[i])
+            if x is not None:
+                q[i] = x
+                continue
+            kinds = tuple(sorted({_ROW_NAMES[ROW_LAND if k < K_LAND else ROW_COLLISION]
+                                  for k in np.flatnonzero(np.isfinite(b[i]))} | {"energy"}))
+            safe = ui.copy()
+            safe[0] = np.inf
+            x = self._solve_one(int(i), Ai, safe, np.zeros(2))
+            if x is not None:
+                q[i] = x
+                alerts.append(SafetyAlert(int(i), kinds, "safe_least_norm"))
+            else:
+                q[i] = 0.0
+                alerts.append(SafetyAlert(int(i), kinds, "stop"))
+        return q, alerts
+
+    def _solve_one(self, i: int, A: FloatArray, u: FloatArray, q_c: FloatArray) -> FloatArray | None:
+        solver = self._solvers.get(i)
+        m = A.shape[0]
+        u = np.where(np.isfinite(u), u, np.inf)
+        if solver is None:
+            solver = osqp.OSQP()
+            pattern = sp.csc_matrix(np.ones((m, 2)))
+            solver.setup(sp.identity(2, format="csc") * 2.0, np.zeros(2), pattern, np.full(m, -np.inf),
+                         np.full(m, np.inf), verbose=False, eps_abs=1e-9, eps_rel=1e-9, polishing=False,
+                         warm_starting=True, max_iter=4000)
+            self._solvers[i] = solver
+        # Column-major data of the dense (m, 2) pattern: column 0 then column 1.
+        solver.update(q=-2.0 * q_c, Ax=np.concatenate([A[:, 0], A[:, 1]]), u=u)
+        res = solver.solve(raise_error=False)
+        self.qp_solves += 1
+        if res.info.status in ("solved", "solved inaccurate") and res.x is not None and np.all(np.isfinite(res.x)):
+            x = np.asarray(res.x, dtype=float)
+            # Accept only a point that meets every row (OSQP's tolerance is relative to the data).
+            if np.all(A @ x <= u + 1e-6 * (1.0 + np.abs(u))):
+                return x
+        return None

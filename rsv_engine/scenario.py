@@ -139,6 +139,12 @@ class GuidanceGains(_Model):
 class BarrierGains(_Model):
     alpha_per_s: PosReal = Field(0.5, description="CBF class-K gain alpha")
     trigger_mv: NonNegReal = Field(1.0, description="h_trig: COVER -> RETURN when h_en <= h_trig")
+    land_alpha_per_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=100)] = Field(
+        2.0, description="class-K gain of the keep-in CBF (distance to land >= clearance)"
+    )
+    collision_alpha_per_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=100)] = Field(
+        1.0, description="class-K gain of the keep-apart CBF (boat separation >= d_safe)"
+    )
 
 
 class DifferentiatorGains(_Model):

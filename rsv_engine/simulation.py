@@ -11,6 +11,7 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 import shapely
+from scipy.spatial import cKDTree
 
 from rsv_engine import barrier as _barrier
 from rsv_engine._math import rownorm, sig, wrap
@@ -19,6 +20,7 @@ from rsv_engine.coverage import Partition, partition
 from rsv_engine.density import build_density
 from rsv_engine.differentiator import td_exponents, td_rates
 from rsv_engine.disturbance import Disturbance
+from rsv_engine.docks import Docks
 from rsv_engine.edits import ParamEdit, apply_edit
 from rsv_engine.guidance import DirtyDerivative, nominal_velocity, saturate_norm
 from rsv_engine.kinetics import control_exponents, kinetic_law
@@ -26,6 +28,7 @@ from rsv_engine.modes import Mode, next_modes
 from rsv_engine.observer import eso_exponents, eso_rates
 from rsv_engine.scenario import Scenario
 from rsv_engine.vessel import VesselParams, course, hidden_forces
+from rsv_engine.water import Water
 from rsv_engine.yaw import course_command, yaw_rate_command
 
 __all__ = ["Event", "FleetState", "SimObserver", "SimObserverBase", "Simulation", "SimulationError"]
@@ -42,6 +45,11 @@ N_STATES = 15
 
 ESO_SETTLE_S = 20.0  # ESO error is monitored after this time (fixed-time bound of Lemma 2, with margin)
 MONITOR_EVERY_STEPS = 10  # ESO truth and distance-outside checks run at 10 Hz of sim time
+# Invariant tolerances (summary `violations`): depth on land, separation below d_safe, energy margin.
+MAX_OUTSIDE_TOL_M = 0.1
+SEPARATION_TOL_M = 0.1
+MIN_H_EN_TOL_MV = -1.0
+MAX_VIOLATIONS = 1000  # entries kept in the summary (one per episode of a (vehicle, kind))
 
 
 def _finite_or_none(a: FloatArray) -> list[Any]:
@@ -57,7 +65,7 @@ class Event:
     """A mode transition, a coverage change or an alert."""
 
     t_s: float
-    kind: Literal["mode", "coverage_achieved", "coverage_lost", "alert"]
+    kind: Literal["mode", "coverage_achieved", "coverage_lost", "alert", "queued", "dequeued"]
     vehicle: str | None = None
     from_mode: str | None = None
     to_mode: str | None = None
@@ -171,6 +179,7 @@ class Simulation:
         self.active = np.ones(n, dtype=bool)
         self._region = scenario.polygon()
         shapely.prepare(self._region)
+        self._geometry: tuple[object, ...] = ()
         self.disturbance = Disturbance.from_spec(scenario.disturbance, n, seed=scenario.seed)
         self.vessel = VesselParams.from_spec(scenario.vessel)
         self._configure(scenario)
@@ -194,11 +203,26 @@ class Simulation:
         self._h_en = np.zeros(n)
         self._h = np.zeros(n)
         self._target_now = p0.copy()
+        # Guidance of real waters (refreshed at each CVT update and mode change, see _refresh_guidance).
+        self._goal = p0.copy()
+        self._direct = np.ones(n, dtype=bool)
+        self._eps_anchor = self._station.copy()
+        self._eps_offset_m = np.zeros(n)
+        self._extra_constraints_near = False
+        self._q0 = np.zeros((n, 2))
+        self._keep_clear = np.full(n, scenario.clearance_m)
+        self._safety_alerted: set[tuple[int, tuple[str, ...]]] = set()
+        self.paths: tuple[FloatArray, ...] = ()
+        if not self.water.convex:
+            home = self.water.route(p0, self._station)
+            self._eps_anchor, self._eps_offset_m = home.anchor, home.offset_m
         # Invariant monitors.
         self._inv = {
             "min_energy_mv": float(z[ENERGY].min()), "max_energy_mv": float(z[ENERGY].max()),
-            "min_h_mv": np.inf, "min_h_en_mv": np.inf, "max_outside_m": 0.0,
+            "min_h_mv": np.inf, "min_h_en_mv": np.inf, "max_outside_m": 0.0, "min_separation_m": np.inf,
         }
+        self._violations: list[dict[str, Any]] = []
+        self._violating: set[tuple[int, str]] = set()
         self._eso_sq = np.zeros(2)
         self._eso_max = np.zeros(2)
         self._eso_count = 0
@@ -210,6 +234,23 @@ class Simulation:
         idx = sc.station_index()
         self._station = np.array([sc.stations[idx[v.station]].position for v in sc.vehicles], dtype=float)
         self._radius = np.array([sc.stations[idx[v.station]].radius_m for v in sc.vehicles], dtype=float)
+        geometry = (tuple(sc.exterior()), tuple(tuple(h) for h in sc.holes()), sc.clearance_m)
+        if geometry != self._geometry:  # the visibility graph is built once per geometry
+            self._geometry = geometry
+            self.water = Water(self._region, clearance_m=sc.clearance_m)
+        home = np.array([idx[v.station] for v in sc.vehicles], dtype=np.intp)
+        st_xy = np.array([s.position for s in sc.stations], dtype=float)
+        st_r = np.array([s.radius_m for s in sc.stations], dtype=float)
+        if not hasattr(self, "docks"):
+            self.docks = Docks(st_xy, st_r, np.array([s.capacity for s in sc.stations]), home, water=self.water,
+                               d_safe_m=sc.d_safe_m)
+        else:
+            for k in np.flatnonzero((st_xy != self.docks.station_xy).any(axis=1) | (st_r != self.docks.radius)):
+                self.docks.move_station(int(k), st_xy[k], float(st_r[k]), self.water, sc.d_safe_m)
+        self.safety = _barrier.SafetyFilter(
+            self.n, land_alpha_per_s=sc.gains.barrier.land_alpha_per_s,
+            collision_alpha_per_s=sc.gains.barrier.collision_alpha_per_s, d_safe_m=sc.d_safe_m,
+        )
         self.density = build_density(sc.density)
         b, gn = sc.battery, sc.gains
         self.battery = b
@@ -325,23 +366,31 @@ class Simulation:
         energy = z[ENERGY]
         beta, _ = course(z[SURGE], z[SWAY])
         psi = z[PSI_B] + beta
-        inside = inside_station(p, self._station, self._radius)
+        # A boat queued at a busy dock neither charges nor switches to CHARGE (it waits outside the disk).
+        inside = inside_station(p, self._station, self._radius) & ~self.docks.queued
         e_dot = energy_rate(
             energy, inside, e_max_mv=self.battery.e_max_mv, discharge_mv_per_s=self.battery.discharge_mv_per_s,
             charge_mv_per_s=self.battery.charge_mv_per_s,
         )
-        h_en, n_grad, h = self.barrier.evaluate(p, energy, self._station, self._radius)
+        # [reading] Geodesic eps: the distance home is |p - anchor| + offset (water.py, barrier.py).
+        h_en, n_grad, h = self.barrier.evaluate(
+            p, energy, self._eps_anchor, self._radius, self._eps_offset_m,
+            reserve_mv=np.where(self.docks.queued, 0.0, self.battery.reserve_mv) if self.docks.queued.any()
+            else None,
+        )
         self._h_en, self._h = h_en, h
 
         # Modes (SPEC 6) and the active set of the partition (SPEC 3).
         modes = next_modes(self.modes, h_en, energy, inside, trigger_mv=bg.trigger_mv, full_mv=self._full_mv)
         repartition = self.step_index % self._cvt_every == 0 or self._edit_forces_cvt
         self._edit_forces_cvt = False
-        if np.any(modes != self.modes):
+        mode_change = bool(np.any(modes != self.modes))
+        if mode_change:
             for i in np.flatnonzero(modes != self.modes):
                 self._emit(Event(self.t_s, "mode", self.ids[i], Mode(self.modes[i]).name, Mode(modes[i]).name,
                                  float(energy[i]), f"{self.ids[i]}: {Mode(self.modes[i]).name} -> "
                                  f"{Mode(modes[i]).name} at E = {energy[i]:.1f} mV"))
+            self._dock_transitions(self.modes, modes, h_en, energy)
             self.modes = modes
             active = (modes == Mode.COVER) | (modes == Mode.LEAVE)
             if np.any(active != self.active):
@@ -350,16 +399,26 @@ class Simulation:
                 self._pc_reset = True
         if repartition:
             self._update_partition(p)
+        if repartition or mode_change:
+            self._refresh_guidance(p)
         self._check_coverage(p)
 
-        # Position guidance (4) toward the centroid, or the station in RETURN / CHARGE.
+        # Position guidance (4) toward the centroid, or the station in RETURN / CHARGE; in non-convex water
+        # toward the next vertex of the shortest path (then without the centroid's feed-forward).
         active = self.active
-        target = np.where(active[:, None], self._targets, self._station)
-        self._target_now = target
         ff = saturate_norm(self._pc_filter.update(self._targets, dt), g.centroid_rate_max_m_per_s)
-        q_c = nominal_velocity(p, target, ff, active, k_q=g.k_q_m_per_s, delta_q=g.delta_q_m)
+        q_c = nominal_velocity(p, self._goal, ff, active & self._direct, k_q=g.k_q_m_per_s, delta_q=g.delta_q_m)
         # Energy CBF QP (5): n . q* <= E' + alpha h_en.
-        q_star = self.qp.solve(q_c, n_grad, e_dot + bg.alpha_per_s * h_en)
+        b_en = e_dot + bg.alpha_per_s * h_en
+        q_star = self.qp.solve(q_c, n_grad, b_en)
+        if self._extra_constraints_near:
+            # Keep-in and keep-apart CBFs (barrier.SafetyFilter); only planned rows, only boats that need them.
+            self._q0 = q_star
+            A, b_rows = self.safety.rows(p, self._keep_clear, ~shapely.intersects_xy(self._region, p[:, 0], p[:, 1]))
+            q_star, alerts = self.safety.solve(q_star, q_c, n_grad, b_en, A, b_rows)
+            self._safety_alerts(alerts)
+        else:
+            self._q0 = q_star
         # Not in the paper: with h_en far below 0 (a vehicle started below its reserve) the QP asks for
         # (K_dis + alpha |h_en|) / |grad eps| m/s; bound it by what a boat can do. Inactive in the paper run.
         q_star = saturate_norm(q_star, g.max_speed_m_per_s)
@@ -504,6 +563,79 @@ class Simulation:
         for ob in self.observers:
             ob.on_coverage(self, part)
 
+    def _dock_transitions(self, old: npt.NDArray[np.int8], new: npt.NDArray[np.int8], h_en: FloatArray,
+                          energy: FloatArray) -> None:
+        """Dock places: released on leaving (LEAVE -> COVER), requested on turning home (COVER -> RETURN)."""
+        for i in np.flatnonzero((old == Mode.LEAVE) & (new == Mode.COVER)):
+            for j in self.docks.release(int(i), h_en):
+                self._emit(Event(self.t_s, "dequeued", self.ids[j], energy_mv=float(energy[j]),
+                                 message=f"{self.ids[j]}: dock {self.scenario.vehicles[j].station} free, "
+                                 f"heading in (h_en = {h_en[j]:.1f} mV)"))
+        for i in np.flatnonzero((old == Mode.COVER) & (new == Mode.RETURN)):
+            if not self.docks.request(int(i)):
+                self._emit(Event(self.t_s, "queued", self.ids[i], energy_mv=float(energy[i]),
+                                 message=f"{self.ids[i]}: dock {self.scenario.vehicles[i].station} busy, "
+                                 "waiting at its holding point"))
+
+    def _refresh_guidance(self, p: FloatArray) -> None:
+        """Goals, geodesic eps anchors and the extra-constraint flag for the next guidance interval.
+
+        [reading] Computed at each CVT update and mode change (10 Hz) and held over the interval: the goal is
+        the target (COVER / LEAVE) or the dock / holding point (RETURN / CHARGE), replaced by the next vertex
+        of the shortest path in the shrunk water when the straight segment leaves it; anchor and offset give
+        eps's distance home. In convex water: goal = target, anchor = station, offset = 0 (the paper).
+        """
+        home_goal = self.docks.goals()
+        target = np.where(self.active[:, None], self._targets, home_goal)
+        self._target_now = target
+        if self.water.convex:
+            self._goal, self._direct = target, np.ones(self.n, dtype=bool)
+            self._eps_anchor, self._eps_offset_m = self._station, np.zeros(self.n)
+        else:
+            r = self.water.route(p, target, with_paths=True)
+            self._goal, self._direct, self.paths = r.next_xy, r.direct, r.paths
+            home = self.water.route(p, self._station)
+            self._eps_anchor, self._eps_offset_m = home.anchor, home.offset_m
+        self._plan_constraints(p)
+
+    def _plan_constraints(self, p: FloatArray) -> None:
+        """Set `_extra_constraints_near`: may any land or collision row become active this interval?
+
+        A row of h can be active only while h < |q| / alpha; over the interval a boat moves at most
+        (U + 0.2 m/s) * interval, and |q| is bounded by 1.2 |q0| + 0.2 m/s (q0 = its last closed-form
+        velocity). True also while a boat is queued at a dock (boats gather there). Open water far from
+        land and other boats gives False: the step is then exactly the paper's single-constraint step.
+        """
+        sc = self.scenario
+        _, U = course(self._z[SURGE], self._z[SWAY])
+        interval = self._cvt_every * self.dt_s
+        g = sc.gains.guidance
+        e = rownorm(p - self._goal)
+        nominal = g.k_q_m_per_s * e / np.sqrt(e * e + g.delta_q_m**2) + g.centroid_rate_max_m_per_s
+        speed = np.maximum(1.2 * rownorm(self._q0), nominal) + 0.2
+        reach = (np.abs(U) + 0.2) * interval
+        # [reading] A boat berthed in its own dock's disk keeps max(0, clearance - d_ch) from land: the dock
+        # (validated >= clearance from land) is where it may come alongside.
+        berthed = (self.modes != Mode.COVER) & inside_station(p, self._station, self._radius) & ~self.docks.queued
+        self._keep_clear = np.where(berthed, np.maximum(0.0, sc.clearance_m - self._radius), sc.clearance_m)
+        _, dist, idx = self.water.nearest_land(p, k=_barrier.K_LAND)
+        near = self.safety.plan(p, (dist, idx), self._keep_clear, speed, reach, land_segments=self.water.segments)
+        self._extra_constraints_near = bool(near or self.docks.queued.any())
+
+    def _safety_alerts(self, alerts: list[_barrier.SafetyAlert]) -> None:
+        now = set()
+        for a in alerts:
+            key = (a.vehicle, a.kinds)
+            now.add(key)
+            if key in self._safety_alerted:
+                continue
+            what = "slowing to the least-norm velocity that keeps off land and other boats" \
+                if a.fallback == "safe_least_norm" else "stopping"
+            self._emit(Event(self.t_s, "alert", self.ids[a.vehicle], energy_mv=float(self._z[ENERGY, a.vehicle]),
+                             message=f"{self.ids[a.vehicle]}: constraints {', '.join(a.kinds)} cannot all be met; "
+                             f"{what}"))
+        self._safety_alerted = now
+
     def _check_coverage(self, p: FloatArray) -> None:
         if self.active.all():
             # Against the targets: they are the centroids, except in a non-convex region where a centroid
@@ -525,10 +657,17 @@ class Simulation:
         # Distance outside the region (vectorised shapely; cheap at 10 Hz).
         px, py = z[X], z[Y]
         outside = ~shapely.contains_xy(self._region, px, py)
+        depth = np.zeros(self.n)
         if outside.any():
             pts = shapely.points(px[outside], py[outside])
-            dmax = float(shapely.distance(pts, self._region).max())
-            self._inv["max_outside_m"] = max(self._inv["max_outside_m"], dmax)
+            depth[outside] = shapely.distance(pts, self._region)
+            self._inv["max_outside_m"] = max(self._inv["max_outside_m"], float(depth.max()))
+        sep = np.full(self.n, np.inf)
+        if self.n > 1:
+            dd, _ = cKDTree(np.column_stack([px, py])).query(np.column_stack([px, py]), k=2)
+            sep = dd[:, 1]
+            self._inv["min_separation_m"] = min(self._inv["min_separation_m"], float(sep.min()))
+        self._record_violations(depth, sep)
         if self.t_s < ESO_SETTLE_S:
             return
         # Truth for the ESO monitor only: g_u = U' - tau_u/m_u with U' by a directional difference of U(u, v)
@@ -543,6 +682,24 @@ class Simulation:
         self._eso_sq += np.sum(err * err, axis=1)
         self._eso_max = np.maximum(self._eso_max, err.max(axis=1))
         self._eso_count += self.n
+
+    def _record_violations(self, depth: FloatArray, sep: FloatArray) -> None:
+        """Episodes of a broken invariant (on land, too close, energy margin), one entry when each starts."""
+        checks = {
+            "on_land": (depth > MAX_OUTSIDE_TOL_M, depth),
+            "separation": (sep < self.scenario.d_safe_m - SEPARATION_TOL_M, sep),
+            "energy": (self._h_en < MIN_H_EN_TOL_MV, self._h_en),
+        }
+        for kind, (bad, value) in checks.items():
+            for i in range(self.n):
+                key = (i, kind)
+                if bad[i] and key not in self._violating:
+                    self._violating.add(key)
+                    if len(self._violations) < MAX_VIOLATIONS:
+                        self._violations.append({"t_s": round(self.t_s, 3), "vehicle": self.ids[i], "kind": kind,
+                                                 "value": float(value[i])})
+                elif not bad[i]:
+                    self._violating.discard(key)
 
     def _alert_negative_margin(self, h: FloatArray) -> None:
         bad = (h < -1.0) & ~self._alerted
@@ -561,7 +718,8 @@ class Simulation:
     def summary(self) -> dict[str, Any]:
         """The run's summary (summary.json): events, coverage intervals, invariants, final state."""
         inv = dict(self._inv)
-        for key in ("min_h_mv", "min_h_en_mv"):
+        inv["violations"] = list(self._violations)
+        for key in ("min_h_mv", "min_h_en_mv", "min_separation_m"):
             if not np.isfinite(inv[key]):
                 inv[key] = None
         cnt = max(self._eso_count, 1)
@@ -578,6 +736,7 @@ class Simulation:
             "coverage_lost_s": [round(t, 3) for t in self._coverage_ends],
             "events": [e.to_dict() for e in self.events if e.kind == "mode"],
             "alerts": [e.to_dict() for e in self.events if e.kind == "alert"],
+            "dock_events": [e.to_dict() for e in self.events if e.kind in ("queued", "dequeued")],
             "n_edits": len(self.edits),
             "invariants": inv,
             "final": {
