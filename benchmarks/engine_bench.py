@@ -64,6 +64,10 @@ def main() -> None:
     for r in engine_table(args.quick):
         print(f"{r['case']:24s} {r['sim_s']:6.1f} {r['wall_per_sim_s']:15.4f} {r['rtf']:12.1f} "
               f"{r['step_ms']:8.3f} {r['cvt_ms']:8.2f}")
+    from water_bench import print_table, water_table  # real waters (issue #8): own module, own section
+
+    print()
+    print_table(water_table(args.quick))
     try:
         from coverage_bench import coverage_table
     except ImportError:

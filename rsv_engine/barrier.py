@@ -150,6 +150,11 @@ class EnergyQP:
 K_LAND = 4  # nearest coast/island segments per boat that may enter its QP
 K_NEIGHBOURS = 4  # nearest other boats per boat that may enter its QP
 PLAN_MARGIN_M = 0.2  # slack of the "may become active this interval" test
+# [reading] The keep-apart CBF acts on the commanded velocity; the boats track it with a lag (yaw rate,
+# differentiators), so the barrier keeps this much more than d_safe and the tracked separation stays
+# above d_safe - 0.1 m (the reported invariant). The keep-in CBF needs no margin: its clearance is itself
+# the margin to land.
+SEPARATION_MARGIN_M = 0.3
 ROW_ENERGY, ROW_LAND, ROW_COLLISION = 0, 1, 2
 _ROW_NAMES = {ROW_ENERGY: "energy", ROW_LAND: "land", ROW_COLLISION: "collision"}
 
@@ -193,7 +198,7 @@ class SafetyFilter:
         self.n = n_vehicles
         self.alpha_land = land_alpha_per_s
         self.alpha_col = collision_alpha_per_s
-        self.d_safe = d_safe_m
+        self.d_safe = d_safe_m + SEPARATION_MARGIN_M if d_safe_m > 0 else 0.0
         self.k = 1 + K_LAND + K_NEIGHBOURS
         self.segments: FloatArray = np.zeros((0, 2, 2))
         self._seg = np.full((n_vehicles, K_LAND), -1, dtype=np.intp)

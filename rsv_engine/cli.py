@@ -156,6 +156,55 @@ def _cmd_schema(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export_geojson(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from rsv_engine.geo import GeoFrame
+    from rsv_engine.geojson import export_geojson
+    from rsv_engine.logfile import LogError, load_log
+    from rsv_engine.scenario import Scenario
+
+    src = Path(args.source)
+    tracks = None
+    if src.is_dir():
+        src = src / "run.mcap"
+    if src.suffix == ".mcap":
+        if not src.is_file():
+            raise CliError(f"{src}: no such run log")
+        try:
+            log = load_log(src)
+        except LogError as exc:
+            raise CliError(str(exc)) from None
+        if log.scenario is None:
+            raise CliError(f"{src}: the log has no scenario")
+        try:
+            scenario = Scenario.model_validate(log.scenario)
+        except ValidationError as exc:
+            raise CliError(f"{src}: invalid scenario in the log: {format_validation_error(exc)}") from None
+        tracks = {vid: np.column_stack([tr.values["x"], tr.values["y"]]) for vid, tr in log.vehicles.items()}
+    else:
+        scenario = load_scenario(args.source, None)
+    frame = None
+    if args.origin is not None:
+        try:
+            lon, lat = (float(x) for x in args.origin.split(","))
+            frame = GeoFrame(lon, lat, args.projection)
+        except ValueError:
+            raise CliError(f"--origin {args.origin}: expected LON,LAT in degrees") from None
+    elif scenario.geo is None:
+        raise CliError(f"{args.source}: the scenario has no geographic origin (geo); give --origin LON,LAT")
+    doc = export_geojson(scenario, frame=frame, tracks=tracks)
+    text = json.dumps(doc, separators=(",", ":"))
+    if args.out is None or args.out == "-":
+        print(text)
+    else:
+        try:
+            Path(args.out).write_text(text + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise CliError(f"--out {args.out}: cannot write ({exc.strerror})") from None
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rsv", description="Long-duration energy-aware coverage control of robotic surface vehicles."
@@ -185,6 +234,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_preset)
     p = sub.add_parser("schema", help="print the scenario JSON schema")
     p.set_defaults(func=_cmd_schema)
+    p = sub.add_parser("export-geojson", help="the area, docks and vehicle tracks of a run or scenario in lon/lat")
+    p.add_argument("source", metavar="RUN_OR_SCENARIO", help="a run directory, its run.mcap, or a scenario JSON file")
+    p.add_argument("--out", help="output file (default: stdout)")
+    p.add_argument("--origin", help="LON,LAT of the local frame's origin, for a scenario drawn in metres")
+    p.add_argument("--projection", choices=["aeqd", "tmerc"], default="aeqd", help="with --origin (default aeqd)")
+    p.set_defaults(func=_cmd_export_geojson)
 
     from rsv_engine import logcli
 

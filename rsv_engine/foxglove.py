@@ -21,7 +21,9 @@ __all__ = [
     "LINE_LOOP",
     "SceneBuilder",
     "event_log",
+    "land_entities",
     "log_message",
+    "path_entity",
     "scene_update",
     "timestamp",
 ]
@@ -237,7 +239,7 @@ class SceneBuilder:
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> SceneBuilder:
         b = scenario.battery
-        return cls(
+        builder = cls(
             scenario.exterior(),
             e_min_mv=b.e_min_mv,
             e_max_mv=b.e_max_mv,
@@ -245,6 +247,8 @@ class SceneBuilder:
             stations=[(s.id, float(s.position[0]), float(s.position[1]), float(s.radius_m)) for s in scenario.stations],
             gaussians=[(c.mean[0], c.mean[1], c.sigma[0], c.sigma[1], c.weight) for c in scenario.density.components],
         )
+        builder._static.extend(land_entities(_STAMP_PLACEHOLDER, scenario))  # real waters (water.py)
+        return builder
 
     def battery_color(self, h_en_mv: float) -> dict[str, float]:
         if h_en_mv <= self.trigger_mv:
@@ -272,10 +276,13 @@ class SceneBuilder:
         cells: Sequence[Sequence[np.ndarray]] = (),
         centroids: np.ndarray | None = None,
         H: float | None = None,
+        paths: Sequence[np.ndarray] = (),
     ) -> list[dict[str, Any]]:
         """Voronoi edges, centroids, status and the vehicles. Per-vehicle sequences have length N; `cells`
         are the rings (M, 2) of each cell, `centroids` (K, 2)."""
         out: list[dict[str, Any]] = []
+        if len(paths):
+            out.append(path_entity(stamp, paths))
         if len(cells):
             points: list[dict[str, float]] = []
             indices: list[int] = []
@@ -377,6 +384,55 @@ class SceneBuilder:
         if dyn:
             parts.append(dyn)
         return b'{"deletions":[],"entities":[' + b",".join(parts) + b"]}"
+
+
+# --- real waters: land, the clearance line, planned paths ----------------------------------------------
+
+_LAND_COLOR = {"r": 0.45, "g": 0.38, "b": 0.25, "a": 0.9}
+_CLEARANCE_COLOR = {"r": 1.0, "g": 0.55, "b": 0.1, "a": 0.7}
+_PATH_COLOR = {"r": 0.95, "g": 0.95, "b": 0.3, "a": 0.9}
+LAND_MARGIN = 0.08  # land is drawn this fraction of the area's extent beyond the water
+
+
+def land_entities(stamp: Any, scenario: Scenario) -> list[dict[str, Any]]:
+    """Static entities of a scenario's land: `land` (the area around the water and the islands, as
+    triangles) and `clearance` (the line `clearance_m` from land that boats keep inside, LINE_LOOPs)."""
+    import shapely
+    from shapely.geometry import Polygon, box
+
+    from rsv_engine.water import Water
+
+    water = scenario.polygon()
+    x0, y0, x1, y1 = water.bounds
+    pad = LAND_MARGIN * max(x1 - x0, y1 - y0)
+    land = box(x0 - pad, y0 - pad, x1 + pad, y1 + pad).difference(Polygon(water.exterior))
+    land = shapely.union(land, shapely.union_all([Polygon(r) for r in water.interiors])) if water.interiors else land
+    tris = shapely.get_parts(shapely.constrained_delaunay_triangles(land))
+    points: list[dict[str, float]] = []
+    for t in tris:
+        c = np.asarray(t.exterior.coords)[:3]
+        points.extend({"x": float(px), "y": float(py), "z": -0.02} for px, py in c[:, :2])
+    out = [_entity(stamp, "land", triangles=[{"pose": _pose(0.0, 0.0), "points": points, "color": _LAND_COLOR,
+                                               "colors": [], "indices": []}])]
+    rings = Water(water, clearance_m=scenario.clearance_m).clearance_rings() if scenario.clearance_m > 0 else []
+    lines = [_line(LINE_LOOP, [{"x": float(px), "y": float(py), "z": 0.0} for px, py in r[:-1]], _CLEARANCE_COLOR,
+                   thickness_px=1.0) for r in rings if len(r) > 3]
+    out.append(_entity(stamp, "clearance", lines=lines))
+    return out
+
+
+def path_entity(stamp: dict[str, int], paths: Sequence[np.ndarray]) -> dict[str, Any]:
+    """Dynamic entity `paths`: each boat's planned path (its vertices (K, 2), boat first) as one LINE_LIST."""
+    points: list[dict[str, float]] = []
+    indices: list[int] = []
+    for path in paths:
+        pts = np.asarray(path, dtype=float).tolist()
+        if len(pts) < 3:
+            continue  # a straight run to the target: the arrow already says it
+        k0 = len(points)
+        points.extend({"x": px, "y": py, "z": 0.05} for px, py in pts)
+        indices.extend(chain.from_iterable((k0 + i, k0 + i + 1) for i in range(len(pts) - 1)))
+    return _entity(stamp, "paths", lines=[_line(LINE_LIST, points, _PATH_COLOR, indices=indices)] if points else [])
 
 
 def scene_update(t_s: float, builder: SceneBuilder, **dynamic: Any) -> dict[str, Any]:

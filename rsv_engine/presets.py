@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from rsv_engine.scenario import DensitySpec, GaussianSpec, Scenario, StationSpec, VehicleSpec
+from rsv_engine.scenario import DensitySpec, GaussianSpec, RegionSpec, Scenario, StationSpec, VehicleSpec
 
 __all__ = ["PRESETS", "get_preset", "preset_names", "random_fleet"]
 
@@ -47,25 +47,64 @@ def hotspot() -> Scenario:
     return base.model_copy(update={"name": "hotspot", "density": density})
 
 
+def _fleet(starts: list[tuple[float, float]], homes: list[str], energies: list[float]) -> list[VehicleSpec]:
+    return [
+        VehicleSpec(id=f"rsv{i + 1}", position=(float(x), float(y)), heading_rad=0.0, energy_mv=float(e), station=h)
+        for i, ((x, y), h, e) in enumerate(zip(starts, homes, energies, strict=True))
+    ]
+
+
 def harbour() -> Scenario:
-    """A non-convex L-shaped area (a harbour basin) with two shared charging stations."""
-    region = [(0.0, 0.0), (120.0, 0.0), (120.0, 40.0), (50.0, 40.0), (50.0, 100.0), (0.0, 100.0)]
+    """A harbour basin with an island, a 20 m wide channel to the east and a dock at each end of the channel
+    (one at its mouth, one at its head), each shared by three boats (capacity 1: they queue)."""
+    exterior = [(0.0, 0.0), (100.0, 0.0), (100.0, 30.0), (200.0, 30.0), (200.0, 50.0), (100.0, 50.0),
+                (100.0, 100.0), (0.0, 100.0)]
+    island = [(35.0, 40.0), (60.0, 35.0), (65.0, 55.0), (45.0, 65.0), (30.0, 55.0)]
     stations = [
-        StationSpec(id="dock_a", position=(5.0, 5.0), radius_m=1.5),
-        StationSpec(id="dock_b", position=(115.0, 5.0), radius_m=1.5),
+        StationSpec(id="dock_mouth", position=(104.0, 40.0), radius_m=1.5),
+        StationSpec(id="dock_head", position=(196.0, 40.0), radius_m=1.5),
     ]
-    starts = [(10, 20), (30, 10), (60, 20), (90, 30), (20, 70), (40, 90)]
-    vehicles = [
-        VehicleSpec(
-            id=f"rsv{i + 1}",
-            position=(float(x), float(y)),
-            heading_rad=0.0,
-            energy_mv=3500.0 + 100.0 * i,
-            station="dock_a" if x < 50 else "dock_b",
-        )
-        for i, (x, y) in enumerate(starts)
+    starts = [(15.0, 15.0), (80.0, 15.0), (15.0, 85.0), (80.0, 85.0), (130.0, 40.0), (170.0, 40.0)]
+    homes = ["dock_mouth", "dock_mouth", "dock_mouth", "dock_head", "dock_head", "dock_head"]
+    energies = [3650.0, 3750.0, 3900.0, 3800.0, 3700.0, 4000.0]
+    return Scenario(
+        name="harbour", region=RegionSpec(exterior=exterior, holes=[island]), stations=stations,
+        vehicles=_fleet(starts, homes, energies), duration_s=3600.0,
+    )
+
+
+def archipelago() -> Scenario:
+    """A 300 m bay with three islands, twelve boats sharing three docks, traffic hotspots between islands."""
+    exterior = [(0.0, 0.0), (300.0, 0.0), (300.0, 120.0), (270.0, 170.0), (300.0, 220.0), (220.0, 240.0),
+                (160.0, 200.0), (110.0, 250.0), (40.0, 230.0), (0.0, 160.0)]
+    islands = [
+        [(60.0, 60.0), (95.0, 50.0), (110.0, 80.0), (85.0, 105.0), (55.0, 90.0)],
+        [(170.0, 40.0), (205.0, 45.0), (215.0, 75.0), (185.0, 90.0), (160.0, 70.0)],
+        [(120.0, 140.0), (150.0, 130.0), (165.0, 160.0), (140.0, 180.0), (115.0, 165.0)],
     ]
-    return Scenario(name="harbour", region=region, stations=stations, vehicles=vehicles, duration_s=900.0)
+    stations = [
+        StationSpec(id="dock_w", position=(6.0, 20.0), radius_m=1.5),
+        StationSpec(id="dock_e", position=(294.0, 20.0), radius_m=1.5),
+        StationSpec(id="dock_n", position=(110.0, 240.0), radius_m=1.5),
+    ]
+    starts = [(20.0, 40.0), (40.0, 20.0), (30.0, 130.0), (60.0, 190.0), (250.0, 30.0), (270.0, 80.0),
+              (230.0, 120.0), (240.0, 200.0), (100.0, 220.0), (140.0, 110.0), (190.0, 150.0), (130.0, 20.0)]
+    homes = ["dock_w", "dock_w", "dock_w", "dock_n", "dock_e", "dock_e", "dock_e", "dock_n", "dock_n",
+             "dock_w", "dock_n", "dock_e"]
+    energies = [3700.0, 3850.0, 4000.0, 3750.0, 3720.0, 3900.0, 4050.0, 3800.0, 3950.0, 4100.0, 3650.0, 4150.0]
+    density = DensitySpec(
+        kind="gaussian_mixture",
+        floor=0.2,
+        components=[
+            GaussianSpec(mean=(130.0, 110.0), sigma=(25.0, 20.0), weight=3.0),  # the passage between islands
+            GaussianSpec(mean=(240.0, 100.0), sigma=(20.0, 30.0), weight=2.0),  # the eastern approach
+            GaussianSpec(mean=(60.0, 170.0), sigma=(20.0, 20.0), weight=1.5),  # the north-west cove
+        ],
+    )
+    return Scenario(
+        name="archipelago", region=RegionSpec(exterior=exterior, holes=islands), density=density,
+        stations=stations, vehicles=_fleet(starts, homes, energies), duration_s=3600.0,
+    )
 
 
 def random_fleet(n: int, *, seed: int = 0, size_m: float = 1000.0, mixture: bool = False) -> Scenario:
@@ -106,7 +145,9 @@ def random_fleet(n: int, *, seed: int = 0, size_m: float = 1000.0, mixture: bool
     )
 
 
-PRESETS: dict[str, Callable[[], Scenario]] = {"paper": paper, "hotspot": hotspot, "harbour": harbour}
+PRESETS: dict[str, Callable[[], Scenario]] = {
+    "paper": paper, "hotspot": hotspot, "harbour": harbour, "archipelago": archipelago,
+}
 
 
 def preset_names() -> list[str]:

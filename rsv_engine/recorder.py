@@ -440,5 +440,6 @@ class McapRecorder(SimObserverBase):
             cells=partition.cells if partition is not None else (),
             centroids=partition.centroids if partition is not None else None,
             H=float(partition.H) if partition is not None else None,
+            paths=getattr(sim, "paths", ()),
         )
         self._write_bytes("/scene", t, data)

@@ -211,6 +211,7 @@ class Simulation:
         self._extra_constraints_near = False
         self._q0 = np.zeros((n, 2))
         self._keep_clear = np.full(n, scenario.clearance_m)
+        self._on_land = np.zeros(n, dtype=bool)
         self._safety_alerted: set[tuple[int, tuple[str, ...]]] = set()
         self.paths: tuple[FloatArray, ...] = ()
         if not self.water.convex:
@@ -414,7 +415,7 @@ class Simulation:
         if self._extra_constraints_near:
             # Keep-in and keep-apart CBFs (barrier.SafetyFilter); only planned rows, only boats that need them.
             self._q0 = q_star
-            A, b_rows = self.safety.rows(p, self._keep_clear, ~shapely.intersects_xy(self._region, p[:, 0], p[:, 1]))
+            A, b_rows = self.safety.rows(p, self._keep_clear, self._on_land)
             q_star, alerts = self.safety.solve(q_star, q_c, n_grad, b_en, A, b_rows)
             self._safety_alerts(alerts)
         else:
@@ -619,6 +620,8 @@ class Simulation:
         berthed = (self.modes != Mode.COVER) & inside_station(p, self._station, self._radius) & ~self.docks.queued
         self._keep_clear = np.where(berthed, np.maximum(0.0, sc.clearance_m - self._radius), sc.clearance_m)
         _, dist, idx = self.water.nearest_land(p, k=_barrier.K_LAND)
+        # Which side of the coast each boat is on, held over the interval (it moves < reach).
+        self._on_land = ~shapely.intersects_xy(self._region, p[:, 0], p[:, 1])
         near = self.safety.plan(p, (dist, idx), self._keep_clear, speed, reach, land_segments=self.water.segments)
         self._extra_constraints_near = bool(near or self.docks.queued.any())
 

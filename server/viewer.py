@@ -361,6 +361,8 @@ class _Handles:
     labels: list[Any] = field(default_factory=list)
     controls: dict[str, Any] = field(default_factory=dict)
     station_key: tuple[Any, ...] = ()
+    water: list[Any] = field(default_factory=list)  # islands and the clearance line (static)
+    paths: Any | None = None  # planned paths (dynamic)
 
 
 class _ClientView:
@@ -810,7 +812,7 @@ class FleetViewer:
                 h.rings,
                 h.chargers,
             ]
-            nodes += [h.outline, h.heat, *h.labels, *h.controls.values()]
+            nodes += [h.outline, h.heat, *h.labels, *h.controls.values(), *h.water, h.paths]
             for node in nodes:
                 if node is not None:
                     with contextlib.suppress(Exception):
@@ -918,6 +920,7 @@ class FleetViewer:
             thickness_units="screen",
         )
         h = _Handles(n, boats, bars, bar_frames, centroids, edges, trails, links, rings, chargers, outline)
+        self._draw_water(scene, feed, h)
         if view.labels_on is None:
             view.labels_on = n <= LABELS_DEFAULT_MAX_N
             view.gui["labels"].value = view.labels_on
@@ -941,7 +944,7 @@ class FleetViewer:
             ny = HEATMAP_PX if hgt >= w else max(8, round(HEATMAP_PX * hgt / w))
             phi = density_grid(sf.density, bounds, nx, ny)
             gx, gy = np.meshgrid(np.linspace(bounds[0], bounds[2], nx), np.linspace(bounds[1], bounds[3], ny))
-            inside = contains_xy(Polygon(region), gx, gy)
+            inside = contains_xy(self._water_polygon(feed, region), gx, gy)
             feed.heat = (sf.density_key, heat_image(phi, inside))
         img = feed.heat[1]
         center = ((bounds[0] + bounds[2]) / 2, (bounds[1] + bounds[3]) / 2, -0.02)
@@ -1036,6 +1039,7 @@ class FleetViewer:
                 links[:, :, 2] = 0.06
                 h.links.points = links
                 self._update_heat(view, h, feed, sf)
+                self._update_paths(h, feed)
                 self._update_stations(view, h, sf)
                 if now - view.last_trail >= 1.0 / TRAIL_HZ:
                     view.last_trail = now
@@ -1054,6 +1058,66 @@ class FleetViewer:
                     client.camera.look_at = (float(c[0]), float(c[1] + 0.04 * ext), 0.0)
             self._update_status(view, sf)
             view.pushed_seq = sf.seq
+
+    # ----------------------------------------------------------------------------- real waters
+
+    @staticmethod
+    def _water_polygon(feed: _RunFeed, region: npt.NDArray[np.float64]) -> Polygon:
+        """The run's water with its islands as holes (the outline alone when the scenario has none)."""
+        reg = (feed.scenario or {}).get("region")
+        holes = reg.get("holes", []) if isinstance(reg, dict) else []
+        with contextlib.suppress(Exception):
+            return Polygon(region, [np.asarray(hh, dtype=float) for hh in holes])
+        return Polygon(region)
+
+    def _draw_water(self, scene: Any, feed: _RunFeed, h: _Handles) -> None:
+        """Islands (land-coloured outlines, thick), the clearance line boats keep inside, the paths node."""
+        region = feed.region
+        if region is None:
+            return
+        poly = self._water_polygon(feed, region)
+        clearance = float((feed.scenario or {}).get("clearance_m", 2.0) or 0.0)
+        segs: list[npt.NDArray[np.float64]] = []
+        for ring in poly.interiors:
+            c = np.asarray(ring.coords)[:, :2]
+            segs.append(np.stack([c[:-1], c[1:]], axis=1))
+        if segs:
+            pts = np.concatenate(segs)
+            pts = np.concatenate([pts, np.full(pts.shape[:2] + (1,), 0.1)], axis=-1).astype(np.float32)
+            h.water.append(scene.add_line_segments("/area/islands", pts, colors=(140, 115, 75),
+                                                   thickness=4.0, thickness_units="screen"))
+        if clearance > 0:
+            with contextlib.suppress(Exception):
+                from rsv_engine.water import Water
+
+                rings = Water(poly, clearance_m=clearance).clearance_rings()
+                cs = [np.stack([r[:-1], r[1:]], axis=1) for r in rings if len(r) > 2]
+                if cs:
+                    pts = np.concatenate(cs)
+                    pts = np.concatenate([pts, np.full(pts.shape[:2] + (1,), 0.08)], axis=-1).astype(np.float32)
+                    h.water.append(scene.add_line_segments("/area/clearance", pts, colors=(255, 140, 26),
+                                                           thickness=1.2, thickness_units="screen"))
+        h.paths = scene.add_line_segments("/fleet/paths", np.zeros((1, 2, 3), dtype=np.float32),
+                                          colors=(242, 242, 77), thickness=2.0, thickness_units="screen")
+        h.paths.visible = False
+
+    @staticmethod
+    def _update_paths(h: _Handles, feed: _RunFeed) -> None:
+        """Each boat's planned path (from the frame) when it bends round land."""
+        if h.paths is None:
+            return
+        segs = []
+        for v in (feed.frame or {}).get("vehicles", []):
+            path = v.get("path")
+            if path and len(path) > 2:
+                a = np.asarray(path, dtype=float)
+                segs.append(np.stack([a[:-1], a[1:]], axis=1))
+        if not segs:
+            h.paths.visible = False
+            return
+        pts = np.concatenate(segs)
+        h.paths.points = np.concatenate([pts, np.full(pts.shape[:2] + (1,), 0.12)], axis=-1).astype(np.float32)
+        h.paths.visible = True
 
     def _update_trails(self, view: _ClientView, h: _Handles, feed: _RunFeed, sf: SceneFrame) -> None:
         k = min(len(feed.trail), int(view.trail_s * TRAIL_HZ))

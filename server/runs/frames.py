@@ -107,6 +107,8 @@ def frame_metrics(frame: dict[str, Any]) -> dict[str, float | int | None]:
         "mean_energy_mv": sum(energies) / len(energies) if energies else None,
         "min_h_en_mv": min(margins) if margins else None,
         "n_vehicles": len(vehicles),
+        "min_separation_m": (frame.get("invariants") or {}).get("min_separation_m"),
+        "max_outside_m": (frame.get("invariants") or {}).get("max_outside_m"),
     }
     for mode in ("COVER", "RETURN", "CHARGE", "LEAVE"):
         metrics[f"n_{mode.lower()}"] = sum(1 for v in vehicles if v["mode"] == mode)
@@ -169,6 +171,12 @@ def build_frame(
         }
         for i, vid in enumerate(st.ids)
     ]
+    # Real waters: each boat's planned path when it bends (else None), the invariants shown on the dashboard.
+    paths = getattr(sim, "paths", ())
+    for i, v in enumerate(vehicles):
+        v["path"] = _r(paths[i]) if i < len(paths) and len(paths[i]) > 2 else None
+    inv = getattr(sim, "_inv", {})
+    sep = inv.get("min_separation_m")
     part = sim.partition
     return {
         "type": "frame",
@@ -179,7 +187,12 @@ def build_frame(
         "vehicles": vehicles,
         "cells": cache.cells,
         "centroids": cache.centroids,
-        "stations": [{"id": s.id, "position": list(s.position), "radius_m": s.radius_m} for s in sc.stations],
+        "stations": [{"id": s.id, "position": list(s.position), "radius_m": s.radius_m, "capacity": s.capacity}
+                     for s in sc.stations],
+        "invariants": {
+            "min_separation_m": None if sep is None or not np.isfinite(sep) else round(float(sep), 4),
+            "max_outside_m": round(float(inv.get("max_outside_m", 0.0)), 4),
+        },
         "density": sc.density.model_dump(mode="json"),
         "battery": {"e_min_mv": sc.battery.e_min_mv, "e_max_mv": sc.battery.e_max_mv},
         "n_events": n_events,

@@ -141,3 +141,57 @@ def test_geojson_with_a_given_origin_and_tmerc():
 )
 def test_bad_geojson_names_the_field(region, prefix):
     assert prefix in message(lake(region=region))
+
+
+def test_export_geojson_round_trips_a_1km_harbour_within_1cm(tmp_path, capsys):
+    import json
+
+    from rsv_engine.cli import main
+    from rsv_engine.geojson import export_geojson
+    from rsv_engine.simulation import Simulation
+
+    gj = _lonlat_square(10.75, 59.9, 1000.0)
+    data = lake(region=gj, stations=[{"id": "dock", "position": [-400.0, -400.0], "capacity": 2}],
+                vehicles=[{"id": "b1", "position": [-300.0, -300.0], "energy_mv": 4000.0, "station": "dock"}])
+    sc = Scenario.model_validate(data)
+    doc = export_geojson(sc)
+    water = doc["features"][0]["geometry"]
+    assert water["type"] == "Polygon" and len(water["coordinates"]) == 2
+    scale = np.array([111_320.0 * math.cos(math.radians(59.9)), 111_320.0])
+    for got, src in zip(water["coordinates"], gj["coordinates"], strict=True):
+        got, src = np.array(got), np.array(src)
+        # Same vertices (orientation may be normalised to RFC 7946), within 1 cm.
+        d = np.hypot(*((got[:-1, None, :] - src[None, :-1, :]) * scale).transpose(2, 0, 1)).min(axis=1)
+        assert d.max() < 0.01
+    again = Scenario.model_validate({**data, "region": water, "geo": None})
+    assert np.abs(np.array(again.exterior()) - np.array(sc.exterior())).max() < 0.01
+    dock = next(f for f in doc["features"] if f["id"] == "dock:dock")
+    assert dock["properties"]["capacity"] == 2
+    # The CLI, from a scenario file and from a run's log (tracks as LineStrings).
+    path = tmp_path / "harbour.json"
+    path.write_text(sc.model_dump_json(), encoding="utf-8")
+    assert main(["export-geojson", str(path), "--out", str(tmp_path / "a.geojson")]) == 0
+    assert json.loads((tmp_path / "a.geojson").read_text())["features"][0]["id"] == "water"
+    from rsv_engine.recorder import McapRecorder
+
+    run = tmp_path / "run"
+    run.mkdir()
+    short = sc.model_copy(update={"duration_s": 1.0})
+    with McapRecorder(run / "run.mcap") as rec:
+        Simulation(short, observers=[rec]).run()
+    assert main(["export-geojson", str(run)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    track = next(f for f in out["features"] if f["id"] == "vehicle:b1")["geometry"]
+    assert track["type"] == "LineString" and len(track["coordinates"]) > 5
+    assert abs(track["coordinates"][0][0] - 10.75) < 0.02
+
+
+def test_export_geojson_needs_an_origin_for_a_metric_scenario(tmp_path, capsys):
+    from rsv_engine.cli import main
+
+    path = tmp_path / "paper.json"
+    path.write_text(get_preset("paper").model_dump_json(), encoding="utf-8")
+    assert main(["export-geojson", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--origin" in err
+    assert main(["export-geojson", str(path), "--origin", "10.0,59.0"]) == 0
