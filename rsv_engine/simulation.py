@@ -194,6 +194,15 @@ class Simulation:
         self._h_en = np.zeros(n)
         self._h = np.zeros(n)
         self._target_now = p0.copy()
+        # Per-interval guidance inputs, refreshed at each CVT update / mode change (10 Hz) [reading]:
+        # the point steered to (the target, or the station in RETURN / CHARGE), the anchor and offset of the
+        # energy reserve eps(p) = E_res + K_dis / v_ret max(|p - anchor| + offset - d_ch, 0), and whether any
+        # vehicle may need a constraint beyond the energy one this interval (the compiled step then defers to
+        # the numpy step). Convex water: anchor = station, offset = 0, no extra constraint (the paper's step).
+        self._goal = p0.copy()
+        self._eps_anchor = self._station.copy()
+        self._eps_offset_m = np.zeros(n)
+        self._extra_constraints_near = False
         # Invariant monitors.
         self._inv = {
             "min_energy_mv": float(z[ENERGY].min()), "max_energy_mv": float(z[ENERGY].max()),
@@ -337,7 +346,8 @@ class Simulation:
         modes = next_modes(self.modes, h_en, energy, inside, trigger_mv=bg.trigger_mv, full_mv=self._full_mv)
         repartition = self.step_index % self._cvt_every == 0 or self._edit_forces_cvt
         self._edit_forces_cvt = False
-        if np.any(modes != self.modes):
+        modes_changed = bool(np.any(modes != self.modes))
+        if modes_changed:
             for i in np.flatnonzero(modes != self.modes):
                 self._emit(Event(self.t_s, "mode", self.ids[i], Mode(self.modes[i]).name, Mode(modes[i]).name,
                                  float(energy[i]), f"{self.ids[i]}: {Mode(self.modes[i]).name} -> "
@@ -350,11 +360,14 @@ class Simulation:
                 self._pc_reset = True
         if repartition:
             self._update_partition(p)
+            self._update_goals()
+        elif modes_changed:
+            self._update_goals()
         self._check_coverage(p)
 
         # Position guidance (4) toward the centroid, or the station in RETURN / CHARGE.
         active = self.active
-        target = np.where(active[:, None], self._targets, self._station)
+        target = self._goal
         self._target_now = target
         ff = saturate_norm(self._pc_filter.update(self._targets, dt), g.centroid_rate_max_m_per_s)
         q_c = nominal_velocity(p, target, ff, active, k_q=g.k_q_m_per_s, delta_q=g.delta_q_m)
@@ -503,6 +516,13 @@ class Simulation:
             self._pc_reset = False
         for ob in self.observers:
             ob.on_coverage(self, part)
+
+    def _update_goals(self) -> None:
+        """The goals (N, 2), eps anchors (N, 2), offsets (N,) and the extra-constraint flag of this interval."""
+        self._goal = np.where(self.active[:, None], self._targets, self._station)
+        self._eps_anchor = self._station.copy()
+        self._eps_offset_m = np.zeros(self.n)
+        self._extra_constraints_near = False
 
     def _check_coverage(self, p: FloatArray) -> None:
         if self.active.all():
