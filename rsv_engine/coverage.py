@@ -50,6 +50,8 @@ _WINDOWED_PAIR_COST = 16
 _DENSE_CHUNK = 1 << 14  # ~128 kB temporaries stay in cache
 # Above this many edges the convex "vertex inside region" test goes to GEOS instead of an (M, E) numpy test.
 _NUMPY_INSIDE_MAX_EDGES = 64
+# Segments per quarter circle of the arcs of the water shrunk by the clearance (see `_shrunk_from_wkb`).
+_SHRINK_QUAD_SEGS = 16
 _SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
 _NEXT = np.array([1, 2, 0])  # corner k -> k + 1 (mod 3)
@@ -58,25 +60,32 @@ _PREV = np.array([2, 0, 1])  # corner k -> k + 2 (mod 3)
 
 @dataclass(frozen=True, eq=False)
 class Partition:
-    """Voronoi partition of the region for N sites, with the integrals of eq. (3)."""
+    """Voronoi partition of the water for N sites, with the integrals of eq. (3)."""
 
     cells: tuple[tuple[FloatArray, ...], ...]
     """Per site, the exterior rings of its cell: one (M, 2) array per connected piece, CCW, not closed.
-    Sites at the same point share one cell (the same rings). A site whose cell misses the region has ()."""
+    Sites at the same point share one cell (the same rings). A site whose cell misses the water has ()."""
     centroids: FloatArray
     """Mass centroids p_c = int_V g phi / M. Shape (N, 2)."""
     targets: FloatArray
-    """Centroids, moved to the nearest point of the site's cell (else of the region) where a centroid
-    falls outside a non-convex region. Shape (N, 2)."""
+    """Where each vehicle is sent: its centroid where that lies in the water at least `clearance_m` from
+    land, else the nearest point of its cell within the shrunk water, else of the shrunk water. Shape (N, 2)."""
     masses: FloatArray
     """M_i = int_{V_i} phi. Shape (N,)."""
     costs: FloatArray
     """int_{V_i} |p_i - g|^2 phi. Shape (N,)."""
     H: float
     """Locational cost, the sum of `costs`."""
+    holes: tuple[tuple[FloatArray, ...], ...] = ()
+    """Per site, the interior rings of its cell's pieces (islands inside the cell): (M, 2) arrays, CW, not
+    closed; () for a cell without holes. Left empty by the caller, it is filled with () per site."""
 
     def __post_init__(self) -> None:
         n = len(self.cells)
+        if not self.holes:
+            object.__setattr__(self, "holes", ((),) * n)
+        if len(self.holes) != n:
+            raise ValueError(f"holes: expected {n} entries, got {len(self.holes)}")
         for name, shape in (("centroids", (n, 2)), ("targets", (n, 2)), ("masses", (n,)), ("costs", (n,))):
             arr = getattr(self, name)
             if arr.shape != shape:
@@ -131,7 +140,26 @@ def _region_from_wkb(wkb: bytes) -> _Region:
     same = idx[1:] == idx[:-1]
     e0, e1 = coords[:-1][same], coords[1:][same]
     lo, hi = np.minimum(e0, e1), np.maximum(e0, e1)
+    shapely.prepare(region)
     return _Region(region, convex, ring, d, edges, bounds, float(region.area), lo, hi)
+
+
+def _shrunk(region: shapely.Geometry, clearance_m: float) -> shapely.Geometry:
+    """The water at least clearance_m from land (the region itself for 0; may be empty)."""
+    if clearance_m == 0.0:
+        return _region(region).geom
+    return _shrunk_from_wkb(region.wkb, clearance_m)
+
+
+@functools.lru_cache(maxsize=64)
+def _shrunk_from_wkb(wkb: bytes, clearance_m: float) -> shapely.Geometry:
+    # GEOS draws the arcs of a buffer (around the convex corners of land: hole corners, reflex corners of
+    # the coast) as chords between points on the circle; a chord comes within r cos(pi / (4 q)) of the
+    # corner. Buffering by clearance / cos(pi / (4 q)) keeps every point of the result >= clearance from land.
+    dist = clearance_m / math.cos(math.pi / (4 * _SHRINK_QUAD_SEGS))
+    shrunk = shapely.buffer(_region_from_wkb(wkb).geom, -dist, quad_segs=_SHRINK_QUAD_SEGS)
+    shapely.prepare(shrunk)
+    return shrunk
 
 
 def _inside_convex(reg: _Region, xy: FloatArray) -> BoolArray:
@@ -737,7 +765,7 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density) -> _Moments:
 
 def _empty_partition() -> Partition:
     z2, z1 = np.zeros((0, 2)), np.zeros(0)
-    return Partition(cells=(), centroids=z2, targets=z2.copy(), masses=z1, costs=z1.copy(), H=0.0)
+    return Partition(cells=(), centroids=z2, targets=z2.copy(), masses=z1, costs=z1.copy(), H=0.0, holes=())
 
 
 def _centroids(mom: _Moments, sites: FloatArray, region: shapely.Geometry) -> FloatArray:
@@ -754,42 +782,67 @@ def _centroids(mom: _Moments, sites: FloatArray, region: shapely.Geometry) -> Fl
     return out
 
 
-def _targets(centroids: FloatArray, cells: _Cells, reg: _Region) -> FloatArray:
-    """Centroids (n, 2) moved inside a non-convex region: to the nearest point of their own cell (which the
-    region contains), else of the region. A centroid of a convex region's cell is in that convex cell."""
+def _cell_geometry(cells: _Cells, i: int) -> shapely.Geometry | None:
+    """The clipped cell of distinct site i as a shapely geometry (None if it misses the water)."""
+    if cells.geoms is not None and cells.geoms[i] is not None:
+        return cells.geoms[i]
+    rings = np.flatnonzero(cells.ring_site == i)  # cells not clipped by GEOS: exterior rings only
+    if rings.size == 0:
+        return None
+    polys = [shapely.Polygon(cells.verts[cells.ring_start[r] : cells.ring_start[r] + cells.ring_len[r]])
+             for r in rings]
+    return polys[0] if len(polys) == 1 else shapely.MultiPolygon(polys)
+
+
+def _targets(centroids: FloatArray, cells: _Cells, reg: _Region, water: shapely.Geometry) -> FloatArray:
+    """Centroids (n, 2) moved into `water` (the region shrunk by the clearance, or the region itself):
+    to the nearest point of their own cell within it, else of it. A centroid of a convex region's cell is
+    in that convex cell, hence in the region."""
     targets = centroids.copy()
-    if reg.convex:
+    if water is reg.geom and reg.convex:
         return targets
-    out = np.flatnonzero(~shapely.intersects_xy(reg.geom, centroids[:, 0], centroids[:, 1]))
-    if out.size:
-        own = cells.geoms[out] if cells.geoms is not None else np.full(out.size, None, dtype=object)
-        has = np.array([g is not None and not g.is_empty for g in own], dtype=bool)
-        if np.any(has):
-            lines = shapely.shortest_line(own[has], shapely.points(centroids[out[has]]))
-            targets[out[has]] = shapely.get_coordinates(lines)[0::2]
-        targets[out[~has]] = nearest_inside(centroids[out[~has]], reg.geom)
+    if water.is_empty:
+        # [reading] A clearance wider than the water leaves nothing: keep the targets in the water itself.
+        water = reg.geom
+    out = np.flatnonzero(~shapely.intersects_xy(water, centroids[:, 0], centroids[:, 1]))
+    for i in out:
+        own = _cell_geometry(cells, int(i))
+        if own is not None and water is not reg.geom:
+            own = shapely.intersection(own, water)
+        where = water if own is None or own.is_empty else own
+        line = shapely.shortest_line(where, shapely.Point(centroids[i]))
+        targets[i] = shapely.get_coordinates(line)[0]
     return targets
 
 
-def _ring_tuples(cells: _Cells, n: int) -> list[tuple[FloatArray, ...]]:
-    """Per distinct site, its exterior rings as read-only views of the vertex array."""
-    rings: list[list[FloatArray]] = [[] for _ in range(n)]
+def _ring_tuples(cells: _Cells, n: int) -> tuple[list[tuple[FloatArray, ...]], list[tuple[FloatArray, ...]]]:
+    """Per distinct site, its exterior rings and its interior rings as read-only views of the vertices."""
+    outer: list[list[FloatArray]] = [[] for _ in range(n)]
+    inner: list[list[FloatArray]] = [[] for _ in range(n)]
     verts = cells.verts
     verts.flags.writeable = False
-    for r in np.flatnonzero(cells.ring_exterior):
+    for r in range(cells.ring_start.size):
         s0 = cells.ring_start[r]
-        rings[cells.ring_site[r]].append(verts[s0 : s0 + cells.ring_len[r]])
-    return [tuple(x) for x in rings]
+        dest = outer if cells.ring_exterior[r] else inner
+        dest[cells.ring_site[r]].append(verts[s0 : s0 + cells.ring_len[r]])
+    return [tuple(x) for x in outer], [tuple(x) for x in inner]
 
 
-def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Density) -> Partition:
-    """Voronoi partition of `region` among the sites `positions` (N, 2) under `density` (eq. (3)).
+def partition(
+    positions: npt.ArrayLike, region: shapely.Polygon, density: Density, *, clearance_m: float = 0.0
+) -> Partition:
+    """Voronoi partition of the water `region` among the sites `positions` (N, 2) under `density` (eq. (3)).
 
-    Cells are clipped to the region (any simple polygon; pieces of a cell in a non-convex region are all
-    kept). Masses, centroids and costs are exact polygon integrals for a uniform density and Gauss-Legendre
-    boundary integrals of closed-form antiderivatives for a Gaussian mixture. Coincident sites share a cell
-    and split its mass and cost equally.
+    The region is a polygon, convex or not, with or without holes (islands). Cells are clipped to it; every
+    piece of a cell is kept, and a cell may enclose an island. Masses, centroids and costs are exact
+    boundary integrals over all rings of the clipped cells, hole rings included (they run clockwise, so
+    they subtract): polygon formulas for a uniform density, Gauss-Legendre rules on closed-form
+    antiderivatives for a Gaussian mixture. Coincident sites share a cell and split its mass and cost
+    equally. `targets` keep `clearance_m` (>= 0, in m) from land.
     """
+    clearance_m = float(clearance_m)
+    if not (math.isfinite(clearance_m) and clearance_m >= 0.0):
+        raise ValueError("clearance_m: must be finite and >= 0")
     pts = np.array(positions, dtype=np.float64)
     if pts.size == 0:
         return _empty_partition()
@@ -809,8 +862,8 @@ def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Densit
     cells = _voronoi_cells(sites, tri, reg, VERTEX_TOL_REL * half_diag)
     mom = _moments(cells, sites, density)
     centroids = _centroids(mom, sites, reg.geom)
-    targets = _targets(centroids, cells, reg)
-    rings = _ring_tuples(cells, n)
+    targets = _targets(centroids, cells, reg, _shrunk(region, clearance_m))
+    rings, holes = _ring_tuples(cells, n)
 
     # Back to the input sites: members of a group share the cell and split its integrals equally; the
     # cost moves to each member's own position, J_p = J_r + 2 (r - p).S_r + |r - p|^2 M, |r - p| <= tol.
@@ -823,6 +876,7 @@ def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Densit
     costs = (costs + np.einsum("ij,ij->i", shift, shift) * mom.mass[gi]) / mult
     return Partition(
         cells=tuple(rings[g] for g in gi),
+        holes=tuple(holes[g] for g in gi),
         centroids=centroids[gi],
         targets=targets[gi],
         masses=mom.mass[gi] / mult,

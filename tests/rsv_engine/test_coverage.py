@@ -26,7 +26,10 @@ MIXTURE = GaussianMixtureDensity(
 
 
 def _cell_geometry(p: Partition, i: int) -> shapely.Geometry:
-    return shapely.MultiPolygon([shapely.Polygon(r) for r in p.cells[i]])
+    pieces = shapely.MultiPolygon([shapely.Polygon(r) for r in p.cells[i]])
+    if not p.holes[i]:
+        return pieces
+    return pieces.difference(shapely.union_all([shapely.Polygon(h) for h in p.holes[i]]))
 
 
 def _subdivide(tri: np.ndarray, levels: int) -> np.ndarray:
@@ -322,6 +325,161 @@ def test_random_configurations_keep_partition_invariants() -> None:
             pts = np.round(pts / 25.0) * 25.0
         p = partition(pts, region, UNIFORM)
         _assert_partition_invariants(p, pts, region, region.area)
+
+
+# --- water with islands --------------------------------------------------------------------------------
+
+# The 100 m square with a notch in the top coast, a square island near the first bump of MIXTURE (its top
+# edge runs through the bump's centre) and a triangular one, given in opposite orientations on purpose.
+WATER = shapely.Polygon(
+    [(0, 0), (100, 0), (100, 100), (45, 100), (45, 85), (30, 85), (30, 100), (0, 100)],
+    [[(60, 55), (75, 55), (75, 70), (60, 70)], [(20, 20), (25, 40), (35, 25)]],
+)
+
+
+def _rect_second_moment(a: float, b: float, c: float, d: float, p: np.ndarray) -> float:
+    """int over [a, b] x [c, d] of |g - p|^2 dA."""
+    return (d - c) * ((b - p[0]) ** 3 - (a - p[0]) ** 3) / 3 + (b - a) * ((d - p[1]) ** 3 - (c - p[1]) ** 3) / 3
+
+
+def _land_distance(water: shapely.Polygon, pts: np.ndarray) -> np.ndarray:
+    """Distance (N,) from points in the water to the nearest land (coast or island)."""
+    return shapely.distance(water.boundary, shapely.points(pts))
+
+
+def _assert_targets_keep_clearance(p: Partition, water: shapely.Polygon, clearance: float) -> None:
+    assert np.all(shapely.intersects_xy(water, p.targets[:, 0], p.targets[:, 1])), "targets in the water"
+    assert np.all(_land_distance(water, p.targets) >= clearance - 1e-9), "targets keep the clearance"
+
+
+def test_square_with_square_hole_has_exact_uniform_integrals() -> None:
+    water = shapely.Polygon([(0, 0), (10, 0), (10, 10), (0, 10)], [[(6, 2), (8, 2), (8, 4), (6, 4)]])
+    site = np.array([3.0, 6.0])
+    p = partition([site], water, UniformDensity(floor=2.0))
+    assert p.masses[0] == pytest.approx(2.0 * 96.0, rel=1e-14)
+    np.testing.assert_allclose(p.centroids[0], [(500 - 28) / 96, (500 - 12) / 96], rtol=0, atol=1e-12)
+    cost = _rect_second_moment(0, 10, 0, 10, site) - _rect_second_moment(6, 8, 2, 4, site)
+    assert p.H == pytest.approx(2.0 * cost, rel=1e-13)
+    assert len(p.cells[0]) == 1 and len(p.holes[0]) == 1
+    assert not shapely.LinearRing(p.holes[0][0]).is_ccw, "hole rings run clockwise"
+    assert shapely.Polygon(p.holes[0][0]).equals(shapely.box(6, 2, 8, 4))
+
+
+def test_bisector_through_a_hole_splits_it_between_two_cells() -> None:
+    water = shapely.Polygon([(0, 0), (10, 0), (10, 10), (0, 10)], [[(4, 4), (6, 4), (6, 6), (4, 6)]])
+    p = partition([[2.5, 5.0], [7.5, 5.0]], water, UNIFORM)
+    np.testing.assert_allclose(p.masses, [48.0, 48.0], rtol=1e-14)
+    np.testing.assert_allclose(p.centroids, [[(125 - 9) / 48, 5.0], [10 - (125 - 9) / 48, 5.0]], atol=1e-12)
+    left = _rect_second_moment(0, 5, 0, 10, np.array([2.5, 5.0])) - _rect_second_moment(4, 5, 4, 6, [2.5, 5.0])
+    np.testing.assert_allclose(p.costs, [left, left], rtol=1e-13)
+    assert p.holes == ((), ()), "the island notches both cells: no interior ring"
+
+
+@pytest.mark.parametrize("quadrature", ["dense", "windowed"])
+def test_mixture_on_water_with_islands_matches_fine_reference(
+    quadrature: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(coverage, "_WINDOWED_PAIR_COST", 10**9 if quadrature == "dense" else 0)
+    rng = np.random.default_rng(16)
+    pts = rng.uniform(2, 98, size=(40, 2))
+    pts = pts[shapely.contains_xy(WATER, pts[:, 0], pts[:, 1])][:8]
+    p = partition(pts, WATER, MIXTURE)
+    assert any(p.holes), "some cell encloses an island"
+    for i in range(p.n):
+        g = _cell_geometry(p, i)
+        mass, centroid, cost = _reference(g, pts[i], MIXTURE)
+        assert p.masses[i] == pytest.approx(mass, rel=1e-9)
+        np.testing.assert_allclose(p.centroids[i], centroid, rtol=0, atol=1e-9)
+        assert p.costs[i] == pytest.approx(cost, rel=1e-9)
+    assert p.masses.sum() == pytest.approx(_total_mass(WATER, MIXTURE), rel=1e-10)
+
+
+def test_site_on_an_island_gets_the_water_around_it() -> None:
+    # The cell of the site on the island rings the island; its centroid (the island's centre) is on land.
+    water = shapely.Polygon([(0, 0), (100, 0), (100, 100), (0, 100)], [[(35, 35), (65, 35), (65, 65), (35, 65)]])
+    pts = np.array([[50.0, 50.0], [5.0, 5.0], [95.0, 5.0], [95.0, 95.0], [5.0, 95.0]])
+    p = partition(pts, water, UNIFORM, clearance_m=3.0)
+    _assert_partition_invariants(p, pts, water, water.area)
+    assert len(p.holes[0]) == 1
+    np.testing.assert_allclose(p.centroids[0], [50.0, 50.0], atol=1e-9)
+    target = shapely.Point(p.targets[0])
+    assert _cell_geometry(p, 0).distance(target) < 1e-9, "moved into its own cell"
+    assert _land_distance(water, p.targets[:1])[0] == pytest.approx(3.0, rel=2e-3), "the nearest such point"
+    _assert_targets_keep_clearance(p, water, 3.0)
+
+
+def test_cell_swallowed_by_an_island_goes_to_the_nearest_water() -> None:
+    water = shapely.Polygon([(0, 0), (100, 0), (100, 100), (0, 100)], [[(20, 20), (80, 20), (80, 80), (20, 80)]])
+    pts = np.array([[50.0, 50.0], [50.0, 10.0], [50.0, 90.0], [10.0, 50.0], [90.0, 50.0]])
+    p = partition(pts, water, MIXTURE, clearance_m=2.0)
+    assert p.cells[0] == () and p.masses[0] == 0.0 and p.costs[0] == 0.0
+    _assert_partition_invariants(p, pts, water, _total_mass(water, MIXTURE))
+    _assert_targets_keep_clearance(p, water, 2.0)
+    assert _land_distance(water, p.targets[:1])[0] == pytest.approx(2.0, rel=2e-3)
+    assert np.hypot(*(p.targets[0] - pts[0])) == pytest.approx(32.0, rel=2e-3)
+
+
+@pytest.mark.parametrize("density", [UNIFORM, MIXTURE], ids=["uniform", "mixture"])
+def test_single_site_on_water_with_islands_owns_all_of_it(density: Density) -> None:
+    p = partition([[10.0, 90.0]], WATER, density, clearance_m=2.0)
+    mass, centroid, cost = _reference(WATER, np.array([10.0, 90.0]), density)
+    assert p.masses[0] == pytest.approx(mass, rel=1e-10)
+    np.testing.assert_allclose(p.centroids[0], centroid, atol=1e-9)
+    assert p.H == pytest.approx(cost, rel=1e-10)
+    assert len(p.cells[0]) == 1 and len(p.holes[0]) == 2
+
+
+def test_targets_keep_the_clearance_and_stay_the_centroid_where_they_can() -> None:
+    pts = np.array([[10.0, 90.0], [37.0, 92.0], [67.0, 62.0], [27.0, 28.0], [90.0, 10.0], [50.0, 40.0]])
+    for clearance in (0.0, 2.0, 6.0):
+        p = partition(pts, WATER, MIXTURE, clearance_m=clearance)
+        _assert_targets_keep_clearance(p, WATER, clearance)
+        inside = shapely.contains_xy(WATER, p.centroids[:, 0], p.centroids[:, 1])
+        clear = inside & (_land_distance(WATER, p.centroids) > 1.01 * clearance)
+        np.testing.assert_array_equal(p.targets[clear], p.centroids[clear])
+        assert not clear.all(), "the configuration must move some centroids"
+        for i in np.flatnonzero(~clear):
+            own = _cell_geometry(p, i).intersection(WATER.buffer(-clearance * 1.01))
+            if not own.is_empty:  # the nearest point of its cell within the shrunk water
+                assert _cell_geometry(p, i).distance(shapely.Point(p.targets[i])) < 1e-9
+                d = np.hypot(*(p.targets[i] - p.centroids[i]))
+                assert d <= own.distance(shapely.Point(p.centroids[i])) + 1e-9
+
+
+def test_random_waters_with_islands_keep_partition_invariants() -> None:
+    rng = np.random.default_rng(17)
+    for trial in range(30):
+        holes: list[shapely.Polygon] = []
+        for _ in range(int(rng.integers(0, 4))):
+            c, r = rng.uniform(15, 85, size=2), rng.uniform(3, 12)
+            isle = shapely.Point(c).buffer(r, quad_segs=int(rng.integers(1, 4)))  # squares to 12-gons
+            if all(isle.distance(h) > 1.0 for h in holes):
+                holes.append(isle)
+        water = shapely.Polygon(L_SHAPE.exterior.coords if trial % 2 else SQUARE.exterior.coords,
+                                [h.exterior.coords for h in holes])
+        water = water if water.is_valid else shapely.Polygon(SQUARE.exterior.coords)
+        n = int(rng.integers(1, 30))
+        pts = rng.uniform(-5, 105, size=(n, 2))
+        if trial % 3 == 0:
+            pts = np.round(pts / 25.0) * 25.0
+        clearance = float(rng.choice([0.0, 1.0, 3.0]))
+        density = MIXTURE if trial % 5 == 0 else UNIFORM
+        mass = water.area if density is UNIFORM else _total_mass(water, MIXTURE)
+        p = partition(pts, water, density, clearance_m=clearance)
+        _assert_partition_invariants(p, pts, water, mass)
+        _assert_targets_keep_clearance(p, water, clearance)
+
+
+def test_clearance_must_be_finite_and_non_negative() -> None:
+    for bad in (-1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="clearance_m"):
+            partition([[50.0, 50.0]], SQUARE, UNIFORM, clearance_m=bad)
+
+
+def test_partition_without_holes_fills_one_empty_entry_per_site() -> None:
+    p = partition([[20.0, 20.0], [60.0, 70.0]], SQUARE, UNIFORM)
+    q = Partition(cells=p.cells, centroids=p.centroids, targets=p.targets, masses=p.masses, costs=p.costs, H=p.H)
+    assert p.holes == q.holes == ((), ())
 
 
 # --- contract ------------------------------------------------------------------------------------------
