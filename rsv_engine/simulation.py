@@ -22,6 +22,7 @@ from rsv_engine.disturbance import Disturbance
 from rsv_engine.edits import ParamEdit, apply_edit
 from rsv_engine.guidance import DirtyDerivative, nominal_velocity, saturate_norm
 from rsv_engine.kinetics import control_exponents, kinetic_law
+from rsv_engine.metrics import PersistenceMetrics
 from rsv_engine.modes import Mode, next_modes
 from rsv_engine.observer import eso_exponents, eso_rates
 from rsv_engine.scenario import Scenario
@@ -202,6 +203,7 @@ class Simulation:
         self._eso_sq = np.zeros(2)
         self._eso_max = np.zeros(2)
         self._eso_count = 0
+        self._metrics = PersistenceMetrics()  # fed at the CVT rate (rsv_engine/metrics.py)
 
     # ----------------------------------------------------------------------------------- configuration
 
@@ -497,6 +499,7 @@ class Simulation:
         self._targets[idx] = part.targets
         self.partition = part
         self.partition_ids = tuple(self.ids[i] for i in idx)
+        self._metrics.on_partition(self.t_s, float(part.H))
         if self._pc_reset:
             # [reading] SPEC 4: reset the centroid derivative when the active set changes (else 8-10 m/s).
             self._pc_filter.reset(self._targets)
@@ -580,6 +583,7 @@ class Simulation:
             "alerts": [e.to_dict() for e in self.events if e.kind == "alert"],
             "n_edits": len(self.edits),
             "invariants": inv,
+            "metrics": self._metrics.summary(self),
             "final": {
                 "ids": list(self.ids),
                 # None for a non-finite value (a run that failed numerically), so the summary stays valid JSON.
