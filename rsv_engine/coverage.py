@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
+import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -14,9 +17,14 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, QhullError
 from scipy.special import erfc
 
-from rsv_engine.density import Density, GaussianMixtureDensity
+from rsv_engine.density import AntiderivativeTable, Density, GaussianMixtureDensity
 
-__all__ = ["Partition", "nearest_inside", "partition"]
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a dependency; without it every mixture is integrated in closed form
+    numba = None
+
+__all__ = ["Partition", "nearest_inside", "partition", "tabulation_ready", "warm_up"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -741,7 +749,165 @@ def _windowed_pass(
     return out[0], out[1], out[2], out[3]
 
 
-def _moments(cells: _Cells, sites: FloatArray, density: Density) -> _Moments:
+# --- tabulated antiderivatives (issue: partition cost independent of the number of bumps) --------------
+# A Gaussian mixture's bumps go through `AntiderivativeTable` (per density object): one compiled pass
+# evaluates G0, G1, G2 at every Gauss point from a Chebyshev tile, whatever the number of bumps. The
+# closed form (`_gaussian_moments`) stays the reference, integrates the bumps too narrow to tabulate, and
+# serves until the compiled pass is loaded (a background thread compiles it, or loads numba's cache).
+_TABULATE = True
+# The table's error is absolute (~1e-14 of a bump's row integral), so it is used only where the floor keeps
+# every cell's mass far above it: floor >= TABLE_MIN_FLOOR_RATIO x the highest peak (the bench: 0.1 vs 4).
+TABLE_MIN_FLOOR_RATIO = 1e-6
+
+
+def _njit(fn: Any) -> Any:
+    if numba is None:  # pragma: no cover
+        return fn
+    return numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+
+
+@_njit
+def _table_pass(
+    x0: FloatArray,
+    y0: FloatArray,
+    dx: FloatArray,
+    dy: FloatArray,
+    site: IntArray,
+    n_pieces: IntArray,
+    rule: IntArray,
+    taus: FloatArray,
+    wts: FloatArray,
+    npts: IntArray,
+    sites: FloatArray,
+    ox: float,
+    oy: float,
+    hx: float,
+    hy: float,
+    coefs: FloatArray,
+    out: FloatArray,
+) -> None:  # pragma: no cover - compiled (the numpy reference is AntiderivativeTable.evaluate)
+    """Add the boundary integrals of edges (E,) to out (4, n): int phi_b, int u phi_b, int v phi_b, J.
+
+    Edge e in n_pieces[e] equal pieces, rule[e] points per piece (taus, wts: (R, 8), npts: (R,))."""
+    ny, nx, d1 = coefs.shape[0], coefs.shape[1], coefs.shape[3]
+    tx = np.empty(d1)
+    ty = np.empty(d1)
+    for e in range(x0.size):
+        s = site[e]
+        px, py = sites[s, 0], sites[s, 1]
+        r = rule[e]
+        inv = 1.0 / n_pieces[e]
+        for j in range(n_pieces[e]):
+            for q in range(npts[r]):
+                t = (j + taus[r, q]) * inv
+                w = wts[r, q] * inv * dy[e]
+                x = x0[e] + t * dx[e]
+                y = y0[e] + t * dy[e]
+                fx = (x - ox) / hx
+                fy = (y - oy) / hy
+                ix = min(max(int(math.floor(fx)), 0), nx - 1)
+                iy = min(max(int(math.floor(fy)), 0), ny - 1)
+                xi = 2.0 * (fx - ix) - 1.0
+                eta = 2.0 * (fy - iy) - 1.0
+                tx[0], ty[0] = 1.0, 1.0
+                tx[1], ty[1] = xi, eta
+                for k in range(2, d1):
+                    tx[k] = 2.0 * xi * tx[k - 1] - tx[k - 2]
+                    ty[k] = 2.0 * eta * ty[k - 1] - ty[k - 2]
+                g0 = 0.0
+                g1 = 0.0
+                g2 = 0.0
+                for a in range(d1):
+                    r0 = 0.0
+                    r1 = 0.0
+                    r2 = 0.0
+                    for b in range(d1):
+                        r0 += coefs[iy, ix, 0, a, b] * tx[b]
+                        r1 += coefs[iy, ix, 1, a, b] * tx[b]
+                        r2 += coefs[iy, ix, 2, a, b] * tx[b]
+                    g0 += ty[a] * r0
+                    g1 += ty[a] * r1
+                    g2 += ty[a] * r2
+                u = x - px
+                v = y - py
+                out[0, s] += w * g0
+                out[1, s] += w * (g1 + u * g0)
+                out[2, s] += w * v * g0
+                out[3, s] += w * (g2 + 2.0 * u * g1 + (u * u + v * v) * g0)
+
+
+_TAUS = np.zeros((len(_RULES), max(_RULE_POINTS)))
+_WTS = np.zeros_like(_TAUS)
+for _r, (_tau, _wq) in enumerate(_RULES):
+    _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau, _wq
+_NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
+
+_ready = threading.Event()
+_warm_lock = threading.Lock()
+_warm_thread: threading.Thread | None = None
+
+
+def warm_up() -> float:
+    """Compile the tabulated pass (or load it from numba's on-disk cache); returns the seconds it took."""
+    t0 = time.perf_counter()
+    if numba is None:  # pragma: no cover
+        return 0.0
+    with _warm_lock:
+        if not _ready.is_set():
+            one = np.zeros(1)
+            _table_pass(one, one, one, one + 1.0, np.zeros(1, np.intp), np.ones(1, np.intp), np.zeros(1, np.intp),
+                        _TAUS, _WTS, _NPTS, np.zeros((1, 2)), 0.0, 0.0, 1.0, 1.0,
+                        np.zeros((1, 1, 3, 2, 2)), np.zeros((4, 1)))
+            _ready.set()
+    return time.perf_counter() - t0
+
+
+def tabulation_ready() -> bool:
+    """The compiled tabulated pass is loaded in this process (else mixtures use the closed form)."""
+    return _ready.is_set()
+
+
+def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeTable | None:
+    """The density's table on the region's box if the compiled pass is ready; else None (and the pass
+    starts compiling in the background, so that a first partition never waits for numba)."""
+    global _warm_thread
+    if not _TABULATE or numba is None or density.floor < TABLE_MIN_FLOOR_RATIO * float(density.weights.max()):
+        return None
+    if not _ready.is_set():
+        with _warm_lock:
+            if _warm_thread is None:
+                _warm_thread = threading.Thread(target=warm_up, name="rsv-coverage-compile", daemon=True)
+                _warm_thread.start()
+        return None
+    return density.antiderivative_table(tuple(float(b) for b in reg.bounds))  # type: ignore[arg-type]
+
+
+def _tabulated_moments(
+    cells: _Cells, v0: FloatArray, v1: FloatArray, sites: FloatArray, table: AntiderivativeTable
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """As `_gaussian_moments`, for the tabulated bumps: Gauss-Legendre points on all edges, pieces sized
+    by the narrowest tabulated bump, each point one Chebyshev tile evaluation."""
+    n = sites.shape[0]
+    out = np.zeros((4, n))
+    ring_of_edge = np.repeat(np.arange(cells.ring_start.size), cells.ring_len)
+    dy_all = v1[:, 1] - v0[:, 1]
+    use = np.flatnonzero(dy_all != 0.0)  # edges parallel to x add nothing to a "F dy" integral
+    if use.size == 0:
+        return out[0], out[1], out[2], out[3]
+    dx, dy = v1[use, 0] - v0[use, 0], dy_all[use]
+    norm = np.hypot(dx / table.sigma_min[0], dy / table.sigma_min[1])
+    n_pieces = np.maximum(1, np.ceil(norm / PIECE_SIGMA)).astype(np.intp)
+    rule = _rule_of(norm / n_pieces).astype(np.intp)
+    _table_pass(
+        np.ascontiguousarray(v0[use, 0]), np.ascontiguousarray(v0[use, 1]), dx, dy,
+        cells.ring_site[ring_of_edge[use]], n_pieces, rule, _TAUS, _WTS, _NPTS, sites,
+        float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
+        table.coefs, out,
+    )
+    return out[0], out[1], out[2], out[3]
+
+
+def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -> _Moments:
     n = sites.shape[0]
     m = cells.verts.shape[0]
     nxt = np.arange(1, m + 1)
@@ -755,8 +921,15 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density) -> _Moments:
     area_first = np.stack([sx, sy], axis=1)
     mass, first, second = floor * area, floor * area_first, floor * second
     if isinstance(density, GaussianMixtureDensity) and not density.is_uniform:
-        gm, gx, gy, gj = _gaussian_moments(cells, v0, v1, sites, density)
-        mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
+        table = _table_for(density, reg)
+        parts: list[tuple[FloatArray, ...]] = []
+        if table is not None:
+            parts.append(_tabulated_moments(cells, v0, v1, sites, table))
+        rest = density if table is None else table.rest
+        if rest is not None:
+            parts.append(_gaussian_moments(cells, v0, v1, sites, rest))
+        for gm, gx, gy, gj in parts:
+            mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
     return _Moments(area=area, area_first=area_first, mass=mass, first=first, second=second)
 
 
@@ -860,7 +1033,7 @@ def partition(
     sites = pts[reps]
     n = reps.size
     cells = _voronoi_cells(sites, tri, reg, VERTEX_TOL_REL * half_diag)
-    mom = _moments(cells, sites, density)
+    mom = _moments(cells, sites, density, reg)
     centroids = _centroids(mom, sites, reg.geom)
     targets = _targets(centroids, cells, reg, _shrunk(region, clearance_m))
     rings, holes = _ring_tuples(cells, n)

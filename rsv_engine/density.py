@@ -2,20 +2,36 @@
 
 from __future__ import annotations
 
+import math
+import threading
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
+from scipy.special import erf
 
 from rsv_engine.scenario import DensitySpec
 
-__all__ = ["Density", "GaussianMixtureDensity", "UniformDensity", "build_density"]
+__all__ = ["AntiderivativeTable", "Density", "GaussianMixtureDensity", "UniformDensity", "build_density"]
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.intp]
 
 # evaluate() works in chunks so that (points x components) temporaries stay below ~8 MB.
 _EVAL_CHUNK_ELEMENTS = 1 << 20
+# Tabulated x-antiderivatives (SPEC section 3: "F can also be tabulated once per density edit"). Tensor
+# Chebyshev interpolants of degree TABLE_DEGREE on tiles of TABLE_TILE_SIGMA standard deviations of the
+# narrowest tabulated bump: measured worst error 1.6e-13 of the peak for a Gaussian, erf, x g and x^2 g.
+TABLE_TILE_SIGMA = 0.5
+TABLE_DEGREE = 10
+# A bump so narrow against the box that the table would need more tiles than this stays in closed form.
+TABLE_MAX_TILES = 2048
+_TABLES_PER_DENSITY = 4  # boxes (region bounds) remembered per density object
+_CHEB_K = np.arange(TABLE_DEGREE + 1)
+_CHEB_NODES = np.cos(np.pi * (_CHEB_K + 0.5) / (TABLE_DEGREE + 1))  # in [-1, 1], first kind
+_CHEB_INV = np.linalg.inv(np.polynomial.chebyshev.chebvander(_CHEB_NODES, TABLE_DEGREE))
+_SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 
 
 def _frozen(a: npt.ArrayLike, shape: tuple[int | None, ...], name: str) -> FloatArray:
@@ -96,6 +112,22 @@ class GaussianMixtureDensity:
         object.__setattr__(self, "means", means)
         object.__setattr__(self, "sigmas", sigmas)
         object.__setattr__(self, "weights", weights)
+        object.__setattr__(self, "_tables", {})
+        object.__setattr__(self, "_tables_lock", threading.Lock())
+
+    def antiderivative_table(self, bounds: tuple[float, float, float, float]) -> AntiderivativeTable | None:
+        """The x-antiderivatives of the bumps (those broad enough to tabulate) on the box (xmin, ymin, xmax,
+        ymax), built once per density object and box: a density edit builds a new density, hence a new
+        table. None when no bump is broad enough or there are none."""
+        key = tuple(float(b) for b in bounds)
+        tables: dict[tuple[float, ...], AntiderivativeTable | None] = self._tables  # type: ignore[attr-defined]
+        if key not in tables:
+            with self._tables_lock:  # type: ignore[attr-defined]
+                if key not in tables:
+                    if len(tables) >= _TABLES_PER_DENSITY:
+                        tables.pop(next(iter(tables)))
+                    tables[key] = _build_table(self, key) if self.n_components else None  # type: ignore[arg-type]
+        return tables[key]
 
     @property
     def n_components(self) -> int:
@@ -128,6 +160,114 @@ class GaussianMixtureDensity:
         ey = np.exp(-0.5 * ((ys[:, None] - self.means[:, 1]) / self.sigmas[:, 1]) ** 2)  # (ny, K)
         return float(self.floor) + (ey * self.weights) @ ex
 
+
+
+@dataclass(frozen=True, eq=False)
+class AntiderivativeTable:
+    """x-antiderivatives of some bumps of a mixture on a box, as tensor Chebyshev tiles (no floor).
+
+    With phi_b the sum of the tabulated bumps and x_a the left side of the box:
+        G0(x, y) = int_{x_a}^x phi_b(s, y) ds
+        G1(x, y) = int_{x_a}^x (s - x) phi_b(s, y) ds
+        G2(x, y) = int_{x_a}^x (s - x)^2 phi_b(s, y) ds
+    so that for a site p, with u = x - p_x, int^x (s - p_x)^k phi_b ds is G0, G1 + u G0, G2 + 2 u G1 + u^2 G0
+    (site-relative, so no |p|^2 M - 2 p.S + J cancellation). One anchor x_a for every ring is valid (any
+    function of y is), and bounded by the box it keeps G small, unlike an anchor at -infinity.
+    """
+
+    origin: FloatArray
+    """Lower-left corner of the box (x_a, y_a) in m. Shape (2,)."""
+    tile: FloatArray
+    """Tile sides (hx, hy) in m. Shape (2,)."""
+    coefs: FloatArray
+    """Chebyshev coefficients c[iy, ix, f, i, j] of G_f on tile (ix, iy): G_f = sum c T_i(eta) T_j(xi), with
+    xi, eta in [-1, 1] across the tile. Shape (ny, nx, 3, D + 1, D + 1), D = TABLE_DEGREE."""
+    components: IntArray
+    """Indices of the tabulated bumps in the mixture. Shape (K_t,)."""
+    sigma_min: FloatArray
+    """Smallest (sx, sy) of the tabulated bumps, in m: the scale the quadrature along edges must resolve."""
+    rest: GaussianMixtureDensity | None
+    """The bumps left out (too narrow to tabulate), to integrate in closed form; None if there are none."""
+
+    def evaluate(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
+        """G0, G1, G2 at points (x, y) of shape (M,) by the interpolant; shape (3, M)."""
+        xs, ys = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+        ny, nx = self.coefs.shape[:2]
+        fx, fy = (xs - self.origin[0]) / self.tile[0], (ys - self.origin[1]) / self.tile[1]
+        ix = np.clip(np.floor(fx).astype(np.intp), 0, nx - 1)
+        iy = np.clip(np.floor(fy).astype(np.intp), 0, ny - 1)
+        tx = np.polynomial.chebyshev.chebvander(2.0 * (fx - ix) - 1.0, TABLE_DEGREE)  # (M, D + 1)
+        ty = np.polynomial.chebyshev.chebvander(2.0 * (fy - iy) - 1.0, TABLE_DEGREE)
+        return np.einsum("mfij,mi,mj->fm", self.coefs[iy, ix], ty, tx)
+
+
+def _bump_x_integrals(
+    xs: FloatArray, ys: FloatArray, x_a: float, means: FloatArray, sigmas: FloatArray, weights: FloatArray
+) -> FloatArray:
+    """G0, G1, G2 of `AntiderivativeTable` in closed form on the lattice xs (P,) x ys (Q,), summed over the
+    bumps; shape (3, Q, P). Each bump is separable, so each G is one (Q, K) @ (K, P) product."""
+    mx, my, sx, sy = means[:, 0], means[:, 1], sigmas[:, 0], sigmas[:, 1]
+    x = xs[None, :]  # (1, P) against (K, 1) bump parameters
+    mxc, sxc = mx[:, None], sx[:, None]
+    sx2 = sxc * sxc
+    ga = np.exp(-0.5 * ((x_a - mxc) / sxc) ** 2)
+    g = np.exp(-0.5 * ((x - mxc) / sxc) ** 2)  # (K, P)
+    # int_{x_a}^x exp(..) ds; erf differences are exact enough here: the table's error is relative to its peak.
+    e0 = sxc * _SQRT_HALF_PI * (erf((x - mxc) / (math.sqrt(2.0) * sxc)) - erf((x_a - mxc) / (math.sqrt(2.0) * sxc)))
+    m1 = sx2 * (ga - g)  # int_{x_a}^x (s - mx) exp(..) ds
+    m2 = sx2 * e0 - sx2 * ((x - mxc) * g - (x_a - mxc) * ga)  # int_{x_a}^x (s - mx)^2 exp(..) ds
+    d = mxc - x  # s - x = (s - mx) + d
+    yf = weights * np.exp(-0.5 * ((ys[:, None] - my) / sy) ** 2)  # (Q, K)
+    return np.stack([yf @ e0, yf @ (m1 + d * e0), yf @ (m2 + 2.0 * d * m1 + d * d * e0)])
+
+
+def _build_table(
+    density: GaussianMixtureDensity, bounds: tuple[float, float, float, float]
+) -> AntiderivativeTable | None:
+    xmin, ymin, xmax, ymax = bounds
+    size = np.array([xmax - xmin, ymax - ymin])
+    if not np.all(size > 0):
+        return None
+    # Leave out the narrowest bumps (relative to the box) until the tiles fit the budget.
+    rel = density.sigmas / size  # (K, 2)
+    comps = np.argsort(-rel.min(axis=1), kind="stable")
+    while comps.size:
+        sigma_min = density.sigmas[comps].min(axis=0)
+        nx, ny = (int(v) for v in np.maximum(1.0, np.ceil(size / (TABLE_TILE_SIGMA * sigma_min))))
+        if nx * ny <= TABLE_MAX_TILES:
+            break
+        comps = comps[:-1]
+    if comps.size == 0:
+        return None
+    comps = np.sort(comps)
+    h = size / np.array([nx, ny])
+    # Sample points: tile (ix, iy), node (i, j) at (x_a + (ix + (1 + t_j)/2) hx, y_a + (iy + (1 + t_i)/2) hy).
+    u = 0.5 * (1.0 + _CHEB_NODES)
+    xs = xmin + (np.arange(nx)[:, None] + u) * h[0]  # (nx, D+1)
+    ys = ymin + (np.arange(ny)[:, None] + u) * h[1]  # (ny, D+1)
+    d1 = TABLE_DEGREE + 1
+    vals = _bump_x_integrals(
+        xs.ravel(), ys.ravel(), xmin, density.means[comps], density.sigmas[comps], density.weights[comps]
+    )  # (3, ny * (D+1), nx * (D+1))
+    vals = vals.reshape(3, ny, d1, nx, d1).transpose(0, 1, 3, 2, 4)  # [f, iy, ix, i (y node), j (x node)]
+    coefs = np.einsum("ai,fyxij,bj->yxfab", _CHEB_INV, vals, _CHEB_INV, optimize=True)
+    others = np.setdiff1d(np.arange(density.n_components), comps)
+    rest = None
+    if others.size:
+        rest = GaussianMixtureDensity(
+            floor=density.floor,
+            means=density.means[others],
+            sigmas=density.sigmas[others],
+            weights=density.weights[others],
+        )
+    return AntiderivativeTable(
+        origin=np.array([xmin, ymin]),
+        tile=h,
+        coefs=np.ascontiguousarray(coefs),
+        components=comps,
+        sigma_min=sigma_min,
+        rest=rest,
+    )
 
 Density = UniformDensity | GaussianMixtureDensity
 

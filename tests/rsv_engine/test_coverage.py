@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+import shapely.affinity
 from scipy.special import erfc
 
 from rsv_engine import coverage
@@ -173,13 +174,25 @@ def test_cells_far_from_the_origin_keep_precision() -> None:
 # --- Gaussian mixtures ---------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("quadrature", ["dense", "windowed"])
+def _use_quadrature(quadrature: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Pin one route for the bumps: the closed form's dense or windowed pass, or the tabulated pass (with
+    the bumps too narrow to tabulate in closed form)."""
+    monkeypatch.setattr(coverage, "_TABULATE", quadrature == "tabulated")
+    monkeypatch.setattr(coverage, "_WINDOWED_PAIR_COST", 10**9 if quadrature == "dense" else 0)
+    if quadrature == "tabulated":
+        coverage.warm_up()
+
+
+QUADRATURES = ["dense", "windowed", "tabulated"]
+
+
+@pytest.mark.parametrize("quadrature", QUADRATURES)
 @pytest.mark.parametrize("region", [SQUARE, L_SHAPE], ids=["square", "l_shape"])
 def test_mixture_integrals_match_fine_reference(
     region: shapely.Polygon, quadrature: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # Both Gaussian passes (all bumps at every point / per edge-bump pair), whichever the cost model picks.
-    monkeypatch.setattr(coverage, "_WINDOWED_PAIR_COST", 10**9 if quadrature == "dense" else 0)
+    # Every Gaussian route (all bumps at every point / per edge-bump pair / tiles), whichever would be picked.
+    _use_quadrature(quadrature, monkeypatch)
     rng = np.random.default_rng(6)
     pts = rng.uniform(2, 98, size=(12, 2))
     p = partition(pts, region, MIXTURE)
@@ -206,6 +219,7 @@ def _rect_bump_mass(
 
 @pytest.mark.parametrize("distance_sigmas", [3.0, 8.0])
 def test_far_gaussian_does_not_lose_mass_to_cancellation(distance_sigmas: float) -> None:
+    # A floor of 1e-12 of the peak: the absolute error of a table would swamp it, so the closed form runs.
     # Cells [0, 50] x [0, 100] and [50, 100] x [0, 100]; the bump sits distance_sigmas left of the right one.
     sigma, floor, weight = 5.0, 1e-12, 1.0
     mean = np.array([50.0 - distance_sigmas * sigma, 50.0])
@@ -232,6 +246,60 @@ def test_narrow_bump_is_resolved_on_long_edges() -> None:
     # The second bump is cut by the bisector x = 50 between sites 0 and 1 and so split evenly.
     half = np.pi * 50.0 * 0.2 * 0.03
     assert p.masses[1] - 0.1 * _cell_geometry(p, 1).area == pytest.approx(half, rel=1e-9)
+
+
+# --- tabulated bumps: the cost does not grow with their number --------------------------------------------
+
+
+def _random_mixture(k: int, size: float, seed: int, sigma_rel: float = 0.1) -> GaussianMixtureDensity:
+    rng = np.random.default_rng(seed)
+    return GaussianMixtureDensity(
+        floor=0.1,
+        means=rng.uniform(0.1 * size, 0.9 * size, size=(k, 2)),
+        sigmas=rng.uniform(0.5, 1.5, size=(k, 2)) * sigma_rel * size,
+        weights=rng.uniform(1.0, 4.0, size=k),
+    )
+
+
+@pytest.mark.parametrize("k", [1, 8, 32])
+@pytest.mark.parametrize("region", ["square", "water"])
+def test_tabulated_partition_matches_the_closed_form(
+    k: int, region: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    size = 1000.0
+    water = shapely.box(0, 0, size, size)
+    if region == "water":
+        water = shapely.affinity.scale(WATER, 10, 10, origin=(0, 0))
+    dens = _random_mixture(k, size, seed=k)
+    rng = np.random.default_rng(k + 100)
+    coverage.warm_up()
+    for n in (1, 6, 200):
+        pts = rng.uniform(0, size, size=(n, 2))
+        monkeypatch.setattr(coverage, "_TABULATE", True)
+        tab = partition(pts, water, dens, clearance_m=2.0)
+        monkeypatch.setattr(coverage, "_TABULATE", False)
+        exact = partition(pts, water, dens, clearance_m=2.0)
+        good = exact.masses > 0
+        np.testing.assert_allclose(tab.centroids, exact.centroids, rtol=0, atol=1e-9 * size)
+        np.testing.assert_allclose(tab.masses[good], exact.masses[good], rtol=1e-9)
+        assert tab.H == pytest.approx(exact.H, rel=1e-9)
+    assert dens.antiderivative_table(tuple(shapely.bounds(water))) is not None, "the table was used"
+
+
+def test_density_edit_builds_a_new_table(monkeypatch: pytest.MonkeyPatch) -> None:
+    coverage.warm_up()
+    monkeypatch.setattr(coverage, "_TABULATE", True)
+    pts = np.array([[20.0, 20.0], [60.0, 70.0], [80.0, 30.0]])
+    before = _random_mixture(4, 100.0, seed=1)
+    after = _random_mixture(4, 100.0, seed=2)  # what build_density returns after an edit
+    p0, p1 = partition(pts, SQUARE, before), partition(pts, SQUARE, after)
+    t0, t1 = before.antiderivative_table(SQUARE.bounds), after.antiderivative_table(SQUARE.bounds)
+    assert t0 is not None and t1 is not None and t0 is not t1
+    assert before.antiderivative_table(SQUARE.bounds) is t0, "built once per density and box"
+    for dens, p in ((before, p0), (after, p1)):
+        for i in range(3):
+            _, centroid, _ = _reference(_cell_geometry(p, i), pts[i], dens)
+            np.testing.assert_allclose(p.centroids[i], centroid, rtol=0, atol=1e-9)
 
 
 # --- targets -------------------------------------------------------------------------------------------
@@ -375,11 +443,11 @@ def test_bisector_through_a_hole_splits_it_between_two_cells() -> None:
     assert p.holes == ((), ()), "the island notches both cells: no interior ring"
 
 
-@pytest.mark.parametrize("quadrature", ["dense", "windowed"])
+@pytest.mark.parametrize("quadrature", QUADRATURES)
 def test_mixture_on_water_with_islands_matches_fine_reference(
     quadrature: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(coverage, "_WINDOWED_PAIR_COST", 10**9 if quadrature == "dense" else 0)
+    _use_quadrature(quadrature, monkeypatch)
     rng = np.random.default_rng(16)
     pts = rng.uniform(2, 98, size=(40, 2))
     pts = pts[shapely.contains_xy(WATER, pts[:, 0], pts[:, 1])][:8]

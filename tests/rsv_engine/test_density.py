@@ -94,3 +94,74 @@ def test_invalid_density_parameters_are_rejected() -> None:
         GaussianMixtureDensity(floor=1.0, means=np.zeros((1, 2)), sigmas=-np.ones((1, 2)), weights=np.ones(1))
     with pytest.raises(ValueError):
         build_density(_mixture_spec()).evaluate(np.zeros(3))
+
+
+# --- tabulated x-antiderivatives ---------------------------------------------------------------------------
+
+
+def _mixture(k: int, seed: int, sigma: float = 10.0) -> GaussianMixtureDensity:
+    rng = np.random.default_rng(seed)
+    return GaussianMixtureDensity(
+        floor=0.1,
+        means=rng.uniform(10, 90, size=(k, 2)),
+        sigmas=rng.uniform(0.5, 1.5, size=(k, 2)) * sigma,
+        weights=rng.uniform(1, 4, size=k),
+    )
+
+
+def test_closed_form_x_integrals_match_adaptive_quadrature() -> None:
+    from scipy.integrate import quad
+
+    from rsv_engine.density import _bump_x_integrals
+
+    dens = _mixture(5, seed=3)
+    x_a = 0.0
+    for x, y in ((37.0, 41.0), (95.0, 12.0), (3.0, 77.0)):
+        def phi(s: float, y: float = y) -> float:
+            return float(dens.evaluate([[s, y]])[0] - dens.floor)
+
+        ref = [quad(lambda s, k=k, x=x: phi(s) * (s - x) ** k, x_a, x, epsabs=0, epsrel=1e-13, limit=200)[0]
+               for k in range(3)]
+        got = _bump_x_integrals(np.array([x]), np.array([y]), x_a, dens.means, dens.sigmas, dens.weights)
+        np.testing.assert_allclose(got[:, 0, 0], ref, rtol=1e-11, atol=1e-11 * abs(ref[2]))
+
+
+def test_table_interpolates_the_closed_form_to_1e_12_of_its_peak() -> None:
+    from rsv_engine.density import _bump_x_integrals
+
+    dens = _mixture(32, seed=4)
+    bounds = (0.0, -5.0, 100.0, 110.0)
+    table = dens.antiderivative_table(bounds)
+    assert table is not None and table.rest is None and table.components.size == 32
+    rng = np.random.default_rng(5)
+    x, y = rng.uniform(0, 100, 400), rng.uniform(-5, 110, 400)
+    got = table.evaluate(x, y)
+    ref = np.stack([_bump_x_integrals(x[i : i + 1], y[i : i + 1], 0.0, dens.means, dens.sigmas, dens.weights)
+                    [:, 0, 0] for i in range(x.size)], axis=1)
+    assert np.all(np.abs(got - ref).max(axis=1) <= 1e-12 * np.abs(ref).max(axis=1))
+
+
+def test_table_is_built_once_per_density_and_box() -> None:
+    dens = _mixture(3, seed=6)
+    t = dens.antiderivative_table((0.0, 0.0, 100.0, 100.0))
+    assert dens.antiderivative_table((0.0, 0.0, 100.0, 100.0)) is t
+    assert dens.antiderivative_table((0.0, 0.0, 50.0, 100.0)) is not t
+    assert _mixture(3, seed=6).antiderivative_table((0.0, 0.0, 100.0, 100.0)) is not t, "per density object"
+    assert GaussianMixtureDensity(floor=1.0, means=np.zeros((0, 2)), sigmas=np.zeros((0, 2)),
+                                  weights=np.zeros(0)).antiderivative_table((0.0, 0.0, 1.0, 1.0)) is None
+
+
+def test_bumps_too_narrow_for_the_table_stay_in_closed_form() -> None:
+    from rsv_engine.density import TABLE_MAX_TILES
+
+    dens = GaussianMixtureDensity(
+        floor=0.1,
+        means=np.array([[40.0, 30.0], [50.0, 50.0], [20.0, 80.0]]),
+        sigmas=np.array([[0.05, 0.08], [15.0, 10.0], [0.2, 0.03]]),
+        weights=np.array([100.0, 2.0, 50.0]),
+    )
+    table = dens.antiderivative_table((0.0, 0.0, 100.0, 100.0))
+    assert table is not None
+    np.testing.assert_array_equal(table.components, [1])
+    assert table.rest is not None and table.rest.n_components == 2
+    assert table.coefs.shape[0] * table.coefs.shape[1] <= TABLE_MAX_TILES
