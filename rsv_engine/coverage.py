@@ -19,11 +19,6 @@ from scipy.special import erfc
 
 from rsv_engine.density import AntiderivativeTable, Density, GaussianMixtureDensity
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency; without it every mixture is integrated in closed form
-    numba = None
-
 __all__ = ["Partition", "nearest_inside", "partition", "tabulation_ready", "warm_up"]
 
 FloatArray = npt.NDArray[np.float64]
@@ -752,22 +747,14 @@ def _windowed_pass(
 # --- tabulated antiderivatives (issue: partition cost independent of the number of bumps) --------------
 # A Gaussian mixture's bumps go through `AntiderivativeTable` (per density object): one compiled pass
 # evaluates G0, G1, G2 at every Gauss point from a Chebyshev tile, whatever the number of bumps. The
-# closed form (`_gaussian_moments`) stays the reference, integrates the bumps too narrow to tabulate, and
-# serves until the compiled pass is loaded (a background thread compiles it, or loads numba's cache).
+# closed form (`_gaussian_moments`) stays the reference and integrates the bumps too narrow to tabulate.
 _TABULATE = True
 # The table's error is absolute (~1e-14 of a bump's row integral), so it is used only where the floor keeps
 # every cell's mass far above it: floor >= TABLE_MIN_FLOOR_RATIO x the highest peak (the bench: 0.1 vs 4).
 TABLE_MIN_FLOOR_RATIO = 1e-6
 
 
-def _njit(fn: Any) -> Any:
-    if numba is None:  # pragma: no cover
-        return fn
-    return numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
-
-
-@_njit
-def _table_pass(
+def _table_pass_py(
     x0: FloatArray,
     y0: FloatArray,
     dx: FloatArray,
@@ -785,7 +772,7 @@ def _table_pass(
     hy: float,
     coefs: FloatArray,
     out: FloatArray,
-) -> None:  # pragma: no cover - compiled (the numpy reference is AntiderivativeTable.evaluate)
+) -> None:  # pragma: no cover - runs compiled (its numpy counterpart: AntiderivativeTable.evaluate)
     """Add the boundary integrals of edges (E,) to out (4, n): int phi_b, int u phi_b, int v phi_b, J.
 
     Edge e in n_pieces[e] equal pieces, rule[e] points per piece (taus, wts: (R, 8), npts: (R,))."""
@@ -842,42 +829,48 @@ for _r, (_tau, _wq) in enumerate(_RULES):
     _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau, _wq
 _NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
 
-_ready = threading.Event()
-_warm_lock = threading.Lock()
-_warm_thread: threading.Thread | None = None
+_kernel_lock = threading.Lock()
+_kernel: Any = None  # the compiled pass; False when numba is missing
+
+
+def _compiled_table_pass() -> Any:
+    """The compiled pass, compiled (or loaded from numba's on-disk cache, next to this module or under
+    NUMBA_CACHE_DIR) on first use; None without numba. Blocking rather than falling back to the closed
+    form meanwhile: a run's numbers must not depend on when a compiler thread finished."""
+    global _kernel
+    if _kernel is None:
+        with _kernel_lock:
+            if _kernel is None:
+                try:
+                    import numba
+                except ImportError:  # pragma: no cover - a dependency; without it: the closed form
+                    _kernel = False
+                    return None
+                k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(_table_pass_py)
+                one, idx = np.zeros(1), np.zeros(1, np.intp)
+                k(one, one, one, one + 1.0, idx, idx + 1, idx, _TAUS, _WTS, _NPTS, np.zeros((1, 2)),
+                  0.0, 0.0, 1.0, 1.0, np.zeros((1, 1, 3, 2, 2)), np.zeros((4, 1)))
+                _kernel = k
+    return _kernel or None
 
 
 def warm_up() -> float:
-    """Compile the tabulated pass (or load it from numba's on-disk cache); returns the seconds it took."""
+    """Compile the tabulated pass now (`make install`, a server start); returns the seconds it took."""
     t0 = time.perf_counter()
-    if numba is None:  # pragma: no cover
-        return 0.0
-    with _warm_lock:
-        if not _ready.is_set():
-            one = np.zeros(1)
-            _table_pass(one, one, one, one + 1.0, np.zeros(1, np.intp), np.ones(1, np.intp), np.zeros(1, np.intp),
-                        _TAUS, _WTS, _NPTS, np.zeros((1, 2)), 0.0, 0.0, 1.0, 1.0,
-                        np.zeros((1, 1, 3, 2, 2)), np.zeros((4, 1)))
-            _ready.set()
+    _compiled_table_pass()
     return time.perf_counter() - t0
 
 
 def tabulation_ready() -> bool:
-    """The compiled tabulated pass is loaded in this process (else mixtures use the closed form)."""
-    return _ready.is_set()
+    """The compiled tabulated pass is loaded in this process (a mixture partition will not compile)."""
+    return bool(_kernel)
 
 
 def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeTable | None:
-    """The density's table on the region's box if the compiled pass is ready; else None (and the pass
-    starts compiling in the background, so that a first partition never waits for numba)."""
-    global _warm_thread
-    if not _TABULATE or numba is None or density.floor < TABLE_MIN_FLOOR_RATIO * float(density.weights.max()):
+    """The density's table on the region's box, or None where the closed form runs instead."""
+    if not _TABULATE or density.floor < TABLE_MIN_FLOOR_RATIO * float(density.weights.max()):
         return None
-    if not _ready.is_set():
-        with _warm_lock:
-            if _warm_thread is None:
-                _warm_thread = threading.Thread(target=warm_up, name="rsv-coverage-compile", daemon=True)
-                _warm_thread.start()
+    if _compiled_table_pass() is None:  # pragma: no cover
         return None
     return density.antiderivative_table(tuple(float(b) for b in reg.bounds))  # type: ignore[arg-type]
 
@@ -898,7 +891,7 @@ def _tabulated_moments(
     norm = np.hypot(dx / table.sigma_min[0], dy / table.sigma_min[1])
     n_pieces = np.maximum(1, np.ceil(norm / PIECE_SIGMA)).astype(np.intp)
     rule = _rule_of(norm / n_pieces).astype(np.intp)
-    _table_pass(
+    _compiled_table_pass()(
         np.ascontiguousarray(v0[use, 0]), np.ascontiguousarray(v0[use, 1]), dx, dy,
         cells.ring_site[ring_of_edge[use]], n_pieces, rule, _TAUS, _WTS, _NPTS, sites,
         float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),

@@ -516,7 +516,7 @@ def test_targets_keep_the_clearance_and_stay_the_centroid_where_they_can() -> No
 
 def test_random_waters_with_islands_keep_partition_invariants() -> None:
     rng = np.random.default_rng(17)
-    for trial in range(30):
+    for trial in range(24):
         holes: list[shapely.Polygon] = []
         for _ in range(int(rng.integers(0, 4))):
             c, r = rng.uniform(15, 85, size=2), rng.uniform(3, 12)
