@@ -1,4 +1,12 @@
 # rsv-coverage mission service: REST + WebSocket API on 8000, viser viewer on 8080, runs in /data.
+#
+# It serves on 0.0.0.0 (every interface of the container), so it needs a key: `rsv serve` refuses to start on a
+# non-loopback address without RSV_API_KEY (one line, exit 2). Run it as
+#   docker run -e RSV_API_KEY="$(openssl rand -hex 24)" -e RSV_ALLOWED_HOSTS=fleet.example.org \
+#              -p 8000:8000 -v rsv-runs:/data rsv-coverage
+# RSV_ALLOWED_HOSTS: the names clients use to reach the service (the Host header; loopback names always pass);
+# RSV_ALLOWED_ORIGINS: other web origins allowed to control runs (the dashboard's own origin always is).
+# `--insecure` (no key) is for a private network you trust entirely; this image does not use it.
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -29,5 +37,6 @@ HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
     CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4).status != 200)"]
 
 # Exec form: the server is PID 1 and gets SIGTERM itself, so the lifespan finishes every open log.
+# No RSV_API_KEY here on purpose: the container refuses to start until one is given at `docker run`.
 STOPSIGNAL SIGTERM
 CMD ["rsv", "serve", "--host", "0.0.0.0"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 __all__ = ["register", "serve"]
@@ -20,6 +21,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--viser-port", type=int, help="viser viewer port (RSV_VISER_PORT, default 8080)")
     p.add_argument("--data-dir", help="registry and logs (RSV_DATA_DIR, default ./runs)")
     p.add_argument("--no-viser", action="store_true", help="do not start the viser viewer")
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow a non-loopback --host without RSV_API_KEY (anyone who can reach the port controls the runs)",
+    )
     p.add_argument("--log-level", choices=["critical", "error", "warning", "info", "debug"], help="(RSV_LOG_LEVEL)")
     p.set_defaults(func=serve)
 
@@ -32,6 +38,7 @@ def serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from server.core.config import Settings
+    from server.core.security import is_loopback
     from server.main import create_app
 
     overrides: dict[str, Any] = {
@@ -52,6 +59,13 @@ def serve(args: argparse.Namespace) -> int:
     except ValidationError as exc:
         for err in exc.errors():
             print(f"rsv serve: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
+        return 2
+    if settings.api_key is None and not is_loopback(settings.host) and not args.insecure:
+        print(
+            f"rsv serve: refusing to serve on {settings.host} without RSV_API_KEY: set one, bind 127.0.0.1, "
+            "or pass --insecure",
+            file=sys.stderr,
+        )
         return 2
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     app = create_app(settings)

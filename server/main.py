@@ -20,6 +20,7 @@ from server.api.errors import install_error_handlers
 from server.api.routes import health, presets, runs, stream
 from server.core.config import Settings
 from server.core.limits import BodySizeLimitMiddleware
+from server.core.security import RequestGuardMiddleware, redact_server_logs
 from server.runs.broadcast import StreamHub
 from server.runs.manager import RunManager
 from server.version import __version__
@@ -82,6 +83,7 @@ class _StaticOutsideApi:
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A new app for `settings` (default: from the environment; `uvicorn --factory server.main:create_app`)."""
     settings = settings or Settings()
+    redact_server_logs(settings)  # uvicorn logs request lines with their query string (?api_key=)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -122,6 +124,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.viewer = None
     install_error_handlers(app)
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
+    # Outermost: Host allow-list, Origin and JSON content type for every route, also routers added below.
+    app.add_middleware(RequestGuardMiddleware, settings=settings)
     app.include_router(health.router)
     # Security is declared (OpenAPI, 401) only when a key is configured, so the schema tells the truth.
     keyed = settings.api_key is not None

@@ -39,6 +39,11 @@ class Settings(BaseSettings):
         description="extra WebSocket origins (comma-separated or JSON list; '*' allows all). The server's own "
         "host and http(s)://127.0.0.1|localhost on any port are always allowed.",
     )
+    allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="Host header values served (comma-separated or JSON list; '*' allows all, '*.example.org' a "
+        "domain), besides the bind host, localhost, 127.0.0.1 and [::1] (DNS-rebinding guard, HTTP and WebSocket).",
+    )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
 
     # Limits (documented, configurable).
@@ -57,7 +62,7 @@ class Settings(BaseSettings):
     frame_rate_hz: float = Field(20.0, gt=0, le=100, description="stream frame rate (wall time)")
     shutdown_timeout_s: float = Field(10.0, gt=0, description="time given to runs to finish their logs")
 
-    @field_validator("allowed_origins", mode="before")
+    @field_validator("allowed_origins", "allowed_hosts", mode="before")
     @classmethod
     def _split_origins(cls, value: Any) -> Any:
         if isinstance(value, str):
@@ -75,6 +80,12 @@ class Settings(BaseSettings):
         if value is not None and value.get_secret_value().strip().lower() in {"changeme", "changethis", ""}:
             raise ValueError("RSV_API_KEY is a placeholder: choose a real secret")
         return value
+
+    def served_hosts(self) -> frozenset[str]:
+        """Host names (lower case, IPv6 without brackets) the server answers for: RSV_ALLOWED_HOSTS, the bind
+        host and the loopback names (a rebinding attack never sends those: its Host is the attacker's name)."""
+        names = {*self.allowed_hosts, self.host, "localhost", "127.0.0.1", "::1"}
+        return frozenset(h.strip().lower().removeprefix("[").removesuffix("]") for h in names)
 
     @property
     def registry_path(self) -> Path:

@@ -19,6 +19,7 @@ def make_settings(data_dir: Path, **overrides: Any) -> Settings:
         "batch_executor": "thread",
         "batch_workers": 2,
         "shutdown_timeout_s": 10.0,
+        "allowed_hosts": ["testserver"],  # TestClient sends Host: testserver
     }
     values.update(overrides)
     return Settings(**values)
