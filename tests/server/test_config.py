@@ -52,6 +52,8 @@ def test_serve_flags_win_over_environment(monkeypatch: pytest.MonkeyPatch, tmp_p
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["serve", "--port", "9123", "--data-dir", str(tmp_path), "--no-viser"])
+    assert args.func(args) == 2 and "settings" not in seen  # 10.0.0.1 without RSV_API_KEY: refused
+    args = parser.parse_args(["serve", "--port", "9123", "--data-dir", str(tmp_path), "--no-viser", "--insecure"])
     assert args.func(args) == 0
     s = seen["settings"]
     assert s.port == 9123 and s.host == "10.0.0.1" and s.data_dir == tmp_path and not s.viser_enabled
