@@ -6,9 +6,13 @@
 
 from __future__ import annotations
 
+import ctypes
 import json
 import multiprocessing
 import os
+import signal
+import sys
+import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
@@ -16,9 +20,67 @@ from typing import Any, Protocol
 
 from rsv_engine.scenario import Scenario
 
-__all__ = ["Executor", "ProcessExecutor", "RunFuture", "ThreadExecutor", "run_batch"]
+__all__ = ["Executor", "ProcessExecutor", "RunFuture", "ThreadExecutor", "run_batch", "worker_init"]
 
 CHECK_PERIOD_S = 0.25  # how often a worker looks for a stop request and writes its progress
+PARENT_POLL_S = 0.5  # how often a pool worker's watchdog looks for its server (getppid fallback)
+ORPHAN_GRACE_S = 3.0  # an orphaned worker's run gets this long to finish its log, then the worker exits
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+class _Orphan:
+    """A pool worker's view of its server: set once the server died (signal or watchdog)."""
+
+    dead = threading.Event()
+    idle = threading.Event()  # no batch run in progress in this worker
+
+
+def _request_parent_death_signal(sig: int) -> bool:
+    """Ask Linux to send `sig` to this process when its parent dies (prctl); False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(PR_SET_PDEATHSIG, sig, 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _orphaned() -> None:
+    """The server is gone: let a run in progress finish its log (it polls `_Orphan.dead`), then exit."""
+    _Orphan.dead.set()
+    _Orphan.idle.wait(ORPHAN_GRACE_S)
+    # os._exit: the pool's queues and the result pipe lead to a dead process; nothing left to flush.
+    os._exit(0)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:
+        time.sleep(PARENT_POLL_S)
+    _orphaned()
+
+
+def worker_init(parent_pid: int) -> None:
+    """Pool-worker initializer: exit within ~ORPHAN_GRACE_S + 0.5 s of the server's death, whatever killed it.
+
+    Two mechanisms: the kernel's parent-death signal (SIGTERM, at once; Linux) and a thread polling
+    getppid() (everywhere; also covers a parent that died before prctl took effect). A run in progress
+    sees `_Orphan.dead`, stops and finishes its log; an idle worker exits at once.
+    """
+    _Orphan.idle.set()
+    if os.getppid() != parent_pid:
+        os._exit(0)
+
+    def on_term(signum: int, frame: Any) -> None:
+        # PDEATHSIG fires when the *thread* that spawned us exits (a request thread of a live server, too),
+        # and a service manager may signal the whole group: only a changed parent means the server is gone.
+        if os.getppid() != parent_pid:
+            threading.Thread(target=_orphaned, daemon=True).start()
+
+    signal.signal(signal.SIGTERM, on_term)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C goes to the server, which stops the runs itself
+    _request_parent_death_signal(signal.SIGTERM)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="rsv-parent-watch", daemon=True).start()
 
 
 class RunFuture(Protocol):
@@ -53,13 +115,23 @@ def run_batch(
     run_id: str, scenario_json: str, log_path: str, control_dir: str, watch_parent: bool = False
 ) -> dict[str, Any]:
     """Worker entry point: simulate to the end (or a stop request), write the log; returns the outcome."""
-    from rsv_engine.recorder import McapRecorder
-    from rsv_engine.simulation import Simulation
-
     scenario = Scenario.model_validate_json(scenario_json)
     control = Path(control_dir)
     stop_path, progress_path = _stop_file(control, run_id), _progress_file(control, run_id)
     parent = os.getppid()
+    _Orphan.idle.clear()
+    try:
+        return _simulate(scenario, log_path, stop_path, progress_path, watch_parent, parent)
+    finally:
+        _Orphan.idle.set()
+
+
+def _simulate(
+    scenario: Scenario, log_path: str, stop_path: Path, progress_path: Path, watch_parent: bool, parent: int
+) -> dict[str, Any]:
+    from rsv_engine.recorder import McapRecorder
+    from rsv_engine.simulation import Simulation
+
     recorder = McapRecorder(Path(log_path))
     sim = Simulation(scenario, observers=[recorder])
     stopped = False
@@ -71,7 +143,7 @@ def run_batch(
             if now >= next_check:
                 next_check = now + CHECK_PERIOD_S
                 # A dead server (our parent re-parented away) or a stop request ends the run cleanly.
-                if stop_path.exists() or (watch_parent and os.getppid() != parent):
+                if stop_path.exists() or (watch_parent and (_Orphan.dead.is_set() or os.getppid() != parent)):
                     stopped = True
                     break
                 tmp = progress_path.with_suffix(".tmp")
@@ -123,7 +195,12 @@ class ProcessExecutor(_FileControlled):
     def __init__(self, control_dir: Path, *, workers: int | None = None) -> None:
         super().__init__(control_dir)
         self.workers = workers or os.cpu_count() or 1
-        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=worker_init,
+            initargs=(os.getpid(),),
+        )
 
     def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> Future[dict[str, Any]]:
         """Queue a batch run."""
