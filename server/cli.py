@@ -20,6 +20,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--viser-port", type=int, help="viser viewer port (RSV_VISER_PORT, default 8080)")
     p.add_argument("--data-dir", help="registry and logs (RSV_DATA_DIR, default ./runs)")
     p.add_argument("--no-viser", action="store_true", help="do not start the viser viewer")
+    p.add_argument(
+        "--rebuild-registry",
+        action="store_true",
+        help="move the run registry (runs.sqlite3) aside and rebuild it from the run logs, then serve",
+    )
     p.add_argument("--log-level", choices=["critical", "error", "warning", "info", "debug"], help="(RSV_LOG_LEVEL)")
     p.set_defaults(func=serve)
 
@@ -54,6 +59,8 @@ def serve(args: argparse.Namespace) -> int:
             print(f"rsv serve: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
         return 2
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if not _registry_ready(settings, rebuild=bool(getattr(args, "rebuild_registry", False))):
+        return 2
     app = create_app(settings)
     config = uvicorn.Config(
         app,
@@ -66,3 +73,25 @@ def serve(args: argparse.Namespace) -> int:
     )
     uvicorn.Server(config).run()
     return 0
+
+
+def _registry_ready(settings: Any, *, rebuild: bool) -> bool:
+    """Rebuild the registry if asked, then check it opens; False (after one line on stderr) if it does not."""
+    import sys
+
+    from server.runs.registry import Registry, RegistryError
+
+    if rebuild:
+        from server.runs.rebuild import rebuild_registry
+
+        try:
+            print(f"rsv serve: {rebuild_registry(settings).line()}", file=sys.stderr)
+        except (OSError, RegistryError) as exc:
+            print(f"rsv serve: could not rebuild {settings.registry_path}: {exc}", file=sys.stderr)
+            return False
+    try:
+        Registry(settings.registry_path, logs_dir=settings.logs_dir).close()
+    except RegistryError as exc:
+        print(f"rsv serve: {exc}", file=sys.stderr)
+        return False
+    return True

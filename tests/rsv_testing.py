@@ -45,6 +45,7 @@ class ServerProcess:
     def __init__(
         self, data_dir: Path, *, env: dict[str, str] | None = None, viser: bool = False, api_key: str | None = None,
         port: int | None = None, viser_port: int | None = None, log_dir: Path | None = None, clean_env: bool = False,
+        extra_args: list[str] | None = None,
     ) -> None:
         self.data_dir = data_dir
         self.port = port or free_port()
@@ -53,6 +54,7 @@ class ServerProcess:
         self.viser = viser
         self.api_key = api_key
         self.clean_env = clean_env
+        self.extra_args = list(extra_args or [])
         self.proc: subprocess.Popen[bytes] | None = None
         self.log_path = (log_dir or data_dir.parent) / f"server-{self.port}.log"
 
@@ -77,6 +79,7 @@ class ServerProcess:
         ]  # fmt: skip
         if not self.viser:
             cmd.append("--no-viser")
+        cmd += self.extra_args
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         with self.log_path.open("ab") as log:  # the child keeps its own descriptor
             self.proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)

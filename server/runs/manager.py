@@ -99,7 +99,7 @@ class RunManager:
         self.settings = settings
         settings.logs_dir.mkdir(parents=True, exist_ok=True)
         settings.control_dir.mkdir(parents=True, exist_ok=True)
-        self.registry = Registry(settings.registry_path)
+        self.registry = Registry(settings.registry_path, logs_dir=settings.logs_dir)
         self._executor = executor
         self._lock = threading.RLock()
         self._live: dict[str, LiveRun] = {}
@@ -347,7 +347,16 @@ class RunManager:
     def list_runs(self, *, offset: int = 0, limit: int = 1000, status: str | None = None) -> list[RunPublic]:
         """Runs, newest first."""
         statuses = None if status is None else [status]
-        return [self._public(r) for r in self.registry.list(offset=offset, limit=limit, statuses=statuses)]
+        recs = self.registry.list(offset=offset, limit=limit, statuses=statuses)
+        return [pub for r in recs if (pub := self._public_or_skip(r)) is not None]
+
+    def _public_or_skip(self, rec: RunRecord) -> RunPublic | None:
+        """`_public`, or None (with a warning) for a record whose fields are out of the API's range."""
+        try:
+            return self._public(rec)
+        except ValueError as exc:  # pydantic's ValidationError is a ValueError
+            log.warning("run %s skipped from the list: its registry row is invalid (%s)", rec.id, exc)
+            return None
 
     def count(self, *, status: str | None = None) -> int:
         """How many runs (with `status`)."""

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import logging
+import os
 import sqlite3
 import threading
 from collections.abc import Iterable
@@ -11,7 +13,11 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-__all__ = ["RunRecord", "Registry"]
+__all__ = ["REBUILD_HINT", "RegistryError", "RunRecord", "Registry"]
+
+log = logging.getLogger(__name__)
+
+REBUILD_HINT = "move it aside, or run `rsv serve --rebuild-registry` to rebuild it from the run logs"
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS runs (
@@ -69,18 +75,24 @@ class RunRecord:
         return replace(self, updated=utcnow(), **changes)
 
 
-class Registry:
-    """Thread-safe access to the runs table (one connection guarded by a lock; WAL journal)."""
+class RegistryError(Exception):
+    """The registry file cannot be used; `str(exc)` is one line naming the file and the fix."""
 
-    def __init__(self, path: Path) -> None:
+
+class Registry:
+    """Thread-safe access to the runs table (one connection guarded by a lock; WAL journal).
+
+    `logs_dir`: where the run logs live; a zero-length or missing registry next to existing logs is refused
+    (RegistryError) instead of silently starting empty.
+    """
+
+    def __init__(self, path: Path, *, logs_dir: Path | None = None) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
         self._lock = threading.Lock()
-        self._db = sqlite3.connect(path, check_same_thread=False, isolation_level=None, timeout=10.0)
+        _refuse_empty_next_to_logs(path, logs_dir)
+        self._db = _open_checked(path)
         self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=NORMAL")
-        self._db.executescript(_SCHEMA)
 
     def close(self) -> None:
         """Close the connection."""
@@ -96,6 +108,16 @@ class Registry:
             value = row[name]
             row[name] = None if value is None else json.dumps(value, separators=(",", ":"))
         return row
+
+    def _decode(self, row: sqlite3.Row) -> RunRecord | None:
+        """`_from_row`, or None (with a warning) for a row that does not decode: one bad row spoils nothing else."""
+        try:
+            return self._from_row(row)
+        except (ValueError, TypeError, KeyError) as exc:
+            rid = row["id"] if "id" in row.keys() else "?"
+            log.warning("registry %s: run %s skipped, its row does not decode (%s: %s)", self.path, rid,
+                        type(exc).__name__, exc)  # fmt: skip
+            return None
 
     @staticmethod
     def _from_row(row: sqlite3.Row) -> RunRecord:
@@ -119,9 +141,10 @@ class Registry:
         """Change some fields of a run (sets `updated`); returns the new record, None if unknown."""
         with self._lock:
             cur = self._db.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
-            if cur is None:
+            old = None if cur is None else self._decode(cur)
+            if old is None:
                 return None
-            rec = self._from_row(cur).with_(**changes)
+            rec = old.with_(**changes)
             row = self._to_row(rec)
             sets = ", ".join(f"{k} = :{k}" for k in row if k != "id")
             self._db.execute(f"UPDATE runs SET {sets} WHERE id = :id", row)
@@ -131,7 +154,7 @@ class Registry:
         """The run, or None."""
         with self._lock:
             row = self._db.execute("SELECT * FROM runs WHERE id = ?", (run_id,)).fetchone()
-        return None if row is None else self._from_row(row)
+        return None if row is None else self._decode(row)
 
     def delete(self, run_id: str) -> bool:
         """Remove a run; True if it existed."""
@@ -150,7 +173,7 @@ class Registry:
         args += [limit, offset]
         with self._lock:
             rows = self._db.execute(sql, args).fetchall()
-        return [self._from_row(r) for r in rows]
+        return [rec for r in rows if (rec := self._decode(r)) is not None]
 
     def count(self, *, statuses: Iterable[str] | None = None) -> int:
         """How many runs (with one of `statuses`)."""
@@ -161,3 +184,50 @@ class Registry:
             args += st
         with self._lock:
             return int(self._db.execute(sql, args).fetchone()[0])
+
+
+# --- corruption handling (the file is the only copy of what the logs do not hold) -----------------------
+
+
+def _n_logs(logs_dir: Path | None) -> int:
+    if logs_dir is None or not logs_dir.is_dir():
+        return 0
+    return sum(1 for _ in logs_dir.glob("*.mcap"))
+
+
+def _refuse_empty_next_to_logs(path: Path, logs_dir: Path | None) -> None:
+    """RegistryError if the registry is missing or empty while run logs exist (a lost registry, not a new one)."""
+    try:
+        size = path.stat().st_size
+    except FileNotFoundError:
+        size = None
+    except OSError as exc:
+        raise RegistryError(f"run registry {path} is unreadable ({exc.strerror}): {REBUILD_HINT}") from None
+    if size:
+        return
+    n = _n_logs(logs_dir)
+    if n:
+        what = "missing" if size is None else "empty (0 bytes)"
+        raise RegistryError(f"run registry {path} is {what} but {logs_dir} holds {n} run log(s): {REBUILD_HINT}")
+
+
+def _open_checked(path: Path) -> sqlite3.Connection:
+    """Open the registry (WAL, schema) and check its pages; RegistryError in one line otherwise."""
+    if path.exists() and not os.access(path, os.R_OK | os.W_OK):
+        raise RegistryError(f"run registry {path} is not readable and writable by this user: fix its permissions, "
+                            f"or {REBUILD_HINT}")  # fmt: skip
+    db: sqlite3.Connection | None = None
+    try:
+        db = sqlite3.connect(path, check_same_thread=False, isolation_level=None, timeout=10.0)
+        db.execute("PRAGMA journal_mode=WAL")
+        db.execute("PRAGMA synchronous=NORMAL")
+        problems = [r[0] for r in db.execute("PRAGMA quick_check").fetchall()]
+        if problems != ["ok"]:
+            raise sqlite3.DatabaseError(f"integrity check: {problems[0]}")
+        db.executescript(_SCHEMA)
+        db.execute("SELECT id, created FROM runs LIMIT 1").fetchall()
+    except sqlite3.Error as exc:
+        if db is not None:
+            db.close()
+        raise RegistryError(f"run registry {path} is corrupt or unreadable ({exc}): {REBUILD_HINT}") from None
+    return db
