@@ -189,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rsv_engine import logcli
 
     logcli.register(sub)
+    from rsv_engine import sweep_cli
+
+    sweep_cli.register(sub)
     # Subcommands of other installed packages (e.g. `rsv serve` from the server), without importing them here.
     for ep in entry_points(group="rsv.commands"):
         try:
