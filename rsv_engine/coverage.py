@@ -17,7 +17,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, QhullError
 from scipy.special import erfc
 
-from rsv_engine.density import AntiderivativeTable, Density, GaussianMixtureDensity
+from rsv_engine.density import AntiderivativeTable, Density, GaussianMixtureDensity, UniformDensity
 
 __all__ = ["Partition", "nearest_inside", "partition", "tabulation_ready", "warm_up"]
 
@@ -98,6 +98,36 @@ class Partition:
     @property
     def n(self) -> int:
         return len(self.cells)
+
+
+# --- compiled kernels ---------------------------------------------------------------------------------------
+# The hot loops (cell assembly and clipping, polygon moments, the tabulated Gaussian pass) also exist as
+# numba kernels, compiled on first use and cached on disk (next to this module, or under NUMBA_CACHE_DIR).
+# The numpy code stays the reference (tests compare both; `_USE_COMPILED = False` selects it) and runs
+# where numba is missing. Compiling blocks the first call rather than falling back to numpy meanwhile: a
+# run's numbers must not depend on when a compiler thread finished.
+_USE_COMPILED = True
+_kernel_lock = threading.Lock()
+_kernels: dict[str, Any] = {}
+
+
+def _compiled(fn: Any) -> Any:
+    """The numba-compiled `fn` (compiled at its first call), or None (numpy reference selected / no numba)."""
+    if not _USE_COMPILED:
+        return None
+    k = _kernels.get(fn.__name__)
+    if k is None:
+        with _kernel_lock:
+            k = _kernels.get(fn.__name__)
+            if k is None:
+                try:
+                    import numba
+                except ImportError:  # pragma: no cover - a dependency; without it: the numpy code
+                    k = False
+                else:
+                    k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+                _kernels[fn.__name__] = k
+    return k or None
 
 
 # --- region ----------------------------------------------------------------------------------------------
@@ -461,13 +491,146 @@ def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region) -> _Ce
     return _Cells(np.concatenate([wv, cv]), ring_start, ring_len, ring_site, ring_exterior, geoms)
 
 
+def _cells_py(
+    sites: FloatArray, simplices: IntArray, cc: FloatArray, edges: FloatArray, tol: float
+) -> tuple[FloatArray, IntArray]:  # pragma: no cover - runs compiled
+    """`_raw_cells`, then (if `edges` (E, 4) = (qx, qy, ex, ey) of a convex CCW region is not empty)
+    `_cells_convex`'s clipping, as one loop over the sites: vertices (M, 2) and their sites (M,)."""
+    n = sites.shape[0]
+    deg = np.zeros(n + 1, np.intp)
+    for t in range(simplices.shape[0]):
+        for k in range(3):
+            if simplices[t, k] < n:
+                deg[simplices[t, k] + 1] += 1
+    for i in range(n):
+        deg[i + 1] += deg[i]
+    fill = deg[:-1].copy()
+    tris = np.empty(deg[n], np.intp)
+    for t in range(simplices.shape[0]):
+        for k in range(3):
+            v = simplices[t, k]
+            if v < n:
+                tris[fill[v]] = t
+                fill[v] += 1
+    n_edges = edges.shape[0]
+    cap = 0
+    for i in range(n):
+        cap = max(cap, deg[i + 1] - deg[i])
+    cap = 2 * (cap + n_edges + 2)
+    out_v = np.empty((deg[n] + n * (n_edges + 1), 2))
+    out_s = np.empty(deg[n] + n * (n_edges + 1), np.intp)
+    poly = np.empty((cap, 2))
+    work = np.empty((cap, 2))
+    ang = np.empty(cap)
+    idx = np.empty(cap, np.intp)
+    dist = np.empty(cap)
+    keep = np.empty(cap, np.bool_)
+    tol2 = tol * tol
+    m = 0
+    for i in range(n):
+        d = deg[i + 1] - deg[i]
+        px, py = sites[i, 0], sites[i, 1]
+        for k in range(d):  # circumcentres by angle about the site (insertion sort: d ~ 6)
+            t = tris[deg[i] + k]
+            a = math.atan2(cc[t, 1] - py, cc[t, 0] - px)
+            j = k
+            while j > 0 and ang[j - 1] > a:
+                ang[j] = ang[j - 1]
+                idx[j] = idx[j - 1]
+                j -= 1
+            ang[j] = a
+            idx[j] = t
+        for k in range(d):
+            poly[k, 0] = cc[idx[k], 0]
+            poly[k, 1] = cc[idx[k], 1]
+        n_p = d
+        for k in range(n_p):  # `_drop_repeated`: a vertex within tol of its cyclic predecessor goes
+            km = k - 1 if k > 0 else n_p - 1
+            keep[k] = (poly[k, 0] - poly[km, 0]) ** 2 + (poly[k, 1] - poly[km, 1]) ** 2 > tol2
+        j = 0
+        for k in range(n_p):
+            if keep[k]:
+                poly[j, 0] = poly[k, 0]
+                poly[j, 1] = poly[k, 1]
+                j += 1
+        n_p = j
+        clipped = False
+        if n_p >= 3:
+            for e in range(n_edges):
+                qx, qy, ex, ey = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+                gone = False
+                for k in range(n_p):
+                    dist[k] = ex * (poly[k, 1] - qy) - ey * (poly[k, 0] - qx)  # < 0 outside
+                    if dist[k] < 0.0:
+                        gone = True
+                if not gone:
+                    continue
+                clipped = True
+                n_w = 0
+                if 2 * n_p > cap:  # a convex ring gains at most one vertex per half-plane
+                    raise ValueError("partition: clipping overflow")
+                for k in range(n_p):
+                    k1 = k + 1 if k + 1 < n_p else 0
+                    if dist[k] >= 0.0:
+                        work[n_w, 0] = poly[k, 0]
+                        work[n_w, 1] = poly[k, 1]
+                        n_w += 1
+                    if (dist[k] < 0.0) != (dist[k1] < 0.0):
+                        tt = dist[k] / (dist[k] - dist[k1])
+                        work[n_w, 0] = poly[k, 0] + tt * (poly[k1, 0] - poly[k, 0])
+                        work[n_w, 1] = poly[k, 1] + tt * (poly[k1, 1] - poly[k, 1])
+                        n_w += 1
+                for k in range(n_w):
+                    poly[k, 0] = work[k, 0]
+                    poly[k, 1] = work[k, 1]
+                n_p = n_w
+                if n_p == 0:
+                    break
+            if clipped:
+                for k in range(n_p):  # `_drop_repeated`: a vertex within tol of its cyclic predecessor goes
+                    km = k - 1 if k > 0 else n_p - 1
+                    keep[k] = (poly[k, 0] - poly[km, 0]) ** 2 + (poly[k, 1] - poly[km, 1]) ** 2 > tol2
+                j = 0
+                for k in range(n_p):
+                    if keep[k]:
+                        poly[j, 0] = poly[k, 0]
+                        poly[j, 1] = poly[k, 1]
+                        j += 1
+                n_p = j
+        if n_p >= 3:
+            if m + n_p > out_s.size:
+                raise ValueError("partition: clipping overflow")
+            for k in range(n_p):
+                out_v[m, 0] = poly[k, 0]
+                out_v[m, 1] = poly[k, 1]
+                out_s[m] = i
+                m += 1
+    return out_v[:m].copy(), out_s[:m].copy()
+
+
 def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_tol: float) -> _Cells:
     """Voronoi cells of the distinct sites (n, 2) clipped to the region."""
     n = sites.shape[0]
-    verts, vsite = _raw_cells(sites, tr, vertex_tol)
-    if reg.convex:
-        return _cells_convex(verts, vsite, n, reg, vertex_tol)
-    return _cells_geos(verts, vsite, n, reg)
+    kernel = _compiled(_cells_py)
+    if kernel is None:
+        verts, vsite = _raw_cells(sites, tr, vertex_tol)
+        if reg.convex:
+            return _cells_convex(verts, vsite, n, reg, vertex_tol)
+        return _cells_geos(verts, vsite, n, reg)
+    edges = np.array(reg.edges, dtype=np.float64).reshape(-1, 4) if reg.convex else np.zeros((0, 4))
+    try:
+        verts, vsite = kernel(sites, tr.tri.simplices.astype(np.intp), _circumcentres(tr), edges, vertex_tol)
+    except ValueError:  # pragma: no cover - a ring far from convex: the numpy reference copes
+        verts, vsite = _raw_cells(sites, tr, vertex_tol)
+        if reg.convex:
+            return _cells_convex(verts, vsite, n, reg, vertex_tol)
+    if not reg.convex:
+        return _cells_geos(verts, vsite, n, reg)
+    counts = np.bincount(vsite, minlength=n)
+    ring_site = np.flatnonzero(counts)
+    ring_len = counts[ring_site]
+    ring_start = np.cumsum(ring_len) - ring_len
+    return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None)
 
 
 # --- integrals ---------------------------------------------------------------------------------------------
@@ -829,48 +992,29 @@ for _r, (_tau, _wq) in enumerate(_RULES):
     _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau, _wq
 _NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
 
-_kernel_lock = threading.Lock()
-_kernel: Any = None  # the compiled pass; False when numba is missing
-
-
-def _compiled_table_pass() -> Any:
-    """The compiled pass, compiled (or loaded from numba's on-disk cache, next to this module or under
-    NUMBA_CACHE_DIR) on first use; None without numba. Blocking rather than falling back to the closed
-    form meanwhile: a run's numbers must not depend on when a compiler thread finished."""
-    global _kernel
-    if _kernel is None:
-        with _kernel_lock:
-            if _kernel is None:
-                try:
-                    import numba
-                except ImportError:  # pragma: no cover - a dependency; without it: the closed form
-                    _kernel = False
-                    return None
-                k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(_table_pass_py)
-                one, idx = np.zeros(1), np.zeros(1, np.intp)
-                k(one, one, one, one + 1.0, idx, idx + 1, idx, _TAUS, _WTS, _NPTS, np.zeros((1, 2)),
-                  0.0, 0.0, 1.0, 1.0, np.zeros((1, 1, 3, 2, 2)), np.zeros((4, 1)))
-                _kernel = k
-    return _kernel or None
-
-
 def warm_up() -> float:
-    """Compile the tabulated pass now (`make install`, a server start); returns the seconds it took."""
+    """Compile the kernels now (`make install`, a server start) by partitioning a tiny problem with a
+    uniform density and with a mixture; returns the seconds it took."""
     t0 = time.perf_counter()
-    _compiled_table_pass()
+    region = shapely.box(0.0, 0.0, 10.0, 10.0)
+    sites = np.array([[2.0, 3.0], [7.0, 6.0], [4.0, 8.0]])
+    bump = GaussianMixtureDensity(floor=1.0, means=[[5.0, 5.0]], sigmas=[[2.0, 2.0]], weights=[1.0])
+    for dens in (UniformDensity(floor=1.0), bump):
+        partition(sites, region, dens)
     return time.perf_counter() - t0
 
 
 def tabulation_ready() -> bool:
     """The compiled tabulated pass is loaded in this process (a mixture partition will not compile)."""
-    return bool(_kernel)
+    k = _kernels.get(_table_pass_py.__name__)
+    return bool(k) and bool(k.signatures)
 
 
 def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeTable | None:
     """The density's table on the region's box, or None where the closed form runs instead."""
     if not _TABULATE or density.floor < TABLE_MIN_FLOOR_RATIO * float(density.weights.max()):
         return None
-    if _compiled_table_pass() is None:  # pragma: no cover
+    if _compiled(_table_pass_py) is None:
         return None
     return density.antiderivative_table(tuple(float(b) for b in reg.bounds))  # type: ignore[arg-type]
 
@@ -891,7 +1035,7 @@ def _tabulated_moments(
     norm = np.hypot(dx / table.sigma_min[0], dy / table.sigma_min[1])
     n_pieces = np.maximum(1, np.ceil(norm / PIECE_SIGMA)).astype(np.intp)
     rule = _rule_of(norm / n_pieces).astype(np.intp)
-    _compiled_table_pass()(
+    _compiled(_table_pass_py)(
         np.ascontiguousarray(v0[use, 0]), np.ascontiguousarray(v0[use, 1]), dx, dy,
         cells.ring_site[ring_of_edge[use]], n_pieces, rule, _TAUS, _WTS, _NPTS, sites,
         float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
@@ -900,20 +1044,55 @@ def _tabulated_moments(
     return out[0], out[1], out[2], out[3]
 
 
+def _ring_moments_py(
+    verts: FloatArray, ring_start: IntArray, ring_len: IntArray, ring_site: IntArray, sites: FloatArray
+) -> FloatArray:  # pragma: no cover - runs compiled
+    """`_uniform_moments` of all rings, per site: rows area, int u, int v, int u^2 + v^2; shape (4, n)."""
+    out = np.zeros((4, sites.shape[0]))
+    for r in range(ring_start.size):
+        s = ring_site[r]
+        px, py = sites[s, 0], sites[s, 1]
+        k0, nr = ring_start[r], ring_len[r]
+        area = 0.0
+        fx = 0.0
+        fy = 0.0
+        sec = 0.0
+        for k in range(nr):
+            k1 = k0 + k + 1 if k + 1 < nr else k0
+            ax, ay = verts[k0 + k, 0] - px, verts[k0 + k, 1] - py
+            bx, by = verts[k1, 0] - px, verts[k1, 1] - py
+            cross = ax * by - bx * ay
+            area += cross
+            fx += (ax + bx) * cross
+            fy += (ay + by) * cross
+            sec += (ax * ax + ax * bx + bx * bx + ay * ay + ay * by + by * by) * cross
+        out[0, s] += area / 2.0
+        out[1, s] += fx / 6.0
+        out[2, s] += fy / 6.0
+        out[3, s] += sec / 12.0
+    return out
+
+
 def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -> _Moments:
     n = sites.shape[0]
     m = cells.verts.shape[0]
-    nxt = np.arange(1, m + 1)
-    nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
-    site_v = np.repeat(cells.ring_site, cells.ring_len)
-    v0, v1 = cells.verts, cells.verts[nxt]
-    # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
-    a, b = v0 - sites[site_v], v1 - sites[site_v]
-    area, sx, sy, second = _uniform_moments(a, b, site_v, n)
+    kernel = _compiled(_ring_moments_py)
+    gaussian = isinstance(density, GaussianMixtureDensity) and not density.is_uniform
+    if kernel is not None:
+        area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
+    if kernel is None or gaussian:
+        nxt = np.arange(1, m + 1)
+        nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
+        v0, v1 = cells.verts, cells.verts[nxt]
+    if kernel is None:
+        site_v = np.repeat(cells.ring_site, cells.ring_len)
+        # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
+        a, b = v0 - sites[site_v], v1 - sites[site_v]
+        area, sx, sy, second = _uniform_moments(a, b, site_v, n)
     floor = float(density.floor)
     area_first = np.stack([sx, sy], axis=1)
     mass, first, second = floor * area, floor * area_first, floor * second
-    if isinstance(density, GaussianMixtureDensity) and not density.is_uniform:
+    if gaussian:
         table = _table_for(density, reg)
         parts: list[tuple[FloatArray, ...]] = []
         if table is not None:
@@ -983,14 +1162,19 @@ def _targets(centroids: FloatArray, cells: _Cells, reg: _Region, water: shapely.
 
 def _ring_tuples(cells: _Cells, n: int) -> tuple[list[tuple[FloatArray, ...]], list[tuple[FloatArray, ...]]]:
     """Per distinct site, its exterior rings and its interior rings as read-only views of the vertices."""
-    outer: list[list[FloatArray]] = [[] for _ in range(n)]
-    inner: list[list[FloatArray]] = [[] for _ in range(n)]
     verts = cells.verts
     verts.flags.writeable = False
-    for r in range(cells.ring_start.size):
-        s0 = cells.ring_start[r]
-        dest = outer if cells.ring_exterior[r] else inner
-        dest[cells.ring_site[r]].append(verts[s0 : s0 + cells.ring_len[r]])
+    starts, ends = cells.ring_start.tolist(), (cells.ring_start + cells.ring_len).tolist()
+    ring_site, exterior = cells.ring_site.tolist(), cells.ring_exterior.tolist()
+    if all(exterior) and len(set(ring_site)) == len(ring_site):  # one ring per cell (convex regions)
+        rings: list[tuple[FloatArray, ...]] = [()] * n
+        for a, b, si in zip(starts, ends, ring_site, strict=True):
+            rings[si] = (verts[a:b],)
+        return rings, [()] * n
+    outer: list[list[FloatArray]] = [[] for _ in range(n)]
+    inner: list[list[FloatArray]] = [[] for _ in range(n)]
+    for a, b, si, ext in zip(starts, ends, ring_site, exterior, strict=True):
+        (outer if ext else inner)[si].append(verts[a:b])
     return [tuple(x) for x in outer], [tuple(x) for x in inner]
 
 
@@ -1033,6 +1217,16 @@ def partition(
 
     # Back to the input sites: members of a group share the cell and split its integrals equally; the
     # cost moves to each member's own position, J_p = J_r + 2 (r - p).S_r + |r - p|^2 M, |r - p| <= tol.
+    if n == pts.shape[0]:  # no coincident sites
+        return Partition(
+            cells=tuple(rings),
+            centroids=centroids,
+            targets=targets,
+            masses=mom.mass,
+            costs=mom.second,
+            H=float(mom.second.sum()),
+            holes=tuple(holes),
+        )
     local = np.empty(pts.shape[0], dtype=np.intp)
     local[reps] = np.arange(n)
     gi = local[group]
@@ -1040,9 +1234,10 @@ def partition(
     shift = sites[gi] - pts
     costs = mom.second[gi] + 2.0 * np.einsum("ij,ij->i", shift, mom.first[gi])
     costs = (costs + np.einsum("ij,ij->i", shift, shift) * mom.mass[gi]) / mult
+    gl = gi.tolist()
     return Partition(
-        cells=tuple(rings[g] for g in gi),
-        holes=tuple(holes[g] for g in gi),
+        cells=tuple(rings[g] for g in gl),
+        holes=tuple(holes[g] for g in gl),
         centroids=centroids[gi],
         targets=targets[gi],
         masses=mom.mass[gi] / mult,

@@ -22,6 +22,12 @@ MIXTURE = GaussianMixtureDensity(
     weights=np.array([3.0, 1.5, 4.0]),
 )
 
+# The 100 m square with a notch in the top coast, a square island near the first bump of MIXTURE (its top
+# edge runs through the bump's centre) and a triangular one, given in opposite orientations on purpose.
+WATER = shapely.Polygon(
+    [(0, 0), (100, 0), (100, 100), (45, 100), (45, 85), (30, 85), (30, 100), (0, 100)],
+    [[(60, 55), (75, 55), (75, 70), (60, 70)], [(20, 20), (25, 40), (35, 25)]],
+)
 
 # --- helpers -------------------------------------------------------------------------------------------
 
@@ -302,6 +308,31 @@ def test_density_edit_builds_a_new_table(monkeypatch: pytest.MonkeyPatch) -> Non
             np.testing.assert_allclose(p.centroids[i], centroid, rtol=0, atol=1e-9)
 
 
+# --- compiled kernels against the numpy reference ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("region", [SQUARE, L_SHAPE, WATER], ids=["square", "l_shape", "water"])
+def test_compiled_kernels_match_the_numpy_reference(region: shapely.Polygon, monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(21)
+    cases = list(_degenerate_cases().values()) + [rng.uniform(-5, 105, size=(n, 2)) for n in (1, 3, 17, 120)]
+    cases.append(np.round(rng.uniform(-5, 105, size=(60, 2)) / 25.0) * 25.0)  # duplicates, co-circular
+    monkeypatch.setattr(coverage, "_TABULATE", False)
+    for pts in cases:
+        for density in (UNIFORM, MIXTURE):
+            monkeypatch.setattr(coverage, "_USE_COMPILED", True)
+            fast = partition(pts, region, density, clearance_m=1.0)
+            monkeypatch.setattr(coverage, "_USE_COMPILED", False)
+            ref = partition(pts, region, density, clearance_m=1.0)
+            assert [len(c) for c in fast.cells] == [len(c) for c in ref.cells]
+            for a, b in zip(fast.cells, ref.cells, strict=True):
+                for ra, rb in zip(a, b, strict=True):
+                    np.testing.assert_allclose(ra, rb, rtol=0, atol=1e-12 * 100)
+            np.testing.assert_allclose(fast.masses, ref.masses, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(fast.centroids, ref.centroids, rtol=0, atol=1e-11)
+            np.testing.assert_allclose(fast.targets, ref.targets, rtol=0, atol=1e-11)
+            assert fast.H == pytest.approx(ref.H, rel=1e-12)
+
+
 # --- targets -------------------------------------------------------------------------------------------
 
 
@@ -397,12 +428,6 @@ def test_random_configurations_keep_partition_invariants() -> None:
 
 # --- water with islands --------------------------------------------------------------------------------
 
-# The 100 m square with a notch in the top coast, a square island near the first bump of MIXTURE (its top
-# edge runs through the bump's centre) and a triangular one, given in opposite orientations on purpose.
-WATER = shapely.Polygon(
-    [(0, 0), (100, 0), (100, 100), (45, 100), (45, 85), (30, 85), (30, 100), (0, 100)],
-    [[(60, 55), (75, 55), (75, 70), (60, 70)], [(20, 20), (25, 40), (35, 25)]],
-)
 
 
 def _rect_second_moment(a: float, b: float, c: float, d: float, p: np.ndarray) -> float:
