@@ -44,6 +44,7 @@ def serve(args: argparse.Namespace) -> int:
 
     from server.core.config import Settings
     from server.core.security import is_loopback
+    from server.core.ws_transport import PING_INTERVAL_S, PING_TIMEOUT_S, StreamWebSocketProtocol
     from server.main import create_app
 
     overrides: dict[str, Any] = {
@@ -84,6 +85,10 @@ def serve(args: argparse.Namespace) -> int:
         # Connections get this long to close on shutdown; then the lifespan finishes every open log.
         timeout_graceful_shutdown=3,
         proxy_headers=False,
+        # Stream clients that stop reading are dropped, closes are bounded (server/core/ws_transport.py).
+        ws=StreamWebSocketProtocol,
+        ws_ping_interval=PING_INTERVAL_S,
+        ws_ping_timeout=PING_TIMEOUT_S,
     )
     uvicorn.Server(config).run()
     return 0

@@ -8,13 +8,16 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
+from server.core.ws_transport import SOCKET_LINGER_S
 from server.runs.manager import RunManager
 
 __all__ = ["ClientQueue", "StreamHub", "TooManyClients"]
 
 log = logging.getLogger(__name__)
 
-END_GRACE_S = 3.0  # a client that cannot take the end message within this is dropped
+# Every client is closed within END_GRACE_S + SOCKET_LINGER_S (< 3 s) of the run's end: END_GRACE_S for the last
+# frame, the end message and the close frame, then at most SOCKET_LINGER_S for the socket (server/core/ws_transport.py).
+END_GRACE_S = 1.0
 
 
 class TooManyClients(Exception):
@@ -28,8 +31,8 @@ class ClientQueue:
         self._item: str | None = None
         self._ready = asyncio.Event()
         self.ended: str | None = None
+        self.ended_event = asyncio.Event()  # set with `ended` (the stream handler's end deadline starts there)
         self.dropped = 0
-        self.sender: asyncio.Task[Any] | None = None
 
     def put_latest(self, text: str) -> None:
         """Replace any unsent frame by `text`."""
@@ -41,6 +44,7 @@ class ClientQueue:
     def end(self, status: str) -> None:
         """Mark the end of the run; the sender sends what is pending, then the end message."""
         self.ended = status
+        self.ended_event.set()
         self._ready.set()
 
     async def get(self) -> str | None:
@@ -60,6 +64,7 @@ class ClientQueue:
 class _RunClients:
     clients: set[ClientQueue] = field(default_factory=set)
     unsubscribe: Any = None
+    ended: str | None = None  # a client attaching after the end gets it at once
 
 
 class StreamHub:
@@ -92,10 +97,19 @@ class StreamHub:
             entry.unsubscribe = self.manager.subscribe(run_id, on_text, text=True, on_end=on_end)
         if latest is not None:
             client.put_latest(json.dumps(latest, separators=(",", ":")))
+        if entry.ended is not None:
+            client.end(entry.ended)
         return client
 
-    def detach(self, run_id: str, client: ClientQueue) -> None:
-        """Forget a client; the last one out unsubscribes from the run."""
+    def detach(self, run_id: str, client: ClientQueue, *, linger_s: float = SOCKET_LINGER_S) -> None:
+        """Forget a client `linger_s` from now (its socket may live that long after its handler: it still
+        counts against the limit); the last one out unsubscribes from the run. Call on the loop."""
+        if linger_s > 0:
+            asyncio.get_running_loop().call_later(linger_s, self._forget, run_id, client)
+            return
+        self._forget(run_id, client)
+
+    def _forget(self, run_id: str, client: ClientQueue) -> None:
         entry = self._runs.get(run_id)
         if entry is None:
             return
@@ -127,9 +141,6 @@ class StreamHub:
         entry = self._runs.get(run_id)
         if entry is None:
             return
-        loop = asyncio.get_running_loop()
+        entry.ended = status
         for client in list(entry.clients):
             client.end(status)
-            sender = client.sender
-            if sender is not None:
-                loop.call_later(END_GRACE_S, sender.cancel)

@@ -10,7 +10,8 @@ from fastapi import APIRouter, WebSocket, WebSocketDisconnect
 from fastapi.responses import JSONResponse
 
 from server.core.security import key_matches, origin_allowed
-from server.runs.broadcast import ClientQueue, StreamHub, TooManyClients
+from server.core.ws_transport import STALL_S
+from server.runs.broadcast import END_GRACE_S, ClientQueue, StreamHub, TooManyClients
 from server.runs.manager import RunManager, RunNotFound
 
 __all__ = ["router"]
@@ -31,14 +32,22 @@ async def _refuse(websocket: WebSocket, status_code: int, detail: str, close_cod
 
 
 async def _send_loop(websocket: WebSocket, client: ClientQueue, run_id: str) -> None:
+    # A send waits while the socket's buffers are full: a client that has not taken a frame for STALL_S is dropped
+    # (TimeoutError ends the handler; the transport then aborts the socket, server/core/ws_transport.py).
     while True:
         text = await client.get()
         if text is None:
             break
-        await websocket.send_text(text)
+        await asyncio.wait_for(websocket.send_text(text), STALL_S)
     end = json.dumps({"type": "end", "run_id": run_id, "status": client.ended})
-    await websocket.send_text(end)
+    await asyncio.wait_for(websocket.send_text(end), STALL_S)
     await websocket.close(code=1000)
+
+
+async def _end_deadline(client: ClientQueue) -> None:
+    # Every client is let go END_GRACE_S after the run's end, whether or not it took the end message.
+    await client.ended_event.wait()
+    await asyncio.sleep(END_GRACE_S)
 
 
 async def _receive_loop(websocket: WebSocket) -> None:
@@ -76,9 +85,9 @@ async def stream(websocket: WebSocket, run_id: str) -> None:
     try:
         await websocket.accept()
         sender = asyncio.create_task(_send_loop(websocket, client, run_id))
-        client.sender = sender
         receiver = asyncio.create_task(_receive_loop(websocket))
-        done, pending = await asyncio.wait({sender, receiver}, return_when=asyncio.FIRST_COMPLETED)
+        deadline = asyncio.create_task(_end_deadline(client))
+        done, pending = await asyncio.wait({sender, receiver, deadline}, return_when=asyncio.FIRST_COMPLETED)
         for task in pending:
             task.cancel()
         for task in pending:
@@ -87,7 +96,7 @@ async def stream(websocket: WebSocket, run_id: str) -> None:
         for task in done:
             if not task.cancelled():
                 exc = task.exception()
-                if exc is not None and not isinstance(exc, WebSocketDisconnect | RuntimeError | OSError):
+                if exc is not None and not isinstance(exc, WebSocketDisconnect | RuntimeError | OSError | TimeoutError):
                     raise exc
     finally:
         hub.detach(run_id, client)
