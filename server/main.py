@@ -17,7 +17,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.api.deps import AUTH_RESPONSES, ApiKeyDep
 from server.api.errors import install_error_handlers
-from server.api.routes import health, presets, runs, stream
+from server.api.routes import health, presets, runs, stream, sweeps
 from server.core.config import Settings
 from server.core.limits import BodySizeLimitMiddleware
 from server.runs.broadcast import StreamHub
@@ -79,6 +79,17 @@ class _StaticOutsideApi:
         await self.static(scope, receive, send)
 
 
+def _start_sweeps(settings: Settings, manager: RunManager) -> Any:
+    """The sweep manager (server/sweeps): its tables live in the registry's SQLite file."""
+    from server.sweeps.manager import SweepManager
+
+    sweeps_ = SweepManager(settings, manager)
+    n = sweeps_.start()
+    if n:
+        log.warning("%d sweep(s) were active when the server last stopped: marked interrupted", n)
+    return sweeps_
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A new app for `settings` (default: from the environment; `uvicorn --factory server.main:create_app`)."""
     settings = settings or Settings()
@@ -93,6 +104,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if n:
             log.warning("%d run(s) were active when the server last stopped: marked interrupted", n)
         app.state.manager = manager
+        app.state.sweeps = _start_sweeps(settings, manager)
         app.state.streams = StreamHub(manager, max_clients=settings.max_ws_clients)
         app.state.viewer = await run_in_threadpool(_start_viewer, app, settings, manager)
         try:
@@ -105,6 +117,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 except Exception:
                     log.exception("viser viewer did not stop cleanly")
             # Every open log is finished here (SIGTERM / Ctrl-C run the lifespan shutdown).
+            await run_in_threadpool(app.state.sweeps.shutdown)
             await run_in_threadpool(manager.shutdown)
 
     app = FastAPI(
@@ -116,6 +129,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             {"name": "health", "description": "liveness and configuration (no key needed)"},
             {"name": "presets", "description": "built-in scenarios"},
             {"name": "runs", "description": "runs: live (paced, streamed, editable) and batch"},
+            {"name": "sweeps", "description": "sweeps: many batch runs over scenario axes, a table of metrics"},
         ],
     )
     app.state.settings = settings
@@ -125,7 +139,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     # Security is declared (OpenAPI, 401) only when a key is configured, so the schema tells the truth.
     keyed = settings.api_key is not None
-    for module in (presets, runs):
+    for module in (presets, runs, sweeps):
         app.include_router(
             module.router, dependencies=[ApiKeyDep] if keyed else [], responses=AUTH_RESPONSES if keyed else {}
         )

@@ -53,6 +53,10 @@ class Settings(BaseSettings):
 
     # Execution.
     batch_executor: Literal["process", "thread"] = Field("process", description="batch-run executor")
+    executor: Literal["process", "dask"] = Field(
+        "process", description="where batch runs and sweeps execute: the local pool (RSV_BATCH_EXECUTOR) or Dask")
+    dask_scheduler: str | None = Field(None, description="Dask scheduler address (default: an embedded LocalCluster)")
+    max_sweep_runs: int = Field(2000, ge=1, le=10_000, description="runs per sweep")
     batch_workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, description="pool size")
     frame_rate_hz: float = Field(20.0, gt=0, le=100, description="stream frame rate (wall time)")
     shutdown_timeout_s: float = Field(10.0, gt=0, description="time given to runs to finish their logs")

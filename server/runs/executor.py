@@ -226,3 +226,88 @@ class ThreadExecutor(_FileControlled):
     def shutdown(self, *, wait: bool = True) -> None:
         """Cancel queued runs and (optionally) wait for the running ones."""
         self._pool.shutdown(wait=wait, cancel_futures=True)
+
+
+class _DaskRunFuture:
+    """A distributed.Future seen through the `RunFuture` protocol (callbacks get this wrapper)."""
+
+    def __init__(self, fut: Any, progress_path: Path, stop_path: Path) -> None:
+        self._fut = fut
+        self._progress_path = progress_path
+        self._stop_path = stop_path
+
+    def done(self) -> bool:
+        return bool(self._fut.done())
+
+    def running(self) -> bool:
+        # Dask does not tell a queued task from a running one without asking the scheduler; a worker that
+        # started writes its progress file within CHECK_PERIOD_S.
+        return not self.done() and self._progress_path.exists()
+
+    def cancel(self) -> bool:
+        """Cancel a queued run (True); a started one must be stopped through its stop file (False)."""
+        if self.done() or self.running():
+            return False
+        self._stop_path.touch()  # in case it starts right now: it stops at its first check
+        self._fut.cancel()
+        return True
+
+    def cancelled(self) -> bool:
+        return self._fut.status == "cancelled"
+
+    def result(self, timeout: float | None = None) -> dict[str, Any]:
+        return self._fut.result(timeout=timeout)
+
+    def add_done_callback(self, fn: Any) -> None:
+        self._fut.add_done_callback(lambda _f: fn(self))
+
+
+class DaskExecutor(_FileControlled):
+    """Batch runs on Dask (`RSV_EXECUTOR=dask`): an embedded LocalCluster on 127.0.0.1 with `workers`
+    single-threaded worker processes, or the scheduler at `scheduler` / $RSV_DASK_SCHEDULER.
+
+    Workers write the run's log and read stop flags in the data dir, so an external cluster's workers must
+    share that filesystem (same machine or a shared mount). `client` is also the pool of the service's sweeps.
+    """
+
+    def __init__(self, control_dir: Path, *, workers: int | None = None, scheduler: str | None = None) -> None:
+        super().__init__(control_dir)
+        self.workers = workers or os.cpu_count() or 1
+        self.scheduler = scheduler
+        self._lock = threading.Lock()
+        self._client: Any = None
+        self._cluster: Any = None
+
+    @property
+    def client(self) -> Any:
+        """The distributed.Client (the embedded cluster starts on first use: ~2-5 s)."""
+        with self._lock:
+            if self._client is None:
+                from distributed import Client, LocalCluster
+
+                from rsv_engine.cluster import SCHEDULER_ENV
+
+                address = self.scheduler or os.environ.get(SCHEDULER_ENV) or None
+                if address:
+                    self._client = Client(address, timeout="20s")
+                else:
+                    self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                 host="127.0.0.1", dashboard_address=None, scheduler_port=0)
+                    self._client = Client(self._cluster)
+            return self._client
+
+    def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> _DaskRunFuture:
+        """Queue a batch run on the cluster."""
+        args = self._args(run_id, scenario, log_path)
+        fut = self.client.submit(run_batch, *args, False, key=f"rsv-batch-{run_id}", pure=False)
+        return _DaskRunFuture(fut, _progress_file(self.control_dir, run_id), _stop_file(self.control_dir, run_id))
+
+    def shutdown(self, *, wait: bool = True) -> None:
+        """Close the client and the embedded cluster (its worker processes end with it)."""
+        with self._lock:
+            client, cluster = self._client, self._cluster
+            self._client = self._cluster = None
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()

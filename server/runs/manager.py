@@ -16,7 +16,7 @@ from rsv_engine.scenario import Scenario
 from server.core.config import Settings
 from server.core.limits import limit_error, scenario_limit_errors
 from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunPublic
-from server.runs.executor import Executor, ProcessExecutor, RunFuture, ThreadExecutor
+from server.runs.executor import DaskExecutor, Executor, ProcessExecutor, RunFuture, ThreadExecutor
 from server.runs.frames import KEPT_EVENTS
 from server.runs.live import LiveRun
 from server.runs.registry import Registry, RunRecord, utcnow
@@ -113,6 +113,9 @@ class RunManager:
     def executor(self) -> Executor:
         """The batch executor (created on first use: spawning a pool costs a second)."""
         with self._lock:
+            if self._executor is None and self.settings.executor == "dask":
+                self._executor = DaskExecutor(self.settings.control_dir, workers=self.settings.batch_workers,
+                                              scheduler=self.settings.dask_scheduler)
             if self._executor is None:
                 cls = ProcessExecutor if self.settings.batch_executor == "process" else ThreadExecutor
                 self._executor = cls(self.settings.control_dir, workers=self.settings.batch_workers)

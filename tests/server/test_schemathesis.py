@@ -89,6 +89,14 @@ def test_schema_documents_every_route() -> None:
         "/api/runs/{run_id}/stop",
         "/api/runs/{run_id}/params",
         "/api/runs/{run_id}/log.mcap",
+        "/api/sweeps",
+        "/api/sweeps/{sweep_id}",
+        "/api/sweeps/{sweep_id}/results",
+        "/api/sweeps/{sweep_id}/plots",
+        "/api/sweeps/{sweep_id}/plots/{name}",
+        "/api/sweeps/{sweep_id}/runs/{index}/summary",
+        "/api/sweeps/{sweep_id}/runs/{index}/open",
+        "/api/sweeps/{sweep_id}/resume",
     }
     for path, ops in paths.items():
         for method, op in ops.items():

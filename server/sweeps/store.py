@@ -1,0 +1,164 @@
+"""Sweep records: tables `sweeps` and `sweep_runs` in the registry's SQLite file (WAL), one connection + a lock."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import threading
+from dataclasses import dataclass, field, replace
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+from server.runs.registry import utcnow
+
+__all__ = ["SweepRecord", "SweepStore"]
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS sweeps (
+    id TEXT PRIMARY KEY,
+    name TEXT NOT NULL,
+    status TEXT NOT NULL,
+    created TEXT NOT NULL,
+    updated TEXT NOT NULL,
+    spec TEXT NOT NULL,
+    logs TEXT NOT NULL,
+    total INTEGER NOT NULL,
+    done INTEGER NOT NULL DEFAULT 0,
+    failed INTEGER NOT NULL DEFAULT 0,
+    eta_s REAL,
+    error TEXT,
+    columns TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS sweeps_created ON sweeps (created);
+CREATE TABLE IF NOT EXISTS sweep_runs (
+    sweep_id TEXT NOT NULL,
+    idx INTEGER NOT NULL,
+    key TEXT NOT NULL,
+    status TEXT NOT NULL,
+    row TEXT NOT NULL,
+    PRIMARY KEY (sweep_id, idx)
+);
+"""
+
+
+@dataclass(frozen=True)
+class SweepRecord:
+    """One row of `sweeps`; `spec` is the sweep as posted, `columns` its axis column names."""
+
+    id: str
+    name: str
+    status: str
+    created: datetime
+    updated: datetime
+    spec: dict[str, Any]
+    logs: str
+    total: int
+    columns: list[str] = field(default_factory=list)
+    done: int = 0
+    failed: int = 0
+    eta_s: float | None = None
+    error: str | None = None
+
+
+class SweepStore:
+    """Thread-safe access to the sweep tables."""
+
+    def __init__(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(path, check_same_thread=False, isolation_level=None, timeout=10.0)
+        self._db.row_factory = sqlite3.Row
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.executescript(_SCHEMA)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    @staticmethod
+    def _decode(row: sqlite3.Row) -> SweepRecord:
+        d = dict(row)
+        d["created"] = datetime.fromisoformat(d["created"])
+        d["updated"] = datetime.fromisoformat(d["updated"])
+        d["spec"] = json.loads(d["spec"])
+        d["columns"] = json.loads(d["columns"])
+        return SweepRecord(**d)
+
+    def create(self, rec: SweepRecord, rows: list[dict[str, Any]]) -> None:
+        """Insert a sweep and its pending rows (one transaction)."""
+        with self._lock:
+            self._db.execute("BEGIN")
+            try:
+                self._db.execute(
+                    "INSERT INTO sweeps (id, name, status, created, updated, spec, logs, total, done, failed, eta_s,"
+                    " error, columns) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (rec.id, rec.name, rec.status, rec.created.isoformat(), rec.updated.isoformat(),
+                     json.dumps(rec.spec), rec.logs, rec.total, rec.done, rec.failed, rec.eta_s, rec.error,
+                     json.dumps(rec.columns)),
+                )
+                self._db.executemany(
+                    "INSERT INTO sweep_runs (sweep_id, idx, key, status, row) VALUES (?, ?, ?, ?, ?)",
+                    [(rec.id, r["index"], r["key"], r["status"], json.dumps(r)) for r in rows],
+                )
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+
+    def get(self, sweep_id: str) -> SweepRecord | None:
+        with self._lock:
+            row = self._db.execute("SELECT * FROM sweeps WHERE id = ?", (sweep_id,)).fetchone()
+        return None if row is None else self._decode(row)
+
+    def list(self, *, offset: int = 0, limit: int = 50) -> tuple[list[SweepRecord], int]:
+        """A page of sweeps (newest first) and the total."""
+        with self._lock:
+            rows = self._db.execute("SELECT * FROM sweeps ORDER BY created DESC LIMIT ? OFFSET ?",
+                                    (limit, offset)).fetchall()
+            total = self._db.execute("SELECT COUNT(*) FROM sweeps").fetchone()[0]
+        return [self._decode(r) for r in rows], int(total)
+
+    def update(self, sweep_id: str, **changes: Any) -> SweepRecord | None:
+        """Change fields of a sweep (sets `updated`)."""
+        rec = self.get(sweep_id)
+        if rec is None:
+            return None
+        rec = replace(rec, updated=utcnow(), **changes)
+        with self._lock:
+            self._db.execute(
+                "UPDATE sweeps SET status = ?, updated = ?, done = ?, failed = ?, eta_s = ?, error = ? WHERE id = ?",
+                (rec.status, rec.updated.isoformat(), rec.done, rec.failed, rec.eta_s, rec.error, sweep_id),
+            )
+        return rec
+
+    def put_row(self, sweep_id: str, row: dict[str, Any]) -> None:
+        """Replace the table row of one run."""
+        with self._lock:
+            self._db.execute("UPDATE sweep_runs SET status = ?, row = ? WHERE sweep_id = ? AND idx = ?",
+                             (row["status"], json.dumps(row), sweep_id, row["index"]))
+
+    def rows(self, sweep_id: str) -> list[dict[str, Any]]:
+        """The table, in run order."""
+        with self._lock:
+            got = self._db.execute("SELECT row FROM sweep_runs WHERE sweep_id = ? ORDER BY idx",
+                                   (sweep_id,)).fetchall()
+        return [json.loads(r[0]) for r in got]
+
+    def row(self, sweep_id: str, index: int) -> dict[str, Any] | None:
+        with self._lock:
+            got = self._db.execute("SELECT row FROM sweep_runs WHERE sweep_id = ? AND idx = ?",
+                                   (sweep_id, index)).fetchone()
+        return None if got is None else json.loads(got[0])
+
+    def delete(self, sweep_id: str) -> bool:
+        with self._lock:
+            self._db.execute("DELETE FROM sweep_runs WHERE sweep_id = ?", (sweep_id,))
+            cur = self._db.execute("DELETE FROM sweeps WHERE id = ?", (sweep_id,))
+        return cur.rowcount > 0
+
+    def active(self) -> list[SweepRecord]:
+        """Sweeps recorded as queued or running (left so by a server that stopped)."""
+        with self._lock:
+            rows = self._db.execute("SELECT * FROM sweeps WHERE status IN ('queued', 'running')").fetchall()
+        return [self._decode(r) for r in rows]
