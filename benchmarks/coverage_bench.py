@@ -5,12 +5,13 @@ The mixture columns use the tabulated antiderivatives (built once per density ob
 as a live density edit does once); `closed32` is the closed form the table replaced, for reference.
 The baseline is what a plain implementation would do per CVT update: `shapely.voronoi_polygons`, the
 intersection of every cell with the region and `.centroid` of each cell (uniform density only, no masses or
-costs). Times are medians of the CPU time of this thread (a loaded machine inflates wall time, much less
-CPU time), in ms. Run: `.venv/bin/python benchmarks/coverage_bench.py`.
+costs). Times are medians of the CPU time of this thread in ms (a loaded machine inflates wall time much
+more than CPU time), the variants of one row measured in turns. Run: `.venv/bin/python benchmarks/coverage_bench.py`.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -23,12 +24,13 @@ import shapely  # noqa: E402
 
 from rsv_engine import coverage  # noqa: E402
 from rsv_engine.coverage import partition  # noqa: E402
-from rsv_engine.density import GaussianMixtureDensity, UniformDensity  # noqa: E402
+from rsv_engine.density import Density, GaussianMixtureDensity, UniformDensity  # noqa: E402
 
 __all__ = ["coverage_table", "main", "shapely_baseline"]
 
 SIZE_M = 1000.0  # side of the square region
 SIZES = (6, 50, 200, 1000)
+BLOCK = 4  # consecutive calls per turn (see `_interleaved_ms`)
 ISLANDS = (((300.0, 300.0), 80.0), ((700.0, 450.0), 120.0), ((400.0, 750.0), 60.0))  # centre, radius in m
 
 
@@ -40,15 +42,41 @@ def shapely_baseline(points: npt.NDArray[np.float64], region: shapely.Polygon) -
     return [c.centroid for c in shapely.intersection(cells, region)]
 
 
-def _median_ms(fn: Callable[[], object], min_repeats: int = 7, budget_s: float = 0.4) -> float:
-    fn()  # warm-up
-    times: list[float] = []
+def _interleaved_ms(
+    fns: dict[str, Callable[[], object]], min_rounds: int = 5, budget_s: float = 1.5
+) -> dict[str, float]:
+    """Median CPU ms of each function, measured in turns (round-robin), so that a load that comes and goes
+    on the machine weighs on all of them alike and their ratios stay meaningful. Each turn runs a function
+    BLOCK times in a row and keeps all but the first (warm caches, as in a benchmark loop)."""
+    for fn in fns.values():
+        fn()  # warm-up (tables, kernels)
+    times: dict[str, list[float]] = {k: [] for k in fns}
     t_end = time.perf_counter() + budget_s
-    while len(times) < min_repeats or (time.perf_counter() < t_end and len(times) < 200):
-        t0 = time.thread_time()
-        fn()
-        times.append(time.thread_time() - t0)
-    return 1e3 * float(np.median(times))
+    rounds = 0
+    while rounds < min_rounds or (time.perf_counter() < t_end and rounds < 100):
+        for k, fn in fns.items():
+            for i in range(BLOCK):
+                t0 = time.thread_time()
+                fn()
+                if i:
+                    times[k].append(time.thread_time() - t0)
+        rounds += 1
+    return {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+
+
+def _part(pts: npt.NDArray[np.float64], region: shapely.Polygon, density: Density) -> object:
+    return partition(pts, region, density, clearance_m=2.0)
+
+
+def _closed_form(fn: Callable[[], object]) -> Callable[[], object]:
+    def run() -> object:
+        coverage._TABULATE = False
+        try:
+            return fn()
+        finally:
+            coverage._TABULATE = True
+
+    return run
 
 
 def _mixture(rng: np.random.Generator, k: int) -> GaussianMixtureDensity:
@@ -84,24 +112,26 @@ def coverage_table(sizes: tuple[int, ...] = SIZES, seed: int = 0) -> list[dict[s
                 more = rng.uniform(0.0, SIZE_M, size=(n, 2))
                 pts = np.vstack([pts, more[shapely.contains_xy(region, more[:, 0], more[:, 1])]])
             pts = pts[:n]
-            t_uni = _median_ms(lambda pts=pts, region=region: partition(pts, region, uniform, clearance_m=2.0))
-            t_8 = _median_ms(lambda pts=pts, region=region: partition(pts, region, mix8, clearance_m=2.0))
-            t_32 = _median_ms(lambda pts=pts, region=region: partition(pts, region, mix32, clearance_m=2.0))
-            coverage._TABULATE = False
-            t_c32 = _median_ms(lambda pts=pts, region=region: partition(pts, region, mix32, clearance_m=2.0))
-            coverage._TABULATE = True
-            t_base = _median_ms(lambda pts=pts, region=region: shapely_baseline(pts, region))
+            t = _interleaved_ms(
+                {
+                    "uniform": functools.partial(_part, pts, region, uniform),
+                    "K=8": functools.partial(_part, pts, region, mix8),
+                    "K=32": functools.partial(_part, pts, region, mix32),
+                    "closed32": _closed_form(functools.partial(_part, pts, region, mix32)),
+                    "shapely": functools.partial(shapely_baseline, pts, region),
+                }
+            )
             rows.append(
                 {
                     "region": "islands" if islands else "square",
                     "N": n,
-                    "uniform": t_uni,
-                    "K=8": t_8,
-                    "K=32": t_32,
-                    "K8/unif": t_8 / t_uni,
-                    "K32/unif": t_32 / t_uni,
-                    "closed32": t_c32,
-                    "shapely": t_base,
+                    "uniform": t["uniform"],
+                    "K=8": t["K=8"],
+                    "K=32": t["K=32"],
+                    "K8/unif": t["K=8"] / t["uniform"],
+                    "K32/unif": t["K=32"] / t["uniform"],
+                    "closed32": t["closed32"],
+                    "shapely": t["shapely"],
                 }
             )
     return rows

@@ -6,7 +6,7 @@ import functools
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -53,7 +53,7 @@ _WINDOWED_PAIR_COST = 16
 _DENSE_CHUNK = 1 << 14  # ~128 kB temporaries stay in cache
 # Above this many edges the convex "vertex inside region" test goes to GEOS instead of an (M, E) numpy test.
 _NUMPY_INSIDE_MAX_EDGES = 64
-# Segments per quarter circle of the arcs of the water shrunk by the clearance (see `_shrunk_from_wkb`).
+# Segments per quarter circle of the arcs of the water shrunk by the clearance (see `_shrunk`).
 _SHRINK_QUAD_SEGS = 16
 _SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
@@ -144,12 +144,25 @@ class _Region:
     area: float
     edge_lo: FloatArray  # (B, 2) lower corner of the bounding box of each boundary edge (all rings)
     edge_hi: FloatArray  # (B, 2) upper corner
+    edge_array: FloatArray  # (E, 4) `edges` as an array, for the compiled clipping
+    bounds_key: tuple[float, float, float, float]
+    shrunk: dict[float, shapely.Geometry] = field(default_factory=dict)  # by clearance, see `_shrunk`
+
+
+_BY_OBJECT: dict[int, tuple[shapely.Geometry, _Region]] = {}  # the last regions seen, held (ids stay valid)
 
 
 def _region(region: shapely.Geometry) -> _Region:
+    hit = _BY_OBJECT.get(id(region))
+    if hit is not None and hit[0] is region:
+        return hit[1]
     if not isinstance(region, shapely.Polygon | shapely.MultiPolygon):
         raise ValueError("region: expected a non-empty shapely Polygon")
-    return _region_from_wkb(region.wkb)
+    reg = _region_from_wkb(region.wkb)
+    if len(_BY_OBJECT) >= 8:
+        _BY_OBJECT.clear()
+    _BY_OBJECT[id(region)] = (region, reg)
+    return reg
 
 
 @functools.lru_cache(maxsize=64)
@@ -174,24 +187,26 @@ def _region_from_wkb(wkb: bytes) -> _Region:
     e0, e1 = coords[:-1][same], coords[1:][same]
     lo, hi = np.minimum(e0, e1), np.maximum(e0, e1)
     shapely.prepare(region)
-    return _Region(region, convex, ring, d, edges, bounds, float(region.area), lo, hi)
+    edge_array = np.array(edges, dtype=np.float64).reshape(-1, 4) if convex else np.zeros((0, 4))
+    bounds_key = (float(bounds[0]), float(bounds[1]), float(bounds[2]), float(bounds[3]))
+    return _Region(region, convex, ring, d, edges, bounds, float(region.area), lo, hi, edge_array, bounds_key)
 
 
-def _shrunk(region: shapely.Geometry, clearance_m: float) -> shapely.Geometry:
-    """The water at least clearance_m from land (the region itself for 0; may be empty)."""
+def _shrunk(reg: _Region, clearance_m: float) -> shapely.Geometry:
+    """The water at least clearance_m from land (the region itself for 0; may be empty), cached."""
     if clearance_m == 0.0:
-        return _region(region).geom
-    return _shrunk_from_wkb(region.wkb, clearance_m)
-
-
-@functools.lru_cache(maxsize=64)
-def _shrunk_from_wkb(wkb: bytes, clearance_m: float) -> shapely.Geometry:
-    # GEOS draws the arcs of a buffer (around the convex corners of land: hole corners, reflex corners of
-    # the coast) as chords between points on the circle; a chord comes within r cos(pi / (4 q)) of the
-    # corner. Buffering by clearance / cos(pi / (4 q)) keeps every point of the result >= clearance from land.
-    dist = clearance_m / math.cos(math.pi / (4 * _SHRINK_QUAD_SEGS))
-    shrunk = shapely.buffer(_region_from_wkb(wkb).geom, -dist, quad_segs=_SHRINK_QUAD_SEGS)
-    shapely.prepare(shrunk)
+        return reg.geom
+    shrunk = reg.shrunk.get(clearance_m)
+    if shrunk is None:
+        # GEOS draws the arcs of a buffer (around the convex corners of land: hole corners, reflex corners of
+        # the coast) as chords between points on the circle; a chord comes within r cos(pi / (4 q)) of the
+        # corner. Buffering by clearance / cos(pi / (4 q)) keeps every point of the result >= clearance.
+        dist = clearance_m / math.cos(math.pi / (4 * _SHRINK_QUAD_SEGS))
+        shrunk = shapely.buffer(reg.geom, -dist, quad_segs=_SHRINK_QUAD_SEGS)
+        shapely.prepare(shrunk)
+        if len(reg.shrunk) >= 8:
+            reg.shrunk.clear()
+        reg.shrunk[clearance_m] = shrunk
     return shrunk
 
 
@@ -229,6 +244,7 @@ class _Cells:
     ring_site: IntArray  # (R,) index of the distinct site
     ring_exterior: BoolArray  # (R,)
     geoms: npt.NDArray[np.object_] | None  # (n,) geometry of the GEOS-clipped cells, else None (convex)
+    partner: IntArray | None = None  # (M,) the vertex starting the same edge reversed in the neighbour's cell
 
 
 def _delaunay(pts: FloatArray) -> Delaunay:
@@ -492,10 +508,12 @@ def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region) -> _Ce
 
 
 def _cells_py(
-    sites: FloatArray, simplices: IntArray, cc: FloatArray, edges: FloatArray, tol: float
-) -> tuple[FloatArray, IntArray]:  # pragma: no cover - runs compiled
+    sites: FloatArray, simplices: IntArray, neighbors: IntArray, cc: FloatArray, edges: FloatArray, tol: float
+) -> tuple[FloatArray, IntArray, IntArray]:  # pragma: no cover - runs compiled
     """`_raw_cells`, then (if `edges` (E, 4) = (qx, qy, ex, ey) of a convex CCW region is not empty)
-    `_cells_convex`'s clipping, as one loop over the sites: vertices (M, 2) and their sites (M,)."""
+    `_cells_convex`'s clipping, as one loop over the sites: vertices (M, 2), their sites (M,), and for
+    each vertex the vertex of the neighbouring cell that starts the same Voronoi edge reversed (M,), -1
+    if none (edges made by clipping, rings that lost a vertex to the tolerance)."""
     n = sites.shape[0]
     deg = np.zeros(n + 1, np.intp)
     for t in range(simplices.shape[0]):
@@ -519,8 +537,11 @@ def _cells_py(
     cap = 2 * (cap + n_edges + 2)
     out_v = np.empty((deg[n] + n * (n_edges + 1), 2))
     out_s = np.empty(deg[n] + n * (n_edges + 1), np.intp)
+    out_t = np.empty(deg[n] + n * (n_edges + 1), np.intp)  # triangle of each vertex, -1 if made by clipping
     poly = np.empty((cap, 2))
     work = np.empty((cap, 2))
+    pid = np.empty(cap, np.intp)
+    wid = np.empty(cap, np.intp)
     ang = np.empty(cap)
     idx = np.empty(cap, np.intp)
     dist = np.empty(cap)
@@ -540,9 +561,11 @@ def _cells_py(
                 j -= 1
             ang[j] = a
             idx[j] = t
+        lost = False
         for k in range(d):
             poly[k, 0] = cc[idx[k], 0]
             poly[k, 1] = cc[idx[k], 1]
+            pid[k] = idx[k]
         n_p = d
         for k in range(n_p):  # `_drop_repeated`: a vertex within tol of its cyclic predecessor goes
             km = k - 1 if k > 0 else n_p - 1
@@ -552,7 +575,9 @@ def _cells_py(
             if keep[k]:
                 poly[j, 0] = poly[k, 0]
                 poly[j, 1] = poly[k, 1]
+                pid[j] = pid[k]
                 j += 1
+        lost = lost or j < n_p
         n_p = j
         clipped = False
         if n_p >= 3:
@@ -574,15 +599,18 @@ def _cells_py(
                     if dist[k] >= 0.0:
                         work[n_w, 0] = poly[k, 0]
                         work[n_w, 1] = poly[k, 1]
+                        wid[n_w] = pid[k]
                         n_w += 1
                     if (dist[k] < 0.0) != (dist[k1] < 0.0):
                         tt = dist[k] / (dist[k] - dist[k1])
                         work[n_w, 0] = poly[k, 0] + tt * (poly[k1, 0] - poly[k, 0])
                         work[n_w, 1] = poly[k, 1] + tt * (poly[k1, 1] - poly[k, 1])
+                        wid[n_w] = -1
                         n_w += 1
                 for k in range(n_w):
                     poly[k, 0] = work[k, 0]
                     poly[k, 1] = work[k, 1]
+                    pid[k] = wid[k]
                 n_p = n_w
                 if n_p == 0:
                     break
@@ -595,7 +623,9 @@ def _cells_py(
                     if keep[k]:
                         poly[j, 0] = poly[k, 0]
                         poly[j, 1] = poly[k, 1]
+                        pid[j] = pid[k]
                         j += 1
+                lost = lost or j < n_p
                 n_p = j
         if n_p >= 3:
             if m + n_p > out_s.size:
@@ -604,8 +634,36 @@ def _cells_py(
                 out_v[m, 0] = poly[k, 0]
                 out_v[m, 1] = poly[k, 1]
                 out_s[m] = i
+                out_t[m] = -1 if lost else pid[k]
                 m += 1
-    return out_v[:m].copy(), out_s[:m].copy()
+    # Pair the edges: the edge from the circumcentre of triangle a to that of b (both unclipped) is the
+    # Voronoi edge of the Delaunay edge shared by a and b, run the other way in the other site's cell.
+    partner = np.full(m, -1, np.intp)
+    first = np.full(3 * simplices.shape[0], -1, np.intp)
+    k0 = 0
+    while k0 < m:
+        k_end = k0
+        while k_end < m and out_s[k_end] == out_s[k0]:
+            k_end += 1
+        for k in range(k0, k_end):
+            a = out_t[k]
+            b = out_t[k + 1 if k + 1 < k_end else k0]
+            if a < 0 or b < 0:
+                continue
+            lo, hi = min(a, b), max(a, b)
+            slot = -1
+            for j in range(3):
+                if neighbors[lo, j] == hi:
+                    slot = 3 * lo + j
+            if slot < 0:
+                continue
+            if first[slot] < 0:
+                first[slot] = k
+            else:
+                partner[k] = first[slot]
+                partner[first[slot]] = k
+        k0 = k_end
+    return out_v[:m].copy(), out_s[:m].copy(), partner
 
 
 def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_tol: float) -> _Cells:
@@ -617,20 +675,24 @@ def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_t
         if reg.convex:
             return _cells_convex(verts, vsite, n, reg, vertex_tol)
         return _cells_geos(verts, vsite, n, reg)
-    edges = np.array(reg.edges, dtype=np.float64).reshape(-1, 4) if reg.convex else np.zeros((0, 4))
+    edges = reg.edge_array
+    simp = tr.tri.simplices.astype(np.intp, copy=False)
     try:
-        verts, vsite = kernel(sites, tr.tri.simplices.astype(np.intp), _circumcentres(tr), edges, vertex_tol)
+        verts, vsite, partner = kernel(
+            sites, simp, tr.tri.neighbors.astype(np.intp, copy=False), _circumcentres(tr), edges, vertex_tol
+        )
     except ValueError:  # pragma: no cover - a ring far from convex: the numpy reference copes
         verts, vsite = _raw_cells(sites, tr, vertex_tol)
         if reg.convex:
             return _cells_convex(verts, vsite, n, reg, vertex_tol)
+        return _cells_geos(verts, vsite, n, reg)
     if not reg.convex:
         return _cells_geos(verts, vsite, n, reg)
     counts = np.bincount(vsite, minlength=n)
     ring_site = np.flatnonzero(counts)
     ring_len = counts[ring_site]
     ring_start = np.cumsum(ring_len) - ring_len
-    return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None)
+    return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None, partner)
 
 
 # --- integrals ---------------------------------------------------------------------------------------------
@@ -918,17 +980,18 @@ TABLE_MIN_FLOOR_RATIO = 1e-6
 
 
 def _table_pass_py(
-    x0: FloatArray,
-    y0: FloatArray,
-    dx: FloatArray,
-    dy: FloatArray,
-    site: IntArray,
-    n_pieces: IntArray,
-    rule: IntArray,
+    verts: FloatArray,
+    ring_start: IntArray,
+    ring_len: IntArray,
+    ring_site: IntArray,
+    partner: IntArray,
+    sites: FloatArray,
+    sig_x: float,
+    sig_y: float,
+    limits: FloatArray,
     taus: FloatArray,
     wts: FloatArray,
     npts: IntArray,
-    sites: FloatArray,
     ox: float,
     oy: float,
     hx: float,
@@ -936,54 +999,85 @@ def _table_pass_py(
     coefs: FloatArray,
     out: FloatArray,
 ) -> None:  # pragma: no cover - runs compiled (its numpy counterpart: AntiderivativeTable.evaluate)
-    """Add the boundary integrals of edges (E,) to out (4, n): int phi_b, int u phi_b, int v phi_b, J.
+    """Add the boundary integrals of all ring edges to out (4, n): int phi_b, int u phi_b, int v phi_b, J.
 
-    Edge e in n_pieces[e] equal pieces, rule[e] points per piece (taus, wts: (R, 8), npts: (R,))."""
-    ny, nx, d1 = coefs.shape[0], coefs.shape[1], coefs.shape[3]
+    Each edge in pieces of at most PIECE_SIGMA (sig_x, sig_y), Gauss-Legendre rule by piece length
+    (`_rule_of`: limits (R,), taus, wts (R, 8), npts (R,)). An edge with a partner (the same edge reversed
+    in the neighbouring cell, `partner` (M,)) is evaluated once for both cells: G does not depend on the
+    site, only the site-relative combination does. coefs: `AntiderivativeTable.coefs` with the last two
+    axes swapped and merged, (ny, nx, D + 1 (x index), 3 (D + 1) (function, y index))."""
+    ny, nx, d1 = coefs.shape[0], coefs.shape[1], coefs.shape[2]
+    m3 = coefs.shape[3]
+    n_rules = limits.size
     tx = np.empty(d1)
     ty = np.empty(d1)
-    for e in range(x0.size):
-        s = site[e]
-        px, py = sites[s, 0], sites[s, 1]
-        r = rule[e]
-        inv = 1.0 / n_pieces[e]
-        for j in range(n_pieces[e]):
-            for q in range(npts[r]):
-                t = (j + taus[r, q]) * inv
-                w = wts[r, q] * inv * dy[e]
-                x = x0[e] + t * dx[e]
-                y = y0[e] + t * dy[e]
-                fx = (x - ox) / hx
-                fy = (y - oy) / hy
-                ix = min(max(int(math.floor(fx)), 0), nx - 1)
-                iy = min(max(int(math.floor(fy)), 0), ny - 1)
-                xi = 2.0 * (fx - ix) - 1.0
-                eta = 2.0 * (fy - iy) - 1.0
-                tx[0], ty[0] = 1.0, 1.0
-                tx[1], ty[1] = xi, eta
-                for k in range(2, d1):
-                    tx[k] = 2.0 * xi * tx[k - 1] - tx[k - 2]
-                    ty[k] = 2.0 * eta * ty[k - 1] - ty[k - 2]
-                g0 = 0.0
-                g1 = 0.0
-                g2 = 0.0
-                for a in range(d1):
-                    r0 = 0.0
-                    r1 = 0.0
-                    r2 = 0.0
-                    for b in range(d1):
-                        r0 += coefs[iy, ix, 0, a, b] * tx[b]
-                        r1 += coefs[iy, ix, 1, a, b] * tx[b]
-                        r2 += coefs[iy, ix, 2, a, b] * tx[b]
-                    g0 += ty[a] * r0
-                    g1 += ty[a] * r1
-                    g2 += ty[a] * r2
-                u = x - px
-                v = y - py
-                out[0, s] += w * g0
-                out[1, s] += w * (g1 + u * g0)
-                out[2, s] += w * v * g0
-                out[3, s] += w * (g2 + 2.0 * u * g1 + (u * u + v * v) * g0)
+    acc = np.empty(m3)
+    site_of = np.empty(verts.shape[0], np.intp)
+    for r in range(ring_start.size):
+        for k in range(ring_start[r], ring_start[r] + ring_len[r]):
+            site_of[k] = ring_site[r]
+    for r in range(ring_start.size):
+        k0, nr = ring_start[r], ring_len[r]
+        s = ring_site[r]
+        for k in range(k0, k0 + nr):
+            p = partner[k]
+            if p >= 0 and p < k:
+                continue  # done with its partner
+            k1 = k + 1 if k + 1 < k0 + nr else k0
+            x0, y0 = verts[k, 0], verts[k, 1]
+            dx, dy = verts[k1, 0] - x0, verts[k1, 1] - y0
+            if dy == 0.0:
+                continue  # edges parallel to x add nothing to a "F dy" integral
+            norm = math.hypot(dx / sig_x, dy / sig_y)
+            n_pieces = max(1, int(math.ceil(norm / PIECE_SIGMA)))
+            piece = norm / n_pieces * (1.0 - 1e-12)
+            rule = 0
+            while rule < n_rules and limits[rule] < piece:
+                rule += 1
+            rule = min(rule, n_rules - 1)
+            s2 = site_of[p] if p >= 0 else -1
+            inv = 1.0 / n_pieces
+            for j in range(n_pieces):
+                for q in range(npts[rule]):
+                    t = (j + taus[rule, q]) * inv
+                    w = wts[rule, q] * inv * dy
+                    x = x0 + t * dx
+                    y = y0 + t * dy
+                    fx = (x - ox) / hx
+                    fy = (y - oy) / hy
+                    ix = min(max(int(math.floor(fx)), 0), nx - 1)
+                    iy = min(max(int(math.floor(fy)), 0), ny - 1)
+                    xi = 2.0 * (fx - ix) - 1.0
+                    eta = 2.0 * (fy - iy) - 1.0
+                    tx[0], ty[0] = 1.0, 1.0
+                    tx[1], ty[1] = xi, eta
+                    for c in range(2, d1):
+                        tx[c] = 2.0 * xi * tx[c - 1] - tx[c - 2]
+                        ty[c] = 2.0 * eta * ty[c - 1] - ty[c - 2]
+                    for c in range(m3):
+                        acc[c] = 0.0
+                    for b in range(d1):  # acc[f, a] = sum_b c[f, a, b] T_b(xi): contiguous in (f, a)
+                        tb = tx[b]
+                        for c in range(m3):
+                            acc[c] += coefs[iy, ix, b, c] * tb
+                    g0 = 0.0
+                    g1 = 0.0
+                    g2 = 0.0
+                    for a in range(d1):
+                        g0 += ty[a] * acc[a]
+                        g1 += ty[a] * acc[d1 + a]
+                        g2 += ty[a] * acc[2 * d1 + a]
+                    for side in range(2):
+                        ss = s if side == 0 else s2
+                        if ss < 0:
+                            break
+                        ww = w if side == 0 else -w
+                        u = x - sites[ss, 0]
+                        v = y - sites[ss, 1]
+                        out[0, ss] += ww * g0
+                        out[1, ss] += ww * (g1 + u * g0)
+                        out[2, ss] += ww * v * g0
+                        out[3, ss] += ww * (g2 + 2.0 * u * g1 + (u * u + v * v) * g0)
 
 
 _TAUS = np.zeros((len(_RULES), max(_RULE_POINTS)))
@@ -1016,32 +1110,29 @@ def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeT
         return None
     if _compiled(_table_pass_py) is None:
         return None
-    return density.antiderivative_table(tuple(float(b) for b in reg.bounds))  # type: ignore[arg-type]
+    return density.antiderivative_table(reg.bounds_key)
 
 
-def _tabulated_moments(
-    cells: _Cells, v0: FloatArray, v1: FloatArray, sites: FloatArray, table: AntiderivativeTable
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTable) -> tuple[FloatArray, ...]:
     """As `_gaussian_moments`, for the tabulated bumps: Gauss-Legendre points on all edges, pieces sized
     by the narrowest tabulated bump, each point one Chebyshev tile evaluation."""
-    n = sites.shape[0]
-    out = np.zeros((4, n))
-    ring_of_edge = np.repeat(np.arange(cells.ring_start.size), cells.ring_len)
-    dy_all = v1[:, 1] - v0[:, 1]
-    use = np.flatnonzero(dy_all != 0.0)  # edges parallel to x add nothing to a "F dy" integral
-    if use.size == 0:
-        return out[0], out[1], out[2], out[3]
-    dx, dy = v1[use, 0] - v0[use, 0], dy_all[use]
-    norm = np.hypot(dx / table.sigma_min[0], dy / table.sigma_min[1])
-    n_pieces = np.maximum(1, np.ceil(norm / PIECE_SIGMA)).astype(np.intp)
-    rule = _rule_of(norm / n_pieces).astype(np.intp)
-    _compiled(_table_pass_py)(
-        np.ascontiguousarray(v0[use, 0]), np.ascontiguousarray(v0[use, 1]), dx, dy,
-        cells.ring_site[ring_of_edge[use]], n_pieces, rule, _TAUS, _WTS, _NPTS, sites,
-        float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
-        table.coefs, out,
-    )
+    out = np.zeros((4, sites.shape[0]))
+    if cells.ring_start.size:
+        partner = cells.partner if cells.partner is not None else np.full(cells.verts.shape[0], -1, np.intp)
+        _compiled(_table_pass_py)(
+            cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites,
+            float(table.sigma_min[0]), float(table.sigma_min[1]), _RULE_LIMITS, _TAUS, _WTS, _NPTS,
+            float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
+            _kernel_coefs(table), out,
+        )
     return out[0], out[1], out[2], out[3]
+
+
+@functools.lru_cache(maxsize=8)
+def _kernel_coefs(table: AntiderivativeTable) -> FloatArray:
+    """The table's coefficients laid out for `_table_pass_py`: (ny, nx, D + 1 (x), 3 (D + 1) (f, y))."""
+    ny, nx, _, d1, _ = table.coefs.shape
+    return np.ascontiguousarray(table.coefs.transpose(0, 1, 4, 2, 3).reshape(ny, nx, d1, 3 * d1))
 
 
 def _ring_moments_py(
@@ -1096,7 +1187,7 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
         table = _table_for(density, reg)
         parts: list[tuple[FloatArray, ...]] = []
         if table is not None:
-            parts.append(_tabulated_moments(cells, v0, v1, sites, table))
+            parts.append(_tabulated_moments(cells, sites, table))
         rest = density if table is None else table.rest
         if rest is not None:
             parts.append(_gaussian_moments(cells, v0, v1, sites, rest))
@@ -1212,7 +1303,7 @@ def partition(
     cells = _voronoi_cells(sites, tri, reg, VERTEX_TOL_REL * half_diag)
     mom = _moments(cells, sites, density, reg)
     centroids = _centroids(mom, sites, reg.geom)
-    targets = _targets(centroids, cells, reg, _shrunk(region, clearance_m))
+    targets = _targets(centroids, cells, reg, _shrunk(reg, clearance_m))
     rings, holes = _ring_tuples(cells, n)
 
     # Back to the input sites: members of a group share the cell and split its integrals equally; the
