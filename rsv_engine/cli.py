@@ -12,11 +12,15 @@ from typing import Any
 
 from pydantic import ValidationError
 
-__all__ = ["CliError", "build_parser", "load_scenario", "main"]
+__all__ = ["CliError", "RunFailed", "build_parser", "load_scenario", "main"]
 
 
 class CliError(Exception):
     """Bad input: the CLI prints the message on one line and exits with code 2."""
+
+
+class RunFailed(Exception):
+    """The run itself failed (numerically): one line and exit code 1; summary.json and the log are written."""
 
 
 def format_validation_error(exc: ValidationError) -> str:
@@ -67,7 +71,8 @@ def _out_dir(path: str) -> Path:
 def _progress(total_s: float, label: str):  # -> callable
     from tqdm import tqdm
 
-    bar = tqdm(total=round(total_s, 3), unit="sim s", desc=label, file=sys.stderr, mininterval=0.5,
+    # disable=None: no bar when stderr is not a terminal (logs and pipes get the one-line outcome only).
+    bar = tqdm(total=round(total_s, 3), unit="sim s", desc=label, file=sys.stderr, mininterval=0.5, disable=None,
                bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
 
     def update(t_s: float) -> None:
@@ -75,13 +80,18 @@ def _progress(total_s: float, label: str):  # -> callable
         if t_s >= total_s - 1e-9:
             bar.close()
 
+    def abort() -> None:  # a failed run: clear the bar, the error line stands alone
+        bar.leave = False
+        bar.close()
+
+    update.close = abort  # type: ignore[attr-defined]
     return update
 
 
 def run_scenario(scenario, out: Path, *, log: bool = True, extra_observers: Sequence[Any] = (),
                  label: str = "simulate") -> tuple[Any, dict[str, Any]]:
     """Run a scenario to its end with the MCAP recorder; write summary.json. Returns (sim, summary)."""
-    from rsv_engine.simulation import Simulation
+    from rsv_engine.simulation import Simulation, SimulationError
 
     observers: list[Any] = list(extra_observers)
     if log:
@@ -89,7 +99,16 @@ def run_scenario(scenario, out: Path, *, log: bool = True, extra_observers: Sequ
 
         observers.append(McapRecorder(out / "run.mcap"))
     sim = Simulation(scenario, observers=observers)
-    summary = sim.run(progress=_progress(scenario.duration_s, label))
+    progress = _progress(scenario.duration_s, label)
+    try:
+        summary = sim.run(progress=progress)
+    except SimulationError as exc:
+        progress.close()
+        # A numerical failure: still a finished log (finish() closes the recorder) and a summary saying why.
+        summary = sim.finish()
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        wrote = f"{out / 'summary.json'}" + (f" and {out / 'run.mcap'}" if log else "")
+        raise RunFailed(f"run failed: {exc}; wrote {wrote}") from None
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return sim, summary
 
@@ -100,6 +119,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.duration is not None:
         update["duration_s"] = args.duration
     if args.seed is not None:
+        # The seed drives the only random element of a run, the per-vehicle disturbance phases; refuse it
+        # where it would silently change nothing.
+        if not scenario.disturbance.random_phase:
+            raise CliError("--seed: this scenario has nothing random (set disturbance.random_phase to true "
+                           "in the scenario file to draw seeded per-vehicle disturbance phases)")
         update["seed"] = args.seed
     if update:
         from rsv_engine.scenario import Scenario
@@ -168,7 +192,8 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--preset", help="a built-in scenario (see `rsv presets`)")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--duration", type=float, help="simulated seconds (overrides the scenario)")
-    p.add_argument("--seed", type=int, help="seed (overrides the scenario)")
+    p.add_argument("--seed", type=int, help="seed of the random per-vehicle disturbance phases (overrides the "
+                   "scenario's; needs disturbance.random_phase, the only random element of a run)")
     p.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
     p.set_defaults(func=_cmd_simulate)
 
@@ -206,6 +231,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CliError as exc:
         print(f"rsv {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except RunFailed as exc:
+        print(f"rsv {args.command}: {exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"rsv {args.command}: interrupted", file=sys.stderr)
         return 130

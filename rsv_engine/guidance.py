@@ -24,9 +24,12 @@ def nominal_velocity(
 
 
 def saturate_norm(v: FloatArray, limit: float) -> FloatArray:
-    """Scale rows of v (N, d) down to norm <= limit."""
+    """Scale rows of v (N, 2) down to norm <= limit; limit = 0 gives exact zeros (never 0/0)."""
     n = rownorm(v)
-    return v * (limit / np.maximum(n, limit))[:, None]
+    return v * (limit / np.maximum(n, limit if limit > 0 else _TINY))[:, None]
+
+
+_TINY = float(np.finfo(float).tiny)
 
 
 class DirtyDerivative:

@@ -679,6 +679,8 @@ def replay(log: LogData, *, progress: Callable[[float], None] | None = None) -> 
         "n_compared": int(seen.sum()),
         "n_not_reached": int((~seen).sum()),
         "n_non_finite": int((~finite).sum()),
+        # The scenario after every replayed edit (sha256 of its JSON), to compare with the live run's.
+        "final_scenario_sha256": hashlib.sha256(sim.scenario.model_dump_json().encode()).hexdigest(),
         "max_position_deviation_m": max_dev,
         "rms_position_deviation_m": float(np.sqrt(np.mean(dev_seen[finite] ** 2))) if finite.any() else 0.0,
         "worst": worst,

@@ -293,6 +293,16 @@ class Scenario(_Model):
                 raise ValueError(
                     f"vehicles.{k}.energy_mv: {v.energy_mv} mV is outside [{b.e_min_mv}, {b.e_max_mv}]"
                 )
+        # [choice] A run is a whole number of control steps (no shortened last step): every step is the same
+        # RK4 step of dt_s, the CLI and the service take the same round(duration_s / dt_s) steps.
+        steps = self.duration_s / self.dt_s
+        if abs(steps - round(steps)) > 1e-6:
+            lo, hi = math.floor(steps) * self.dt_s, math.ceil(steps) * self.dt_s
+            hint = f"{lo:.6g} or {hi:.6g} s" if lo > 0 else f"{hi:.6g} s"
+            raise ValueError(
+                f"duration_s: {self.duration_s:g} s is not a whole number of control steps dt_s = "
+                f"{self.dt_s:g} s (use {hint})"
+            )
         if self.dt_s * self.cvt_rate_hz > 1.0 + 1e-9:
             raise ValueError("cvt_rate_hz: the CVT cannot run faster than the control step 1/dt_s")
         if self.density.kind == "gaussian_mixture":

@@ -42,6 +42,10 @@ N_STATES = 15
 
 ESO_SETTLE_S = 20.0  # ESO error is monitored after this time (fixed-time bound of Lemma 2, with margin)
 MONITOR_EVERY_STEPS = 10  # ESO truth and distance-outside checks run at 10 Hz of sim time
+# Hysteresis of the "optimal coverage" events: achieved when every |p - target| <= tolerance, lost only when
+# one exceeds (1 + margin) x tolerance (or the active set changes). Each CVT update moves the targets by a few
+# cm, which made the event toggle every 0.1 s near the threshold; 25 % is ~10x the jumps of the paper run.
+COVERAGE_LOST_MARGIN = 0.25
 
 
 def _finite_or_none(a: FloatArray) -> list[Any]:
@@ -153,9 +157,14 @@ class Simulation:
         self.partition_ids: tuple[str, ...] = ()
         self._lock = threading.Lock()
         self._queued: list[tuple[ParamEdit, Scenario]] = []
+        self._head = scenario  # the scenario after every edit submitted so far, applied or queued (under _lock)
         self._scheduled: dict[int, list[ParamEdit]] = {}
         self._started = False
         self._finished: dict[str, Any] | None = None
+        self._failure: str | None = None
+        # The run is a whole number of steps: Scenario validates duration_s as a multiple of dt_s, so the CLI
+        # (`run`) and the service (loops on `step()` / `done`) both take exactly `steps_total` steps.
+        self.steps_total = round(scenario.duration_s / scenario.dt_s)
         self._wall_s = 0.0
         self._cvt_every = max(1, round(1.0 / (scenario.cvt_rate_hz * scenario.dt_s)))
         self._rk_offsets = np.array([0.0, 0.5, 1.0]) * scenario.dt_s
@@ -194,6 +203,8 @@ class Simulation:
         self._h_en = np.zeros(n)
         self._h = np.zeros(n)
         self._target_now = p0.copy()
+        # The barrier at the initial state, so the first sample (on_start) carries the computed h.
+        self._h_en, _, self._h = self.barrier.evaluate(p0, z[ENERGY], self._station, self._radius)
         # Invariant monitors.
         self._inv = {
             "min_energy_mv": float(z[ENERGY].min()), "max_energy_mv": float(z[ENERGY].max()),
@@ -252,7 +263,13 @@ class Simulation:
 
     @property
     def done(self) -> bool:
-        return self.t_s >= self.scenario.duration_s - 1e-9
+        """True once the run has taken its `steps_total` steps (it then ends exactly at duration_s)."""
+        return self.step_index >= self.steps_total
+
+    @property
+    def failure(self) -> str | None:
+        """Why the run failed numerically (the SimulationError message), or None."""
+        return self._failure
 
     @property
     def positions(self) -> FloatArray:
@@ -267,12 +284,19 @@ class Simulation:
     def add_observer(self, observer: SimObserver) -> None:
         self.observers.append(observer)
 
-    def submit_edit(self, edit: ParamEdit) -> Scenario:
-        """Validate `edit` now (raises EditError naming the field) and apply it at the next step."""
+    def submit_edit(self, edit: ParamEdit, *, check: Callable[[Scenario], None] | None = None) -> Scenario:
+        """Validate `edit` now (raises EditError naming the field) and apply it at the next step.
+
+        Thread-safe: each edit is built on the scenario left by every edit submitted before it (applied or
+        still queued), so concurrent submissions are neither lost nor reordered. `check` (e.g. the service's
+        limits) sees the resulting scenario and may raise to refuse the edit.
+        """
         with self._lock:
-            base = self._queued[-1][1] if self._queued else self.scenario
-            new = apply_edit(base, edit)
+            new = apply_edit(self._head, edit)
+            if check is not None:
+                check(new)
             self._queued.append((edit, new))
+            self._head = new
             return new
 
     def schedule_edit(self, step_index: int, edit: ParamEdit) -> None:
@@ -298,13 +322,15 @@ class Simulation:
         progress_every_s: float = 1.0,
     ) -> dict[str, Any]:
         """Step to `until_s` (default: the scenario's duration); finish the run if its end is reached."""
-        end = self.scenario.duration_s if until_s is None else min(until_s, self.scenario.duration_s)
-        n_steps = max(0, round(end / self.dt_s) - self.step_index)
+        end_step = self.steps_total if until_s is None else min(round(until_s / self.dt_s), self.steps_total)
+        n_steps = max(0, end_step - self.step_index)
         report_every = max(1, round(progress_every_s / self.dt_s))
-        for k in range(n_steps):
-            self.step()
-            if progress is not None and (k % report_every == 0 or k == n_steps - 1):
-                progress(self.t_s)
+        # A blow-up is caught by the every-step finiteness check (SimulationError), not by numpy warnings.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            for k in range(n_steps):
+                self.step()
+                if progress is not None and (k % report_every == 0 or k == n_steps - 1):
+                    progress(self.t_s)
         if self.done:
             return self.finish()
         return self.summary()
@@ -356,6 +382,7 @@ class Simulation:
         active = self.active
         target = np.where(active[:, None], self._targets, self._station)
         self._target_now = target
+        # centroid_rate_max = 0 switches the feed-forward off (saturate_norm gives exact zeros).
         ff = saturate_norm(self._pc_filter.update(self._targets, dt), g.centroid_rate_max_m_per_s)
         q_c = nominal_velocity(p, target, ff, active, k_q=g.k_q_m_per_s, delta_q=g.delta_q_m)
         # Energy CBF QP (5): n . q* <= E' + alpha h_en.
@@ -383,11 +410,12 @@ class Simulation:
         k4, _ = self._rates(z + dt * k3, tw2, cmd, e_dot)
         z_new = z + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
         np.minimum(z_new[ENERGY], self.battery.e_max_mv, out=z_new[ENERGY])
+        # Every step, before anything is committed, so observers never see a non-finite state. One sum is
+        # the cheap test (any NaN/inf makes it non-finite; an overflow to inf of finite values is a blow-up too).
+        if not (np.isfinite(z_new.sum()) and np.isfinite(tau.sum())):
+            self._fail_non_finite(z_new, tau)
         self._tau_u, self._tau_r = tau[0], tau[1]
         if self.step_index % MONITOR_EVERY_STEPS == 0:
-            if not np.isfinite(z_new).all():
-                bad = sorted({self.ids[i] for i in np.flatnonzero(~np.isfinite(z_new).all(axis=0))})
-                raise SimulationError(f"t = {self.t_s:.2f} s: non-finite state for {', '.join(bad)}")
             self._monitor(z, k1, tau[0], tau[1])
         self._z = z_new
         self.step_index += 1
@@ -469,15 +497,29 @@ class Simulation:
     _edit_forces_cvt = False
     _pc_reset = False
 
+    def _fail_non_finite(self, z_new: FloatArray, tau: FloatArray) -> None:
+        ok = np.isfinite(z_new).all(axis=0) & np.isfinite(tau).all(axis=0)
+        bad = [self.ids[i] for i in np.flatnonzero(~ok)]
+        shown = ", ".join(bad[:5]) + (f" and {len(bad) - 5} more" if len(bad) > 5 else "")
+        self._failure = f"t = {self.t_s:.2f} s: non-finite state for {shown} (the closed loop blew up)"
+        raise SimulationError(self._failure)
+
     def _apply_edits(self) -> None:
+        scheduled = self._scheduled.pop(self.step_index, []) if self._scheduled else []
+        if not scheduled and not self._queued:
+            return
         edits: list[tuple[ParamEdit, Scenario]] = []
-        if self._scheduled:
-            for e in self._scheduled.pop(self.step_index, []):
-                edits.append((e, apply_edit(edits[-1][1] if edits else self.scenario, e)))
-        if self._queued:
-            with self._lock:
-                edits.extend(self._queued)
-                self._queued = []
+        with self._lock:  # a concurrent submit_edit either lands in this batch or builds on its result
+            base = self.scenario
+            for e in scheduled:  # replay's edits; queued live edits (if any) are rebuilt on top of them
+                base = apply_edit(base, e)
+                edits.append((e, base))
+            for e, new in self._queued:
+                if scheduled:
+                    new = base = apply_edit(base, e)
+                edits.append((e, new))
+            self._queued = []
+            self._head = edits[-1][1]
         for edit, new in edits:
             self.scenario = new
             self._configure(new)
@@ -508,10 +550,11 @@ class Simulation:
         if self.active.all():
             # Against the targets: they are the centroids, except in a non-convex region where a centroid
             # outside it is replaced by the nearest point inside, which a vehicle can actually reach.
-            d = p - self._targets
-            covered = bool(rownorm(d).max() <= self.scenario.coverage_tolerance_m)
+            # Hysteresis (COVERAGE_LOST_MARGIN): once achieved, lost only beyond (1 + margin) x tolerance.
+            tol = self.scenario.coverage_tolerance_m * (1.0 + COVERAGE_LOST_MARGIN if self._covered else 1.0)
+            covered = bool(rownorm(p - self._targets).max() <= tol)
         else:
-            covered = False
+            covered = False  # a vehicle out of the partition (RETURN / CHARGE): lost at once
         if covered != self._covered:
             self._covered = covered
             if covered:
@@ -570,6 +613,9 @@ class Simulation:
         z = self._z
         return {
             "scenario": self.scenario.name,
+            # "failed": the closed loop blew up (reason says when and which vehicles); "stopped": ended early.
+            "status": "failed" if self._failure else ("finished" if self.done else "stopped"),
+            "reason": self._failure,
             "n_vehicles": self.n,
             "sim_time_s": round(self.t_s, 9),
             "wall_time_s": round(self._wall_s, 4),

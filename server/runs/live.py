@@ -9,7 +9,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from rsv_engine.edits import ParamEdit, apply_edit
+from rsv_engine.edits import ParamEdit
 from rsv_engine.scenario import Scenario
 from server.runs.frames import FrameHub, FrameObserver
 
@@ -53,8 +53,6 @@ class LiveRun:
         self._wake = threading.Event()
         self._held = threading.Event()  # set by the thread while it is paused
         self._repace = True
-        self._edit_lock = threading.Lock()
-        self._submitted: Scenario | None = None
         self.stop_reason = "stopped"
         self._thread = threading.Thread(target=self._main, name=f"rsv-live-{run_id[:8]}", daemon=True)
 
@@ -97,12 +95,9 @@ class LiveRun:
 
     def submit_edit(self, edit: ParamEdit, check: Callable[[Scenario], None] | None = None) -> Scenario:
         """Validate (`check` sees the result) and queue an edit for the next step; speed re-paces at once."""
-        # Checked against the scenario after every edit submitted so far, applied or not.
-        with self._edit_lock:
-            if check is not None:
-                check(apply_edit(self._submitted or self.sim.scenario, edit))
-            new = self.sim.submit_edit(edit)
-            self._submitted = new
+        # Built on (and checked against) the scenario after every edit submitted so far, applied or not,
+        # atomically with the step thread's draining of the queue (Simulation.submit_edit).
+        new = self.sim.submit_edit(edit, check=check)
         if edit.speed is not None:
             self.speed = edit.speed
             self._repace = True

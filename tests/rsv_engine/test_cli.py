@@ -93,3 +93,37 @@ def test_unknown_preset_and_bad_option_are_one_line_errors(tmp_path):
     assert proc.returncode == 2 and "unknown preset 'nope'" in proc.stderr
     proc = rsv("simulate", "--preset", "paper", "--duration", "-3", "--out", str(tmp_path))
     assert proc.returncode == 2 and "duration_s" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_seed_is_refused_where_nothing_is_random_and_used_where_it_is(tmp_path):
+    proc = rsv("simulate", "--preset", "paper", "--duration", "1", "--seed", "3", "--out", str(tmp_path), "--no-log")
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and "--seed" in lines[0] and "random_phase" in lines[0]
+    data = json.loads(rsv("preset", "paper").stdout)
+    data["disturbance"]["random_phase"] = True
+    data["duration_s"] = 1.0
+    (tmp_path / "r.json").write_text(json.dumps(data))
+    finals = []
+    for seed in ("3", "3", "4"):
+        out = tmp_path / f"o{len(finals)}"
+        proc = rsv("simulate", str(tmp_path / "r.json"), "--seed", seed, "--out", str(out), "--no-log")
+        assert proc.returncode == 0, proc.stderr
+        finals.append(json.loads((out / "summary.json").read_text())["final"]["positions"])
+    assert finals[0] == finals[1] and finals[0] != finals[2]
+
+
+def test_run_that_blows_up_exits_1_with_one_line_a_failed_summary_and_a_finished_log(tmp_path):
+    from rsv_engine.logfile import load_log
+
+    data = json.loads(rsv("preset", "paper").stdout)
+    data.update(duration_s=5.0, dt_s=0.05)
+    data["gains"]["control"].update(k1=1000.0, k2=1000.0)  # valid, but stiff at the coarsest step
+    (tmp_path / "b.json").write_text(json.dumps(data))
+    proc = rsv("simulate", str(tmp_path / "b.json"), "--out", str(tmp_path / "o"))
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 1 and len(lines) == 1, proc.stderr
+    assert "run failed" in lines[0] and "non-finite state" in lines[0] and "Traceback" not in proc.stderr
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["status"] == "failed" and "non-finite" in summary["reason"]
+    log = load_log(tmp_path / "o" / "run.mcap", require_finished=True)
+    assert log.finished and log.summary["status"] == "failed"

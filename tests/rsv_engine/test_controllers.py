@@ -54,7 +54,7 @@ def test_eso_estimates_lumped_disturbance_within_fixed_time(initial_error):
                            a=0.9, b=1.1)
         return np.concatenate([[g(t) + u / m], xh, gh])
 
-    y = np.array([0.0, initial_error, 0.0])
+    y = np.array([0.0, initial_error, g(0.0) + initial_error])  # both estimates start wrong by initial_error
     errs = []
     for k in range(int(20 / dt)):
         y = rk4(f, y, k * dt, dt)
@@ -62,7 +62,7 @@ def test_eso_estimates_lumped_disturbance_within_fixed_time(initial_error):
     e = np.array(errs)
     # Fixed-time: the same settling bound (2 s) for initial errors spanning two decades.
     assert e[e[:, 0] > 2.0, 1].max() < 0.02
-    assert e[0, 1] > 0.1 or initial_error < 1  # the estimate really started wrong
+    assert e[0, 1] > 0.5 * initial_error  # the estimate of g really started wrong by about initial_error
 
 
 def test_eso_negative_k0_feedback_reading_beats_printed_sign():

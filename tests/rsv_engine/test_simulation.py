@@ -55,16 +55,18 @@ def test_low_battery_vehicle_returns_charges_leaves_and_never_breaks_e_min():
     assert obs.finished == summary
 
 
-def test_same_seed_gives_bit_identical_trajectory():
-    sc = get_preset("paper").model_copy(update={"duration_s": 15.0})
-    a, b = Simulation(sc), Simulation(sc)
-    a.run()
-    b.run()
-    assert np.array_equal(a._z, b._z)
-    c = Simulation(sc.model_copy(update={"seed": 5, "disturbance": sc.disturbance.model_copy(
-        update={"random_phase": True})}))
-    c.run()
-    assert not np.array_equal(a._z, c._z)
+def test_same_seed_gives_bit_identical_trajectory_and_another_seed_another_one():
+    sc = get_preset("paper").model_copy(update={"duration_s": 5.0})
+    random = sc.disturbance.model_copy(update={"random_phase": True})
+
+    def final(seed):
+        sim = Simulation(sc.model_copy(update={"seed": seed, "disturbance": random}))
+        sim.run()
+        return sim._z
+
+    a = final(5)
+    assert np.array_equal(a, final(5))  # the seed is the only source of randomness
+    assert not np.array_equal(a, final(6))  # and it is used: another seed, other phases, other trajectory
 
 
 def test_first_coverage_of_the_paper_fleet_comes_early():
