@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
+import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -14,9 +17,9 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, QhullError
 from scipy.special import erfc
 
-from rsv_engine.density import Density, GaussianMixtureDensity
+from rsv_engine.density import AntiderivativeTable, Density, GaussianMixtureDensity
 
-__all__ = ["Partition", "nearest_inside", "partition"]
+__all__ = ["Partition", "nearest_inside", "partition", "tabulation_ready", "warm_up"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -50,6 +53,8 @@ _WINDOWED_PAIR_COST = 16
 _DENSE_CHUNK = 1 << 14  # ~128 kB temporaries stay in cache
 # Above this many edges the convex "vertex inside region" test goes to GEOS instead of an (M, E) numpy test.
 _NUMPY_INSIDE_MAX_EDGES = 64
+# Segments per quarter circle of the arcs of the water shrunk by the clearance (see `_shrunk_from_wkb`).
+_SHRINK_QUAD_SEGS = 16
 _SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
 _NEXT = np.array([1, 2, 0])  # corner k -> k + 1 (mod 3)
@@ -58,25 +63,32 @@ _PREV = np.array([2, 0, 1])  # corner k -> k + 2 (mod 3)
 
 @dataclass(frozen=True, eq=False)
 class Partition:
-    """Voronoi partition of the region for N sites, with the integrals of eq. (3)."""
+    """Voronoi partition of the water for N sites, with the integrals of eq. (3)."""
 
     cells: tuple[tuple[FloatArray, ...], ...]
     """Per site, the exterior rings of its cell: one (M, 2) array per connected piece, CCW, not closed.
-    Sites at the same point share one cell (the same rings). A site whose cell misses the region has ()."""
+    Sites at the same point share one cell (the same rings). A site whose cell misses the water has ()."""
     centroids: FloatArray
     """Mass centroids p_c = int_V g phi / M. Shape (N, 2)."""
     targets: FloatArray
-    """Centroids, moved to the nearest point of the site's cell (else of the region) where a centroid
-    falls outside a non-convex region. Shape (N, 2)."""
+    """Where each vehicle is sent: its centroid where that lies in the water at least `clearance_m` from
+    land, else the nearest point of its cell within the shrunk water, else of the shrunk water. Shape (N, 2)."""
     masses: FloatArray
     """M_i = int_{V_i} phi. Shape (N,)."""
     costs: FloatArray
     """int_{V_i} |p_i - g|^2 phi. Shape (N,)."""
     H: float
     """Locational cost, the sum of `costs`."""
+    holes: tuple[tuple[FloatArray, ...], ...] = ()
+    """Per site, the interior rings of its cell's pieces (islands inside the cell): (M, 2) arrays, CW, not
+    closed; () for a cell without holes. Left empty by the caller, it is filled with () per site."""
 
     def __post_init__(self) -> None:
         n = len(self.cells)
+        if not self.holes:
+            object.__setattr__(self, "holes", ((),) * n)
+        if len(self.holes) != n:
+            raise ValueError(f"holes: expected {n} entries, got {len(self.holes)}")
         for name, shape in (("centroids", (n, 2)), ("targets", (n, 2)), ("masses", (n,)), ("costs", (n,))):
             arr = getattr(self, name)
             if arr.shape != shape:
@@ -131,7 +143,26 @@ def _region_from_wkb(wkb: bytes) -> _Region:
     same = idx[1:] == idx[:-1]
     e0, e1 = coords[:-1][same], coords[1:][same]
     lo, hi = np.minimum(e0, e1), np.maximum(e0, e1)
+    shapely.prepare(region)
     return _Region(region, convex, ring, d, edges, bounds, float(region.area), lo, hi)
+
+
+def _shrunk(region: shapely.Geometry, clearance_m: float) -> shapely.Geometry:
+    """The water at least clearance_m from land (the region itself for 0; may be empty)."""
+    if clearance_m == 0.0:
+        return _region(region).geom
+    return _shrunk_from_wkb(region.wkb, clearance_m)
+
+
+@functools.lru_cache(maxsize=64)
+def _shrunk_from_wkb(wkb: bytes, clearance_m: float) -> shapely.Geometry:
+    # GEOS draws the arcs of a buffer (around the convex corners of land: hole corners, reflex corners of
+    # the coast) as chords between points on the circle; a chord comes within r cos(pi / (4 q)) of the
+    # corner. Buffering by clearance / cos(pi / (4 q)) keeps every point of the result >= clearance from land.
+    dist = clearance_m / math.cos(math.pi / (4 * _SHRINK_QUAD_SEGS))
+    shrunk = shapely.buffer(_region_from_wkb(wkb).geom, -dist, quad_segs=_SHRINK_QUAD_SEGS)
+    shapely.prepare(shrunk)
+    return shrunk
 
 
 def _inside_convex(reg: _Region, xy: FloatArray) -> BoolArray:
@@ -713,7 +744,163 @@ def _windowed_pass(
     return out[0], out[1], out[2], out[3]
 
 
-def _moments(cells: _Cells, sites: FloatArray, density: Density) -> _Moments:
+# --- tabulated antiderivatives (issue: partition cost independent of the number of bumps) --------------
+# A Gaussian mixture's bumps go through `AntiderivativeTable` (per density object): one compiled pass
+# evaluates G0, G1, G2 at every Gauss point from a Chebyshev tile, whatever the number of bumps. The
+# closed form (`_gaussian_moments`) stays the reference and integrates the bumps too narrow to tabulate.
+_TABULATE = True
+# The table's error is absolute (~1e-14 of a bump's row integral), so it is used only where the floor keeps
+# every cell's mass far above it: floor >= TABLE_MIN_FLOOR_RATIO x the highest peak (the bench: 0.1 vs 4).
+TABLE_MIN_FLOOR_RATIO = 1e-6
+
+
+def _table_pass_py(
+    x0: FloatArray,
+    y0: FloatArray,
+    dx: FloatArray,
+    dy: FloatArray,
+    site: IntArray,
+    n_pieces: IntArray,
+    rule: IntArray,
+    taus: FloatArray,
+    wts: FloatArray,
+    npts: IntArray,
+    sites: FloatArray,
+    ox: float,
+    oy: float,
+    hx: float,
+    hy: float,
+    coefs: FloatArray,
+    out: FloatArray,
+) -> None:  # pragma: no cover - runs compiled (its numpy counterpart: AntiderivativeTable.evaluate)
+    """Add the boundary integrals of edges (E,) to out (4, n): int phi_b, int u phi_b, int v phi_b, J.
+
+    Edge e in n_pieces[e] equal pieces, rule[e] points per piece (taus, wts: (R, 8), npts: (R,))."""
+    ny, nx, d1 = coefs.shape[0], coefs.shape[1], coefs.shape[3]
+    tx = np.empty(d1)
+    ty = np.empty(d1)
+    for e in range(x0.size):
+        s = site[e]
+        px, py = sites[s, 0], sites[s, 1]
+        r = rule[e]
+        inv = 1.0 / n_pieces[e]
+        for j in range(n_pieces[e]):
+            for q in range(npts[r]):
+                t = (j + taus[r, q]) * inv
+                w = wts[r, q] * inv * dy[e]
+                x = x0[e] + t * dx[e]
+                y = y0[e] + t * dy[e]
+                fx = (x - ox) / hx
+                fy = (y - oy) / hy
+                ix = min(max(int(math.floor(fx)), 0), nx - 1)
+                iy = min(max(int(math.floor(fy)), 0), ny - 1)
+                xi = 2.0 * (fx - ix) - 1.0
+                eta = 2.0 * (fy - iy) - 1.0
+                tx[0], ty[0] = 1.0, 1.0
+                tx[1], ty[1] = xi, eta
+                for k in range(2, d1):
+                    tx[k] = 2.0 * xi * tx[k - 1] - tx[k - 2]
+                    ty[k] = 2.0 * eta * ty[k - 1] - ty[k - 2]
+                g0 = 0.0
+                g1 = 0.0
+                g2 = 0.0
+                for a in range(d1):
+                    r0 = 0.0
+                    r1 = 0.0
+                    r2 = 0.0
+                    for b in range(d1):
+                        r0 += coefs[iy, ix, 0, a, b] * tx[b]
+                        r1 += coefs[iy, ix, 1, a, b] * tx[b]
+                        r2 += coefs[iy, ix, 2, a, b] * tx[b]
+                    g0 += ty[a] * r0
+                    g1 += ty[a] * r1
+                    g2 += ty[a] * r2
+                u = x - px
+                v = y - py
+                out[0, s] += w * g0
+                out[1, s] += w * (g1 + u * g0)
+                out[2, s] += w * v * g0
+                out[3, s] += w * (g2 + 2.0 * u * g1 + (u * u + v * v) * g0)
+
+
+_TAUS = np.zeros((len(_RULES), max(_RULE_POINTS)))
+_WTS = np.zeros_like(_TAUS)
+for _r, (_tau, _wq) in enumerate(_RULES):
+    _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau, _wq
+_NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
+
+_kernel_lock = threading.Lock()
+_kernel: Any = None  # the compiled pass; False when numba is missing
+
+
+def _compiled_table_pass() -> Any:
+    """The compiled pass, compiled (or loaded from numba's on-disk cache, next to this module or under
+    NUMBA_CACHE_DIR) on first use; None without numba. Blocking rather than falling back to the closed
+    form meanwhile: a run's numbers must not depend on when a compiler thread finished."""
+    global _kernel
+    if _kernel is None:
+        with _kernel_lock:
+            if _kernel is None:
+                try:
+                    import numba
+                except ImportError:  # pragma: no cover - a dependency; without it: the closed form
+                    _kernel = False
+                    return None
+                k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(_table_pass_py)
+                one, idx = np.zeros(1), np.zeros(1, np.intp)
+                k(one, one, one, one + 1.0, idx, idx + 1, idx, _TAUS, _WTS, _NPTS, np.zeros((1, 2)),
+                  0.0, 0.0, 1.0, 1.0, np.zeros((1, 1, 3, 2, 2)), np.zeros((4, 1)))
+                _kernel = k
+    return _kernel or None
+
+
+def warm_up() -> float:
+    """Compile the tabulated pass now (`make install`, a server start); returns the seconds it took."""
+    t0 = time.perf_counter()
+    _compiled_table_pass()
+    return time.perf_counter() - t0
+
+
+def tabulation_ready() -> bool:
+    """The compiled tabulated pass is loaded in this process (a mixture partition will not compile)."""
+    return bool(_kernel)
+
+
+def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeTable | None:
+    """The density's table on the region's box, or None where the closed form runs instead."""
+    if not _TABULATE or density.floor < TABLE_MIN_FLOOR_RATIO * float(density.weights.max()):
+        return None
+    if _compiled_table_pass() is None:  # pragma: no cover
+        return None
+    return density.antiderivative_table(tuple(float(b) for b in reg.bounds))  # type: ignore[arg-type]
+
+
+def _tabulated_moments(
+    cells: _Cells, v0: FloatArray, v1: FloatArray, sites: FloatArray, table: AntiderivativeTable
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """As `_gaussian_moments`, for the tabulated bumps: Gauss-Legendre points on all edges, pieces sized
+    by the narrowest tabulated bump, each point one Chebyshev tile evaluation."""
+    n = sites.shape[0]
+    out = np.zeros((4, n))
+    ring_of_edge = np.repeat(np.arange(cells.ring_start.size), cells.ring_len)
+    dy_all = v1[:, 1] - v0[:, 1]
+    use = np.flatnonzero(dy_all != 0.0)  # edges parallel to x add nothing to a "F dy" integral
+    if use.size == 0:
+        return out[0], out[1], out[2], out[3]
+    dx, dy = v1[use, 0] - v0[use, 0], dy_all[use]
+    norm = np.hypot(dx / table.sigma_min[0], dy / table.sigma_min[1])
+    n_pieces = np.maximum(1, np.ceil(norm / PIECE_SIGMA)).astype(np.intp)
+    rule = _rule_of(norm / n_pieces).astype(np.intp)
+    _compiled_table_pass()(
+        np.ascontiguousarray(v0[use, 0]), np.ascontiguousarray(v0[use, 1]), dx, dy,
+        cells.ring_site[ring_of_edge[use]], n_pieces, rule, _TAUS, _WTS, _NPTS, sites,
+        float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
+        table.coefs, out,
+    )
+    return out[0], out[1], out[2], out[3]
+
+
+def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -> _Moments:
     n = sites.shape[0]
     m = cells.verts.shape[0]
     nxt = np.arange(1, m + 1)
@@ -727,8 +914,15 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density) -> _Moments:
     area_first = np.stack([sx, sy], axis=1)
     mass, first, second = floor * area, floor * area_first, floor * second
     if isinstance(density, GaussianMixtureDensity) and not density.is_uniform:
-        gm, gx, gy, gj = _gaussian_moments(cells, v0, v1, sites, density)
-        mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
+        table = _table_for(density, reg)
+        parts: list[tuple[FloatArray, ...]] = []
+        if table is not None:
+            parts.append(_tabulated_moments(cells, v0, v1, sites, table))
+        rest = density if table is None else table.rest
+        if rest is not None:
+            parts.append(_gaussian_moments(cells, v0, v1, sites, rest))
+        for gm, gx, gy, gj in parts:
+            mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
     return _Moments(area=area, area_first=area_first, mass=mass, first=first, second=second)
 
 
@@ -737,7 +931,7 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density) -> _Moments:
 
 def _empty_partition() -> Partition:
     z2, z1 = np.zeros((0, 2)), np.zeros(0)
-    return Partition(cells=(), centroids=z2, targets=z2.copy(), masses=z1, costs=z1.copy(), H=0.0)
+    return Partition(cells=(), centroids=z2, targets=z2.copy(), masses=z1, costs=z1.copy(), H=0.0, holes=())
 
 
 def _centroids(mom: _Moments, sites: FloatArray, region: shapely.Geometry) -> FloatArray:
@@ -754,42 +948,67 @@ def _centroids(mom: _Moments, sites: FloatArray, region: shapely.Geometry) -> Fl
     return out
 
 
-def _targets(centroids: FloatArray, cells: _Cells, reg: _Region) -> FloatArray:
-    """Centroids (n, 2) moved inside a non-convex region: to the nearest point of their own cell (which the
-    region contains), else of the region. A centroid of a convex region's cell is in that convex cell."""
+def _cell_geometry(cells: _Cells, i: int) -> shapely.Geometry | None:
+    """The clipped cell of distinct site i as a shapely geometry (None if it misses the water)."""
+    if cells.geoms is not None and cells.geoms[i] is not None:
+        return cells.geoms[i]
+    rings = np.flatnonzero(cells.ring_site == i)  # cells not clipped by GEOS: exterior rings only
+    if rings.size == 0:
+        return None
+    polys = [shapely.Polygon(cells.verts[cells.ring_start[r] : cells.ring_start[r] + cells.ring_len[r]])
+             for r in rings]
+    return polys[0] if len(polys) == 1 else shapely.MultiPolygon(polys)
+
+
+def _targets(centroids: FloatArray, cells: _Cells, reg: _Region, water: shapely.Geometry) -> FloatArray:
+    """Centroids (n, 2) moved into `water` (the region shrunk by the clearance, or the region itself):
+    to the nearest point of their own cell within it, else of it. A centroid of a convex region's cell is
+    in that convex cell, hence in the region."""
     targets = centroids.copy()
-    if reg.convex:
+    if water is reg.geom and reg.convex:
         return targets
-    out = np.flatnonzero(~shapely.intersects_xy(reg.geom, centroids[:, 0], centroids[:, 1]))
-    if out.size:
-        own = cells.geoms[out] if cells.geoms is not None else np.full(out.size, None, dtype=object)
-        has = np.array([g is not None and not g.is_empty for g in own], dtype=bool)
-        if np.any(has):
-            lines = shapely.shortest_line(own[has], shapely.points(centroids[out[has]]))
-            targets[out[has]] = shapely.get_coordinates(lines)[0::2]
-        targets[out[~has]] = nearest_inside(centroids[out[~has]], reg.geom)
+    if water.is_empty:
+        # [reading] A clearance wider than the water leaves nothing: keep the targets in the water itself.
+        water = reg.geom
+    out = np.flatnonzero(~shapely.intersects_xy(water, centroids[:, 0], centroids[:, 1]))
+    for i in out:
+        own = _cell_geometry(cells, int(i))
+        if own is not None and water is not reg.geom:
+            own = shapely.intersection(own, water)
+        where = water if own is None or own.is_empty else own
+        line = shapely.shortest_line(where, shapely.Point(centroids[i]))
+        targets[i] = shapely.get_coordinates(line)[0]
     return targets
 
 
-def _ring_tuples(cells: _Cells, n: int) -> list[tuple[FloatArray, ...]]:
-    """Per distinct site, its exterior rings as read-only views of the vertex array."""
-    rings: list[list[FloatArray]] = [[] for _ in range(n)]
+def _ring_tuples(cells: _Cells, n: int) -> tuple[list[tuple[FloatArray, ...]], list[tuple[FloatArray, ...]]]:
+    """Per distinct site, its exterior rings and its interior rings as read-only views of the vertices."""
+    outer: list[list[FloatArray]] = [[] for _ in range(n)]
+    inner: list[list[FloatArray]] = [[] for _ in range(n)]
     verts = cells.verts
     verts.flags.writeable = False
-    for r in np.flatnonzero(cells.ring_exterior):
+    for r in range(cells.ring_start.size):
         s0 = cells.ring_start[r]
-        rings[cells.ring_site[r]].append(verts[s0 : s0 + cells.ring_len[r]])
-    return [tuple(x) for x in rings]
+        dest = outer if cells.ring_exterior[r] else inner
+        dest[cells.ring_site[r]].append(verts[s0 : s0 + cells.ring_len[r]])
+    return [tuple(x) for x in outer], [tuple(x) for x in inner]
 
 
-def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Density) -> Partition:
-    """Voronoi partition of `region` among the sites `positions` (N, 2) under `density` (eq. (3)).
+def partition(
+    positions: npt.ArrayLike, region: shapely.Polygon, density: Density, *, clearance_m: float = 0.0
+) -> Partition:
+    """Voronoi partition of the water `region` among the sites `positions` (N, 2) under `density` (eq. (3)).
 
-    Cells are clipped to the region (any simple polygon; pieces of a cell in a non-convex region are all
-    kept). Masses, centroids and costs are exact polygon integrals for a uniform density and Gauss-Legendre
-    boundary integrals of closed-form antiderivatives for a Gaussian mixture. Coincident sites share a cell
-    and split its mass and cost equally.
+    The region is a polygon, convex or not, with or without holes (islands). Cells are clipped to it; every
+    piece of a cell is kept, and a cell may enclose an island. Masses, centroids and costs are exact
+    boundary integrals over all rings of the clipped cells, hole rings included (they run clockwise, so
+    they subtract): polygon formulas for a uniform density, Gauss-Legendre rules on closed-form
+    antiderivatives for a Gaussian mixture. Coincident sites share a cell and split its mass and cost
+    equally. `targets` keep `clearance_m` (>= 0, in m) from land.
     """
+    clearance_m = float(clearance_m)
+    if not (math.isfinite(clearance_m) and clearance_m >= 0.0):
+        raise ValueError("clearance_m: must be finite and >= 0")
     pts = np.array(positions, dtype=np.float64)
     if pts.size == 0:
         return _empty_partition()
@@ -807,10 +1026,10 @@ def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Densit
     sites = pts[reps]
     n = reps.size
     cells = _voronoi_cells(sites, tri, reg, VERTEX_TOL_REL * half_diag)
-    mom = _moments(cells, sites, density)
+    mom = _moments(cells, sites, density, reg)
     centroids = _centroids(mom, sites, reg.geom)
-    targets = _targets(centroids, cells, reg)
-    rings = _ring_tuples(cells, n)
+    targets = _targets(centroids, cells, reg, _shrunk(region, clearance_m))
+    rings, holes = _ring_tuples(cells, n)
 
     # Back to the input sites: members of a group share the cell and split its integrals equally; the
     # cost moves to each member's own position, J_p = J_r + 2 (r - p).S_r + |r - p|^2 M, |r - p| <= tol.
@@ -823,6 +1042,7 @@ def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Densit
     costs = (costs + np.einsum("ij,ij->i", shift, shift) * mom.mass[gi]) / mult
     return Partition(
         cells=tuple(rings[g] for g in gi),
+        holes=tuple(holes[g] for g in gi),
         centroids=centroids[gi],
         targets=targets[gi],
         masses=mom.mass[gi] / mult,

@@ -16,7 +16,7 @@ from rsv_engine.scenario import Scenario
 from server.core.config import Settings
 from server.core.limits import limit_error, scenario_limit_errors
 from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunPublic
-from server.runs.executor import Executor, ProcessExecutor, RunFuture, ThreadExecutor
+from server.runs.executor import DaskExecutor, Executor, ProcessExecutor, RunFuture, ThreadExecutor
 from server.runs.frames import KEPT_EVENTS
 from server.runs.live import LiveRun
 from server.runs.registry import Registry, RunRecord, utcnow
@@ -99,7 +99,7 @@ class RunManager:
         self.settings = settings
         settings.logs_dir.mkdir(parents=True, exist_ok=True)
         settings.control_dir.mkdir(parents=True, exist_ok=True)
-        self.registry = Registry(settings.registry_path)
+        self.registry = Registry(settings.registry_path, logs_dir=settings.logs_dir)
         self._executor = executor
         self._lock = threading.RLock()
         self._live: dict[str, LiveRun] = {}
@@ -113,6 +113,9 @@ class RunManager:
     def executor(self) -> Executor:
         """The batch executor (created on first use: spawning a pool costs a second)."""
         with self._lock:
+            if self._executor is None and self.settings.executor == "dask":
+                self._executor = DaskExecutor(self.settings.control_dir, workers=self.settings.batch_workers,
+                                              scheduler=self.settings.dask_scheduler)
             if self._executor is None:
                 cls = ProcessExecutor if self.settings.batch_executor == "process" else ThreadExecutor
                 self._executor = cls(self.settings.control_dir, workers=self.settings.batch_workers)
@@ -347,7 +350,16 @@ class RunManager:
     def list_runs(self, *, offset: int = 0, limit: int = 1000, status: str | None = None) -> list[RunPublic]:
         """Runs, newest first."""
         statuses = None if status is None else [status]
-        return [self._public(r) for r in self.registry.list(offset=offset, limit=limit, statuses=statuses)]
+        recs = self.registry.list(offset=offset, limit=limit, statuses=statuses)
+        return [pub for r in recs if (pub := self._public_or_skip(r)) is not None]
+
+    def _public_or_skip(self, rec: RunRecord) -> RunPublic | None:
+        """`_public`, or None (with a warning) for a record whose fields are out of the API's range."""
+        try:
+            return self._public(rec)
+        except ValueError as exc:  # pydantic's ValidationError is a ValueError
+            log.warning("run %s skipped from the list: its registry row is invalid (%s)", rec.id, exc)
+            return None
 
     def count(self, *, status: str | None = None) -> int:
         """How many runs (with `status`)."""
