@@ -51,8 +51,8 @@ def plot_sweep(rows: list[dict[str, Any]], axes: list[str], out: Path) -> list[P
     for a in numeric_axes:
         x = _numeric([r.get(a) for r in ok])
         assert x is not None
-        fig, axs = plt.subplots(1, len(PLOTTED_METRICS), figsize=(4 * len(PLOTTED_METRICS), 3.2), squeeze=False)
-        for ax, m in zip(axs[0], PLOTTED_METRICS, strict=True):
+        fig, axs = plt.subplots(2, 2, figsize=(8, 6), squeeze=False)
+        for ax, m in zip(axs.ravel(), PLOTTED_METRICS, strict=True):
             y = _numeric([r.get(m) for r in ok])
             assert y is not None
             ax.scatter(x, y, s=14, alpha=0.6)
