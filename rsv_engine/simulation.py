@@ -446,14 +446,16 @@ class Simulation:
         # Energy CBF QP (5): n . q* <= E' + alpha h_en.
         b_en = e_dot + bg.alpha_per_s * h_en
         q_star = self.qp.solve(q_c, n_grad, b_en)
+        self._q0 = q_star
         if self._extra_constraints_near:
             # Keep-in and keep-apart CBFs (barrier.SafetyFilter); only planned rows, only boats that need them.
-            self._q0 = q_star
+            # The energy row asks for at most max_speed toward home (what the saturation below would leave of
+            # a larger demand), so a boat far below its reserve is not declared infeasible next to the coast.
+            b_cap = np.maximum(b_en, -rownorm(n_grad) * g.max_speed_m_per_s)
+            q0 = _barrier.project_single_constraint(q_c, n_grad, b_cap)
             A, b_rows = self.safety.rows(p, self._keep_clear, self._on_land)
-            q_star, alerts = self.safety.solve(q_star, q_c, n_grad, b_en, A, b_rows)
+            q_star, alerts = self.safety.solve(q0, q_c, n_grad, b_cap, A, b_rows)
             self._safety_alerts(alerts)
-        else:
-            self._q0 = q_star
         # Not in the paper: with h_en far below 0 (a vehicle started below its reserve) the QP asks for
         # (K_dis + alpha |h_en|) / |grad eps| m/s; bound it by what a boat can do. Inactive in the paper run.
         q_star = saturate_norm(q_star, g.max_speed_m_per_s)
@@ -663,7 +665,7 @@ class Simulation:
         g = sc.gains.guidance
         e = rownorm(p - self._goal)
         nominal = g.k_q_m_per_s * e / np.sqrt(e * e + g.delta_q_m**2) + g.centroid_rate_max_m_per_s
-        speed = np.maximum(1.2 * rownorm(self._q0), nominal) + 0.2
+        speed = np.minimum(np.maximum(1.2 * rownorm(self._q0), nominal), g.max_speed_m_per_s) + 0.2
         reach = (np.abs(U) + 0.2) * interval
         # [reading] A boat berthed in its own dock's disk keeps max(0, clearance - d_ch) from land: the dock
         # (validated >= clearance from land) is where it may come alongside.

@@ -220,7 +220,8 @@ def test_foxglove_scene_draws_land_the_clearance_line_and_paths():
     sc = get_preset("archipelago")
     land, clearance = foxglove.land_entities({"sec": 0, "nsec": 0}, sc)
     pts = np.array([[p["x"], p["y"]] for p in land["triangles"][0]["points"]]).reshape(-1, 3, 2)
-    area = 0.5 * np.abs(np.cross(pts[:, 1] - pts[:, 0], pts[:, 2] - pts[:, 0])).sum()
+    u, v = pts[:, 1] - pts[:, 0], pts[:, 2] - pts[:, 0]
+    area = 0.5 * np.abs(u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]).sum()
     poly = sc.polygon()
     x0, y0, x1, y1 = poly.bounds
     pad = foxglove.LAND_MARGIN * max(x1 - x0, y1 - y0)
