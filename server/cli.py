@@ -17,7 +17,11 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--host", help="bind address (RSV_HOST, default 127.0.0.1)")
     p.add_argument("--port", type=int, help="API port (RSV_PORT, default 8000)")
-    p.add_argument("--viser-port", type=int, help="viser viewer port (RSV_VISER_PORT, default 8080)")
+    p.add_argument(
+        "--viser-port",
+        type=int,
+        help="internal loopback port of viser (RSV_VISER_PORT, default any free one); browsers open /viser/",
+    )
     p.add_argument("--data-dir", help="registry and logs (RSV_DATA_DIR, default ./runs)")
     p.add_argument("--no-viser", action="store_true", help="do not start the viser viewer")
     p.add_argument(

@@ -17,7 +17,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.api.deps import AUTH_RESPONSES, ApiKeyDep
 from server.api.errors import install_error_handlers
-from server.api.routes import health, presets, runs, stream
+from server.api.routes import health, presets, runs, stream, viewer
 from server.core.config import Settings
 from server.core.limits import BodySizeLimitMiddleware
 from server.runs.broadcast import StreamHub
@@ -49,12 +49,13 @@ def _start_viewer(app: FastAPI, settings: Settings, manager: RunManager) -> Any:
         log.warning("viser viewer unavailable: %s", exc)
         return None
     try:
-        viewer = FleetViewer(manager, host=settings.host, port=settings.viser_port)
+        # Loopback only, whatever the API's host: browsers reach it through the API's /viser/ proxy.
+        viewer = FleetViewer(manager, host="127.0.0.1", port=settings.viser_port)
         viewer.start()
     except Exception as exc:
         log.error("viser viewer did not start: %s", exc)
         return None
-    log.info("viser viewer on http://%s:%s", settings.host, getattr(viewer, "port", settings.viser_port))
+    log.info("3D viewer at /viser/ (viser on 127.0.0.1:%s, reachable only through the API)", viewer.get_port())
     return viewer
 
 
@@ -130,6 +131,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             module.router, dependencies=[ApiKeyDep] if keyed else [], responses=AUTH_RESPONSES if keyed else {}
         )
     app.include_router(stream.router)  # checks the key itself (header or ?api_key=)
+    app.include_router(viewer.router)  # /viser/: the 3D viewer, same key and Origin checks as the stream
     if settings.static_dir.is_dir():
         static = StaticFiles(directory=settings.static_dir, html=True)
         app.mount("/", _StaticOutsideApi(static, app.router.routes), name="static")

@@ -66,7 +66,9 @@ class ConfigPublic(BaseModel):
     """What the dashboard needs to know to talk to this server."""
 
     version: str
-    viser_port: int | None = Field(description="port of the viser viewer (None when it is not running)")
+    viser_port: int | None = Field(
+        description="internal loopback port of viser (None when it is not running); browsers open /viser/"
+    )
     auth_required: bool = Field(description="True when X-API-Key (or ?api_key= on WebSockets) is needed")
     limits: LimitsPublic
     frame_rate_hz: float

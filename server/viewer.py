@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
 import colorsys
 import contextlib
 import json
 import logging
 import math
+import secrets
 import threading
 import time
 import warnings
@@ -25,6 +27,7 @@ from rsv_engine.edits import EditError, GainsPatch, ParamEdit, StationEdit
 from rsv_engine.scenario import DensitySpec, GaussianSpec
 
 __all__ = [
+    "PROXY_TOKEN_HEADER",
     "FleetViewer",
     "SceneFrame",
     "battery_colors",
@@ -36,6 +39,9 @@ log = logging.getLogger(__name__)
 
 # A tab that closes between a tick's start and its end gets a few updates viser can no longer deliver.
 warnings.filterwarnings("ignore", message="Queued a .* on a closed connection", category=UserWarning)
+
+PROXY_TOKEN_HEADER = "x-rsv-viewer-token"  # added by the /viser/ proxy; viser refuses websockets without it
+CLOSE_POLICY = 1008
 
 # Rates. Boats, bars, edges follow the stream at UPDATE_HZ; labels are slow in viser (~18 us each) and
 # trails are the heaviest payload, so both refresh at a lower rate.
@@ -408,9 +414,9 @@ class FleetViewer:
         self._last_runs_refresh = 0.0
         self.tick_times_ms: deque[float] = deque(maxlen=200)  # wall time of the last update ticks
         self.tick_cpu_ms: deque[float] = deque(maxlen=200)  # CPU time of the update thread in those ticks
-        # viser has no authentication: with an API key on the service, the 3D view only watches.
-        settings = getattr(manager, "settings", None)
-        self.read_only = getattr(settings, "api_key", None) is not None
+        # viser has no authentication of its own: it listens on loopback and serves only connections that carry
+        # this token, which the API's /viser/ proxy adds after its key and Origin checks (server/api/routes/viewer.py).
+        self.proxy_token = secrets.token_urlsafe(32)
 
     # --- lifecycle -----------------------------------------------------------------------------------------
 
@@ -424,6 +430,7 @@ class FleetViewer:
             server.stop()
             raise OSError(f"viser port {self.port} is busy (viser picked {actual})")
         self.server = server
+        self._install_gate(server)
         server.gui.configure_theme(
             dark_mode=True,
             control_width="medium",
@@ -458,6 +465,28 @@ class FleetViewer:
         if self.server is not None:
             self.server.stop()
             self.server = None
+
+    def _install_gate(self, server: viser.ViserServer) -> None:
+        """Close, before viser sends it anything, every websocket that did not come through the API's proxy."""
+        # [reading] viser has no handshake hook; its websocket server runs connect callbacks in order, after
+        # the upgrade and before the first message, so a callback put first can close a foreign connection.
+        # tests/server/test_viewer_proxy.py fails if a viser upgrade changes that.
+        ws_server = server._websock_server  # type: ignore[attr-defined]
+        token = self.proxy_token
+
+        async def gate(conn: Any) -> None:
+            connection = ws_server._live_connections.get(conn.client_id)
+            request = getattr(connection, "request", None)
+            given = request.headers.get(PROXY_TOKEN_HEADER, "") if request is not None else ""
+            if not secrets.compare_digest(given.encode(), token.encode()) and connection is not None:
+                await connection.close(CLOSE_POLICY, "connect through the API's /viser/ path")
+
+        ws_server._client_connect_cb.insert(0, gate)
+        # viser was already listening while the gate went in: close whatever connected in that window.
+        loop = ws_server._background_event_loop
+        for connection in list(ws_server._live_connections.values()):
+            with contextlib.suppress(Exception):
+                asyncio.run_coroutine_threadsafe(connection.close(CLOSE_POLICY, "gate"), loop).result(2.0)
 
     def get_port(self) -> int:
         """The port viser listens on."""
@@ -623,10 +652,7 @@ class FleetViewer:
             g["labels"] = gui.add_checkbox("Labels", True)
             g["drag"] = gui.add_checkbox("Drag stations", True)
             g["reset_cam"] = gui.add_button("Reset camera", icon=viser.Icon.HOME)
-        g["last_edit"] = gui.add_markdown(
-            "_Read-only: the service needs an API key, so edits go through the dashboard._" if self.read_only else "",
-            order=4,
-        )
+        g["last_edit"] = gui.add_markdown("", order=4)
 
         @g["run"].on_update
         def _(_: Any) -> None:
@@ -638,9 +664,6 @@ class FleetViewer:
         def _(event: Any) -> None:
             rid = view.run_id
             if rid is None:
-                return
-            if self.read_only:
-                self._notify_error(view, "Read-only view", "this server needs an API key: use the dashboard")
                 return
             try:
                 (self.manager.pause if event.target.value == "Pause" else self.manager.resume)(rid)
@@ -772,9 +795,6 @@ class FleetViewer:
         """Send an edit through the manager (the same validated, logged path as PATCH /params)."""
         rid = view.run_id
         if rid is None:
-            return False
-        if self.read_only:
-            self._notify_error(view, "Read-only view", "this server needs an API key: edit through the dashboard")
             return False
         try:
             self.manager.edit(rid, edit)

@@ -25,9 +25,11 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="RSV_", extra="ignore", env_ignore_empty=True)
 
-    host: str = Field("127.0.0.1", description="bind address of the API (and of the viser viewer)")
+    host: str = Field("127.0.0.1", description="bind address of the API (viser always binds 127.0.0.1)")
     port: int = Field(8000, ge=0, le=65535, description="API port")
-    viser_port: int = Field(8080, ge=0, le=65535, description="viser viewer port")
+    viser_port: int = Field(
+        0, ge=0, le=65535, description="internal loopback port of viser (0: any free one); browsers use /viser/"
+    )
     viser_enabled: bool = Field(True, description="start the viser viewer (server/viewer.py) if it exists")
     data_dir: Path = Field(Path("./runs"), description="registry (runs.sqlite3) and logs (logs/<id>.mcap)")
     static_dir: Path = Field(default_factory=default_static_dir, description="the dashboard, served at /")

@@ -16,7 +16,7 @@ def test_defaults_match_the_issue(monkeypatch: pytest.MonkeyPatch) -> None:
     for name in ("RSV_HOST", "RSV_PORT", "RSV_VISER_PORT", "RSV_DATA_DIR", "RSV_API_KEY"):
         monkeypatch.delenv(name, raising=False)
     s = Settings()
-    assert (s.host, s.port, s.viser_port, s.data_dir, s.api_key) == ("127.0.0.1", 8000, 8080, Path("runs"), None)
+    assert (s.host, s.port, s.viser_port, s.data_dir, s.api_key) == ("127.0.0.1", 8000, 0, Path("runs"), None)
 
 
 def test_environment_is_read(monkeypatch: pytest.MonkeyPatch) -> None:

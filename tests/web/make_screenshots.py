@@ -48,7 +48,7 @@ def main() -> int:
             with sync_playwright() as p:
                 browser = p.chromium.launch(executable_path=exe, headless=True, args=CHROMIUM_ARGS)
                 page = browser.new_page(viewport={"width": 1280, "height": 800})
-                page.goto(f"{srv.viser_url}/?websocket=ws://127.0.0.1:{srv.viser_port}/run/{rid}")
+                page.goto(srv.viewer_url(rid))
                 page.get_by_text(f"run {rid[:8]}").first.wait_for(state="attached", timeout=60_000)
                 time.sleep(6)  # trails grow
                 page.evaluate(CLOSE_NOTIFICATIONS)

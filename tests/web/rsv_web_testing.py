@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import httpx
 from rsv_testing import REPO, ServerProcess, free_port, wait_for  # noqa: E402,F401 (re-exported)
@@ -34,7 +35,14 @@ class Server(ServerProcess):
 
     @property
     def viser_url(self) -> str:
-        return f"http://127.0.0.1:{self.viser_port}"
+        """The 3D view, behind the API's door (viser itself listens on loopback for the proxy only)."""
+        return f"{self.base_url}/viser"
+
+    def viewer_url(self, run_id: str) -> str:
+        """What the dashboard's iframe opens for `run_id`: the page and its websocket through /viser/."""
+        key = f"api_key={quote(self.api_key, safe='')}" if self.api_key else ""
+        ws = f"ws://127.0.0.1:{self.port}/viser/run/{run_id}" + (f"?{key}" if key else "")
+        return f"{self.viser_url}/?" + (f"{key}&" if key else "") + f"websocket={quote(ws, safe='')}"
 
     def api(self, method: str, path: str, **kw: Any) -> httpx.Response:
         """One request to the API (with the key, if the server has one)."""

@@ -134,17 +134,14 @@ def test_scene_frame_arrays_from_a_stream_frame(make_manager: Callable[..., Any]
     assert sf.station_xy.shape == (6, 2)
 
 
-def test_the_view_is_read_only_when_the_service_needs_an_api_key(make_manager: Callable[..., Any]) -> None:
-    """viser has no authentication: with RSV_API_KEY set, GUI edits are refused and nothing reaches the run."""
+def test_with_an_api_key_the_view_edits_like_the_dashboard(make_manager: Callable[..., Any]) -> None:
+    """The /viser/ proxy checks the key before a tab reaches the viewer, so the 3D GUI is not read-only:
+    a station drag from a tab of a keyed service reaches the run (tests/server/test_viewer_proxy.py covers the
+    door itself)."""
     manager, rid = _live_paper(make_manager, api_key="a-real-secret")
-    before = manager.scenario(rid)
     viewer = FleetViewer(manager)
-    assert viewer.read_only
     view = _view(rid)
-    viewer._on_scene_click(view, RAY)
     drag_end = SimpleNamespace(phase="end", target=SimpleNamespace(position=(20.0, 30.0, 0.3)))
     _run(viewer._station_drag_callback(view, "base1")(drag_end))
-    assert [title for title, _ in view.client.notes] == ["Read-only view", "Read-only view"]
-    assert view.gui["last_edit"].content == ""
-    _steps_pass(manager, rid)
-    assert manager.scenario(rid) == before and _n_edits(manager, rid) == 0
+    assert view.client.notes == [] and "stations" in view.gui["last_edit"].content
+    wait_for(lambda: _n_edits(manager, rid) == 1, 10, 0.02, what="one edit recorded by the run")

@@ -10,7 +10,7 @@ from typing import Any
 from rsv_web_testing import free_port, wait_for
 
 from rsv_engine.presets import random_fleet
-from server.viewer import FleetViewer
+from server.viewer import PROXY_TOKEN_HEADER, FleetViewer
 
 FRAME_BUDGET_MS = 50.0  # 20 Hz
 N = 200  # the service's default RSV_MAX_VEHICLES
@@ -27,7 +27,9 @@ def test_200_vehicles_update_within_the_20hz_budget(
     wait_for(lambda: manager.latest_frame(run.id), 20, 0.02, what="the run's first frame")
     viewer = FleetViewer(manager, port=free_port())
     viewer.start()
-    page = browser.new_page(viewport={"width": 640, "height": 400})
+    # No API in front of this viewer: the tab carries the proxy's token itself (server/api/routes/viewer.py).
+    page = browser.new_page(viewport={"width": 640, "height": 400},
+                            extra_http_headers={PROXY_TOKEN_HEADER: viewer.proxy_token})
     try:
         page.goto(f"http://127.0.0.1:{viewer.get_port()}/?websocket=ws://127.0.0.1:{viewer.get_port()}/run/{run.id}")
         wait_for(lambda: viewer.server is not None and viewer.server.get_clients(), 60, what="a viser client")

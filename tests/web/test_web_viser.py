@@ -71,7 +71,7 @@ def _open_viser(context: Any, server: Server, run_id: str, size: tuple[int, int]
     page.set_viewport_size({"width": size[0], "height": size[1]})
     tab = ViserTab({"id": run_id}, page)
     page.on("request", lambda r: None if r.url.startswith(LOCAL) else tab.external.append(r.url))
-    page.goto(f"{server.viser_url}/?websocket=ws://127.0.0.1:{server.viser_port}/run/{run_id}")
+    page.goto(server.viewer_url(run_id))
     page.get_by_text(f"run {run_id[:8]}").first.wait_for(state="attached", timeout=45_000)
     page.evaluate(CLOSE_NOTIFICATIONS)
     return tab

@@ -408,7 +408,7 @@ function setViewer(id) {
   const host = location.hostname || "127.0.0.1";
   const hostPort = `${host.includes(":") ? `[${host}]` : host}:${port}`;
   const wsScheme = location.protocol === "https:" ? "wss" : "ws";
-  const url = `${location.protocol}//${hostPort}/?websocket=${wsScheme}://${hostPort}/run/${id}&darkMode`;
+  const url = `/viser/?${state.key ? `api_key=${encodeURIComponent(state.key)}&` : ""}websocket=${encodeURIComponent(`${wsScheme}://${location.host}/viser/run/${id}${state.key ? `?api_key=${encodeURIComponent(state.key)}` : ""}`)}&darkMode`;
   frame.hidden = false;
   $("#viser-off").hidden = true;
   $("#viser-open").hidden = false;

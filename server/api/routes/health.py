@@ -23,7 +23,7 @@ async def health() -> Health:
 async def config(settings: SettingsDep, request: Request) -> ConfigPublic:
     """Viewer port, whether a key is needed, the limits and the version."""
     viewer = getattr(request.app.state, "viewer", None)
-    viser_port = getattr(viewer, "port", settings.viser_port) if viewer is not None else None
+    viser_port = viewer.get_port() if viewer is not None else None
     limits = LimitsPublic(**{name: getattr(settings, name) for name in LimitsPublic.model_fields})
     return ConfigPublic(
         version=__version__,
