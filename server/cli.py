@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 __all__ = ["register", "serve"]
@@ -25,6 +26,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--data-dir", help="registry and logs (RSV_DATA_DIR, default ./runs)")
     p.add_argument("--no-viser", action="store_true", help="do not start the viser viewer")
     p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="allow a non-loopback --host without RSV_API_KEY (anyone who can reach the port controls the runs)",
+    )
+    p.add_argument(
         "--rebuild-registry",
         action="store_true",
         help="move the run registry (runs.sqlite3) aside and rebuild it from the run logs, then serve",
@@ -41,6 +47,8 @@ def serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from server.core.config import Settings
+    from server.core.security import is_loopback
+    from server.core.ws_transport import PING_INTERVAL_S, PING_TIMEOUT_S, StreamWebSocketProtocol
     from server.main import create_app
 
     overrides: dict[str, Any] = {
@@ -62,6 +70,13 @@ def serve(args: argparse.Namespace) -> int:
         for err in exc.errors():
             print(f"rsv serve: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
         return 2
+    if settings.api_key is None and not is_loopback(settings.host) and not args.insecure:
+        print(
+            f"rsv serve: refusing to serve on {settings.host} without RSV_API_KEY: set one, bind 127.0.0.1, "
+            "or pass --insecure",
+            file=sys.stderr,
+        )
+        return 2
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not _registry_ready(settings, rebuild=bool(getattr(args, "rebuild_registry", False))):
         return 2
@@ -74,6 +89,10 @@ def serve(args: argparse.Namespace) -> int:
         # Connections get this long to close on shutdown; then the lifespan finishes every open log.
         timeout_graceful_shutdown=3,
         proxy_headers=False,
+        # Stream clients that stop reading are dropped, closes are bounded (server/core/ws_transport.py).
+        ws=StreamWebSocketProtocol,
+        ws_ping_interval=PING_INTERVAL_S,
+        ws_ping_timeout=PING_TIMEOUT_S,
     )
     uvicorn.Server(config).run()
     return 0
