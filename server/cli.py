@@ -35,6 +35,26 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=serve)
 
 
+def _signal_noting_server() -> Any:
+    import signal
+
+    import uvicorn
+
+    class SignalNotingServer(uvicorn.Server):
+        """uvicorn's server noting which signal stopped it (runs it interrupts say why)."""
+
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            app = self.config.app
+            if getattr(app, "state", None) is not None and not getattr(app.state, "shutdown_signal", None):
+                try:
+                    app.state.shutdown_signal = signal.Signals(sig).name
+                except ValueError:
+                    app.state.shutdown_signal = f"signal {sig}"
+            super().handle_exit(sig, frame)
+
+    return SignalNotingServer
+
+
 def serve(args: argparse.Namespace) -> int:
     """Build the settings (flags over environment) and run uvicorn until SIGTERM / Ctrl-C."""
     import logging
@@ -90,7 +110,7 @@ def serve(args: argparse.Namespace) -> int:
         ws_ping_interval=PING_INTERVAL_S,
         ws_ping_timeout=PING_TIMEOUT_S,
     )
-    uvicorn.Server(config).run()
+    _signal_noting_server()(config).run()
     return 0
 
 

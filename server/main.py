@@ -120,7 +120,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     log.exception("viser viewer did not stop cleanly")
             # Every open log is finished here (SIGTERM / Ctrl-C run the lifespan shutdown).
             await run_in_threadpool(app.state.sweeps.shutdown)
-            await run_in_threadpool(manager.shutdown)
+            sig = getattr(app.state, "shutdown_signal", None)  # set by `rsv serve` (server/cli.py)
+            cause = f"the server was stopped ({sig})" if sig else "the server was shut down"
+            await run_in_threadpool(lambda: manager.shutdown(cause=cause))
 
     app = FastAPI(
         title="rsv-coverage",

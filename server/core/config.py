@@ -9,7 +9,14 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-__all__ = ["Settings", "default_static_dir"]
+__all__ = ["LOG_MB_PER_VEHICLE_MINUTE", "Settings", "default_static_dir"]
+
+# Log size of a run, MB per simulated minute per vehicle (the one place to change when the recorder changes).
+# Measured with rsv_engine.recorder.McapRecorder on main, 15 Dec 2026: paper (6 boats) 0.41, random_fleet(20)
+# 0.39, with a Gaussian mixture 0.39 (30 s runs; file size / vehicles / simulated minutes). The estimate adds
+# LOG_MB_BASE for the static scene and the summary.
+LOG_MB_PER_VEHICLE_MINUTE = 0.41
+LOG_MB_BASE = 0.05
 
 _REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -55,6 +62,14 @@ class Settings(BaseSettings):
     max_concurrent_runs: int = Field(8, ge=1, description="queued + running + paused runs (429 above)")
     max_ws_clients: int = Field(64, ge=1, description="WebSocket stream clients per run")
     max_speed: float = Field(1000.0, gt=0, description="largest pacing factor (x real time)")
+    max_log_mb: float = Field(
+        2048.0, gt=0, description="log size per run (MB): estimated at submission (422 naming duration_s), "
+        "enforced while it runs (the run stops as failed with a finished log)"
+    )
+    min_free_mb: float = Field(512.0, ge=0, description="free space the data dir keeps: new runs get 507 below it")
+    log_mb_per_vehicle_minute: float = Field(
+        LOG_MB_PER_VEHICLE_MINUTE, gt=0, description="rate of the log-size estimate (MB per simulated minute, vehicle)"
+    )
 
     # Execution.
     batch_executor: Literal["process", "thread"] = Field("process", description="batch-run executor")

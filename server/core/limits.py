@@ -9,9 +9,15 @@ from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from rsv_engine.scenario import Scenario
-from server.core.config import Settings
+from server.core.config import LOG_MB_BASE, Settings
 
-__all__ = ["BodySizeLimitMiddleware", "limit_error", "scenario_limit_errors"]
+__all__ = ["BodySizeLimitMiddleware", "estimated_log_mb", "limit_error", "scenario_limit_errors"]
+
+
+def estimated_log_mb(scenario: Scenario, settings: Settings) -> float:
+    """The size the run's log will reach (MB): rate x vehicles x simulated minutes + the static part."""
+    minutes = scenario.duration_s / 60.0
+    return settings.log_mb_per_vehicle_minute * len(scenario.vehicles) * minutes + LOG_MB_BASE
 
 
 def limit_error(loc: list[str | int], msg: str, *, type_: str = "limit_exceeded") -> dict[str, Any]:
@@ -28,6 +34,14 @@ def scenario_limit_errors(scenario: Scenario, settings: Settings, *, loc: list[s
         errors.append(limit_error([*loc, "stations"], f"at most {settings.max_vehicles} stations (RSV_MAX_VEHICLES)"))
     if scenario.duration_s > settings.max_duration_s:
         errors.append(limit_error([*loc, "duration_s"], f"at most {settings.max_duration_s} s (RSV_MAX_DURATION_S)"))
+    elif (mb := estimated_log_mb(scenario, settings)) > settings.max_log_mb:
+        errors.append(
+            limit_error(
+                [*loc, "duration_s"],
+                f"the log would reach ~{mb:.0f} MB ({len(scenario.vehicles)} vehicles x {scenario.duration_s:g} s), "
+                f"above {settings.max_log_mb:g} MB (RSV_MAX_LOG_MB): shorten duration_s or use fewer vehicles",
+            )
+        )
     if len(scenario.density.components) > settings.max_density_components:
         errors.append(
             limit_error(

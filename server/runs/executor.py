@@ -131,9 +131,10 @@ def _simulate(
 ) -> dict[str, Any]:
     from rsv_engine.recorder import McapRecorder
     from rsv_engine.simulation import Simulation
+    from server.runs.logcap import LogCap  # RSV_MAX_LOG_MB (harden-server)
 
     recorder = McapRecorder(Path(log_path))
-    sim = Simulation(scenario, observers=[recorder])
+    sim = Simulation(scenario, observers=[recorder, *LogCap.from_file(stop_path.with_suffix(".cap"), log_path)])
     stopped = False
     next_check = 0.0
     try:

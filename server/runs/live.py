@@ -12,6 +12,7 @@ from typing import Any
 from rsv_engine.edits import ParamEdit, apply_edit
 from rsv_engine.scenario import Scenario
 from server.runs.frames import FrameHub, FrameObserver
+from server.runs.logcap import LogCap
 
 __all__ = ["LiveRun"]
 
@@ -35,6 +36,7 @@ class LiveRun:
         speed: float,
         frame_rate_hz: float,
         on_end: EndCallback,
+        max_log_mb: float | None = None,
     ) -> None:
         from rsv_engine.recorder import McapRecorder
         from rsv_engine.simulation import Simulation
@@ -45,7 +47,8 @@ class LiveRun:
         self.hub = FrameHub()
         self.frames = FrameObserver(run_id, hub=self.hub, status=lambda: self.status, rate_hz=frame_rate_hz)
         self.recorder = McapRecorder(log_path)
-        self.sim = Simulation(scenario, observers=[self.recorder, self.frames])
+        cap = [] if max_log_mb is None else [LogCap(log_path, max_log_mb)]  # RSV_MAX_LOG_MB: fails the run
+        self.sim = Simulation(scenario, observers=[self.recorder, self.frames, *cap])
         self._on_end = on_end
         self._stop = threading.Event()
         self._resume = threading.Event()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import re
+import shutil
 import threading
 import time
 import uuid
@@ -19,6 +20,7 @@ from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunPublic
 from server.runs.executor import DaskExecutor, Executor, ProcessExecutor, RunFuture, ThreadExecutor
 from server.runs.frames import KEPT_EVENTS
 from server.runs.live import LiveRun
+from server.runs.logcap import cap_file, write_cap_file
 from server.runs.registry import Registry, RunRecord, utcnow
 
 __all__ = [
@@ -28,6 +30,7 @@ __all__ = [
     "RunLimitError",
     "RunManager",
     "RunNotFound",
+    "InsufficientStorage",
     "TooManyRuns",
 ]
 
@@ -56,6 +59,12 @@ class RunConflict(RunError):
 
 class TooManyRuns(RunError):
     status_code = 429
+
+
+class InsufficientStorage(RunError):
+    """The data dir has less free space than RSV_MIN_FREE_MB: no new run."""
+
+    status_code = 507
 
 
 class RunLimitError(RunError):
@@ -106,6 +115,7 @@ class RunManager:
         self._batch: dict[str, RunFuture] = {}
         self._deleting: set[str] = set()
         self._closing = False
+        self._shutdown_cause = ""
 
     # --- lifecycle --------------------------------------------------------------------------------------
 
@@ -128,7 +138,7 @@ class RunManager:
         n = 0
         for rec in self.registry.list(limit=1_000_000, statuses=ACTIVE_STATUSES):
             n += 1
-            note = f"the server stopped while the run was {rec.status}"
+            note = f"the server stopped without a clean shutdown (died or killed) while the run was {rec.status}"
             fields: dict[str, Any] = {}
             path = self.log_path(rec.id)
             try:
@@ -150,13 +160,19 @@ class RunManager:
             raise ValueError("empty log")
         recover(path, path)
         info = log_info(path)
-        return {"sim_time_s": float(info["t_end_s"]), "n_edits": int(info["n_edits"])}
+        fields: dict[str, Any] = {"sim_time_s": float(info["t_end_s"]), "n_edits": int(info["n_edits"])}
+        if info.get("summary"):  # a batch worker that outlived the server finished its log with the summary
+            fields["summary"] = info["summary"]
+            fields["metrics"] = _metrics_from_summary(info["summary"])
+        return fields
 
-    def shutdown(self, timeout_s: float | None = None) -> None:
-        """Stop every run (their logs are finished) and mark them interrupted; used by the lifespan."""
+    def shutdown(self, timeout_s: float | None = None, *, cause: str | None = None) -> None:
+        """Stop every run (their logs are finished) and mark them interrupted, with `cause` as their error
+        (default: "the server was shut down"); used by the lifespan."""
         timeout = self.settings.shutdown_timeout_s if timeout_s is None else timeout_s
         with self._lock:
             self._closing = True
+            self._shutdown_cause = cause or "the server was shut down"
             live = list(self._live.values())
             batch = list(self._batch)
             executor = self._executor
@@ -209,6 +225,7 @@ class RunManager:
         self.validate_scenario(scenario, loc=["body", "scenario"])
         if speed > self.settings.max_speed:
             raise RunLimitError([limit_error(["body", "speed"], f"at most {self.settings.max_speed} (RSV_MAX_SPEED)")])
+        self._check_free_space()
         with self._lock:
             if self._closing:
                 raise RunConflict("the server is shutting down")
@@ -240,10 +257,12 @@ class RunManager:
                         speed=speed,
                         frame_rate_hz=self.settings.frame_rate_hz,
                         on_end=self._live_ended,
+                        max_log_mb=self.settings.max_log_mb,
                     )
                     self._live[run_id] = run
                     run.start()
                 else:
+                    write_cap_file(self.settings.control_dir, run_id, self.settings.max_log_mb)
                     fut = self.executor.submit(run_id, scenario, path)
                     self._batch[run_id] = fut
                     fut.add_done_callback(lambda f, rid=run_id: self._batch_ended(rid, f))
@@ -255,6 +274,15 @@ class RunManager:
                 assert rec is not None
         return self.get(run_id)
 
+    def _check_free_space(self) -> None:
+        """InsufficientStorage (507) when the data dir's free space is below RSV_MIN_FREE_MB."""
+        free_mb = shutil.disk_usage(self.settings.data_dir).free / 2**20
+        if free_mb < self.settings.min_free_mb:
+            raise InsufficientStorage(
+                f"the data dir has {free_mb:.0f} MB free, below {self.settings.min_free_mb:g} MB (RSV_MIN_FREE_MB): "
+                "delete runs or free space"
+            )
+
     # --- ends (on run threads / executor callbacks) -----------------------------------------------------
 
     def _live_ended(self, run: LiveRun, status: str, summary: dict[str, Any] | None, error: str | None) -> None:
@@ -262,6 +290,8 @@ class RunManager:
         metrics = dict(frames.metrics) or _metrics_from_summary(summary)
         if summary and summary.get("real_time_factor") is not None:
             metrics["real_time_factor"] = summary["real_time_factor"]
+        if status == "interrupted" and error is None:
+            error = self._interrupted_note()
         self._finalise(
             run.run_id,
             status=status,
@@ -279,7 +309,8 @@ class RunManager:
             closing = self._closing
         if getattr(fut, "cancelled", lambda: False)():
             status = "interrupted" if closing else "stopped"
-            self._finalise(run_id, status=status, error="cancelled before it started" if closing else None)
+            note = f"{self._interrupted_note()} before a worker started it" if closing else None
+            self._finalise(run_id, status=status, error=note)
             return
         try:
             out = fut.result()
@@ -294,6 +325,7 @@ class RunManager:
         self._finalise(
             run_id,
             status=status,
+            error=self._interrupted_note() if status == "interrupted" else None,
             sim_time_s=float(out.get("sim_time_s", 0.0)),
             summary=out.get("summary"),
             metrics=_metrics_from_summary(out.get("summary"), out.get("H")),
@@ -302,16 +334,22 @@ class RunManager:
             n_edits=int(out.get("n_edits", 0)),
         )
 
+    def _interrupted_note(self) -> str:
+        with self._lock:
+            return self._shutdown_cause or "the server was shut down"
+
     def _finalise(self, run_id: str, **fields: Any) -> None:
         # The registry first, then the in-memory entry: a reader never sees the run gone and not yet recorded.
         with self._lock:
             deleting = run_id in self._deleting
+        cap_file(self.settings.control_dir, run_id).unlink(missing_ok=True)
         try:
             if deleting:
                 self.log_path(run_id).unlink(missing_ok=True)
                 self.registry.delete(run_id)
             else:
-                self.registry.update(run_id, **fields)
+                with self._lock:  # ordered after _public's queued -> running write (never over the end)
+                    self.registry.update(run_id, **fields)
         except Exception:
             log.exception("run %s: could not record its end", run_id)
         finally:
@@ -330,8 +368,14 @@ class RunManager:
         if live is not None:
             status, sim_time, speed = live.status, live.sim_time_s, live.speed
         elif fut is not None:
-            if fut.running():
+            # A process pool marks a future running once it is handed to the call queue, a worker or not; a
+            # worker has started the run when its log exists (the recorder creates it first thing).
+            if fut.running() and self.log_path(rec.id).exists():
                 status = "running"
+                if rec.status == "queued":  # the registry learns it too (list filters by status)
+                    with self._lock:
+                        if not fut.done():  # (done: its end is being recorded, which must win)
+                            self.registry.update(rec.id, status="running")
                 progress = self.executor.progress(rec.id)
                 sim_time = progress if progress is not None else sim_time
         return RunPublic(
@@ -402,10 +446,29 @@ class RunManager:
     def summary(self, run_id: str) -> dict[str, Any]:
         """The summary of an ended run; RunConflict while it runs or if it has none."""
         rec = self._record(run_id)
-        if rec.summary is None:
-            pub = self._public(rec)
+        if rec.summary is not None:
+            return rec.summary
+        pub = self._public(rec)
+        with self._lock:
+            active = run_id in self._live or run_id in self._batch
+        summary = None if active else self._summary_from_log(run_id)
+        if summary is None:
             raise RunConflict(f"no summary: the run is {pub.status}")
-        return rec.summary
+        return summary
+
+    def _summary_from_log(self, run_id: str) -> dict[str, Any] | None:
+        """The /summary message of an ended run's log (then kept in the registry), None if it has none."""
+        from rsv_engine.logfile import log_info
+
+        path = self.log_path(run_id)
+        try:
+            summary = log_info(path).get("summary") if path.exists() else None
+        except Exception as exc:  # an unreadable log has no summary to serve
+            log.warning("run %s: no summary from its log (%s)", run_id, exc)
+            return None
+        if summary:
+            self.registry.update(run_id, summary=summary)
+        return summary or None
 
     def latest_frame(self, run_id: str) -> dict[str, Any] | None:
         """The last frame of a live run (None if not live or none yet)."""

@@ -56,7 +56,8 @@ def test_sigterm_finishes_every_open_log(server_factory: Any, tmp_path: Path) ->
     srv2 = server_factory(data)
     with srv2.client() as c:
         for rid in (live, batch):
-            assert c.get(f"/api/runs/{rid}").json()["status"] == "interrupted"
+            run = c.get(f"/api/runs/{rid}").json()
+            assert run["status"] == "interrupted" and "SIGTERM" in run["error"], run  # the cause
             assert c.get(f"/api/runs/{rid}/summary").status_code == 200
 
 
