@@ -47,6 +47,7 @@ class EditResult(BaseModel):
         **TOO_LARGE,
         409: {"model": Message, "description": "the server is shutting down"},
         429: {"model": Message, "description": "RSV_MAX_CONCURRENT_RUNS runs are already active"},
+        507: {"model": Message, "description": "the data dir's free space is below RSV_MIN_FREE_MB"},
     },
     summary="Start a run",
 )
