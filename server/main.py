@@ -17,7 +17,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.api.deps import AUTH_RESPONSES, ApiKeyDep
 from server.api.errors import install_error_handlers
-from server.api.routes import health, presets, runs, stream
+from server.api.routes import health, presets, review, runs, scenarios, stream
 from server.core.config import Settings
 from server.core.limits import BodySizeLimitMiddleware
 from server.runs.broadcast import StreamHub
@@ -116,6 +116,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             {"name": "health", "description": "liveness and configuration (no key needed)"},
             {"name": "presets", "description": "built-in scenarios"},
             {"name": "runs", "description": "runs: live (paced, streamed, editable) and batch"},
+            {"name": "scenarios", "description": "saved plans (named scenarios) and plan-time checks"},
         ],
     )
     app.state.settings = settings
@@ -125,7 +126,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     # Security is declared (OpenAPI, 401) only when a key is configured, so the schema tells the truth.
     keyed = settings.api_key is not None
-    for module in (presets, runs):
+    for module in (presets, runs, scenarios, review):
         app.include_router(
             module.router, dependencies=[ApiKeyDep] if keyed else [], responses=AUTH_RESPONSES if keyed else {}
         )

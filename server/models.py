@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
 from rsv_engine.presets import preset_names
 from rsv_engine.scenario import Scenario
@@ -17,8 +17,15 @@ __all__ = [
     "LimitsPublic",
     "Message",
     "PresetInfo",
+    "PlanCreate",
+    "PlanList",
+    "PlanPublic",
+    "PlanSummary",
+    "PlanUpdate",
+    "PlanWarning",
     "PresetList",
     "RunCreate",
+    "RunUpdate",
     "RunDetail",
     "RunList",
     "RunMode",
@@ -84,22 +91,39 @@ class PresetList(BaseModel):
     items: list[PresetInfo]
 
 
+RunName = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=120)]
+PlanId = Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{32}$")]
+
+
 class RunCreate(BaseModel):
-    """Start a run from a preset or a full scenario. `duration_s` overrides the scenario's duration."""
+    """Start a run from a preset, a saved plan or a full scenario. `duration_s` overrides the scenario's duration."""
 
     model_config = ConfigDict(extra="forbid")
 
     preset: PresetName | None = Field(None, description="a built-in scenario (see GET /api/presets)")
-    scenario: Scenario | None = Field(None, description="a full scenario (exclusive with preset)")
+    plan: PlanId | None = Field(None, description="the id of a saved plan (see GET /api/scenarios)")
+    scenario: Scenario | None = Field(None, description="a full scenario (exclusive with preset and plan)")
+    name: RunName | None = Field(None, description="the run's name (default: the scenario's, or the plan's)")
+    source: Annotated[str, StringConstraints(pattern=r"^run:[0-9a-f]{32}$")] | None = Field(
+        None, description="'run:<id>' when the scenario is that run's (run again); shown in the runs list"
+    )
     mode: RunMode = Field("live", description="live: paced, streamed, editable; batch: as fast as possible")
     speed: Speed = Field(1.0, description="live pacing, x real time (0 = as fast as possible)")
     duration_s: Duration | None = Field(None, description="override of the scenario's duration_s")
 
     @model_validator(mode="after")
     def _one_source(self) -> RunCreate:
-        if (self.preset is None) == (self.scenario is None):
-            raise ValueError("give exactly one of 'preset' or 'scenario'")
+        if sum(x is not None for x in (self.preset, self.scenario, self.plan)) != 1:
+            raise ValueError("give exactly one of 'preset', 'plan' or 'scenario'")
         return self
+
+
+class RunUpdate(BaseModel):
+    """Change what is editable of a run after the fact: its name."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: RunName
 
 
 class EventPublic(BaseModel):
@@ -122,7 +146,11 @@ class RunPublic(BaseModel):
     id: str = Field(description="uuid4 hex")
     status: RunStatus
     mode: RunMode
-    name: str = Field(description="scenario name")
+    name: str = Field(description="the run's name (editable; the scenario's name by default)")
+    source: str | None = Field(
+        None, description="'preset:<name>', 'plan:<id>', 'run:<id>' (run again) or None (a posted scenario)"
+    )
+    source_name: str | None = Field(None, description="the preset's or plan's name (of `source`)")
     created: datetime
     updated: datetime
     speed: float
@@ -139,10 +167,73 @@ class RunDetail(RunPublic):
     events: list[EventPublic] = Field(default_factory=list, description="the last events (at most 100)")
     n_edits: int = 0
     has_log: bool = False
+    scenario: dict[str, Any] | None = Field(None, description="the scenario as submitted (before live edits)")
+    edits: list[dict[str, Any]] = Field(
+        default_factory=list, description='every applied live edit {"t_s", "step", "edit"}, oldest first'
+    )
 
 
 class RunList(BaseModel):
     items: list[RunPublic]
+    total: int
+    offset: int
+    limit: int
+
+
+class PlanWarning(BaseModel):
+    """Something a planner should know before running (the scenario is valid nonetheless)."""
+
+    loc: list[str | int] = Field(description="the field, e.g. ['vehicles', 3]")
+    level: Literal["warning", "danger"]
+    msg: str
+
+
+PlanName = Annotated[str, StringConstraints(strip_whitespace=True, min_length=1, max_length=120)]
+PlanDescription = Annotated[str, StringConstraints(max_length=2000)]
+
+
+class PlanCreate(BaseModel):
+    """A named scenario to save."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: PlanName
+    description: PlanDescription = ""
+    scenario: Scenario
+
+
+class PlanUpdate(BaseModel):
+    """Replace a saved plan's name, description and/or scenario."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: PlanName | None = None
+    description: PlanDescription | None = None
+    scenario: Scenario | None = None
+
+
+class PlanSummary(BaseModel):
+    """A saved plan as listed."""
+
+    id: str
+    name: str
+    description: str
+    created: datetime
+    updated: datetime
+    n_vehicles: int
+    n_stations: int
+    duration_s: float
+
+
+class PlanPublic(PlanSummary):
+    """A saved plan in full, with its plan-time warnings."""
+
+    scenario: Scenario
+    warnings: list[PlanWarning] = Field(default_factory=list)
+
+
+class PlanList(BaseModel):
+    items: list[PlanSummary]
     total: int
     offset: int
     limit: int

@@ -19,7 +19,9 @@ from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunPublic
 from server.runs.executor import Executor, ProcessExecutor, RunFuture, ThreadExecutor
 from server.runs.frames import KEPT_EVENTS
 from server.runs.live import LiveRun
+from server.runs.plans import PlanStore
 from server.runs.registry import Registry, RunRecord, utcnow
+from server.runs.review import ReviewCache
 
 __all__ = [
     "RUN_ID_RE",
@@ -100,6 +102,8 @@ class RunManager:
         settings.logs_dir.mkdir(parents=True, exist_ok=True)
         settings.control_dir.mkdir(parents=True, exist_ok=True)
         self.registry = Registry(settings.registry_path)
+        self.plans = PlanStore(settings.registry_path)
+        self.review_cache = ReviewCache()  # review indexes of ended runs' logs (routes/review.py)
         self._executor = executor
         self._lock = threading.RLock()
         self._live: dict[str, LiveRun] = {}
@@ -168,6 +172,7 @@ class RunManager:
         if executor is not None:
             executor.shutdown(wait=True)
         self.registry.close()
+        self.plans.close()
 
     # --- paths ------------------------------------------------------------------------------------------
 
@@ -201,8 +206,14 @@ class RunManager:
         if errors:
             raise RunLimitError(errors)
 
-    def create(self, scenario: Scenario, *, mode: str = "live", speed: float = 1.0) -> RunPublic:
-        """Start a run (live: paced thread; batch: executor). Raises TooManyRuns, RunLimitError."""
+    def create(
+        self, scenario: Scenario, *, mode: str = "live", speed: float = 1.0, name: str | None = None,
+        source: str | None = None,
+    ) -> RunPublic:
+        """Start a run (live: paced thread; batch: executor). Raises TooManyRuns, RunLimitError.
+
+        `name` defaults to the scenario's; `source` says where it came from ("preset:paper", "plan:<id>", ...).
+        """
         self.validate_scenario(scenario, loc=["body", "scenario"])
         if speed > self.settings.max_speed:
             raise RunLimitError([limit_error(["body", "speed"], f"at most {self.settings.max_speed} (RSV_MAX_SPEED)")])
@@ -219,12 +230,13 @@ class RunManager:
                 id=run_id,
                 mode=mode,
                 status="running" if mode == "live" else "queued",
-                name=scenario.name,
+                name=name or scenario.name,
                 created=now,
                 updated=now,
                 speed=speed,
                 duration_s=scenario.duration_s,
                 scenario=scenario.model_dump(mode="json"),
+                source=source,
             )
             self.registry.put(rec)
             path = self.log_path(run_id)
@@ -269,6 +281,7 @@ class RunManager:
             events=list(frames.events),
             n_events=frames.n_events,
             n_edits=frames.n_edits,
+            edits=list(run.sim.edits),
         )
 
     def _batch_ended(self, run_id: str, fut: RunFuture) -> None:
@@ -342,16 +355,41 @@ class RunManager:
             sim_time_s=sim_time,
             duration_s=rec.duration_s,
             error=rec.error,
+            source=rec.source,
+            source_name=self._source_name(rec.source),
         )
 
-    def list_runs(self, *, offset: int = 0, limit: int = 1000, status: str | None = None) -> list[RunPublic]:
-        """Runs, newest first."""
-        statuses = None if status is None else [status]
-        return [self._public(r) for r in self.registry.list(offset=offset, limit=limit, statuses=statuses)]
+    def _source_name(self, source: str | None) -> str | None:
+        if not source:
+            return None
+        kind, _, ref = source.partition(":")
+        if kind == "preset":
+            return ref
+        if kind == "plan":
+            plan = self.plans.get(ref)
+            return plan.name if plan is not None else "(deleted plan)"
+        if kind == "run":
+            rec = self.registry.get(ref)
+            return rec.name if rec is not None else "(deleted run)"
+        return None
 
-    def count(self, *, status: str | None = None) -> int:
-        """How many runs (with `status`)."""
-        return self.registry.count(statuses=None if status is None else [status])
+    def list_runs(
+        self, *, offset: int = 0, limit: int = 1000, status: str | None = None, search: str | None = None
+    ) -> list[RunPublic]:
+        """Runs, newest first (with `status`; `search`: a substring of the name or id)."""
+        statuses = None if status is None else [status]
+        recs = self.registry.list(offset=offset, limit=limit, statuses=statuses, search=search)
+        return [self._public(r) for r in recs]
+
+    def count(self, *, status: str | None = None, search: str | None = None) -> int:
+        """How many runs (with `status`, matching `search`)."""
+        return self.registry.count(statuses=None if status is None else [status], search=search)
+
+    def rename(self, run_id: str, name: str) -> RunPublic:
+        """Give a run a new name."""
+        self._record(run_id)
+        self.registry.update(run_id, name=name)
+        return self.get(run_id)
 
     def get(self, run_id: str) -> RunPublic:
         """One run; RunNotFound if unknown."""
@@ -367,7 +405,9 @@ class RunManager:
             frames = live.frames
             metrics, events = dict(frames.metrics), list(frames.events)
             n_events, n_edits = frames.n_events, frames.n_edits
+            edits = list(live.sim.edits)
         else:
+            edits = self._ended_edits(rec)
             metrics, events, n_events, n_edits = rec.metrics or {}, rec.events, rec.n_events, rec.n_edits
             if pub.status == "running" and pub.mode == "batch":
                 metrics = {"t_s": pub.sim_time_s}
@@ -378,14 +418,40 @@ class RunManager:
             events=[EventPublic.model_validate(e) for e in events],
             n_edits=n_edits,
             has_log=self.log_path(rec.id).exists(),
+            scenario=rec.scenario,
+            edits=edits,
         )
 
+    def _ended_edits(self, rec: RunRecord) -> list[dict[str, Any]]:
+        """The applied edits of a run that is not live: recorded at its end, else read from its log's /params."""
+        if rec.edits is not None:
+            return rec.edits
+        if rec.n_edits == 0:
+            return []
+        try:  # an interrupted run (the server died): its log was recovered at start-up
+            from server.runs.review import log_edits
+
+            return log_edits(self.log_path(rec.id))
+        except Exception as exc:
+            log.warning("run %s: edits not readable from its log (%s)", rec.id, exc)
+            return []
+
     def scenario(self, run_id: str) -> Scenario:
-        """The run's current scenario (with the live edits applied so far)."""
+        """The run's current scenario (with the live edits applied so far): ready to run again."""
         rec = self._record(run_id)
         with self._lock:
             live = self._live.get(run_id)
-        return live.sim.scenario if live is not None else Scenario.model_validate(rec.scenario)
+        if live is not None:
+            return live.sim.scenario
+        from rsv_engine.edits import apply_edit
+
+        scenario = Scenario.model_validate(rec.scenario)
+        for record in self._ended_edits(rec):
+            edit = ParamEdit.model_validate(record["edit"])
+            if edit.model_copy(update={"speed": None}).is_empty():
+                continue
+            scenario = apply_edit(scenario, edit.model_copy(update={"speed": None}))
+        return scenario
 
     def summary(self, run_id: str) -> dict[str, Any]:
         """The summary of an ended run; RunConflict while it runs or if it has none."""
@@ -497,6 +563,7 @@ class RunManager:
         with self._lock:
             still_active = run_id in self._live or run_id in self._batch
         if not still_active:
+            self.review_cache.forget(self.log_path(run_id))
             self.log_path(run_id).unlink(missing_ok=True)
             self.registry.delete(run_id)
             with self._lock:

@@ -35,7 +35,10 @@ CREATE TABLE IF NOT EXISTS runs (
 CREATE INDEX IF NOT EXISTS runs_created ON runs (created);
 """
 
-_JSON_FIELDS = ("scenario", "summary", "metrics", "events")
+# Columns added after the first release (planner): where the run came from, its live edits. Added to older files.
+_ADDED_COLUMNS = {"source": "TEXT", "edits": "TEXT"}
+
+_JSON_FIELDS = ("scenario", "summary", "metrics", "events", "edits")
 
 
 def utcnow() -> datetime:
@@ -63,6 +66,8 @@ class RunRecord:
     events: list[dict[str, Any]] = field(default_factory=list)
     n_events: int = 0
     n_edits: int = 0
+    source: str | None = None  # "preset:<name>", "plan:<id>", "run:<id>" (run again) or None (a posted scenario)
+    edits: list[dict[str, Any]] | None = None  # every applied live edit {"t_s", "step", "edit"} (ended runs)
 
     def with_(self, **changes: Any) -> RunRecord:
         """A copy with `changes` (and `updated` set to now)."""
@@ -81,6 +86,7 @@ class Registry:
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=NORMAL")
         self._db.executescript(_SCHEMA)
+        _add_columns(self._db)
 
     def close(self) -> None:
         """Close the connection."""
@@ -139,25 +145,44 @@ class Registry:
             cur = self._db.execute("DELETE FROM runs WHERE id = ?", (run_id,))
         return cur.rowcount > 0
 
-    def list(self, *, offset: int = 0, limit: int = 50, statuses: Iterable[str] | None = None) -> list[RunRecord]:
-        """Runs, newest first."""
-        sql, args = "SELECT * FROM runs", []
-        if statuses is not None:
-            st = list(statuses)
-            sql += f" WHERE status IN ({', '.join('?' for _ in st)})"
-            args += st
+    def list(
+        self, *, offset: int = 0, limit: int = 50, statuses: Iterable[str] | None = None, search: str | None = None
+    ) -> list[RunRecord]:
+        """Runs, newest first (`search`: a substring of the name or the id)."""
+        where, args = _where(statuses, search)
+        sql = f"SELECT * FROM runs{where}"
         sql += " ORDER BY created DESC, id LIMIT ? OFFSET ?"
         args += [limit, offset]
         with self._lock:
             rows = self._db.execute(sql, args).fetchall()
         return [self._from_row(r) for r in rows]
 
-    def count(self, *, statuses: Iterable[str] | None = None) -> int:
-        """How many runs (with one of `statuses`)."""
-        sql, args = "SELECT COUNT(*) FROM runs", []
-        if statuses is not None:
-            st = list(statuses)
-            sql += f" WHERE status IN ({', '.join('?' for _ in st)})"
-            args += st
+    def count(self, *, statuses: Iterable[str] | None = None, search: str | None = None) -> int:
+        """How many runs (with one of `statuses`, matching `search`)."""
+        where, args = _where(statuses, search)
+        sql = f"SELECT COUNT(*) FROM runs{where}"
         with self._lock:
             return int(self._db.execute(sql, args).fetchone()[0])
+
+
+def _add_columns(db: sqlite3.Connection) -> None:
+    """Add the columns of `_ADDED_COLUMNS` a file made by an older version lacks."""
+    have = {row[1] for row in db.execute("PRAGMA table_info(runs)")}
+    for name, kind in _ADDED_COLUMNS.items():
+        if name not in have:
+            db.execute(f"ALTER TABLE runs ADD COLUMN {name} {kind}")
+
+
+def _where(statuses: Iterable[str] | None, search: str | None) -> tuple[str, list[Any]]:
+    """The WHERE clause (with its arguments) of a status filter and a name/id substring search."""
+    clauses: list[str] = []
+    args: list[Any] = []
+    if statuses is not None:
+        st = list(statuses)
+        clauses.append(f"status IN ({', '.join('?' for _ in st)})")
+        args += st
+    if search:
+        pattern = "%" + search.replace("\\", "\\\\").replace("%", "\\%").replace("_", "\\_") + "%"
+        clauses.append("(name LIKE ? ESCAPE '\\' OR id LIKE ? ESCAPE '\\')")
+        args += [pattern, pattern]
+    return (" WHERE " + " AND ".join(clauses)) if clauses else "", args

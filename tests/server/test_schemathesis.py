@@ -89,6 +89,14 @@ def test_schema_documents_every_route() -> None:
         "/api/runs/{run_id}/stop",
         "/api/runs/{run_id}/params",
         "/api/runs/{run_id}/log.mcap",
+        "/api/runs/{run_id}/scenario",
+        "/api/runs/{run_id}/series",
+        "/api/runs/{run_id}/frame",
+        "/api/scenarios",
+        "/api/scenarios/schema",
+        "/api/scenarios/check",
+        "/api/scenarios/{plan_id}",
+        "/api/scenarios/{plan_id}/geojson",
     }
     for path, ops in paths.items():
         for method, op in ops.items():

@@ -14,7 +14,7 @@ from rsv_engine.presets import get_preset
 from rsv_engine.scenario import Scenario
 from server.api.deps import NOT_FOUND, ManagerDep, RunIdDep
 from server.core.limits import limit_error
-from server.models import Message, RunCreate, RunDetail, RunList, RunPublic, RunStatus
+from server.models import Message, RunCreate, RunDetail, RunList, RunPublic, RunStatus, RunUpdate
 from server.runs.manager import RunLimitError
 
 __all__ = ["router"]
@@ -52,14 +52,24 @@ class EditResult(BaseModel):
 )
 def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunPublic:
     """Start a live (paced, streamed, editable) or batch (as fast as possible, on the pool) run."""
-    scenario = body.scenario if body.scenario is not None else get_preset(str(body.preset))
+    name, source = body.name, body.source
+    if body.plan is not None:
+        plan = manager.plans.get(body.plan)
+        if plan is None:
+            raise RunLimitError([limit_error(["body", "plan"], "unknown plan", type_="value_error")])
+        scenario = Scenario.model_validate(plan.scenario)
+        name, source = name or plan.name, f"plan:{plan.id}"
+    elif body.scenario is not None:
+        scenario = body.scenario
+    else:
+        scenario, source = get_preset(str(body.preset)), f"preset:{body.preset}"
     if body.duration_s is not None:
         try:
             scenario = Scenario.model_validate({**scenario.model_dump(), "duration_s": body.duration_s})
         except ValidationError as exc:
             errors = [limit_error(["body", "duration_s"], e["msg"], type_=e["type"]) for e in exc.errors()]
             raise RunLimitError(errors) from None
-    run = manager.create(scenario, mode=body.mode, speed=body.speed)
+    run = manager.create(scenario, mode=body.mode, speed=body.speed, name=name, source=source)
     response.headers["Location"] = f"/api/runs/{run.id}"
     return run
 
@@ -70,16 +80,34 @@ async def list_runs(
     offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
     status: Annotated[RunStatus | None, Query(description="only runs with this status")] = None,
+    search: Annotated[str | None, Query(max_length=120, description="a substring of the run's name or id")] = None,
 ) -> RunList:
     """A page of runs."""
-    items = manager.list_runs(offset=offset, limit=limit, status=status)
-    return RunList(items=items, total=manager.count(status=status), offset=offset, limit=limit)
+    items = manager.list_runs(offset=offset, limit=limit, status=status, search=search)
+    return RunList(items=items, total=manager.count(status=status, search=search), offset=offset, limit=limit)
 
 
 @router.get("/{run_id}", response_model=RunDetail, responses=NOT_FOUND, summary="One run")
 async def read_run(run_id: RunIdDep, manager: ManagerDep) -> RunDetail:
     """Status, simulated time, latest metrics and events."""
     return manager.detail(run_id)
+
+
+@router.patch("/{run_id}", response_model=RunPublic, responses={**NOT_FOUND, **TOO_LARGE}, summary="Rename a run")
+def update_run(run_id: RunIdDep, body: RunUpdate, manager: ManagerDep) -> RunPublic:
+    """Change the run's name (any status)."""
+    return manager.rename(run_id, body.name)
+
+
+@router.get(
+    "/{run_id}/scenario",
+    response_model=Scenario,
+    responses=NOT_FOUND,
+    summary="The run's current scenario (edits applied)",
+)
+def read_run_scenario(run_id: RunIdDep, manager: ManagerDep) -> Scenario:
+    """The scenario as submitted with every applied live edit: ready to POST as a new run or save as a plan."""
+    return manager.scenario(run_id)
 
 
 @router.get(

@@ -1,0 +1,165 @@
+"""Saved plans (named scenarios): create, list, read, replace, delete; GeoJSON export; plan-time checks."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Path, Query, Response, status
+from pydantic import BaseModel
+from starlette.convertors import Convertor, register_url_convertor
+
+from rsv_engine.scenario import Scenario, scenario_json_schema
+from server.api.deps import ManagerDep
+from server.api.routes.runs import TOO_LARGE
+from server.models import Message, PlanCreate, PlanList, PlanPublic, PlanSummary, PlanUpdate, PlanWarning
+from server.runs.geojson import scenario_to_geojson
+from server.runs.manager import RunManager, RunNotFound
+from server.runs.plans import PLAN_ID_RE, PlanRecord, plan_warnings
+
+__all__ = ["router"]
+
+router = APIRouter(prefix="/api/scenarios", tags=["scenarios"])
+
+
+class _PlanIdConvertor(Convertor[str]):
+    """Plan ids in paths: /api/scenarios/schema and /check never match /{plan_id} (PUT on them is a 405)."""
+
+    regex = "[0-9a-f]{32}"
+
+    def convert(self, value: str) -> str:
+        return value
+
+    def to_string(self, value: str) -> str:
+        return value
+
+
+register_url_convertor("plan_id", _PlanIdConvertor())
+
+PlanIdDep = Annotated[str, Path(pattern=PLAN_ID_RE, description="plan id (uuid4 hex)")]
+PLAN_NOT_FOUND = {404: {"model": Message, "description": "unknown plan"}}
+
+
+class PlanCheck(BaseModel):
+    """A scenario to check without saving it."""
+
+    scenario: Scenario
+
+
+class PlanCheckResult(BaseModel):
+    """The plan-time warnings of a valid scenario (an invalid one is a 422 naming the field)."""
+
+    warnings: list[PlanWarning]
+
+
+def _summary(rec: PlanRecord) -> PlanSummary:
+    sc = rec.scenario
+    return PlanSummary(
+        id=rec.id,
+        name=rec.name,
+        description=rec.description,
+        created=rec.created,
+        updated=rec.updated,
+        n_vehicles=len(sc.get("vehicles", [])),
+        n_stations=len(sc.get("stations", [])),
+        duration_s=float(sc.get("duration_s", 0.0)),
+    )
+
+
+def _public(rec: PlanRecord) -> PlanPublic:
+    scenario = Scenario.model_validate(rec.scenario)
+    warnings = [PlanWarning.model_validate(w) for w in plan_warnings(scenario)]
+    return PlanPublic(**_summary(rec).model_dump(), scenario=scenario, warnings=warnings)
+
+
+def _get(manager: RunManager, plan_id: str) -> PlanRecord:
+    rec = manager.plans.get(plan_id)
+    if rec is None:
+        raise RunNotFound("unknown plan")
+    return rec
+
+
+@router.get("/schema", response_model=dict[str, Any], summary="The JSON schema of a scenario")
+async def read_schema() -> dict[str, Any]:
+    """Every field with its type, unit (in the description), range and default: the plan editor's form."""
+    return scenario_json_schema()
+
+
+@router.post(
+    "/check", response_model=PlanCheckResult, responses=TOO_LARGE, summary="Check a scenario without saving it"
+)
+def check_scenario(body: PlanCheck, manager: ManagerDep) -> PlanCheckResult:
+    """422 naming the field if invalid or beyond the service's limits; else the plan-time warnings."""
+    manager.validate_scenario(body.scenario, loc=["body", "scenario"])
+    return PlanCheckResult(warnings=[PlanWarning.model_validate(w) for w in plan_warnings(body.scenario)])
+
+
+@router.post(
+    "", response_model=PlanPublic, status_code=status.HTTP_201_CREATED, responses=TOO_LARGE, summary="Save a plan"
+)
+def create_plan(body: PlanCreate, manager: ManagerDep, response: Response) -> PlanPublic:
+    """Save a named scenario (checked against the service's limits)."""
+    manager.validate_scenario(body.scenario, loc=["body", "scenario"])
+    rec = manager.plans.create(body.name, body.scenario, body.description)
+    response.headers["Location"] = f"/api/scenarios/{rec.id}"
+    return _public(rec)
+
+
+@router.get("", response_model=PlanList, summary="List saved plans (most recently changed first)")
+def list_plans(
+    manager: ManagerDep,
+    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    search: Annotated[str | None, Query(max_length=120, description="a substring of the name")] = None,
+) -> PlanList:
+    """A page of plans."""
+    items, total = manager.plans.list(offset=offset, limit=limit, search=search)
+    return PlanList(items=[_summary(r) for r in items], total=total, offset=offset, limit=limit)
+
+
+@router.get("/{plan_id:plan_id}", response_model=PlanPublic, responses=PLAN_NOT_FOUND, summary="One plan")
+def read_plan(plan_id: PlanIdDep, manager: ManagerDep) -> PlanPublic:
+    """The plan with its scenario and plan-time warnings."""
+    return _public(_get(manager, plan_id))
+
+
+@router.get(
+    "/{plan_id:plan_id}/geojson",
+    response_model=dict[str, Any],
+    responses=PLAN_NOT_FOUND,
+    summary="The plan as GeoJSON",
+)
+def read_plan_geojson(plan_id: PlanIdDep, manager: ManagerDep) -> dict[str, Any]:
+    """A FeatureCollection: the water (polygon with islands as holes), docks and boats; lon/lat when the
+    scenario has a geographic origin, else local metres (`properties.crs` says which)."""
+    return scenario_to_geojson(Scenario.model_validate(_get(manager, plan_id).scenario))
+
+
+@router.put(
+    "/{plan_id:plan_id}",
+    response_model=PlanPublic,
+    responses={**PLAN_NOT_FOUND, **TOO_LARGE},
+    summary="Change a plan",
+)
+def update_plan(plan_id: PlanIdDep, body: PlanUpdate, manager: ManagerDep) -> PlanPublic:
+    """Replace the name, description and/or scenario of a plan."""
+    _get(manager, plan_id)
+    if body.scenario is not None:
+        manager.validate_scenario(body.scenario, loc=["body", "scenario"])
+    rec = manager.plans.update(plan_id, name=body.name, scenario=body.scenario, description=body.description)
+    if rec is None:
+        raise RunNotFound("unknown plan")
+    return _public(rec)
+
+
+@router.delete(
+    "/{plan_id:plan_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    response_class=Response,
+    responses=PLAN_NOT_FOUND,
+    summary="Delete a plan",
+)
+def delete_plan(plan_id: PlanIdDep, manager: ManagerDep) -> Response:
+    """Remove a plan (runs started from it keep their scenario)."""
+    if not manager.plans.delete(plan_id):
+        raise RunNotFound("unknown plan")
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -1,0 +1,344 @@
+"""Review of a run from its MCAP log: a per-log index (decimated series, events, edits) and frames at time t.
+
+The index is built in one streaming pass over the log (one chunk in memory at a time), kept in memory (LRU)
+and saved next to the log (`<id>.mcap.review.npz`) so it is built once per log. A frame at time t is read
+from the log through mcap's chunk index (the summary section): only the chunks around t are decompressed.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+import numpy as np
+import numpy.typing as npt
+from mcap.reader import make_reader
+
+__all__ = [
+    "MAX_INDEX_SAMPLES",
+    "MODES",
+    "ReviewIndex",
+    "ReviewCache",
+    "build_index",
+    "downsample",
+    "frame_at",
+    "log_edits",
+]
+
+MAX_INDEX_SAMPLES = 6000  # samples kept per vehicle in the index (1 h -> one every 0.6 s)
+MODES = ("COVER", "RETURN", "CHARGE", "LEAVE")
+INDEX_VERSION = 1
+COVERAGE_LOOKBACK_S = 5.0  # a frame's cells: the latest /coverage at most this long before t (CVT rate >= 0.2 Hz)
+_H_RE = re.compile(rb'"H":\s*(-?[0-9][0-9.eE+-]*|null)')
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class _FleetVehicle(msgspec.Struct):
+    id: str
+    mode: str
+    x: float | None
+    y: float | None
+    E: float | None
+    h_en: float | None
+
+
+class _Fleet(msgspec.Struct):
+    t_s: float
+    vehicles: list[_FleetVehicle]
+
+
+_fleet_decoder = msgspec.json.Decoder(_Fleet)
+_decode = msgspec.json.decode
+
+
+@dataclass
+class ReviewIndex:
+    """The decimated content of one log. Arrays (K, N) are float32 over the K samples and the N vehicles."""
+
+    path: Path
+    key: tuple[int, int]  # (size, mtime_ns) of the log it was built from
+    ids: list[str]
+    t: FloatArray  # (K,) s
+    x: npt.NDArray[np.float32]
+    y: npt.NDArray[np.float32]
+    E: npt.NDArray[np.float32]
+    h_en: npt.NDArray[np.float32]
+    mode: npt.NDArray[np.int8]  # (K, N) index into MODES (-1 unknown)
+    H_t: FloatArray  # (M,) s
+    H: FloatArray  # (M,)
+    t_end_s: float
+    fleet_rate_hz: float | None
+    n_fleet: int  # /fleet messages in the log
+    events: list[dict[str, Any]] = field(default_factory=list)  # {"t_s", "level", "vehicle", "message"}
+    edits: list[dict[str, Any]] = field(default_factory=list)  # {"t_s", "step", "edit"}
+    scenario: dict[str, Any] | None = None
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.t, self.x, self.y, self.E, self.h_en, self.mode, self.H_t, self.H))
+
+    def sample_at(self, t: float) -> int:
+        """Index of the last sample at or before `t` (0 if none)."""
+        return max(int(np.searchsorted(self.t, t, side="right")) - 1, 0)
+
+
+def _key(path: Path) -> tuple[int, int]:
+    st = path.stat()
+    return (st.st_size, st.st_mtime_ns)
+
+
+def _sidecar(path: Path) -> Path:
+    return path.with_name(path.name + ".review.npz")
+
+
+def _float(v: float | None) -> float:
+    return np.nan if v is None else v
+
+
+def build_index(path: Path, *, max_samples: int = MAX_INDEX_SAMPLES) -> ReviewIndex:
+    """One pass over a finished log (it needs the summary section: recover a cut log first)."""
+    key = _key(path)
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        if summary is None or summary.statistics is None:
+            raise ValueError(f"{path.name}: no summary section (a cut log: recover it first)")
+        t_end = summary.statistics.message_end_time * 1e-9
+        counts = summary.statistics.channel_message_counts
+        by_topic = {ch.topic: cid for cid, ch in summary.channels.items()}
+        n_fleet = int(counts.get(by_topic.get("/fleet", -1), 0))
+        rate = None
+        for meta in reader.iter_metadata():
+            if meta.name == "rsv" and "fleet_rate_hz" in meta.metadata:
+                rate = float(meta.metadata["fleet_rate_hz"])
+        # Keep one /fleet sample every `step` s at most (all of them for short logs).
+        step = t_end / max_samples if n_fleet > max_samples else 0.0
+        ts: list[float] = []
+        rows: list[tuple[list[float], list[float], list[float], list[float], list[int]]] = []
+        ids: list[str] = []
+        H_t: list[float] = []
+        H: list[float] = []
+        events: list[dict[str, Any]] = []
+        edits: list[dict[str, Any]] = []
+        scenario: dict[str, Any] | None = None
+        next_fleet = next_cov = -np.inf
+        code = {m: k for k, m in enumerate(MODES)}
+        for _, channel, msg in reader.iter_messages(topics=["/fleet", "/coverage", "/events", "/params", "/scenario"]):
+            topic = channel.topic
+            t = msg.log_time * 1e-9
+            if topic == "/fleet":
+                if t < next_fleet:
+                    continue
+                next_fleet = t + step
+                fleet = _fleet_decoder.decode(msg.data)
+                if not ids:
+                    ids = [v.id for v in fleet.vehicles]
+                if len(fleet.vehicles) != len(ids):
+                    continue  # a fleet of another size cannot share the arrays (never written by the engine)
+                vs = fleet.vehicles
+                ts.append(t)
+                rows.append((
+                    [_float(v.x) for v in vs], [_float(v.y) for v in vs], [_float(v.E) for v in vs],
+                    [_float(v.h_en) for v in vs], [code.get(v.mode, -1) for v in vs],
+                ))  # fmt: skip
+            elif topic == "/coverage":
+                if t < next_cov:
+                    continue
+                next_cov = t + step
+                m = _H_RE.search(msg.data[:256])
+                if m is not None:
+                    H_t.append(t)
+                    H.append(np.nan if m.group(1) == b"null" else float(m.group(1)))
+            elif topic == "/events":
+                log = _decode(msg.data)
+                level = int(log.get("level", 2))
+                events.append({"t_s": t, "level": "warning" if level >= 3 else "info",
+                               "vehicle": log.get("name") or None, "message": log.get("message", "")})  # fmt: skip
+            elif topic == "/params":
+                edits.append(_decode(msg.data))
+            elif topic == "/scenario" and scenario is None:
+                scenario = _decode(msg.data)
+    n = len(ids)
+
+    def col(k: int, dtype: Any) -> Any:
+        if not rows:
+            return np.zeros((0, n), dtype=dtype)
+        return np.asarray([r[k] for r in rows], dtype=dtype)
+
+    return ReviewIndex(
+        path=path, key=key, ids=ids, t=np.asarray(ts, dtype=float),
+        x=col(0, np.float32), y=col(1, np.float32), E=col(2, np.float32), h_en=col(3, np.float32),
+        mode=col(4, np.int8), H_t=np.asarray(H_t, dtype=float), H=np.asarray(H, dtype=float),
+        t_end_s=t_end, fleet_rate_hz=rate, n_fleet=n_fleet, events=events, edits=edits, scenario=scenario,
+    )  # fmt: skip
+
+
+def save_index(index: ReviewIndex, target: Path) -> None:
+    """Write the index as a .npz (arrays) with its JSON parts (ids, events, edits) inside."""
+    meta = {
+        "version": INDEX_VERSION, "key": list(index.key), "ids": index.ids, "t_end_s": index.t_end_s,
+        "fleet_rate_hz": index.fleet_rate_hz, "n_fleet": index.n_fleet, "events": index.events,
+        "edits": index.edits, "scenario": index.scenario,
+    }  # fmt: skip
+    tmp = target.with_name(target.name + ".tmp.npz")
+    np.savez(tmp, t=index.t, x=index.x, y=index.y, E=index.E, h_en=index.h_en, mode=index.mode,
+             H_t=index.H_t, H=index.H, meta=np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8))  # fmt: skip
+    tmp.replace(target)
+
+
+def load_index(path: Path, source: Path) -> ReviewIndex | None:
+    """The saved index of `source`, or None if missing, stale (the log changed) or of another version."""
+    try:
+        with np.load(path) as z:
+            meta = json.loads(z["meta"].tobytes())
+            if meta.get("version") != INDEX_VERSION or tuple(meta["key"]) != _key(source):
+                return None
+            arrays = {k: z[k] for k in ("t", "x", "y", "E", "h_en", "mode", "H_t", "H")}
+    except (OSError, ValueError, KeyError):
+        return None
+    return ReviewIndex(
+        path=source, key=tuple(meta["key"]), ids=meta["ids"], t_end_s=meta["t_end_s"],
+        fleet_rate_hz=meta["fleet_rate_hz"], n_fleet=meta["n_fleet"], events=meta["events"],
+        edits=meta["edits"], scenario=meta["scenario"], **arrays,
+    )  # fmt: skip
+
+
+class ReviewCache:
+    """Indexes by log path: in memory (LRU of `size`) and on disk next to the log; built once per log."""
+
+    def __init__(self, size: int = 6) -> None:
+        self.size = size
+        self._lock = threading.Lock()
+        self._building: dict[Path, threading.Lock] = {}
+        self._items: OrderedDict[Path, ReviewIndex] = OrderedDict()
+
+    def get(self, path: Path, *, persist: bool = True) -> ReviewIndex:
+        """The index of the finished log `path` (built, or loaded from its sidecar, on first use)."""
+        with self._lock:
+            idx = self._items.get(path)
+            if idx is not None and idx.key == _key(path):
+                self._items.move_to_end(path)
+                return idx
+            build_lock = self._building.setdefault(path, threading.Lock())
+        with build_lock:  # one build per log at a time; the others wait for it
+            with self._lock:
+                idx = self._items.get(path)
+                if idx is not None and idx.key == _key(path):
+                    return idx
+            idx = load_index(_sidecar(path), path) if persist else None
+            if idx is None:
+                idx = build_index(path)
+                if persist:
+                    try:
+                        save_index(idx, _sidecar(path))
+                    except OSError:
+                        pass  # a read-only data dir: the in-memory index still serves
+            with self._lock:
+                self._items[path] = idx
+                self._items.move_to_end(path)
+                while len(self._items) > self.size:
+                    self._items.popitem(last=False)
+                self._building.pop(path, None)
+            return idx
+
+    def forget(self, path: Path) -> None:
+        """Drop the index of `path` (memory and sidecar), e.g. when its run is deleted."""
+        with self._lock:
+            self._items.pop(path, None)
+        _sidecar(path).unlink(missing_ok=True)
+
+
+def downsample(n: int, max_points: int) -> npt.NDArray[np.intp]:
+    """Indices of at most `max_points` of `n` samples, evenly spread, first and last included."""
+    if n <= max_points:
+        return np.arange(n)
+    return np.unique(np.linspace(0, n - 1, max_points).round().astype(np.intp))
+
+
+def _clean(a: npt.NDArray[Any], decimals: int = 3) -> list[Any]:
+    """A float array as a JSON list (NaN -> None)."""
+    out = np.round(a.astype(float), decimals)
+    return [None if v != v else v for v in out.tolist()]
+
+
+def series(index: ReviewIndex, *, max_points: int, t0: float | None = None, t1: float | None = None) -> dict[str, Any]:
+    """E_i(t), h_en_i(t), H(t) between t0 and t1 with at most `max_points` samples each (evenly picked)."""
+    lo = 0 if t0 is None else int(np.searchsorted(index.t, t0, side="left"))
+    hi = len(index.t) if t1 is None else int(np.searchsorted(index.t, t1, side="right"))
+    pick = lo + downsample(hi - lo, max_points)
+    hlo = 0 if t0 is None else int(np.searchsorted(index.H_t, t0, side="left"))
+    hhi = len(index.H_t) if t1 is None else int(np.searchsorted(index.H_t, t1, side="right"))
+    hpick = hlo + downsample(hhi - hlo, max_points)
+    finite = index.H[np.isfinite(index.H)]
+    return {
+        "ids": index.ids,
+        "t": _clean(index.t[pick], 3),
+        "E": [_clean(index.E[pick, i], 2) for i in range(len(index.ids))],
+        "h_en": [_clean(index.h_en[pick, i], 2) for i in range(len(index.ids))],
+        "H_t": _clean(index.H_t[hpick], 3),
+        "H": _clean(index.H[hpick], 6),
+        "H0": float(finite[0]) if finite.size else None,
+        "t_end_s": index.t_end_s,
+        "n_samples": int(len(index.t)),
+        "n_fleet_messages": index.n_fleet,
+    }
+
+
+def frame_at(index: ReviewIndex, t: float, *, trail_s: float = 30.0, trail_points: int = 60) -> dict[str, Any]:
+    """The state at time t: the last /fleet message at or before t and the cells of the last /coverage
+    (read through the chunk index), with trails of the last `trail_s` seconds from the index."""
+    t = min(max(t, 0.0), index.t_end_s)
+    end = int(round(t * 1e9))
+    fleet: dict[str, Any] | None = None
+    coverage: dict[str, Any] | None = None
+    with index.path.open("rb") as f:
+        reader = make_reader(f)
+        for _, channel, msg in reader.iter_messages(topics=["/fleet", "/coverage"], ending_at=end, reverse=True):
+            if channel.topic == "/fleet" and fleet is None:
+                fleet = _decode(msg.data)
+            elif channel.topic == "/coverage" and coverage is None:
+                coverage = _decode(msg.data)
+            if fleet is not None and (coverage is not None or msg.log_time < end - COVERAGE_LOOKBACK_S * 1e9):
+                break
+    vehicles = []
+    if fleet is not None:
+        for v in fleet["vehicles"]:
+            vehicles.append({k: v.get(k) for k in ("id", "mode", "x", "y", "psi_b", "psi", "U", "E", "h_en", "target")})
+    cells, centroids = [], []
+    if coverage is not None:
+        for c in coverage.get("cells", []):
+            cells.append({"id": c.get("id"), "rings": c.get("rings", [])})
+            centroids.append({"id": c.get("id"), "p": c.get("centroid")})
+    k = index.sample_at(t)
+    k0 = int(np.searchsorted(index.t, t - trail_s, side="left"))
+    pick = k0 + downsample(max(k + 1 - k0, 0), trail_points)
+    trails = {
+        vid: [[round(float(a), 2), round(float(b), 2)] for a, b in zip(index.x[pick, i], index.y[pick, i], strict=True)
+              if a == a]  # fmt: skip
+        for i, vid in enumerate(index.ids)
+    }
+    return {
+        "type": "review_frame",
+        "t_s": round(float(fleet["t_s"]) if fleet else t, 6),
+        "t_requested_s": t,
+        "H": None if coverage is None else coverage.get("H"),
+        "vehicles": vehicles,
+        "cells": cells,
+        "centroids": centroids,
+        "trails": trails,
+        "n_events_before": sum(1 for e in index.events if e["t_s"] <= t),
+        "n_edits_before": sum(1 for e in index.edits if e.get("t_s", 0.0) <= t),
+    }
+
+
+def log_edits(path: Path) -> list[dict[str, Any]]:
+    """The /params records of a finished log (through the chunk index: only chunks holding edits are read)."""
+    with path.open("rb") as f:
+        return [_decode(msg.data) for _, _, msg in make_reader(f).iter_messages(topics=["/params"])]
