@@ -65,7 +65,7 @@ def test_plan_crud_and_run_from_plan(client: TestClient) -> None:
     assert client.delete(f"/api/scenarios/{plan['id']}").status_code == 204
     assert client.get(f"/api/scenarios/{plan['id']}").status_code == 404
     assert client.delete(f"/api/scenarios/{plan['id']}").status_code == 404
-    assert client.get("/api/scenarios/not-an-id").status_code == 422
+    assert client.get("/api/scenarios/not-an-id").status_code == 404
     # The run outlives its plan.
     assert client.get(f"/api/runs/{run['id']}").json()["source_name"] == "(deleted plan)"
 

@@ -40,7 +40,10 @@ CHECKS = [
 # schemathesis runs the app's lifespan itself (once, kept for the whole test), so the app lives at module level.
 _DATA = Path(tempfile.mkdtemp(prefix="rsv-schemathesis-"))
 atexit.register(shutil.rmtree, _DATA, ignore_errors=True)
-app = create_app(make_settings(_DATA / "data", max_duration_s=2.0, max_concurrent_runs=4, batch_workers=1))
+# A body limit above what hypothesis generates (megabytes of hole rings): schema violations must meet the
+# validation (422), not the size limit (413, tested in test_limits.py).
+app = create_app(make_settings(_DATA / "data", max_duration_s=2.0, max_concurrent_runs=4, batch_workers=1,
+                               max_body_bytes=64 * 1024 * 1024))  # fmt: skip
 schema = schemathesis.openapi.from_asgi("/openapi.json", app)
 _RUN_IDS: list[str] = []
 _pick = itertools.count()
@@ -63,15 +66,24 @@ def real_runs() -> list[str]:
     return _RUN_IDS
 
 
-@schema.parametrize()
-@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
-def test_api_conforms_to_its_schema(case: Any) -> None:
+def _call(case: Any) -> None:
     run_ids = real_runs()
     if case.path_parameters and "run_id" in case.path_parameters:
         k = next(_pick) % (len(run_ids) + 1)
         if k < len(run_ids):  # most examples aim at a real run; the rest keep the generated (unknown) id
             case.path_parameters["run_id"] = run_ids[k]
     case.call_and_validate(checks=CHECKS)
+
+
+# Saving and checking a plan take the same Scenario body as POST /api/runs, fuzzed at length there; a scenario
+# example costs seconds to generate, so those three operations are left to tests/server/test_plans.py.
+_PLAN_BODIES = dict(path_regex="^/api/scenarios", method=["POST", "PUT"])
+
+
+@schema.exclude(**_PLAN_BODIES).parametrize()
+@settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
+def test_api_conforms_to_its_schema(case: Any) -> None:
+    _call(case)
 
 
 def test_schema_documents_every_route() -> None:
