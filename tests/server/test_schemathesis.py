@@ -109,6 +109,14 @@ def test_schema_documents_every_route() -> None:
         "/api/scenarios/check",
         "/api/scenarios/{plan_id}",
         "/api/scenarios/{plan_id}/geojson",
+        "/api/sweeps",
+        "/api/sweeps/{sweep_id}",
+        "/api/sweeps/{sweep_id}/results",
+        "/api/sweeps/{sweep_id}/plots",
+        "/api/sweeps/{sweep_id}/plots/{name}",
+        "/api/sweeps/{sweep_id}/runs/{index}/summary",
+        "/api/sweeps/{sweep_id}/runs/{index}/open",
+        "/api/sweeps/{sweep_id}/resume",
     }
     for path, ops in paths.items():
         for method, op in ops.items():
