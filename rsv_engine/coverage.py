@@ -1123,16 +1123,9 @@ def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTa
             cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites,
             float(table.sigma_min[0]), float(table.sigma_min[1]), _RULE_LIMITS, _TAUS, _WTS, _NPTS,
             float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
-            _kernel_coefs(table), out,
+            table.coefs_x_major, out,
         )
     return out[0], out[1], out[2], out[3]
-
-
-@functools.lru_cache(maxsize=8)
-def _kernel_coefs(table: AntiderivativeTable) -> FloatArray:
-    """The table's coefficients laid out for `_table_pass_py`: (ny, nx, D + 1 (x), 3 (D + 1) (f, y))."""
-    ny, nx, _, d1, _ = table.coefs.shape
-    return np.ascontiguousarray(table.coefs.transpose(0, 1, 4, 2, 3).reshape(ny, nx, d1, 3 * d1))
 
 
 def _ring_moments_py(

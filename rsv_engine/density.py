@@ -182,6 +182,9 @@ class AntiderivativeTable:
     coefs: FloatArray
     """Chebyshev coefficients c[iy, ix, f, i, j] of G_f on tile (ix, iy): G_f = sum c T_i(eta) T_j(xi), with
     xi, eta in [-1, 1] across the tile. Shape (ny, nx, 3, D + 1, D + 1), D = TABLE_DEGREE."""
+    coefs_x_major: FloatArray
+    """The same coefficients laid out for the compiled pass: c[iy, ix, j, f (D + 1) + i]. Shape
+    (ny, nx, D + 1, 3 (D + 1))."""
     components: IntArray
     """Indices of the tabulated bumps in the mixture. Shape (K_t,)."""
     sigma_min: FloatArray
@@ -264,6 +267,7 @@ def _build_table(
         origin=np.array([xmin, ymin]),
         tile=h,
         coefs=np.ascontiguousarray(coefs),
+        coefs_x_major=np.ascontiguousarray(coefs.transpose(0, 1, 4, 2, 3).reshape(ny, nx, d1, 3 * d1)),
         components=comps,
         sigma_min=sigma_min,
         rest=rest,
