@@ -2,7 +2,8 @@
 on a square and on the same square with three islands, against a bare shapely Voronoi baseline.
 
 The mixture columns use the tabulated antiderivatives (built once per density object, outside the timing,
-as a live density edit does once); `closed32` is the closed form the table replaced, for reference.
+as a live density edit does once); `closed32` is the closed form the table replaced, for reference, and
+`c_err/L` the largest distance between their K = 32 centroids over the region's side.
 The baseline is what a plain implementation would do per CVT update: `shapely.voronoi_polygons`, the
 intersection of every cell with the region and `.centroid` of each cell (uniform density only, no masses or
 costs). Times are medians of the CPU time of this thread in ms (a loaded machine inflates wall time much
@@ -121,6 +122,9 @@ def coverage_table(sizes: tuple[int, ...] = SIZES, seed: int = 0) -> list[dict[s
                     "shapely": functools.partial(shapely_baseline, pts, region),
                 }
             )
+            tab = _part(pts, region, mix32)
+            exact = _closed_form(functools.partial(_part, pts, region, mix32))()
+            err = float(np.abs(tab.centroids - exact.centroids).max()) / SIZE_M  # type: ignore[attr-defined]
             rows.append(
                 {
                     "region": "islands" if islands else "square",
@@ -132,6 +136,7 @@ def coverage_table(sizes: tuple[int, ...] = SIZES, seed: int = 0) -> list[dict[s
                     "K32/unif": t["K=32"] / t["uniform"],
                     "closed32": t["closed32"],
                     "shapely": t["shapely"],
+                    "c_err/L": err,
                 }
             )
     return rows
@@ -144,8 +149,11 @@ def main() -> None:
     print("  ".join(f"{k:>9s}" for k in keys))
     for r in rows:
         cells = []
-        for v in r.values():
-            cells.append(f"{v:>9.3f}" if isinstance(v, float) else f"{v:>9}")
+        for k, v in r.items():
+            if k == "c_err/L":
+                cells.append(f"{v:>9.1e}")
+            else:
+                cells.append(f"{v:>9.3f}" if isinstance(v, float) else f"{v:>9}")
         print("  ".join(cells))
 
 

@@ -1161,14 +1161,16 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
     n = sites.shape[0]
     m = cells.verts.shape[0]
     kernel = _compiled(_ring_moments_py)
-    gaussian = isinstance(density, GaussianMixtureDensity) and not density.is_uniform
-    if kernel is not None:
-        area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
-    if kernel is None or gaussian:
+
+    def edges() -> tuple[FloatArray, FloatArray]:  # start and end of every ring edge, (M, 2) each
         nxt = np.arange(1, m + 1)
         nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
-        v0, v1 = cells.verts, cells.verts[nxt]
-    if kernel is None:
+        return cells.verts, cells.verts[nxt]
+
+    if kernel is not None:
+        area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
+    else:
+        v0, v1 = edges()
         site_v = np.repeat(cells.ring_site, cells.ring_len)
         # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
         a, b = v0 - sites[site_v], v1 - sites[site_v]
@@ -1176,14 +1178,14 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
     floor = float(density.floor)
     area_first = np.stack([sx, sy], axis=1)
     mass, first, second = floor * area, floor * area_first, floor * second
-    if gaussian:
+    if isinstance(density, GaussianMixtureDensity) and not density.is_uniform:
         table = _table_for(density, reg)
         parts: list[tuple[FloatArray, ...]] = []
         if table is not None:
             parts.append(_tabulated_moments(cells, sites, table))
         rest = density if table is None else table.rest
         if rest is not None:
-            parts.append(_gaussian_moments(cells, v0, v1, sites, rest))
+            parts.append(_gaussian_moments(cells, *edges(), sites, rest))
         for gm, gx, gy, gj in parts:
             mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
     return _Moments(area=area, area_first=area_first, mass=mass, first=first, second=second)
