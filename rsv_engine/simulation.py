@@ -754,6 +754,10 @@ class Simulation:
                     if len(self._violations) < MAX_VIOLATIONS:
                         self._violations.append({"t_s": round(self.t_s, 3), "vehicle": self.ids[i], "kind": kind,
                                                  "value": float(value[i])})
+                    if kind != "energy":  # (the energy margin has its own alert)
+                        what = f"{value[i]:.2f} m on land" if kind == "on_land" else \
+                            f"{value[i]:.2f} m from another boat (d_safe {self.scenario.d_safe_m:g} m)"
+                        self._emit(Event(self.t_s, "alert", self.ids[i], message=f"{self.ids[i]}: {what}"))
                 elif not bad[i]:
                     self._violating.discard(key)
 

@@ -229,3 +229,19 @@ def test_foxglove_scene_draws_land_the_clearance_line_and_paths():
     assert len(clearance["lines"]) == 1 + len(sc.holes())  # the coast's and each island's clearance line
     ent = foxglove.path_entity({"sec": 0, "nsec": 0}, [np.array([[0, 0], [1, 1], [2, 0]]), np.array([[5, 5], [6, 6]])])
     assert ent["lines"][0]["indices"] == [0, 1, 1, 2]
+
+
+def test_a_broken_invariant_is_listed_with_time_and_vehicle_and_alerted():
+    sc = Scenario.model_validate({
+        "region": [[0, 0], [60, 0], [60, 60], [0, 60]], "duration_s": 3.0,
+        "stations": [{"id": "d", "position": [10.0, 10.0]}],
+        "vehicles": [{"id": "a", "position": [30.0, 30.0], "energy_mv": 4100.0, "station": "d"},
+                     {"id": "b", "position": [31.0, 30.0], "energy_mv": 4100.0, "station": "d"}],
+    })  # started 1 m apart, d_safe 2 m: the keep-apart barrier separates them
+    sim = Simulation(sc)
+    s = sim.run()
+    v = s["invariants"]["violations"]
+    assert {(e["vehicle"], e["kind"]) for e in v} == {("a", "separation"), ("b", "separation")}
+    assert v[0]["t_s"] == 0.0 and v[0]["value"] == pytest.approx(1.0)
+    assert any("from another boat" in a["message"] for a in s["alerts"])
+    assert np.hypot(*(sim.positions[0] - sim.positions[1])) > 2.0  # pushed apart
