@@ -747,9 +747,10 @@ class Simulation:
             "energy": (self._h_en < MIN_H_EN_TOL_MV, self._h_en),
         }
         for kind, (bad, value) in checks.items():
-            for i in range(self.n):
-                key = (i, kind)
-                if bad[i] and key not in self._violating:
+            self._violating -= {key for key in self._violating if key[1] == kind and not bad[key[0]]}
+            for i in np.flatnonzero(bad):
+                key = (int(i), kind)
+                if key not in self._violating:
                     self._violating.add(key)
                     if len(self._violations) < MAX_VIOLATIONS:
                         self._violations.append({"t_s": round(self.t_s, 3), "vehicle": self.ids[i], "kind": kind,
@@ -758,8 +759,6 @@ class Simulation:
                         what = f"{value[i]:.2f} m on land" if kind == "on_land" else \
                             f"{value[i]:.2f} m from another boat (d_safe {self.scenario.d_safe_m:g} m)"
                         self._emit(Event(self.t_s, "alert", self.ids[i], message=f"{self.ids[i]}: {what}"))
-                elif not bad[i]:
-                    self._violating.discard(key)
 
     def _alert_negative_margin(self, h: FloatArray) -> None:
         bad = (h < -1.0) & ~self._alerted
