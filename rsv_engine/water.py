@@ -34,6 +34,11 @@ BoolArray = npt.NDArray[np.bool_]
 ARC_SEGMENTS = 4  # segments per quarter circle of the shrunk water's rounded corners (sagitta 2% of clearance)
 VISIBILITY_TOL_M = 1e-6  # a segment along the shrunk water's edge counts as inside
 CONVEX_TOL = 1e-9  # relative area difference to the convex hull under which the water counts as convex
+# The graph's nodes and edges lie this much further from land than the clearance: a boat following a path
+# then stays clear of its keep-in constraint (the arcs' chords cut 2 % of the radius), so it neither grinds
+# along the barrier nor meets an energy-vs-land conflict at a corner.
+PATH_MARGIN_M = 0.3
+LOOKAHEAD_M = 1.5  # a boat this close to its next vertex steers for the one after (no slowing at vertices)
 
 
 @dataclass(frozen=True)
@@ -70,6 +75,11 @@ class Water:
         self.nav = nav  # the shrunk water (Polygon or MultiPolygon; may be empty for a tiny area)
         self._nav_test = nav.buffer(VISIBILITY_TOL_M, quad_segs=1) if not nav.is_empty else nav
         shapely.prepare(self._nav_test)
+        margin = PATH_MARGIN_M if self.clearance_m > 0 else 0.0
+        self._graph_water = self.region.buffer(-(self.clearance_m + margin), quad_segs=ARC_SEGMENTS) \
+            if margin > 0 else nav
+        if self._graph_water.is_empty:
+            self._graph_water = nav
         shapely.prepare(self.region)
         self.nodes: FloatArray = np.zeros((0, 2))
         self.dist: FloatArray = np.zeros((0, 0))  # (M, M) geodesic distance between nodes
@@ -81,7 +91,8 @@ class Water:
     # ------------------------------------------------------------------------------------- the graph
 
     def _build_graph(self) -> None:
-        polys = list(self.nav.geoms) if isinstance(self.nav, MultiPolygon) else [self.nav]
+        gw = self._graph_water
+        polys = list(gw.geoms) if isinstance(gw, MultiPolygon) else [gw]
         nodes = []
         for poly in polys:
             poly = orient(poly, sign=1.0)  # water on the left of every ring
@@ -172,10 +183,13 @@ class Water:
                 next_xy[i] = self.nodes[u]
                 anchor[i] = self.nodes[u]
                 offset[i] = to_goal[u] + np.hypot(*(gs[i] - goal[i]))
+                if np.hypot(*(ps[i] - self.nodes[u])) < LOOKAHEAD_M:
+                    path = self._path(ps[i], goal[i], False, self.nodes[u])
+                    next_xy[i] = path[2]  # the vertex after the nearby one (or the goal)
         length = np.hypot(*(p - anchor).T) + offset
         paths: tuple[FloatArray, ...] = ()
         if with_paths:
-            paths = tuple(self._path(p[i], goal[i], direct[i], next_xy[i]) for i in range(n))
+            paths = tuple(self._path(p[i], goal[i], direct[i], anchor[i]) for i in range(n))
         return Route(next_xy, anchor, offset, length, direct, paths)
 
     def _path(self, p: FloatArray, goal: FloatArray, direct: bool, first: FloatArray) -> FloatArray:

@@ -57,7 +57,9 @@ def test_path_around_an_island_stays_clear_of_land():
     path = r.paths[0]
     assert np.allclose(path[0], [30, 50]) and np.allclose(path[-1], [70, 50])
     assert np.hypot(*np.diff(path, axis=0).T).sum() == pytest.approx(r.length_m[0])
-    assert _min_land_distance(w, path) >= 2.0 * (1 - 0.02) - 1e-9
+    # The legs between nodes keep PATH_MARGIN_M beyond the clearance; the first leg is tested against the
+    # shrunk water itself, whose arcs are chords (2 % sagitta).
+    assert _min_land_distance(w, path[1:-1]) >= 2.0 and _min_land_distance(w, path) >= 2.0 * (1 - 0.02)
     assert np.allclose(r.next_xy[0], path[1]) and np.allclose(r.anchor[0], path[1])
 
 
@@ -67,7 +69,7 @@ def test_path_between_the_arms_of_a_non_convex_basin():
     p, g = np.array([[110.0, 20.0]]), np.array([[25.0, 90.0]])
     r = w.route(p, g, with_paths=True)
     assert not r.direct[0]
-    assert _min_land_distance(w, r.paths[0]) >= 1.96
+    assert _min_land_distance(w, r.paths[0]) >= 2.0
     # Round the inner corner c = (50, 40): at most the polyline p, (52, 38), (48, 38), (48, 42), g (clear
     # of the corner by 2.8 m), at least the legs through c less the two 2 m radii.
     c = np.array([50.0, 40.0])
