@@ -7,7 +7,7 @@ from typing import Any
 
 from rsv_engine.scenario import Scenario
 
-__all__ = ["scenario_to_geojson"]
+__all__ = ["GeoJSONError", "geojson_to_scenario", "scenario_to_geojson"]
 
 Transform = Callable[[float, float], tuple[float, float]]
 
@@ -20,17 +20,14 @@ def _rings(scenario: Scenario) -> list[list[tuple[float, float]]]:
 
 
 def _to_lonlat(scenario: Scenario) -> Transform | None:
-    """Local metres -> lon/lat of the scenario's geographic origin (None without one, or without pyproj)."""
+    """Local metres -> lon/lat of the scenario's geographic origin (None without one)."""
     geo = getattr(scenario, "geo", None)
     if geo is None:
         return None
-    try:
-        from pyproj import Transformer
-    except ImportError:  # pragma: no cover - pyproj comes with the GeoJSON region input
-        return None
-    proj = f"+proj={geo.projection} +lat_0={geo.lat_deg} +lon_0={geo.lon_deg} +datum=WGS84 +units=m +no_defs"
-    tr = Transformer.from_crs(proj, "EPSG:4326", always_xy=True)
-    return lambda x, y: tuple(tr.transform(x, y))  # type: ignore[return-value]
+    from rsv_engine.geo import GeoFrame
+
+    frame = GeoFrame.from_dict(geo)
+    return lambda x, y: tuple(frame.to_lonlat([(x, y)])[0].tolist())  # type: ignore[return-value]
 
 
 def scenario_to_geojson(scenario: Scenario) -> dict[str, Any]:
@@ -67,3 +64,75 @@ def scenario_to_geojson(scenario: Scenario) -> dict[str, Any]:
         "features": features,
         "scenario": scenario.model_dump(mode="json"),
     }
+
+
+class GeoJSONError(ValueError):
+    """A GeoJSON document that cannot become a scenario; the message starts with the offending path."""
+
+
+def geojson_to_scenario(doc: dict[str, Any], base: Scenario, *, name: str | None = None) -> dict[str, Any]:
+    """A scenario (JSON, not yet validated) from GeoJSON in lon/lat: the first Polygon is the water (its holes
+    the islands); Points with `properties.kind` "dock" / "boat" are docks and boats; the rest comes from `base`.
+
+    Without docks, one is put at a point inside the water; without boats, one per dock. Our own export (with
+    its `scenario` member) round-trips exactly.
+    """
+    import shapely
+    from shapely.geometry import Polygon
+
+    from rsv_engine.geo import GeoFrame
+
+    if doc.get("type") == "FeatureCollection" and isinstance(doc.get("scenario"), dict):
+        return dict(doc["scenario"])
+    features = doc.get("features") if doc.get("type") == "FeatureCollection" else [doc]
+    if not isinstance(features, list):
+        raise GeoJSONError("geojson.features: a list is needed")
+    polygon: list[list[tuple[float, float]]] | None = None
+    points: list[tuple[str, dict[str, Any], tuple[float, float]]] = []
+    for k, f in enumerate(features):
+        geom = f.get("geometry") if isinstance(f, dict) and f.get("type") == "Feature" else f
+        props = (f.get("properties") or {}) if isinstance(f, dict) else {}
+        if not isinstance(geom, dict):
+            continue
+        coords = geom.get("coordinates")
+        try:
+            if geom.get("type") == "Polygon" and polygon is None:
+                polygon = [[(float(c[0]), float(c[1])) for c in ring] for ring in coords]
+            elif geom.get("type") == "Point":
+                points.append((str(props.get("kind", "")), props, (float(coords[0]), float(coords[1]))))
+        except (TypeError, ValueError, IndexError):
+            raise GeoJSONError(f"geojson.features.{k}.geometry.coordinates: [lon, lat] numbers are needed") from None
+    if polygon is None or not polygon or len(polygon[0]) < 3:
+        raise GeoJSONError("geojson: no Polygon (the water) found")
+    rings = [r[:-1] if len(r) > 1 and r[0] == r[-1] else r for r in polygon]
+    frame = GeoFrame.around(rings[0])
+    xy_rings = [[(round(x, 3), round(y, 3)) for x, y in frame.to_xy(r).tolist()] for r in rings]
+    water = Polygon(xy_rings[0], xy_rings[1:])
+    sc = base.model_dump(mode="json")
+    sc["name"] = (name or sc["name"])[:64]
+    sc["region"] = {"exterior": xy_rings[0], "holes": xy_rings[1:]} if len(xy_rings) > 1 else xy_rings[0]
+    sc["geo"] = frame.origin_dict()
+    sc["density"] = {"kind": "uniform", "floor": sc["density"].get("floor", 1.0)}
+
+    def local(p: tuple[float, float]) -> list[float]:
+        return [round(v, 3) for v in frame.to_xy([p])[0].tolist()]
+
+    docks = [(props, local(p)) for kind, props, p in points if kind == "dock"]
+    boats = [(props, local(p)) for kind, props, p in points if kind == "boat"]
+    if not docks:
+        inside = shapely.get_coordinates(water.representative_point())[0]
+        docks = [({}, [round(float(inside[0]), 3), round(float(inside[1]), 3)])]
+    sc["stations"] = [
+        {"id": str(props.get("id") or f"dock{k + 1}"), "position": p, "radius_m": float(props.get("radius_m", 1.0))}
+        for k, (props, p) in enumerate(docks)
+    ]
+    e_max = float(sc["battery"]["e_max_mv"])
+    if boats:
+        sc["vehicles"] = [{"id": str(props.get("id") or f"rsv{k + 1}"), "position": p,
+                           "energy_mv": float(props.get("energy_mv", e_max)),
+                           "station": str(props.get("station") or sc["stations"][0]["id"])}
+                          for k, (props, p) in enumerate(boats)]  # fmt: skip
+    else:
+        sc["vehicles"] = [{"id": f"rsv{k + 1}", "position": s["position"], "energy_mv": e_max, "station": s["id"]}
+                          for k, s in enumerate(sc["stations"])]  # fmt: skip
+    return sc

@@ -107,6 +107,7 @@ def test_schema_documents_every_route() -> None:
         "/api/scenarios",
         "/api/scenarios/schema",
         "/api/scenarios/check",
+        "/api/scenarios/geojson",
         "/api/scenarios/{plan_id}",
         "/api/scenarios/{plan_id}/geojson",
         "/api/sweeps",

@@ -44,7 +44,8 @@ def test_live_paper_run_cards_edits_errors_and_log(server: Server, context: Any,
     assert page.locator(".vehicle.lowest").count() == 1
     badges = [b.lower() for b in page.locator(".vehicle .mode").all_text_contents()]
     assert len(badges) == 6 and set(badges) <= {"covering", "returning", "charging", "leaving"}
-    assert all(re.search(r"\d", t) for t in page.locator(".vehicle .tte").all_inner_texts())
+    # Time to the forced return (h_en reaching the trigger), or what the boat does instead.
+    assert all(re.search(r"\d|returning now|charging", t) for t in page.locator(".vehicle .tte").all_inner_texts())
     page.wait_for_function("window.rsvDashboard.hist && window.rsvDashboard.hist.t.length > 10")
     assert page.locator("#chart-battery canvas").count() == 1 and page.locator("#chart-cost canvas").count() == 1
 

@@ -5,15 +5,16 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Query, Response, status
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 from starlette.convertors import Convertor, register_url_convertor
 
+from rsv_engine.presets import get_preset
 from rsv_engine.scenario import Scenario, scenario_json_schema
 from server.api.deps import ManagerDep
 from server.api.routes.runs import TOO_LARGE
 from server.models import Message, PlanCreate, PlanList, PlanPublic, PlanSummary, PlanUpdate, PlanWarning
-from server.runs.geojson import scenario_to_geojson
-from server.runs.manager import RunManager, RunNotFound
+from server.runs.geojson import GeoJSONError, geojson_to_scenario, scenario_to_geojson
+from server.runs.manager import RunLimitError, RunManager, RunNotFound
 from server.runs.plans import PLAN_ID_RE, PlanRecord, plan_warnings
 
 __all__ = ["router"]
@@ -49,6 +50,7 @@ class PlanCheckResult(BaseModel):
     """The plan-time warnings of a valid scenario (an invalid one is a 422 naming the field)."""
 
     warnings: list[PlanWarning]
+    scenario: Scenario = Field(description="the scenario as validated (defaults filled, a GeoJSON region in m)")
 
 
 def _summary(rec: PlanRecord) -> PlanSummary:
@@ -90,7 +92,43 @@ async def read_schema() -> dict[str, Any]:
 def check_scenario(body: PlanCheck, manager: ManagerDep) -> PlanCheckResult:
     """422 naming the field if invalid or beyond the service's limits; else the plan-time warnings."""
     manager.validate_scenario(body.scenario, loc=["body", "scenario"])
-    return PlanCheckResult(warnings=[PlanWarning.model_validate(w) for w in plan_warnings(body.scenario)])
+    warnings = [PlanWarning.model_validate(w) for w in plan_warnings(body.scenario)]
+    return PlanCheckResult(warnings=warnings, scenario=body.scenario)
+
+
+class GeoJSONImport(BaseModel):
+    """GeoJSON in lon/lat to turn into a scenario (water polygon, docks and boats as Points)."""
+
+    geojson: dict[str, Any]
+    name: str | None = Field(None, max_length=64)
+
+
+@router.post(
+    "/geojson",
+    response_model=PlanCheckResult,
+    responses=TOO_LARGE,
+    summary="A scenario from GeoJSON (not saved)",
+)
+def import_geojson(body: GeoJSONImport, manager: ManagerDep) -> PlanCheckResult:
+    """The first Polygon is the water (holes: islands), projected to local metres around its centre (the
+    scenario's `geo`); Points with `properties.kind` "dock"/"boat" become docks and boats; the other fields
+    are the paper preset's. 422 naming the field when the result is not a valid scenario."""
+    from pydantic import ValidationError
+
+    from server.core.limits import limit_error
+
+    try:
+        data = geojson_to_scenario(body.geojson, get_preset("paper"), name=body.name)
+        scenario = Scenario.model_validate(data)
+    except GeoJSONError as exc:
+        path, _, msg = str(exc).partition(": ")
+        raise RunLimitError([limit_error(["body", *path.split(".")], msg, type_="value_error")]) from None
+    except ValidationError as exc:
+        errors = [limit_error(["body", "geojson", *e["loc"]], e["msg"], type_="value_error") for e in exc.errors()]
+        raise RunLimitError(errors) from None
+    manager.validate_scenario(scenario, loc=["body", "geojson"])
+    warnings = [PlanWarning.model_validate(w) for w in plan_warnings(scenario)]
+    return PlanCheckResult(warnings=warnings, scenario=scenario)
 
 
 @router.post(
