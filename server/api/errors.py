@@ -16,6 +16,7 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import ValidationError
+from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.runs.manager import RunError, RunLimitError
@@ -151,6 +152,8 @@ class InternalErrorMiddleware:
 
         try:
             await self.app(scope, receive, tracking_send)
+        except StarletteHTTPException:  # an answer of an outer middleware (413 of the body-size limit)
+            raise
         except Exception as exc:
             if started:  # half an answer is out: only closing the connection can tell the client
                 raise
