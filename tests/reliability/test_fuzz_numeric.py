@@ -15,6 +15,7 @@ from typing import Any
 import pytest
 from rsv_testing import ServerProcess, wait_for
 
+from rsv_engine.edits import ParamEdit, StationEdit
 from rsv_engine.presets import get_preset
 
 # Raw JSON text spliced in for the field ("NaN"/"Infinity" are not JSON, Python's parser takes them; 1e999 overflows).
@@ -181,6 +182,8 @@ def test_fuzz_every_numeric_field(server: ServerProcess, values: list[str]) -> N
 
     # PATCH /params: every numeric field of ParamEdit, one top-level key at a time.
     edit = base_edit(scenario)
+    assert set(edit) == set(ParamEdit.model_fields)  # a new edit field must join the fuzz
+    assert set(edit["stations"][0]) == set(StationEdit.model_fields)
     for key, part in edit.items():
         for sub in numeric_paths(part):
             path = [key, *sub]
