@@ -1123,16 +1123,9 @@ def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTa
             cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites,
             float(table.sigma_min[0]), float(table.sigma_min[1]), _RULE_LIMITS, _TAUS, _WTS, _NPTS,
             float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
-            _kernel_coefs(table), out,
+            table.coefs_x_major, out,
         )
     return out[0], out[1], out[2], out[3]
-
-
-@functools.lru_cache(maxsize=8)
-def _kernel_coefs(table: AntiderivativeTable) -> FloatArray:
-    """The table's coefficients laid out for `_table_pass_py`: (ny, nx, D + 1 (x), 3 (D + 1) (f, y))."""
-    ny, nx, _, d1, _ = table.coefs.shape
-    return np.ascontiguousarray(table.coefs.transpose(0, 1, 4, 2, 3).reshape(ny, nx, d1, 3 * d1))
 
 
 def _ring_moments_py(
@@ -1168,14 +1161,16 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
     n = sites.shape[0]
     m = cells.verts.shape[0]
     kernel = _compiled(_ring_moments_py)
-    gaussian = isinstance(density, GaussianMixtureDensity) and not density.is_uniform
-    if kernel is not None:
-        area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
-    if kernel is None or gaussian:
+
+    def edges() -> tuple[FloatArray, FloatArray]:  # start and end of every ring edge, (M, 2) each
         nxt = np.arange(1, m + 1)
         nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
-        v0, v1 = cells.verts, cells.verts[nxt]
-    if kernel is None:
+        return cells.verts, cells.verts[nxt]
+
+    if kernel is not None:
+        area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
+    else:
+        v0, v1 = edges()
         site_v = np.repeat(cells.ring_site, cells.ring_len)
         # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
         a, b = v0 - sites[site_v], v1 - sites[site_v]
@@ -1183,14 +1178,14 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
     floor = float(density.floor)
     area_first = np.stack([sx, sy], axis=1)
     mass, first, second = floor * area, floor * area_first, floor * second
-    if gaussian:
+    if isinstance(density, GaussianMixtureDensity) and not density.is_uniform:
         table = _table_for(density, reg)
         parts: list[tuple[FloatArray, ...]] = []
         if table is not None:
             parts.append(_tabulated_moments(cells, sites, table))
         rest = density if table is None else table.rest
         if rest is not None:
-            parts.append(_gaussian_moments(cells, v0, v1, sites, rest))
+            parts.append(_gaussian_moments(cells, *edges(), sites, rest))
         for gm, gx, gy, gj in parts:
             mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
     return _Moments(area=area, area_first=area_first, mass=mass, first=first, second=second)

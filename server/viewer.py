@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import asyncio
 import colorsys
 import contextlib
 import json
 import logging
 import math
+import secrets
 import threading
 import time
 import warnings
@@ -25,6 +27,7 @@ from rsv_engine.edits import EditError, GainsPatch, ParamEdit, StationEdit
 from rsv_engine.scenario import DensitySpec, GaussianSpec
 
 __all__ = [
+    "PROXY_TOKEN_HEADER",
     "FleetViewer",
     "SceneFrame",
     "battery_colors",
@@ -36,6 +39,9 @@ log = logging.getLogger(__name__)
 
 # A tab that closes between a tick's start and its end gets a few updates viser can no longer deliver.
 warnings.filterwarnings("ignore", message="Queued a .* on a closed connection", category=UserWarning)
+
+PROXY_TOKEN_HEADER = "x-rsv-viewer-token"  # added by the /viser/ proxy; viser refuses websockets without it
+CLOSE_POLICY = 1008
 
 # Rates. Boats, bars, edges follow the stream at UPDATE_HZ; labels are slow in viser (~18 us each) and
 # trails are the heaviest payload, so both refresh at a lower rate.
@@ -361,6 +367,8 @@ class _Handles:
     labels: list[Any] = field(default_factory=list)
     controls: dict[str, Any] = field(default_factory=dict)
     station_key: tuple[Any, ...] = ()
+    water: list[Any] = field(default_factory=list)  # islands and the clearance line (static)
+    paths: Any | None = None  # planned paths (dynamic)
 
 
 class _ClientView:
@@ -408,9 +416,9 @@ class FleetViewer:
         self._last_runs_refresh = 0.0
         self.tick_times_ms: deque[float] = deque(maxlen=200)  # wall time of the last update ticks
         self.tick_cpu_ms: deque[float] = deque(maxlen=200)  # CPU time of the update thread in those ticks
-        # viser has no authentication: with an API key on the service, the 3D view only watches.
-        settings = getattr(manager, "settings", None)
-        self.read_only = getattr(settings, "api_key", None) is not None
+        # viser has no authentication of its own: it listens on loopback and serves only connections that carry
+        # this token, which the API's /viser/ proxy adds after its key and Origin checks (server/api/routes/viewer.py).
+        self.proxy_token = secrets.token_urlsafe(32)
 
     # --- lifecycle -----------------------------------------------------------------------------------------
 
@@ -424,6 +432,7 @@ class FleetViewer:
             server.stop()
             raise OSError(f"viser port {self.port} is busy (viser picked {actual})")
         self.server = server
+        self._install_gate(server)
         server.gui.configure_theme(
             dark_mode=True,
             control_width="medium",
@@ -458,6 +467,28 @@ class FleetViewer:
         if self.server is not None:
             self.server.stop()
             self.server = None
+
+    def _install_gate(self, server: viser.ViserServer) -> None:
+        """Close, before viser sends it anything, every websocket that did not come through the API's proxy."""
+        # [reading] viser has no handshake hook; its websocket server runs connect callbacks in order, after
+        # the upgrade and before the first message, so a callback put first can close a foreign connection.
+        # tests/server/test_viewer_proxy.py fails if a viser upgrade changes that.
+        ws_server = server._websock_server  # type: ignore[attr-defined]
+        token = self.proxy_token
+
+        async def gate(conn: Any) -> None:
+            connection = ws_server._live_connections.get(conn.client_id)
+            request = getattr(connection, "request", None)
+            given = request.headers.get(PROXY_TOKEN_HEADER, "") if request is not None else ""
+            if not secrets.compare_digest(given.encode(), token.encode()) and connection is not None:
+                await connection.close(CLOSE_POLICY, "connect through the API's /viser/ path")
+
+        ws_server._client_connect_cb.insert(0, gate)
+        # viser was already listening while the gate went in: close whatever connected in that window.
+        loop = ws_server._background_event_loop
+        for connection in list(ws_server._live_connections.values()):
+            with contextlib.suppress(Exception):
+                asyncio.run_coroutine_threadsafe(connection.close(CLOSE_POLICY, "gate"), loop).result(2.0)
 
     def get_port(self) -> int:
         """The port viser listens on."""
@@ -623,10 +654,7 @@ class FleetViewer:
             g["labels"] = gui.add_checkbox("Labels", True)
             g["drag"] = gui.add_checkbox("Drag stations", True)
             g["reset_cam"] = gui.add_button("Reset camera", icon=viser.Icon.HOME)
-        g["last_edit"] = gui.add_markdown(
-            "_Read-only: the service needs an API key, so edits go through the dashboard._" if self.read_only else "",
-            order=4,
-        )
+        g["last_edit"] = gui.add_markdown("", order=4)
 
         @g["run"].on_update
         def _(_: Any) -> None:
@@ -638,9 +666,6 @@ class FleetViewer:
         def _(event: Any) -> None:
             rid = view.run_id
             if rid is None:
-                return
-            if self.read_only:
-                self._notify_error(view, "Read-only view", "this server needs an API key: use the dashboard")
                 return
             try:
                 (self.manager.pause if event.target.value == "Pause" else self.manager.resume)(rid)
@@ -773,9 +798,6 @@ class FleetViewer:
         rid = view.run_id
         if rid is None:
             return False
-        if self.read_only:
-            self._notify_error(view, "Read-only view", "this server needs an API key: edit through the dashboard")
-            return False
         try:
             self.manager.edit(rid, edit)
         except EditError as exc:
@@ -810,7 +832,7 @@ class FleetViewer:
                 h.rings,
                 h.chargers,
             ]
-            nodes += [h.outline, h.heat, *h.labels, *h.controls.values()]
+            nodes += [h.outline, h.heat, *h.labels, *h.controls.values(), *h.water, h.paths]
             for node in nodes:
                 if node is not None:
                     with contextlib.suppress(Exception):
@@ -918,6 +940,7 @@ class FleetViewer:
             thickness_units="screen",
         )
         h = _Handles(n, boats, bars, bar_frames, centroids, edges, trails, links, rings, chargers, outline)
+        self._draw_water(scene, feed, h)
         if view.labels_on is None:
             view.labels_on = n <= LABELS_DEFAULT_MAX_N
             view.gui["labels"].value = view.labels_on
@@ -941,7 +964,7 @@ class FleetViewer:
             ny = HEATMAP_PX if hgt >= w else max(8, round(HEATMAP_PX * hgt / w))
             phi = density_grid(sf.density, bounds, nx, ny)
             gx, gy = np.meshgrid(np.linspace(bounds[0], bounds[2], nx), np.linspace(bounds[1], bounds[3], ny))
-            inside = contains_xy(Polygon(region), gx, gy)
+            inside = contains_xy(self._water_polygon(feed, region), gx, gy)
             feed.heat = (sf.density_key, heat_image(phi, inside))
         img = feed.heat[1]
         center = ((bounds[0] + bounds[2]) / 2, (bounds[1] + bounds[3]) / 2, -0.02)
@@ -1036,6 +1059,7 @@ class FleetViewer:
                 links[:, :, 2] = 0.06
                 h.links.points = links
                 self._update_heat(view, h, feed, sf)
+                self._update_paths(h, feed)
                 self._update_stations(view, h, sf)
                 if now - view.last_trail >= 1.0 / TRAIL_HZ:
                     view.last_trail = now
@@ -1054,6 +1078,66 @@ class FleetViewer:
                     client.camera.look_at = (float(c[0]), float(c[1] + 0.04 * ext), 0.0)
             self._update_status(view, sf)
             view.pushed_seq = sf.seq
+
+    # ----------------------------------------------------------------------------- real waters
+
+    @staticmethod
+    def _water_polygon(feed: _RunFeed, region: npt.NDArray[np.float64]) -> Polygon:
+        """The run's water with its islands as holes (the outline alone when the scenario has none)."""
+        reg = (feed.scenario or {}).get("region")
+        holes = reg.get("holes", []) if isinstance(reg, dict) else []
+        with contextlib.suppress(Exception):
+            return Polygon(region, [np.asarray(hh, dtype=float) for hh in holes])
+        return Polygon(region)
+
+    def _draw_water(self, scene: Any, feed: _RunFeed, h: _Handles) -> None:
+        """Islands (land-coloured outlines, thick), the clearance line boats keep inside, the paths node."""
+        region = feed.region
+        if region is None:
+            return
+        poly = self._water_polygon(feed, region)
+        clearance = float((feed.scenario or {}).get("clearance_m", 2.0) or 0.0)
+        segs: list[npt.NDArray[np.float64]] = []
+        for ring in poly.interiors:
+            c = np.asarray(ring.coords)[:, :2]
+            segs.append(np.stack([c[:-1], c[1:]], axis=1))
+        if segs:
+            pts = np.concatenate(segs)
+            pts = np.concatenate([pts, np.full(pts.shape[:2] + (1,), 0.1)], axis=-1).astype(np.float32)
+            h.water.append(scene.add_line_segments("/area/islands", pts, colors=(140, 115, 75),
+                                                   thickness=4.0, thickness_units="screen"))
+        if clearance > 0:
+            with contextlib.suppress(Exception):
+                from rsv_engine.water import Water
+
+                rings = Water(poly, clearance_m=clearance).clearance_rings()
+                cs = [np.stack([r[:-1], r[1:]], axis=1) for r in rings if len(r) > 2]
+                if cs:
+                    pts = np.concatenate(cs)
+                    pts = np.concatenate([pts, np.full(pts.shape[:2] + (1,), 0.08)], axis=-1).astype(np.float32)
+                    h.water.append(scene.add_line_segments("/area/clearance", pts, colors=(255, 140, 26),
+                                                           thickness=1.2, thickness_units="screen"))
+        h.paths = scene.add_line_segments("/fleet/paths", np.zeros((1, 2, 3), dtype=np.float32),
+                                          colors=(242, 242, 77), thickness=2.0, thickness_units="screen")
+        h.paths.visible = False
+
+    @staticmethod
+    def _update_paths(h: _Handles, feed: _RunFeed) -> None:
+        """Each boat's planned path (from the frame) when it bends round land."""
+        if h.paths is None:
+            return
+        segs = []
+        for v in (feed.frame or {}).get("vehicles", []):
+            path = v.get("path")
+            if path and len(path) > 2:
+                a = np.asarray(path, dtype=float)
+                segs.append(np.stack([a[:-1], a[1:]], axis=1))
+        if not segs:
+            h.paths.visible = False
+            return
+        pts = np.concatenate(segs)
+        h.paths.points = np.concatenate([pts, np.full(pts.shape[:2] + (1,), 0.12)], axis=-1).astype(np.float32)
+        h.paths.visible = True
 
     def _update_trails(self, view: _ClientView, h: _Handles, feed: _RunFeed, sf: SceneFrame) -> None:
         k = min(len(feed.trail), int(view.trail_s * TRAIL_HZ))
