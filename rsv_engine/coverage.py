@@ -1236,13 +1236,14 @@ def _targets(centroids: FloatArray, cells: _Cells, reg: _Region, water: shapely.
         # [reading] A clearance wider than the water leaves nothing: keep the targets in the water itself.
         water = reg.geom
     out = np.flatnonzero(~shapely.intersects_xy(water, centroids[:, 0], centroids[:, 1]))
-    for i in out:
-        own = _cell_geometry(cells, int(i))
-        if own is not None and water is not reg.geom:
-            own = shapely.intersection(own, water)
-        where = water if own is None or own.is_empty else own
-        line = shapely.shortest_line(where, shapely.Point(centroids[i]))
-        targets[i] = shapely.get_coordinates(line)[0]
+    if out.size == 0:
+        return targets
+    own = np.array([_cell_geometry(cells, int(i)) for i in out] + [None], dtype=object)[:-1]
+    if water is not reg.geom:
+        own = shapely.intersection(own, water)  # None stays None
+    where = np.where(shapely.is_missing(own) | shapely.is_empty(own), water, own)
+    lines = shapely.shortest_line(where, shapely.points(centroids[out]))
+    targets[out] = shapely.get_coordinates(lines)[0::2]
     return targets
 
 
