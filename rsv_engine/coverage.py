@@ -6,6 +6,8 @@ import functools
 import math
 import threading
 import time
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,6 +128,12 @@ def _compiled(fn: Any) -> Any:
                     k = False
                 else:
                     k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+                    try:  # compile now, on a tiny input of the real argument types
+                        k(*_KERNEL_EXAMPLES[fn.__name__]())
+                    except Exception as exc:  # pragma: no cover - a numba that cannot compile it
+                        warnings.warn(f"coverage: {fn.__name__} not compiled, numpy runs instead ({exc})",
+                                      RuntimeWarning, stacklevel=2)
+                        k = False
                 _kernels[fn.__name__] = k
     return k or None
 
@@ -1085,6 +1093,25 @@ _WTS = np.zeros_like(_TAUS)
 for _r, (_tau, _wq) in enumerate(_RULES):
     _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau, _wq
 _NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
+
+def _example_ring() -> tuple[FloatArray, IntArray, IntArray, IntArray, FloatArray]:
+    verts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    one = np.zeros(1, np.intp)
+    return verts, one, one + 3, one, np.zeros((1, 2))
+
+
+_KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
+    "_cells_py": lambda: (
+        np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], np.intp),
+        np.full((1, 3), -1, np.intp), np.array([[0.5, 0.5]]), np.zeros((0, 4)), 0.0,
+    ),
+    "_ring_moments_py": _example_ring,
+    "_table_pass_py": lambda: (
+        *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), 1.0, 1.0, _RULE_LIMITS, _TAUS, _WTS,
+        _NPTS, 0.0, 0.0, 1.0, 1.0, np.zeros((1, 1, 2, 6)), np.zeros((4, 1)),
+    ),
+}
+
 
 def warm_up() -> float:
     """Compile the kernels now (`make install`, a server start) by partitioning a tiny problem with a
