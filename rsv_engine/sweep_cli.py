@@ -88,6 +88,56 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 1 if n_failed else 0
 
 
+def _fleet(text: str | None) -> tuple[int, int] | None:
+    if text is None:
+        return None
+    try:
+        lo, _, hi = text.partition(":")
+        fleet = (int(lo), int(hi or lo))
+    except ValueError:
+        raise CliError(f"--fleet {text}: expected MIN:MAX boats, e.g. 4:10") from None
+    if not 1 <= fleet[0] <= fleet[1]:
+        raise CliError(f"--fleet {text}: expected 1 <= MIN <= MAX")
+    return fleet
+
+
+def _cmd_plan_docks(args: argparse.Namespace) -> int:
+    from rsv_engine.cli import load_scenario
+    from rsv_engine.cluster import dask_client
+    from rsv_engine.plan_docks import OBJECTIVES, dask_map, plan_docks, plot_convergence
+
+    base = load_scenario(args.scenario, args.preset)
+    if args.docks < 1:
+        raise CliError("--docks: at least 1")
+    if args.objective not in OBJECTIVES:
+        raise CliError(f"--objective: one of {', '.join(OBJECTIVES)}")
+    if args.duration is not None and not 0 < args.duration <= 86_400:
+        raise CliError("--duration: in (0, 86400] s")
+    fleet = _fleet(args.fleet)
+    out = _out_dir(args.out)
+
+    def progress(entry: dict[str, Any]) -> None:
+        print(f"generation {entry['generation']}: best {args.objective} "
+              f"{abs(entry['best_value']):.4g} after {entry['evaluations']} runs ({entry['wall_s']:.0f} s)",
+              file=sys.stderr)
+
+    with dask_client(args.scheduler, workers=args.workers) as client:
+        try:
+            plan = plan_docks(base, k=args.docks, objective=args.objective, fleet=fleet, duration_s=args.duration,
+                              maxiter=args.maxiter, popsize=args.popsize, seed=args.seed,
+                              workers=dask_map(client), on_generation=progress)
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+    (out / "best_scenario.json").write_text(plan.scenario.model_dump_json(indent=2) + "\n", encoding="utf-8")
+    (out / "plan.json").write_text(json.dumps(plan.to_dict(), indent=2) + "\n", encoding="utf-8")
+    plot_convergence(plan, out / "convergence.png")
+    base_txt = ("" if plan.baseline_value is None
+                else f" (the base scenario's docks: {plan.metric(plan.baseline_value)})")
+    print(f"best {args.objective}: {plan.metric(plan.value)}{base_txt} after {plan.n_evaluations} runs; wrote "
+          f"{out / 'best_scenario.json'}, {out / 'convergence.png'}")
+    return 0
+
+
 def register(sub: Any) -> None:
     """Add `sweep` (and `plan-docks`) to the `rsv` subcommands."""
     p = sub.add_parser("sweep", help="run a sweep (base scenario x axes) on Dask; a tidy table, summaries, plots")
@@ -98,6 +148,23 @@ def register(sub: Any) -> None:
                    help="keep each run's MCAP log: none, failed runs only (default), all")
     p.add_argument("--server", help="service URL to fetch a saved plan named by base.plan")
     p.set_defaults(func=_cmd_sweep)
+
+    p = sub.add_parser("plan-docks", help="search dock positions (and fleet size) with differential evolution on Dask")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--scenario", help="base scenario JSON file")
+    src.add_argument("--preset", help="a built-in base scenario")
+    p.add_argument("--docks", type=int, required=True, help="number of docks K")
+    p.add_argument("--objective", default="availability",
+                   help="metric: availability (default), coverage_fraction, energy_margin_mv (maximised), "
+                   "h_mean_rel, h_p95_rel (minimised)")
+    p.add_argument("--fleet", help="also search the fleet size MIN:MAX")
+    p.add_argument("--duration", type=float, help="simulated seconds per candidate (default: the scenario's)")
+    p.add_argument("--maxiter", type=int, default=10, help="DE generations (default 10)")
+    p.add_argument("--popsize", type=int, default=5, help="DE population per parameter (default 5)")
+    p.add_argument("--seed", type=int, default=0, help="DE seed")
+    p.add_argument("--out", required=True, help="output directory")
+    _cluster_args(p)
+    p.set_defaults(func=_cmd_plan_docks)
 
 
 def _cluster_args(p: argparse.ArgumentParser) -> None:

@@ -65,6 +65,9 @@ class SweepManager:
         self._jobs: dict[str, _Job] = {}
         self._own_pool: Any = None
         self._closing = False
+        from server.sweeps.docks import DockPlanJobs
+
+        self.docks = DockPlanJobs(self)
 
     # --- lifecycle --------------------------------------------------------------------------------------
 
@@ -82,6 +85,7 @@ class SweepManager:
             jobs = list(self._jobs.values())
         for job in jobs:
             job.stop.set()
+        self.docks.shutdown()
         for job in jobs:
             if job.thread is not None:
                 job.thread.join(10.0)

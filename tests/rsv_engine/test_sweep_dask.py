@@ -110,3 +110,37 @@ def test_an_invalid_axis_exits_2_naming_it(tmp_path):
     line = proc.stderr.strip().splitlines()[-1]
     assert "axes.0: battery.e_min_mv = 5000.0" in line and "e_min_mv must be below e_max_mv" in line, line
     assert not (tmp_path / "o" / "runs").exists()
+
+
+def test_plan_docks_on_the_cluster_beats_the_papers_left_edge_docks(dask_cluster, tmp_path):
+    """Budget: 6 docks (12 coordinates), popsize 1, maxiter 1 -> 24 candidates + the paper's layout, 5 s each.
+
+    The paper's fleet starts 21 mV above its reserve (3545 mV): with the docks on the left edge most boats must
+    return at once (availability 0.32); docks nearer the boats keep them covering.
+    """
+    from rsv_engine.presets import get_preset
+    from rsv_engine.scenario import Scenario
+
+    paper = get_preset("paper")
+    low = paper.model_copy(update={"vehicles": [v.model_copy(update={"energy_mv": 3545.0}) for v in paper.vehicles],
+                                   "duration_s": 5.0})
+    scenario = tmp_path / "low.json"
+    scenario.write_text(low.model_dump_json())
+    out = tmp_path / "plan"
+    proc = subprocess.run([*RSV, "plan-docks", "--scenario", str(scenario), "--docks", "6", "--objective",
+                           "availability", "--popsize", "1", "--maxiter", "1", "--out", str(out),
+                           "--scheduler", dask_cluster], capture_output=True, text=True, timeout=300, env=ENV)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["baseline"] == pytest.approx(0.320667, abs=0.02)  # the paper's docks, its own boat assignment
+    assert plan["best"] > plan["baseline"] + 0.2, plan
+    assert plan["n_evaluations"] == 25
+    best = Scenario.model_validate_json((out / "best_scenario.json").read_text())
+    assert len(best.stations) == 6 and best.duration_s == 5.0  # valid: every dock in the water, clearance kept
+    assert (out / "convergence.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_plan_docks_bad_options_exit_2(tmp_path):
+    proc = subprocess.run([*RSV, "plan-docks", "--preset", "paper", "--docks", "6", "--fleet", "9:3",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=120, env=ENV)
+    assert proc.returncode == 2 and "--fleet 9:3" in proc.stderr

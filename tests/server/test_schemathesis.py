@@ -97,6 +97,10 @@ def test_schema_documents_every_route() -> None:
         "/api/sweeps/{sweep_id}/runs/{index}/summary",
         "/api/sweeps/{sweep_id}/runs/{index}/open",
         "/api/sweeps/{sweep_id}/resume",
+        "/api/plan-docks",
+        "/api/plan-docks/{job_id}",
+        "/api/plan-docks/{job_id}/scenario",
+        "/api/plan-docks/{job_id}/convergence.png",
     }
     for path, ops in paths.items():
         for method, op in ops.items():

@@ -93,3 +93,27 @@ def test_delete_cancels_outstanding_runs_then_removes_the_sweep(dask_server):
         assert "cancelled" in {r["status"] for r in rows} and "ok" in {r["status"] for r in rows}
         assert c.delete(f"/api/sweeps/{sid}").status_code == 204
         assert c.get(f"/api/sweeps/{sid}").status_code == 404
+
+
+def test_plan_docks_over_rest_beats_the_papers_docks(dask_server):
+    """Budget: 6 docks, popsize 1, maxiter 0 -> 12 candidates + the paper's layout, 5 s each (as the CLI test)."""
+    from rsv_engine.presets import get_preset
+
+    paper = get_preset("paper")
+    low = paper.model_copy(update={"vehicles": [v.model_copy(update={"energy_mv": 3545.0}) for v in paper.vehicles]})
+    with dask_server.client() as c:
+        bad = c.post("/api/plan-docks", json={"base": {"preset": "paper"}, "docks": 6, "maxiter": 100,
+                                             "popsize": 50})
+        assert bad.status_code == 422 and bad.json()["detail"][0]["loc"] == ["body", "maxiter"]
+        r = c.post("/api/plan-docks", json={"base": {"scenario": low.model_dump(mode="json")}, "docks": 6,
+                                           "duration_s": 5.0, "popsize": 1, "maxiter": 0})
+        assert r.status_code == 201, r.text
+        jid = r.json()["id"]
+        state = wait_for(lambda: (s := c.get(f"/api/plan-docks/{jid}").json())["status"] != "running" and s,
+                         120, period=0.3, what="dock plan")
+        assert state["status"] == "finished", state
+        res = state["result"]
+        assert res["n_evaluations"] == 13 and res["best"] > res["baseline"]
+        best = c.get(f"/api/plan-docks/{jid}/scenario").json()
+        assert len(best["stations"]) == 6
+        assert c.get(f"/api/plan-docks/{jid}/convergence.png").content[:4] == b"\x89PNG"
