@@ -9,9 +9,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from rsv_engine.edits import ParamEdit, apply_edit
+from rsv_engine.edits import ParamEdit
 from rsv_engine.scenario import Scenario
 from server.runs.frames import FrameHub, FrameObserver
+from server.runs.logcap import LogCap
 
 __all__ = ["LiveRun"]
 
@@ -35,6 +36,7 @@ class LiveRun:
         speed: float,
         frame_rate_hz: float,
         on_end: EndCallback,
+        max_log_mb: float | None = None,
     ) -> None:
         from rsv_engine.recorder import McapRecorder
         from rsv_engine.simulation import Simulation
@@ -45,7 +47,8 @@ class LiveRun:
         self.hub = FrameHub()
         self.frames = FrameObserver(run_id, hub=self.hub, status=lambda: self.status, rate_hz=frame_rate_hz)
         self.recorder = McapRecorder(log_path)
-        self.sim = Simulation(scenario, observers=[self.recorder, self.frames])
+        cap = [] if max_log_mb is None else [LogCap(log_path, max_log_mb)]  # RSV_MAX_LOG_MB: fails the run
+        self.sim = Simulation(scenario, observers=[self.recorder, self.frames, *cap])
         self._on_end = on_end
         self._stop = threading.Event()
         self._resume = threading.Event()
@@ -53,8 +56,6 @@ class LiveRun:
         self._wake = threading.Event()
         self._held = threading.Event()  # set by the thread while it is paused
         self._repace = True
-        self._edit_lock = threading.Lock()
-        self._submitted: Scenario | None = None
         self.stop_reason = "stopped"
         self._thread = threading.Thread(target=self._main, name=f"rsv-live-{run_id[:8]}", daemon=True)
 
@@ -97,12 +98,9 @@ class LiveRun:
 
     def submit_edit(self, edit: ParamEdit, check: Callable[[Scenario], None] | None = None) -> Scenario:
         """Validate (`check` sees the result) and queue an edit for the next step; speed re-paces at once."""
-        # Checked against the scenario after every edit submitted so far, applied or not.
-        with self._edit_lock:
-            if check is not None:
-                check(apply_edit(self._submitted or self.sim.scenario, edit))
-            new = self.sim.submit_edit(edit)
-            self._submitted = new
+        # Built on (and checked against) the scenario after every edit submitted so far, applied or not,
+        # atomically with the step thread's draining of the queue (Simulation.submit_edit).
+        new = self.sim.submit_edit(edit, check=check)
         if edit.speed is not None:
             self.speed = edit.speed
             self._repace = True
