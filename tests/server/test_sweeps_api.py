@@ -44,15 +44,24 @@ def test_invalid_sweeps_are_422_naming_the_axis(dask_server):
         assert r.status_code == 422 and "RSV_MAX_VEHICLES" in r.json()["detail"][0]["msg"]
         r = c.post("/api/sweeps", json=_sweep([{"path": "seed", "values": [1]}], mode="lhs"))
         assert r.status_code == 422 and "samples" in str(r.json()["detail"])
+        r = c.post("/api/sweeps", json={**_sweep([{"path": "seed", "values": [1]}]), "base": {"plan": "0" * 32}})
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "base", "plan"]
         assert c.get("/api/sweeps").json()["total"] == 0  # nothing recorded
 
 
 def test_a_sweep_runs_on_dask_and_its_rows_reopen_as_identical_runs(dask_server):
     import pyarrow.parquet as pq
 
+    from rsv_engine.presets import get_preset
+
     with dask_server.client() as c:
-        r = c.post("/api/sweeps", json=_sweep([{"path": "vehicles.count", "values": [2, 3]},
-                                               {"path": "seed", "values": [0, 1]}]))
+        # The base is a saved plan (POST /api/scenarios).
+        paper = get_preset("paper").model_dump(mode="json")
+        plan = c.post("/api/scenarios", json={"name": "paper plan", "scenario": paper})
+        assert plan.status_code == 201, plan.text
+        sweep = _sweep([{"path": "vehicles.count", "values": [2, 3]}, {"path": "seed", "values": [0, 1]}])
+        sweep["base"] = {"plan": plan.json()["id"]}
+        r = c.post("/api/sweeps", json=sweep)
         assert r.status_code == 201, r.text
         sid = r.json()["id"]
         assert r.headers["location"] == f"/api/sweeps/{sid}" and r.json()["total"] == 4
