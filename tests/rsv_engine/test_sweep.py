@@ -46,17 +46,19 @@ def test_grid_is_the_product_of_the_axes_over_any_path():
 
 
 def test_fleet_size_keeps_the_first_boats_and_places_the_others_in_the_water():
-    base = get_preset("harbour")  # non-convex: an L-shaped basin
+    base = get_preset("harbour")  # non-convex water
     spec = parse_sweep({"base": {"preset": "harbour"}, "axes": [{"path": "vehicles.count", "values": [3, 12]}]})
     small, big = (p.scenario for p in expand(spec, base))
     assert [v.id for v in small.vehicles] == ["rsv1", "rsv2", "rsv3"]
-    assert big.vehicles[:6] == base.vehicles and len(big.vehicles) == 12
+    n0 = len(base.vehicles)
+    assert n0 < 12 and big.vehicles[:n0] == base.vehicles and len(big.vehicles) == 12
     water = base.polygon().buffer(-base.clearance_m)
     pos = np.array([v.position for v in big.vehicles])
     assert shapely.contains_xy(water, pos[:, 0], pos[:, 1]).all()
     gaps = np.linalg.norm(pos[:, None] - pos[None], axis=2) + np.eye(12) * 1e9
     assert gaps.min() > 5.0  # spread out, not stacked
-    assert [v.station for v in big.vehicles[6:]] == ["dock_a", "dock_b"] * 3  # round robin over the docks
+    docks = [st.id for st in base.stations]
+    assert [v.station for v in big.vehicles[n0:]] == [docks[j % len(docks)] for j in range(n0, 12)]  # round robin
     # Deterministic: the same sweep places the same boats.
     assert expand(spec, base)[1].scenario == big
 
