@@ -1,8 +1,9 @@
 """`rsv serve --rebuild-registry`: a new run registry from the run logs (each holds /scenario and /summary)."""
 
 # What a log holds comes back: the run id (file name), scenario (and its name), time reached, summary, events,
-# edit count. What it does not hold is lost with the old file and said so in the report: the run mode and
-# speed (rebuilt runs are listed as batch runs at speed 0), saved plans and other tables of the file.
+# edits. What it does not hold is lost with the old file and said so in the report: the run mode and
+# speed (rebuilt runs are listed as batch runs at speed 0), where the run came from (`source`), saved plans and
+# the other tables of the file.
 
 from __future__ import annotations
 
@@ -87,6 +88,7 @@ def record_from_log(path: Path) -> RunRecord:
         events=events[-KEPT_EVENTS:],
         n_events=len(events),
         n_edits=len(data.edits),
+        edits=list(data.edits) or None,
     )
 
 

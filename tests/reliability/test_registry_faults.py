@@ -157,11 +157,10 @@ def test_a_bad_row_is_skipped_from_the_list_with_a_warning(
         db.execute("UPDATE runs SET summary = '{not json' WHERE id = ?", (bad_json,))
         db.execute("UPDATE runs SET created = 'yesterday' WHERE id = ?", (bad_date,))
         db.execute("UPDATE runs SET status = 'exploded' WHERE id = ?", (bad_status,))
-        db.execute(
-            "INSERT INTO runs SELECT ?, mode, status, name, created, updated, speed, sim_time_s, duration_s, "
-            "scenario, error, summary, metrics, events, n_events, n_edits FROM runs WHERE id = ?",
-            ("e" * 32, bad_status),
-        )
+        cols = [r[1] for r in db.execute("PRAGMA table_info(runs)")]
+        picked = ", ".join("?" if c == "id" else c for c in cols)
+        copy = f"INSERT INTO runs ({', '.join(cols)}) SELECT {picked} FROM runs WHERE id = ?"
+        db.execute(copy, ("e" * 32, bad_status))
         db.execute("UPDATE runs SET status = 'finished' WHERE id = ?", ("e" * 32,))
     srv = server_factory(data_dir)
     with srv.client() as c:
