@@ -6,6 +6,8 @@ import functools
 import math
 import threading
 import time
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,6 +128,12 @@ def _compiled(fn: Any) -> Any:
                     k = False
                 else:
                     k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+                    try:  # compile now, on a tiny input of the real argument types
+                        k(*_KERNEL_EXAMPLES[fn.__name__]())
+                    except Exception as exc:  # pragma: no cover - a numba that cannot compile it
+                        warnings.warn(f"coverage: {fn.__name__} not compiled, numpy runs instead ({exc})",
+                                      RuntimeWarning, stacklevel=2)
+                        k = False
                 _kernels[fn.__name__] = k
     return k or None
 
@@ -1086,6 +1094,25 @@ for _r, (_tau, _wq) in enumerate(_RULES):
     _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau, _wq
 _NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
 
+def _example_ring() -> tuple[FloatArray, IntArray, IntArray, IntArray, FloatArray]:
+    verts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    one = np.zeros(1, np.intp)
+    return verts, one, one + 3, one, np.zeros((1, 2))
+
+
+_KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
+    "_cells_py": lambda: (
+        np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], np.intp),
+        np.full((1, 3), -1, np.intp), np.array([[0.5, 0.5]]), np.zeros((0, 4)), 0.0,
+    ),
+    "_ring_moments_py": _example_ring,
+    "_table_pass_py": lambda: (
+        *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), 1.0, 1.0, _RULE_LIMITS, _TAUS, _WTS,
+        _NPTS, 0.0, 0.0, 1.0, 1.0, np.zeros((1, 1, 2, 6)), np.zeros((4, 1)),
+    ),
+}
+
+
 def warm_up() -> float:
     """Compile the kernels now (`make install`, a server start) by partitioning a tiny problem with a
     uniform density and with a mixture; returns the seconds it took."""
@@ -1123,16 +1150,9 @@ def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTa
             cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites,
             float(table.sigma_min[0]), float(table.sigma_min[1]), _RULE_LIMITS, _TAUS, _WTS, _NPTS,
             float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
-            _kernel_coefs(table), out,
+            table.coefs_x_major, out,
         )
     return out[0], out[1], out[2], out[3]
-
-
-@functools.lru_cache(maxsize=8)
-def _kernel_coefs(table: AntiderivativeTable) -> FloatArray:
-    """The table's coefficients laid out for `_table_pass_py`: (ny, nx, D + 1 (x), 3 (D + 1) (f, y))."""
-    ny, nx, _, d1, _ = table.coefs.shape
-    return np.ascontiguousarray(table.coefs.transpose(0, 1, 4, 2, 3).reshape(ny, nx, d1, 3 * d1))
 
 
 def _ring_moments_py(
@@ -1168,14 +1188,16 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
     n = sites.shape[0]
     m = cells.verts.shape[0]
     kernel = _compiled(_ring_moments_py)
-    gaussian = isinstance(density, GaussianMixtureDensity) and not density.is_uniform
-    if kernel is not None:
-        area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
-    if kernel is None or gaussian:
+
+    def edges() -> tuple[FloatArray, FloatArray]:  # start and end of every ring edge, (M, 2) each
         nxt = np.arange(1, m + 1)
         nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
-        v0, v1 = cells.verts, cells.verts[nxt]
-    if kernel is None:
+        return cells.verts, cells.verts[nxt]
+
+    if kernel is not None:
+        area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
+    else:
+        v0, v1 = edges()
         site_v = np.repeat(cells.ring_site, cells.ring_len)
         # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
         a, b = v0 - sites[site_v], v1 - sites[site_v]
@@ -1183,14 +1205,14 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
     floor = float(density.floor)
     area_first = np.stack([sx, sy], axis=1)
     mass, first, second = floor * area, floor * area_first, floor * second
-    if gaussian:
+    if isinstance(density, GaussianMixtureDensity) and not density.is_uniform:
         table = _table_for(density, reg)
         parts: list[tuple[FloatArray, ...]] = []
         if table is not None:
             parts.append(_tabulated_moments(cells, sites, table))
         rest = density if table is None else table.rest
         if rest is not None:
-            parts.append(_gaussian_moments(cells, v0, v1, sites, rest))
+            parts.append(_gaussian_moments(cells, *edges(), sites, rest))
         for gm, gx, gy, gj in parts:
             mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
     return _Moments(area=area, area_first=area_first, mass=mass, first=first, second=second)
@@ -1241,13 +1263,14 @@ def _targets(centroids: FloatArray, cells: _Cells, reg: _Region, water: shapely.
         # [reading] A clearance wider than the water leaves nothing: keep the targets in the water itself.
         water = reg.geom
     out = np.flatnonzero(~shapely.intersects_xy(water, centroids[:, 0], centroids[:, 1]))
-    for i in out:
-        own = _cell_geometry(cells, int(i))
-        if own is not None and water is not reg.geom:
-            own = shapely.intersection(own, water)
-        where = water if own is None or own.is_empty else own
-        line = shapely.shortest_line(where, shapely.Point(centroids[i]))
-        targets[i] = shapely.get_coordinates(line)[0]
+    if out.size == 0:
+        return targets
+    own = np.array([_cell_geometry(cells, int(i)) for i in out] + [None], dtype=object)[:-1]
+    if water is not reg.geom:
+        own = shapely.intersection(own, water)  # None stays None
+    where = np.where(shapely.is_missing(own) | shapely.is_empty(own), water, own)
+    lines = shapely.shortest_line(where, shapely.points(centroids[out]))
+    targets[out] = shapely.get_coordinates(lines)[0::2]
     return targets
 
 
