@@ -107,7 +107,7 @@ def test_draw_save_reload_run_batch_review_and_scrub(server: Server, context: An
     page.click("#plan-save")
     page.wait_for_function("window.rsvPlan.id !== null && !window.rsvPlan.dirty")
     plan_id = page.evaluate("window.rsvPlan.id")
-    page.screenshot(path=str(output_dir / "plan-drawn.png"), full_page=True)
+    page.screenshot(path=str(output_dir / "plan-drawn.png"), timeout=60_000)
     violations = axe_violations(page)
     assert violations == [], json.dumps(violations, indent=1)
 
@@ -154,7 +154,7 @@ def test_draw_save_reload_run_batch_review_and_scrub(server: Server, context: An
     page.click("#rv-play")
     page.wait_for_function("window.rsvDashboard.rv.t > 10", timeout=15_000)
     page.click("#rv-play")
-    page.screenshot(path=str(output_dir / "review.png"), full_page=True)
+    page.screenshot(path=str(output_dir / "review.png"), timeout=60_000)
     violations = axe_violations(page)
     assert violations == [], json.dumps(violations, indent=1)
     assert errors == []
@@ -200,7 +200,7 @@ def test_uploaded_scenario_without_gains_edit_and_low_margin_banner(
     assert all(t and t != "—" for t in page.locator(".vehicle .tte").all_inner_texts())
     page.click("#btn-pause")
     page.wait_for_function("document.querySelector('#stream-pill').textContent === 'stream: paused'", timeout=10_000)
-    page.screenshot(path=str(output_dir / "run-low-margin.png"), full_page=True)
+    page.screenshot(path=str(output_dir / "run-low-margin.png"), timeout=60_000)
     violations = axe_violations(page)
     assert violations == [], json.dumps(violations, indent=1)
     page.click("#btn-stop")

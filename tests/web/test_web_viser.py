@@ -161,6 +161,7 @@ def test_the_dashboard_embeds_the_view_of_the_selected_run(
     page = context.new_page()
     page.goto(f"{server.url}/#run={run_id}")
     page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=20_000)
+    page.click("#tab-3d")  # the 3D view is a tab of the map panel, loaded when shown
     frame = page.frame_locator("#viser")
     frame.get_by_text(f"run {run_id[:8]}").first.wait_for(state="attached", timeout=45_000)
     frame.locator(".mantine-Notification-closeButton").evaluate_all("bs => bs.forEach(b => b.click())")
