@@ -69,7 +69,6 @@ def serve(args: argparse.Namespace) -> int:
     from server.core.config import Settings
     from server.core.security import is_loopback
     from server.core.ws_transport import PING_INTERVAL_S, PING_TIMEOUT_S, StreamWebSocketProtocol
-    from server.main import create_app
 
     overrides: dict[str, Any] = {
         name: value
@@ -100,6 +99,8 @@ def serve(args: argparse.Namespace) -> int:
     logging.basicConfig(level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     if not _registry_ready(settings, rebuild=bool(getattr(args, "rebuild_registry", False))):
         return 2
+    from server.main import create_app  # after the checks: a refusal does not wait for the app's imports
+
     app = create_app(settings)
     config = uvicorn.Config(
         app,

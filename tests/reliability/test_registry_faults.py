@@ -108,29 +108,53 @@ def missing(p: Path) -> None:
         p.with_name(p.name + side).unlink(missing_ok=True)
 
 
+def _assert_rebuilt(manager: RunManager, pristine: Pristine) -> None:
+    """The registry lists every run of the logs, with its status, name, summary and log."""
+    items = {r.id: r for r in manager.list_runs()}
+    assert set(items) == set(pristine[1])
+    for rid, status in pristine[1].items():
+        # A stopped run's log ends before its duration: the log alone says "interrupted", not who asked.
+        assert items[rid].status == (status if status == "finished" else "interrupted"), items[rid]
+        assert items[rid].name == "paper"
+        assert manager.summary(rid) == pristine[2][rid]
+        assert manager.detail(rid).has_log
+
+
 @pytest.mark.parametrize("damage", [garbage, zero_length, truncated, missing], ids=lambda f: f.__name__)
 def test_a_damaged_registry_is_refused_in_one_line_then_rebuilt_from_the_logs(
-    damage: Callable[[Path], None], data_dir: Path, pristine: Pristine, server_factory: Any
+    damage: Callable[[Path], None], data_dir: Path, pristine: Pristine
 ) -> None:
+    from server.cli import _registry_ready
+
     path = data_dir / REGISTRY
     damage(path)
     before = path.read_bytes() if path.exists() else None
     assert_one_line_refusal(serve(data_dir), path)
     assert (path.read_bytes() if path.exists() else None) == before  # refused, not "repaired" into an empty one
-    srv = server_factory(data_dir, extra_args=["--rebuild-registry"])
-    expected = pristine[1]
-    with srv.client() as c:
-        items = {r["id"]: r for r in c.get("/api/runs").json()["items"]}
-        assert set(items) == set(expected)
-        for rid, status in expected.items():
-            # A stopped run's log ends before its duration: the log alone says "interrupted", not who asked.
-            assert items[rid]["status"] == (status if status == "finished" else "interrupted"), items[rid]
-            assert items[rid]["name"] == "paper"
-            summary = c.get(f"/api/runs/{rid}/summary")
-            assert summary.status_code == 200 and summary.json() == pristine[2][rid]
-            assert c.get(f"/api/runs/{rid}/log.mcap").status_code == 200
+    settings = Settings(data_dir=data_dir, viser_enabled=False, batch_executor="thread")
+    assert _registry_ready(settings, rebuild=True)  # what `rsv serve --rebuild-registry` does before serving
     if before:
         assert list(data_dir.glob(f"{REGISTRY}.broken-*")), "the damaged file is kept aside"
+    manager = RunManager(settings)
+    try:
+        assert manager.start() == 0
+        _assert_rebuilt(manager, pristine)
+    finally:
+        manager.shutdown()
+
+
+def test_rsv_serve_rebuild_registry_then_serves_the_runs(
+    data_dir: Path, pristine: Pristine, server_factory: Any
+) -> None:
+    garbage(data_dir / REGISTRY)
+    srv = server_factory(data_dir, extra_args=["--rebuild-registry"])
+    with srv.client() as c:
+        items = {r["id"]: r for r in c.get("/api/runs").json()["items"]}
+        assert set(items) == set(pristine[1])
+        for rid in items:
+            assert c.get(f"/api/runs/{rid}/summary").json() == pristine[2][rid]
+            assert c.get(f"/api/runs/{rid}/log.mcap").status_code == 200
+    assert "rebuilt" in srv.log_path.read_text()
 
 
 def test_an_unreadable_registry_is_refused_in_one_line(data_dir: Path) -> None:
