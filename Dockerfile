@@ -1,4 +1,4 @@
-# rsv-coverage mission service: REST + WebSocket API on 8000, viser viewer on 8080, runs in /data.
+# rsv-coverage mission service: REST + WebSocket API, dashboard and 3D view (/viser/) on 8000, runs in /data.
 #
 # It serves on 0.0.0.0 (every interface of the container), so it needs a key: `rsv serve` refuses to start on a
 # non-loopback address without RSV_API_KEY (one line, exit 2). Run it as
@@ -31,7 +31,8 @@ RUN useradd --system --uid 10001 --home-dir /app --shell /usr/sbin/nologin rsv \
 USER rsv
 
 VOLUME ["/data"]
-EXPOSE 8000 8080
+# One port: viser binds loopback inside the container and is reached through the API (/viser/, same key).
+EXPOSE 8000
 
 HEALTHCHECK --interval=30s --timeout=5s --start-period=20s --retries=3 \
     CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/api/health', timeout=4).status != 200)"]
