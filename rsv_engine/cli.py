@@ -25,7 +25,9 @@ class RunFailed(Exception):
 
 def format_validation_error(exc: ValidationError) -> str:
     """One line naming the first invalid field and the reason (and how many more there are)."""
-    errs = exc.errors()
+    from rsv_engine.scenario import field_errors
+
+    errs = field_errors(exc)
     first = errs[0]
     loc = ".".join(str(p) for p in first["loc"])
     msg = first["msg"].removeprefix("Value error, ")
@@ -53,10 +55,16 @@ def load_scenario(path: str | None, preset: str | None):  # -> Scenario
         raise CliError(f"{path}: not a UTF-8 text file") from None
     except json.JSONDecodeError as exc:
         raise CliError(f"{path}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise CliError(f"{path}: JSON nested too deeply to be a scenario") from None
+    except OSError as exc:
+        raise CliError(f"{path}: cannot read the file ({exc.strerror})") from None
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
         raise CliError(f"{path}: invalid scenario: {format_validation_error(exc)}") from None
+    except RecursionError:
+        raise CliError(f"{path}: invalid scenario: nested too deeply") from None
 
 
 def _out_dir(path: str) -> Path:
@@ -146,7 +154,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     scenario = get_preset("paper")
     if args.duration is not None:
-        scenario = scenario.model_copy(update={"duration_s": float(args.duration)})
+        from rsv_engine.scenario import Scenario
+
+        try:
+            scenario = Scenario.model_validate({**scenario.model_dump(), "duration_s": float(args.duration)})
+        except ValidationError as exc:
+            raise CliError(f"invalid option: {format_validation_error(exc)}") from None
     out = _out_dir(args.out)
     history = report.History()
     sim, summary = run_scenario(scenario, out, log=not args.no_log, extra_observers=[history], label="reproduce")

@@ -7,17 +7,23 @@ from typing import Annotated, Any
 from pydantic import Field, ValidationError
 
 from rsv_engine.scenario import (
+    MAX_DENSITY_COMPONENTS,
+    MAX_GAIN,
     DensitySpec,
     Gains,
     GaussianSpec,
     Ident,
-    NonNegReal,
     Point2,
-    PosReal,
-    Real,
+    RadiusM,
     Scenario,
     _Model,
+    bounded,
+    field_errors,
 )
+
+MAX_SPEED_FACTOR = 1e6  # pacing: x real time
+GainValue = bounded(ge=-MAX_GAIN, le=MAX_GAIN)
+SpeedFactor = bounded(ge=0, le=MAX_SPEED_FACTOR)
 
 __all__ = ["EditError", "GainsPatch", "ParamEdit", "StationEdit", "apply_edit"]
 
@@ -34,30 +40,33 @@ class EditError(ValueError):
 class StationEdit(_Model):
     id: Ident
     position: Point2 | None = Field(None, description="new [x, y] in m")
-    radius_m: PosReal | None = Field(None, description="new charging radius in m")
+    radius_m: RadiusM | None = Field(None, description="new charging radius in m")
 
 
 class GainsPatch(_Model):
     """Partial gains: only the named entries change, e.g. {"guidance": {"k_q_m_per_s": 2.0}}."""
 
-    guidance: dict[str, Real] | None = None
-    barrier: dict[str, Real] | None = None
-    differentiator: dict[str, Real] | None = None
-    observer: dict[str, Real] | None = None
-    control: dict[str, Real] | None = None
+    # Values are bounded here (1e308 / NaN refused naming the gain); each gain's own range applies on apply_edit.
+    guidance: dict[str, GainValue] | None = None
+    barrier: dict[str, GainValue] | None = None
+    differentiator: dict[str, GainValue] | None = None
+    observer: dict[str, GainValue] | None = None
+    control: dict[str, GainValue] | None = None
 
 
 class ParamEdit(_Model):
     """A live edit, applied at the next control step. Removals are applied before additions."""
 
     density: DensitySpec | None = Field(None, description="replace the whole density")
-    remove_gaussians: list[Annotated[int, Field(strict=True, ge=0)]] = Field(
+    remove_gaussians: list[Annotated[int, Field(strict=True, ge=0, lt=MAX_DENSITY_COMPONENTS)]] = Field(
         default_factory=list, max_length=256, description="indices of components to remove"
     )
     add_gaussians: list[GaussianSpec] = Field(default_factory=list, max_length=256)
     stations: list[StationEdit] = Field(default_factory=list, max_length=2000)
     gains: GainsPatch | None = None
-    speed: NonNegReal | None = Field(None, description="pacing, x real time (0 = as fast as possible)")
+    speed: SpeedFactor | None = Field(
+        None, description="pacing, x real time (0 = as fast as possible)"
+    )
 
     def is_empty(self) -> bool:
         return self == ParamEdit()
@@ -104,7 +113,7 @@ def apply_edit(scenario: Scenario, edit: ParamEdit) -> Scenario:
         try:
             update["gains"] = Gains.model_validate(merged)
         except ValidationError as exc:
-            err = exc.errors()[0]
+            err = field_errors(exc)[0]
             raise EditError("gains." + ".".join(str(p) for p in err["loc"]), err["msg"]) from None
     if not update:
         return scenario
@@ -114,7 +123,7 @@ def apply_edit(scenario: Scenario, edit: ParamEdit) -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
+        err = field_errors(exc)[0]
         loc = ".".join(str(p) for p in err["loc"])
         msg = err["msg"].removeprefix("Value error, ")
         if not loc and ":" in msg:  # model-level checks name their field at the start of the message

@@ -161,7 +161,8 @@ def _progress(total_s: float) -> Callable[[float], None]:
     from tqdm import tqdm
 
     fmt = "{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]"
-    bar = tqdm(total=round(total_s, 3), desc="replay", file=sys.stderr, mininterval=0.5, bar_format=fmt)
+    bar = tqdm(total=round(total_s, 3), desc="replay", file=sys.stderr, mininterval=0.5, bar_format=fmt,
+               disable=None)  # no bar when stderr is not a terminal
 
     def update(t_s: float) -> None:
         bar.update(round(t_s - bar.n, 3))
@@ -173,6 +174,7 @@ def _progress(total_s: float) -> Callable[[float], None]:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from rsv_engine.logfile import LogError, load_log, replay
+    from rsv_engine.simulation import SimulationError
 
     if args.tolerance is not None and not args.tolerance >= 0:
         raise CliError(f"--tolerance must be a non-negative number of metres, got {args.tolerance}")
@@ -183,6 +185,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         report = replay(log, progress=_progress(t_end) if t_end > 0 else None)
     except LogError as exc:
         raise _log_error(exc) from None
+    except SimulationError as exc:  # the recorded run blew up again (or only now): one line, exit 1
+        print(f"rsv replay: replay failed: {exc}", file=sys.stderr)
+        return 1
     try:
         out.mkdir(parents=True, exist_ok=True)
         (out / "replay.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")

@@ -609,7 +609,7 @@ def replay(log: LogData, *, progress: Callable[[float], None] | None = None) -> 
     from pydantic import ValidationError
 
     from rsv_engine.edits import EditError, ParamEdit
-    from rsv_engine.scenario import Scenario
+    from rsv_engine.scenario import Scenario, field_errors
     from rsv_engine.simulation import SimObserverBase, Simulation
 
     if log.scenario is None:
@@ -617,7 +617,9 @@ def replay(log: LogData, *, progress: Callable[[float], None] | None = None) -> 
     try:
         scenario = Scenario.model_validate(log.scenario)
     except ValidationError as exc:
-        raise LogError(f"{log.path}: the recorded scenario is not valid here ({exc.errors()[0]['msg']})") from None
+        err = field_errors(exc)[0]
+        where = ".".join(str(p) for p in err["loc"])
+        raise LogError(f"{log.path}: the recorded scenario is not valid here ({where}: {err['msg']})") from None
     ids = log.ids
     sim_ids = [v.id for v in scenario.vehicles]
     if sorted(ids) != sorted(sim_ids):
@@ -651,7 +653,10 @@ def replay(log: LogData, *, progress: Callable[[float], None] | None = None) -> 
             raise LogError(f"{log.path}: /params record {k} cannot be replayed ({exc})") from None
     t_end = float(log.t[-1]) if len(log.t) else 0.0
     wall0 = time.perf_counter()
-    sim.run(until_s=t_end, progress=progress)
+    try:
+        sim.run(until_s=t_end, progress=progress)
+    except EditError as exc:  # a recorded edit that this engine's validation refuses
+        raise LogError(f"{log.path}: a /params edit cannot be replayed at t = {sim.t_s:.2f} s ({exc})") from None
     wall = time.perf_counter() - wall0
     seen = ~np.isnan(replayed[..., 0]).any(axis=1)
     dev = np.linalg.norm(replayed - recorded, axis=-1)  # (K, N)

@@ -6,7 +6,7 @@ import math
 from typing import Annotated, Any, Literal
 
 import shapely
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
 from shapely.geometry import LinearRing, Point, Polygon
 from shapely.geometry.polygon import orient
 
@@ -15,6 +15,7 @@ __all__ = [
     "MAX_DURATION_S",
     "MAX_POLYGON_VERTICES",
     "MAX_VEHICLES",
+    "MAX_COORD_M",
     "BarrierGains",
     "BatterySpec",
     "ControlGains",
@@ -33,6 +34,7 @@ __all__ = [
     "StationSpec",
     "VehicleSpec",
     "VesselSpec",
+    "field_errors",
 ]
 
 # Documented limits of a scenario (the service may configure lower ones).
@@ -41,11 +43,58 @@ MAX_DURATION_S = 86_400.0  # one day of simulated time
 MAX_POLYGON_VERTICES = 2000
 MAX_DENSITY_COMPONENTS = 256
 
+# Physical ranges. Every numeric field has one, so NaN, +-inf, 1e308 (which overflow GEOS and the integrator)
+# are refused with the field's name; the defaults of Real / PosReal / NonNegReal bound what has no tighter one.
+MAX_MAGNITUDE = 1e9  # the catch-all bound of Real / PosReal / NonNegReal
+MAX_COORD_M = 1e6  # |x|, |y| of every point: 1000 km around the local origin
+MAX_ANGLE_RAD = 2 * math.pi  # headings and phases: one turn either way
+MAX_GAIN = 1e6  # differentiator, observer and kinetic-law gains
+MAX_SPEED_M_PER_S = 100.0
+MAX_ENERGY_MV = 1e5  # 100 V
+MAX_TIME_CONSTANT_S = 1e3
+MAX_FORCE_N = 1e7  # forces and moments (N, N m), disturbance amplitudes included
+MAX_OMEGA_RAD_PER_S = 1e3
+MAX_EXPONENT = 10.0  # the fixed-time exponents b > 1
+
+
+def bounded(*, ge: float | None = None, gt: float | None = None, le: float | None = None,
+            lt: float | None = None) -> Any:
+    """A strict, finite float with the given range (the building block of every numeric field)."""
+    return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=ge, gt=gt, le=le, lt=lt)]
+
+
 # Numbers refuse booleans and strings ("lax" pydantic would take `false` as 0.0) and non-finite values.
-Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]
-PosReal = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
-NonNegReal = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
-Point2 = tuple[Real, Real]
+Real = bounded(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)
+PosReal = bounded(gt=0, le=MAX_MAGNITUDE)
+NonNegReal = bounded(ge=0, le=MAX_MAGNITUDE)
+Coord = bounded(ge=-MAX_COORD_M, le=MAX_COORD_M)
+Angle = bounded(ge=-MAX_ANGLE_RAD, le=MAX_ANGLE_RAD)
+Gain = bounded(gt=0, le=MAX_GAIN)
+Speed = bounded(gt=0, le=MAX_SPEED_M_PER_S)
+NonNegSpeed = bounded(ge=0, le=MAX_SPEED_M_PER_S)
+TimeConstant = bounded(gt=0, le=MAX_TIME_CONSTANT_S)
+Energy = bounded(gt=0, le=MAX_ENERGY_MV)
+NonNegEnergy = bounded(ge=0, le=MAX_ENERGY_MV)
+Distance = bounded(gt=0, le=MAX_COORD_M)
+Mass = bounded(gt=0, le=1e7)  # kg, or kg m^2 for the yaw inertia
+Damping = bounded(ge=0, le=1e7)  # hydrodynamic coefficients
+Force = bounded(ge=-MAX_FORCE_N, le=MAX_FORCE_N)
+DensityValue = bounded(gt=0, le=1e6)  # density units
+RadiusM = bounded(gt=0, le=1e4)  # radii and tolerances, m
+ChargeRate = bounded(gt=0, le=1e4)  # mV/s
+PerSecond = bounded(gt=0, le=1e3)  # rates and class-K gains, 1/s or mV/s
+AngularGain = bounded(gt=0, le=100)  # yaw guidance gains, rad or rad/s
+TdExponent = bounded(gt=2, le=MAX_EXPONENT)  # k3 of the tracking differentiator
+NonNegGain = bounded(ge=0, le=MAX_GAIN)
+EsoExponent = bounded(gt=0.5, lt=1)  # a of the ESO (2a - 1 > 0)
+FractionalExponent = bounded(gt=0, lt=1)
+SuperExponent = bounded(gt=1, le=MAX_EXPONENT)
+ForceLimit = bounded(gt=0, le=MAX_FORCE_N)
+Omega = bounded(ge=0, le=MAX_OMEGA_RAD_PER_S)
+StepS = bounded(ge=1e-4, le=0.1)  # the control step dt
+RateHz = bounded(gt=0, le=1000)
+DurationS = bounded(gt=0, le=MAX_DURATION_S)
+Point2 = tuple[Coord, Coord]
 Ident = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,32}$")]
 
 
@@ -60,15 +109,17 @@ class GaussianSpec(_Model):
     """One axis-aligned Gaussian bump: phi += weight * exp(-((x-mx)/sx)^2/2 - ((y-my)/sy)^2/2)."""
 
     mean: Point2 = Field(description="centre [x, y] in m")
-    sigma: tuple[PosReal, PosReal] = Field(description="standard deviations [sx, sy] in m")
-    weight: PosReal = Field(description="peak density added at the centre (density units)")
+    sigma: tuple[Distance, Distance] = Field(description="standard deviations [sx, sy] in m")
+    weight: DensityValue = Field(description="peak density added at the centre (density units)")
 
 
 class DensitySpec(_Model):
     """Density phi over the region: uniform (`floor` everywhere) or `floor` + a Gaussian mixture."""
 
     kind: Literal["uniform", "gaussian_mixture"] = "uniform"
-    floor: PosReal = Field(1.0, description="density everywhere (uniform) or the floor under the mixture")
+    floor: DensityValue = Field(
+        1.0, description="density everywhere (uniform) or the floor under the mixture"
+    )
     components: list[GaussianSpec] = Field(default_factory=list, max_length=MAX_DENSITY_COMPONENTS)
 
     @model_validator(mode="after")
@@ -84,7 +135,7 @@ class DensitySpec(_Model):
 class StationSpec(_Model):
     id: Ident
     position: Point2 = Field(description="[x, y] in m")
-    radius_m: PosReal = Field(1.0, description="charging disk radius d_ch in m")
+    radius_m: RadiusM = Field(1.0, description="charging disk radius d_ch in m")
     capacity: Annotated[int, Field(strict=True, ge=1, le=MAX_VEHICLES)] = Field(
         1, description="boats that may charge at once; the others wait at a holding point"
     )
@@ -93,20 +144,20 @@ class StationSpec(_Model):
 class VehicleSpec(_Model):
     id: Ident
     position: Point2 = Field(description="initial [x, y] in m")
-    heading_rad: Real = Field(0.0, description="initial body heading psi_b(0) in rad")
-    energy_mv: Real = Field(description="initial battery level E(0) in mV")
+    heading_rad: Angle = Field(0.0, description="initial body heading psi_b(0) in rad")
+    energy_mv: NonNegEnergy = Field(description="initial battery level E(0) in mV")
     station: Ident = Field(description="id of the vehicle's charging station")
 
 
 class BatterySpec(_Model):
     """SPEC section 2 and the reserve of section 5."""
 
-    e_max_mv: PosReal = 4200.0
-    e_min_mv: PosReal = 3000.0
-    discharge_mv_per_s: PosReal = Field(0.2, description="K_dis, worst-case drain outside the station")
-    charge_mv_per_s: PosReal = Field(2.1, description="K_chg, charging rate inside the charging disk")
-    reserve_mv: NonNegReal = Field(524.0, description="E_res, energy kept in reserve on arrival")
-    return_speed_m_per_s: PosReal = Field(0.5, description="v_ret, speed assumed for the trip home")
+    e_max_mv: Energy = 4200.0
+    e_min_mv: Energy = 3000.0
+    discharge_mv_per_s: PerSecond = Field(0.2, description="K_dis, worst-case drain outside the station")
+    charge_mv_per_s: ChargeRate = Field(2.1, description="K_chg, charging rate inside the charging disk")
+    reserve_mv: NonNegEnergy = Field(524.0, description="E_res, energy kept in reserve on arrival")
+    return_speed_m_per_s: Speed = Field(0.5, description="v_ret, speed assumed for the trip home")
 
     @model_validator(mode="after")
     def _ordered(self) -> BatterySpec:
@@ -121,55 +172,57 @@ class BatterySpec(_Model):
 class GuidanceGains(_Model):
     """Position guidance (4) and yaw guidance (6)."""
 
-    k_q_m_per_s: PosReal = 1.0
-    delta_q_m: PosReal = 1.0
-    k_r_rad_per_s: PosReal = 0.5
-    delta_r_rad: PosReal = 1.0
-    r_max_rad_per_s: PosReal = 1.0
-    centroid_tau_s: PosReal = Field(0.5, description="dirty-derivative time constant of p_c'")
-    centroid_rate_max_m_per_s: NonNegReal = Field(0.5, description="saturation of the p_c' feed-forward")
-    derivative_tau_s: PosReal = Field(0.2, description="dirty-derivative time constant of beta', psi_c'")
-    heading_hold_speed_m_per_s: NonNegReal = Field(0.2, description="psi_c is held below this |q*|")
-    max_speed_m_per_s: PosReal = Field(
+    k_q_m_per_s: Speed = 1.0
+    delta_q_m: Distance = 1.0
+    k_r_rad_per_s: AngularGain = 0.5
+    delta_r_rad: AngularGain = 1.0
+    r_max_rad_per_s: AngularGain = 1.0
+    centroid_tau_s: TimeConstant = Field(0.5, description="dirty-derivative time constant of p_c'")
+    centroid_rate_max_m_per_s: NonNegSpeed = Field(
+        0.5, description="saturation of the p_c' feed-forward (0 switches the feed-forward off)"
+    )
+    derivative_tau_s: TimeConstant = Field(0.2, description="dirty-derivative time constant of beta', psi_c'")
+    heading_hold_speed_m_per_s: NonNegSpeed = Field(0.2, description="psi_c is held below this |q*|")
+    max_speed_m_per_s: Speed = Field(
         2.0, description="|q*| is saturated at this speed (a vehicle far below its energy reserve would otherwise "
         "be asked for an unreachable speed home)"
     )
 
 
 class BarrierGains(_Model):
-    alpha_per_s: PosReal = Field(0.5, description="CBF class-K gain alpha")
-    trigger_mv: NonNegReal = Field(1.0, description="h_trig: COVER -> RETURN when h_en <= h_trig")
+    alpha_per_s: PerSecond = Field(0.5, description="CBF class-K gain alpha")
+    trigger_mv: NonNegEnergy = Field(1.0, description="h_trig: COVER -> RETURN when h_en <= h_trig")
 
 
 class DifferentiatorGains(_Model):
     """Tracking differentiator (8), used for both U_c and r_c."""
 
-    k1: PosReal = 10.0
-    k2: PosReal = 10.0
-    k3: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=2)] = 2.5
+    k1: Gain = 10.0
+    k2: Gain = 10.0
+    k3: TdExponent = 2.5
 
 
 class ObserverGains(_Model):
     """Fixed-time ESO (10), used for both the U and r channels."""
 
-    k1: PosReal = 20.0
-    k2: PosReal = 20.0
-    k3: PosReal = 100.0
-    k4: PosReal = 100.0
-    k0: NonNegReal = 0.05
-    a: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0.5, lt=1)] = 0.9
-    b: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=1)] = 1.1
+    k1: Gain = 20.0
+    k2: Gain = 20.0
+    k3: Gain = 100.0
+    k4: Gain = 100.0
+    k0: NonNegGain = 0.05
+    a: EsoExponent = 0.9
+    b: SuperExponent = 1.1
 
 
 class ControlGains(_Model):
     """Fixed-time kinetic laws (13): k1, k2 for surge, k3, k4 for yaw."""
 
-    k1: PosReal = 1.0
-    k2: PosReal = 1.0
-    k3: PosReal = 1.0
-    k4: PosReal = 1.0
-    a: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, lt=1)] = 0.9
-    b: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=1)] = 1.1
+    k1: Gain = 1.0
+    k2: Gain = 1.0
+    k3: Gain = 1.0
+    k4: Gain = 1.0
+    a: FractionalExponent = 0.9
+    b: SuperExponent = 1.1
 
 
 class Gains(_Model):
@@ -186,31 +239,35 @@ class Gains(_Model):
 class VesselSpec(_Model):
     """Diagonal CyberShip II (Skjetne, Fossen, Kokotovic 2004): masses and damping, hidden from control."""
 
-    m_u_kg: PosReal = 25.8
-    m_v_kg: PosReal = 33.8
-    m_r_kg_m2: PosReal = 2.76
-    x_u: NonNegReal = 0.72253
-    x_uu: NonNegReal = 1.32742
-    x_uuu: NonNegReal = 5.86643
-    y_v: NonNegReal = 0.88965
-    y_vv: NonNegReal = 36.47287
-    n_r: NonNegReal = 1.900
-    n_rr: NonNegReal = 0.750
-    tau_u_max_n: PosReal | None = Field(None, description="actuator saturation (CyberShip II: 2 N); None = off")
-    tau_r_max_nm: PosReal | None = Field(None, description="actuator saturation (CyberShip II: 1.5 N m)")
+    m_u_kg: Mass = 25.8
+    m_v_kg: Mass = 33.8
+    m_r_kg_m2: Mass = 2.76
+    x_u: Damping = 0.72253
+    x_uu: Damping = 1.32742
+    x_uuu: Damping = 5.86643
+    y_v: Damping = 0.88965
+    y_vv: Damping = 36.47287
+    n_r: Damping = 1.900
+    n_rr: Damping = 0.750
+    tau_u_max_n: ForceLimit | None = Field(
+        None, description="actuator saturation (CyberShip II: 2 N); None = off"
+    )
+    tau_r_max_nm: ForceLimit | None = Field(
+        None, description="actuator saturation (CyberShip II: 1.5 N m)"
+    )
 
 
 class SinusoidTerm(_Model):
     """amplitude * sin(omega t + phase + per-vehicle phase)."""
 
-    amplitude: Real
-    omega_rad_per_s: NonNegReal
-    phase_rad: Real = 0.0
+    amplitude: Force
+    omega_rad_per_s: Omega
+    phase_rad: Angle = 0.0
     per_vehicle_phase: bool = Field(True, description="add the vehicle's phase phi_i")
 
 
 class DisturbanceChannel(_Model):
-    constant: Real = 0.0
+    constant: Force = 0.0
     terms: list[SinusoidTerm] = Field(default_factory=list, max_length=32)
 
 
@@ -243,8 +300,10 @@ class DisturbanceSpec(_Model):
     surge_n: DisturbanceChannel = Field(default_factory=_default_surge)
     sway_n: DisturbanceChannel = Field(default_factory=_default_sway)
     yaw_nm: DisturbanceChannel = Field(default_factory=_default_yaw)
-    vehicle_phase_step_rad: Real = Field(math.pi / 3, description="phi_i = (i-1) * step")
-    random_phase: bool = Field(False, description="add a seeded uniform random phase per vehicle")
+    vehicle_phase_step_rad: Angle = Field(math.pi / 3, description="phi_i = (i-1) * step")
+    random_phase: bool = Field(
+        False, description="add a uniform random phase per vehicle drawn from `seed` (a run's only randomness)"
+    )
 
 
 # --- region --------------------------------------------------------------------------------------------
@@ -326,11 +385,15 @@ class Scenario(_Model):
     gains: Gains = Gains()
     vessel: VesselSpec = VesselSpec()
     disturbance: DisturbanceSpec = DisturbanceSpec()
-    dt_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=0.1)] = 0.01
-    cvt_rate_hz: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=1000)] = 10.0
-    duration_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=MAX_DURATION_S)] = 700.0
-    seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)] = 0
-    coverage_tolerance_m: PosReal = Field(1.0, description="'optimal coverage' when all |p - p_c| <= this")
+    dt_s: StepS = 0.01
+    cvt_rate_hz: RateHz = 10.0
+    duration_s: DurationS = Field(700.0, description="a whole number of steps dt_s")
+    seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)] = Field(
+        0, description="seed of the random disturbance phases (used when disturbance.random_phase)"
+    )
+    coverage_tolerance_m: RadiusM = Field(
+        1.0, description="'optimal coverage' when all |p - p_c| <= this (lost beyond 1.25 x this)"
+    )
 
     @model_validator(mode="before")
     @classmethod
@@ -445,6 +508,41 @@ class Scenario(_Model):
         return {s.id: k for k, s in enumerate(self.stations)}
 
 
+def _union_label(part: Any) -> bool:
+    """A loc element that names a union member (pydantic's 'RegionSpec', 'list[tuple[...]]'), not a field."""
+    return isinstance(part, str) and ("[" in part or part in _MODEL_NAMES)
+
+
+def field_errors(exc: ValidationError) -> list[dict[str, Any]]:
+    """`exc.errors()` with union-member labels dropped from each `loc`, keeping, for a union, the errors of
+    the member the input was meant for (not "input should be a valid list" from the other one). So a NaN in
+    `region: [[x, y], ...] | {exterior, holes}` is reported at `region.0.0` or `region.exterior.0.0`."""
+    out: list[dict[str, Any]] = []
+    mismatch: list[dict[str, Any]] = []
+    for err in exc.errors():
+        loc = err["loc"]
+        labels = [k for k, part in enumerate(loc) if _union_label(part)]
+        clean = {**err, "loc": tuple(part for part in loc if not _union_label(part))}
+        if labels and labels[-1] == len(loc) - 1 and err["type"].endswith("_type"):
+            mismatch.append(clean)  # the input is not this member's type at all
+        else:
+            out.append(clean)
+    kept = {e["loc"] for e in out}
+    # A mismatch only matters when no member got further (then the input fits none: report it once).
+    for e in mismatch:
+        if not any(loc[: len(e["loc"])] == e["loc"] for loc in kept):
+            out.append(e)
+            kept.add(e["loc"])
+    return out
+
+
 def scenario_json_schema() -> dict[str, Any]:
     """The JSON schema of a scenario file (also the schema of the MCAP `/scenario` channel)."""
     return Scenario.model_json_schema()
+
+
+_MODEL_NAMES = frozenset(m.__name__ for m in (
+    GaussianSpec, DensitySpec, StationSpec, VehicleSpec, BatterySpec, GuidanceGains, BarrierGains,
+    DifferentiatorGains, ObserverGains, ControlGains, Gains, VesselSpec, SinusoidTerm, DisturbanceChannel,
+    DisturbanceSpec, RegionSpec, GeoOrigin, Scenario,
+))

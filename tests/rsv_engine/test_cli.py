@@ -127,3 +127,15 @@ def test_run_that_blows_up_exits_1_with_one_line_a_failed_summary_and_a_finished
     assert summary["status"] == "failed" and "non-finite" in summary["reason"]
     log = load_log(tmp_path / "o" / "run.mcap", require_finished=True)
     assert log.finished and log.summary["status"] == "failed"
+    # The log stops at the last finite state: a replay reproduces it exactly, up to there.
+    proc = rsv("replay", str(tmp_path / "o" / "run.mcap"), "--out", str(tmp_path / "r"))
+    assert proc.returncode == 0 and not proc.stderr.strip(), proc.stderr
+    assert json.loads((tmp_path / "r" / "replay.json").read_text())["max_position_deviation_m"] == 0.0
+
+
+@pytest.mark.parametrize("command", ["simulate", "reproduce"])
+def test_duration_that_is_not_whole_steps_is_one_line_exit_2(tmp_path, command):
+    args = ["--preset", "paper"] if command == "simulate" else []
+    proc = rsv(command, *args, "--duration", "0.344", "--out", str(tmp_path), "--no-log")
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2 and len(lines) == 1 and "duration_s" in lines[0] and "0.34 or 0.35" in lines[0]
