@@ -18,7 +18,11 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--host", help="bind address (RSV_HOST, default 127.0.0.1)")
     p.add_argument("--port", type=int, help="API port (RSV_PORT, default 8000)")
-    p.add_argument("--viser-port", type=int, help="viser viewer port (RSV_VISER_PORT, default 8080)")
+    p.add_argument(
+        "--viser-port",
+        type=int,
+        help="internal loopback port of viser (RSV_VISER_PORT, default any free one); browsers open /viser/",
+    )
     p.add_argument("--data-dir", help="registry and logs (RSV_DATA_DIR, default ./runs)")
     p.add_argument("--no-viser", action="store_true", help="do not start the viser viewer")
     p.add_argument(
@@ -33,6 +37,26 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--log-level", choices=["critical", "error", "warning", "info", "debug"], help="(RSV_LOG_LEVEL)")
     p.set_defaults(func=serve)
+
+
+def _signal_noting_server() -> Any:
+    import signal
+
+    import uvicorn
+
+    class SignalNotingServer(uvicorn.Server):
+        """uvicorn's server noting which signal stopped it (runs it interrupts say why)."""
+
+        def handle_exit(self, sig: int, frame: Any) -> None:
+            app = self.config.app
+            if getattr(app, "state", None) is not None and not getattr(app.state, "shutdown_signal", None):
+                try:
+                    app.state.shutdown_signal = signal.Signals(sig).name
+                except ValueError:
+                    app.state.shutdown_signal = f"signal {sig}"
+            super().handle_exit(sig, frame)
+
+    return SignalNotingServer
 
 
 def serve(args: argparse.Namespace) -> int:
@@ -90,7 +114,7 @@ def serve(args: argparse.Namespace) -> int:
         ws_ping_interval=PING_INTERVAL_S,
         ws_ping_timeout=PING_TIMEOUT_S,
     )
-    uvicorn.Server(config).run()
+    _signal_noting_server()(config).run()
     return 0
 
 
