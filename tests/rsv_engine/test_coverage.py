@@ -597,3 +597,30 @@ def test_no_sites_give_an_empty_partition() -> None:
 def test_invalid_positions_are_rejected(bad: np.ndarray) -> None:
     with pytest.raises(ValueError):
         partition(bad, SQUARE, UNIFORM)
+
+
+def test_live_density_edit_partitions_with_the_new_density() -> None:
+    # End to end: a running simulation rebuilds its density on an edit; the next partitions use the new
+    # density's table and hold the closed-form mass of the edited mixture.
+    from rsv_engine.edits import ParamEdit
+    from rsv_engine.presets import get_preset
+    from rsv_engine.simulation import Simulation
+
+    coverage.warm_up()
+    sim = Simulation(get_preset("hotspot").model_copy(update={"duration_s": 5.0}))
+    sim.run(until_s=0.5)
+    old = sim.density
+    sim.submit_edit(ParamEdit.model_validate({"add_gaussians": [{"mean": [20, 80], "sigma": [9, 7], "weight": 4.0}]}))
+    sim.run(until_s=1.0)
+    new = sim.density
+    assert new is not old and isinstance(new, GaussianMixtureDensity) and new.n_components == 3
+    region = sim._region
+    assert new.antiderivative_table(tuple(shapely.bounds(region))) is not None, "the new density's table"
+    part = sim.partition
+    assert part is not None and part.n == 6
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(coverage, "_TABULATE", False)
+        total_new = partition([[50.0, 50.0]], region, new).masses.sum()
+        total_old = partition([[50.0, 50.0]], region, old).masses.sum()
+    assert part.masses.sum() == pytest.approx(total_new, rel=1e-10)
+    assert abs(total_new - total_old) > 100.0, "the edit added mass"
