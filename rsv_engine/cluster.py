@@ -8,9 +8,12 @@ import os
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["SCHEDULER_ENV", "dask_client"]
+__all__ = ["LOOPBACK_ANY_PORT", "SCHEDULER_ENV", "dask_client"]
 
 SCHEDULER_ENV = "RSV_DASK_SCHEDULER"  # address of an existing scheduler, e.g. tcp://10.0.0.5:8786
+# The scheduler's and workers' HTTP servers (health, metrics; the dashboard needs bokeh) bind 0.0.0.0:8787 by
+# default, even with the dashboard off: keep them on loopback, on free ports.
+LOOPBACK_ANY_PORT = "127.0.0.1:0"
 
 
 @contextlib.contextmanager
@@ -18,8 +21,8 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> 
     """A `distributed.Client`: to `scheduler` (or $RSV_DASK_SCHEDULER) if given, else to an embedded
     LocalCluster on 127.0.0.1 with `workers` single-threaded worker processes (default: one per core).
 
-    A simulation holds the GIL, so one thread per worker process; the embedded cluster has no dashboard (it
-    would need bokeh) and is closed with the context.
+    A simulation holds the GIL, so one thread per worker process; everything of the embedded cluster listens on
+    127.0.0.1 only, and it is closed with the context.
     """
     from distributed import Client, LocalCluster
 
@@ -35,8 +38,9 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> 
     # Quiet the cluster's start-up INFO lines on the CLI's stderr (warnings stay).
     for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core"):
         logging.getLogger(name).setLevel(logging.WARNING)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, scheduler_port=0, silence_logs=logging.WARNING)
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
+                           dashboard_address=LOOPBACK_ANY_PORT, worker_dashboard_address=LOOPBACK_ANY_PORT,
+                           silence_logs=logging.WARNING)
     client = Client(cluster)
     try:
         yield client

@@ -286,14 +286,16 @@ class DaskExecutor(_FileControlled):
             if self._client is None:
                 from distributed import Client, LocalCluster
 
-                from rsv_engine.cluster import SCHEDULER_ENV
+                from rsv_engine.cluster import LOOPBACK_ANY_PORT, SCHEDULER_ENV
 
                 address = self.scheduler or os.environ.get(SCHEDULER_ENV) or None
                 if address:
                     self._client = Client(address, timeout="20s")
                 else:
-                    self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                 host="127.0.0.1", dashboard_address=None, scheduler_port=0)
+                    self._cluster = LocalCluster(
+                        n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                        scheduler_port=0, dashboard_address=LOOPBACK_ANY_PORT,
+                        worker_dashboard_address=LOOPBACK_ANY_PORT)
                     self._client = Client(self._cluster)
             return self._client
 

@@ -41,11 +41,12 @@ def dask_cluster(tmp_path_factory):
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
     procs = [_spawn([str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                     "--no-dashboard"], logs / "scheduler.log")]
+                     "--no-dashboard", "--dashboard-address", "127.0.0.1:0"], logs / "scheduler.log")]
     try:
         for k in range(2):
             procs.append(_spawn([str(BIN / "dask"), "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
-                                 "--nworkers", "1", "--no-dashboard", "--name", f"w{k}"], logs / f"worker{k}.log"))
+                                 "--nworkers", "1", "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
+                                 "--name", f"w{k}"], logs / f"worker{k}.log"))
         from distributed import Client
 
         with Client(address, timeout="30s") as client:
