@@ -60,6 +60,7 @@ def test_review_of_a_live_run_and_its_edits(client: TestClient) -> None:
     """An active run is reviewed from a copy of its log; edits show up with their time; density at t follows."""
     run = start_run(client, speed=4.0, duration_s=120.0)
     rid = run["id"]
+    wait_for(lambda: client.get(f"/api/runs/{rid}").json()["sim_time_s"] > 1.0, 20, what="the run under way")
     hotspot = {"mean": [50, 50], "sigma": [9, 9], "weight": 3}
     r = client.patch(f"/api/runs/{rid}/params", json={"add_gaussians": [hotspot]})
     assert r.status_code == 200, r.text
@@ -72,6 +73,7 @@ def test_review_of_a_live_run_and_its_edits(client: TestClient) -> None:
     t_edit = s["edits"][0]["t_s"]
     before = client.get(f"/api/runs/{rid}/frame", params={"t": max(t_edit - 0.05, 0)}).json()
     after = client.get(f"/api/runs/{rid}/frame", params={"t": t_edit}).json()
+    assert t_edit > 1.0
     assert before["density"]["kind"] == "uniform" and after["density"]["kind"] == "gaussian_mixture"
     client.post(f"/api/runs/{rid}/stop")
     wait_status(client, rid, {"stopped"})
