@@ -10,13 +10,13 @@ import time
 import uuid
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 from rsv_engine.edits import EditError, ParamEdit
 from rsv_engine.scenario import Scenario
 from server.core.config import Settings
 from server.core.limits import limit_error, scenario_limit_errors
-from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunPublic
+from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunMode, RunPublic, RunStatus
 from server.runs.executor import DaskExecutor, Executor, ProcessExecutor, RunFuture, ThreadExecutor
 from server.runs.frames import KEPT_EVENTS
 from server.runs.live import LiveRun
@@ -101,6 +101,14 @@ def _metrics_from_summary(summary: dict[str, Any] | None, h: float | None = None
     for mode in ("COVER", "RETURN", "CHARGE", "LEAVE"):
         metrics[f"n_{mode.lower()}"] = sum(1 for m in modes if m == mode)
     return {k: v for k, v in metrics.items() if v is None or isinstance(v, int | float)}
+
+
+def _valid_record(rec: RunRecord) -> bool:
+    """Whether a decoded registry row has a status and mode the API knows (else it is skipped, with a warning)."""
+    if rec.status in get_args(RunStatus) and rec.mode in get_args(RunMode):
+        return True
+    log.warning("run %s skipped: its registry row has status %r, mode %r", rec.id, rec.status, rec.mode)
+    return False
 
 
 class RunManager:
@@ -213,7 +221,7 @@ class RunManager:
 
     def _record(self, run_id: str) -> RunRecord:
         rec = self.registry.get(self.check_id(run_id))
-        if rec is None:
+        if rec is None or not _valid_record(rec):
             raise RunNotFound("unknown run")
         return rec
 

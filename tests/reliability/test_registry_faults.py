@@ -191,7 +191,8 @@ def test_a_bad_row_is_skipped_from_the_list_with_a_warning(
         r = c.get("/api/runs")
         assert r.status_code == 200, r.text
         assert [x["id"] for x in r.json()["items"]] == ["e" * 32]
-        assert c.get(f"/api/runs/{bad_json}").status_code == 404
+        for rid in (bad_json, bad_date, bad_status):
+            assert c.get(f"/api/runs/{rid}").status_code == 404
     log = srv.log_path.read_text()
     for rid in (bad_json, bad_date, bad_status):
         assert rid in log and "skipped" in log, log[-2000:]

@@ -163,3 +163,35 @@ def test_a_key_holder_edits_the_run_from_the_3d_gui(keyed_server: ServerProcess)
             _send(ws, {"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": 3.0}})
             wait_for(lambda: c.get(f"/api/runs/{rid}").json()["speed"] == 3.0, timeout=20, what="speed edit")
         c.post(f"/api/runs/{rid}/stop")
+
+
+def test_viewer_tabs_are_capped_like_stream_clients(tmp_path: Path) -> None:
+    """RSV_MAX_WS_CLIENTS also bounds the 3D viewer's tabs (all runs together): the next one gets 429."""
+    from fastapi.testclient import TestClient
+    from rsv_server_testing import make_settings
+    from starlette.testclient import WebSocketDenialResponse
+
+    from server.main import create_app
+
+    settings = make_settings(tmp_path / "data", viser_enabled=True, viser_port=0, max_ws_clients=1)
+    with TestClient(create_app(settings)) as client:
+        with client.websocket_connect("/viser/", subprotocols=[PROTOCOL]) as first:
+            _send_bytes = msgspec.msgpack.encode({"type": "ViewerCameraMessage", "wxyz": (1.0, 0.0, 0.0, 0.0),
+                "position": (0.0, -50.0, 40.0), "fov": 1.0, "near": 0.01, "far": 1000.0, "image_height": 600,
+                "image_width": 800, "look_at": (0.0, 0.0, 0.0), "up_direction": (0.0, 0.0, 1.0)})  # fmt: skip
+            first.send_bytes(_send_bytes)
+            assert _decode(first.receive_bytes())  # viser talks through the proxy
+            with pytest.raises(WebSocketDenialResponse) as info:
+                with client.websocket_connect("/viser/", subprotocols=[PROTOCOL]):
+                    pass
+            assert info.value.status_code == 429
+
+        def reconnects() -> bool:  # the slot frees once the first relay has wound down
+            try:
+                with client.websocket_connect("/viser/", subprotocols=[PROTOCOL]) as again:
+                    again.send_bytes(_send_bytes)
+                    return bool(_decode(again.receive_bytes()))
+            except WebSocketDenialResponse:
+                return False
+
+        wait_for(reconnects, timeout=10, period=0.1, what="a free viewer slot")

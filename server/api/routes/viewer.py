@@ -108,15 +108,31 @@ async def viewer_ws(websocket: WebSocket, path: str) -> None:
     """viser's websocket (`/viser/run/<id>` opens a run), relayed both ways once the checks pass."""
     refused = _refusal(websocket.app.state.settings, websocket.headers, websocket.query_params)
     if refused is not None:
-        if "websocket.http.response" in websocket.scope.get("extensions", {}):
-            await websocket.send_denial_response(JSONResponse({"detail": refused[1]}, status_code=refused[0]))
-        else:
-            await websocket.close(code=CLOSE_POLICY, reason=refused[1])
+        await _deny(websocket, refused[0], refused[1], CLOSE_POLICY)
         return
     viewer = _viewer(websocket.app)
     if viewer is None:
         await websocket.close(code=CLOSE_UNAVAILABLE, reason="the 3D viewer is not running")
         return
+    state = websocket.app.state
+    if getattr(state, "viewer_sockets", 0) >= state.settings.max_ws_clients:
+        await _deny(websocket, 429, "too many 3D viewer tabs (RSV_MAX_WS_CLIENTS)", CLOSE_UNAVAILABLE)
+        return
+    state.viewer_sockets = getattr(state, "viewer_sockets", 0) + 1  # one event loop: no lock needed
+    try:
+        await _relay(websocket, viewer, path)
+    finally:
+        state.viewer_sockets -= 1
+
+
+async def _deny(websocket: WebSocket, status_code: int, detail: str, close_code: int) -> None:
+    if "websocket.http.response" in websocket.scope.get("extensions", {}):
+        await websocket.send_denial_response(JSONResponse({"detail": detail}, status_code=status_code))
+    else:
+        await websocket.close(code=close_code, reason=detail)
+
+
+async def _relay(websocket: WebSocket, viewer: Any, path: str) -> None:
     subprotocols = [p.strip() for p in websocket.scope.get("subprotocols", []) if p.strip()]
     try:
         upstream = await connect(
