@@ -128,3 +128,20 @@ def test_pareto_front_of_availability_against_boats():
     boats = np.array([2, 2, 3, 4, 4, 5])
     avail = np.array([0.5, 0.7, 0.6, 0.9, np.nan, 0.85])
     assert pareto_front(boats, avail).tolist() == [1, 3]
+
+
+def test_a_failed_run_keeps_its_log_and_traceback_and_the_others_run(tmp_path):
+    spec = _spec([{"path": "gains.control.k1", "values": [1.0, 1e9]}])  # 1e9: the closed loop blows up at once
+    points = expand(spec, get_preset("paper"))
+    with ThreadPoolExecutor(2) as pool:
+        records = run_sweep(points, tmp_path, pool=pool, logs="failed")
+    assert [r["status"] for r in records] == ["ok", "failed"]
+    ok, bad = (tmp_path / "runs" / p.key for p in points)
+    assert (ok / "summary.json").exists() and not (ok / "run.mcap").exists()
+    assert "non-finite state" in (bad / "error.txt").read_text()
+    from rsv_engine.logfile import log_info
+
+    assert log_info(bad / "run.mcap")["t_end_s"] < 1.0  # the re-run with the recorder, up to the failure
+    rows = result_rows(points, records)
+    assert rows[1]["status"] == "failed" and "non-finite" in rows[1]["error"]
+    assert rows[1]["availability"] is not None  # the metrics over the time reached
