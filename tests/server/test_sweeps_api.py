@@ -90,16 +90,22 @@ def test_a_sweep_runs_on_dask_and_its_rows_reopen_as_identical_runs(dask_server)
         assert sid in [i["id"] for i in listed["items"]]
 
 
-def test_delete_cancels_outstanding_runs_then_removes_the_sweep(dask_server):
+def test_delete_cancels_outstanding_runs_resume_finishes_them_then_delete_removes(dask_server):
     with dask_server.client() as c:
-        r = c.post("/api/sweeps", json=_sweep([{"path": "seed", "values": list(range(8))}], duration_s=12.0))
+        r = c.post("/api/sweeps", json=_sweep([{"path": "seed", "values": list(range(6))}], duration_s=4.0))
         sid = r.json()["id"]
         wait_for(lambda: c.get(f"/api/sweeps/{sid}").json()["done"] >= 1, 60, what="a first run")
         s = c.delete(f"/api/sweeps/{sid}")
         assert s.status_code == 200 and s.json()["status"] == "cancelled", s.text
-        assert s.json()["done"] < 8
+        assert s.json()["done"] < 6
         rows = c.get(f"/api/sweeps/{sid}/results").json()
         assert "cancelled" in {r["status"] for r in rows} and "ok" in {r["status"] for r in rows}
+        kept = {r["key"] for r in rows if r["status"] == "ok"}
+        assert c.post(f"/api/sweeps/{sid}/resume").status_code == 200
+        s = _ended(c, sid)
+        assert (s["status"], s["done"], s["failed"]) == ("finished", 6, 0), s
+        rows = c.get(f"/api/sweeps/{sid}/results").json()
+        assert {r["status"] for r in rows} == {"ok"} and kept <= {r["key"] for r in rows}
         assert c.delete(f"/api/sweeps/{sid}").status_code == 204
         assert c.get(f"/api/sweeps/{sid}").status_code == 404
 
