@@ -131,7 +131,7 @@ def test_pareto_front_of_availability_against_boats():
 
 
 def test_a_failed_run_keeps_its_log_and_traceback_and_the_others_run(tmp_path):
-    spec = _spec([{"path": "gains.control.k1", "values": [1.0, 1e9]}])  # 1e9: the closed loop blows up at once
+    spec = _spec([{"path": "gains.control.k1", "values": [1.0, 1e6]}])  # 1e6: the closed loop blows up at once
     points = expand(spec, get_preset("paper"))
     with ThreadPoolExecutor(2) as pool:
         records = run_sweep(points, tmp_path, pool=pool, logs="failed")
