@@ -25,8 +25,9 @@ BoolArrayT = npt.NDArray[np.bool_]
 class EnergyBarrier:
     """h_en = E - E_min - eps(p), eps(p) = E_res + (K_dis / v_ret) max(|p - p_b| - d_ch, 0) [reading, SPEC 5].
 
-    eps is the reserve plus the drain of travelling home at v_ret. h_cn = E_max - E has no gradient in p and
-    is enforced by the mode logic (leave when full).
+    eps is the reserve plus the drain of travelling home at v_ret. [reading] h_cn = E_max - E (the printed
+    h_cn is unrecoverable; this is the barrier of E_max - E > 0); it has no gradient in p, so the QP
+    constraint is written for h_en and h_cn is enforced by the mode logic (leave when full). METHOD M5.
 
     [reading] Geodesic eps (real waters): the distance home is the length of the shortest path in the water
     shrunk by the clearance, |p - anchor| + offset with anchor = the path's first vertex and offset = the rest
@@ -65,6 +66,9 @@ class EnergyBarrier:
 
 def project_single_constraint(q_c: FloatArray, n: FloatArray, bound: FloatArray) -> FloatArray:
     """argmin |q - q_c|^2 s.t. n . q <= bound, per row: q = q_c - lambda n (exact; SPEC 5).
+
+    [reading] eq. (5) prints the objective ||q_i - q*||^2 (the vehicle's current velocity), which keeps a
+    vehicle at rest forever; the filter stays close to the nominal guidance q_c of (4). METHOD M5.
 
     q_c, n (N, 2), bound (N,) = E' + alpha h_en. Rows with n = 0 (inside the disk) are unconstrained.
     """

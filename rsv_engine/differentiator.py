@@ -24,6 +24,7 @@ def td_rates(
     """(x_hat', x_dot_hat') for arrays (N,).
 
     x_hat' = x_dot_hat - k1 sig^{1-1/k3}(x_hat - x_c), x_dot_hat' = -k2 sig^{1-2/k3}(x_hat - x_c).
+    [reading] (METHOD M8) in the error system (9), e^d = U_d - U_c' and the stray factor U_di is dropped.
     `sig_terms` (2, N) may be passed precomputed (the simulation stacks all sig terms of a step).
     """
     if sig_terms is None:

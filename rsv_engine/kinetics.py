@@ -26,6 +26,10 @@ def kinetic_law(
     Used for tau_u (x = U, gains k1, k2) and tau_r (x = r, gains k3, k4); the simulation runs both channels
     as one (2, N) array with (2, 1) columns for mass and gains. The command's derivative is the tracking
     differentiator's estimate, so no numerical differentiation of the guidance is needed.
+
+    [reading] (METHOD M10) eq. (13) prints d/dt U_c_hat; we feed the TD's derivative state U_d (its estimate of
+    U_c'), which differs by -k1 sig^{1-1/k3}(U_c_hat - U_c): that term would carry the raw, step-held command
+    (jumping at each QP / CVT update) straight into the force.
     """
     if sig_terms is None:
         sig_terms = sig_stack(x - x_c_hat, control_exponents(a, b))

@@ -426,6 +426,8 @@ class Simulation:
                                  f"{Mode(modes[i]).name} at E = {energy[i]:.1f} mV"))
             self._dock_transitions(self.modes, modes, h_en, energy)
             self.modes = modes
+            # [reading] the active set (METHOD M3): the paper partitions among all vehicles; a boat going
+            # home or charging (RETURN, CHARGE) leaves its cell to the others.
             active = (modes == Mode.COVER) | (modes == Mode.LEAVE)
             if np.any(active != self.active):
                 self.active = active
@@ -460,6 +462,7 @@ class Simulation:
         # (K_dis + alpha |h_en|) / |grad eps| m/s; bound it by what a boat can do. Inactive in the paper run.
         q_star = saturate_norm(q_star, g.max_speed_m_per_s)
         cpsi, spsi = np.cos(psi), np.sin(psi)
+        # [reading] U_c of (5) clamped at 0 (METHOD M5): a boat facing away from q* stops and turns, never reverses.
         U_c = np.maximum(0.0, q_star[:, 0] * cpsi + q_star[:, 1] * spsi)
         # Yaw guidance (6).
         self._psi_c = course_command(q_star, self._psi_c, hold_speed_m_per_s=g.heading_hold_speed_m_per_s)
