@@ -1012,8 +1012,7 @@ def _table_pass_py(
     Each edge in pieces of at most PIECE_SIGMA (sig_x, sig_y), Gauss-Legendre rule by piece length
     (`_rule_of`: limits (R,), taus, wts (R, 8), npts (R,)). An edge with a partner (the same edge reversed
     in the neighbouring cell, `partner` (M,)) is evaluated once for both cells: G does not depend on the
-    site, only the site-relative combination does. coefs: `AntiderivativeTable.coefs` with the last two
-    axes swapped and merged, (ny, nx, D + 1 (x index), 3 (D + 1) (function, y index))."""
+    site, only the site-relative combination does. coefs: `AntiderivativeTable.coefs`."""
     ny, nx, d1 = coefs.shape[0], coefs.shape[1], coefs.shape[2]
     m3 = coefs.shape[3]
     n_rules = limits.size
@@ -1150,7 +1149,7 @@ def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTa
             cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites,
             float(table.sigma_min[0]), float(table.sigma_min[1]), _RULE_LIMITS, _TAUS, _WTS, _NPTS,
             float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
-            table.coefs_x_major, out,
+            table.coefs, out,
         )
     return out[0], out[1], out[2], out[3]
 

@@ -9,6 +9,7 @@ from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
+from scipy.fft import dct
 from scipy.special import erf
 
 from rsv_engine.scenario import DensitySpec
@@ -25,12 +26,13 @@ _EVAL_CHUNK_ELEMENTS = 1 << 20
 # narrowest tabulated bump: measured worst error 1.6e-13 of the peak for a Gaussian, erf, x g and x^2 g.
 TABLE_TILE_SIGMA = 0.5
 TABLE_DEGREE = 10
-# A bump so narrow against the box that the table would need more tiles than this stays in closed form.
-TABLE_MAX_TILES = 2048
-_TABLES_PER_DENSITY = 4  # boxes (region bounds) remembered per density object
+# A bump so narrow against the box that the table would need more tiles than this stays in closed form
+# (4096 tiles: 12 MB, sigma >= 1/32 of the box; narrower bumps reach few cells, where the windowed closed
+# form is cheap).
+TABLE_MAX_TILES = 4096
+_TABLES_PER_DENSITY = 2  # boxes (region bounds) remembered per density object
 _CHEB_K = np.arange(TABLE_DEGREE + 1)
 _CHEB_NODES = np.cos(np.pi * (_CHEB_K + 0.5) / (TABLE_DEGREE + 1))  # in [-1, 1], first kind
-_CHEB_INV = np.linalg.inv(np.polynomial.chebyshev.chebvander(_CHEB_NODES, TABLE_DEGREE))
 _SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 
 
@@ -180,11 +182,9 @@ class AntiderivativeTable:
     tile: FloatArray
     """Tile sides (hx, hy) in m. Shape (2,)."""
     coefs: FloatArray
-    """Chebyshev coefficients c[iy, ix, f, i, j] of G_f on tile (ix, iy): G_f = sum c T_i(eta) T_j(xi), with
-    xi, eta in [-1, 1] across the tile. Shape (ny, nx, 3, D + 1, D + 1), D = TABLE_DEGREE."""
-    coefs_x_major: FloatArray
-    """The same coefficients laid out for the compiled pass: c[iy, ix, j, f (D + 1) + i]. Shape
-    (ny, nx, D + 1, 3 (D + 1))."""
+    """Chebyshev coefficients of G_f on tile (ix, iy): G_f = sum_{i, j} c[iy, ix, j, f (D + 1) + i] T_i(eta)
+    T_j(xi), xi, eta in [-1, 1] across the tile (x index first: the compiled pass sums over j innermost
+    with contiguous (f, i)). Shape (ny, nx, D + 1, 3 (D + 1)), D = TABLE_DEGREE."""
     components: IntArray
     """Indices of the tabulated bumps in the mixture. Shape (K_t,)."""
     sigma_min: FloatArray
@@ -201,7 +201,8 @@ class AntiderivativeTable:
         iy = np.clip(np.floor(fy).astype(np.intp), 0, ny - 1)
         tx = np.polynomial.chebyshev.chebvander(2.0 * (fx - ix) - 1.0, TABLE_DEGREE)  # (M, D + 1)
         ty = np.polynomial.chebyshev.chebvander(2.0 * (fy - iy) - 1.0, TABLE_DEGREE)
-        return np.einsum("mfij,mi,mj->fm", self.coefs[iy, ix], ty, tx)
+        c = self.coefs[iy, ix].reshape(xs.size, TABLE_DEGREE + 1, 3, TABLE_DEGREE + 1)  # (M, j, f, i)
+        return np.einsum("mjfi,mi,mj->fm", c, ty, tx)
 
 
 def _bump_x_integrals(
@@ -253,7 +254,12 @@ def _build_table(
         xs.ravel(), ys.ravel(), xmin, density.means[comps], density.sigmas[comps], density.weights[comps]
     )  # (3, ny * (D+1), nx * (D+1))
     vals = vals.reshape(3, ny, d1, nx, d1).transpose(0, 1, 3, 2, 4)  # [f, iy, ix, i (y node), j (x node)]
-    coefs = np.einsum("ai,fyxij,bj->yxfab", _CHEB_INV, vals, _CHEB_INV, optimize=True)
+    # Chebyshev coefficients from values at first-kind nodes: a DCT-II along each node axis (pocketfft,
+    # single-threaded: a BLAS product here slowed to seconds when BLAS threads met a loaded machine).
+    coefs = dct(dct(vals, type=2, axis=-1), type=2, axis=-2) / (d1 * d1)
+    coefs[..., 0, :] *= 0.5
+    coefs[..., :, 0] *= 0.5
+    coefs = coefs.transpose(1, 2, 4, 0, 3)  # [f, iy, ix, i, j] -> [iy, ix, j, f, i]
     others = np.setdiff1d(np.arange(density.n_components), comps)
     rest = None
     if others.size:
@@ -266,8 +272,7 @@ def _build_table(
     return AntiderivativeTable(
         origin=np.array([xmin, ymin]),
         tile=h,
-        coefs=np.ascontiguousarray(coefs),
-        coefs_x_major=np.ascontiguousarray(coefs.transpose(0, 1, 4, 2, 3).reshape(ny, nx, d1, 3 * d1)),
+        coefs=np.ascontiguousarray(coefs).reshape(ny, nx, d1, 3 * d1),
         components=comps,
         sigma_min=sigma_min,
         rest=rest,
