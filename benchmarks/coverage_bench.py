@@ -2,8 +2,9 @@
 on a square and on the same square with three islands, against a bare shapely Voronoi baseline.
 
 The mixture columns use the tabulated antiderivatives (built once per density object, outside the timing,
-as a live density edit does once); `closed32` is the closed form the table replaced, for reference, and
-`c_err/L` the largest distance between their K = 32 centroids over the region's side.
+as a live density edit does once); `K32n` has 32 bumps of sigma = side/30 (finer tiles, more Gauss points);
+`closed32` is the closed form the table replaced, for reference, and `c_err/L` the largest distance between
+their K = 32 centroids over the region's side.
 The baseline is what a plain implementation would do per CVT update: `shapely.voronoi_polygons`, the
 intersection of every cell with the region and `.centroid` of each cell (uniform density only, no masses or
 costs). Times are medians of the CPU time of this thread in ms (a loaded machine inflates wall time much
@@ -80,12 +81,12 @@ def _closed_form(fn: Callable[[], object]) -> Callable[[], object]:
     return run
 
 
-def _mixture(rng: np.random.Generator, k: int) -> GaussianMixtureDensity:
-    """k bumps of sigma = size/10 and peak 1..4 over a floor of 0.1 (as `presets.random_fleet`)."""
+def _mixture(rng: np.random.Generator, k: int, sigma_m: float = SIZE_M / 10) -> GaussianMixtureDensity:
+    """k bumps of sigma = size/10 (default) and peak 1..4 over a floor of 0.1 (as `presets.random_fleet`)."""
     return GaussianMixtureDensity(
         floor=0.1,
         means=rng.uniform(0.1 * SIZE_M, 0.9 * SIZE_M, size=(k, 2)),
-        sigmas=np.full((k, 2), SIZE_M / 10),
+        sigmas=np.full((k, 2), sigma_m),
         weights=rng.uniform(1.0, 4.0, size=k),
     )
 
@@ -103,6 +104,7 @@ def coverage_table(sizes: tuple[int, ...] = SIZES, seed: int = 0) -> list[dict[s
     coverage.warm_up()
     rng = np.random.default_rng(seed)
     uniform, mix8, mix32 = UniformDensity(floor=1.0), _mixture(rng, 8), _mixture(rng, 32)
+    narrow32 = _mixture(rng, 32, sigma_m=SIZE_M / 30)
     rows: list[dict[str, float | int | str]] = []
     for islands in (False, True):
         region = _water(islands)
@@ -118,6 +120,7 @@ def coverage_table(sizes: tuple[int, ...] = SIZES, seed: int = 0) -> list[dict[s
                     "uniform": functools.partial(_part, pts, region, uniform),
                     "K=8": functools.partial(_part, pts, region, mix8),
                     "K=32": functools.partial(_part, pts, region, mix32),
+                    "K32n": functools.partial(_part, pts, region, narrow32),
                     "closed32": _closed_form(functools.partial(_part, pts, region, mix32)),
                     "shapely": functools.partial(shapely_baseline, pts, region),
                 }
@@ -134,6 +137,7 @@ def coverage_table(sizes: tuple[int, ...] = SIZES, seed: int = 0) -> list[dict[s
                     "K=32": t["K=32"],
                     "K8/unif": t["K=8"] / t["uniform"],
                     "K32/unif": t["K=32"] / t["uniform"],
+                    "K32n/unif": t["K32n"] / t["uniform"],
                     "closed32": t["closed32"],
                     "shapely": t["shapely"],
                     "c_err/L": err,
