@@ -1,5 +1,8 @@
 """Fuzz every numeric field of POST /api/runs and PATCH /params with NaN, +-Infinity, +-1e308 and 1e999.
 
+The fields are walked from a preset's JSON (plus a region with a hole and the request's own fields), so fields
+added to the schema later are fuzzed without touching this test; ParamEdit's template must list every field.
+
 Against a real `rsv serve` on 127.0.0.1, over ONE keep-alive connection (http.client: the test sees a reconnect as a
 new local port): every answer is a 4xx with a valid JSON body (no NaN) naming the field, the connection survives,
 a rejected POST starts nothing, and the runs recorded before the fuzz keep their logs and summaries.
@@ -128,9 +131,8 @@ def _wait_ended(conn: Conn, run_id: str) -> dict[str, Any]:
     return wait_for(ended, 60.0, period=0.1, what="run end")
 
 
-# HUGE joins once every existing field has its physical range (harden-engine, issue 9 item 1).
-@pytest.mark.parametrize("values", [NON_FINITE], ids=["non_finite"])
-def test_fuzz_every_numeric_field(server: ServerProcess, values: list[str]) -> None:
+def test_fuzz_every_numeric_field(server: ServerProcess) -> None:
+    values = NON_FINITE + HUGE
     conn = Conn(server.port)
     scenario = base_scenario()
     # Recorded before the fuzz: a finished batch run (log + summary) and an active live run (the PATCH target).
@@ -168,9 +170,17 @@ def test_fuzz_every_numeric_field(server: ServerProcess, values: list[str]) -> N
     create = {"scenario": scenario, "mode": "live", "speed": 1.0, "duration_s": 5.0}
     paths = [["scenario", *p] for p in numeric_paths(scenario)] + [["speed"], ["duration_s"]]
     assert len(paths) > 80
-    for path in paths:
+    # The region as exterior + holes too (the same scenario with an island away from boats, docks and bumps).
+    hole = [[80, 10], [90, 10], [90, 20], [80, 20]]
+    island = {**scenario, "region": {"exterior": scenario["region"], "holes": [hole]}}
+    status, data = conn.request("POST", "/api/runs", json.dumps({**create, "scenario": island, "mode": "bogus"}))
+    assert status == 422 and [d["loc"] for d in data["detail"]] == [["body", "mode"]], data  # the island is valid
+    with_island = {**create, "scenario": island}
+    bodies = [(create, path) for path in paths]
+    bodies += [(with_island, ["scenario", "region", *p]) for p in numeric_paths(island["region"])]
+    for body, path in bodies:
         for raw in values:
-            status, data = conn.request("POST", "/api/runs", with_raw(create, path, raw))
+            status, data = conn.request("POST", "/api/runs", with_raw(body, path, raw))
             n_requests += 1
             what = "POST " + ".".join(map(str, path))
             if 200 <= status < 300:  # a gap: the run started, take it away again
