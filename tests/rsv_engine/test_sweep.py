@@ -46,17 +46,19 @@ def test_grid_is_the_product_of_the_axes_over_any_path():
 
 
 def test_fleet_size_keeps_the_first_boats_and_places_the_others_in_the_water():
-    base = get_preset("harbour")  # non-convex: an L-shaped basin
+    base = get_preset("harbour")  # non-convex water
     spec = parse_sweep({"base": {"preset": "harbour"}, "axes": [{"path": "vehicles.count", "values": [3, 12]}]})
     small, big = (p.scenario for p in expand(spec, base))
     assert [v.id for v in small.vehicles] == ["rsv1", "rsv2", "rsv3"]
-    assert big.vehicles[:6] == base.vehicles and len(big.vehicles) == 12
+    n0 = len(base.vehicles)
+    assert n0 < 12 and big.vehicles[:n0] == base.vehicles and len(big.vehicles) == 12
     water = base.polygon().buffer(-base.clearance_m)
     pos = np.array([v.position for v in big.vehicles])
     assert shapely.contains_xy(water, pos[:, 0], pos[:, 1]).all()
     gaps = np.linalg.norm(pos[:, None] - pos[None], axis=2) + np.eye(12) * 1e9
     assert gaps.min() > 5.0  # spread out, not stacked
-    assert [v.station for v in big.vehicles[6:]] == ["dock_a", "dock_b"] * 3  # round robin over the docks
+    docks = [st.id for st in base.stations]
+    assert [v.station for v in big.vehicles[n0:]] == [docks[j % len(docks)] for j in range(n0, 12)]  # round robin
     # Deterministic: the same sweep places the same boats.
     assert expand(spec, base)[1].scenario == big
 
@@ -126,3 +128,20 @@ def test_pareto_front_of_availability_against_boats():
     boats = np.array([2, 2, 3, 4, 4, 5])
     avail = np.array([0.5, 0.7, 0.6, 0.9, np.nan, 0.85])
     assert pareto_front(boats, avail).tolist() == [1, 3]
+
+
+def test_a_failed_run_keeps_its_log_and_traceback_and_the_others_run(tmp_path):
+    spec = _spec([{"path": "gains.control.k1", "values": [1.0, 1e6]}])  # 1e6: the closed loop blows up at once
+    points = expand(spec, get_preset("paper"))
+    with ThreadPoolExecutor(2) as pool:
+        records = run_sweep(points, tmp_path, pool=pool, logs="failed")
+    assert [r["status"] for r in records] == ["ok", "failed"]
+    ok, bad = (tmp_path / "runs" / p.key for p in points)
+    assert (ok / "summary.json").exists() and not (ok / "run.mcap").exists()
+    assert "non-finite state" in (bad / "error.txt").read_text()
+    from rsv_engine.logfile import log_info
+
+    assert log_info(bad / "run.mcap")["t_end_s"] < 1.0  # the re-run with the recorder, up to the failure
+    rows = result_rows(points, records)
+    assert rows[1]["status"] == "failed" and "non-finite" in rows[1]["error"]
+    assert rows[1]["availability"] is not None  # the metrics over the time reached
