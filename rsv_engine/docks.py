@@ -44,6 +44,8 @@ class Docks:
         self.admitted: list[set[int]] = [set() for _ in range(len(self.station_xy))]
         self.queue: list[list[int]] = [[] for _ in range(len(self.station_xy))]
         self.queued = np.zeros(n, dtype=bool)
+        self.holds = np.zeros(n, dtype=bool)  # holds a place at its dock (admitted)
+        self._n_admitted = np.zeros(len(self.station_xy), dtype=np.intp)
         self._slot = np.full(n, -1, dtype=np.intp)
         self.hold_points = [self._holding_points(k, water, d_safe_m) for k in range(len(self.station_xy))]
 
@@ -84,7 +86,7 @@ class Docks:
         if i in self.admitted[k]:
             return True
         if len(self.admitted[k]) < self.capacity[k] and not self.queue[k]:
-            self.admitted[k].add(i)
+            self._admit(k, i)
             return True
         self.queue[k].append(i)
         self.queued[i] = True
@@ -96,15 +98,28 @@ class Docks:
         """Boat i has left its dock: free its place, admit queued boats (smallest margin first); returns them."""
         k = int(self.home[i])
         self.admitted[k].discard(i)
+        self.holds[i] = False
+        self._n_admitted[k] = len(self.admitted[k])
         out = []
         while self.queue[k] and len(self.admitted[k]) < self.capacity[k]:
             j = min(self.queue[k], key=lambda b: (float(margin_mv[b]), b))
             self.queue[k].remove(j)
             self.queued[j] = False
             self._slot[j] = -1
-            self.admitted[k].add(j)
+            self._admit(k, j)
             out.append(j)
         return out
+
+    def _admit(self, k: int, i: int) -> None:
+        self.admitted[k].add(i)
+        self.holds[i] = True
+        self._n_admitted[k] = len(self.admitted[k])
+
+    def may_charge(self) -> BoolArray:
+        """(N,) whether each boat would charge in its dock's disk: it holds a place there, or the dock has a
+        free one and nobody waiting (a boat passing through a full dock does not charge)."""
+        free = (self._n_admitted < self.capacity) & np.array([not q for q in self.queue])
+        return self.holds | free[self.home]
 
     def move_station(self, k: int, xy: FloatArray, radius_m: float, water: Water, d_safe_m: float) -> None:
         """A live edit moved or resized dock k."""

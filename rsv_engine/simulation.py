@@ -400,8 +400,8 @@ class Simulation:
         energy = z[ENERGY]
         beta, _ = course(z[SURGE], z[SWAY])
         psi = z[PSI_B] + beta
-        # A boat queued at a busy dock neither charges nor switches to CHARGE (it waits outside the disk).
-        inside = inside_station(p, self._station, self._radius) & ~self.docks.queued
+        # A boat queued at a busy dock, or passing through a full one, neither charges nor switches to CHARGE.
+        inside = inside_station(p, self._station, self._radius) & self.docks.may_charge()
         e_dot = energy_rate(
             energy, inside, e_max_mv=self.battery.e_max_mv, discharge_mv_per_s=self.battery.discharge_mv_per_s,
             charge_mv_per_s=self.battery.charge_mv_per_s,

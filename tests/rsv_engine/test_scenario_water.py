@@ -195,3 +195,13 @@ def test_export_geojson_needs_an_origin_for_a_metric_scenario(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--origin" in err
     assert main(["export-geojson", str(path), "--origin", "10.0,59.0"]) == 0
+
+
+def test_the_service_names_the_ring_in_the_422_loc():
+    from server.api.errors import clean_errors
+
+    bad = lake(region={"exterior": SQUARE, "holes": [ISLAND, [[50, 50], [70, 50], [70, 70], [50, 70]]]})
+    with pytest.raises(ValidationError) as info:
+        Scenario.model_validate(bad)
+    err = clean_errors(info.value.errors(), prefix=("body", "scenario"))[0]
+    assert err["loc"] == ["body", "scenario", "region", "holes", 1]

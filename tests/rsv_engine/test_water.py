@@ -196,7 +196,9 @@ def test_queue_order_is_the_smallest_energy_margin_first():
     w = Water(Polygon(SQUARE), clearance_m=2.0)
     docks = Docks(np.array([[5.0, 50.0]]), np.array([1.5]), np.array([1]), np.zeros(4, dtype=np.intp), water=w,
                   d_safe_m=2.0)
+    assert docks.may_charge().all()  # an empty dock: anyone in its disk charges (the paper)
     assert docks.request(0) and not docks.request(1) and not docks.request(2) and not docks.request(3)
+    assert docks.may_charge().tolist() == [True, False, False, False]  # the queue waits, passers-by too
     hold = docks.goals()[1:]
     assert (np.hypot(*(hold - [5.0, 50.0]).T) > 1.5).all() and len({tuple(h) for h in hold.tolist()}) == 3
     assert (shapely.distance(shapely.points(hold), Polygon(SQUARE).exterior) >= 2.0).all()
