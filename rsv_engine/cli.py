@@ -305,6 +305,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RunFailed as exc:
         print(f"rsv {args.command}: {exc}", file=sys.stderr)
         return 1
+    except RecursionError:  # a hostile input (JSON nested 100 000 deep) reaching any subcommand's parser
+        print(f"rsv {args.command}: error: input nested too deeply to be read", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"rsv {args.command}: interrupted", file=sys.stderr)
         return 130

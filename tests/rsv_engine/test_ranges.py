@@ -180,6 +180,8 @@ def test_cli_refuses_hostile_files_with_one_line_and_exit_2(tmp_path: Path):
     assert "UTF-8" in one_line_exit_2("simulate", str(tmp_path / "latin1.json"), "--out", str(tmp_path / "o"))
     (tmp_path / "nan.json").write_text(json.dumps(set_path(data, ("gains", "observer", "k1"), math.nan)))
     assert "gains.observer.k1" in one_line_exit_2("simulate", str(tmp_path / "nan.json"), "--out", str(tmp_path))
+    # Every subcommand that reads a file, whoever wrote its parser (RecursionError is caught for all).
+    assert "nested" in one_line_exit_2("sweep", str(tmp_path / "nested.json"), "--out", str(tmp_path / "s"))
     for bad_log in ("huge.json", "nested.json", "latin1.json"):
         one_line_exit_2("replay", str(tmp_path / bad_log), "--out", str(tmp_path / "r"))
         one_line_exit_2("log", "info", str(tmp_path / bad_log))
