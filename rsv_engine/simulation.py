@@ -482,9 +482,9 @@ class Simulation:
         k4, _ = self._rates(z + dt * k3, tw2, cmd, e_dot)
         z_new = z + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
         np.minimum(z_new[ENERGY], self.battery.e_max_mv, out=z_new[ENERGY])
-        # Every step, before anything is committed, so observers never see a non-finite state. One sum is
-        # the cheap test (any NaN/inf makes it non-finite; an overflow to inf of finite values is a blow-up too).
-        if not (np.isfinite(z_new.sum()) and np.isfinite(tau.sum())):
+        # Every step, before anything is committed, so observers never see a non-finite state (~2-4 us of a
+        # ~700 us paper step).
+        if not (np.isfinite(z_new).all() and np.isfinite(tau).all()):
             self._fail_non_finite(z_new, tau)
         self._tau_u, self._tau_r = tau[0], tau[1]
         if self.step_index % MONITOR_EVERY_STEPS == 0:
