@@ -145,3 +145,19 @@ def test_a_failed_run_keeps_its_log_and_traceback_and_the_others_run(tmp_path):
     rows = result_rows(points, records)
     assert rows[1]["status"] == "failed" and "non-finite" in rows[1]["error"]
     assert rows[1]["availability"] is not None  # the metrics over the time reached
+
+
+def test_base_from_a_file_relative_to_the_sweep_and_inline(tmp_path):
+    from rsv_engine.sweep import resolve_base
+
+    (tmp_path / "base.json").write_text(get_preset("harbour").model_dump_json())
+    spec = parse_sweep({"base": {"file": "base.json"}, "axes": [{"path": "seed", "values": [0]}]})
+    assert resolve_base(spec, base_dir=tmp_path) == get_preset("harbour")
+    axes = [{"path": "seed", "values": [0]}]
+    inline = parse_sweep({"base": {"scenario": {"region": [[0, 0], [1, 0]]}}, "axes": axes})
+    with pytest.raises(SweepError) as err:
+        resolve_base(inline)
+    assert err.value.field == "base.scenario"
+    with pytest.raises(SweepError) as err:
+        parse_sweep({"base": {"preset": "paper", "file": "x.json"}, "axes": [{"path": "seed", "values": [0]}]})
+    assert "exactly one" in str(err.value)
