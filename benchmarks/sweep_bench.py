@@ -78,6 +78,9 @@ def main() -> int:
         wall, per_run, up = on_dask(points, w)
         rows.append((w, wall, per_run, up))
         print(f"  {w} worker(s): {wall:.1f} s", flush=True)
+    after = in_process(args.duration, args.reps)
+    print(f"in-process again: {after:.2f} s per run (the load changes: the reference is their mean)", flush=True)
+    ref = (ref + after) / 2
     w1 = rows[0][1]
     print()
     print(f"{'workers':>7} {'wall s':>8} {'runs/min':>9} {'scaling':>8} {'per-run s':>10} {'in-worker s':>12} "

@@ -24,6 +24,7 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> 
     A simulation holds the GIL, so one thread per worker process; everything of the embedded cluster listens on
     127.0.0.1 only, and it is closed with the context.
     """
+    import dask
     from distributed import Client, LocalCluster
 
     address = scheduler or os.environ.get(SCHEDULER_ENV) or None
@@ -38,9 +39,14 @@ def dask_client(scheduler: str | None = None, *, workers: int | None = None) -> 
     # Quiet the cluster's start-up INFO lines on the CLI's stderr (warnings stay).
     for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core"):
         logging.getLogger(name).setLevel(logging.WARNING)
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1", scheduler_port=0,
-                           dashboard_address=LOOPBACK_ANY_PORT, worker_dashboard_address=LOOPBACK_ANY_PORT,
-                           silence_logs=logging.WARNING)
+    # The workers' statistical profiler samples every thread's stack every 10 ms: ~10 % of a pure-Python
+    # simulation measured on one run (1.97 s vs 1.74 s); off for the embedded cluster (for `dask worker`:
+    # DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False).
+    with dask.config.set({"distributed.worker.profile.enabled": False}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               scheduler_port=0,
+                               dashboard_address=LOOPBACK_ANY_PORT, worker_dashboard_address=LOOPBACK_ANY_PORT,
+                               silence_logs=logging.WARNING)
     client = Client(cluster)
     try:
         yield client

@@ -292,10 +292,13 @@ class DaskExecutor(_FileControlled):
                 if address:
                     self._client = Client(address, timeout="20s")
                 else:
-                    self._cluster = LocalCluster(
-                        n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                        scheduler_port=0, dashboard_address=LOOPBACK_ANY_PORT,
-                        worker_dashboard_address=LOOPBACK_ANY_PORT)
+                    import dask
+
+                    with dask.config.set({"distributed.worker.profile.enabled": False}):  # see cluster.py
+                        self._cluster = LocalCluster(
+                            n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                            scheduler_port=0, dashboard_address=LOOPBACK_ANY_PORT,
+                            worker_dashboard_address=LOOPBACK_ANY_PORT)
                     self._client = Client(self._cluster)
             return self._client
 
