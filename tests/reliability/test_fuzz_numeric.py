@@ -1,4 +1,4 @@
-"""Fuzz every numeric field of POST /api/runs and PATCH /params with NaN, +-Infinity, +-1e308 and 1e999.
+"""Fuzz every numeric field of POST /api/runs and PATCH /params with NaN, Infinity, 1e999 and +-1e308.
 
 The fields are walked from a preset's JSON (plus a region with a hole and the request's own fields), so fields
 added to the schema later are fuzzed without touching this test; ParamEdit's template must list every field.
@@ -22,7 +22,7 @@ from rsv_engine.edits import ParamEdit, StationEdit
 from rsv_engine.presets import get_preset
 
 # Raw JSON text spliced in for the field ("NaN"/"Infinity" are not JSON, Python's parser takes them; 1e999 overflows).
-NON_FINITE = ["NaN", "Infinity", "-Infinity", "1e999"]
+NON_FINITE = ["NaN", "Infinity", "1e999"]  # -Infinity takes the path of Infinity (tests/server/test_error_bodies.py)
 HUGE = ["1e308", "-1e308"]
 SENTINEL = "__fuzz__"
 
