@@ -153,6 +153,9 @@ class _Region:
     edge_lo: FloatArray  # (B, 2) lower corner of the bounding box of each boundary edge (all rings)
     edge_hi: FloatArray  # (B, 2) upper corner
     edge_array: FloatArray  # (E, 4) `edges` as an array, for the compiled clipping
+    exterior_edges: FloatArray  # (E, 4) (qx, qy, ex, ey) of a convex exterior ring around holes, else (0, 4)
+    hole_lo: FloatArray  # (H, 2) lower corner of the bounding box of each hole edge
+    hole_hi: FloatArray  # (H, 2) upper corner
     bounds_key: tuple[float, float, float, float]
     shrunk: dict[float, shapely.Geometry] = field(default_factory=dict)  # by clearance, see `_shrunk`
 
@@ -180,14 +183,26 @@ def _region_from_wkb(wkb: bytes) -> _Region:
     if region.is_empty or not region.area > 0:
         raise ValueError("region: expected a non-empty shapely Polygon")
     bounds = np.asarray(region.bounds, dtype=np.float64)
-    convex = False
+    convex = ext_convex = False
     ring = np.zeros((0, 2))
-    if isinstance(region, shapely.Polygon) and not region.interiors:
+    if isinstance(region, shapely.Polygon):
         ring = shapely.get_coordinates(shapely.orient_polygons(region, exterior_cw=False).exterior)[:-1]
         d = np.roll(ring, -1, axis=0) - ring
         turn = d[:, 0] * np.roll(d[:, 1], -1) - d[:, 1] * np.roll(d[:, 0], -1)
         scale2 = float((bounds[2] - bounds[0]) ** 2 + (bounds[3] - bounds[1]) ** 2)
-        convex = bool(np.all(turn >= -1e-12 * scale2))
+        ext_convex = bool(np.all(turn >= -1e-12 * scale2))
+        convex = ext_convex and not region.interiors
+    exterior_edges = np.zeros((0, 4))
+    if ext_convex and not convex:
+        exterior_edges = np.concatenate([ring, np.roll(ring, -1, axis=0) - ring], axis=1)
+    hole_lo, hole_hi = np.zeros((0, 2)), np.zeros((0, 2))
+    if isinstance(region, shapely.Polygon) and region.interiors:
+        hc, hidx = shapely.get_coordinates(list(region.interiors), return_index=True)
+        hsame = hidx[1:] == hidx[:-1]
+        h0, h1 = hc[:-1][hsame], hc[1:][hsame]
+        hole_lo, hole_hi = np.minimum(h0, h1), np.maximum(h0, h1)
+    if not convex:
+        ring = np.zeros((0, 2))
     d = np.roll(ring, -1, axis=0) - ring
     edges = tuple((float(q[0]), float(q[1]), float(e[0]), float(e[1])) for q, e in zip(ring, d, strict=True))
     coords, idx = shapely.get_coordinates(shapely.get_rings(shapely.get_parts(region)), return_index=True)
@@ -197,7 +212,10 @@ def _region_from_wkb(wkb: bytes) -> _Region:
     shapely.prepare(region)
     edge_array = np.array(edges, dtype=np.float64).reshape(-1, 4) if convex else np.zeros((0, 4))
     bounds_key = (float(bounds[0]), float(bounds[1]), float(bounds[2]), float(bounds[3]))
-    return _Region(region, convex, ring, d, edges, bounds, float(region.area), lo, hi, edge_array, bounds_key)
+    return _Region(
+        region, convex, ring, d, edges, bounds, float(region.area), lo, hi, edge_array,
+        exterior_edges, hole_lo, hole_hi, bounds_key,
+    )
 
 
 def _shrunk(reg: _Region, clearance_m: float) -> shapely.Geometry:
@@ -394,9 +412,11 @@ def _shoelace(verts: FloatArray, vsite: IntArray, n: int) -> FloatArray:
     return np.bincount(vsite, a[:, 0] * b[:, 1] - b[:, 0] * a[:, 1], n) / 2.0
 
 
-def _touching_boundary(verts: FloatArray, vsite: IntArray, n: int, reg: _Region) -> BoolArray:
-    """Cells (n,) whose bounding box meets the bounding box of a boundary edge of the region
-    (conservative: the others lie wholly inside or wholly outside)."""
+def _touching_boundary(
+    verts: FloatArray, vsite: IntArray, n: int, edge_lo: FloatArray, edge_hi: FloatArray
+) -> BoolArray:
+    """Cells (n,) whose bounding box meets the bounding box (edge_lo, edge_hi: (B, 2)) of a boundary edge
+    of the region (conservative: the others lie wholly inside or wholly outside)."""
     if vsite.size == 0:
         return np.zeros(n, dtype=bool)
     counts, start, _ = _ring_layout(vsite, n)
@@ -407,8 +427,8 @@ def _touching_boundary(verts: FloatArray, vsite: IntArray, n: int, reg: _Region)
     lo[has] = np.minimum.reduceat(verts, st, axis=0)
     hi[has] = np.maximum.reduceat(verts, st, axis=0)
     out = np.zeros(n, dtype=bool)
-    for k in range(0, reg.edge_lo.shape[0], 256):  # bounded (n, 256) temporaries for detailed regions
-        a, b = reg.edge_lo[k : k + 256], reg.edge_hi[k : k + 256]
+    for k in range(0, edge_lo.shape[0], 256):  # bounded (n, 256) temporaries for detailed regions
+        a, b = edge_lo[k : k + 256], edge_hi[k : k + 256]
         meet = (lo[:, None, 0] <= b[:, 0]) & (hi[:, None, 0] >= a[:, 0])
         meet &= (lo[:, None, 1] <= b[:, 1]) & (hi[:, None, 1] >= a[:, 1])
         out |= meet.any(axis=1)
@@ -482,16 +502,23 @@ def _cells_convex(verts: FloatArray, vsite: IntArray, n: int, reg: _Region, vert
     return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None)
 
 
-def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region) -> _Cells:
+def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region, *, holes_only: bool = False) -> _Cells:
     """Clip to a non-convex region: GEOS clips the cells near its boundary, the others are inside or
     outside whole. The clipped areas must add up to the region's area; if not, GEOS is rerun in its
     snap-rounding mode, which is robust by construction (plain overlay can go wrong when a cell edge and a
-    region edge coincide up to rounding)."""
-    near = _touching_boundary(verts, vsite, n, reg)
-    counts, start, _ = _ring_layout(vsite, n)
+    region edge coincide up to rounding). `holes_only`: the cells are already clipped to a convex exterior,
+    so only the hole edges make a cell "near"."""
+    lo, hi = (reg.hole_lo, reg.hole_hi) if holes_only else (reg.edge_lo, reg.edge_hi)
+    near = _touching_boundary(verts, vsite, n, lo, hi)
+    counts = np.bincount(vsite, minlength=n)
     far = np.flatnonzero(~near & (counts > 0))
     whole = np.zeros(n, dtype=bool)
-    whole[far[shapely.intersects_xy(reg.geom, verts[start[far], 0], verts[start[far], 1])]] = True
+    # A far cell is wholly in or out: test its vertex mean, inside the convex cell (a vertex may sit on the
+    # coast, up to rounding, once the cell is clipped to a convex coast).
+    cnt = np.maximum(counts[far], 1)
+    mx = np.bincount(vsite, verts[:, 0], minlength=n)[far] / cnt
+    my = np.bincount(vsite, verts[:, 1], minlength=n)[far] / cnt
+    whole[far[shapely.intersects_xy(reg.geom, mx, my)]] = True
     sub, wsel = near[vsite], whole[vsite]
     try:
         cv, cl, cs, ce, geoms = _clip_with_geos(verts[sub], vsite[sub], n, reg.geom, None)
@@ -683,7 +710,9 @@ def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_t
         if reg.convex:
             return _cells_convex(verts, vsite, n, reg, vertex_tol)
         return _cells_geos(verts, vsite, n, reg)
-    edges = reg.edge_array
+    # A convex region: clip by its edges. Convex coast around islands: clip by the coast here, leaving GEOS
+    # only the cells near an island.
+    edges = reg.edge_array if reg.convex else reg.exterior_edges
     simp = tr.tri.simplices.astype(np.intp, copy=False)
     try:
         verts, vsite, partner = kernel(
@@ -695,7 +724,7 @@ def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_t
             return _cells_convex(verts, vsite, n, reg, vertex_tol)
         return _cells_geos(verts, vsite, n, reg)
     if not reg.convex:
-        return _cells_geos(verts, vsite, n, reg)
+        return _cells_geos(verts, vsite, n, reg, holes_only=edges.shape[0] > 0)
     counts = np.bincount(vsite, minlength=n)
     ring_site = np.flatnonzero(counts)
     ring_len = counts[ring_site]

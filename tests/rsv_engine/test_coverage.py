@@ -311,7 +311,12 @@ def test_density_edit_builds_a_new_table(monkeypatch: pytest.MonkeyPatch) -> Non
 # --- compiled kernels against the numpy reference ----------------------------------------------------------
 
 
-@pytest.mark.parametrize("region", [SQUARE, L_SHAPE, WATER], ids=["square", "l_shape", "water"])
+# A convex coast around two islands: the compiled path clips by the coast itself and leaves GEOS the cells
+# near an island (the numpy reference sends every cell near any boundary to GEOS).
+BASIN = shapely.Polygon(SQUARE.exterior.coords, [[(30, 30), (50, 30), (40, 50)], [(60, 60), (80, 65), (70, 80)]])
+
+
+@pytest.mark.parametrize("region", [SQUARE, L_SHAPE, WATER, BASIN], ids=["square", "l_shape", "water", "basin"])
 def test_compiled_kernels_match_the_numpy_reference(region: shapely.Polygon, monkeypatch: pytest.MonkeyPatch) -> None:
     rng = np.random.default_rng(21)
     cases = list(_degenerate_cases().values()) + [rng.uniform(-5, 105, size=(n, 2)) for n in (1, 3, 17, 120)]
@@ -324,9 +329,14 @@ def test_compiled_kernels_match_the_numpy_reference(region: shapely.Polygon, mon
             monkeypatch.setattr(coverage, "_USE_COMPILED", False)
             ref = partition(pts, region, density, clearance_m=1.0)
             assert [len(c) for c in fast.cells] == [len(c) for c in ref.cells]
-            for a, b in zip(fast.cells, ref.cells, strict=True):
-                for ra, rb in zip(a, b, strict=True):
-                    np.testing.assert_allclose(ra, rb, rtol=0, atol=1e-12 * 100)
+            if region is BASIN:  # the same cells, vertices possibly starting elsewhere
+                for i in range(fast.n):
+                    diff = _cell_geometry(fast, i).symmetric_difference(_cell_geometry(ref, i), grid_size=1e-9)
+                    assert diff.area < 1e-9
+            else:
+                for a, b in zip(fast.cells, ref.cells, strict=True):
+                    for ra, rb in zip(a, b, strict=True):
+                        np.testing.assert_allclose(ra, rb, rtol=0, atol=1e-12 * 100)
             np.testing.assert_allclose(fast.masses, ref.masses, rtol=1e-12, atol=1e-12)
             np.testing.assert_allclose(fast.centroids, ref.centroids, rtol=0, atol=1e-11)
             np.testing.assert_allclose(fast.targets, ref.targets, rtol=0, atol=1e-11)
