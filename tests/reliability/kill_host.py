@@ -32,6 +32,8 @@ from server.runs.manager import RunManager  # noqa: E402
 LIVE_SPEED = 10.0  # x real time
 DURATION_S = 3600.0  # longer than any kill delay: every run is active when the kill comes
 DELAY_S = (0.05, 2.5)  # the random moment, wall time after both runs started
+EARLY_EVERY = 5  # every 5th kill comes instead at a random moment of the start-up (registry writes, log opening)
+EARLY_DELAY_S = (0.0, 1.0)  # wall time after the fork (the start-up takes ~0.2-1 s here)
 READY_TIMEOUT_S = 60.0
 SAMPLE_S = 0.02  # how often the child reports the simulated time each run has reached (wall time)
 
@@ -71,6 +73,7 @@ def main() -> int:
     for k in range(args.kills):
         data_dir = args.out / f"kill-{k:02d}"
         r, w = os.pipe()
+        t_fork = time.time()
         pid = os.fork()
         if pid == 0:  # the child: never returns into the host's loop
             os.close(r)
@@ -79,21 +82,25 @@ def main() -> int:
             finally:
                 os._exit(0)
         os.close(w)
-        ready, _, _ = select.select([r], [], [], READY_TIMEOUT_S)
-        if not ready:
-            os.kill(pid, signal.SIGKILL)
-            raise SystemExit(f"kill {k}: the child did not start within {READY_TIMEOUT_S} s")
-        delay = rng.uniform(*DELAY_S)
+        early = k % EARLY_EVERY == EARLY_EVERY - 1
+        if early:
+            delay = rng.uniform(*EARLY_DELAY_S)
+        else:
+            ready, _, _ = select.select([r], [], [], READY_TIMEOUT_S)
+            if not ready:
+                os.kill(pid, signal.SIGKILL)
+                raise SystemExit(f"kill {k}: the child did not start within {READY_TIMEOUT_S} s")
+            delay = rng.uniform(*DELAY_S)
         time.sleep(delay)  # the pipe holds the samples meanwhile (64 KiB: ~600 of them)
         t_kill = time.time()
         os.kill(pid, signal.SIGKILL)
         os.waitpid(pid, 0)
         lines = _read_all(r).splitlines()
         os.close(r)
-        info = json.loads(lines[0])
+        info = json.loads(lines[0]) if lines and lines[0].endswith("}") else {}  # an early kill may precede it
         samples = [json.loads(x) for x in lines[1:] if x.endswith("]")]
-        print(json.dumps({**info, "data_dir": str(data_dir), "delay_s": delay, "t_kill": t_kill, "pid": pid,
-                          "samples": samples}), flush=True)  # fmt: skip
+        out = {"data_dir": str(data_dir), "delay_s": delay, "early": early, "t_fork": t_fork, "t_kill": t_kill}
+        print(json.dumps({**info, **out, "pid": pid, "samples": samples}), flush=True)
     return 0
 
 

@@ -1,6 +1,7 @@
 """SIGKILL at 20 seeded random moments of live and batch runs: after the restart, every run is `interrupted`
 with a finished, readable log that reaches to within the flush interval (1 s of wall time) of the kill, the
-registry agrees with the logs, and nothing of the killed process is left running (issue #9 item 14).
+registry agrees with the logs (also for kills during the start-up), and nothing of the killed process is left
+running (issue #9 item 14).
 
 Data loss is measured, not assumed: the killed process reported, every 20 ms, the simulated time each run had
 reached; the loss is the wall time between the kill and the last report at which the run had not yet gone
@@ -45,6 +46,24 @@ def _no_descendants(pid: int) -> bool:
     return True
 
 
+def _check_restart(manager: RunManager) -> dict[str, float]:
+    """The restart's view of every run the killed process registered: {run id: its recovered log's end (-1: none)}."""
+    ends: dict[str, float] = {}
+    for rec in manager.registry.list(limit=100):
+        assert rec.status == "interrupted" and "server stopped" in (rec.error or ""), rec
+        path = manager.log_path(rec.id)
+        if not path.exists():  # killed before the log had anything readable (or before it was opened)
+            assert rec.sim_time_s == 0.0, rec
+            ends[rec.id] = -1.0
+            continue
+        log = load_log(path, require_finished=True)
+        assert log.finished and log.scenario is not None and len(log.t) > 0
+        assert abs(rec.sim_time_s - log.t_end_s) < 1e-6, (rec.sim_time_s, log.t_end_s)
+        ends[rec.id] = log.t_end_s
+    assert {r.id for r in manager.list_runs()} == set(ends)  # the API lists exactly those
+    return ends
+
+
 def test_sigkill_at_20_random_moments_loses_at_most_the_last_flush(tmp_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, str(HERE / "kill_host.py"), str(tmp_path), "--kills", str(KILLS), "--seed", str(SEED)],
@@ -54,31 +73,29 @@ def test_sigkill_at_20_random_moments_loses_at_most_the_last_flush(tmp_path: Pat
     kills = [json.loads(line) for line in proc.stdout.splitlines()]
     assert len(kills) == KILLS
     losses: list[tuple[str, float]] = []
+    early_runs = []
     for k in kills:
         assert _no_descendants(k["pid"]), k
         settings = Settings(data_dir=Path(k["data_dir"]), viser_enabled=False, batch_executor="thread")
-        manager = RunManager(settings)
-        assert manager.start() == 2  # the restart: both runs were active
+        manager = RunManager(settings)  # the registry opens whatever the moment of the kill
+        try:
+            n = manager.start()
+            ends = _check_restart(manager)
+        finally:
+            manager.shutdown()
+        assert n == len(ends)  # every registered run was active: all are now interrupted
+        if k["early"]:  # during the start-up: 0, 1 or 2 runs registered, each consistent
+            early_runs.append(len(ends))
+            continue
+        assert set(ends) == {k["live"], k["batch"]}
         for column, mode in ((1, "live"), (2, "batch")):
-            rid = k[mode]
-            rec = manager.registry.get(rid)
-            assert rec is not None and rec.status == "interrupted" and "server stopped" in (rec.error or ""), rec
-            path = manager.log_path(rid)
-            log_end = -1.0
-            if not path.exists():  # killed before the first flush: nothing was readable
-                assert "could not be recovered" in (rec.error or ""), rec
-            else:
-                log = load_log(path, require_finished=True)
-                assert log.finished and log.scenario is not None and len(log.t) > 0
-                assert abs(rec.sim_time_s - log.t_end_s) < 1e-6, (rec.sim_time_s, log.t_end_s)
-                log_end = log.t_end_s
-            loss = max(0.0, _loss_s(k["samples"], column, log_end, k["t_start"], k["t_kill"]))
+            loss = max(0.0, _loss_s(k["samples"], column, ends[k[mode]], k["t_start"], k["t_kill"]))
             losses.append((mode, loss))
-            assert loss <= FLUSH_S + SLACK_S, (mode, rid, k["delay_s"], loss)
-        listed = {r.id for r in manager.list_runs()}
-        assert listed == {k["live"], k["batch"]}
-        manager.shutdown()
+            assert loss <= FLUSH_S + SLACK_S, (mode, k[mode], k["delay_s"], loss)
     worst = {m: max(v for mm, v in losses if mm == m) for m in ("live", "batch")}
-    print(f"\n{KILLS} kills, delays {min(k['delay_s'] for k in kills):.2f}-{max(k['delay_s'] for k in kills):.2f} s;"
-          f" worst wall-time loss live {worst['live']:.2f} s, batch {worst['batch']:.2f} s;"
-          f" mean {sum(v for _, v in losses) / len(losses):.2f} s")  # fmt: skip
+    late = [k["delay_s"] for k in kills if not k["early"]]
+    starts = [k["t_start"] - k["t_fork"] for k in kills if not k["early"]]
+    print(f"\n{KILLS} kills: {len(late)} while running ({min(late):.2f}-{max(late):.2f} s after the start), "
+          f"{len(early_runs)} during the start-up (runs registered: {early_runs}; start-ups took "
+          f"{min(starts):.2f}-{max(starts):.2f} s); worst wall-time loss live {worst['live']:.2f} s, "
+          f"batch {worst['batch']:.2f} s; mean {sum(v for _, v in losses) / len(losses):.2f} s")

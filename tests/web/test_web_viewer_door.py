@@ -31,6 +31,7 @@ def test_the_dashboard_iframe_shows_the_run_through_the_proxy_with_the_key(keyed
         sockets: list[str] = []
         page.on("websocket", lambda ws: sockets.append(ws.url))
         page.goto(f"{keyed.url}/#run={run['id']}")
+        page.locator("#tab-3d").click()  # the dashboard loads the 3D view only on its tab
         frame = page.frame_locator("#viser")
         frame.get_by_text(f"run {run['id'][:8]}").first.wait_for(state="attached", timeout=60_000)
         src = page.locator("#viser").get_attribute("src") or ""
