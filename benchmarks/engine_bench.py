@@ -1,4 +1,4 @@
-"""Engine speed: wall seconds per simulated second and real-time factor for N = 6 ... 1000, and the CVT step.
+"""Engine speed: real-time factor of the numpy and the compiled step for N = 6 ... 1000, and the CVT step.
 
 Run: `make bench` or `.venv/bin/python benchmarks/engine_bench.py [--quick]`. Prints tables; asserts nothing
 (these machines are noisy: compare ratios measured in one run).
@@ -14,6 +14,7 @@ from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")  # one core, as the targets are stated
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
@@ -24,9 +25,9 @@ from rsv_engine.simulation import Simulation  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 
 
-def time_sim(scenario, sim_s: float) -> tuple[float, float]:
+def time_sim(scenario, sim_s: float, engine: str = "compiled") -> tuple[float, float]:
     """(wall seconds per simulated second, seconds per CVT partition) over `sim_s` after a 1 s warm-up."""
-    sim = Simulation(scenario.model_copy(update={"duration_s": sim_s + 1.0}))
+    sim = Simulation(scenario.model_copy(update={"duration_s": sim_s + 1.0, "engine": engine}))
     sim.run(until_s=1.0)
     t0 = time.perf_counter()
     sim.run(until_s=1.0 + sim_s)
@@ -40,30 +41,50 @@ def time_sim(scenario, sim_s: float) -> tuple[float, float]:
     return wall / sim_s, float(np.median(reps))
 
 
-def engine_table(quick: bool = False) -> list[dict]:
-    rows = []
+def engine_cases(quick: bool = False) -> list[tuple[str, object, float]]:
     cases = [("paper (N=6)", get_preset("paper"), 30.0 if quick else 60.0)]
     for n, sim_s in [(50, 10.0), (200, 5.0), (1000, 2.0 if quick else 4.0)]:
         for mixture in (False, True):
             cases.append((f"N={n} {'gauss-mix' if mixture else 'uniform'}", random_fleet(n, seed=1, mixture=mixture),
                           sim_s / (2 if quick else 1)))
-    for label, sc, sim_s in cases:
-        per_s, cvt = time_sim(sc, sim_s)
-        rows.append({"case": label, "sim_s": sim_s, "wall_per_sim_s": per_s, "rtf": 1.0 / per_s,
-                     "cvt_ms": cvt * 1e3, "step_ms": per_s * sc.dt_s * 1e3})
+    return cases
+
+
+def engine_table(quick: bool = False) -> list[dict]:
+    """Both engines on every case, one after the other in the same run (compare the ratio, not the times)."""
+    from rsv_engine import compiled
+
+    compiled.warm_up()  # loads the kernel from numba's cache (filled by `make install`), else compiles it
+    rows = []
+    for label, sc, sim_s in engine_cases(quick):
+        r = {"case": label, "sim_s": sim_s}
+        for engine in ("numpy", "compiled"):
+            per_s, cvt = time_sim(sc, sim_s, engine)
+            r[engine] = {"wall_per_sim_s": per_s, "rtf": 1.0 / per_s, "step_ms": per_s * sc.dt_s * 1e3}
+        r["cvt_ms"] = cvt * 1e3
+        r["ratio"] = r["numpy"]["wall_per_sim_s"] / r["compiled"]["wall_per_sim_s"]
+        rows.append(r)
     return rows
+
+
+def print_engine_table(rows: list[dict]) -> None:
+    print(f"{'case':20s} {'sim s':>6s} | {'numpy x RT':>10s} {'step ms':>8s} | {'compiled x RT':>13s} {'step ms':>8s} "
+          f"| {'ratio':>6s} {'CVT ms':>7s}")
+    for r in rows:
+        a, b = r["numpy"], r["compiled"]
+        print(f"{r['case']:20s} {r['sim_s']:6.1f} | {a['rtf']:10.1f} {a['step_ms']:8.3f} | {b['rtf']:13.1f} "
+              f"{b['step_ms']:8.3f} | {r['ratio']:5.1f}x {r['cvt_ms']:7.2f}")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="shorter runs")
     args = ap.parse_args()
-    print(f"numpy {np.__version__}, {os.cpu_count()} cores, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}")
+    print(f"numpy {np.__version__}, {os.cpu_count()} cores, OMP_NUM_THREADS={os.environ['OMP_NUM_THREADS']}, "
+          f"NUMBA_NUM_THREADS={os.environ['NUMBA_NUM_THREADS']}, load average {os.getloadavg()[0]:.1f}")
     print()
-    print(f"{'case':24s} {'sim s':>6s} {'wall s / sim s':>15s} {'real-time x':>12s} {'step ms':>8s} {'CVT ms':>8s}")
-    for r in engine_table(args.quick):
-        print(f"{r['case']:24s} {r['sim_s']:6.1f} {r['wall_per_sim_s']:15.4f} {r['rtf']:12.1f} "
-              f"{r['step_ms']:8.3f} {r['cvt_ms']:8.2f}")
+    print("control step: the numpy reference vs the compiled step (x RT: simulated s per wall s)")
+    print_engine_table(engine_table(args.quick))
     try:
         from coverage_bench import coverage_table
     except ImportError:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import gc
 import hashlib
 import json
@@ -628,7 +629,15 @@ def replay(log: LogData, *, progress: Callable[[float], None] | None = None) -> 
     index = {t_ns(float(t)): k for k, t in enumerate(log.t)}
     replayed = np.full_like(recorded, np.nan)
 
+    dt = scenario.dt_s
+    due = sorted({s for t in log.t for s in range(round(float(t) / dt) - 1, round(float(t) / dt) + 2)
+                  if s >= 0 and t_ns(s * dt) in index})
+
     class _Probe(SimObserverBase):
+        def steps_until_due(self, sim: Any) -> int:
+            k = bisect.bisect_right(due, sim.step_index)
+            return due[k] - sim.step_index if k < len(due) else 1 << 30
+
         def _grab(self, sim: Any) -> None:
             k = index.get(t_ns(sim.t_s))
             if k is not None:

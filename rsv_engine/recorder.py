@@ -171,6 +171,15 @@ def topic_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
     return out
 
 
+def _steps_until(sim: Simulation, k: int, rate_hz: float) -> int:
+    """Fewest steps (>= 1) after which `on_step` sees t * rate >= k - 1e-6 (the sampling test of on_step)."""
+    dt, s0 = sim.dt_s, sim.step_index
+    s = max(s0 + 1, math.ceil((k - 1e-6) / (rate_hz * dt)) - 1)
+    while s * dt * rate_hz < k - 1e-6:
+        s += 1
+    return s - s0
+
+
 class McapRecorder(SimObserverBase):
     """Writes a simulation to `path` as MCAP (json messages, jsonschema schemas, zstd chunks).
 
@@ -246,6 +255,15 @@ class McapRecorder(SimObserverBase):
         now = time.monotonic()
         if now >= self._next_flush:
             self.flush(now)
+
+    def steps_until_due(self, sim: Simulation) -> int:
+        """Steps until the next /fleet or /scene sample (the compiled engine calls on_step only then)."""
+        if self._writer is None:
+            return 1
+        return min(
+            _steps_until(sim, self._next_fleet, self.fleet_rate_hz),
+            _steps_until(sim, self._next_scene, self.scene_rate_hz),
+        )
 
     def on_coverage(self, sim: Simulation, partition: Any) -> None:
         if self._writer is None:

@@ -44,6 +44,12 @@ class History(SimObserverBase):
             self.e.append(sim.state().E)
             self.modes.append(sim.modes.copy())
 
+    def steps_until_due(self, sim: Simulation) -> int:
+        s = sim.step_index + 1
+        while s * sim.dt_s + 1e-9 < self._next:
+            s += 1
+        return s - sim.step_index
+
     def arrays(self) -> tuple[npt.NDArray[np.float64], ...]:
         """t (T,), positions (T, N, 2), energies (T, N), modes (T, N)."""
         return np.array(self.t), np.array(self.p), np.array(self.e), np.array(self.modes)

@@ -331,6 +331,10 @@ class Scenario(_Model):
     duration_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=MAX_DURATION_S)] = 700.0
     seed: Annotated[int, Field(strict=True, ge=0, lt=2**63)] = 0
     coverage_tolerance_m: PosReal = Field(1.0, description="'optimal coverage' when all |p - p_c| <= this")
+    engine: Literal["numpy", "compiled"] = Field(
+        "compiled", description="the control step as compiled code (numba) or as the numpy reference modules; "
+        "both give the same trajectories (within 1e-9 m)"
+    )
 
     @model_validator(mode="before")
     @classmethod

@@ -6,7 +6,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -46,6 +46,19 @@ MONITOR_EVERY_STEPS = 10  # ESO truth and distance-outside checks run at 10 Hz o
 
 def _finite_or_none(a: FloatArray) -> list[Any]:
     return np.where(np.isfinite(a), a, None).tolist()
+
+
+class _Pre(NamedTuple):
+    """What the discrete part of a step hands to its continuous part; arrays (N,) unless noted."""
+
+    p: FloatArray  # (N, 2)
+    energy: FloatArray
+    beta: FloatArray
+    psi: FloatArray
+    e_dot: FloatArray
+    h_en: FloatArray
+    n_grad: FloatArray  # (N, 2)
+    h: FloatArray
 
 
 class SimulationError(RuntimeError):
@@ -127,6 +140,13 @@ class SimObserver:
     def on_event(self, sim: Simulation, event: Event) -> None: ...
     def on_edit(self, sim: Simulation, record: dict[str, Any]) -> None: ...
     def on_finish(self, sim: Simulation, summary: dict[str, Any]) -> None: ...
+
+    def steps_until_due(self, sim: Simulation) -> int:
+        """Steps the compiled engine may take before this observer's next `on_step` (>= 1; 1: every step).
+
+        `on_step` is then called once, after the last of them. Observers that sample at a rate override it.
+        """
+        return 1
 
 
 SimObserverBase = SimObserver
@@ -211,6 +231,7 @@ class Simulation:
         self._eso_sq = np.zeros(2)
         self._eso_max = np.zeros(2)
         self._eso_count = 0
+        self._compiled_stepper()  # loads the compiled kernel now (about a second, once per process), not mid-run
 
     # ----------------------------------------------------------------------------------- configuration
 
@@ -247,6 +268,7 @@ class Simulation:
         self._inv_mass2 = 1.0 / self._k["mass"]
         self._laws = self._linear_laws()
         self._inv_mass3 = 1.0 / np.array([[vp.m_u], [vp.m_v], [vp.m_r]])
+        self._stepper = None  # the compiled step's packed parameters, rebuilt on next use
         if hasattr(self, "_pc_filter"):
             gg = gn.guidance
             self._pc_filter.tau_s = gg.centroid_tau_s
@@ -310,9 +332,12 @@ class Simulation:
         end = self.scenario.duration_s if until_s is None else min(until_s, self.scenario.duration_s)
         n_steps = max(0, round(end / self.dt_s) - self.step_index)
         report_every = max(1, round(progress_every_s / self.dt_s))
-        for k in range(n_steps):
-            self.step()
-            if progress is not None and (k % report_every == 0 or k == n_steps - 1):
+        done = 0
+        while done < n_steps:
+            # Progress after the 1st, (report_every + 1)th, ... and the last step: chunks end there.
+            next_report = min(n_steps, (done - 1) // report_every * report_every + report_every + 1 if done else 1)
+            done += self._advance(next_report - done)
+            if progress is not None and (done == next_report):
                 progress(self.t_s)
         if self.done:
             return self.finish()
@@ -321,15 +346,41 @@ class Simulation:
     # ----------------------------------------------------------------------------------- the step
 
     def step(self) -> None:
-        """Advance one control step dt."""
+        """Advance one control step dt (with the scenario's engine)."""
+        self._advance(1)
+
+    def _advance(self, k_max: int) -> int:
+        """Advance 1 ... `k_max` steps, then call the observers' `on_step` once; returns the steps done.
+
+        The numpy engine always does one step. The compiled one (rsv_engine/compiled.py) does up to `k_max`,
+        bounded by the observers' `steps_until_due` and the next scheduled edit, and stops before any step in
+        which something discrete happens; that step's discrete part then runs here with the numpy modules.
+        """
+        stepper = self._compiled_stepper()  # before on_start: loading the compiled kernel takes a moment
         t0 = time.perf_counter()
         if not self._started:
             self._started = True
             for ob in self.observers:
                 ob.on_start(self)
-        self._apply_edits()
-        z, dt, sc = self._z, self.dt_s, self.scenario
-        g, bg = sc.gains.guidance, sc.gains.barrier
+        if self._apply_edits():
+            self._need_pre = True
+            stepper = self._compiled_stepper()  # rebuilt for the new parameters
+        if stepper is None:
+            self._continuous_phase(self._discrete_phase())
+            self._need_pre = True
+            n = 1
+        else:
+            n = self._compiled_steps(stepper, k_max)
+        self._wall_s += time.perf_counter() - t0
+        for ob in self.observers:
+            ob.on_step(self)
+        return n
+
+    def _discrete_phase(self) -> _Pre:
+        """The discrete part of a step (numpy): barriers, modes and their events, the CVT update and goals,
+        the coverage check and the 10 Hz distance-outside monitor."""
+        z, sc = self._z, self.scenario
+        bg = sc.gains.barrier
         p = z[[X, Y]].T
         energy = z[ENERGY]
         beta, _ = course(z[SURGE], z[SWAY])
@@ -364,6 +415,15 @@ class Simulation:
         elif modes_changed:
             self._update_goals()
         self._check_coverage(p)
+        if self.step_index % MONITOR_EVERY_STEPS == 0:
+            self._monitor_outside(z)
+        return _Pre(p, energy, beta, psi, e_dot, h_en, n_grad, h)
+
+    def _continuous_phase(self, pre: _Pre) -> None:
+        """The rest of a step with the numpy modules: guidance, QP, yaw guidance, RK4, monitors, invariants."""
+        p, energy, beta, psi, e_dot, h_en, n_grad, h = pre
+        z, dt, sc = self._z, self.dt_s, self.scenario
+        g, bg = sc.gains.guidance, sc.gains.barrier
 
         # Position guidance (4) toward the centroid, or the station in RETURN / CHARGE.
         active = self.active
@@ -399,8 +459,7 @@ class Simulation:
         self._tau_u, self._tau_r = tau[0], tau[1]
         if self.step_index % MONITOR_EVERY_STEPS == 0:
             if not np.isfinite(z_new).all():
-                bad = sorted({self.ids[i] for i in np.flatnonzero(~np.isfinite(z_new).all(axis=0))})
-                raise SimulationError(f"t = {self.t_s:.2f} s: non-finite state for {', '.join(bad)}")
+                self._raise_non_finite(z_new)
             self._monitor(z, k1, tau[0], tau[1])
         self._z = z_new
         self.step_index += 1
@@ -415,9 +474,71 @@ class Simulation:
             inv["min_h_en_mv"] = min(inv["min_h_en_mv"], float(h_en.min()))
         if hmin < -1.0:
             self._alert_negative_margin(h)
-        self._wall_s += time.perf_counter() - t0
+
+    def _raise_non_finite(self, z_new: FloatArray) -> None:
+        bad = sorted({self.ids[i] for i in np.flatnonzero(~np.isfinite(z_new).all(axis=0))})
+        raise SimulationError(f"t = {self.t_s:.2f} s: non-finite state for {', '.join(bad)}")
+
+    # ----------------------------------------------------------------------------------- compiled engine
+
+    _need_pre = True  # the next step's discrete part must run in Python before the kernel takes it
+    _stepper: Any = None  # compiled.CompiledStep for the current parameters (rebuilt after an edit)
+
+    def _compiled_stepper(self) -> Any:
+        """The kernel's parameters, or None for a numpy step (engine "numpy", numba missing or still compiling)."""
+        if self.scenario.engine != "compiled":
+            return None
+        if self._stepper is None:
+            from rsv_engine import compiled
+
+            if not compiled.ensure_ready():
+                return None  # being compiled in the background (no cache yet): numpy steps meanwhile
+            self._stepper = compiled.CompiledStep(self)
+        return self._stepper
+
+    def _observers_due_in(self) -> int:
+        due = 1 << 30
         for ob in self.observers:
-            ob.on_step(self)
+            fn = getattr(ob, "steps_until_due", None)
+            due = min(due, 1 if fn is None else max(1, int(fn(self))))
+        return due
+
+    def _compiled_steps(self, stepper: Any, k_max: int) -> int:
+        from rsv_engine.compiled import NEED_PRE, NON_FINITE, O_H, O_H_EN, O_RC, O_TAU_R, O_TAU_U, O_UC
+
+        k_max = min(k_max, self._observers_due_in())
+        if self._scheduled:
+            later = [s for s in self._scheduled if s > self.step_index]
+            if later:
+                k_max = min(k_max, min(later) - self.step_index)
+        pre = None
+        for _attempt in range(2):
+            if self._need_pre:
+                pre = self._discrete_phase()
+                self._need_pre = False
+            if self._extra_constraints_near:
+                # [reading] land / collision constraints nearby: this interval is the numpy step's (its QP).
+                self._continuous_phase(pre if pre is not None else self._discrete_phase())
+                self._need_pre = True
+                return 1
+            if pre is not None and np.any((pre.h < -1.0) & ~self._alerted):
+                k_max = 1  # the alert is raised after exactly this step, as in the numpy path
+            done, code = stepper.call(self, k_max=k_max, pre_done=pre is not None)
+            if done > 0 or code != NEED_PRE:
+                break
+            self._need_pre = True
+        self.step_index += done
+        if done > 0:
+            out = stepper.out
+            self._h_en, self._h, self._U_c, self._r_c = out[O_H_EN], out[O_H], out[O_UC], out[O_RC]
+            self._tau_u, self._tau_r = out[O_TAU_U], out[O_TAU_R]
+            self._target_now = self._goal
+        if code == NON_FINITE:
+            self._raise_non_finite(stepper.work[1])
+        self._need_pre = code == NEED_PRE
+        if pre is not None and done > 0 and float(pre.h.min()) < -1.0:
+            self._alert_negative_margin(pre.h)
+        return done
 
     def _rates(
         self, z: FloatArray, tw: FloatArray, cmd: FloatArray, e_dot: FloatArray
@@ -438,8 +559,10 @@ class Simulation:
         err[5:7] = meas - z[CMD_HAT]
         err[7:9] = z[CMD_HAT] - cmd
         s = sig(err, self._exps)
-        # (13), (8), (10) in one product: rows tau (2), TD rates (4), ESO rates (4).
-        out = self._laws @ np.concatenate((s.reshape(18, n), z[G_HAT], z[CMD_DOT]))
+        # (13), (8), (10) in one product: rows tau (2), TD rates (4), ESO rates (4). einsum sums in column
+        # order with plain multiply-adds, which the compiled step repeats exactly; BLAS's FMA kernels (matmul)
+        # sum in an order that depends on N and the CPU, and the TD's |e|^(1 - 2/k3) amplifies such ulps.
+        out = np.einsum("rk,kn->rn", self._laws, np.concatenate((s.reshape(18, n), z[G_HAT], z[CMD_DOT])))
         tau = out[0:2]
         limit = self._k["limit"]
         if limit is not None:
@@ -482,7 +605,7 @@ class Simulation:
     _edit_forces_cvt = False
     _pc_reset = False
 
-    def _apply_edits(self) -> None:
+    def _apply_edits(self) -> bool:
         edits: list[tuple[ParamEdit, Scenario]] = []
         if self._scheduled:
             for e in self._scheduled.pop(self.step_index, []):
@@ -500,6 +623,7 @@ class Simulation:
             self.edits.append(record)
             for ob in self.observers:
                 ob.on_edit(self, record)
+        return bool(edits)
 
     def _update_partition(self, p: FloatArray) -> None:
         idx = np.flatnonzero(self.active)
@@ -541,7 +665,7 @@ class Simulation:
                 self._coverage_ends.append(self.t_s)
                 self._emit(Event(self.t_s, "coverage_lost", message="optimal coverage lost"))
 
-    def _monitor(self, z: FloatArray, dz: FloatArray, tau_u: FloatArray, tau_r: FloatArray) -> None:
+    def _monitor_outside(self, z: FloatArray) -> None:
         # Distance outside the region (vectorised shapely; cheap at 10 Hz).
         px, py = z[X], z[Y]
         outside = ~shapely.contains_xy(self._region, px, py)
@@ -549,6 +673,8 @@ class Simulation:
             pts = shapely.points(px[outside], py[outside])
             dmax = float(shapely.distance(pts, self._region).max())
             self._inv["max_outside_m"] = max(self._inv["max_outside_m"], dmax)
+
+    def _monitor(self, z: FloatArray, dz: FloatArray, tau_u: FloatArray, tau_r: FloatArray) -> None:
         if self.t_s < ESO_SETTLE_S:
             return
         # Truth for the ESO monitor only: g_u = U' - tau_u/m_u with U' by a directional difference of U(u, v)

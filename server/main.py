@@ -88,6 +88,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Live runs are soft real time on threads: a 1 ms GIL switch interval (default 5 ms) bounds how long
         # a simulation thread waits for the interpreter while the event loop serves a burst of requests.
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+        from rsv_engine import compiled
+
+        compiled.start_background_warm_up()  # runs started before it is loaded use the numpy step
         manager = RunManager(settings)
         n = await run_in_threadpool(manager.start)
         if n:

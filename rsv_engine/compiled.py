@@ -1,0 +1,631 @@
+"""The compiled control step: everything between two discrete updates, for all vehicles, as one numba kernel.
+
+`advance` runs up to `k_max` steps of the closed loop (guidance (4) with the saturated feed-forward, the
+single-constraint energy QP (5) in closed form, |q*| saturation, yaw guidance (6) with its dirty derivatives,
+tracking differentiators (8), fixed-time ESOs (10), kinetic laws (13) with the optional actuator saturation,
+the hidden plant with its disturbances, the battery, RK4) and returns *before* a step in which anything
+discrete happens: a CVT update, a 10 Hz monitor step, a mode change, a coverage change, a new alert. Python
+then runs that step's discrete part with the readable numpy modules (`Simulation._discrete_phase`) and calls
+the kernel again with `pre_done=True`. The numpy path in `simulation.py` is the reference: the kernel mirrors
+its arithmetic operation by operation (tests/rsv_engine/test_compiled.py holds them within 1e-9 m).
+
+Compilation is cached on disk (`cache=True`, in `__pycache__` next to this file or under NUMBA_CACHE_DIR);
+`warm_up()` fills it, `start_background_warm_up()` does so in a thread while a server starts, and
+`is_ready()` says whether a call would still have to compile.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from rsv_engine.simulation import Simulation
+
+__all__ = [
+    "NEED_PRE",
+    "NON_FINITE",
+    "CompiledStep",
+    "advance",
+    "available",
+    "cache_dir",
+    "cached",
+    "ensure_ready",
+    "is_ready",
+    "start_background_warm_up",
+    "warm_up",
+    "warming_in_background",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - numba is a dependency; the numpy path still works without it
+    numba = None
+
+# Return codes of `advance` (with the number of steps done).
+DONE = 0  # k_max steps done; the next step's discrete part has not been checked
+NEED_PRE = 1  # stopped before a step whose discrete part Python must run
+NON_FINITE = 2  # the last attempted step produced a non-finite state (not committed; it is in work[1])
+
+# Indices into the scalar parameter vector `prm`.
+(P_DT, P_KQ, P_DQ, P_RATE_MAX, P_MAX_SPEED, P_HOLD, P_KR, P_DR, P_RMAX, P_ALPHA, P_TRIG, P_FULL, P_EMIN, P_EMAX,
+ P_RES, P_SLOPE, P_KDIS, P_KCHG, P_TAU_PC, P_TAU_D, P_FAC_PC, P_FAC_D, P_COV_TOL, P_ESO_SETTLE, P_HAS_LIMIT,
+ P_FF_ON, P_M_U, P_M_R) = range(28)
+N_PRM = 28
+# Indices into `stats` (the invariant monitors the kernel updates).
+S_MIN_E, S_MAX_E, S_MIN_H, S_MIN_H_EN, S_ESO_SQ_U, S_ESO_SQ_R, S_ESO_MAX_U, S_ESO_MAX_R, S_ESO_COUNT = range(9)
+N_STATS = 9
+# Rows of `out`: quantities of the last step, for snapshots.
+O_H_EN, O_H, O_UC, O_RC, O_TAU_U, O_TAU_R = range(6)
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_BLEND_START = 0.05  # vessel.BLEND_START_M_PER_S
+_BLEND_INV_WIDTH = 1.0 / 0.15  # 1 / vessel.BLEND_WIDTH_M_PER_S
+_FD_H = 1e-6  # directional difference of the ESO truth monitor (Simulation._monitor)
+
+
+def _njit(fn: Any) -> Any:
+    if numba is None:  # pragma: no cover
+        return fn
+    return numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+
+
+@_njit
+def _nmax(a: float, b: float) -> float:
+    # np.maximum: NaN propagates
+    if a != a or a >= b:
+        return a
+    return b
+
+
+@_njit
+def _nmin(a: float, b: float) -> float:
+    if a != a or a <= b:
+        return a
+    return b
+
+
+@_njit
+def _wrap(x: float) -> float:
+    # _math.wrap: pi - mod(pi - x, 2 pi), numpy's floored modulo
+    return _PI - ((_PI - x) % _TWO_PI)
+
+
+@_njit
+def _course(u: float, v: float) -> tuple[float, float]:
+    w = _nmin(_nmax((u - _BLEND_START) * _BLEND_INV_WIDTH, 0.0), 1.0)
+    beta = w * math.atan2(v, _nmax(u, 1e-9))
+    return beta, u * math.cos(beta) + v * math.sin(beta)
+
+
+@_njit
+def _sig(x: float, a: float) -> float:
+    return math.copysign(abs(x) ** a, x)
+
+
+@_njit
+def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArray, r_c: FloatArray,
+           e_dot: FloatArray, laws: FloatArray, exps: FloatArray, inv_mass2: FloatArray, inv_mass3: FloatArray,
+           limit: FloatArray, has_limit: bool, cor: FloatArray, lin: FloatArray, quad: FloatArray,
+           cub: FloatArray, tau_out: FloatArray) -> None:
+    """dz/dt of stage state z[zi] into dz (15, N), like Simulation._rates; tau into tau_out (2, N)."""
+    n = dz.shape[1]
+    s = np.empty(22)
+    o = np.empty(10)
+    for i in range(n):
+        u = z[zi, 3, i]
+        v = z[zi, 4, i]
+        r = z[zi, 5, i]
+        _, U = _course(u, v)
+        meas0 = U
+        meas1 = r
+        # err rows (9, 2): ESO error x 5 exponents, tracking error x 2, TD error x 2; s = sig(err, exps)
+        e_eso0 = z[zi, 11, i] - meas0
+        e_eso1 = z[zi, 12, i] - meas1
+        e_trk0 = meas0 - z[zi, 7, i]
+        e_trk1 = meas1 - z[zi, 8, i]
+        e_td0 = z[zi, 7, i] - u_c[i]
+        e_td1 = z[zi, 8, i] - r_c[i]
+        for k in range(5):
+            s[2 * k] = _sig(e_eso0, exps[k])
+            s[2 * k + 1] = _sig(e_eso1, exps[k])
+        for k in range(5, 7):
+            s[2 * k] = _sig(e_trk0, exps[k])
+            s[2 * k + 1] = _sig(e_trk1, exps[k])
+        for k in range(7, 9):
+            s[2 * k] = _sig(e_td0, exps[k])
+            s[2 * k + 1] = _sig(e_td1, exps[k])
+        s[18] = z[zi, 13, i]
+        s[19] = z[zi, 14, i]
+        s[20] = z[zi, 9, i]
+        s[21] = z[zi, 10, i]
+        for row in range(10):
+            acc = 0.0
+            for col in range(22):
+                c = laws[row, col]
+                if c != 0.0:
+                    acc += c * s[col]
+            o[row] = acc
+        tau0 = o[0]
+        tau1 = o[1]
+        if has_limit:
+            a0 = _nmin(_nmax(tau0, -limit[0]), limit[0])
+            a1 = _nmin(_nmax(tau1, -limit[1]), limit[1])
+            o[6] += (a0 - tau0) * inv_mass2[0]
+            o[7] += (a1 - tau1) * inv_mass2[1]
+            tau0 = a0
+            tau1 = a1
+        psi_b = z[zi, 2, i]
+        cps = math.cos(psi_b)
+        sps = math.sin(psi_b)
+        dz[0, i] = u * cps - v * sps
+        dz[1, i] = u * sps + v * cps
+        dz[2, i] = r
+        # vessel.hidden_forces: coriolis - (lin + quad |w| + cub w w) w, then + tau_w and the inputs
+        f0 = cor[0] * v * r - (lin[0] + quad[0] * abs(u) + cub[0] * u * u) * u
+        f1 = cor[1] * u * r - (lin[1] + quad[1] * abs(v) + cub[1] * v * v) * v
+        f2 = cor[2] * u * v - (lin[2] + quad[2] * abs(r) + cub[2] * r * r) * r
+        f0 = f0 + tw[0, i]
+        f1 = f1 + tw[1, i]
+        f2 = f2 + tw[2, i]
+        f0 += tau0
+        f2 += tau1
+        dz[3, i] = f0 * inv_mass3[0]
+        dz[4, i] = f1 * inv_mass3[1]
+        dz[5, i] = f2 * inv_mass3[2]
+        dz[6, i] = e_dot[i]
+        for row in range(8):
+            dz[7 + row, i] = o[2 + row]
+        tau_out[0, i] = tau0
+        tau_out[1, i] = tau1
+
+
+@_njit
+def _disturbance(t: float, const: FloatArray, amp: FloatArray, omega: FloatArray, phase: FloatArray,
+                 chan: npt.NDArray[np.int64], tw: FloatArray) -> None:
+    """Disturbance.at_times for one time: tau_w (3, N)."""
+    n = tw.shape[1]
+    for c in range(3):
+        for i in range(n):
+            acc = 0.0
+            for j in range(amp.shape[0]):
+                if chan[j] == c:
+                    acc += amp[j] * math.sin(omega[j] * t + phase[j, i])
+            tw[c, i] = const[c] + acc
+
+
+@_njit
+def advance(  # noqa: C901 - one flat loop mirrors one numpy step
+    step0: int, k_max: int, pre_done: bool, cvt_every: int, monitor_every: int, covered: bool,
+    prm: FloatArray, z: FloatArray, work: FloatArray, modes: npt.NDArray[np.int8],
+    active: npt.NDArray[np.bool_], alerted: npt.NDArray[np.bool_], targets: FloatArray, goal: FloatArray,
+    anchor: FloatArray, offset: FloatArray, station: FloatArray, radius: FloatArray, pc_xi: FloatArray,
+    pc_rate: FloatArray, beta_xi: FloatArray, psic_xi: FloatArray, psi_c: FloatArray, out: FloatArray,
+    d_const: FloatArray, d_amp: FloatArray, d_omega: FloatArray, d_phase: FloatArray,
+    d_chan: npt.NDArray[np.int64], laws: FloatArray, exps: FloatArray, inv_mass2: FloatArray,
+    inv_mass3: FloatArray, limit: FloatArray, vessel: FloatArray, stats: FloatArray,
+) -> tuple[int, int]:
+    """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
+
+    z (15, N) is updated in place, work (6, 15, N) is scratch, out (6, N) gets h_en, h, U_c, r_c, tau_u, tau_r of
+    the last step; the filter states (pc_xi (N, 2), pc_rate (N, 2), beta_xi, psic_xi, psi_c (N,)) and `stats`
+    are updated in place. The first step's discrete part is skipped when `pre_done` (Python ran it).
+    """
+    n = z.shape[1]
+    dt = prm[P_DT]
+    has_limit = prm[P_HAS_LIMIT] != 0.0
+    ff_on = prm[P_FF_ON] != 0.0
+    cor = vessel[0:3]
+    lin = vessel[3:6]
+    quad = vessel[6:9]
+    cub = vessel[9:12]
+    zs = work[0:2]  # zs[0] = z (copy), zs[1] = stage state
+    k1 = work[2]
+    k2 = work[3]
+    k3 = work[4]
+    k4 = work[5]
+    tw = np.empty((3, n))
+    tau = np.empty((2, n))
+    tau1 = np.empty((2, n))
+    e_dot = np.empty(n)
+    h_en = np.empty(n)
+    h = np.empty(n)
+    n0 = np.empty(n)
+    n1 = np.empty(n)
+    psi = np.empty(n)
+    beta = np.empty(n)
+    inside = np.empty(n, dtype=np.bool_)
+    u_c = np.empty(n)
+    r_c = np.empty(n)
+    all_active = True
+    for i in range(n):
+        if not active[i]:
+            all_active = False
+    slope = prm[P_SLOPE]
+    h2 = 0.5 * dt
+    t_offs1 = 0.5 * dt
+    for k in range(k_max):
+        s_idx = step0 + k
+        # --- discrete-phase quantities: barrier, battery, course
+        for i in range(n):
+            px = z[0, i]
+            py = z[1, i]
+            energy = z[6, i]
+            b, _ = _course(z[3, i], z[4, i])
+            beta[i] = b
+            psi[i] = z[2, i] + b
+            dx = px - station[i, 0]
+            dy = py - station[i, 1]
+            ins = dx * dx + dy * dy <= radius[i] * radius[i]
+            inside[i] = ins
+            if ins:
+                e_dot[i] = prm[P_KCHG] * (1.0 if energy < prm[P_EMAX] else 0.0)
+            else:
+                e_dot[i] = -prm[P_KDIS]
+            ax = px - anchor[i, 0]
+            ay = py - anchor[i, 1]
+            dist = math.hypot(ax, ay)
+            reach = dist + offset[i]
+            eps = prm[P_RES] + slope * _nmax(reach - radius[i], 0.0)
+            if reach > radius[i]:
+                m = _nmax(dist, 1e-12)
+                n0[i] = slope * ax / m
+                n1[i] = slope * ay / m
+            else:
+                n0[i] = 0.0
+                n1[i] = 0.0
+            he = energy - prm[P_EMIN] - eps
+            h_en[i] = he
+            h[i] = _nmin(he, prm[P_EMAX] - energy)
+        if k > 0 or not pre_done:
+            if s_idx % cvt_every == 0 or s_idx % monitor_every == 0:
+                return k, NEED_PRE
+            for i in range(n):
+                m_i = modes[i]
+                if ((m_i == 0 and h_en[i] <= prm[P_TRIG]) or (m_i == 1 and inside[i])
+                        or (m_i == 2 and z[6, i] >= prm[P_FULL]) or (m_i == 3 and not inside[i])):
+                    return k, NEED_PRE
+                if h[i] < -1.0 and not alerted[i]:
+                    return k, NEED_PRE
+            now_covered = False
+            if all_active:
+                dmax = -np.inf
+                for i in range(n):
+                    d = math.hypot(z[0, i] - targets[i, 0], z[1, i] - targets[i, 1])
+                    if d > dmax or d != d:
+                        dmax = d
+                now_covered = dmax <= prm[P_COV_TOL]
+            if now_covered != covered:
+                return k, NEED_PRE
+        # --- guidance (4), QP (5), saturation, yaw guidance (6)
+        for i in range(n):
+            # centroid feed-forward: DirtyDerivative.update then saturate_norm
+            dxc = targets[i, 0] - pc_xi[i, 0]
+            dyc = targets[i, 1] - pc_xi[i, 1]
+            rx = dxc / prm[P_TAU_PC]
+            ry = dyc / prm[P_TAU_PC]
+            pc_rate[i, 0] = rx
+            pc_rate[i, 1] = ry
+            pc_xi[i, 0] = pc_xi[i, 0] + dxc * prm[P_FAC_PC]
+            pc_xi[i, 1] = pc_xi[i, 1] + dyc * prm[P_FAC_PC]
+            if ff_on:
+                lim = prm[P_RATE_MAX]
+                f = lim / _nmax(math.hypot(rx, ry), lim)
+                ffx = rx * f
+                ffy = ry * f
+            else:
+                ffx = 0.0
+                ffy = 0.0
+            ex = z[0, i] - goal[i, 0]
+            ey = z[1, i] - goal[i, 1]
+            scale = prm[P_KQ] / math.sqrt(ex * ex + ey * ey + prm[P_DQ] * prm[P_DQ])
+            act = 1.0 if active[i] else 0.0
+            qx = -scale * ex + ffx * act
+            qy = -scale * ey + ffy * act
+            # project_single_constraint
+            nn = n0[i] * n0[i] + n1[i] * n1[i]
+            viol = (n0[i] * qx + n1[i] * qy) - (e_dot[i] + prm[P_ALPHA] * h_en[i])
+            lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
+            qx = qx - lam * n0[i]
+            qy = qy - lam * n1[i]
+            lim = prm[P_MAX_SPEED]
+            f = lim / _nmax(math.hypot(qx, qy), lim)
+            qx = qx * f
+            qy = qy * f
+            cpsi = math.cos(psi[i])
+            spsi = math.sin(psi[i])
+            u_c[i] = _nmax(0.0, qx * cpsi + qy * spsi)
+            if math.hypot(qx, qy) >= prm[P_HOLD]:
+                psi_c[i] = math.atan2(qy, qx)
+            # dirty derivatives of psi_c and beta (angular)
+            d = _wrap(psi_c[i] - psic_xi[i])
+            psic_rate = d / prm[P_TAU_D]
+            psic_xi[i] = psic_xi[i] + d * prm[P_FAC_D]
+            d = _wrap(beta[i] - beta_xi[i])
+            beta_rate = d / prm[P_TAU_D]
+            beta_xi[i] = beta_xi[i] + d * prm[P_FAC_D]
+            e = _wrap(psi[i] - psi_c[i])
+            rc = -prm[P_KR] * e / math.sqrt(e * e + prm[P_DR] * prm[P_DR]) - beta_rate + psic_rate
+            r_c[i] = _nmin(_nmax(rc, -prm[P_RMAX]), prm[P_RMAX])
+        # --- RK4 (SPEC 11), guidance held over the step
+        t = s_idx * dt
+        _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, tw)
+        zs[0, :, :] = z
+        _rates(zs, 0, k1, tw, u_c, r_c, e_dot, laws, exps, inv_mass2, inv_mass3, limit, has_limit, cor, lin, quad,
+               cub, tau)
+        _disturbance(t + t_offs1, d_const, d_amp, d_omega, d_phase, d_chan, tw)
+        for j in range(15):
+            for i in range(n):
+                zs[1, j, i] = z[j, i] + h2 * k1[j, i]
+        _rates(zs, 1, k2, tw, u_c, r_c, e_dot, laws, exps, inv_mass2, inv_mass3, limit, has_limit, cor, lin, quad,
+               cub, tau1)
+        for j in range(15):
+            for i in range(n):
+                zs[1, j, i] = z[j, i] + h2 * k2[j, i]
+        _rates(zs, 1, k3, tw, u_c, r_c, e_dot, laws, exps, inv_mass2, inv_mass3, limit, has_limit, cor, lin, quad,
+               cub, tau1)
+        _disturbance(t + dt, d_const, d_amp, d_omega, d_phase, d_chan, tw)
+        for j in range(15):
+            for i in range(n):
+                zs[1, j, i] = z[j, i] + dt * k3[j, i]
+        _rates(zs, 1, k4, tw, u_c, r_c, e_dot, laws, exps, inv_mass2, inv_mass3, limit, has_limit, cor, lin, quad,
+               cub, tau1)
+        w6 = dt / 6.0
+        finite = True
+        for j in range(15):
+            for i in range(n):
+                val = z[j, i] + w6 * (k1[j, i] + 2.0 * (k2[j, i] + k3[j, i]) + k4[j, i])
+                if j == 6:
+                    val = _nmin(val, prm[P_EMAX])
+                zs[1, j, i] = val
+                if not math.isfinite(val):
+                    finite = False
+        monitor = s_idx % monitor_every == 0
+        if monitor:
+            if not finite:
+                return k, NON_FINITE
+            if t >= prm[P_ESO_SETTLE]:
+                # Simulation._monitor: ESO error against the truth (never fed back)
+                sq_u = 0.0
+                sq_r = 0.0
+                mx_u = stats[S_ESO_MAX_U]
+                mx_r = stats[S_ESO_MAX_R]
+                for i in range(n):
+                    u = z[3, i]
+                    v = z[4, i]
+                    _, U0 = _course(u, v)
+                    _, U1 = _course(u + _FD_H * k1[3, i], v + _FD_H * k1[4, i])
+                    g_u = (U1 - U0) / _FD_H - tau[0, i] / prm[P_M_U]
+                    g_r = k1[5, i] - tau[1, i] / prm[P_M_R]
+                    eu = abs(z[13, i] - g_u)
+                    er = abs(z[14, i] - g_r)
+                    sq_u += eu * eu
+                    sq_r += er * er
+                    mx_u = _nmax(mx_u, eu)
+                    mx_r = _nmax(mx_r, er)
+                stats[S_ESO_SQ_U] += sq_u
+                stats[S_ESO_SQ_R] += sq_r
+                stats[S_ESO_MAX_U] = mx_u
+                stats[S_ESO_MAX_R] = mx_r
+                stats[S_ESO_COUNT] += n
+        # --- commit
+        for j in range(15):
+            for i in range(n):
+                z[j, i] = zs[1, j, i]
+        e_lo = z[6, 0]
+        e_hi = z[6, 0]
+        hmin = h[0]
+        hemin = h_en[0]
+        for i in range(n):
+            e_lo = min(e_lo, z[6, i])
+            e_hi = max(e_hi, z[6, i])
+            hmin = min(hmin, h[i])
+            hemin = min(hemin, h_en[i])
+            out[O_H_EN, i] = h_en[i]
+            out[O_H, i] = h[i]
+            out[O_UC, i] = u_c[i]
+            out[O_RC, i] = r_c[i]
+            out[O_TAU_U, i] = tau[0, i]
+            out[O_TAU_R, i] = tau[1, i]
+        stats[S_MIN_E] = min(stats[S_MIN_E], e_lo)
+        stats[S_MAX_E] = max(stats[S_MAX_E], e_hi)
+        if hmin < stats[S_MIN_H]:
+            stats[S_MIN_H] = hmin
+        if hmin < stats[S_MIN_H_EN]:
+            stats[S_MIN_H_EN] = min(stats[S_MIN_H_EN], hemin)
+    return k_max, DONE
+
+
+def available() -> bool:
+    """numba is importable (it is a dependency; without it every run uses the numpy path)."""
+    return numba is not None
+
+
+_ready = threading.Event()
+_warm_lock = threading.Lock()
+_warm_thread: threading.Thread | None = None
+
+
+def is_ready() -> bool:
+    """The kernel is compiled (or loaded from the cache) in this process: calling it costs no compilation."""
+    return _ready.is_set()
+
+
+def warm_up() -> float:
+    """Compile the kernel (or load it from the on-disk cache) by running a tiny simulation; returns seconds."""
+    import time
+
+    if numba is None:  # pragma: no cover
+        return 0.0
+    t0 = time.perf_counter()
+    with _warm_lock:
+        if not _ready.is_set():
+            from rsv_engine.presets import random_fleet
+            from rsv_engine.simulation import Simulation
+
+            sc = random_fleet(2, seed=0, size_m=50.0)
+            sim = Simulation(sc.model_copy(update={"duration_s": 0.05, "engine": "numpy"}))
+            stepper = CompiledStep(sim)
+            stepper.call(sim, k_max=1, pre_done=True)
+            _ready.set()
+    return time.perf_counter() - t0
+
+
+def start_background_warm_up() -> threading.Thread | None:
+    """`warm_up()` in a daemon thread (a server start); runs before it is ready use the numpy path."""
+    global _warm_thread
+    if numba is None or _ready.is_set():
+        return None
+    if _warm_thread is None or not _warm_thread.is_alive():
+        _warm_thread = threading.Thread(target=warm_up, name="rsv-compile", daemon=True)
+        _warm_thread.start()
+    return _warm_thread
+
+
+def warming_in_background() -> bool:
+    """A `start_background_warm_up` thread is still compiling."""
+    return _warm_thread is not None and _warm_thread.is_alive()
+
+
+def cache_dir() -> str:
+    """Where numba keeps the compiled kernel: under NUMBA_CACHE_DIR if set, else `__pycache__` beside this
+    module (or numba's per-user cache if that is not writable)."""
+    try:
+        return str(advance._cache._cache_path)
+    except AttributeError:  # pragma: no cover - numba internals moved
+        return os.environ.get("NUMBA_CACHE_DIR") or os.path.join(os.path.dirname(__file__), "__pycache__")
+
+
+def cached() -> bool:
+    """The on-disk cache holds an index for the kernel (so `warm_up()` loads it in about a second)."""
+    try:
+        return os.path.exists(advance._cache._cache_file._index_path)
+    except AttributeError:  # pragma: no cover - numba internals moved: assume it is there
+        return True
+
+
+def ensure_ready() -> bool:
+    """True if the kernel can be called without compiling now: loads it from the cache if it is there (about
+    a second); if not, starts compiling it in the background (runs meanwhile use the numpy step)."""
+    if numba is None:  # pragma: no cover
+        return False
+    if _ready.is_set():
+        return True
+    if warming_in_background():
+        return False
+    if cached():
+        warm_up()
+        return True
+    start_background_warm_up()
+    return False
+
+
+class CompiledStep:
+    """The kernel's packed parameters for one Simulation; rebuilt after every live edit (`Simulation._configure`)."""
+
+    def __init__(self, sim: Simulation) -> None:
+        sc = sim.scenario
+        g, bg, b = sc.gains.guidance, sc.gains.barrier, sc.battery
+        vp = sim.vessel
+        k = sim._k
+        dt = sim.dt_s
+        prm = np.zeros(N_PRM)
+        prm[P_DT] = dt
+        prm[P_KQ] = g.k_q_m_per_s
+        prm[P_DQ] = g.delta_q_m
+        prm[P_RATE_MAX] = g.centroid_rate_max_m_per_s
+        prm[P_FF_ON] = 1.0
+        prm[P_MAX_SPEED] = g.max_speed_m_per_s
+        prm[P_HOLD] = g.heading_hold_speed_m_per_s
+        prm[P_KR] = g.k_r_rad_per_s
+        prm[P_DR] = g.delta_r_rad
+        prm[P_RMAX] = g.r_max_rad_per_s
+        prm[P_ALPHA] = bg.alpha_per_s
+        prm[P_TRIG] = bg.trigger_mv
+        prm[P_FULL] = sim._full_mv
+        prm[P_EMIN] = b.e_min_mv
+        prm[P_EMAX] = b.e_max_mv
+        prm[P_RES] = b.reserve_mv
+        prm[P_SLOPE] = b.discharge_mv_per_s / b.return_speed_m_per_s
+        prm[P_KDIS] = b.discharge_mv_per_s
+        prm[P_KCHG] = b.charge_mv_per_s
+        # The filters' time constants as the numpy path reads them (DirtyDerivative.tau_s) and their exact
+        # discretisation factors computed here with numpy, so both paths multiply by the same double.
+        prm[P_TAU_PC] = sim._pc_filter.tau_s
+        prm[P_TAU_D] = sim._psic_filter.tau_s
+        prm[P_FAC_PC] = 1.0 - np.exp(-dt / sim._pc_filter.tau_s)
+        prm[P_FAC_D] = 1.0 - np.exp(-dt / sim._psic_filter.tau_s)
+        prm[P_COV_TOL] = sc.coverage_tolerance_m
+        from rsv_engine.simulation import ESO_SETTLE_S
+
+        prm[P_ESO_SETTLE] = ESO_SETTLE_S
+        prm[P_M_U], prm[P_M_R] = vp.m_u, vp.m_r
+        limit = k["limit"]
+        prm[P_HAS_LIMIT] = 0.0 if limit is None else 1.0
+        self.prm = prm
+        self.limit = np.full(2, np.inf) if limit is None else np.ascontiguousarray(limit[:, 0], dtype=float)
+        self.laws = np.ascontiguousarray(sim._laws)
+        self.exps = np.ascontiguousarray(sim._exps[:, 0, 0])
+        self.inv_mass2 = np.ascontiguousarray(sim._inv_mass2[:, 0])
+        self.inv_mass3 = np.ascontiguousarray(sim._inv_mass3[:, 0])
+        self.vessel = np.concatenate([vp.coriolis[:, 0], vp.linear[:, 0], vp.quadratic[:, 0], vp.cubic[:, 0]])
+        d = sim.disturbance
+        self.d_const = np.ascontiguousarray(d.constant[:, 0])
+        self.d_amp = np.ascontiguousarray(d.amplitude[:, 0])
+        self.d_omega = np.ascontiguousarray(d.omega[:, 0])
+        self.d_phase = np.ascontiguousarray(d.phase)
+        self.d_chan = np.ascontiguousarray(np.argmax(d.select, axis=0).astype(np.int64)) if d.select.size else (
+            np.zeros(0, dtype=np.int64))
+        self.work = np.empty((6, 15, sim.n))
+        self.out = np.zeros((6, sim.n))
+        self.stats = np.zeros(N_STATS)
+
+    def call(self, sim: Simulation, *, k_max: int, pre_done: bool) -> tuple[int, int]:
+        """Run the kernel on `sim`'s state (read and written in place); returns (steps done, code)."""
+        c = np.ascontiguousarray
+        pc, bf, pf = sim._pc_filter, sim._beta_filter, sim._psic_filter
+        pc.xi, pc.rate, bf.xi, pf.xi = c(pc.xi), c(pc.rate), c(bf.xi), c(pf.xi)
+        sim._psi_c = c(sim._psi_c)
+        inv = sim._inv
+        st = self.stats
+        st[S_MIN_E], st[S_MAX_E] = inv["min_energy_mv"], inv["max_energy_mv"]
+        st[S_MIN_H], st[S_MIN_H_EN] = inv["min_h_mv"], inv["min_h_en_mv"]
+        st[S_ESO_SQ_U], st[S_ESO_SQ_R] = sim._eso_sq
+        st[S_ESO_MAX_U], st[S_ESO_MAX_R] = sim._eso_max
+        st[S_ESO_COUNT] = sim._eso_count
+        from rsv_engine.simulation import MONITOR_EVERY_STEPS
+
+        done, code = advance(
+            sim.step_index, k_max, pre_done, sim._cvt_every, MONITOR_EVERY_STEPS, sim._covered, self.prm, sim._z,
+            self.work, sim.modes, sim.active, sim._alerted, c(sim._targets), c(sim._goal), c(sim._eps_anchor),
+            c(sim._eps_offset_m, dtype=float), sim._station, sim._radius, pc.xi, pc.rate, bf.xi, pf.xi,
+            sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan, self.laws,
+            self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st,
+        )
+        inv["min_energy_mv"], inv["max_energy_mv"] = float(st[S_MIN_E]), float(st[S_MAX_E])
+        inv["min_h_mv"], inv["min_h_en_mv"] = float(st[S_MIN_H]), float(st[S_MIN_H_EN])
+        sim._eso_sq[:] = st[S_ESO_SQ_U:S_ESO_SQ_R + 1]
+        sim._eso_max[:] = st[S_ESO_MAX_U:S_ESO_MAX_R + 1]
+        sim._eso_count = int(st[S_ESO_COUNT])
+        return int(done), int(code)
+
+
+def main() -> None:
+    """`python -m rsv_engine.compiled`: fill the cache (run by `make install`) and say where it is."""
+    if numba is None:  # pragma: no cover
+        print("numba is not installed: runs use the numpy step")
+        return
+    seconds = warm_up()
+    print(f"compiled control step ready in {seconds:.1f} s (numba cache: {cache_dir()})")
+
+
+if __name__ == "__main__":
+    main()

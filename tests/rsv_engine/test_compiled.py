@@ -1,0 +1,160 @@
+"""The compiled step against the numpy reference: same trajectories (within 1e-9 m), same events at the same steps.
+
+Each case runs in a subprocess with numpy's SIMD dispatch off (NPY_DISABLE_CPU_FEATURES): numpy's AVX-512
+pow/atan2/exp differ from the C library's (which numba calls) in the last bit for a few % of arguments, and the
+fixed-time differentiator's |e|^(1 - 2/k3) = |e|^0.2 amplifies last-bit differences near e = 0, so with them
+the two paths drift apart at the 1e-6 m level in a minute (both equally right). With the same elementary
+functions the kernel repeats the reference operation by operation.
+
+Spans: 60 s for N = 1, 6 (the paper preset) and 50; 20 s for N = 200 (to keep the suite's time modest).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+TOL_M = 1e-9
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _scenario(case: str):
+    from rsv_engine.presets import get_preset, random_fleet
+    from rsv_engine.scenario import VehicleSpec
+
+    kind, _, opts = case.partition(":")
+    if kind == "paper":
+        sc = get_preset("paper")
+        # rsv1 starts next to its station just above its reserve: RETURN, CHARGE, LEAVE, COVER within 60 s.
+        veh = list(sc.vehicles)
+        veh[0] = VehicleSpec(id="rsv1", position=(5.0, 82.0), heading_rad=0.3, energy_mv=3530.0, station="base1")
+        sc = sc.model_copy(update={"vehicles": veh, "battery": sc.battery.model_copy(update={"charge_mv_per_s": 50.0})})
+        sc = sc.model_validate(sc.model_dump())
+    else:
+        n = int(kind[1:])
+        sc = random_fleet(n, seed=3, mixture="mix" in opts)
+        if n == 1:
+            # below its reserve far from home: an alert at once, the |q*| saturation on the way home
+            v = sc.vehicles[0].model_copy(update={"energy_mv": 3300.0})
+            sc = sc.model_copy(update={"vehicles": [v]})
+    if "sat" in opts:
+        sc = sc.model_copy(update={"vessel": sc.vessel.model_copy(update={"tau_u_max_n": 2.0, "tau_r_max_nm": 0.3})})
+    return sc
+
+
+def _edits(sc):
+    """Live edits (submitted while running): a station move with a gain change, then a density hotspot."""
+    from rsv_engine.edits import ParamEdit
+
+    (x0, y0), (x1, y1) = np.min(sc.region, axis=0), np.max(sc.region, axis=0)
+    st = sc.stations[-1]
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    move = ParamEdit.model_validate({
+        "stations": [{"id": st.id, "position": [0.8 * st.position[0] + 0.2 * cx, 0.8 * st.position[1] + 0.2 * cy]}],
+        "gains": {"guidance": {"k_q_m_per_s": 1.3, "centroid_tau_s": 0.4}, "observer": {"k0": 0.08}},
+    })
+    hotspot = ParamEdit.model_validate({"add_gaussians": [{"mean": [x0 + 0.7 * (x1 - x0), y0 + 0.6 * (y1 - y0)],
+                                                           "sigma": [0.15 * (x1 - x0)] * 2, "weight": 3.0}]})
+    return [(0.35, move), (0.7, hotspot)]
+
+
+def run_case(case: str, duration_s: float) -> dict:
+    """Both engines on one case; positions sampled every second, events with their steps."""
+    from rsv_engine.simulation import Simulation
+
+    sc = _scenario(case).model_copy(update={"duration_s": duration_s})
+    out = {}
+    for engine in ("numpy", "compiled"):
+        sim = Simulation(sc.model_copy(update={"engine": engine}))
+        samples = []
+        edits = _edits(sc) if "edit" in case else []
+        for t in np.arange(1.0, duration_s + 0.5, 1.0):
+            for frac, edit in list(edits):
+                if t > frac * duration_s:
+                    sim.submit_edit(edit)
+                    edits.remove((frac, edit))
+            sim.run(until_s=float(t))
+            samples.append(sim.positions.tolist())
+        summary = sim.finish()
+        out[engine] = {
+            "positions": samples,
+            "events": [(round(e.t_s / sc.dt_s), e.kind, e.vehicle, e.to_mode) for e in sim.events],
+            "edits": [r["step"] for r in sim.edits],
+            "steps": sim.step_index,
+            "min_h_mv": summary["invariants"]["min_h_mv"],
+            "modes": summary["final"]["modes"],
+        }
+    return out
+
+
+def _compare(case: str, duration_s: float) -> dict:
+    import numpy
+
+    env = dict(os.environ)
+    env["NPY_DISABLE_CPU_FEATURES"] = " ".join(numpy._core._multiarray_umath.__cpu_dispatch__)
+    env.setdefault("NUMBA_NUM_THREADS", "1")
+    proc = subprocess.run(
+        [sys.executable, __file__, case, str(duration_s)], capture_output=True, text=True, env=env, cwd=ROOT,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+CASES = [
+    ("paper:edit", 60.0),
+    ("paper:sat", 60.0),
+    ("n1:edit", 60.0),
+    ("n6:sat,mix,edit", 60.0),
+    ("n50:edit", 60.0),
+    ("n200:sat", 20.0),
+]
+
+
+@pytest.mark.parametrize(("case", "duration_s"), CASES, ids=[c for c, _ in CASES])
+def test_compiled_step_reproduces_the_numpy_reference(case, duration_s):
+    r = _compare(case, duration_s)
+    ref, got = r["numpy"], r["compiled"]
+    assert got["steps"] == ref["steps"] == round(duration_s / 0.01)
+    dev = np.abs(np.array(got["positions"]) - np.array(ref["positions"])).max()
+    assert dev <= TOL_M, f"largest position deviation {dev:.3g} m"
+    assert got["events"] == ref["events"]
+    assert got["edits"] == ref["edits"]
+    assert got["modes"] == ref["modes"]
+    assert got["min_h_mv"] == pytest.approx(ref["min_h_mv"], abs=1e-9)
+    if case.startswith("paper:edit"):  # the case really exercises the mode cycle and the edits
+        assert {e[3] for e in ref["events"] if e[1] == "mode"} >= {"RETURN", "CHARGE", "LEAVE", "COVER"}
+        assert len(ref["edits"]) == 2
+    if case.startswith("n1"):
+        assert any(e[1] == "alert" for e in ref["events"])
+
+
+def test_runs_before_the_kernel_is_compiled_use_the_numpy_step_and_give_the_same_run():
+    """A Simulation with engine "compiled" falls back to the numpy step when numba is unavailable."""
+    from rsv_engine import compiled
+    from rsv_engine.presets import get_preset
+    from rsv_engine.simulation import Simulation
+
+    sc = get_preset("paper").model_copy(update={"duration_s": 2.0})
+    ref = Simulation(sc.model_copy(update={"engine": "numpy"}))
+    ref.run()
+    saved = compiled.numba
+    try:
+        compiled.numba = None  # as without numba: available() is False
+        sim = Simulation(sc)
+        sim.run()
+    finally:
+        compiled.numba = saved
+    assert sim._stepper is None
+    assert np.array_equal(sim._z, ref._z)
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(ROOT))
+    print(json.dumps(run_case(sys.argv[1], float(sys.argv[2]))))
