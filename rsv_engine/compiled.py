@@ -57,7 +57,7 @@ NON_FINITE = 2  # the last attempted step produced a non-finite state (not commi
 # Indices into the scalar parameter vector `prm`.
 (P_DT, P_KQ, P_DQ, P_RATE_MAX, P_MAX_SPEED, P_HOLD, P_KR, P_DR, P_RMAX, P_ALPHA, P_TRIG, P_FULL, P_EMIN, P_EMAX,
  P_RES, P_SLOPE, P_KDIS, P_KCHG, P_TAU_PC, P_TAU_D, P_FAC_PC, P_FAC_D, P_COV_TOL, P_ESO_SETTLE, P_HAS_LIMIT,
- P_FF_ON, P_M_U, P_M_R) = range(28)
+ P_COV_TOL_LOST, P_M_U, P_M_R) = range(28)
 N_PRM = 28
 # Indices into `stats` (the invariant monitors the kernel updates).
 S_MIN_E, S_MAX_E, S_MIN_H, S_MIN_H_EN, S_ESO_SQ_U, S_ESO_SQ_R, S_ESO_MAX_U, S_ESO_MAX_R, S_ESO_COUNT = range(9)
@@ -69,7 +69,8 @@ _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _BLEND_START = 0.05  # vessel.BLEND_START_M_PER_S
 _BLEND_INV_WIDTH = 1.0 / 0.15  # 1 / vessel.BLEND_WIDTH_M_PER_S
-_FD_H = 1e-6  # directional difference of the ESO truth monitor (Simulation._monitor)
+_FD_H = 1e-6  # directional difference of the ESO truth monitor (Simulation._monitor_eso)
+_TINY = float(np.finfo(float).tiny)  # guidance.saturate_norm's denominator floor for a zero limit
 
 
 def _njit(fn: Any) -> Any:
@@ -206,7 +207,8 @@ def _disturbance(t: float, const: FloatArray, amp: FloatArray, omega: FloatArray
 def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     step0: int, k_max: int, pre_done: bool, cvt_every: int, monitor_every: int, covered: bool,
     prm: FloatArray, z: FloatArray, work: FloatArray, modes: npt.NDArray[np.int8],
-    active: npt.NDArray[np.bool_], alerted: npt.NDArray[np.bool_], targets: FloatArray, goal: FloatArray,
+    active: npt.NDArray[np.bool_], direct: npt.NDArray[np.bool_], alerted: npt.NDArray[np.bool_],
+    targets: FloatArray, goal: FloatArray, q0: FloatArray,
     anchor: FloatArray, offset: FloatArray, station: FloatArray, radius: FloatArray, pc_xi: FloatArray,
     pc_rate: FloatArray, beta_xi: FloatArray, psic_xi: FloatArray, psi_c: FloatArray, out: FloatArray,
     d_const: FloatArray, d_amp: FloatArray, d_omega: FloatArray, d_phase: FloatArray,
@@ -216,13 +218,13 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
 
     z (15, N) is updated in place, work (6, 15, N) is scratch, out (6, N) gets h_en, h, U_c, r_c, tau_u, tau_r of
-    the last step; the filter states (pc_xi (N, 2), pc_rate (N, 2), beta_xi, psic_xi, psi_c (N,)) and `stats`
-    are updated in place. The first step's discrete part is skipped when `pre_done` (Python ran it).
+    the last step and q0 (N, 2) its velocity after the energy QP (before the |q*| saturation); the filter
+    states (pc_xi (N, 2), pc_rate (N, 2), beta_xi, psic_xi, psi_c (N,)) and `stats` are updated in place.
+    The first step's discrete part is skipped when `pre_done` (Python ran it).
     """
     n = z.shape[1]
     dt = prm[P_DT]
     has_limit = prm[P_HAS_LIMIT] != 0.0
-    ff_on = prm[P_FF_ON] != 0.0
     cor = vessel[0:3]
     lin = vessel[3:6]
     quad = vessel[6:9]
@@ -302,7 +304,8 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                     d = math.hypot(z[0, i] - targets[i, 0], z[1, i] - targets[i, 1])
                     if d > dmax or d != d:
                         dmax = d
-                now_covered = dmax <= prm[P_COV_TOL]
+                # _check_coverage's hysteresis: once achieved, lost only beyond (1 + margin) x tolerance
+                now_covered = dmax <= (prm[P_COV_TOL_LOST] if covered else prm[P_COV_TOL])
             if now_covered != covered:
                 return k, NEED_PRE
         # --- guidance (4), QP (5), saturation, yaw guidance (6)
@@ -316,18 +319,14 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             pc_rate[i, 1] = ry
             pc_xi[i, 0] = pc_xi[i, 0] + dxc * prm[P_FAC_PC]
             pc_xi[i, 1] = pc_xi[i, 1] + dyc * prm[P_FAC_PC]
-            if ff_on:
-                lim = prm[P_RATE_MAX]
-                f = lim / _nmax(math.hypot(rx, ry), lim)
-                ffx = rx * f
-                ffy = ry * f
-            else:
-                ffx = 0.0
-                ffy = 0.0
+            lim = prm[P_RATE_MAX]
+            f = lim / _nmax(math.hypot(rx, ry), lim if lim > 0 else _TINY)  # limit 0: exact zeros
+            ffx = rx * f
+            ffy = ry * f
             ex = z[0, i] - goal[i, 0]
             ey = z[1, i] - goal[i, 1]
             scale = prm[P_KQ] / math.sqrt(ex * ex + ey * ey + prm[P_DQ] * prm[P_DQ])
-            act = 1.0 if active[i] else 0.0
+            act = 1.0 if active[i] and direct[i] else 0.0
             qx = -scale * ex + ffx * act
             qy = -scale * ey + ffy * act
             # project_single_constraint
@@ -336,8 +335,10 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
             qx = qx - lam * n0[i]
             qy = qy - lam * n1[i]
+            q0[i, 0] = qx
+            q0[i, 1] = qy
             lim = prm[P_MAX_SPEED]
-            f = lim / _nmax(math.hypot(qx, qy), lim)
+            f = lim / _nmax(math.hypot(qx, qy), lim if lim > 0 else _TINY)
             qx = qx * f
             qy = qy * f
             cpsi = math.cos(psi[i])
@@ -388,10 +389,15 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                 zs[1, j, i] = val
                 if not math.isfinite(val):
                     finite = False
-        monitor = s_idx % monitor_every == 0
-        if monitor:
-            if not finite:
-                return k, NON_FINITE
+        for i in range(n):
+            if not (math.isfinite(tau[0, i]) and math.isfinite(tau[1, i])):
+                finite = False
+        if not finite:  # every step, before anything is committed (Simulation._fail_non_finite)
+            for i in range(n):
+                out[O_TAU_U, i] = tau[0, i]
+                out[O_TAU_R, i] = tau[1, i]
+            return k, NON_FINITE
+        if s_idx % monitor_every == 0:
             if t >= prm[P_ESO_SETTLE]:
                 # Simulation._monitor: ESO error against the truth (never fed back)
                 sq_u = 0.0
@@ -542,7 +548,6 @@ class CompiledStep:
         prm[P_KQ] = g.k_q_m_per_s
         prm[P_DQ] = g.delta_q_m
         prm[P_RATE_MAX] = g.centroid_rate_max_m_per_s
-        prm[P_FF_ON] = 1.0
         prm[P_MAX_SPEED] = g.max_speed_m_per_s
         prm[P_HOLD] = g.heading_hold_speed_m_per_s
         prm[P_KR] = g.k_r_rad_per_s
@@ -563,8 +568,10 @@ class CompiledStep:
         prm[P_TAU_D] = sim._psic_filter.tau_s
         prm[P_FAC_PC] = 1.0 - np.exp(-dt / sim._pc_filter.tau_s)
         prm[P_FAC_D] = 1.0 - np.exp(-dt / sim._psic_filter.tau_s)
+        from rsv_engine.simulation import COVERAGE_LOST_MARGIN, ESO_SETTLE_S
+
         prm[P_COV_TOL] = sc.coverage_tolerance_m
-        from rsv_engine.simulation import ESO_SETTLE_S
+        prm[P_COV_TOL_LOST] = sc.coverage_tolerance_m * (1.0 + COVERAGE_LOST_MARGIN)
 
         prm[P_ESO_SETTLE] = ESO_SETTLE_S
         prm[P_M_U], prm[P_M_R] = vp.m_u, vp.m_r
@@ -586,6 +593,7 @@ class CompiledStep:
             np.zeros(0, dtype=np.int64))
         self.work = np.empty((6, 15, sim.n))
         self.out = np.zeros((6, sim.n))
+        self.q0 = np.zeros((sim.n, 2))
         self.stats = np.zeros(N_STATS)
 
     def call(self, sim: Simulation, *, k_max: int, pre_done: bool) -> tuple[int, int]:
@@ -605,7 +613,8 @@ class CompiledStep:
 
         done, code = advance(
             sim.step_index, k_max, pre_done, sim._cvt_every, MONITOR_EVERY_STEPS, sim._covered, self.prm, sim._z,
-            self.work, sim.modes, sim.active, sim._alerted, c(sim._targets), c(sim._goal), c(sim._eps_anchor),
+            self.work, sim.modes, sim.active, c(sim._direct), sim._alerted, c(sim._targets), c(sim._goal), self.q0,
+            c(sim._eps_anchor),
             c(sim._eps_offset_m, dtype=float), sim._station, sim._radius, pc.xi, pc.rate, bf.xi, pf.xi,
             sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan, self.laws,
             self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st,

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import functools
 import math
-from dataclasses import dataclass
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -14,9 +17,9 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, QhullError
 from scipy.special import erfc
 
-from rsv_engine.density import Density, GaussianMixtureDensity
+from rsv_engine.density import AntiderivativeTable, Density, GaussianMixtureDensity, UniformDensity
 
-__all__ = ["Partition", "nearest_inside", "partition"]
+__all__ = ["Partition", "nearest_inside", "partition", "tabulation_ready", "warm_up"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -50,6 +53,8 @@ _WINDOWED_PAIR_COST = 16
 _DENSE_CHUNK = 1 << 14  # ~128 kB temporaries stay in cache
 # Above this many edges the convex "vertex inside region" test goes to GEOS instead of an (M, E) numpy test.
 _NUMPY_INSIDE_MAX_EDGES = 64
+# Segments per quarter circle of the arcs of the water shrunk by the clearance (see `_shrunk`).
+_SHRINK_QUAD_SEGS = 16
 _SQRT_HALF_PI = math.sqrt(0.5 * math.pi)
 _SQRT_HALF = math.sqrt(0.5)
 _NEXT = np.array([1, 2, 0])  # corner k -> k + 1 (mod 3)
@@ -58,25 +63,32 @@ _PREV = np.array([2, 0, 1])  # corner k -> k + 2 (mod 3)
 
 @dataclass(frozen=True, eq=False)
 class Partition:
-    """Voronoi partition of the region for N sites, with the integrals of eq. (3)."""
+    """Voronoi partition of the water for N sites, with the integrals of eq. (3)."""
 
     cells: tuple[tuple[FloatArray, ...], ...]
     """Per site, the exterior rings of its cell: one (M, 2) array per connected piece, CCW, not closed.
-    Sites at the same point share one cell (the same rings). A site whose cell misses the region has ()."""
+    Sites at the same point share one cell (the same rings). A site whose cell misses the water has ()."""
     centroids: FloatArray
     """Mass centroids p_c = int_V g phi / M. Shape (N, 2)."""
     targets: FloatArray
-    """Centroids, moved to the nearest point of the site's cell (else of the region) where a centroid
-    falls outside a non-convex region. Shape (N, 2)."""
+    """Where each vehicle is sent: its centroid where that lies in the water at least `clearance_m` from
+    land, else the nearest point of its cell within the shrunk water, else of the shrunk water. Shape (N, 2)."""
     masses: FloatArray
     """M_i = int_{V_i} phi. Shape (N,)."""
     costs: FloatArray
     """int_{V_i} |p_i - g|^2 phi. Shape (N,)."""
     H: float
     """Locational cost, the sum of `costs`."""
+    holes: tuple[tuple[FloatArray, ...], ...] = ()
+    """Per site, the interior rings of its cell's pieces (islands inside the cell): (M, 2) arrays, CW, not
+    closed; () for a cell without holes. Left empty by the caller, it is filled with () per site."""
 
     def __post_init__(self) -> None:
         n = len(self.cells)
+        if not self.holes:
+            object.__setattr__(self, "holes", ((),) * n)
+        if len(self.holes) != n:
+            raise ValueError(f"holes: expected {n} entries, got {len(self.holes)}")
         for name, shape in (("centroids", (n, 2)), ("targets", (n, 2)), ("masses", (n,)), ("costs", (n,))):
             arr = getattr(self, name)
             if arr.shape != shape:
@@ -86,6 +98,36 @@ class Partition:
     @property
     def n(self) -> int:
         return len(self.cells)
+
+
+# --- compiled kernels ---------------------------------------------------------------------------------------
+# The hot loops (cell assembly and clipping, polygon moments, the tabulated Gaussian pass) also exist as
+# numba kernels, compiled on first use and cached on disk (next to this module, or under NUMBA_CACHE_DIR).
+# The numpy code stays the reference (tests compare both; `_USE_COMPILED = False` selects it) and runs
+# where numba is missing. Compiling blocks the first call rather than falling back to numpy meanwhile: a
+# run's numbers must not depend on when a compiler thread finished.
+_USE_COMPILED = True
+_kernel_lock = threading.Lock()
+_kernels: dict[str, Any] = {}
+
+
+def _compiled(fn: Any) -> Any:
+    """The numba-compiled `fn` (compiled at its first call), or None (numpy reference selected / no numba)."""
+    if not _USE_COMPILED:
+        return None
+    k = _kernels.get(fn.__name__)
+    if k is None:
+        with _kernel_lock:
+            k = _kernels.get(fn.__name__)
+            if k is None:
+                try:
+                    import numba
+                except ImportError:  # pragma: no cover - a dependency; without it: the numpy code
+                    k = False
+                else:
+                    k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+                _kernels[fn.__name__] = k
+    return k or None
 
 
 # --- region ----------------------------------------------------------------------------------------------
@@ -102,12 +144,25 @@ class _Region:
     area: float
     edge_lo: FloatArray  # (B, 2) lower corner of the bounding box of each boundary edge (all rings)
     edge_hi: FloatArray  # (B, 2) upper corner
+    edge_array: FloatArray  # (E, 4) `edges` as an array, for the compiled clipping
+    bounds_key: tuple[float, float, float, float]
+    shrunk: dict[float, shapely.Geometry] = field(default_factory=dict)  # by clearance, see `_shrunk`
+
+
+_BY_OBJECT: dict[int, tuple[shapely.Geometry, _Region]] = {}  # the last regions seen, held (ids stay valid)
 
 
 def _region(region: shapely.Geometry) -> _Region:
+    hit = _BY_OBJECT.get(id(region))
+    if hit is not None and hit[0] is region:
+        return hit[1]
     if not isinstance(region, shapely.Polygon | shapely.MultiPolygon):
         raise ValueError("region: expected a non-empty shapely Polygon")
-    return _region_from_wkb(region.wkb)
+    reg = _region_from_wkb(region.wkb)
+    if len(_BY_OBJECT) >= 8:
+        _BY_OBJECT.clear()
+    _BY_OBJECT[id(region)] = (region, reg)
+    return reg
 
 
 @functools.lru_cache(maxsize=64)
@@ -131,7 +186,28 @@ def _region_from_wkb(wkb: bytes) -> _Region:
     same = idx[1:] == idx[:-1]
     e0, e1 = coords[:-1][same], coords[1:][same]
     lo, hi = np.minimum(e0, e1), np.maximum(e0, e1)
-    return _Region(region, convex, ring, d, edges, bounds, float(region.area), lo, hi)
+    shapely.prepare(region)
+    edge_array = np.array(edges, dtype=np.float64).reshape(-1, 4) if convex else np.zeros((0, 4))
+    bounds_key = (float(bounds[0]), float(bounds[1]), float(bounds[2]), float(bounds[3]))
+    return _Region(region, convex, ring, d, edges, bounds, float(region.area), lo, hi, edge_array, bounds_key)
+
+
+def _shrunk(reg: _Region, clearance_m: float) -> shapely.Geometry:
+    """The water at least clearance_m from land (the region itself for 0; may be empty), cached."""
+    if clearance_m == 0.0:
+        return reg.geom
+    shrunk = reg.shrunk.get(clearance_m)
+    if shrunk is None:
+        # GEOS draws the arcs of a buffer (around the convex corners of land: hole corners, reflex corners of
+        # the coast) as chords between points on the circle; a chord comes within r cos(pi / (4 q)) of the
+        # corner. Buffering by clearance / cos(pi / (4 q)) keeps every point of the result >= clearance.
+        dist = clearance_m / math.cos(math.pi / (4 * _SHRINK_QUAD_SEGS))
+        shrunk = shapely.buffer(reg.geom, -dist, quad_segs=_SHRINK_QUAD_SEGS)
+        shapely.prepare(shrunk)
+        if len(reg.shrunk) >= 8:
+            reg.shrunk.clear()
+        reg.shrunk[clearance_m] = shrunk
+    return shrunk
 
 
 def _inside_convex(reg: _Region, xy: FloatArray) -> BoolArray:
@@ -168,6 +244,7 @@ class _Cells:
     ring_site: IntArray  # (R,) index of the distinct site
     ring_exterior: BoolArray  # (R,)
     geoms: npt.NDArray[np.object_] | None  # (n,) geometry of the GEOS-clipped cells, else None (convex)
+    partner: IntArray | None = None  # (M,) the vertex starting the same edge reversed in the neighbour's cell
 
 
 def _delaunay(pts: FloatArray) -> Delaunay:
@@ -430,13 +507,192 @@ def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region) -> _Ce
     return _Cells(np.concatenate([wv, cv]), ring_start, ring_len, ring_site, ring_exterior, geoms)
 
 
+def _cells_py(
+    sites: FloatArray, simplices: IntArray, neighbors: IntArray, cc: FloatArray, edges: FloatArray, tol: float
+) -> tuple[FloatArray, IntArray, IntArray]:  # pragma: no cover - runs compiled
+    """`_raw_cells`, then (if `edges` (E, 4) = (qx, qy, ex, ey) of a convex CCW region is not empty)
+    `_cells_convex`'s clipping, as one loop over the sites: vertices (M, 2), their sites (M,), and for
+    each vertex the vertex of the neighbouring cell that starts the same Voronoi edge reversed (M,), -1
+    if none (edges made by clipping, rings that lost a vertex to the tolerance)."""
+    n = sites.shape[0]
+    deg = np.zeros(n + 1, np.intp)
+    for t in range(simplices.shape[0]):
+        for k in range(3):
+            if simplices[t, k] < n:
+                deg[simplices[t, k] + 1] += 1
+    for i in range(n):
+        deg[i + 1] += deg[i]
+    fill = deg[:-1].copy()
+    tris = np.empty(deg[n], np.intp)
+    for t in range(simplices.shape[0]):
+        for k in range(3):
+            v = simplices[t, k]
+            if v < n:
+                tris[fill[v]] = t
+                fill[v] += 1
+    n_edges = edges.shape[0]
+    cap = 0
+    for i in range(n):
+        cap = max(cap, deg[i + 1] - deg[i])
+    cap = 2 * (cap + n_edges + 2)
+    out_v = np.empty((deg[n] + n * (n_edges + 1), 2))
+    out_s = np.empty(deg[n] + n * (n_edges + 1), np.intp)
+    out_t = np.empty(deg[n] + n * (n_edges + 1), np.intp)  # triangle of each vertex, -1 if made by clipping
+    poly = np.empty((cap, 2))
+    work = np.empty((cap, 2))
+    pid = np.empty(cap, np.intp)
+    wid = np.empty(cap, np.intp)
+    ang = np.empty(cap)
+    idx = np.empty(cap, np.intp)
+    dist = np.empty(cap)
+    keep = np.empty(cap, np.bool_)
+    tol2 = tol * tol
+    m = 0
+    for i in range(n):
+        d = deg[i + 1] - deg[i]
+        px, py = sites[i, 0], sites[i, 1]
+        for k in range(d):  # circumcentres by angle about the site (insertion sort: d ~ 6)
+            t = tris[deg[i] + k]
+            a = math.atan2(cc[t, 1] - py, cc[t, 0] - px)
+            j = k
+            while j > 0 and ang[j - 1] > a:
+                ang[j] = ang[j - 1]
+                idx[j] = idx[j - 1]
+                j -= 1
+            ang[j] = a
+            idx[j] = t
+        lost = False
+        for k in range(d):
+            poly[k, 0] = cc[idx[k], 0]
+            poly[k, 1] = cc[idx[k], 1]
+            pid[k] = idx[k]
+        n_p = d
+        for k in range(n_p):  # `_drop_repeated`: a vertex within tol of its cyclic predecessor goes
+            km = k - 1 if k > 0 else n_p - 1
+            keep[k] = (poly[k, 0] - poly[km, 0]) ** 2 + (poly[k, 1] - poly[km, 1]) ** 2 > tol2
+        j = 0
+        for k in range(n_p):
+            if keep[k]:
+                poly[j, 0] = poly[k, 0]
+                poly[j, 1] = poly[k, 1]
+                pid[j] = pid[k]
+                j += 1
+        lost = lost or j < n_p
+        n_p = j
+        clipped = False
+        if n_p >= 3:
+            for e in range(n_edges):
+                qx, qy, ex, ey = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+                gone = False
+                for k in range(n_p):
+                    dist[k] = ex * (poly[k, 1] - qy) - ey * (poly[k, 0] - qx)  # < 0 outside
+                    if dist[k] < 0.0:
+                        gone = True
+                if not gone:
+                    continue
+                clipped = True
+                n_w = 0
+                if 2 * n_p > cap:  # a convex ring gains at most one vertex per half-plane
+                    raise ValueError("partition: clipping overflow")
+                for k in range(n_p):
+                    k1 = k + 1 if k + 1 < n_p else 0
+                    if dist[k] >= 0.0:
+                        work[n_w, 0] = poly[k, 0]
+                        work[n_w, 1] = poly[k, 1]
+                        wid[n_w] = pid[k]
+                        n_w += 1
+                    if (dist[k] < 0.0) != (dist[k1] < 0.0):
+                        tt = dist[k] / (dist[k] - dist[k1])
+                        work[n_w, 0] = poly[k, 0] + tt * (poly[k1, 0] - poly[k, 0])
+                        work[n_w, 1] = poly[k, 1] + tt * (poly[k1, 1] - poly[k, 1])
+                        wid[n_w] = -1
+                        n_w += 1
+                for k in range(n_w):
+                    poly[k, 0] = work[k, 0]
+                    poly[k, 1] = work[k, 1]
+                    pid[k] = wid[k]
+                n_p = n_w
+                if n_p == 0:
+                    break
+            if clipped:
+                for k in range(n_p):  # `_drop_repeated`: a vertex within tol of its cyclic predecessor goes
+                    km = k - 1 if k > 0 else n_p - 1
+                    keep[k] = (poly[k, 0] - poly[km, 0]) ** 2 + (poly[k, 1] - poly[km, 1]) ** 2 > tol2
+                j = 0
+                for k in range(n_p):
+                    if keep[k]:
+                        poly[j, 0] = poly[k, 0]
+                        poly[j, 1] = poly[k, 1]
+                        pid[j] = pid[k]
+                        j += 1
+                lost = lost or j < n_p
+                n_p = j
+        if n_p >= 3:
+            if m + n_p > out_s.size:
+                raise ValueError("partition: clipping overflow")
+            for k in range(n_p):
+                out_v[m, 0] = poly[k, 0]
+                out_v[m, 1] = poly[k, 1]
+                out_s[m] = i
+                out_t[m] = -1 if lost else pid[k]
+                m += 1
+    # Pair the edges: the edge from the circumcentre of triangle a to that of b (both unclipped) is the
+    # Voronoi edge of the Delaunay edge shared by a and b, run the other way in the other site's cell.
+    partner = np.full(m, -1, np.intp)
+    first = np.full(3 * simplices.shape[0], -1, np.intp)
+    k0 = 0
+    while k0 < m:
+        k_end = k0
+        while k_end < m and out_s[k_end] == out_s[k0]:
+            k_end += 1
+        for k in range(k0, k_end):
+            a = out_t[k]
+            b = out_t[k + 1 if k + 1 < k_end else k0]
+            if a < 0 or b < 0:
+                continue
+            lo, hi = min(a, b), max(a, b)
+            slot = -1
+            for j in range(3):
+                if neighbors[lo, j] == hi:
+                    slot = 3 * lo + j
+            if slot < 0:
+                continue
+            if first[slot] < 0:
+                first[slot] = k
+            else:
+                partner[k] = first[slot]
+                partner[first[slot]] = k
+        k0 = k_end
+    return out_v[:m].copy(), out_s[:m].copy(), partner
+
+
 def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_tol: float) -> _Cells:
     """Voronoi cells of the distinct sites (n, 2) clipped to the region."""
     n = sites.shape[0]
-    verts, vsite = _raw_cells(sites, tr, vertex_tol)
-    if reg.convex:
-        return _cells_convex(verts, vsite, n, reg, vertex_tol)
-    return _cells_geos(verts, vsite, n, reg)
+    kernel = _compiled(_cells_py)
+    if kernel is None:
+        verts, vsite = _raw_cells(sites, tr, vertex_tol)
+        if reg.convex:
+            return _cells_convex(verts, vsite, n, reg, vertex_tol)
+        return _cells_geos(verts, vsite, n, reg)
+    edges = reg.edge_array
+    simp = tr.tri.simplices.astype(np.intp, copy=False)
+    try:
+        verts, vsite, partner = kernel(
+            sites, simp, tr.tri.neighbors.astype(np.intp, copy=False), _circumcentres(tr), edges, vertex_tol
+        )
+    except ValueError:  # pragma: no cover - a ring far from convex: the numpy reference copes
+        verts, vsite = _raw_cells(sites, tr, vertex_tol)
+        if reg.convex:
+            return _cells_convex(verts, vsite, n, reg, vertex_tol)
+        return _cells_geos(verts, vsite, n, reg)
+    if not reg.convex:
+        return _cells_geos(verts, vsite, n, reg)
+    counts = np.bincount(vsite, minlength=n)
+    ring_site = np.flatnonzero(counts)
+    ring_len = counts[ring_site]
+    ring_start = np.cumsum(ring_len) - ring_len
+    return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None, partner)
 
 
 # --- integrals ---------------------------------------------------------------------------------------------
@@ -713,22 +969,225 @@ def _windowed_pass(
     return out[0], out[1], out[2], out[3]
 
 
-def _moments(cells: _Cells, sites: FloatArray, density: Density) -> _Moments:
+# --- tabulated antiderivatives (issue: partition cost independent of the number of bumps) --------------
+# A Gaussian mixture's bumps go through `AntiderivativeTable` (per density object): one compiled pass
+# evaluates G0, G1, G2 at every Gauss point from a Chebyshev tile, whatever the number of bumps. The
+# closed form (`_gaussian_moments`) stays the reference and integrates the bumps too narrow to tabulate.
+_TABULATE = True
+# The table's error is absolute (~1e-14 of a bump's row integral), so it is used only where the floor keeps
+# every cell's mass far above it: floor >= TABLE_MIN_FLOOR_RATIO x the highest peak (the bench: 0.1 vs 4).
+TABLE_MIN_FLOOR_RATIO = 1e-6
+
+
+def _table_pass_py(
+    verts: FloatArray,
+    ring_start: IntArray,
+    ring_len: IntArray,
+    ring_site: IntArray,
+    partner: IntArray,
+    sites: FloatArray,
+    sig_x: float,
+    sig_y: float,
+    limits: FloatArray,
+    taus: FloatArray,
+    wts: FloatArray,
+    npts: IntArray,
+    ox: float,
+    oy: float,
+    hx: float,
+    hy: float,
+    coefs: FloatArray,
+    out: FloatArray,
+) -> None:  # pragma: no cover - runs compiled (its numpy counterpart: AntiderivativeTable.evaluate)
+    """Add the boundary integrals of all ring edges to out (4, n): int phi_b, int u phi_b, int v phi_b, J.
+
+    Each edge in pieces of at most PIECE_SIGMA (sig_x, sig_y), Gauss-Legendre rule by piece length
+    (`_rule_of`: limits (R,), taus, wts (R, 8), npts (R,)). An edge with a partner (the same edge reversed
+    in the neighbouring cell, `partner` (M,)) is evaluated once for both cells: G does not depend on the
+    site, only the site-relative combination does. coefs: `AntiderivativeTable.coefs` with the last two
+    axes swapped and merged, (ny, nx, D + 1 (x index), 3 (D + 1) (function, y index))."""
+    ny, nx, d1 = coefs.shape[0], coefs.shape[1], coefs.shape[2]
+    m3 = coefs.shape[3]
+    n_rules = limits.size
+    tx = np.empty(d1)
+    ty = np.empty(d1)
+    acc = np.empty(m3)
+    site_of = np.empty(verts.shape[0], np.intp)
+    for r in range(ring_start.size):
+        for k in range(ring_start[r], ring_start[r] + ring_len[r]):
+            site_of[k] = ring_site[r]
+    for r in range(ring_start.size):
+        k0, nr = ring_start[r], ring_len[r]
+        s = ring_site[r]
+        for k in range(k0, k0 + nr):
+            p = partner[k]
+            if p >= 0 and p < k:
+                continue  # done with its partner
+            k1 = k + 1 if k + 1 < k0 + nr else k0
+            x0, y0 = verts[k, 0], verts[k, 1]
+            dx, dy = verts[k1, 0] - x0, verts[k1, 1] - y0
+            if dy == 0.0:
+                continue  # edges parallel to x add nothing to a "F dy" integral
+            norm = math.hypot(dx / sig_x, dy / sig_y)
+            n_pieces = max(1, int(math.ceil(norm / PIECE_SIGMA)))
+            piece = norm / n_pieces * (1.0 - 1e-12)
+            rule = 0
+            while rule < n_rules and limits[rule] < piece:
+                rule += 1
+            rule = min(rule, n_rules - 1)
+            s2 = site_of[p] if p >= 0 else -1
+            inv = 1.0 / n_pieces
+            for j in range(n_pieces):
+                for q in range(npts[rule]):
+                    t = (j + taus[rule, q]) * inv
+                    w = wts[rule, q] * inv * dy
+                    x = x0 + t * dx
+                    y = y0 + t * dy
+                    fx = (x - ox) / hx
+                    fy = (y - oy) / hy
+                    ix = min(max(int(math.floor(fx)), 0), nx - 1)
+                    iy = min(max(int(math.floor(fy)), 0), ny - 1)
+                    xi = 2.0 * (fx - ix) - 1.0
+                    eta = 2.0 * (fy - iy) - 1.0
+                    tx[0], ty[0] = 1.0, 1.0
+                    tx[1], ty[1] = xi, eta
+                    for c in range(2, d1):
+                        tx[c] = 2.0 * xi * tx[c - 1] - tx[c - 2]
+                        ty[c] = 2.0 * eta * ty[c - 1] - ty[c - 2]
+                    for c in range(m3):
+                        acc[c] = 0.0
+                    for b in range(d1):  # acc[f, a] = sum_b c[f, a, b] T_b(xi): contiguous in (f, a)
+                        tb = tx[b]
+                        for c in range(m3):
+                            acc[c] += coefs[iy, ix, b, c] * tb
+                    g0 = 0.0
+                    g1 = 0.0
+                    g2 = 0.0
+                    for a in range(d1):
+                        g0 += ty[a] * acc[a]
+                        g1 += ty[a] * acc[d1 + a]
+                        g2 += ty[a] * acc[2 * d1 + a]
+                    for side in range(2):
+                        ss = s if side == 0 else s2
+                        if ss < 0:
+                            break
+                        ww = w if side == 0 else -w
+                        u = x - sites[ss, 0]
+                        v = y - sites[ss, 1]
+                        out[0, ss] += ww * g0
+                        out[1, ss] += ww * (g1 + u * g0)
+                        out[2, ss] += ww * v * g0
+                        out[3, ss] += ww * (g2 + 2.0 * u * g1 + (u * u + v * v) * g0)
+
+
+_TAUS = np.zeros((len(_RULES), max(_RULE_POINTS)))
+_WTS = np.zeros_like(_TAUS)
+for _r, (_tau, _wq) in enumerate(_RULES):
+    _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau, _wq
+_NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
+
+def warm_up() -> float:
+    """Compile the kernels now (`make install`, a server start) by partitioning a tiny problem with a
+    uniform density and with a mixture; returns the seconds it took."""
+    t0 = time.perf_counter()
+    region = shapely.box(0.0, 0.0, 10.0, 10.0)
+    sites = np.array([[2.0, 3.0], [7.0, 6.0], [4.0, 8.0]])
+    bump = GaussianMixtureDensity(floor=1.0, means=[[5.0, 5.0]], sigmas=[[2.0, 2.0]], weights=[1.0])
+    for dens in (UniformDensity(floor=1.0), bump):
+        partition(sites, region, dens)
+    return time.perf_counter() - t0
+
+
+def tabulation_ready() -> bool:
+    """The compiled tabulated pass is loaded in this process (a mixture partition will not compile)."""
+    k = _kernels.get(_table_pass_py.__name__)
+    return bool(k) and bool(k.signatures)
+
+
+def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeTable | None:
+    """The density's table on the region's box, or None where the closed form runs instead."""
+    if not _TABULATE or density.floor < TABLE_MIN_FLOOR_RATIO * float(density.weights.max()):
+        return None
+    if _compiled(_table_pass_py) is None:
+        return None
+    return density.antiderivative_table(reg.bounds_key)
+
+
+def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTable) -> tuple[FloatArray, ...]:
+    """As `_gaussian_moments`, for the tabulated bumps: Gauss-Legendre points on all edges, pieces sized
+    by the narrowest tabulated bump, each point one Chebyshev tile evaluation."""
+    out = np.zeros((4, sites.shape[0]))
+    if cells.ring_start.size:
+        partner = cells.partner if cells.partner is not None else np.full(cells.verts.shape[0], -1, np.intp)
+        _compiled(_table_pass_py)(
+            cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites,
+            float(table.sigma_min[0]), float(table.sigma_min[1]), _RULE_LIMITS, _TAUS, _WTS, _NPTS,
+            float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
+            table.coefs_x_major, out,
+        )
+    return out[0], out[1], out[2], out[3]
+
+
+def _ring_moments_py(
+    verts: FloatArray, ring_start: IntArray, ring_len: IntArray, ring_site: IntArray, sites: FloatArray
+) -> FloatArray:  # pragma: no cover - runs compiled
+    """`_uniform_moments` of all rings, per site: rows area, int u, int v, int u^2 + v^2; shape (4, n)."""
+    out = np.zeros((4, sites.shape[0]))
+    for r in range(ring_start.size):
+        s = ring_site[r]
+        px, py = sites[s, 0], sites[s, 1]
+        k0, nr = ring_start[r], ring_len[r]
+        area = 0.0
+        fx = 0.0
+        fy = 0.0
+        sec = 0.0
+        for k in range(nr):
+            k1 = k0 + k + 1 if k + 1 < nr else k0
+            ax, ay = verts[k0 + k, 0] - px, verts[k0 + k, 1] - py
+            bx, by = verts[k1, 0] - px, verts[k1, 1] - py
+            cross = ax * by - bx * ay
+            area += cross
+            fx += (ax + bx) * cross
+            fy += (ay + by) * cross
+            sec += (ax * ax + ax * bx + bx * bx + ay * ay + ay * by + by * by) * cross
+        out[0, s] += area / 2.0
+        out[1, s] += fx / 6.0
+        out[2, s] += fy / 6.0
+        out[3, s] += sec / 12.0
+    return out
+
+
+def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -> _Moments:
     n = sites.shape[0]
     m = cells.verts.shape[0]
-    nxt = np.arange(1, m + 1)
-    nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
-    site_v = np.repeat(cells.ring_site, cells.ring_len)
-    v0, v1 = cells.verts, cells.verts[nxt]
-    # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
-    a, b = v0 - sites[site_v], v1 - sites[site_v]
-    area, sx, sy, second = _uniform_moments(a, b, site_v, n)
+    kernel = _compiled(_ring_moments_py)
+
+    def edges() -> tuple[FloatArray, FloatArray]:  # start and end of every ring edge, (M, 2) each
+        nxt = np.arange(1, m + 1)
+        nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
+        return cells.verts, cells.verts[nxt]
+
+    if kernel is not None:
+        area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
+    else:
+        v0, v1 = edges()
+        site_v = np.repeat(cells.ring_site, cells.ring_len)
+        # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
+        a, b = v0 - sites[site_v], v1 - sites[site_v]
+        area, sx, sy, second = _uniform_moments(a, b, site_v, n)
     floor = float(density.floor)
     area_first = np.stack([sx, sy], axis=1)
     mass, first, second = floor * area, floor * area_first, floor * second
     if isinstance(density, GaussianMixtureDensity) and not density.is_uniform:
-        gm, gx, gy, gj = _gaussian_moments(cells, v0, v1, sites, density)
-        mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
+        table = _table_for(density, reg)
+        parts: list[tuple[FloatArray, ...]] = []
+        if table is not None:
+            parts.append(_tabulated_moments(cells, sites, table))
+        rest = density if table is None else table.rest
+        if rest is not None:
+            parts.append(_gaussian_moments(cells, *edges(), sites, rest))
+        for gm, gx, gy, gj in parts:
+            mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
     return _Moments(area=area, area_first=area_first, mass=mass, first=first, second=second)
 
 
@@ -737,7 +1196,7 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density) -> _Moments:
 
 def _empty_partition() -> Partition:
     z2, z1 = np.zeros((0, 2)), np.zeros(0)
-    return Partition(cells=(), centroids=z2, targets=z2.copy(), masses=z1, costs=z1.copy(), H=0.0)
+    return Partition(cells=(), centroids=z2, targets=z2.copy(), masses=z1, costs=z1.copy(), H=0.0, holes=())
 
 
 def _centroids(mom: _Moments, sites: FloatArray, region: shapely.Geometry) -> FloatArray:
@@ -754,42 +1213,73 @@ def _centroids(mom: _Moments, sites: FloatArray, region: shapely.Geometry) -> Fl
     return out
 
 
-def _targets(centroids: FloatArray, cells: _Cells, reg: _Region) -> FloatArray:
-    """Centroids (n, 2) moved inside a non-convex region: to the nearest point of their own cell (which the
-    region contains), else of the region. A centroid of a convex region's cell is in that convex cell."""
+def _cell_geometry(cells: _Cells, i: int) -> shapely.Geometry | None:
+    """The clipped cell of distinct site i as a shapely geometry (None if it misses the water)."""
+    if cells.geoms is not None and cells.geoms[i] is not None:
+        return cells.geoms[i]
+    rings = np.flatnonzero(cells.ring_site == i)  # cells not clipped by GEOS: exterior rings only
+    if rings.size == 0:
+        return None
+    polys = [shapely.Polygon(cells.verts[cells.ring_start[r] : cells.ring_start[r] + cells.ring_len[r]])
+             for r in rings]
+    return polys[0] if len(polys) == 1 else shapely.MultiPolygon(polys)
+
+
+def _targets(centroids: FloatArray, cells: _Cells, reg: _Region, water: shapely.Geometry) -> FloatArray:
+    """Centroids (n, 2) moved into `water` (the region shrunk by the clearance, or the region itself):
+    to the nearest point of their own cell within it, else of it. A centroid of a convex region's cell is
+    in that convex cell, hence in the region."""
     targets = centroids.copy()
-    if reg.convex:
+    if water is reg.geom and reg.convex:
         return targets
-    out = np.flatnonzero(~shapely.intersects_xy(reg.geom, centroids[:, 0], centroids[:, 1]))
-    if out.size:
-        own = cells.geoms[out] if cells.geoms is not None else np.full(out.size, None, dtype=object)
-        has = np.array([g is not None and not g.is_empty for g in own], dtype=bool)
-        if np.any(has):
-            lines = shapely.shortest_line(own[has], shapely.points(centroids[out[has]]))
-            targets[out[has]] = shapely.get_coordinates(lines)[0::2]
-        targets[out[~has]] = nearest_inside(centroids[out[~has]], reg.geom)
+    if water.is_empty:
+        # [reading] A clearance wider than the water leaves nothing: keep the targets in the water itself.
+        water = reg.geom
+    out = np.flatnonzero(~shapely.intersects_xy(water, centroids[:, 0], centroids[:, 1]))
+    if out.size == 0:
+        return targets
+    own = np.array([_cell_geometry(cells, int(i)) for i in out] + [None], dtype=object)[:-1]
+    if water is not reg.geom:
+        own = shapely.intersection(own, water)  # None stays None
+    where = np.where(shapely.is_missing(own) | shapely.is_empty(own), water, own)
+    lines = shapely.shortest_line(where, shapely.points(centroids[out]))
+    targets[out] = shapely.get_coordinates(lines)[0::2]
     return targets
 
 
-def _ring_tuples(cells: _Cells, n: int) -> list[tuple[FloatArray, ...]]:
-    """Per distinct site, its exterior rings as read-only views of the vertex array."""
-    rings: list[list[FloatArray]] = [[] for _ in range(n)]
+def _ring_tuples(cells: _Cells, n: int) -> tuple[list[tuple[FloatArray, ...]], list[tuple[FloatArray, ...]]]:
+    """Per distinct site, its exterior rings and its interior rings as read-only views of the vertices."""
     verts = cells.verts
     verts.flags.writeable = False
-    for r in np.flatnonzero(cells.ring_exterior):
-        s0 = cells.ring_start[r]
-        rings[cells.ring_site[r]].append(verts[s0 : s0 + cells.ring_len[r]])
-    return [tuple(x) for x in rings]
+    starts, ends = cells.ring_start.tolist(), (cells.ring_start + cells.ring_len).tolist()
+    ring_site, exterior = cells.ring_site.tolist(), cells.ring_exterior.tolist()
+    if all(exterior) and len(set(ring_site)) == len(ring_site):  # one ring per cell (convex regions)
+        rings: list[tuple[FloatArray, ...]] = [()] * n
+        for a, b, si in zip(starts, ends, ring_site, strict=True):
+            rings[si] = (verts[a:b],)
+        return rings, [()] * n
+    outer: list[list[FloatArray]] = [[] for _ in range(n)]
+    inner: list[list[FloatArray]] = [[] for _ in range(n)]
+    for a, b, si, ext in zip(starts, ends, ring_site, exterior, strict=True):
+        (outer if ext else inner)[si].append(verts[a:b])
+    return [tuple(x) for x in outer], [tuple(x) for x in inner]
 
 
-def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Density) -> Partition:
-    """Voronoi partition of `region` among the sites `positions` (N, 2) under `density` (eq. (3)).
+def partition(
+    positions: npt.ArrayLike, region: shapely.Polygon, density: Density, *, clearance_m: float = 0.0
+) -> Partition:
+    """Voronoi partition of the water `region` among the sites `positions` (N, 2) under `density` (eq. (3)).
 
-    Cells are clipped to the region (any simple polygon; pieces of a cell in a non-convex region are all
-    kept). Masses, centroids and costs are exact polygon integrals for a uniform density and Gauss-Legendre
-    boundary integrals of closed-form antiderivatives for a Gaussian mixture. Coincident sites share a cell
-    and split its mass and cost equally.
+    The region is a polygon, convex or not, with or without holes (islands). Cells are clipped to it; every
+    piece of a cell is kept, and a cell may enclose an island. Masses, centroids and costs are exact
+    boundary integrals over all rings of the clipped cells, hole rings included (they run clockwise, so
+    they subtract): polygon formulas for a uniform density, Gauss-Legendre rules on closed-form
+    antiderivatives for a Gaussian mixture. Coincident sites share a cell and split its mass and cost
+    equally. `targets` keep `clearance_m` (>= 0, in m) from land.
     """
+    clearance_m = float(clearance_m)
+    if not (math.isfinite(clearance_m) and clearance_m >= 0.0):
+        raise ValueError("clearance_m: must be finite and >= 0")
     pts = np.array(positions, dtype=np.float64)
     if pts.size == 0:
         return _empty_partition()
@@ -807,13 +1297,23 @@ def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Densit
     sites = pts[reps]
     n = reps.size
     cells = _voronoi_cells(sites, tri, reg, VERTEX_TOL_REL * half_diag)
-    mom = _moments(cells, sites, density)
+    mom = _moments(cells, sites, density, reg)
     centroids = _centroids(mom, sites, reg.geom)
-    targets = _targets(centroids, cells, reg)
-    rings = _ring_tuples(cells, n)
+    targets = _targets(centroids, cells, reg, _shrunk(reg, clearance_m))
+    rings, holes = _ring_tuples(cells, n)
 
     # Back to the input sites: members of a group share the cell and split its integrals equally; the
     # cost moves to each member's own position, J_p = J_r + 2 (r - p).S_r + |r - p|^2 M, |r - p| <= tol.
+    if n == pts.shape[0]:  # no coincident sites
+        return Partition(
+            cells=tuple(rings),
+            centroids=centroids,
+            targets=targets,
+            masses=mom.mass,
+            costs=mom.second,
+            H=float(mom.second.sum()),
+            holes=tuple(holes),
+        )
     local = np.empty(pts.shape[0], dtype=np.intp)
     local[reps] = np.arange(n)
     gi = local[group]
@@ -821,8 +1321,10 @@ def partition(positions: npt.ArrayLike, region: shapely.Polygon, density: Densit
     shift = sites[gi] - pts
     costs = mom.second[gi] + 2.0 * np.einsum("ij,ij->i", shift, mom.first[gi])
     costs = (costs + np.einsum("ij,ij->i", shift, shift) * mom.mass[gi]) / mult
+    gl = gi.tolist()
     return Partition(
-        cells=tuple(rings[g] for g in gi),
+        cells=tuple(rings[g] for g in gl),
+        holes=tuple(holes[g] for g in gl),
         centroids=centroids[gi],
         targets=targets[gi],
         masses=mom.mass[gi] / mult,

@@ -11,6 +11,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 import numpy.typing as npt
 import shapely
+from scipy.spatial import cKDTree
 
 from rsv_engine import barrier as _barrier
 from rsv_engine._math import rownorm, sig, wrap
@@ -19,13 +20,16 @@ from rsv_engine.coverage import Partition, partition
 from rsv_engine.density import build_density
 from rsv_engine.differentiator import td_exponents, td_rates
 from rsv_engine.disturbance import Disturbance
+from rsv_engine.docks import Docks
 from rsv_engine.edits import ParamEdit, apply_edit
 from rsv_engine.guidance import DirtyDerivative, nominal_velocity, saturate_norm
 from rsv_engine.kinetics import control_exponents, kinetic_law
+from rsv_engine.metrics import PersistenceMetrics
 from rsv_engine.modes import Mode, next_modes
 from rsv_engine.observer import eso_exponents, eso_rates
 from rsv_engine.scenario import Scenario
 from rsv_engine.vessel import VesselParams, course, hidden_forces
+from rsv_engine.water import Water
 from rsv_engine.yaw import course_command, yaw_rate_command
 
 __all__ = ["Event", "FleetState", "SimObserver", "SimObserverBase", "Simulation", "SimulationError"]
@@ -42,6 +46,15 @@ N_STATES = 15
 
 ESO_SETTLE_S = 20.0  # ESO error is monitored after this time (fixed-time bound of Lemma 2, with margin)
 MONITOR_EVERY_STEPS = 10  # ESO truth and distance-outside checks run at 10 Hz of sim time
+# Invariant tolerances (summary `violations`): depth on land, separation below d_safe, energy margin.
+MAX_OUTSIDE_TOL_M = 0.1
+SEPARATION_TOL_M = 0.1
+MIN_H_EN_TOL_MV = -1.0
+MAX_VIOLATIONS = 1000  # entries kept in the summary (one per episode of a (vehicle, kind))
+# Hysteresis of the "optimal coverage" events: achieved when every |p - target| <= tolerance, lost only when
+# one exceeds (1 + margin) x tolerance (or the active set changes). Each CVT update moves the targets by a few
+# cm, which made the event toggle every 0.1 s near the threshold; 25 % is ~10x the jumps of the paper run.
+COVERAGE_LOST_MARGIN = 0.25
 
 
 def _finite_or_none(a: FloatArray) -> list[Any]:
@@ -70,7 +83,7 @@ class Event:
     """A mode transition, a coverage change or an alert."""
 
     t_s: float
-    kind: Literal["mode", "coverage_achieved", "coverage_lost", "alert"]
+    kind: Literal["mode", "coverage_achieved", "coverage_lost", "alert", "queued", "dequeued"]
     vehicle: str | None = None
     from_mode: str | None = None
     to_mode: str | None = None
@@ -173,9 +186,14 @@ class Simulation:
         self.partition_ids: tuple[str, ...] = ()
         self._lock = threading.Lock()
         self._queued: list[tuple[ParamEdit, Scenario]] = []
+        self._head = scenario  # the scenario after every edit submitted so far, applied or queued (under _lock)
         self._scheduled: dict[int, list[ParamEdit]] = {}
         self._started = False
         self._finished: dict[str, Any] | None = None
+        self._failure: str | None = None
+        # The run is a whole number of steps: Scenario validates duration_s as a multiple of dt_s, so the CLI
+        # (`run`) and the service (loops on `step()` / `done`) both take exactly `steps_total` steps.
+        self.steps_total = round(scenario.duration_s / scenario.dt_s)
         self._wall_s = 0.0
         self._cvt_every = max(1, round(1.0 / (scenario.cvt_rate_hz * scenario.dt_s)))
         self._rk_offsets = np.array([0.0, 0.5, 1.0]) * scenario.dt_s
@@ -191,6 +209,7 @@ class Simulation:
         self.active = np.ones(n, dtype=bool)
         self._region = scenario.polygon()
         shapely.prepare(self._region)
+        self._geometry: tuple[object, ...] = ()
         self.disturbance = Disturbance.from_spec(scenario.disturbance, n, seed=scenario.seed)
         self.vessel = VesselParams.from_spec(scenario.vessel)
         self._configure(scenario)
@@ -214,23 +233,38 @@ class Simulation:
         self._h_en = np.zeros(n)
         self._h = np.zeros(n)
         self._target_now = p0.copy()
-        # Per-interval guidance inputs, refreshed at each CVT update / mode change (10 Hz) [reading]:
-        # the point steered to (the target, or the station in RETURN / CHARGE), the anchor and offset of the
-        # energy reserve eps(p) = E_res + K_dis / v_ret max(|p - anchor| + offset - d_ch, 0), and whether any
-        # vehicle may need a constraint beyond the energy one this interval (the compiled step then defers to
-        # the numpy step). Convex water: anchor = station, offset = 0, no extra constraint (the paper's step).
+        # Per-interval guidance inputs, refreshed at each CVT update / mode change (10 Hz) [reading]: the point
+        # steered to, the anchor and offset of the energy reserve eps(p) = E_res + K_dis / v_ret max(|p - anchor|
+        # + offset - d_ch, 0), and whether any vehicle may need a constraint beyond the energy one this interval
+        # (the compiled step then defers to the numpy step); see _refresh_guidance. Convex water: anchor =
+        # station, offset = 0, no extra constraint (the paper's step).
         self._goal = p0.copy()
+        self._direct = np.ones(n, dtype=bool)
         self._eps_anchor = self._station.copy()
         self._eps_offset_m = np.zeros(n)
         self._extra_constraints_near = False
+        self._q0 = np.zeros((n, 2))
+        self._keep_clear = np.full(n, scenario.clearance_m)
+        self._on_land = np.zeros(n, dtype=bool)
+        self._safety_alerted: set[tuple[int, tuple[str, ...]]] = set()
+        self.paths: tuple[FloatArray, ...] = ()
+        if not self.water.convex:
+            home = self.water.route(p0, self._station)
+            self._eps_anchor, self._eps_offset_m = home.anchor, home.offset_m
+        # The barrier at the initial state, so the first sample (on_start) carries the computed h.
+        self._h_en, _, self._h = self.barrier.evaluate(p0, z[ENERGY], self._eps_anchor, self._radius,
+                                                       self._eps_offset_m)
         # Invariant monitors.
         self._inv = {
             "min_energy_mv": float(z[ENERGY].min()), "max_energy_mv": float(z[ENERGY].max()),
-            "min_h_mv": np.inf, "min_h_en_mv": np.inf, "max_outside_m": 0.0,
+            "min_h_mv": np.inf, "min_h_en_mv": np.inf, "max_outside_m": 0.0, "min_separation_m": np.inf,
         }
+        self._violations: list[dict[str, Any]] = []
+        self._violating: set[tuple[int, str]] = set()
         self._eso_sq = np.zeros(2)
         self._eso_max = np.zeros(2)
         self._eso_count = 0
+        self._metrics = PersistenceMetrics()  # fed at the CVT rate (rsv_engine/metrics.py)
         self._compiled_stepper()  # loads the compiled kernel now (about a second, once per process), not mid-run
 
     # ----------------------------------------------------------------------------------- configuration
@@ -240,6 +274,23 @@ class Simulation:
         idx = sc.station_index()
         self._station = np.array([sc.stations[idx[v.station]].position for v in sc.vehicles], dtype=float)
         self._radius = np.array([sc.stations[idx[v.station]].radius_m for v in sc.vehicles], dtype=float)
+        geometry = (tuple(sc.exterior()), tuple(tuple(h) for h in sc.holes()), sc.clearance_m)
+        if geometry != self._geometry:  # the visibility graph is built once per geometry
+            self._geometry = geometry
+            self.water = Water(self._region, clearance_m=sc.clearance_m)
+        home = np.array([idx[v.station] for v in sc.vehicles], dtype=np.intp)
+        st_xy = np.array([s.position for s in sc.stations], dtype=float)
+        st_r = np.array([s.radius_m for s in sc.stations], dtype=float)
+        if not hasattr(self, "docks"):
+            self.docks = Docks(st_xy, st_r, np.array([s.capacity for s in sc.stations]), home, water=self.water,
+                               d_safe_m=sc.d_safe_m)
+        else:
+            for k in np.flatnonzero((st_xy != self.docks.station_xy).any(axis=1) | (st_r != self.docks.radius)):
+                self.docks.move_station(int(k), st_xy[k], float(st_r[k]), self.water, sc.d_safe_m)
+        self.safety = _barrier.SafetyFilter(
+            self.n, land_alpha_per_s=sc.gains.barrier.land_alpha_per_s,
+            collision_alpha_per_s=sc.gains.barrier.collision_alpha_per_s, d_safe_m=sc.d_safe_m,
+        )
         self.density = build_density(sc.density)
         b, gn = sc.battery, sc.gains
         self.battery = b
@@ -283,7 +334,13 @@ class Simulation:
 
     @property
     def done(self) -> bool:
-        return self.t_s >= self.scenario.duration_s - 1e-9
+        """True once the run has taken its `steps_total` steps (it then ends exactly at duration_s)."""
+        return self.step_index >= self.steps_total
+
+    @property
+    def failure(self) -> str | None:
+        """Why the run failed numerically (the SimulationError message), or None."""
+        return self._failure
 
     @property
     def positions(self) -> FloatArray:
@@ -298,12 +355,19 @@ class Simulation:
     def add_observer(self, observer: SimObserver) -> None:
         self.observers.append(observer)
 
-    def submit_edit(self, edit: ParamEdit) -> Scenario:
-        """Validate `edit` now (raises EditError naming the field) and apply it at the next step."""
+    def submit_edit(self, edit: ParamEdit, *, check: Callable[[Scenario], None] | None = None) -> Scenario:
+        """Validate `edit` now (raises EditError naming the field) and apply it at the next step.
+
+        Thread-safe: each edit is built on the scenario left by every edit submitted before it (applied or
+        still queued), so concurrent submissions are neither lost nor reordered. `check` (e.g. the service's
+        limits) sees the resulting scenario and may raise to refuse the edit.
+        """
         with self._lock:
-            base = self._queued[-1][1] if self._queued else self.scenario
-            new = apply_edit(base, edit)
+            new = apply_edit(self._head, edit)
+            if check is not None:
+                check(new)
             self._queued.append((edit, new))
+            self._head = new
             return new
 
     def schedule_edit(self, step_index: int, edit: ParamEdit) -> None:
@@ -329,16 +393,18 @@ class Simulation:
         progress_every_s: float = 1.0,
     ) -> dict[str, Any]:
         """Step to `until_s` (default: the scenario's duration); finish the run if its end is reached."""
-        end = self.scenario.duration_s if until_s is None else min(until_s, self.scenario.duration_s)
-        n_steps = max(0, round(end / self.dt_s) - self.step_index)
+        end_step = self.steps_total if until_s is None else min(round(until_s / self.dt_s), self.steps_total)
+        n_steps = max(0, end_step - self.step_index)
         report_every = max(1, round(progress_every_s / self.dt_s))
-        done = 0
-        while done < n_steps:
-            # Progress after the 1st, (report_every + 1)th, ... and the last step: chunks end there.
-            next_report = min(n_steps, (done - 1) // report_every * report_every + report_every + 1 if done else 1)
-            done += self._advance(next_report - done)
-            if progress is not None and (done == next_report):
-                progress(self.t_s)
+        # A blow-up is caught by the every-step finiteness check (SimulationError), not by numpy warnings.
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            done = 0
+            while done < n_steps:
+                # Progress after the 1st, (report_every + 1)th, ... and the last step: chunks end there.
+                nxt = min(n_steps, (done - 1) // report_every * report_every + report_every + 1 if done else 1)
+                done += self._advance(nxt - done)
+                if progress is not None and done == nxt:
+                    progress(self.t_s)
         if self.done:
             return self.finish()
         return self.summary()
@@ -377,20 +443,26 @@ class Simulation:
         return n
 
     def _discrete_phase(self) -> _Pre:
-        """The discrete part of a step (numpy): barriers, modes and their events, the CVT update and goals,
-        the coverage check and the 10 Hz distance-outside monitor."""
+        """The discrete part of a step (numpy): barriers, modes and their events, docks, the CVT update and
+        the guidance interval's goals, the coverage check and the 10 Hz invariant monitors."""
         z, sc = self._z, self.scenario
         bg = sc.gains.barrier
         p = z[[X, Y]].T
         energy = z[ENERGY]
         beta, _ = course(z[SURGE], z[SWAY])
         psi = z[PSI_B] + beta
-        inside = inside_station(p, self._station, self._radius)
+        # A boat queued at a busy dock neither charges nor switches to CHARGE (it waits outside the disk).
+        inside = inside_station(p, self._station, self._radius) & ~self.docks.queued
         e_dot = energy_rate(
             energy, inside, e_max_mv=self.battery.e_max_mv, discharge_mv_per_s=self.battery.discharge_mv_per_s,
             charge_mv_per_s=self.battery.charge_mv_per_s,
         )
-        h_en, n_grad, h = self.barrier.evaluate(p, energy, self._station, self._radius)
+        # [reading] Geodesic eps: the distance home is |p - anchor| + offset (water.py, barrier.py).
+        h_en, n_grad, h = self.barrier.evaluate(
+            p, energy, self._eps_anchor, self._radius, self._eps_offset_m,
+            reserve_mv=np.where(self.docks.queued, 0.0, self.battery.reserve_mv) if self.docks.queued.any()
+            else None,
+        )
         self._h_en, self._h = h_en, h
 
         # Modes (SPEC 6) and the active set of the partition (SPEC 3).
@@ -403,6 +475,7 @@ class Simulation:
                 self._emit(Event(self.t_s, "mode", self.ids[i], Mode(self.modes[i]).name, Mode(modes[i]).name,
                                  float(energy[i]), f"{self.ids[i]}: {Mode(self.modes[i]).name} -> "
                                  f"{Mode(modes[i]).name} at E = {energy[i]:.1f} mV"))
+            self._dock_transitions(self.modes, modes, h_en, energy)
             self.modes = modes
             active = (modes == Mode.COVER) | (modes == Mode.LEAVE)
             if np.any(active != self.active):
@@ -411,28 +484,37 @@ class Simulation:
                 self._pc_reset = True
         if repartition:
             self._update_partition(p)
-            self._update_goals()
-        elif modes_changed:
-            self._update_goals()
+        if repartition or modes_changed:
+            self._refresh_guidance(p)
         self._check_coverage(p)
         if self.step_index % MONITOR_EVERY_STEPS == 0:
-            self._monitor_outside(z)
+            self._monitor_invariants(z)
         return _Pre(p, energy, beta, psi, e_dot, h_en, n_grad, h)
 
     def _continuous_phase(self, pre: _Pre) -> None:
-        """The rest of a step with the numpy modules: guidance, QP, yaw guidance, RK4, monitors, invariants."""
+        """The rest of a step with the numpy modules: guidance, QPs, yaw guidance, RK4, monitors, invariants."""
         p, energy, beta, psi, e_dot, h_en, n_grad, h = pre
         z, dt, sc = self._z, self.dt_s, self.scenario
         g, bg = sc.gains.guidance, sc.gains.barrier
-
-        # Position guidance (4) toward the centroid, or the station in RETURN / CHARGE.
+        # Position guidance (4) toward the centroid, or the station in RETURN / CHARGE; in non-convex water
+        # toward the next vertex of the shortest path (then without the centroid's feed-forward).
         active = self.active
-        target = self._goal
-        self._target_now = target
+        # centroid_rate_max = 0 switches the feed-forward off (saturate_norm gives exact zeros).
         ff = saturate_norm(self._pc_filter.update(self._targets, dt), g.centroid_rate_max_m_per_s)
-        q_c = nominal_velocity(p, target, ff, active, k_q=g.k_q_m_per_s, delta_q=g.delta_q_m)
+        q_c = nominal_velocity(p, self._goal, ff, active & self._direct, k_q=g.k_q_m_per_s, delta_q=g.delta_q_m)
         # Energy CBF QP (5): n . q* <= E' + alpha h_en.
-        q_star = self.qp.solve(q_c, n_grad, e_dot + bg.alpha_per_s * h_en)
+        b_en = e_dot + bg.alpha_per_s * h_en
+        q_star = self.qp.solve(q_c, n_grad, b_en)
+        self._q0 = q_star
+        if self._extra_constraints_near:
+            # Keep-in and keep-apart CBFs (barrier.SafetyFilter); only planned rows, only boats that need them.
+            # The energy row asks for at most max_speed toward home (what the saturation below would leave of
+            # a larger demand), so a boat far below its reserve is not declared infeasible next to the coast.
+            b_cap = np.maximum(b_en, -rownorm(n_grad) * g.max_speed_m_per_s)
+            q0 = _barrier.project_single_constraint(q_c, n_grad, b_cap)
+            A, b_rows = self.safety.rows(p, self._keep_clear, self._on_land)
+            q_star, alerts = self.safety.solve(q0, q_c, n_grad, b_cap, A, b_rows)
+            self._safety_alerts(alerts)
         # Not in the paper: with h_en far below 0 (a vehicle started below its reserve) the QP asks for
         # (K_dis + alpha |h_en|) / |grad eps| m/s; bound it by what a boat can do. Inactive in the paper run.
         q_star = saturate_norm(q_star, g.max_speed_m_per_s)
@@ -456,11 +538,13 @@ class Simulation:
         k4, _ = self._rates(z + dt * k3, tw2, cmd, e_dot)
         z_new = z + (dt / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
         np.minimum(z_new[ENERGY], self.battery.e_max_mv, out=z_new[ENERGY])
+        # Every step, before anything is committed, so observers never see a non-finite state. One sum is
+        # the cheap test (any NaN/inf makes it non-finite; an overflow to inf of finite values is a blow-up too).
+        if not (np.isfinite(z_new.sum()) and np.isfinite(tau.sum())):
+            self._fail_non_finite(z_new, tau)
         self._tau_u, self._tau_r = tau[0], tau[1]
         if self.step_index % MONITOR_EVERY_STEPS == 0:
-            if not np.isfinite(z_new).all():
-                self._raise_non_finite(z_new)
-            self._monitor(z, k1, tau[0], tau[1])
+            self._monitor_eso(z, k1, tau[0], tau[1])
         self._z = z_new
         self.step_index += 1
 
@@ -474,10 +558,6 @@ class Simulation:
             inv["min_h_en_mv"] = min(inv["min_h_en_mv"], float(h_en.min()))
         if hmin < -1.0:
             self._alert_negative_margin(h)
-
-    def _raise_non_finite(self, z_new: FloatArray) -> None:
-        bad = sorted({self.ids[i] for i in np.flatnonzero(~np.isfinite(z_new).all(axis=0))})
-        raise SimulationError(f"t = {self.t_s:.2f} s: non-finite state for {', '.join(bad)}")
 
     # ----------------------------------------------------------------------------------- compiled engine
 
@@ -517,7 +597,7 @@ class Simulation:
                 pre = self._discrete_phase()
                 self._need_pre = False
             if self._extra_constraints_near:
-                # [reading] land / collision constraints nearby: this interval is the numpy step's (its QP).
+                # Land, another boat or a dock queue within reach this interval: the numpy step (its QPs).
                 self._continuous_phase(pre if pre is not None else self._discrete_phase())
                 self._need_pre = True
                 return 1
@@ -528,17 +608,18 @@ class Simulation:
                 break
             self._need_pre = True
         self.step_index += done
+        out = stepper.out
         if done > 0:
-            out = stepper.out
             self._h_en, self._h, self._U_c, self._r_c = out[O_H_EN], out[O_H], out[O_UC], out[O_RC]
             self._tau_u, self._tau_r = out[O_TAU_U], out[O_TAU_R]
-            self._target_now = self._goal
+            self._q0 = stepper.q0
         if code == NON_FINITE:
-            self._raise_non_finite(stepper.work[1])
+            self._fail_non_finite(stepper.work[1], out[O_TAU_U:O_TAU_R + 1])
         self._need_pre = code == NEED_PRE
         if pre is not None and done > 0 and float(pre.h.min()) < -1.0:
             self._alert_negative_margin(pre.h)
         return done
+
 
     def _rates(
         self, z: FloatArray, tw: FloatArray, cmd: FloatArray, e_dot: FloatArray
@@ -605,15 +686,29 @@ class Simulation:
     _edit_forces_cvt = False
     _pc_reset = False
 
+    def _fail_non_finite(self, z_new: FloatArray, tau: FloatArray) -> None:
+        ok = np.isfinite(z_new).all(axis=0) & np.isfinite(tau).all(axis=0)
+        bad = [self.ids[i] for i in np.flatnonzero(~ok)]
+        shown = ", ".join(bad[:5]) + (f" and {len(bad) - 5} more" if len(bad) > 5 else "")
+        self._failure = f"t = {self.t_s:.2f} s: non-finite state for {shown} (the closed loop blew up)"
+        raise SimulationError(self._failure)
+
     def _apply_edits(self) -> bool:
+        scheduled = self._scheduled.pop(self.step_index, []) if self._scheduled else []
+        if not scheduled and not self._queued:
+            return False
         edits: list[tuple[ParamEdit, Scenario]] = []
-        if self._scheduled:
-            for e in self._scheduled.pop(self.step_index, []):
-                edits.append((e, apply_edit(edits[-1][1] if edits else self.scenario, e)))
-        if self._queued:
-            with self._lock:
-                edits.extend(self._queued)
-                self._queued = []
+        with self._lock:  # a concurrent submit_edit either lands in this batch or builds on its result
+            base = self.scenario
+            for e in scheduled:  # replay's edits; queued live edits (if any) are rebuilt on top of them
+                base = apply_edit(base, e)
+                edits.append((e, base))
+            for e, new in self._queued:
+                if scheduled:
+                    new = base = apply_edit(base, e)
+                edits.append((e, new))
+            self._queued = []
+            self._head = edits[-1][1]
         for edit, new in edits:
             self.scenario = new
             self._configure(new)
@@ -623,17 +718,18 @@ class Simulation:
             self.edits.append(record)
             for ob in self.observers:
                 ob.on_edit(self, record)
-        return bool(edits)
+        return True
 
     def _update_partition(self, p: FloatArray) -> None:
         idx = np.flatnonzero(self.active)
         if idx.size == 0:
             return
-        part = partition(p[idx], self._region, self.density)
+        part = partition(p[idx], self._region, self.density, clearance_m=self.scenario.clearance_m)
         self._targets = p.copy()
         self._targets[idx] = part.targets
         self.partition = part
         self.partition_ids = tuple(self.ids[i] for i in idx)
+        self._metrics.on_partition(self.t_s, float(part.H))
         if self._pc_reset:
             # [reading] SPEC 4: reset the centroid derivative when the active set changes (else 8-10 m/s).
             self._pc_filter.reset(self._targets)
@@ -641,21 +737,90 @@ class Simulation:
         for ob in self.observers:
             ob.on_coverage(self, part)
 
-    def _update_goals(self) -> None:
-        """The goals (N, 2), eps anchors (N, 2), offsets (N,) and the extra-constraint flag of this interval."""
-        self._goal = np.where(self.active[:, None], self._targets, self._station)
-        self._eps_anchor = self._station.copy()
-        self._eps_offset_m = np.zeros(self.n)
-        self._extra_constraints_near = False
+    def _dock_transitions(self, old: npt.NDArray[np.int8], new: npt.NDArray[np.int8], h_en: FloatArray,
+                          energy: FloatArray) -> None:
+        """Dock places: released on leaving (LEAVE -> COVER), requested on turning home (COVER -> RETURN)."""
+        for i in np.flatnonzero((old == Mode.LEAVE) & (new == Mode.COVER)):
+            for j in self.docks.release(int(i), h_en):
+                self._emit(Event(self.t_s, "dequeued", self.ids[j], energy_mv=float(energy[j]),
+                                 message=f"{self.ids[j]}: dock {self.scenario.vehicles[j].station} free, "
+                                 f"heading in (h_en = {h_en[j]:.1f} mV)"))
+        for i in np.flatnonzero((old == Mode.COVER) & (new == Mode.RETURN)):
+            if not self.docks.request(int(i)):
+                self._emit(Event(self.t_s, "queued", self.ids[i], energy_mv=float(energy[i]),
+                                 message=f"{self.ids[i]}: dock {self.scenario.vehicles[i].station} busy, "
+                                 "waiting at its holding point"))
+
+    def _refresh_guidance(self, p: FloatArray) -> None:
+        """Goals, geodesic eps anchors and the extra-constraint flag for the next guidance interval.
+
+        [reading] Computed at each CVT update and mode change (10 Hz) and held over the interval: the goal is
+        the target (COVER / LEAVE) or the dock / holding point (RETURN / CHARGE), replaced by the next vertex
+        of the shortest path in the shrunk water when the straight segment leaves it; anchor and offset give
+        eps's distance home. In convex water: goal = target, anchor = station, offset = 0 (the paper).
+        """
+        home_goal = self.docks.goals()
+        target = np.where(self.active[:, None], self._targets, home_goal)
+        self._target_now = target
+        if self.water.convex:
+            self._goal, self._direct = target, np.ones(self.n, dtype=bool)
+            self._eps_anchor, self._eps_offset_m = self._station, np.zeros(self.n)
+        else:
+            r = self.water.route(p, target, with_paths=True)
+            self._goal, self._direct, self.paths = r.next_xy, r.direct, r.paths
+            home = self.water.route(p, self._station)
+            self._eps_anchor, self._eps_offset_m = home.anchor, home.offset_m
+        self._plan_constraints(p)
+
+    def _plan_constraints(self, p: FloatArray) -> None:
+        """Set `_extra_constraints_near`: may any land or collision row become active this interval?
+
+        A row of h can be active only while h < |q| / alpha; over the interval a boat moves at most
+        (U + 0.2 m/s) * interval, and |q| is bounded by 1.2 |q0| + 0.2 m/s (q0 = its last closed-form
+        velocity). True also while a boat is queued at a dock (boats gather there). Open water far from
+        land and other boats gives False: the step is then exactly the paper's single-constraint step.
+        """
+        sc = self.scenario
+        _, U = course(self._z[SURGE], self._z[SWAY])
+        interval = self._cvt_every * self.dt_s
+        g = sc.gains.guidance
+        e = rownorm(p - self._goal)
+        nominal = g.k_q_m_per_s * e / np.sqrt(e * e + g.delta_q_m**2) + g.centroid_rate_max_m_per_s
+        speed = np.minimum(np.maximum(1.2 * rownorm(self._q0), nominal), g.max_speed_m_per_s) + 0.2
+        reach = (np.abs(U) + 0.2) * interval
+        # [reading] A boat berthed in its own dock's disk keeps max(0, clearance - d_ch) from land: the dock
+        # (validated >= clearance from land) is where it may come alongside.
+        berthed = (self.modes != Mode.COVER) & inside_station(p, self._station, self._radius) & ~self.docks.queued
+        self._keep_clear = np.where(berthed, np.maximum(0.0, sc.clearance_m - self._radius), sc.clearance_m)
+        _, dist, idx = self.water.nearest_land(p, k=_barrier.K_LAND)
+        # Which side of the coast each boat is on, held over the interval (it moves < reach).
+        self._on_land = ~shapely.intersects_xy(self._region, p[:, 0], p[:, 1])
+        near = self.safety.plan(p, (dist, idx), self._keep_clear, speed, reach, land_segments=self.water.segments)
+        self._extra_constraints_near = bool(near or self.docks.queued.any())
+
+    def _safety_alerts(self, alerts: list[_barrier.SafetyAlert]) -> None:
+        now = set()
+        for a in alerts:
+            key = (a.vehicle, a.kinds)
+            now.add(key)
+            if key in self._safety_alerted:
+                continue
+            what = "slowing to the least-norm velocity that keeps off land and other boats" \
+                if a.fallback == "safe_least_norm" else "stopping"
+            self._emit(Event(self.t_s, "alert", self.ids[a.vehicle], energy_mv=float(self._z[ENERGY, a.vehicle]),
+                             message=f"{self.ids[a.vehicle]}: constraints {', '.join(a.kinds)} cannot all be met; "
+                             f"{what}"))
+        self._safety_alerted = now
 
     def _check_coverage(self, p: FloatArray) -> None:
         if self.active.all():
             # Against the targets: they are the centroids, except in a non-convex region where a centroid
             # outside it is replaced by the nearest point inside, which a vehicle can actually reach.
-            d = p - self._targets
-            covered = bool(rownorm(d).max() <= self.scenario.coverage_tolerance_m)
+            # Hysteresis (COVERAGE_LOST_MARGIN): once achieved, lost only beyond (1 + margin) x tolerance.
+            tol = self.scenario.coverage_tolerance_m * (1.0 + COVERAGE_LOST_MARGIN if self._covered else 1.0)
+            covered = bool(rownorm(p - self._targets).max() <= tol)
         else:
-            covered = False
+            covered = False  # a vehicle out of the partition (RETURN / CHARGE): lost at once
         if covered != self._covered:
             self._covered = covered
             if covered:
@@ -665,16 +830,23 @@ class Simulation:
                 self._coverage_ends.append(self.t_s)
                 self._emit(Event(self.t_s, "coverage_lost", message="optimal coverage lost"))
 
-    def _monitor_outside(self, z: FloatArray) -> None:
+    def _monitor_invariants(self, z: FloatArray) -> None:
         # Distance outside the region (vectorised shapely; cheap at 10 Hz).
         px, py = z[X], z[Y]
         outside = ~shapely.contains_xy(self._region, px, py)
+        depth = np.zeros(self.n)
         if outside.any():
             pts = shapely.points(px[outside], py[outside])
-            dmax = float(shapely.distance(pts, self._region).max())
-            self._inv["max_outside_m"] = max(self._inv["max_outside_m"], dmax)
+            depth[outside] = shapely.distance(pts, self._region)
+            self._inv["max_outside_m"] = max(self._inv["max_outside_m"], float(depth.max()))
+        sep = np.full(self.n, np.inf)
+        if self.n > 1:
+            dd, _ = cKDTree(np.column_stack([px, py])).query(np.column_stack([px, py]), k=2)
+            sep = dd[:, 1]
+            self._inv["min_separation_m"] = min(self._inv["min_separation_m"], float(sep.min()))
+        self._record_violations(depth, sep)
 
-    def _monitor(self, z: FloatArray, dz: FloatArray, tau_u: FloatArray, tau_r: FloatArray) -> None:
+    def _monitor_eso(self, z: FloatArray, dz: FloatArray, tau_u: FloatArray, tau_r: FloatArray) -> None:
         if self.t_s < ESO_SETTLE_S:
             return
         # Truth for the ESO monitor only: g_u = U' - tau_u/m_u with U' by a directional difference of U(u, v)
@@ -689,6 +861,24 @@ class Simulation:
         self._eso_sq += np.sum(err * err, axis=1)
         self._eso_max = np.maximum(self._eso_max, err.max(axis=1))
         self._eso_count += self.n
+
+    def _record_violations(self, depth: FloatArray, sep: FloatArray) -> None:
+        """Episodes of a broken invariant (on land, too close, energy margin), one entry when each starts."""
+        checks = {
+            "on_land": (depth > MAX_OUTSIDE_TOL_M, depth),
+            "separation": (sep < self.scenario.d_safe_m - SEPARATION_TOL_M, sep),
+            "energy": (self._h_en < MIN_H_EN_TOL_MV, self._h_en),
+        }
+        for kind, (bad, value) in checks.items():
+            for i in range(self.n):
+                key = (i, kind)
+                if bad[i] and key not in self._violating:
+                    self._violating.add(key)
+                    if len(self._violations) < MAX_VIOLATIONS:
+                        self._violations.append({"t_s": round(self.t_s, 3), "vehicle": self.ids[i], "kind": kind,
+                                                 "value": float(value[i])})
+                elif not bad[i]:
+                    self._violating.discard(key)
 
     def _alert_negative_margin(self, h: FloatArray) -> None:
         bad = (h < -1.0) & ~self._alerted
@@ -707,7 +897,8 @@ class Simulation:
     def summary(self) -> dict[str, Any]:
         """The run's summary (summary.json): events, coverage intervals, invariants, final state."""
         inv = dict(self._inv)
-        for key in ("min_h_mv", "min_h_en_mv"):
+        inv["violations"] = list(self._violations)
+        for key in ("min_h_mv", "min_h_en_mv", "min_separation_m"):
             if not np.isfinite(inv[key]):
                 inv[key] = None
         cnt = max(self._eso_count, 1)
@@ -716,6 +907,9 @@ class Simulation:
         z = self._z
         return {
             "scenario": self.scenario.name,
+            # "failed": the closed loop blew up (reason says when and which vehicles); "stopped": ended early.
+            "status": "failed" if self._failure else ("finished" if self.done else "stopped"),
+            "reason": self._failure,
             "n_vehicles": self.n,
             "sim_time_s": round(self.t_s, 9),
             "wall_time_s": round(self._wall_s, 4),
@@ -724,8 +918,10 @@ class Simulation:
             "coverage_lost_s": [round(t, 3) for t in self._coverage_ends],
             "events": [e.to_dict() for e in self.events if e.kind == "mode"],
             "alerts": [e.to_dict() for e in self.events if e.kind == "alert"],
+            "dock_events": [e.to_dict() for e in self.events if e.kind in ("queued", "dequeued")],
             "n_edits": len(self.edits),
             "invariants": inv,
+            "metrics": self._metrics.summary(self),
             "final": {
                 "ids": list(self.ids),
                 # None for a non-finite value (a run that failed numerically), so the summary stays valid JSON.

@@ -17,9 +17,10 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.api.deps import AUTH_RESPONSES, ApiKeyDep
 from server.api.errors import install_error_handlers
-from server.api.routes import health, presets, runs, stream
+from server.api.routes import health, plan_docks, presets, review, runs, scenarios, stream, sweeps, viewer
 from server.core.config import Settings
 from server.core.limits import BodySizeLimitMiddleware
+from server.core.security import RequestGuardMiddleware, redact_server_logs
 from server.runs.broadcast import StreamHub
 from server.runs.manager import RunManager
 from server.version import __version__
@@ -49,12 +50,13 @@ def _start_viewer(app: FastAPI, settings: Settings, manager: RunManager) -> Any:
         log.warning("viser viewer unavailable: %s", exc)
         return None
     try:
-        viewer = FleetViewer(manager, host=settings.host, port=settings.viser_port)
+        # Loopback only, whatever the API's host: browsers reach it through the API's /viser/ proxy.
+        viewer = FleetViewer(manager, host="127.0.0.1", port=settings.viser_port)
         viewer.start()
     except Exception as exc:
         log.error("viser viewer did not start: %s", exc)
         return None
-    log.info("viser viewer on http://%s:%s", settings.host, getattr(viewer, "port", settings.viser_port))
+    log.info("3D viewer at /viser/ (viser on 127.0.0.1:%s, reachable only through the API)", viewer.get_port())
     return viewer
 
 
@@ -79,9 +81,21 @@ class _StaticOutsideApi:
         await self.static(scope, receive, send)
 
 
+def _start_sweeps(settings: Settings, manager: RunManager) -> Any:
+    """The sweep manager (server/sweeps): its tables live in the registry's SQLite file."""
+    from server.sweeps.manager import SweepManager
+
+    sweeps_ = SweepManager(settings, manager)
+    n = sweeps_.start()
+    if n:
+        log.warning("%d sweep(s) were active when the server last stopped: marked interrupted", n)
+    return sweeps_
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """A new app for `settings` (default: from the environment; `uvicorn --factory server.main:create_app`)."""
     settings = settings or Settings()
+    redact_server_logs(settings)  # uvicorn logs request lines with their query string (?api_key=)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -96,6 +110,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if n:
             log.warning("%d run(s) were active when the server last stopped: marked interrupted", n)
         app.state.manager = manager
+        app.state.sweeps = _start_sweeps(settings, manager)
         app.state.streams = StreamHub(manager, max_clients=settings.max_ws_clients)
         app.state.viewer = await run_in_threadpool(_start_viewer, app, settings, manager)
         try:
@@ -108,7 +123,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 except Exception:
                     log.exception("viser viewer did not stop cleanly")
             # Every open log is finished here (SIGTERM / Ctrl-C run the lifespan shutdown).
-            await run_in_threadpool(manager.shutdown)
+            await run_in_threadpool(app.state.sweeps.shutdown)
+            sig = getattr(app.state, "shutdown_signal", None)  # set by `rsv serve` (server/cli.py)
+            cause = f"the server was stopped ({sig})" if sig else "the server was shut down"
+            await run_in_threadpool(lambda: manager.shutdown(cause=cause))
 
     app = FastAPI(
         title="rsv-coverage",
@@ -119,20 +137,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             {"name": "health", "description": "liveness and configuration (no key needed)"},
             {"name": "presets", "description": "built-in scenarios"},
             {"name": "runs", "description": "runs: live (paced, streamed, editable) and batch"},
+            {"name": "scenarios", "description": "saved plans (named scenarios) and plan-time checks"},
+            {"name": "sweeps", "description": "sweeps: many batch runs over scenario axes, a table of metrics"},
         ],
     )
     app.state.settings = settings
     app.state.viewer = None
     install_error_handlers(app)
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
+    # Outermost: Host allow-list, Origin and JSON content type for every route, also routers added below.
+    app.add_middleware(RequestGuardMiddleware, settings=settings)
     app.include_router(health.router)
     # Security is declared (OpenAPI, 401) only when a key is configured, so the schema tells the truth.
     keyed = settings.api_key is not None
-    for module in (presets, runs):
+    for module in (presets, runs, scenarios, review, sweeps, plan_docks):
         app.include_router(
             module.router, dependencies=[ApiKeyDep] if keyed else [], responses=AUTH_RESPONSES if keyed else {}
         )
     app.include_router(stream.router)  # checks the key itself (header or ?api_key=)
+    app.include_router(viewer.router)  # /viser/: the 3D viewer, same key and Origin checks as the stream
     if settings.static_dir.is_dir():
         static = StaticFiles(directory=settings.static_dir, html=True)
         app.mount("/", _StaticOutsideApi(static, app.router.routes), name="static")

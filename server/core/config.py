@@ -9,7 +9,14 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-__all__ = ["Settings", "default_static_dir"]
+__all__ = ["LOG_MB_PER_VEHICLE_MINUTE", "Settings", "default_static_dir"]
+
+# Log size of a run, MB per simulated minute per vehicle (the one place to change when the recorder changes).
+# Measured with rsv_engine.recorder.McapRecorder on main, 15 Dec 2026: paper (6 boats) 0.41, random_fleet(20)
+# 0.39, with a Gaussian mixture 0.39 (30 s runs; file size / vehicles / simulated minutes). The estimate adds
+# LOG_MB_BASE for the static scene and the summary.
+LOG_MB_PER_VEHICLE_MINUTE = 0.41
+LOG_MB_BASE = 0.05
 
 _REPO_ROOT = Path(__file__).resolve().parents[2]
 
@@ -25,9 +32,11 @@ class Settings(BaseSettings):
 
     model_config = SettingsConfigDict(env_prefix="RSV_", extra="ignore", env_ignore_empty=True)
 
-    host: str = Field("127.0.0.1", description="bind address of the API (and of the viser viewer)")
+    host: str = Field("127.0.0.1", description="bind address of the API (viser always binds 127.0.0.1)")
     port: int = Field(8000, ge=0, le=65535, description="API port")
-    viser_port: int = Field(8080, ge=0, le=65535, description="viser viewer port")
+    viser_port: int = Field(
+        0, ge=0, le=65535, description="internal loopback port of viser (0: any free one); browsers use /viser/"
+    )
     viser_enabled: bool = Field(True, description="start the viser viewer (server/viewer.py) if it exists")
     data_dir: Path = Field(Path("./runs"), description="registry (runs.sqlite3) and logs (logs/<id>.mcap)")
     static_dir: Path = Field(default_factory=default_static_dir, description="the dashboard, served at /")
@@ -38,6 +47,11 @@ class Settings(BaseSettings):
         default_factory=list,
         description="extra WebSocket origins (comma-separated or JSON list; '*' allows all). The server's own "
         "host and http(s)://127.0.0.1|localhost on any port are always allowed.",
+    )
+    allowed_hosts: Annotated[list[str], NoDecode] = Field(
+        default_factory=list,
+        description="Host header values served (comma-separated or JSON list; '*' allows all, '*.example.org' a "
+        "domain), besides the bind host, localhost, 127.0.0.1 and [::1] (DNS-rebinding guard, HTTP and WebSocket).",
     )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
 
@@ -50,14 +64,26 @@ class Settings(BaseSettings):
     max_concurrent_runs: int = Field(8, ge=1, description="queued + running + paused runs (429 above)")
     max_ws_clients: int = Field(64, ge=1, description="WebSocket stream clients per run")
     max_speed: float = Field(1000.0, gt=0, description="largest pacing factor (x real time)")
+    max_log_mb: float = Field(
+        2048.0, gt=0, description="log size per run (MB): estimated at submission (422 naming duration_s), "
+        "enforced while it runs (the run stops as failed with a finished log)"
+    )
+    min_free_mb: float = Field(512.0, ge=0, description="free space the data dir keeps: new runs get 507 below it")
+    log_mb_per_vehicle_minute: float = Field(
+        LOG_MB_PER_VEHICLE_MINUTE, gt=0, description="rate of the log-size estimate (MB per simulated minute, vehicle)"
+    )
 
     # Execution.
     batch_executor: Literal["process", "thread"] = Field("process", description="batch-run executor")
+    executor: Literal["process", "dask"] = Field(
+        "process", description="where batch runs and sweeps execute: the local pool (RSV_BATCH_EXECUTOR) or Dask")
+    dask_scheduler: str | None = Field(None, description="Dask scheduler address (default: an embedded LocalCluster)")
+    max_sweep_runs: int = Field(2000, ge=1, le=10_000, description="runs per sweep")
     batch_workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1, description="pool size")
     frame_rate_hz: float = Field(20.0, gt=0, le=100, description="stream frame rate (wall time)")
     shutdown_timeout_s: float = Field(10.0, gt=0, description="time given to runs to finish their logs")
 
-    @field_validator("allowed_origins", mode="before")
+    @field_validator("allowed_origins", "allowed_hosts", mode="before")
     @classmethod
     def _split_origins(cls, value: Any) -> Any:
         if isinstance(value, str):
@@ -75,6 +101,12 @@ class Settings(BaseSettings):
         if value is not None and value.get_secret_value().strip().lower() in {"changeme", "changethis", ""}:
             raise ValueError("RSV_API_KEY is a placeholder: choose a real secret")
         return value
+
+    def served_hosts(self) -> frozenset[str]:
+        """Host names (lower case, IPv6 without brackets) the server answers for: RSV_ALLOWED_HOSTS, the bind
+        host and the loopback names (a rebinding attack never sends those: its Host is the attacker's name)."""
+        names = {*self.allowed_hosts, self.host, "localhost", "127.0.0.1", "::1"}
+        return frozenset(h.strip().lower().removeprefix("[").removesuffix("]") for h in names)
 
     @property
     def registry_path(self) -> Path:

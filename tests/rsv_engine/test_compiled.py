@@ -6,7 +6,8 @@ fixed-time differentiator's |e|^(1 - 2/k3) = |e|^0.2 amplifies last-bit differen
 the two paths drift apart at the 1e-6 m level in a minute (both equally right). With the same elementary
 functions the kernel repeats the reference operation by operation.
 
-Spans: 60 s for N = 1, 6 (the paper preset) and 50; 20 s for N = 200 (to keep the suite's time modest).
+Spans: 60 s for N = 1, 6 (the paper preset) and 50; 20 s for N = 200 and 30 s for the harbour preset (to keep
+the suite's time modest).
 """
 
 from __future__ import annotations
@@ -29,7 +30,9 @@ def _scenario(case: str):
     from rsv_engine.scenario import VehicleSpec
 
     kind, _, opts = case.partition(":")
-    if kind == "paper":
+    if kind in ("harbour", "archipelago"):
+        sc = get_preset(kind)  # islands, coasts and shared docks: intervals near land are the numpy step's
+    elif kind == "paper":
         sc = get_preset("paper")
         # rsv1 starts next to its station just above its reserve: RETURN, CHARGE, LEAVE, COVER within 60 s.
         veh = list(sc.vehicles)
@@ -114,6 +117,7 @@ CASES = [
     ("n6:sat,mix,edit", 60.0),
     ("n50:edit", 60.0),
     ("n200:sat", 20.0),
+    ("harbour:", 30.0),
 ]
 
 

@@ -16,7 +16,7 @@ def test_defaults_match_the_issue(monkeypatch: pytest.MonkeyPatch) -> None:
     for name in ("RSV_HOST", "RSV_PORT", "RSV_VISER_PORT", "RSV_DATA_DIR", "RSV_API_KEY"):
         monkeypatch.delenv(name, raising=False)
     s = Settings()
-    assert (s.host, s.port, s.viser_port, s.data_dir, s.api_key) == ("127.0.0.1", 8000, 8080, Path("runs"), None)
+    assert (s.host, s.port, s.viser_port, s.data_dir, s.api_key) == ("127.0.0.1", 8000, 0, Path("runs"), None)
 
 
 def test_environment_is_read(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -52,6 +52,8 @@ def test_serve_flags_win_over_environment(monkeypatch: pytest.MonkeyPatch, tmp_p
     parser = argparse.ArgumentParser()
     register(parser.add_subparsers(dest="command"))
     args = parser.parse_args(["serve", "--port", "9123", "--data-dir", str(tmp_path), "--no-viser"])
+    assert args.func(args) == 2 and "settings" not in seen  # 10.0.0.1 without RSV_API_KEY: refused
+    args = parser.parse_args(["serve", "--port", "9123", "--data-dir", str(tmp_path), "--no-viser", "--insecure"])
     assert args.func(args) == 0
     s = seen["settings"]
     assert s.port == 9123 and s.host == "10.0.0.1" and s.data_dir == tmp_path and not s.viser_enabled
