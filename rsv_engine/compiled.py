@@ -213,14 +213,16 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     pc_rate: FloatArray, beta_xi: FloatArray, psic_xi: FloatArray, psi_c: FloatArray, out: FloatArray,
     d_const: FloatArray, d_amp: FloatArray, d_omega: FloatArray, d_phase: FloatArray,
     d_chan: npt.NDArray[np.int64], laws: FloatArray, exps: FloatArray, inv_mass2: FloatArray,
-    inv_mass3: FloatArray, limit: FloatArray, vessel: FloatArray, stats: FloatArray,
+    inv_mass3: FloatArray, limit: FloatArray, vessel: FloatArray, stats: FloatArray, pre_e_dot: FloatArray,
+    pre_h_en: FloatArray, pre_h: FloatArray, pre_n: FloatArray,
 ) -> tuple[int, int]:
     """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
 
     z (15, N) is updated in place, work (6, 15, N) is scratch, out (6, N) gets h_en, h, U_c, r_c, tau_u, tau_r of
     the last step and q0 (N, 2) its velocity after the energy QP (before the |q*| saturation); the filter
     states (pc_xi (N, 2), pc_rate (N, 2), beta_xi, psic_xi, psi_c (N,)) and `stats` are updated in place.
-    The first step's discrete part is skipped when `pre_done` (Python ran it).
+    The first step's discrete part is skipped when `pre_done` (Python ran it); that step then uses Python's
+    E', h_en, h and grad eps (pre_* (N,), pre_n (N, 2)), evaluated before the discrete part moved any anchor.
     """
     n = z.shape[1]
     dt = prm[P_DT]
@@ -287,6 +289,12 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             he = energy - prm[P_EMIN] - eps
             h_en[i] = he
             h[i] = _nmin(he, prm[P_EMAX] - energy)
+            if k == 0 and pre_done:
+                e_dot[i] = pre_e_dot[i]
+                h_en[i] = pre_h_en[i]
+                h[i] = pre_h[i]
+                n0[i] = pre_n[i, 0]
+                n1[i] = pre_n[i, 1]
         if k > 0 or not pre_done:
             if s_idx % cvt_every == 0 or s_idx % monitor_every == 0:
                 return k, NEED_PRE
@@ -480,7 +488,7 @@ def warm_up() -> float:
             sc = random_fleet(2, seed=0, size_m=50.0)
             sim = Simulation(sc.model_copy(update={"duration_s": 0.05, "engine": "numpy"}))
             stepper = CompiledStep(sim)
-            stepper.call(sim, k_max=1, pre_done=True)
+            stepper.call(sim, k_max=1, pre=sim._discrete_phase())
             _ready.set()
     return time.perf_counter() - t0
 
@@ -594,10 +602,14 @@ class CompiledStep:
         self.work = np.empty((6, 15, sim.n))
         self.out = np.zeros((6, sim.n))
         self.q0 = np.zeros((sim.n, 2))
+        self.zeros = np.zeros(sim.n)
         self.stats = np.zeros(N_STATS)
 
-    def call(self, sim: Simulation, *, k_max: int, pre_done: bool) -> tuple[int, int]:
-        """Run the kernel on `sim`'s state (read and written in place); returns (steps done, code)."""
+    def call(self, sim: Simulation, *, k_max: int, pre: Any = None) -> tuple[int, int]:
+        """Run the kernel on `sim`'s state (read and written in place); returns (steps done, code).
+
+        `pre` is the first step's discrete part as Python ran it (`Simulation._Pre`), or None.
+        """
         c = np.ascontiguousarray
         pc, bf, pf = sim._pc_filter, sim._beta_filter, sim._psic_filter
         pc.xi, pc.rate, bf.xi, pf.xi = c(pc.xi), c(pc.rate), c(bf.xi), c(pf.xi)
@@ -611,13 +623,18 @@ class CompiledStep:
         st[S_ESO_COUNT] = sim._eso_count
         from rsv_engine.simulation import MONITOR_EVERY_STEPS
 
+        if pre is None:
+            e_dot = h_en = h = self.zeros
+            n_grad = self.q0
+        else:
+            e_dot, h_en, h, n_grad = c(pre.e_dot, dtype=float), c(pre.h_en), c(pre.h), c(pre.n_grad, dtype=float)
         done, code = advance(
-            sim.step_index, k_max, pre_done, sim._cvt_every, MONITOR_EVERY_STEPS, sim._covered, self.prm, sim._z,
+            sim.step_index, k_max, pre is not None, sim._cvt_every, MONITOR_EVERY_STEPS, sim._covered, self.prm, sim._z,
             self.work, sim.modes, sim.active, c(sim._direct), sim._alerted, c(sim._targets), c(sim._goal), self.q0,
             c(sim._eps_anchor),
             c(sim._eps_offset_m, dtype=float), sim._station, sim._radius, pc.xi, pc.rate, bf.xi, pf.xi,
             sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan, self.laws,
-            self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st,
+            self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,
         )
         inv["min_energy_mv"], inv["max_energy_mv"] = float(st[S_MIN_E]), float(st[S_MAX_E])
         inv["min_h_mv"], inv["min_h_en_mv"] = float(st[S_MIN_H]), float(st[S_MIN_H_EN])

@@ -603,7 +603,7 @@ class Simulation:
                 return 1
             if pre is not None and np.any((pre.h < -1.0) & ~self._alerted):
                 k_max = 1  # the alert is raised after exactly this step, as in the numpy path
-            done, code = stepper.call(self, k_max=k_max, pre_done=pre is not None)
+            done, code = stepper.call(self, k_max=k_max, pre=pre)
             if done > 0 or code != NEED_PRE:
                 break
             self._need_pre = True
@@ -643,7 +643,11 @@ class Simulation:
         # (13), (8), (10) in one product: rows tau (2), TD rates (4), ESO rates (4). einsum sums in column
         # order with plain multiply-adds, which the compiled step repeats exactly; BLAS's FMA kernels (matmul)
         # sum in an order that depends on N and the CPU, and the TD's |e|^(1 - 2/k3) amplifies such ulps.
-        out = np.einsum("rk,kn->rn", self._laws, np.concatenate((s.reshape(18, n), z[G_HAT], z[CMD_DOT])))
+        terms = np.concatenate((s.reshape(18, n), z[G_HAT], z[CMD_DOT]))
+        if n == 1:  # one column: einsum would reduce over k in SIMD lanes; two keep the column-order sum
+            out = np.einsum("rk,kn->rn", self._laws, np.concatenate((terms, terms), axis=1))[:, :1]
+        else:
+            out = np.einsum("rk,kn->rn", self._laws, terms)
         tau = out[0:2]
         limit = self._k["limit"]
         if limit is not None:
