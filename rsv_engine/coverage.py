@@ -6,6 +6,8 @@ import functools
 import math
 import threading
 import time
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -126,6 +128,12 @@ def _compiled(fn: Any) -> Any:
                     k = False
                 else:
                     k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+                    try:  # compile now, on a tiny input of the real argument types
+                        k(*_KERNEL_EXAMPLES[fn.__name__]())
+                    except Exception as exc:  # pragma: no cover - a numba that cannot compile it
+                        warnings.warn(f"coverage: {fn.__name__} not compiled, numpy runs instead ({exc})",
+                                      RuntimeWarning, stacklevel=2)
+                        k = False
                 _kernels[fn.__name__] = k
     return k or None
 
@@ -1004,8 +1012,7 @@ def _table_pass_py(
     Each edge in pieces of at most PIECE_SIGMA (sig_x, sig_y), Gauss-Legendre rule by piece length
     (`_rule_of`: limits (R,), taus, wts (R, 8), npts (R,)). An edge with a partner (the same edge reversed
     in the neighbouring cell, `partner` (M,)) is evaluated once for both cells: G does not depend on the
-    site, only the site-relative combination does. coefs: `AntiderivativeTable.coefs` with the last two
-    axes swapped and merged, (ny, nx, D + 1 (x index), 3 (D + 1) (function, y index))."""
+    site, only the site-relative combination does. coefs: `AntiderivativeTable.coefs`."""
     ny, nx, d1 = coefs.shape[0], coefs.shape[1], coefs.shape[2]
     m3 = coefs.shape[3]
     n_rules = limits.size
@@ -1086,6 +1093,25 @@ for _r, (_tau, _wq) in enumerate(_RULES):
     _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau, _wq
 _NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
 
+def _example_ring() -> tuple[FloatArray, IntArray, IntArray, IntArray, FloatArray]:
+    verts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    one = np.zeros(1, np.intp)
+    return verts, one, one + 3, one, np.zeros((1, 2))
+
+
+_KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
+    "_cells_py": lambda: (
+        np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], np.intp),
+        np.full((1, 3), -1, np.intp), np.array([[0.5, 0.5]]), np.zeros((0, 4)), 0.0,
+    ),
+    "_ring_moments_py": _example_ring,
+    "_table_pass_py": lambda: (
+        *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), 1.0, 1.0, _RULE_LIMITS, _TAUS, _WTS,
+        _NPTS, 0.0, 0.0, 1.0, 1.0, np.zeros((1, 1, 2, 6)), np.zeros((4, 1)),
+    ),
+}
+
+
 def warm_up() -> float:
     """Compile the kernels now (`make install`, a server start) by partitioning a tiny problem with a
     uniform density and with a mixture; returns the seconds it took."""
@@ -1123,7 +1149,7 @@ def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTa
             cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites,
             float(table.sigma_min[0]), float(table.sigma_min[1]), _RULE_LIMITS, _TAUS, _WTS, _NPTS,
             float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
-            table.coefs_x_major, out,
+            table.coefs, out,
         )
     return out[0], out[1], out[2], out[3]
 
