@@ -400,6 +400,10 @@ class Scenario(_Model):
     coverage_tolerance_m: RadiusM = Field(
         1.0, description="'optimal coverage' when all |p - p_c| <= this (lost beyond 1.25 x this)"
     )
+    engine: Literal["numpy", "compiled"] = Field(
+        "compiled", description="the control step as compiled code (numba) or as the numpy reference modules; "
+        "both give the same trajectories (within 1e-9 m)"
+    )
 
     @model_validator(mode="before")
     @classmethod
