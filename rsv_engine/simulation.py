@@ -803,7 +803,10 @@ class Simulation:
         # Which side of the coast each boat is on, held over the interval (it moves < reach).
         self._on_land = ~shapely.intersects_xy(self._region, p[:, 0], p[:, 1])
         near = self.safety.plan(p, (dist, idx), self._keep_clear, speed, reach, land_segments=self.water.segments)
-        self._extra_constraints_near = bool(near or self.docks.queued.any())
+        # A boat that may reach the disk of its dock while the dock is full (it would not charge there): the
+        # numpy step, which masks the charging with docks.may_charge().
+        at_full_dock = ~self.docks.may_charge() & (rownorm(p - self._station) < self._radius + reach + 0.5)
+        self._extra_constraints_near = bool(near or self.docks.queued.any() or at_full_dock.any())
 
     def _safety_alerts(self, alerts: list[_barrier.SafetyAlert]) -> None:
         now = set()
