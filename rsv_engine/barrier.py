@@ -159,6 +159,7 @@ PLAN_MARGIN_M = 0.2  # slack of the "may become active this interval" test
 # above d_safe - 0.1 m (the reported invariant). The keep-in CBF needs no margin: its clearance is itself
 # the margin to land.
 SEPARATION_MARGIN_M = 0.3
+SMALL_FLEET = 32  # up to this many boats the neighbour search is a distance matrix, beyond a k-d tree
 ROW_ENERGY, ROW_LAND, ROW_COLLISION = 0, 1, 2
 _ROW_NAMES = {ROW_ENERGY: "energy", ROW_LAND: "land", ROW_COLLISION: "collision"}
 
@@ -234,7 +235,12 @@ class SafetyFilter:
         if n > 1 and self.d_safe > 0:
             radius = self.d_safe + 2.0 * float(speed_bound.max()) / self.alpha_col + 2.0 * float(reach_m.max()) \
                 + PLAN_MARGIN_M
-            pairs = cKDTree(p).query_pairs(radius, output_type="ndarray")
+            if n <= SMALL_FLEET:  # a distance matrix is cheaper than building a tree for a few boats
+                iu, ju = np.triu_indices(n, k=1)
+                close = np.hypot(*(p[iu] - p[ju]).T) <= radius
+                pairs = np.column_stack([iu[close], ju[close]])
+            else:
+                pairs = cKDTree(p).query_pairs(radius, output_type="ndarray")
             if len(pairs):
                 i, j = pairs[:, 0], pairs[:, 1]
                 d = np.hypot(*(p[i] - p[j]).T)

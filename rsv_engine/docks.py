@@ -46,6 +46,7 @@ class Docks:
         self.queued = np.zeros(n, dtype=bool)
         self.holds = np.zeros(n, dtype=bool)  # holds a place at its dock (admitted)
         self._n_admitted = np.zeros(len(self.station_xy), dtype=np.intp)
+        self._free = self.capacity > 0  # (S,) a place free and nobody waiting, kept up to date
         self._slot = np.full(n, -1, dtype=np.intp)
         self.hold_points = [self._holding_points(k, water, d_safe_m) for k in range(len(self.station_xy))]
 
@@ -90,6 +91,7 @@ class Docks:
             return True
         self.queue[k].append(i)
         self.queued[i] = True
+        self._free[k] = False
         used = {int(self._slot[j]) for j in self.queue[k] if j != i}
         self._slot[i] = next(s for s in range(len(self.queue[k]) + 1) if s not in used)
         return False
@@ -108,18 +110,19 @@ class Docks:
             self._slot[j] = -1
             self._admit(k, j)
             out.append(j)
+        self._free[k] = len(self.admitted[k]) < self.capacity[k] and not self.queue[k]
         return out
 
     def _admit(self, k: int, i: int) -> None:
         self.admitted[k].add(i)
         self.holds[i] = True
         self._n_admitted[k] = len(self.admitted[k])
+        self._free[k] = len(self.admitted[k]) < self.capacity[k] and not self.queue[k]
 
     def may_charge(self) -> BoolArray:
         """(N,) whether each boat would charge in its dock's disk: it holds a place there, or the dock has a
         free one and nobody waiting (a boat passing through a full dock does not charge)."""
-        free = (self._n_admitted < self.capacity) & np.array([not q for q in self.queue])
-        return self.holds | free[self.home]
+        return self.holds | self._free[self.home]
 
     def move_station(self, k: int, xy: FloatArray, radius_m: float, water: Water, d_safe_m: float) -> None:
         """A live edit moved or resized dock k."""

@@ -243,6 +243,7 @@ class Simulation:
         self._eps_anchor = self._station.copy()
         self._eps_offset_m = np.zeros(n)
         self._extra_constraints_near = False
+        self._clear_until = -np.inf  # sim time before which the constraint plan needs no refresh
         self._q0 = np.zeros((n, 2))
         self._keep_clear = np.full(n, scenario.clearance_m)
         self._on_land = np.zeros(n, dtype=bool)
@@ -271,6 +272,7 @@ class Simulation:
 
     def _configure(self, sc: Scenario) -> None:
         """(Re)derive every parameter array from the scenario; runs at start and after each live edit."""
+        self._clear_until = -np.inf  # an edit may move docks or change gains: plan the constraints anew
         idx = sc.station_index()
         self._station = np.array([sc.stations[idx[v.station]].position for v in sc.vehicles], dtype=float)
         self._radius = np.array([sc.stations[idx[v.station]].radius_m for v in sc.vehicles], dtype=float)
@@ -486,6 +488,8 @@ class Simulation:
                 self._pc_reset = True
         if repartition:
             self._update_partition(p)
+        if modes_changed:
+            self._clear_until = -np.inf  # new goals, berths, queues: plan the constraints now
         if repartition or modes_changed:
             self._refresh_guidance(p)
         self._check_coverage(p)
@@ -788,7 +792,10 @@ class Simulation:
         land and other boats gives False: the step is then exactly the paper's single-constraint step.
         """
         sc = self.scenario
-        _, U = course(self._z[SURGE], self._z[SWAY])
+        if self.t_s < self._clear_until:
+            self._extra_constraints_near = False  # nothing can come within reach before then (see below)
+            return
+        U = np.hypot(self._z[SURGE], self._z[SWAY])
         interval = self._cvt_every * self.dt_s
         g = sc.gains.guidance
         e = rownorm(p - self._goal)
@@ -799,14 +806,45 @@ class Simulation:
         # (validated >= clearance from land) is where it may come alongside.
         berthed = (self.modes != Mode.COVER) & inside_station(p, self._station, self._radius) & ~self.docks.queued
         self._keep_clear = np.where(berthed, np.maximum(0.0, sc.clearance_m - self._radius), sc.clearance_m)
-        _, dist, idx = self.water.nearest_land(p, k=_barrier.K_LAND)
-        # Which side of the coast each boat is on, held over the interval (it moves < reach).
-        self._on_land = ~shapely.intersects_xy(self._region, p[:, 0], p[:, 1])
+        # The k nearest coast segments of the boats that may be near one (the others: none within reach).
+        thr = self._keep_clear + speed / sc.gains.barrier.land_alpha_per_s + reach + _barrier.PLAN_MARGIN_M
+        line_d = self.water.line_distances(p)  # (N, S) lower bounds of the distance to each segment
+        cand = (line_d <= thr[:, None]).any(axis=1)
+        dist = np.full((self.n, _barrier.K_LAND), np.inf)
+        idx = np.zeros((self.n, _barrier.K_LAND), dtype=np.intp)
+        self._on_land = np.zeros(self.n, dtype=bool)
+        if cand.any():
+            _, dist[cand], idx[cand] = self.water.nearest_land(p[cand], k=_barrier.K_LAND)
+            # Which side of the coast each boat is on, held over the interval (it moves < reach).
+            self._on_land[cand] = ~shapely.intersects_xy(self._region, p[cand, 0], p[cand, 1])
         near = self.safety.plan(p, (dist, idx), self._keep_clear, speed, reach, land_segments=self.water.segments)
         # A boat that may reach the disk of its dock while the dock is full (it would not charge there): the
         # numpy step, which masks the charging with docks.may_charge().
         at_full_dock = ~self.docks.may_charge() & (rownorm(p - self._station) < self._radius + reach + 0.5)
         self._extra_constraints_near = bool(near or self.docks.queued.any() or at_full_dock.any())
+        if not self._extra_constraints_near:
+            self._clear_until = self.t_s + self._clear_horizon(p, line_d, interval)
+
+    def _clear_horizon(self, p: FloatArray, line_d: FloatArray, interval: float) -> float:
+        """How long, at worst, no land or collision row can become active and no boat reach a full dock: every
+        boat at v = max_speed + 0.5 m/s straight for land, for each other and for its dock, its command at
+        the speed bound. Planning resumes after that (or at once on a mode change or an edit); open water
+        far from everything is planned every few seconds instead of at 10 Hz."""
+        sc = self.scenario
+        bg, g = sc.gains.barrier, sc.gains.guidance
+        v = g.max_speed_m_per_s + 0.5
+        q = g.max_speed_m_per_s + 0.2
+        t_land = (float((line_d.min(axis=1) - self._keep_clear).min()) - q / bg.land_alpha_per_s
+                  - _barrier.PLAN_MARGIN_M) / v if line_d.size else np.inf
+        t = t_land
+        if self.n > 1 and self.safety.d_safe > 0:
+            d_min = float(cKDTree(p).query(p, k=2)[0][:, 1].min())
+            t = min(t, (d_min - self.safety.d_safe - 2.0 * q / bg.collision_alpha_per_s - _barrier.PLAN_MARGIN_M)
+                    / (2.0 * v))
+        full = ~self.docks.may_charge()
+        if full.any():
+            t = min(t, float((rownorm(p[full] - self._station[full]) - self._radius[full] - 0.5).min()) / v)
+        return max(0.0, t - interval)
 
     def _safety_alerts(self, alerts: list[_barrier.SafetyAlert]) -> None:
         now = set()

@@ -216,6 +216,18 @@ class Water:
         inside = np.asarray(shapely.intersects_xy(self.region, p[:, 0], p[:, 1]), dtype=bool)
         return np.where(inside, d, -d)
 
+    def line_distances(self, p: FloatArray) -> FloatArray:
+        """(N, S) distance from p (N, 2) to each coast/island segment's supporting line.
+
+        A cheap lower bound of the distance to the segment itself (one (N, S) product), used to skip
+        `nearest_land` for boats nowhere near land.
+        """
+        a, b = self.segments[:, 0], self.segments[:, 1]
+        ab = b - a
+        length = np.maximum(np.hypot(ab[:, 0], ab[:, 1]), 1e-300)
+        cross = (p[:, 0:1] - a[None, :, 0]) * ab[None, :, 1] - (p[:, 1:2] - a[None, :, 1]) * ab[None, :, 0]
+        return np.abs(cross) / length[None, :]
+
     def nearest_land(self, p: FloatArray, *, k: int) -> tuple[FloatArray, FloatArray, IntArray]:
         """The k nearest coast/island segments of each point p (N, 2), nearest first.
 
@@ -229,7 +241,11 @@ class Water:
         c = a[None] + t[..., None] * ab[None]  # (N, S, 2)
         d = np.hypot(*(p[:, None, :] - c).transpose(2, 0, 1))  # (N, S)
         kk = min(k, d.shape[1])
-        idx = np.argsort(d, axis=1)[:, :kk]
+        if d.shape[1] > kk:
+            part = np.argpartition(d, kk - 1, axis=1)[:, :kk]
+            idx = np.take_along_axis(part, np.argsort(np.take_along_axis(d, part, axis=1), axis=1), axis=1)
+        else:
+            idx = np.argsort(d, axis=1)
         rows = np.arange(len(p))[:, None]
         cp, dist = c[rows, idx], d[rows, idx]
         if kk < k:
