@@ -296,7 +296,7 @@ class SceneBuilder:
                     if m < 2:
                         continue
                     k0 = len(points)
-                    points.extend([{"x": px, "y": py, "z": 0.0} for px, py, *_ in pts])
+                    points.extend([{"x": round(px, 3), "y": round(py, 3), "z": 0.0} for px, py, *_ in pts])
                     nxt = list(range(k0 + 1, k0 + m))
                     nxt.append(k0)
                     indices.extend(chain.from_iterable(zip(range(k0, k0 + m), nxt, strict=True)))
@@ -306,7 +306,7 @@ class SceneBuilder:
             spheres = [
                 {"pose": {"position": {"x": cx, "y": cy, "z": 0.0}, "orientation": _IDENTITY}, "size": size,
                  "color": _WHITE}
-                for cx, cy in np.asarray(centroids, dtype=float).tolist()
+                for cx, cy in np.round(np.asarray(centroids, dtype=float), 3).tolist()
             ]  # fmt: skip
             out.append(_entity(stamp, "centroids", spheres=spheres))
         if H is not None:
@@ -317,12 +317,15 @@ class SceneBuilder:
         back, az, off, w = self._arrow_back, self._arrow_z, self._bar_offset, self._bar_w
         L, bar_full, bar_min, label_z = self.boat_m, self.bar_height_m, self._bar_min, self._label_z
         for vid, mode, px, py, yaw, e, h_en in zip(ids, modes, x, y, psi_b, energy_mv, h_en_mv, strict=True):
+            # Drawn to 1 mm and 1e-4 of the unit quaternion: what a 3D view can show, and zstd can compress.
             c, s = math.cos(yaw), math.sin(yaw)
-            bar_h = max(min(max((e - e_min) / span, 0.0), 1.0) * bar_full, bar_min)
+            qz, qw = round(math.sin(yaw / 2), 4), round(math.cos(yaw / 2), 4)
+            bar_h = round(max(min(max((e - e_min) / span, 0.0), 1.0) * bar_full, bar_min), 3)
+            px, py = round(px, 3), round(py, 3)
             arrow = {
                 "pose": {
-                    "position": {"x": px - back * c, "y": py - back * s, "z": az},
-                    "orientation": {"x": 0.0, "y": 0.0, "z": math.sin(yaw / 2), "w": math.cos(yaw / 2)},
+                    "position": {"x": round(px - back * c, 3), "y": round(py - back * s, 3), "z": az},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": qz, "w": qw},
                 },
                 "shaft_length": 0.65 * L,
                 "shaft_diameter": 0.18 * L,
@@ -331,7 +334,8 @@ class SceneBuilder:
                 "color": _MODE_COLOR_DICTS.get(mode, _OTHER_COLOR),
             }
             bar = {
-                "pose": {"position": {"x": px + off, "y": py + off, "z": bar_h / 2}, "orientation": _IDENTITY},
+                "pose": {"position": {"x": round(px + off, 3), "y": round(py + off, 3), "z": bar_h / 2},
+                         "orientation": _IDENTITY},
                 "size": {"x": w, "y": w, "z": bar_h},
                 "color": self.battery_color(h_en),
             }
@@ -372,18 +376,30 @@ class SceneBuilder:
         stamp = timestamp(t_s)
         return {"deletions": [], "entities": self.static_entities(stamp) + self.dynamic_entities(t_s, stamp, **dynamic)}
 
-    def encode(self, t_s: float, encode: Callable[[Any], bytes], **dynamic: Any) -> bytes:
-        """`message(...)` as JSON bytes with `encode`; the static entities are encoded once and reused."""
-        static = self._static_bytes.get(encode)
-        if static is None:
-            static = self._static_bytes[encode] = encode(self._static)[1:-1]
+    def static_ids(self) -> tuple[str, ...]:
+        """Ids of the static entities (area, land, density, stations)."""
+        return tuple(ent["id"] for ent in self._static)
+
+    def encode(
+        self, t_s: float, encode: Callable[[Any], bytes], *, with_static: bool = True, deleted: Sequence[str] = (),
+        **dynamic: Any,
+    ) -> bytes:
+        """`message(...)` as JSON bytes with `encode`; the static entities (encoded once and reused) only
+        `with_static`: they have lifetime 0, so Foxglove keeps them until they are replaced. `deleted` are
+        ids of entities sent before that no longer exist (deleted by id)."""
         stamp = timestamp(t_s)
         ts = b'{"sec":%d,"nsec":%d}' % (stamp["sec"], stamp["nsec"])
-        parts = [static.replace(b'"' + _STAMP_PLACEHOLDER.encode() + b'"', ts)]
+        parts = []
+        if with_static:
+            static = self._static_bytes.get(encode)
+            if static is None:
+                static = self._static_bytes[encode] = encode(self._static)[1:-1]
+            parts.append(static.replace(b'"' + _STAMP_PLACEHOLDER.encode() + b'"', ts))
         dyn = encode(self.dynamic_entities(t_s, stamp, **dynamic))[1:-1]
         if dyn:
             parts.append(dyn)
-        return b'{"deletions":[],"entities":[' + b",".join(parts) + b"]}"
+        deletions = encode([{"timestamp": stamp, "type": 0, "id": i} for i in deleted])  # 0: MATCHING_ID
+        return b'{"deletions":' + deletions + b',"entities":[' + b",".join(p for p in parts if p) + b"]}"
 
 
 # --- real waters: land, the clearance line, planned paths ----------------------------------------------

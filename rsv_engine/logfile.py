@@ -38,6 +38,7 @@ except ImportError:  # pragma: no cover
 
 __all__ = [
     "DEFAULT_CHUNK_SIZE_BYTES",
+    "FLEET_DECIMALS",
     "FLEET_SCALARS",
     "MESSAGE_ENCODING",
     "SCHEMA_ENCODING",
@@ -81,6 +82,16 @@ FLEET_SCALARS: tuple[str, ...] = (
     "x", "y", "psi_b", "psi", "beta", "u", "v", "r", "U", "E", "h_en", "h", "tau_u", "tau_r",
     "U_c", "r_c", "U_c_hat", "r_c_hat", "U_hat", "g_u_hat", "r_hat", "g_r_hat",
 )  # fmt: skip
+# Decimals each /fleet field is logged with (docs/ARCHITECTURE.md, "Run logs"): positions and targets to 1 mm,
+# angles to 1 mrad, speeds to 1 mm/s, yaw rates to 1 mrad/s, energies and margins to 0.01 mV, forces and
+# moments to 1 mN (m), estimated accelerations to 1 mm/s^2 (mrad/s^2). Full doubles are mostly noise digits
+# that zstd cannot compress; these are below what a plot, a replay check (1 mm) or the invariants need.
+FLEET_DECIMALS: dict[str, int] = {
+    "x": 3, "y": 3, "psi_b": 3, "psi": 3, "beta": 3, "u": 3, "v": 3, "r": 3, "U": 3, "E": 2, "h_en": 2, "h": 2,
+    "tau_u": 3, "tau_r": 3, "U_c": 3, "r_c": 3, "U_c_hat": 3, "r_c_hat": 3, "U_hat": 3, "g_u_hat": 3,
+    "r_hat": 3, "g_r_hat": 3, "target": 3,
+}  # fmt: skip
+POSITION_DECIMALS = FLEET_DECIMALS["x"]
 
 
 def t_ns(t_s: float) -> int:
@@ -643,7 +654,7 @@ def replay(log: LogData, *, progress: Callable[[float], None] | None = None) -> 
         def _grab(self, sim: Any) -> None:
             k = index.get(t_ns(sim.t_s))
             if k is not None:
-                replayed[k] = sim.positions
+                replayed[k] = np.round(sim.positions, POSITION_DECIMALS)  # as the recorder logs them
 
         def on_start(self, sim: Any) -> None:
             self._grab(sim)

@@ -19,6 +19,7 @@ from rsv_engine import foxglove
 from rsv_engine.edits import ParamEdit
 from rsv_engine.logfile import (
     DEFAULT_CHUNK_SIZE_BYTES,
+    FLEET_DECIMALS,
     FLEET_SCALARS,
     MESSAGE_ENCODING,
     SCHEMA_ENCODING,
@@ -220,6 +221,8 @@ class McapRecorder(SimObserverBase):
         self._ids: list[str] = []
         self._scene: foxglove.SceneBuilder | None = None
         self._scene_scenario: Scenario | None = None
+        self._static_ids: tuple[str, ...] = ()  # static scene entities in the log (sent once, again on an edit)
+        self._static_due = True
         self._next_fleet = 0  # index k of the next /fleet sample, due at k / fleet_rate_hz
         self._next_scene = 0
         self._last_fleet_ns = -1
@@ -272,14 +275,15 @@ class McapRecorder(SimObserverBase):
         ids = list(getattr(sim, "partition_ids", ()))  # the vehicles of the partition, in its order
         if len(ids) != n_sites:
             ids = [f"site{k}" for k in range(n_sites)]
-        centroids = np.asarray(partition.centroids, dtype=float).tolist()
-        targets = np.asarray(partition.targets, dtype=float).tolist()
-        masses = np.asarray(partition.masses, dtype=float).tolist()
-        costs = np.asarray(partition.costs, dtype=float).tolist()
+        # Vertices, centroids and targets to 1 mm, masses and costs to 7 significant digits.
+        centroids = np.round(np.asarray(partition.centroids, dtype=float), 3).tolist()
+        targets = np.round(np.asarray(partition.targets, dtype=float), 3).tolist()
+        masses = [float(f"{m:.7g}") for m in np.asarray(partition.masses, dtype=float).tolist()]
+        costs = [float(f"{c:.7g}") for c in np.asarray(partition.costs, dtype=float).tolist()]
         cells = [
             {
                 "id": ids[k],
-                "rings": [ring.tolist() if isinstance(ring, np.ndarray) else ring for ring in partition.cells[k]],
+                "rings": [np.round(np.asarray(ring, dtype=float), 3).tolist() for ring in partition.cells[k]],
                 "centroid": centroids[k],
                 "target": targets[k],
                 "mass": masses[k],
@@ -300,7 +304,7 @@ class McapRecorder(SimObserverBase):
         if self._writer is None:
             return
         self._write("/params", float(record.get("t_s", sim.t_s)), record)
-        self._scene_scenario = None  # stations or density may have changed
+        self._scene_scenario = None  # stations or density may have changed: static entities sent again
 
     def on_finish(self, sim: Simulation, summary: dict[str, Any]) -> None:
         if self._finished:
@@ -420,8 +424,11 @@ class McapRecorder(SimObserverBase):
     # --- messages -------------------------------------------------------------------------------------
 
     def _write_fleet(self, state: Any) -> None:
-        rows = np.array([getattr(state, name) for name in FLEET_SCALARS], dtype=float).T.tolist()
-        targets = np.asarray(state.target, dtype=float).tolist()
+        cols = np.array([getattr(state, name) for name in FLEET_SCALARS], dtype=float)
+        for k, name in enumerate(FLEET_SCALARS):  # each field at its documented precision (FLEET_DECIMALS)
+            np.round(cols[k], FLEET_DECIMALS[name], out=cols[k])
+        rows = cols.T.tolist()
+        targets = np.round(np.asarray(state.target, dtype=float), FLEET_DECIMALS["target"]).tolist()
         t = float(state.t_s)
         if _FleetRecord is not None:  # a struct encodes like the dict below, in half the time
             vehicles: list[Any] = [
@@ -440,14 +447,24 @@ class McapRecorder(SimObserverBase):
 
     def _write_scene(self, sim: Simulation, state: Any) -> None:
         scenario: Scenario = sim.scenario
+        deleted: list[str] = []
         if self._scene is None or scenario is not self._scene_scenario:
             self._scene = foxglove.SceneBuilder.from_scenario(scenario)
             self._scene_scenario = scenario
+            ids = self._scene.static_ids()
+            deleted = [i for i in self._static_ids if i not in ids]  # e.g. the density after a uniform edit
+            self._static_ids = ids
+            self._static_due = True
         partition = sim.partition
         t = float(state.t_s)
+        # Static entities (area, land, density, docks) persist in Foxglove (lifetime 0: until replaced), so
+        # they are sent with the first scene and again after an edit; the rest at the scene rate.
+        with_static, self._static_due = self._static_due, False
         data = self._scene.encode(
             t,
             encode_json,
+            with_static=with_static,
+            deleted=deleted,
             ids=self._ids,
             modes=state.modes,
             x=state.x.tolist(),

@@ -199,7 +199,7 @@ def test_topics_rates_and_log_times(paper_run):
     }
     # /coverage carries polygons, centroids, masses and H.
     ((cov, _),) = decoded(by_topic["/coverage"][-1:])
-    assert math.isclose(cov["H"], sum(c["cost"] for c in cov["cells"]), rel_tol=1e-9)
+    assert math.isclose(cov["H"], sum(c["cost"] for c in cov["cells"]), rel_tol=1e-6)  # costs to 7 digits
     assert sum(c["mass"] for c in cov["cells"]) == pytest.approx(100.0 * 100.0, rel=1e-6)
 
 
@@ -224,6 +224,13 @@ def test_scene_update_draws_boats_cells_stations_and_battery_bars(paper_run):
     fleet = {lt: m for m, lt in decoded([(d, lt) for d, lt in got["/fleet"] if lt in wanted])}
     scenario = get_preset("paper")
     stations = {s.id: s for s in scenario.stations}
+    # Static entities (area, stations) once, with the first scene (no edit in this run): they persist.
+    all_ids = [[e["id"] for e in decoded([m])[0][0]["entities"]] for m in got["/scene"]]
+    assert "stations" in all_ids[0] and "region" in all_ids[0]
+    assert sum(ids.count("stations") + ids.count("region") for ids in all_ids[1:]) == 0
+    first = {e["id"]: e for e in decoded(got["/scene"][:1])[0][0]["entities"]}
+    cyl = first["stations"]["cylinders"]
+    assert [c["size"]["x"] for c in cyl] == [2 * s.radius_m for s in stations.values()]
     for scene, lt in scenes:
         assert scene["deletions"] == []
         ents = {e["id"]: e for e in scene["entities"]}
@@ -235,18 +242,17 @@ def test_scene_update_draws_boats_cells_stations_and_battery_bars(paper_run):
             ent = ents[f"vehicle/{vid}"]
             (arrow,) = ent["arrows"]
             q = arrow["pose"]["orientation"]
-            assert math.isclose(q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2, 1.0, rel_tol=1e-9)
+            # drawn to 1e-4 of the quaternion, logged to 1 mrad
+            assert math.isclose(q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2, 1.0, rel_tol=1e-3)
             heading = 2 * math.atan2(q["z"], q["w"])
-            assert abs(math.remainder(heading - v["psi_b"], 2 * math.pi)) < 1e-9
+            assert abs(math.remainder(heading - v["psi_b"], 2 * math.pi)) < 1e-3
             (bar,) = ent["cubes"]
             frac = (v["E"] - 3000.0) / 1200.0
-            assert bar["size"]["z"] == pytest.approx(max(frac, 0.01) * 2 * 2.5, rel=1e-9)
+            assert bar["size"]["z"] == pytest.approx(max(frac, 0.01) * 2 * 2.5, abs=1e-3)
             expected = (0.15, 0.80, 0.25) if v["h_en"] > 100 else (1.0, 0.7, 0.0) if v["h_en"] > 1 else (0.9, 0.1, 0.1)
             assert (bar["color"]["r"], bar["color"]["g"], bar["color"]["b"]) == expected
             (label,) = ent["texts"]
             assert label["text"].startswith(f"{vid} {v['mode']}")
-        cyl = ents["stations"]["cylinders"]
-        assert [c["size"]["x"] for c in cyl] == [2 * s.radius_m for s in stations.values()]
         if lt == 0:  # the first scene is drawn before the first CVT update
             assert "voronoi" not in ents and "centroids" not in ents
             continue
