@@ -17,7 +17,7 @@ from rsv_engine.simulation import Simulation
 
 __all__ = ["main", "measure"]
 
-TARGET_RATIO = 1.15  # issue #3: the recorder adds under 15% to the run time
+TARGET_RATIO = 1.05  # issue #11: the recorder adds under 5% to the run time
 HOOKS = ("on_start", "on_step", "on_coverage", "on_event", "on_edit", "on_finish")
 
 
@@ -38,9 +38,9 @@ class _TimedRecorder(McapRecorder):
             setattr(self, name, timed)
 
 
-def _run(duration_s: float, log_path: Path | None) -> tuple[float, float, float]:
+def _run(duration_s: float, log_path: Path | None, engine: str = "compiled") -> tuple[float, float, float]:
     """(wall s, CPU s, CPU s inside the recorder's hooks) of one run."""
-    scenario = get_preset("paper").model_copy(update={"duration_s": duration_s})
+    scenario = get_preset("paper").model_copy(update={"duration_s": duration_s, "engine": engine})
     recorder = _TimedRecorder(log_path) if log_path is not None else None
     sim = Simulation(scenario, observers=[recorder] if recorder is not None else [])
     wall0, cpu0 = time.perf_counter(), time.process_time()
@@ -48,7 +48,7 @@ def _run(duration_s: float, log_path: Path | None) -> tuple[float, float, float]
     return time.perf_counter() - wall0, time.process_time() - cpu0, recorder.cpu_s if recorder else 0.0
 
 
-def measure(duration_s: float = 30.0, pairs: int = 10, seed: int = 0) -> dict[str, Any]:
+def measure(duration_s: float = 30.0, pairs: int = 10, seed: int = 0, engine: str = "compiled") -> dict[str, Any]:
     """`pairs` back-to-back pairs of runs, one without and one with the recorder, in random order.
 
     Other load on a shared machine comes in bursts, so the two runs of a pair see about the same machine:
@@ -61,17 +61,18 @@ def measure(duration_s: float = 30.0, pairs: int = 10, seed: int = 0) -> dict[st
     on: list[tuple[float, float, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "run.mcap"
-        _run(min(duration_s, 5.0), log)  # warm-up: imports, caches, the schema cache
+        _run(min(duration_s, 5.0), log, engine)  # warm-up: imports, caches, the schema cache
         for _ in range(pairs):
             order = [None, log]
             rng.shuffle(order)
             for path in order:
-                (off if path is None else on).append(_run(duration_s, path))
+                (off if path is None else on).append(_run(duration_s, path, engine))
         size = log.stat().st_size
     ratios = sorted(b[1] / a[1] for a, b in zip(off, on, strict=True))
     q = statistics.quantiles(ratios, n=4) if len(ratios) >= 2 else [ratios[0]] * 3
     return {
         "preset": "paper",
+        "engine": engine,
         "duration_s": duration_s,
         "pairs": pairs,
         "cpu_s_off": [round(r[1], 3) for r in off],
@@ -90,13 +91,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run (default 30)")
     parser.add_argument("--pairs", type=int, default=10, help="pairs of runs without/with the recorder (default 10)")
+    parser.add_argument("--engine", choices=("compiled", "numpy"), default="compiled", help="the control step")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     args = parser.parse_args()
-    r = measure(args.duration, args.pairs)
+    r = measure(args.duration, args.pairs, engine=args.engine)
     if args.json:
         print(json.dumps(r, indent=2))
         return
-    print(f"paper preset, {r['duration_s']:g} s simulated, {r['pairs']} pairs of runs (CPU time)")
+    print(f"paper preset ({r['engine']} step), {r['duration_s']:g} s simulated, {r['pairs']} pairs of runs (CPU time)")
     print(f"  without recorder: median {statistics.median(r['cpu_s_off']):.3f} s")
     print(
         f"  with recorder:    median {statistics.median(r['cpu_s_on']):.3f} s "

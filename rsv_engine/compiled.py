@@ -109,12 +109,15 @@ def _course(u: float, v: float) -> tuple[float, float]:
 
 @_njit
 def _sig(x: float, a: float) -> float:
+    if a == 0.0:  # |x|^0 = 1 for every x (numpy's power too)
+        return math.copysign(1.0, x)
     return math.copysign(abs(x) ** a, x)
 
 
 @_njit
 def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArray, r_c: FloatArray,
-           e_dot: FloatArray, laws: FloatArray, exps: FloatArray, inv_mass2: FloatArray, inv_mass3: FloatArray,
+           e_dot: FloatArray, law_nnz: npt.NDArray[np.int64], law_col: npt.NDArray[np.int64], law_val: FloatArray,
+           exps: FloatArray, inv_mass2: FloatArray, inv_mass3: FloatArray,
            limit: FloatArray, has_limit: bool, cor: FloatArray, lin: FloatArray, quad: FloatArray,
            cub: FloatArray, tau_out: FloatArray) -> None:
     """dz/dt of stage state z[zi] into dz (15, N), like Simulation._rates; tau into tau_out (2, N)."""
@@ -148,12 +151,11 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
         s[19] = z[zi, 14, i]
         s[20] = z[zi, 9, i]
         s[21] = z[zi, 10, i]
+        # the linear laws, nonzero entries only, in column order (the reference's einsum order)
         for row in range(10):
             acc = 0.0
-            for col in range(22):
-                c = laws[row, col]
-                if c != 0.0:
-                    acc += c * s[col]
+            for j in range(law_nnz[row]):
+                acc += law_val[row, j] * s[law_col[row, j]]
             o[row] = acc
         tau0 = o[0]
         tau1 = o[1]
@@ -212,7 +214,8 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     anchor: FloatArray, offset: FloatArray, station: FloatArray, radius: FloatArray, pc_xi: FloatArray,
     pc_rate: FloatArray, beta_xi: FloatArray, psic_xi: FloatArray, psi_c: FloatArray, out: FloatArray,
     d_const: FloatArray, d_amp: FloatArray, d_omega: FloatArray, d_phase: FloatArray,
-    d_chan: npt.NDArray[np.int64], laws: FloatArray, exps: FloatArray, inv_mass2: FloatArray,
+    d_chan: npt.NDArray[np.int64], law_nnz: npt.NDArray[np.int64], law_col: npt.NDArray[np.int64],
+    law_val: FloatArray, exps: FloatArray, inv_mass2: FloatArray,
     inv_mass3: FloatArray, limit: FloatArray, vessel: FloatArray, stats: FloatArray, pre_e_dot: FloatArray,
     pre_h_en: FloatArray, pre_h: FloatArray, pre_n: FloatArray,
 ) -> tuple[int, int]:
@@ -368,25 +371,25 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
         t = s_idx * dt
         _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         zs[0, :, :] = z
-        _rates(zs, 0, k1, tw, u_c, r_c, e_dot, laws, exps, inv_mass2, inv_mass3, limit, has_limit, cor, lin, quad,
-               cub, tau)
+        _rates(zs, 0, k1, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+               limit, has_limit, cor, lin, quad, cub, tau)
         _disturbance(t + t_offs1, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + h2 * k1[j, i]
-        _rates(zs, 1, k2, tw, u_c, r_c, e_dot, laws, exps, inv_mass2, inv_mass3, limit, has_limit, cor, lin, quad,
-               cub, tau1)
+        _rates(zs, 1, k2, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+               limit, has_limit, cor, lin, quad, cub, tau1)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + h2 * k2[j, i]
-        _rates(zs, 1, k3, tw, u_c, r_c, e_dot, laws, exps, inv_mass2, inv_mass3, limit, has_limit, cor, lin, quad,
-               cub, tau1)
+        _rates(zs, 1, k3, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+               limit, has_limit, cor, lin, quad, cub, tau1)
         _disturbance(t + dt, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + dt * k3[j, i]
-        _rates(zs, 1, k4, tw, u_c, r_c, e_dot, laws, exps, inv_mass2, inv_mass3, limit, has_limit, cor, lin, quad,
-               cub, tau1)
+        _rates(zs, 1, k4, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+               limit, has_limit, cor, lin, quad, cub, tau1)
         w6 = dt / 6.0
         finite = True
         for j in range(15):
@@ -587,7 +590,15 @@ class CompiledStep:
         prm[P_HAS_LIMIT] = 0.0 if limit is None else 1.0
         self.prm = prm
         self.limit = np.full(2, np.inf) if limit is None else np.ascontiguousarray(limit[:, 0], dtype=float)
-        self.laws = np.ascontiguousarray(sim._laws)
+        laws = sim._laws  # (10, 22): its nonzero entries per row, in column order
+        nz = [np.flatnonzero(row) for row in laws]
+        width = max(1, max(len(c) for c in nz))
+        self.law_nnz = np.array([len(c) for c in nz], dtype=np.int64)
+        self.law_col = np.zeros((10, width), dtype=np.int64)
+        self.law_val = np.zeros((10, width))
+        for r, cols in enumerate(nz):
+            self.law_col[r, : len(cols)] = cols
+            self.law_val[r, : len(cols)] = laws[r, cols]
         self.exps = np.ascontiguousarray(sim._exps[:, 0, 0])
         self.inv_mass2 = np.ascontiguousarray(sim._inv_mass2[:, 0])
         self.inv_mass3 = np.ascontiguousarray(sim._inv_mass3[:, 0])
@@ -633,7 +644,8 @@ class CompiledStep:
             self.work, sim.modes, sim.active, c(sim._direct), sim._alerted, c(sim._targets), c(sim._goal), self.q0,
             c(sim._eps_anchor),
             c(sim._eps_offset_m, dtype=float), sim._station, sim._radius, pc.xi, pc.rate, bf.xi, pf.xi,
-            sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan, self.laws,
+            sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan,
+            self.law_nnz, self.law_col, self.law_val,
             self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,
         )
         inv["min_energy_mv"], inv["max_energy_mv"] = float(st[S_MIN_E]), float(st[S_MAX_E])

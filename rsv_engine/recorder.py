@@ -51,6 +51,7 @@ _FleetRecord: Any = (
 
 __all__ = [
     "DEFAULT_CHUNK_SIZE_BYTES",
+    "FLEET_DECIMALS",
     "FLEET_SCALARS",
     "SCHEMA_ENCODING",
     "MESSAGE_ENCODING",

@@ -12,7 +12,7 @@ from mcap.reader import NonSeekingReader, make_reader
 
 from rsv_engine.logfile import LogError, load_log, log_info, recover
 from rsv_engine.presets import get_preset
-from rsv_engine.recorder import FLEET_SCALARS
+from rsv_engine.recorder import FLEET_DECIMALS, FLEET_SCALARS
 
 BIN = Path(sys.executable).parent
 RSV = (
@@ -59,8 +59,9 @@ def test_load_log_gives_arrays_per_vehicle(run):
             assert track[name].shape == (k,) and track[name].dtype == np.float64
         assert track.target.shape == (k, 2) and track.mode.shape == (k,)
         assert set(track.mode) <= {"COVER", "RETURN", "CHARGE", "LEAVE"}
-        # Exact floats: the final sample is the simulation's final state.
-        assert [track.x[-1], track.y[-1]] == final["positions"][i] and track.E[-1] == final["energies_mv"][i]
+        # The final sample is the simulation's final state at the logged precision (FLEET_DECIMALS).
+        assert [track.x[-1], track.y[-1]] == np.round(final["positions"][i], FLEET_DECIMALS["x"]).tolist()
+        assert track.E[-1] == np.round(final["energies_mv"][i], FLEET_DECIMALS["E"])
         assert track.x[0] == get_preset("paper").vehicles[i].position[0]
         assert np.all(np.diff(track.E) <= 1e-9)  # nobody charges in the first minute
     assert log.positions().shape == (k, 6, 2)
