@@ -114,6 +114,15 @@ def test_without_a_key_a_foreign_origin_can_neither_read_nor_control(open_server
     assert httpx.get(f"{base}/viser/", headers={"Sec-Fetch-Site": "cross-site"}).status_code == 403
     url = f"{open_server.ws_url}/viser/"
     assert _refused_status(url, origin=FOREIGN) == 403  # type: ignore[arg-type]
+    assert _refused_status(url.rstrip("/"), origin=FOREIGN) == 403  # type: ignore[arg-type]
+
+
+def test_the_default_websocket_of_the_page_reaches_viser(open_server: ServerProcess) -> None:
+    """Opened without ?websocket=, viser's client connects to its page address minus the slash: /viser."""
+    with connect(f"{open_server.ws_url}/viser", subprotocols=[PROTOCOL], max_size=None) as ws:  # type: ignore[list-item]
+        assert ws.subprotocol == PROTOCOL
+        _hello(ws)
+        assert _find_slider(ws, SPEED_LABEL)
 
 
 def test_viser_listens_on_loopback_only_and_refuses_connections_not_from_the_proxy(

@@ -103,6 +103,12 @@ async def _upstream_to_client(websocket: WebSocket, upstream: Any) -> None:
             await websocket.send_text(message)
 
 
+@router.websocket(VIEWER_PREFIX)
+async def viewer_ws_root(websocket: WebSocket) -> None:
+    """What viser's client opens by default from /viser/ (its page address without the trailing slash)."""
+    await viewer_ws(websocket, "")
+
+
 @router.websocket(VIEWER_PREFIX + "/{path:path}")
 async def viewer_ws(websocket: WebSocket, path: str) -> None:
     """viser's websocket (`/viser/run/<id>` opens a run), relayed both ways once the checks pass."""
