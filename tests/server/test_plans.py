@@ -150,3 +150,37 @@ def test_registry_from_an_older_version_gains_the_new_columns(settings: Any) -> 
     with TestClient(create_app(settings)) as c:
         d = c.get(f"/api/runs/{UNKNOWN_ID}").json()
         assert d["name"] == "old" and d["source"] is None and d["edits"] == [] and d["scenario"]["name"] == "paper"
+
+
+def test_geojson_import_and_export_round_trip(client: TestClient) -> None:
+    """GeoJSON in lon/lat (water with an island, a dock, a boat) becomes a scenario in local metres with a
+    geographic origin; saved and exported again, the coordinates come back in lon/lat."""
+    lon0, lat0, d = 10.0, 59.9, 0.001  # ~56 m east-west, ~111 m north-south per 0.001 deg
+    ring = [[lon0, lat0], [lon0 + d, lat0], [lon0 + d, lat0 + d], [lon0, lat0 + d], [lon0, lat0]]
+    hole = [[lon0 + 0.4 * d, lat0 + 0.4 * d], [lon0 + 0.6 * d, lat0 + 0.4 * d], [lon0 + 0.5 * d, lat0 + 0.6 * d],
+            [lon0 + 0.4 * d, lat0 + 0.4 * d]]  # fmt: skip
+    doc = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Polygon", "coordinates": [ring, hole]}},
+        {"type": "Feature", "properties": {"kind": "dock", "id": "quay"},
+         "geometry": {"type": "Point", "coordinates": [lon0 + 0.1 * d, lat0 + 0.1 * d]}},
+        {"type": "Feature", "properties": {"kind": "boat", "id": "b1", "station": "quay"},
+         "geometry": {"type": "Point", "coordinates": [lon0 + 0.2 * d, lat0 + 0.8 * d]}},
+    ]}  # fmt: skip
+    r = client.post("/api/scenarios/geojson", json={"geojson": doc, "name": "fjord"})
+    assert r.status_code == 200, r.text
+    sc = r.json()["scenario"]
+    assert sc["name"] == "fjord" and sc["geo"]["lon_deg"] == round(lon0 + d / 2, 7)
+    ext = sc["region"]["exterior"]
+    width = max(p[0] for p in ext) - min(p[0] for p in ext)
+    height = max(p[1] for p in ext) - min(p[1] for p in ext)
+    assert abs(width - 55.8) < 1.0 and abs(height - 111.3) < 1.0  # metres at 59.9 deg N
+    assert len(sc["region"]["holes"]) == 1 and [v["id"] for v in sc["vehicles"]] == ["b1"]
+    plan = client.post("/api/scenarios", json={"name": "fjord", "scenario": sc}).json()
+    gj = client.get(f"/api/scenarios/{plan['id']}/geojson").json()
+    assert gj["properties"]["crs"] == "EPSG:4326"
+    dock = next(f for f in gj["features"] if f["properties"]["kind"] == "dock")
+    assert abs(dock["geometry"]["coordinates"][0] - (lon0 + 0.1 * d)) < 1e-6
+    assert abs(dock["geometry"]["coordinates"][1] - (lat0 + 0.1 * d)) < 1e-6
+    # Not a polygon: 422 naming the document.
+    r = client.post("/api/scenarios/geojson", json={"geojson": {"type": "FeatureCollection", "features": []}})
+    assert r.status_code == 422 and r.json()["detail"][0]["loc"][:2] == ["body", "geojson"]
