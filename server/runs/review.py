@@ -33,7 +33,7 @@ __all__ = [
 
 MAX_INDEX_SAMPLES = 6000  # samples kept per vehicle in the index (1 h -> one every 0.6 s)
 MODES = ("COVER", "RETURN", "CHARGE", "LEAVE")
-INDEX_VERSION = 1
+INDEX_VERSION = 2
 COVERAGE_LOOKBACK_S = 5.0  # a frame's cells: the latest /coverage at most this long before t (CVT rate >= 0.2 Hz)
 _H_RE = re.compile(rb'"H":\s*(-?[0-9][0-9.eE+-]*|null)')
 
@@ -120,9 +120,11 @@ def build_index(path: Path, *, max_samples: int = MAX_INDEX_SAMPLES) -> ReviewIn
                 rate = float(meta.metadata["fleet_rate_hz"])
         # Keep one /fleet sample every `step` s at most (all of them for short logs).
         step = t_end / max_samples if n_fleet > max_samples else 0.0
+        # Arrays (K, N) filled in place: Python lists of 6000 x 200 floats would cost ~200 MB.
+        cap = min(n_fleet, max_samples + 2) if n_fleet else max_samples + 2
         ts: list[float] = []
-        rows: list[tuple[list[float], list[float], list[float], list[float], list[int]]] = []
         ids: list[str] = []
+        arrays: dict[str, Any] = {}
         H_t: list[float] = []
         H: list[float] = []
         events: list[dict[str, Any]] = []
@@ -138,16 +140,23 @@ def build_index(path: Path, *, max_samples: int = MAX_INDEX_SAMPLES) -> ReviewIn
                     continue
                 next_fleet = t + step
                 fleet = _fleet_decoder.decode(msg.data)
-                if not ids:
-                    ids = [v.id for v in fleet.vehicles]
-                if len(fleet.vehicles) != len(ids):
-                    continue  # a fleet of another size cannot share the arrays (never written by the engine)
                 vs = fleet.vehicles
+                if not ids:
+                    ids = [v.id for v in vs]
+                    arrays = {k: np.full((cap, len(ids)), np.nan, dtype=np.float32) for k in ("x", "y", "E", "h_en")}
+                    arrays["mode"] = np.full((cap, len(ids)), -1, dtype=np.int8)
+                if len(vs) != len(ids):
+                    continue  # a fleet of another size cannot share the arrays (never written by the engine)
+                k = len(ts)
+                if k == cap:  # more samples than planned (uneven message times): grow by half
+                    cap += cap // 2 + 1
+                    arrays = {name: np.resize(a, (cap, len(ids))) for name, a in arrays.items()}
                 ts.append(t)
-                rows.append((
-                    [_float(v.x) for v in vs], [_float(v.y) for v in vs], [_float(v.E) for v in vs],
-                    [_float(v.h_en) for v in vs], [code.get(v.mode, -1) for v in vs],
-                ))  # fmt: skip
+                arrays["x"][k] = [_float(v.x) for v in vs]
+                arrays["y"][k] = [_float(v.y) for v in vs]
+                arrays["E"][k] = [_float(v.E) for v in vs]
+                arrays["h_en"][k] = [_float(v.h_en) for v in vs]
+                arrays["mode"][k] = [code.get(v.mode, -1) for v in vs]
             elif topic == "/coverage":
                 if t < next_cov:
                     continue
@@ -159,23 +168,26 @@ def build_index(path: Path, *, max_samples: int = MAX_INDEX_SAMPLES) -> ReviewIn
             elif topic == "/events":
                 log = _decode(msg.data)
                 level = int(log.get("level", 2))
+                name = log.get("name") or None
                 events.append({"t_s": t, "level": "warning" if level >= 3 else "info",
-                               "vehicle": log.get("name") or None, "message": log.get("message", "")})  # fmt: skip
+                               "vehicle": None if name == "fleet" else name,
+                               "message": log.get("message", "")})  # fmt: skip
             elif topic == "/params":
                 edits.append(_decode(msg.data))
             elif topic == "/scenario" and scenario is None:
                 scenario = _decode(msg.data)
     n = len(ids)
+    K = len(ts)
 
-    def col(k: int, dtype: Any) -> Any:
-        if not rows:
+    def col(name: str, dtype: Any) -> Any:
+        if not arrays:
             return np.zeros((0, n), dtype=dtype)
-        return np.asarray([r[k] for r in rows], dtype=dtype)
+        return np.ascontiguousarray(arrays[name][:K])
 
     return ReviewIndex(
         path=path, key=key, ids=ids, t=np.asarray(ts, dtype=float),
-        x=col(0, np.float32), y=col(1, np.float32), E=col(2, np.float32), h_en=col(3, np.float32),
-        mode=col(4, np.int8), H_t=np.asarray(H_t, dtype=float), H=np.asarray(H, dtype=float),
+        x=col("x", np.float32), y=col("y", np.float32), E=col("E", np.float32), h_en=col("h_en", np.float32),
+        mode=col("mode", np.int8), H_t=np.asarray(H_t, dtype=float), H=np.asarray(H, dtype=float),
         t_end_s=t_end, fleet_rate_hz=rate, n_fleet=n_fleet, events=events, edits=edits, scenario=scenario,
     )  # fmt: skip
 

@@ -979,7 +979,8 @@ function stopPlay() {
 
 // --- events and edits ----------------------------------------------------------------------------------
 function addEvent(e) {
-  const key = `${Number(e.t_s).toFixed(3)}|${e.vehicle ?? ""}|${e.to ?? ""}`;
+  // The same event may come from the registry (kind, from, to) and from the log (its text): one entry.
+  const key = `${Number(e.t_s).toFixed(3)}|${e.vehicle ?? ""}`;
   if (!state.events.has(key) || e.kind !== "log") state.events.set(key, e);
 }
 
