@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import random
 import statistics
 import sys
@@ -185,6 +186,18 @@ def main() -> int:
         peak = peak_rss_mb(pid)
     finally:
         srv.stop()
+    # The same seeks in this process, CPU time too: on a loaded machine the wall time above includes waiting.
+    from server.runs.review import ReviewCache, frame_at
+
+    idx = ReviewCache().get(log)  # from the sidecar the server wrote
+    wall, cpu = [], []
+    rng = random.Random(1)
+    for _ in range(args.seeks):
+        t = rng.uniform(0, s["t_end_s"])
+        w0, c0 = time.perf_counter(), time.process_time()
+        frame_at(idx, t)
+        wall.append((time.perf_counter() - w0) * 1000)
+        cpu.append((time.process_time() - c0) * 1000)
     q = statistics.quantiles(lat, n=20)
     print(f"log: {args.hours} h, {args.boats} boats, {log.stat().st_size / 2**20:.0f} MiB, "
           f"{s['n_fleet_messages']} /fleet messages; index: {s['n_samples']} samples")  # fmt: skip
@@ -194,7 +207,11 @@ def main() -> int:
     print(f"| second /series (cached index) | {second * 1000:.0f} ms |")
     med = statistics.median(lat)
     print(f"| /frame seek, median / p95 / max of {len(lat)} | {med:.0f} / {q[-1]:.0f} / {max(lat):.0f} ms |")
+    qw, qc = statistics.quantiles(wall, n=20), statistics.quantiles(cpu, n=20)
+    print(f"| frame_at in process, wall median / p95 | {statistics.median(wall):.0f} / {qw[-1]:.0f} ms |")
+    print(f"| frame_at in process, CPU median / p95 | {statistics.median(cpu):.0f} / {qc[-1]:.0f} ms |")
     print(f"| server peak RSS (VmHWM) after start / at the end | {base_rss:.0f} / {peak:.0f} MB |")
+    print(f"(load average during the run: {Path('/proc/loadavg').read_text().split()[0]} on {os.cpu_count()} CPUs)")
     return 0
 
 

@@ -77,6 +77,7 @@ class ReviewIndex:
     fleet_rate_hz: float | None
     n_fleet: int  # /fleet messages in the log
     events: list[dict[str, Any]] = field(default_factory=list)  # {"t_s", "level", "vehicle", "message"}
+    summary: Any = field(default=None, repr=False)  # the log's mcap Summary, read on the first frame
     edits: list[dict[str, Any]] = field(default_factory=list)  # {"t_s", "step", "edit"}
     scenario: dict[str, Any] | None = None
 
@@ -312,6 +313,10 @@ def frame_at(index: ReviewIndex, t: float, *, trail_s: float = 30.0, trail_point
     coverage: dict[str, Any] | None = None
     with index.path.open("rb") as f:
         reader = make_reader(f)
+        # The summary (chunk index) is read once per index: re-reading it costs ~0.1 s on a 1 GB log.
+        if index.summary is None:
+            index.summary = reader.get_summary()
+        reader._summary = index.summary  # mcap's SeekingReader caches it there
         for _, channel, msg in reader.iter_messages(topics=["/fleet", "/coverage"], ending_at=end, reverse=True):
             if channel.topic == "/fleet" and fleet is None:
                 fleet = _decode(msg.data)
@@ -331,11 +336,8 @@ def frame_at(index: ReviewIndex, t: float, *, trail_s: float = 30.0, trail_point
     k = index.sample_at(t)
     k0 = int(np.searchsorted(index.t, t - trail_s, side="left"))
     pick = k0 + downsample(max(k + 1 - k0, 0), trail_points)
-    trails = {
-        vid: [[round(float(a), 2), round(float(b), 2)] for a, b in zip(index.x[pick, i], index.y[pick, i], strict=True)
-              if a == a]  # fmt: skip
-        for i, vid in enumerate(index.ids)
-    }
+    pts = np.round(np.stack([index.x[pick], index.y[pick]], axis=-1).astype(float), 2).transpose(1, 0, 2)  # (N, P, 2)
+    trails = dict(zip(index.ids, pts.tolist(), strict=True))  # NaN (no sample) -> null, skipped by the page
     return {
         "type": "review_frame",
         "t_s": round(float(fleet["t_s"]) if fleet else t, 6),

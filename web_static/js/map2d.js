@@ -204,7 +204,7 @@ export function createFleetLayer(m) {
       if (trail) {
         let t = trails.get(v.id);
         if (!t) { t = L.polyline([], { color, weight: 1.5, opacity: 0.7, interactive: false }); groups.trails.addLayer(t); trails.set(v.id, t); }
-        t.setLatLngs(trail.map(ll));
+        t.setLatLngs(trail.filter((q) => q && q[0] !== null && q[1] !== null).map(ll));
       }
     });
     for (const [id, b] of boats) if (!index.has(id)) { groups.boats.removeLayer(b); boats.delete(id); }

@@ -7,7 +7,8 @@ import time
 from pathlib import Path
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query
+import msgspec
+from fastapi import APIRouter, Query, Response
 from starlette.concurrency import run_in_threadpool
 
 from rsv_engine.edits import ParamEdit, apply_edit
@@ -23,6 +24,13 @@ router = APIRouter(prefix="/api/runs", tags=["review"])
 
 LIVE_REFRESH_S = 3.0  # an active run's index is rebuilt from a fresh copy of its log at most this often
 NO_LOG = {409: {"model": Message, "description": "the run has no readable log (yet)"}}
+# Frames and series are large (a 200-boat frame is ~250 kB): encoded by msgspec straight to bytes, not through
+# pydantic's response validation and jsonable_encoder (tens of ms each).
+JSON_OBJECT = {200: {"description": "a JSON object", "content": {"application/json": {"schema": {"type": "object"}}}}}
+
+
+def _json(obj: dict[str, Any]) -> Response:
+    return Response(content=msgspec.json.encode(obj), media_type="application/json")
 
 
 class _LiveIndexes:
@@ -92,8 +100,8 @@ def _scenario_timeline(index: ReviewIndex, submitted: dict[str, Any]) -> list[tu
 
 @router.get(
     "/{run_id}/series",
-    response_model=dict[str, Any],
-    responses={**NOT_FOUND, **NO_LOG},
+    response_class=Response,
+    responses={**JSON_OBJECT, **NOT_FOUND, **NO_LOG},
     summary="Downsampled series, events and edits of a run (from its log)",
 )
 async def read_series(
@@ -102,7 +110,7 @@ async def read_series(
     max_points: Annotated[int, Query(ge=2, le=20_000, description="samples per series at most")] = 1000,
     t0: Annotated[float | None, Query(ge=0, allow_inf_nan=False, description="from this time, s")] = None,
     t1: Annotated[float | None, Query(ge=0, allow_inf_nan=False, description="to this time, s")] = None,
-) -> dict[str, Any]:
+) -> Response:
     """E_i(t) and h_en_i(t) (mV) per vehicle, H(t), every event and edit; works for any run with a log
     (an active one is read from a copy up to its last flush, refreshed every few seconds)."""
 
@@ -113,13 +121,13 @@ async def read_series(
         out["edits"] = idx.edits
         return out
 
-    return await run_in_threadpool(work)
+    return _json(await run_in_threadpool(work))
 
 
 @router.get(
     "/{run_id}/frame",
-    response_model=dict[str, Any],
-    responses={**NOT_FOUND, **NO_LOG},
+    response_class=Response,
+    responses={**JSON_OBJECT, **NOT_FOUND, **NO_LOG},
     summary="The state of a run at time t (from its log)",
 )
 async def read_frame(
@@ -127,7 +135,7 @@ async def read_frame(
     manager: ManagerDep,
     t: Annotated[float, Query(ge=0, allow_inf_nan=False, description="simulated time, s")],
     trail_s: Annotated[float, Query(ge=0, le=3600, allow_inf_nan=False, description="trail length, s")] = 30.0,
-) -> dict[str, Any]:
+) -> Response:
     """Boats (position, heading, energy, margin, mode, target), cells and centroids, trails, and the docks and
     density in force at t (edits applied up to t)."""
 
@@ -152,4 +160,4 @@ async def read_frame(
         frame["t_end_s"] = idx.t_end_s
         return frame
 
-    return await run_in_threadpool(work)
+    return _json(await run_in_threadpool(work))
