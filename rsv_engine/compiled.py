@@ -209,7 +209,8 @@ def _disturbance(t: float, const: FloatArray, amp: FloatArray, omega: FloatArray
 def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     step0: int, k_max: int, pre_done: bool, cvt_every: int, monitor_every: int, covered: bool,
     prm: FloatArray, z: FloatArray, work: FloatArray, modes: npt.NDArray[np.int8],
-    active: npt.NDArray[np.bool_], direct: npt.NDArray[np.bool_], alerted: npt.NDArray[np.bool_],
+    active: npt.NDArray[np.bool_], direct: npt.NDArray[np.bool_], may_charge: npt.NDArray[np.bool_],
+    alerted: npt.NDArray[np.bool_],
     targets: FloatArray, goal: FloatArray, q0: FloatArray,
     anchor: FloatArray, offset: FloatArray, station: FloatArray, radius: FloatArray, pc_xi: FloatArray,
     pc_rate: FloatArray, beta_xi: FloatArray, psic_xi: FloatArray, psi_c: FloatArray, out: FloatArray,
@@ -271,7 +272,8 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             psi[i] = z[2, i] + b
             dx = px - station[i, 0]
             dy = py - station[i, 1]
-            ins = dx * dx + dy * dy <= radius[i] * radius[i]
+            # in its dock's disk, and the dock would take it (docks.may_charge; held over the interval)
+            ins = dx * dx + dy * dy <= radius[i] * radius[i] and may_charge[i]
             inside[i] = ins
             if ins:
                 e_dot[i] = prm[P_KCHG] * (1.0 if energy < prm[P_EMAX] else 0.0)
@@ -641,7 +643,8 @@ class CompiledStep:
             e_dot, h_en, h, n_grad = c(pre.e_dot, dtype=float), c(pre.h_en), c(pre.h), c(pre.n_grad, dtype=float)
         done, code = advance(
             sim.step_index, k_max, pre is not None, sim._cvt_every, MONITOR_EVERY_STEPS, sim._covered, self.prm, sim._z,
-            self.work, sim.modes, sim.active, c(sim._direct), sim._alerted, c(sim._targets), c(sim._goal), self.q0,
+            self.work, sim.modes, sim.active, c(sim._direct), c(sim.docks.may_charge()), sim._alerted,
+            c(sim._targets), c(sim._goal), self.q0,
             c(sim._eps_anchor),
             c(sim._eps_offset_m, dtype=float), sim._station, sim._radius, pc.xi, pc.rate, bf.xi, pf.xi,
             sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan,
