@@ -118,7 +118,19 @@ def test_draw_save_reload_run_batch_review_and_scrub(server: Server, context: An
     assert len(plan["scenario"]["stations"]) == 2 and len(plan["scenario"]["vehicles"]) == 4
     assert plan["scenario"]["vehicles"][0]["energy_mv"] == e0 and plan["scenario"]["duration_s"] == 30
 
+    # GeoJSON out and back in: the same water, docks and boats.
+    with page.expect_download() as info:
+        page.click("#plan-dl-geojson")
+    gj_path = output_dir / "plan.geojson"
+    info.value.save_as(gj_path)
+    gj = json.loads(gj_path.read_text())
+    assert [f["properties"]["kind"] for f in gj["features"]].count("boat") == 4
+    page.set_input_files("#plan-upload", str(gj_path))
+    page.wait_for_function("window.rsvPlan.id === null && window.rsvPlan.boats.length === 4")
+    assert page.evaluate("window.rsvPlan.islands.length") == 1 and page.evaluate("window.rsvPlan.docks.length") == 2
+
     # Reload: the plan comes back from the registry; run it as batch.
+    page.goto(server.url + f"/?viewer=off#plan={plan_id}")
     page.reload()
     page.wait_for_function(f"window.rsvPlan.id === '{plan_id}' && window.rsvPlan.boats.length === 4")
     assert page.evaluate("window.rsvPlan.islands.length") == 1

@@ -644,7 +644,6 @@ async function upload(ev) {
     // A GeoJSON water polygon in lon/lat: the server projects it (the current docks and boats are dropped).
     const feature = data.type === "FeatureCollection" ? data.features.find((f) => f.geometry && f.geometry.type === "Polygon") : data;
     if (!feature) { toast("No polygon in the file", "a GeoJSON Polygon of the water is needed", "err"); return; }
-    const geometry = feature.type === "Feature" ? feature.geometry : feature;
     try {
       const res = await api("/api/scenarios/geojson", { method: "POST", body: { geojson: data, name: file.name.replace(/\.[^.]*$/, "") } });
       sc = res.scenario;
@@ -652,7 +651,6 @@ async function upload(ev) {
       toast("GeoJSON refused", errorText(err), "err");
       return;
     }
-    void geometry;
   } else {
     sc = data;
   }
