@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import random
+import time
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +13,7 @@ from rsv_testing import wait_for
 from rsv_engine.logfile import load_log
 
 EXIT_WITHIN_S = 5.0  # issue #9 item 6
+SEED = 6  # the kill comes at a seeded random moment of the long run
 
 
 def test_sigkill_leaves_no_worker_and_the_busy_worker_finishes_its_log(server_factory: Any, tmp_path: Path) -> None:
@@ -23,6 +26,8 @@ def test_sigkill_leaves_no_worker_and_the_busy_worker_finishes_its_log(server_fa
         long = c.post("/api/runs", json={**body, "duration_s": 3600.0}).json()["id"]
         wait_for(lambda: c.get(f"/api/runs/{short}").json()["status"] == "finished", timeout=60, what="short run")
         wait_for(lambda: c.get(f"/api/runs/{long}").json()["sim_time_s"] > 1.0, timeout=60, what="long run")
+        time.sleep(random.Random(SEED).uniform(0.0, 1.5))
+        reached = c.get(f"/api/runs/{long}").json()["sim_time_s"]  # the worker's last progress report
     procs = descendants(srv.proc.pid)
     workers = [p for p in procs if "multiprocessing" in p.cmdline and "resource_tracker" not in p.cmdline]
     assert len(workers) == 2, procs  # one busy, one idle (the short run's)
@@ -32,7 +37,7 @@ def test_sigkill_leaves_no_worker_and_the_busy_worker_finishes_its_log(server_fa
     assert not left and waited <= EXIT_WITHIN_S, (waited, left)
     # The busy worker stopped its run and finished the log before leaving.
     log = load_log(data / "logs" / f"{long}.mcap", require_finished=True)
-    assert log.finished and log.summary is not None and log.t[-1] > 1.0
+    assert log.finished and log.summary is not None and log.t_end_s >= reached  # nothing it had reported is lost
     srv2 = server_factory(data)
     with srv2.client() as c:
         run = c.get(f"/api/runs/{long}").json()
