@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
 import shapely
@@ -523,13 +524,14 @@ def _union_label(part: Any) -> bool:
     return isinstance(part, str) and ("[" in part or part in _MODEL_NAMES)
 
 
-def field_errors(exc: ValidationError) -> list[dict[str, Any]]:
+def field_errors(exc: ValidationError | Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """`exc.errors()` with union-member labels dropped from each `loc`, keeping, for a union, the errors of
     the member the input was meant for (not "input should be a valid list" from the other one). So a NaN in
-    `region: [[x, y], ...] | {exterior, holes}` is reported at `region.0.0` or `region.exterior.0.0`."""
+    `region: [[x, y], ...] | {exterior, holes}` is reported at `region.0.0` or `region.exterior.0.0`.
+    Also takes an error list (e.g. FastAPI's `RequestValidationError.errors()`)."""
     out: list[dict[str, Any]] = []
     mismatch: list[dict[str, Any]] = []
-    for err in exc.errors():
+    for err in exc.errors() if isinstance(exc, ValidationError) else exc:
         loc = err["loc"]
         labels = [k for k, part in enumerate(loc) if _union_label(part)]
         clean = {**err, "loc": tuple(part for part in loc if not _union_label(part))}

@@ -185,3 +185,22 @@ def test_cli_refuses_hostile_files_with_one_line_and_exit_2(tmp_path: Path):
     for bad_log in ("huge.json", "nested.json", "latin1.json"):
         one_line_exit_2("replay", str(tmp_path / bad_log), "--out", str(tmp_path / "r"))
         one_line_exit_2("log", "info", str(tmp_path / bad_log))
+
+
+@pytest.mark.parametrize(
+    ("region", "want"),
+    [
+        ([[0.0, 0.0], [1e308, 0.0], [100.0, 100.0]], ("region", 1, 0)),
+        ({"exterior": [[0.0, 0.0], [100.0, 0.0], [100.0, 100.0]], "holes": [[[1.0, 1.0], [math.nan, 2.0], [2.0, 1.0]]]},
+         ("region", "holes", 0, 1, 0)),
+        ("square", ("region",)),  # fits no member: one error at the field itself
+    ],
+)
+def test_field_errors_drop_union_member_labels(region, want):
+    data = {**full_scenario(holes=False).model_dump(mode="json"), "region": region}
+    with pytest.raises(ValidationError) as err:
+        Scenario.model_validate(data)
+    first = field_errors(err.value)
+    assert first[0]["loc"] == want
+    assert field_errors(err.value.errors()) == first  # an error list (FastAPI's) works the same
+    assert all(not isinstance(p, str) or "[" not in p and p != "RegionSpec" for e in first for p in e["loc"])
