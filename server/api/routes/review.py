@@ -23,6 +23,7 @@ __all__ = ["router"]
 router = APIRouter(prefix="/api/runs", tags=["review"])
 
 LIVE_REFRESH_S = 3.0  # an active run's index is rebuilt from a fresh copy of its log at most this often
+LIVE_REFRESH_MB_PER_S = 20.0  # ... and at most once per (log size / this) seconds
 NO_LOG = {409: {"model": Message, "description": "the run has no readable log (yet)"}}
 # Frames and series are large (a 200-boat frame is ~250 kB): encoded by msgspec straight to bytes, not through
 # pydantic's response validation and jsonable_encoder (tens of ms each).
@@ -43,8 +44,11 @@ class _LiveIndexes:
     def get(self, manager: RunManager, run_id: str) -> ReviewIndex:
         with self._lock:
             item = self._items.get(run_id)
-        if item is not None and time.monotonic() - item[0] < LIVE_REFRESH_S and item[2].exists():
-            return item[1]
+        if item is not None and item[2].exists():
+            # A copy costs a pass over the log: refreshed less often as the log grows (1 s per 20 MB, >= 3 s).
+            size_mb = item[2].stat().st_size / 2**20
+            if time.monotonic() - item[0] < max(LIVE_REFRESH_S, size_mb / LIVE_REFRESH_MB_PER_S):
+                return item[1]
         path, temporary = manager.log_for_download(run_id)
         if not temporary:  # it ended meanwhile: the finished log is indexed for good
             return _cache(manager).get(path)
