@@ -415,6 +415,12 @@ class Simulation:
         """Advance one control step dt (with the scenario's engine)."""
         self._advance(1)
 
+    def advance(self, max_steps: int) -> int:
+        """Advance 1 ... `max_steps` steps (fewer when something discrete is next, see `_advance`); returns how
+        many. A loop on `advance` instead of `step` lets the compiled engine take several steps per call."""
+        left = self.steps_total - self.step_index
+        return self._advance(max(1, min(int(max_steps), left))) if left > 0 else 0
+
     def _advance(self, k_max: int) -> int:
         """Advance 1 ... `k_max` steps, then call the observers' `on_step` once; returns the steps done.
 

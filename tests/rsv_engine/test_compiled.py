@@ -159,6 +159,23 @@ def test_runs_before_the_kernel_is_compiled_use_the_numpy_step_and_give_the_same
     assert np.array_equal(sim._z, ref._z)
 
 
+def test_advance_takes_several_steps_per_call_and_stops_at_the_end():
+    from rsv_engine.presets import get_preset
+    from rsv_engine.simulation import Simulation
+
+    sc = get_preset("paper").model_copy(update={"duration_s": 1.0})
+    ref = Simulation(sc)
+    ref.run()
+    sim = Simulation(sc)
+    calls = 0
+    while not sim.done:
+        assert sim.advance(50) >= 1
+        calls += 1
+    assert sim.step_index == 100 and sim.advance(50) == 0
+    assert calls < 40  # chunks end at CVT updates (10 steps), not after every step
+    assert np.array_equal(sim._z, ref._z)
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
     print(json.dumps(run_case(sys.argv[1], float(sys.argv[2]))))
