@@ -666,6 +666,9 @@ def main() -> None:
         return
     seconds = warm_up()
     print(f"compiled control step ready in {seconds:.1f} s (numba cache: {cache_dir()})")
+    from rsv_engine import coverage  # its partition kernels (cells, clipping, the tabulated mixture pass) too
+
+    print(f"compiled partition kernels ready in {coverage.warm_up():.1f} s")
 
 
 if __name__ == "__main__":

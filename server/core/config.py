@@ -12,10 +12,11 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 __all__ = ["LOG_MB_PER_VEHICLE_MINUTE", "Settings", "default_static_dir"]
 
 # Log size of a run, MB per simulated minute per vehicle (the one place to change when the recorder changes).
-# Measured with rsv_engine.recorder.McapRecorder on main, 15 Dec 2026: paper (6 boats) 0.41, random_fleet(20)
-# 0.39, with a Gaussian mixture 0.39 (30 s runs; file size / vehicles / simulated minutes). The estimate adds
-# LOG_MB_BASE for the static scene and the summary.
-LOG_MB_PER_VEHICLE_MINUTE = 0.41
+# Measured with rsv_engine.recorder.McapRecorder after the log-size work of issue #11 (rounded /fleet fields,
+# static scene entities once), 15 Dec 2026, 60 s runs, file size / vehicles / simulated minutes: paper (6 boats)
+# 0.171, archipelago (12 boats, islands, paths) 0.176; 0.2 keeps a margin. (Before that work: 0.39-0.41.)
+# The estimate adds LOG_MB_BASE for the static scene and the summary.
+LOG_MB_PER_VEHICLE_MINUTE = 0.2
 LOG_MB_BASE = 0.05
 
 _REPO_ROOT = Path(__file__).resolve().parents[2]

@@ -23,6 +23,7 @@ from rsv_engine.scenario import Scenario
 __all__ = ["Executor", "ProcessExecutor", "RunFuture", "ThreadExecutor", "run_batch", "worker_init"]
 
 CHECK_PERIOD_S = 0.25  # how often a worker looks for a stop request and writes its progress
+BATCH_CHUNK_STEPS = 50  # most steps per Simulation.advance call (the compiled kernel stops earlier, at CVT steps)
 PARENT_POLL_S = 0.5  # how often a pool worker's watchdog looks for its server (getppid fallback)
 ORPHAN_GRACE_S = 3.0  # an orphaned worker's run gets this long to finish its log, then the worker exits
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -139,7 +140,7 @@ def _simulate(
     next_check = 0.0
     try:
         while not sim.done:
-            sim.step()
+            sim.advance(BATCH_CHUNK_STEPS)  # several compiled steps per call (one with the numpy engine)
             now = time.monotonic()
             if now >= next_check:
                 next_check = now + CHECK_PERIOD_S

@@ -52,6 +52,11 @@ class LogCap(SimObserver):
         except (OSError, ValueError):
             return []
 
+    def steps_until_due(self, sim: Simulation) -> int:
+        # A look every simulated second is plenty (the cap is checked against wall time anyway) and lets the
+        # compiled engine take many steps per call.
+        return max(1, round(1.0 / sim.dt_s))
+
     def on_step(self, sim: Simulation) -> None:
         now = time.monotonic()
         if now < self._next_check:
