@@ -19,6 +19,7 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from rsv_engine.scenario import field_errors
 from server.runs.manager import RunError, RunLimitError
 
 __all__ = [
@@ -106,13 +107,15 @@ def validation_response(errors: list[Any], *, prefix: tuple[str | int, ...] = ()
 
 
 async def _request_validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    return validation_response(list(exc.errors()))
+    # field_errors drops pydantic's union-member labels: `scenario.region.exterior.0.0`, not
+    # `scenario.region.RegionSpec.exterior.0.0` (the same locs as the CLI prints).
+    return validation_response(field_errors(list(exc.errors())))
 
 
 async def _pydantic_validation_error(request: Request, exc: Exception) -> JSONResponse:
     # A model validated inside a route (not by FastAPI's body parsing): the input came from the request body.
     assert isinstance(exc, ValidationError)
-    return validation_response(list(exc.errors()), prefix=("body",))
+    return validation_response(field_errors(exc), prefix=("body",))
 
 
 async def _run_error(request: Request, exc: Exception) -> JSONResponse:

@@ -161,6 +161,8 @@ def test_fuzz_every_numeric_field(server: ServerProcess) -> None:
         locs = [d["loc"] for d in data["detail"]]
         for d in data["detail"]:
             assert len(d.get("input", "")) <= 80, d
+            # The loc is the field's path, as the CLI prints it: no pydantic union-member labels in it.
+            assert not any(isinstance(p, str) and ("[" in p or p == "RegionSpec") for p in d["loc"]), d["loc"]
         if raw in NON_FINITE:
             assert any(names_field(loc, path) for loc in locs), (what, raw, locs)
         elif not any(names_field(loc, path) for loc in locs):
