@@ -62,11 +62,39 @@ def on_dask(points, workers: int) -> tuple[float, float, float]:
     return wall, statistics.median(r["wall_s"] for r in records), up
 
 
+def _one_run(scenario_json: str) -> float:
+    """Wall seconds of one run of `scenario_json` here (in this process or on a Dask worker)."""
+    from rsv_engine.scenario import Scenario
+
+    sc = Scenario.model_validate_json(scenario_json)
+    t0 = time.perf_counter()
+    Simulation(sc).run()
+    return time.perf_counter() - t0
+
+
+def paired_worker_vs_in_process(duration_s: float, pairs: int) -> tuple[float, float]:
+    """(median in-process s, median in-worker s) of the same run, alternating here and on a one-worker cluster.
+
+    The machine's speed drifts (the in-process reference moved 0.67 -> 0.81 s within one run of this script on a
+    quiet machine), so a before/after reference can be off by more than the effect measured; pairs taken in
+    turns share the drift (while one runs, the other side idles)."""
+    js = get_preset("paper").model_copy(update={"duration_s": duration_s}).model_dump_json()
+    _one_run(js)
+    here, there = [], []
+    with dask_client(None, workers=1) as client:
+        client.submit(_one_run, js, pure=False).result()  # worker imports and numba cache
+        for _ in range(pairs):
+            here.append(_one_run(js))
+            there.append(client.submit(_one_run, js, pure=False).result())
+    return statistics.median(here), statistics.median(there)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=64)
     ap.add_argument("--duration", type=float, default=120.0, help="simulated seconds per run")
     ap.add_argument("--reps", type=int, default=3, help="in-process reference runs")
+    ap.add_argument("--pairs", type=int, default=8, help="in-process / in-worker pairs taken in turns")
     args = ap.parse_args()
     points = sweep_points(args.runs, args.duration)
     print(f"{args.runs} runs of the paper preset cut to {args.duration:g} s; {os.cpu_count()} cores; "
@@ -94,6 +122,9 @@ def main() -> int:
     print("\nper-run s = wall x workers / runs (core time per run through the sweep); in-worker s = the run's own "
           "wall time in its worker (median);\nvs in-process: against the same scenario run here before the sweeps; "
           "vs in-worker: the sweep machinery alone (scheduling, transfer, storing), same conditions.")
+    ip, iw = paired_worker_vs_in_process(args.duration, args.pairs)
+    print(f"\npaired, in turns ({args.pairs} pairs): in-process {ip:.2f} s, on a Dask worker {iw:.2f} s per run "
+          f"({iw / ip - 1:+.1%}); the per-run overhead of a sweep is this plus 'vs in-worker' above")
     print(f"\nload average {os.getloadavg()[0]:.1f} at the end (other processes share these cores)")
     return 0
 
