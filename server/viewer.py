@@ -401,8 +401,13 @@ class FleetViewer:
     """A viser server showing the runs of `manager`; `start()` binds host/port, `stop()` shuts it down."""
 
     def __init__(
-        self, manager: Any, *, host: str = "127.0.0.1", port: int = 8080, update_hz: float = UPDATE_HZ
+        self, manager: Any, *, host: str = "127.0.0.1", port: int = 8080, update_hz: float = UPDATE_HZ,
+        require_proxy_token: bool = True,
     ) -> None:
+        # require_proxy_token=False only for a viewer embedded without the API in front of it (a measurement of
+        # the viewer alone): browsers send no custom header on a websocket handshake, so a tab opened on the
+        # viser port itself cannot carry the token. The service always requires it.
+        self.require_proxy_token = require_proxy_token
         self.manager = manager
         self.host = host
         self.port = port
@@ -432,7 +437,8 @@ class FleetViewer:
             server.stop()
             raise OSError(f"viser port {self.port} is busy (viser picked {actual})")
         self.server = server
-        self._install_gate(server)
+        if self.require_proxy_token:
+            self._install_gate(server)
         server.gui.configure_theme(
             dark_mode=True,
             control_width="medium",

@@ -10,7 +10,7 @@ from typing import Any
 from rsv_web_testing import free_port, wait_for
 
 from rsv_engine.presets import random_fleet
-from server.viewer import PROXY_TOKEN_HEADER, FleetViewer
+from server.viewer import FleetViewer
 
 FRAME_BUDGET_MS = 50.0  # 20 Hz
 N = 200  # the service's default RSV_MAX_VEHICLES
@@ -25,11 +25,11 @@ def test_200_vehicles_update_within_the_20hz_budget(
     run = manager.create(random_fleet(N, seed=3, mixture=True), mode="live", speed=1.0)
     assert run.status == "running", run
     wait_for(lambda: manager.latest_frame(run.id), 20, 0.02, what="the run's first frame")
-    viewer = FleetViewer(manager, port=free_port())
+    # The viewer alone, with no API in front of it: a browser sends no custom header on a websocket handshake,
+    # so the tab could not carry the proxy's token (the gate is tested through the proxy in test_viewer_proxy).
+    viewer = FleetViewer(manager, port=free_port(), require_proxy_token=False)
     viewer.start()
-    # No API in front of this viewer: the tab carries the proxy's token itself (server/api/routes/viewer.py).
-    page = browser.new_page(viewport={"width": 640, "height": 400},
-                            extra_http_headers={PROXY_TOKEN_HEADER: viewer.proxy_token})
+    page = browser.new_page(viewport={"width": 640, "height": 400})
     try:
         page.goto(f"http://127.0.0.1:{viewer.get_port()}/?websocket=ws://127.0.0.1:{viewer.get_port()}/run/{run.id}")
         wait_for(lambda: viewer.server is not None and viewer.server.get_clients(), 60, what="a viser client")
