@@ -5,14 +5,13 @@ from __future__ import annotations
 import json
 import math
 import sqlite3
-import threading
 import uuid
 from dataclasses import dataclass
 from datetime import datetime
-from pathlib import Path
 from typing import Any
 
 from rsv_engine.scenario import Scenario
+from server.core.db import LockedSqlite
 from server.runs.registry import utcnow
 
 __all__ = ["PLAN_ID_RE", "PlanRecord", "PlanStore", "plan_warnings"]
@@ -46,20 +45,10 @@ class PlanRecord:
     scenario: dict[str, Any]
 
 
-class PlanStore:
+class PlanStore(LockedSqlite):
     """Thread-safe CRUD of saved plans (one connection guarded by a lock)."""
 
-    def __init__(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = threading.Lock()
-        self._db = sqlite3.connect(path, check_same_thread=False, isolation_level=None, timeout=10.0)
-        self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.executescript(_SCHEMA)
-
-    def close(self) -> None:
-        with self._lock:
-            self._db.close()
+    SCHEMA = _SCHEMA
 
     @staticmethod
     def _from_row(row: sqlite3.Row) -> PlanRecord:

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import json
 import sqlite3
-import threading
 from dataclasses import dataclass, field, replace
 from datetime import datetime
-from pathlib import Path
 from typing import Any
 
+from server.core.db import LockedSqlite
 from server.runs.registry import utcnow
 
 __all__ = ["SweepRecord", "SweepStore"]
@@ -61,20 +60,10 @@ class SweepRecord:
     error: str | None = None
 
 
-class SweepStore:
+class SweepStore(LockedSqlite):
     """Thread-safe access to the sweep tables."""
 
-    def __init__(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        self._lock = threading.Lock()
-        self._db = sqlite3.connect(path, check_same_thread=False, isolation_level=None, timeout=10.0)
-        self._db.row_factory = sqlite3.Row
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.executescript(_SCHEMA)
-
-    def close(self) -> None:
-        with self._lock:
-            self._db.close()
+    SCHEMA = _SCHEMA
 
     @staticmethod
     def _decode(row: sqlite3.Row) -> SweepRecord:
