@@ -91,14 +91,11 @@ def write_log(path: Path, hours: float, n: int) -> dict:
             values[cols_["E"]], values[cols_["h_en"]], values[cols_["h"]] = energy, h_en, h_en
             values[cols_["r"]] = omega
             modes[:] = np.where(h_en < 0, "RETURN", "COVER")
-            rows = values.T.tolist()
-            vehicles = [
-                {"id": ids[i], "mode": modes[i], **dict(zip(FLEET_SCALARS, rows[i], strict=True)),
-                 "target": [float(centre[i, 0]), float(centre[i, 1])]}
-                for i in range(n)
-            ]  # fmt: skip
+            # Columnar, as the recorder writes /fleet: one array per field.
+            fleet = {"t_s": t, "id": ids, "mode": modes.tolist(),
+                     **dict(zip(FLEET_SCALARS, values.tolist(), strict=True)), "target": centre.tolist()}
             stamp = t_ns(t)
-            w.add_message(channels["/fleet"], stamp, encode_json({"t_s": t, "vehicles": vehicles}), stamp)
+            w.add_message(channels["/fleet"], stamp, encode_json(fleet), stamp)
             if k % int(FLEET_HZ / COVERAGE_HZ) == 0:
                 cells = []
                 for i in range(n):

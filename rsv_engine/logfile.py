@@ -40,6 +40,7 @@ __all__ = [
     "DEFAULT_CHUNK_SIZE_BYTES",
     "FLEET_DECIMALS",
     "FLEET_SCALARS",
+    "fleet_arrays",
     "MESSAGE_ENCODING",
     "SCHEMA_ENCODING",
     "TOPICS",
@@ -77,19 +78,23 @@ TOPICS: dict[str, str] = {
     "/summary": "rsv.Summary",
 }
 
-# Per-vehicle numbers on /fleet (FleetState attribute names); each record also has id, mode and target.
+# Per-vehicle numbers on /fleet (FleetState attribute names). A /fleet message is columnar: `t_s`, `id` (N,),
+# `mode` (N,), one array (N,) per name here, in this order, and `target` (N, 2); logs written before the
+# columnar format (one record per vehicle under `vehicles`) are read as well.
 FLEET_SCALARS: tuple[str, ...] = (
     "x", "y", "psi_b", "psi", "beta", "u", "v", "r", "U", "E", "h_en", "h", "tau_u", "tau_r",
     "U_c", "r_c", "U_c_hat", "r_c_hat", "U_hat", "g_u_hat", "r_hat", "g_r_hat",
 )  # fmt: skip
-# Decimals each /fleet field is logged with (docs/ARCHITECTURE.md, "Run logs"): positions and targets to 1 mm,
-# angles to 1 mrad, speeds to 1 mm/s, yaw rates to 1 mrad/s, energies and margins to 0.01 mV, forces and
-# moments to 1 mN (m), estimated accelerations to 1 mm/s^2 (mrad/s^2). Full doubles are mostly noise digits
-# that zstd cannot compress; these are below what a plot, a replay check (1 mm) or the invariants need.
+# Decimals each /fleet field is logged with (docs/ARCHITECTURE.md, "Run logs"), what a plot, the replay check
+# and the review need, with full doubles being mostly noise digits that zstd cannot compress:
+# positions and targets 1 mm (the replay compares at this precision); angles 1 mrad; speeds 1 mm/s; yaw rates
+# 1 mrad/s; the battery E and the margins h_en, h 0.1 mV (E falls ~0.2 mV/s, the trigger margin is tens of mV);
+# surge force and yaw moment 0.01 N (N m) (they swing by ~1-5 N between samples); the ESOs' lumped
+# disturbance estimates 0.01 m/s^2 (rad/s^2).
 FLEET_DECIMALS: dict[str, int] = {
-    "x": 3, "y": 3, "psi_b": 3, "psi": 3, "beta": 3, "u": 3, "v": 3, "r": 3, "U": 3, "E": 2, "h_en": 2, "h": 2,
-    "tau_u": 3, "tau_r": 3, "U_c": 3, "r_c": 3, "U_c_hat": 3, "r_c_hat": 3, "U_hat": 3, "g_u_hat": 3,
-    "r_hat": 3, "g_r_hat": 3, "target": 3,
+    "x": 3, "y": 3, "psi_b": 3, "psi": 3, "beta": 3, "u": 3, "v": 3, "r": 3, "U": 3, "E": 1, "h_en": 1, "h": 1,
+    "tau_u": 2, "tau_r": 2, "U_c": 3, "r_c": 3, "U_c_hat": 3, "r_c_hat": 3, "U_hat": 3, "g_u_hat": 2,
+    "r_hat": 3, "g_r_hat": 2, "target": 3,
 }  # fmt: skip
 POSITION_DECIMALS = FLEET_DECIMALS["x"]
 
@@ -380,6 +385,25 @@ def load_log(path: str | os.PathLike[str], *, require_finished: bool = False) ->
     )
 
 
+def fleet_arrays(msg: dict[str, Any]) -> tuple[tuple[str, ...], FloatArray, FloatArray, list[str]]:
+    """One decoded /fleet message as (ids (N,), values (N, len(FLEET_SCALARS)), targets (N, 2), modes (N,)),
+    from the columnar format or the per-vehicle records of older logs. null (a non-finite value) -> NaN."""
+    if "vehicles" in msg:  # per-vehicle records (logs before the columnar /fleet)
+        vehicles = msg["vehicles"]
+        ids = tuple(rec["id"] for rec in vehicles)
+        values = np.array([[rec.get(name) for name in FLEET_SCALARS] for rec in vehicles], dtype=float)
+        targets = np.array([rec.get("target") or (np.nan, np.nan) for rec in vehicles], dtype=float)
+        modes = [rec.get("mode", "") for rec in vehicles]
+    else:
+        ids = tuple(msg["id"])
+        n = len(ids)
+        values = np.array([msg.get(name) or [None] * n for name in FLEET_SCALARS], dtype=float).T
+        targets = np.array(msg.get("target") or [(np.nan, np.nan)] * n, dtype=float)
+        modes = list(msg.get("mode") or [""] * n)
+    n = len(ids)
+    return ids, values.reshape(n, len(FLEET_SCALARS)), targets.reshape(n, 2), modes
+
+
 class _FleetTracks:
     """Accumulates /fleet messages as compact arrays (not dicts: a long log would keep millions of objects
     alive for the garbage collector to walk) and builds the per-vehicle tracks."""
@@ -389,14 +413,9 @@ class _FleetTracks:
         self.samples: list[tuple[tuple[str, ...], FloatArray, FloatArray, list[str]]] = []
 
     def add(self, msg: dict[str, Any]) -> None:
-        vehicles = msg["vehicles"]
-        ids = tuple(rec["id"] for rec in vehicles)
-        # None (a non-finite value written as null) becomes NaN.
-        values = np.array([[rec.get(name) for name in FLEET_SCALARS] for rec in vehicles], dtype=float)
-        targets = np.array([rec.get("target") or (np.nan, np.nan) for rec in vehicles], dtype=float)
+        ids, values, targets, modes = fleet_arrays(msg)
         self.t.append(float(msg["t_s"]))
-        self.samples.append((ids, values.reshape(len(ids), len(FLEET_SCALARS)), targets.reshape(len(ids), 2),
-                             [rec.get("mode", "") for rec in vehicles]))  # fmt: skip
+        self.samples.append((ids, values, targets, modes))
 
     def build(self) -> tuple[FloatArray, dict[str, VehicleTrack]]:
         """Per-vehicle arrays (a vehicle missing from a sample gets NaN there)."""

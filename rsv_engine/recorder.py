@@ -7,11 +7,13 @@ import math
 import os
 import threading
 import time
+from collections import deque
 from functools import cache
 from importlib import resources
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
+import mcap.writer
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
@@ -28,6 +30,7 @@ from rsv_engine.logfile import (
     engine_version,
     t_ns,
 )
+from rsv_engine.modes import Mode
 from rsv_engine.scenario import Scenario, scenario_json_schema
 from rsv_engine.simulation import SimObserverBase
 
@@ -38,16 +41,6 @@ except ImportError:  # pragma: no cover - exercised only without viser installed
 
 if TYPE_CHECKING:
     from rsv_engine.simulation import Simulation
-
-# One /fleet vehicle record: id, mode, FLEET_SCALARS, target, in this order.
-_FleetRecord: Any = (
-    msgspec.defstruct(
-        "FleetRecord", [("id", str), ("mode", str), *((name, float) for name in FLEET_SCALARS), ("target", list)]
-    )
-    if msgspec is not None
-    else None
-)
-
 
 __all__ = [
     "DEFAULT_CHUNK_SIZE_BYTES",
@@ -66,6 +59,36 @@ __all__ = [
 ]
 
 JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
+
+# Kinds of queued messages (see McapRecorder._drain).
+_FLEET, _SCENE, _COVERAGE, _JSON = "fleet", "scene", "coverage", "json"
+_MODE_NAMES = tuple(m.name for m in Mode)
+# 10**decimals per row of Simulation.fleet_columns (FLEET_SCALARS, then the target's x and y), as a column.
+_FLEET_SCALE = np.array([10.0 ** FLEET_DECIMALS[name] for name in (*FLEET_SCALARS, "target", "target")])[:, None]
+# zstd level of the chunks. mcap's Writer compresses with zstandard's default (3); 6 makes logs ~13% smaller for
+# ~25 ms more CPU per simulated minute of the paper preset (benchmarks/recorder_bench.py). Level 9 would save
+# another 7% for twice that again.
+ZSTD_LEVEL = 6
+
+
+class _ZstdAtLevel:
+    """Stands for the `zstandard` module inside mcap.writer, which calls `zstandard.compress(data)`: the same
+    call at ZSTD_LEVEL. A compressor per call: ZstdCompressor objects are not thread-safe, and live runs
+    flush from their own threads."""
+
+    def __init__(self, module: Any, level: int) -> None:
+        self._module, self.level = module, level
+
+    def compress(self, data: bytes) -> bytes:
+        return self._module.ZstdCompressor(level=self.level).compress(data)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._module, name)
+
+
+if getattr(mcap.writer, "zstandard", None) is not None and not isinstance(mcap.writer.zstandard, _ZstdAtLevel):
+    mcap.writer.zstandard = _ZstdAtLevel(mcap.writer.zstandard, ZSTD_LEVEL)  # type: ignore[attr-defined]
+
 
 
 def _enc_hook(obj: Any) -> Any:
@@ -200,6 +223,7 @@ class McapRecorder(SimObserverBase):
         scene_rate_hz: float = 5.0,
         flush_interval_s: float = 1.0,
         chunk_size: int = DEFAULT_CHUNK_SIZE_BYTES,
+        batch_messages: int = 256,
     ) -> None:
         for name, value in (
             ("fleet_rate_hz", fleet_rate_hz),
@@ -213,6 +237,7 @@ class McapRecorder(SimObserverBase):
         self.scene_rate_hz = float(scene_rate_hz)
         self.flush_interval_s = float(flush_interval_s)
         self.chunk_size = int(chunk_size)
+        self.batch_messages = max(1, int(batch_messages))  # queued messages encoded together (see _drain)
         self.message_counts: dict[str, int] = {topic: 0 for topic in TOPICS}
         self.n_flushes = 0
         self._stream: IO[bytes] | None = None
@@ -229,6 +254,7 @@ class McapRecorder(SimObserverBase):
         self._last_fleet_ns = -1
         self._next_flush = 0.0
         self._dirty = False
+        self._pending: deque[Any] = deque()  # snapshots not encoded yet (see _drain)
         self._lock = threading.Lock()  # the writer is shared with the idle flusher thread
         self._stop = threading.Event()
         self._flusher: threading.Thread | None = None
@@ -249,16 +275,21 @@ class McapRecorder(SimObserverBase):
         fleet_due = t * self.fleet_rate_hz >= self._next_fleet - 1e-6
         scene_due = t * self.scene_rate_hz >= self._next_scene - 1e-6
         if fleet_due or scene_due:
-            state = sim.state()
+            cols, modes = sim.fleet_columns()
             if fleet_due:
-                self._write_fleet(state)
+                self._pending.append((_FLEET, t, cols, modes))
+                self._last_fleet_ns = t_ns(t)
                 self._next_fleet = math.floor(t * self.fleet_rate_hz + 1e-6) + 1
             if scene_due:
-                self._write_scene(sim, state)
+                self._pending.append((_SCENE, t, cols, modes, sim.scenario, sim.partition,
+                                      tuple(getattr(sim, "paths", ()))))
                 self._next_scene = math.floor(t * self.scene_rate_hz + 1e-6) + 1
         now = time.monotonic()
         if now >= self._next_flush:
             self.flush(now)
+        elif len(self._pending) >= self.batch_messages:
+            with self._lock:
+                self._drain()
 
     def steps_until_due(self, sim: Simulation) -> int:
         """Steps until the next /fleet or /scene sample (the compiled engine calls on_step only then)."""
@@ -272,40 +303,19 @@ class McapRecorder(SimObserverBase):
     def on_coverage(self, sim: Simulation, partition: Any) -> None:
         if self._writer is None:
             return
-        n_sites = len(partition.masses)
-        ids = list(getattr(sim, "partition_ids", ()))  # the vehicles of the partition, in its order
-        if len(ids) != n_sites:
-            ids = [f"site{k}" for k in range(n_sites)]
-        # Vertices, centroids and targets to 1 mm, masses and costs to 7 significant digits.
-        centroids = np.round(np.asarray(partition.centroids, dtype=float), 3).tolist()
-        targets = np.round(np.asarray(partition.targets, dtype=float), 3).tolist()
-        masses = [float(f"{m:.7g}") for m in np.asarray(partition.masses, dtype=float).tolist()]
-        costs = [float(f"{c:.7g}") for c in np.asarray(partition.costs, dtype=float).tolist()]
-        cells = [
-            {
-                "id": ids[k],
-                "rings": [np.round(np.asarray(ring, dtype=float), 3).tolist() for ring in partition.cells[k]],
-                "centroid": centroids[k],
-                "target": targets[k],
-                "mass": masses[k],
-                "cost": costs[k],
-            }
-            for k in range(n_sites)
-        ]
-        t = sim.t_s
-        self._write("/coverage", t, {"t_s": t, "H": float(partition.H), "cells": cells})
+        # The partition is a new object at every update (never changed after): kept as is until encoded.
+        self._pending.append((_COVERAGE, sim.t_s, partition, tuple(getattr(sim, "partition_ids", ()))))
 
     def on_event(self, sim: Simulation, event: Any) -> None:
         if self._writer is None:
             return
         data = event.to_dict() if hasattr(event, "to_dict") else dict(event)
-        self._write("/events", float(data.get("t_s", sim.t_s)), foxglove.event_log(data))
+        self._pending.append((_JSON, float(data.get("t_s", sim.t_s)), "/events", foxglove.event_log(data)))
 
     def on_edit(self, sim: Simulation, record: dict[str, Any]) -> None:
         if self._writer is None:
             return
-        self._write("/params", float(record.get("t_s", sim.t_s)), record)
-        self._scene_scenario = None  # stations or density may have changed: static entities sent again
+        self._pending.append((_JSON, float(record.get("t_s", sim.t_s)), "/params", record))
 
     def on_finish(self, sim: Simulation, summary: dict[str, Any]) -> None:
         if self._finished:
@@ -314,8 +324,10 @@ class McapRecorder(SimObserverBase):
             self._open(sim)
         t = sim.t_s
         if t_ns(t) != self._last_fleet_ns:  # the final state, so a replay compares the very end too
-            self._write_fleet(sim.state())
-        self._write("/summary", t, summary)
+            cols, modes = sim.fleet_columns()
+            self._pending.append((_FLEET, t, cols, modes))
+            self._last_fleet_ns = t_ns(t)
+        self._pending.append((_JSON, t, "/summary", summary))
         self.close()
 
     # --- file -----------------------------------------------------------------------------------------
@@ -325,6 +337,7 @@ class McapRecorder(SimObserverBase):
         with self._lock:
             if self._writer is None:
                 return
+            self._drain()
             if self._dirty:
                 flush = getattr(self._writer, "flush", None)
                 if flush is not None:
@@ -344,6 +357,7 @@ class McapRecorder(SimObserverBase):
                 return
             self._finished = True
             if self._writer is not None:
+                self._drain()
                 self._writer.finish()
                 self._writer = None
             if self._stream is not None:
@@ -373,6 +387,8 @@ class McapRecorder(SimObserverBase):
     def _open(self, sim: Simulation) -> None:
         scenario: Scenario = sim.scenario
         self._ids = [v.id for v in scenario.vehicles]
+        x0, y0, x1, y1 = scenario.polygon().bounds
+        self._draw_decimals = foxglove.draw_decimals(max(x1 - x0, y1 - y0))
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._stream = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         chunked = hasattr(Writer, "flush")
@@ -403,10 +419,11 @@ class McapRecorder(SimObserverBase):
         )
         t0 = sim.t_s
         self._write("/scenario", t0, scenario_json)
-        state = sim.state()
-        self._write_fleet(state)
+        cols, modes = sim.fleet_columns()
+        self._pending.append((_FLEET, t0, cols, modes))
+        self._last_fleet_ns = t_ns(t0)
         self._next_fleet = math.floor(t0 * self.fleet_rate_hz + 1e-6) + 1
-        self._write_scene(sim, state)
+        self._pending.append((_SCENE, t0, cols, modes, scenario, sim.partition, tuple(getattr(sim, "paths", ()))))
         self._next_scene = math.floor(t0 * self.scene_rate_hz + 1e-6) + 1
         self.flush()
         self._flusher = threading.Thread(target=self._flush_while_idle, name="mcap-flush", daemon=True)
@@ -415,39 +432,86 @@ class McapRecorder(SimObserverBase):
     def _write(self, topic: str, t_s: float, message: Any) -> None:
         self._write_bytes(topic, t_s, encode_json(message))
 
-    def _write_bytes(self, topic: str, t_s: float, data: bytes) -> None:
-        with self._lock:
-            assert self._writer is not None
-            self._writer.add_message(self._channels[topic], t_ns(t_s), data, time.time_ns())
-            self._dirty = True
+    def _write_bytes(self, topic: str, t_s: float, data: bytes, publish_ns: int | None = None) -> None:
+        # Callers hold self._lock (or own the writer alone, as _open does).
+        assert self._writer is not None
+        self._writer.add_message(self._channels[topic], t_ns(t_s), data,
+                                 time.time_ns() if publish_ns is None else publish_ns)
+        self._dirty = True
         self.message_counts[topic] += 1
 
     # --- messages -------------------------------------------------------------------------------------
+    # The hooks only take cheap snapshots (arrays, references to objects the simulation never changes) and
+    # queue them; `_drain` encodes the queue in order, /fleet vectorised over the whole batch, at the latest
+    # every flush interval. Until then the queue is lost with a killed process, as is an unflushed chunk.
 
-    def _write_fleet(self, state: Any) -> None:
-        cols = np.array([getattr(state, name) for name in FLEET_SCALARS], dtype=float)
-        for k, name in enumerate(FLEET_SCALARS):  # each field at its documented precision (FLEET_DECIMALS)
-            np.round(cols[k], FLEET_DECIMALS[name], out=cols[k])
-        rows = cols.T.tolist()
-        targets = np.round(np.asarray(state.target, dtype=float), FLEET_DECIMALS["target"]).tolist()
-        t = float(state.t_s)
-        if _FleetRecord is not None:  # a struct encodes like the dict below, in half the time
-            vehicles: list[Any] = [
-                _FleetRecord(vid, mode, *row, target)
-                for vid, mode, row, target in zip(self._ids, state.modes, rows, targets, strict=True)
-            ]
-        else:  # pragma: no cover
-            vehicles = []
-            for vid, mode, row, target in zip(self._ids, state.modes, rows, targets, strict=True):
-                rec = {"id": vid, "mode": mode}
-                rec.update(zip(FLEET_SCALARS, row, strict=True))
-                rec["target"] = target
-                vehicles.append(rec)
-        self._write_bytes("/fleet", t, encode_json({"t_s": t, "vehicles": vehicles}))
-        self._last_fleet_ns = t_ns(t)
+    def _drain(self) -> None:
+        """Encode and write every queued message, in order (the caller holds self._lock)."""
+        pending = self._pending
+        items = [pending.popleft() for _ in range(len(pending))]  # a deque: appends meanwhile wait for the next
+        if not items or self._writer is None:
+            return
+        fleet = iter(self._fleet_messages([it for it in items if it[0] is _FLEET]))
+        # One publish time per batch (when it was written): ns digits per message would be ~1% of the log.
+        now = time.time_ns()
+        for item in items:
+            kind, t = item[0], item[1]
+            if kind is _FLEET:
+                self._write_bytes("/fleet", t, next(fleet), now)
+            elif kind is _SCENE:
+                self._write_bytes("/scene", t, self._scene_bytes(*item[1:]), now)
+            elif kind is _COVERAGE:
+                self._write_bytes("/coverage", t, self._coverage_bytes(t, item[2], item[3]), now)
+            else:
+                topic, message = item[2], item[3]
+                if topic == "/params":
+                    self._scene_scenario = None  # stations or density may have changed: static entities again
+                self._write_bytes(topic, t, encode_json(message), now)
 
-    def _write_scene(self, sim: Simulation, state: Any) -> None:
-        scenario: Scenario = sim.scenario
+    def _fleet_messages(self, items: list[Any]) -> list[bytes]:
+        """The /fleet messages of queued (kind, t, cols (24, N), modes (N,)) snapshots, columnar JSON."""
+        if not items:
+            return []
+        cols = np.stack([it[2] for it in items])  # (K, 24, N)
+        # np.round(a, d) is rint(a * 10**d) / 10**d; one product over the batch with each row's factor.
+        cols = np.rint(cols * _FLEET_SCALE) / _FLEET_SCALE
+        ids = self._ids
+        out = []
+        for (_, t, _, modes), rows in zip(items, cols.tolist(), strict=True):
+            msg: dict[str, Any] = {"t_s": t, "id": ids, "mode": [_MODE_NAMES[m] for m in modes.tolist()]}
+            msg.update(zip(FLEET_SCALARS, rows[:-2], strict=True))
+            msg["target"] = [list(p) for p in zip(rows[-2], rows[-1], strict=True)]
+            out.append(encode_json(msg))
+        return out
+
+    def _coverage_bytes(self, t: float, partition: Any, ids: tuple[str, ...]) -> bytes:
+        n_sites = len(partition.masses)
+        if len(ids) != n_sites:  # the vehicles of the partition, in its order
+            ids = tuple(f"site{k}" for k in range(n_sites))
+        # Vertices as drawn (foxglove.draw_decimals: 1 cm in a 100 m area), centroids and targets to 1 mm, masses
+        # and costs to 5 significant digits (H itself in full); a target is left out where it is the centroid.
+        rings = [np.asarray(ring, dtype=float) for cell in partition.cells for ring in cell]
+        flat = np.round(np.concatenate(rings), self._draw_decimals).tolist() if rings else []
+        centroids = np.round(np.asarray(partition.centroids, dtype=float), 3).tolist()
+        targets = np.round(np.asarray(partition.targets, dtype=float), 3).tolist()
+        masses = [float(f"{m:.5g}") for m in np.asarray(partition.masses, dtype=float).tolist()]
+        costs = [float(f"{c:.5g}") for c in np.asarray(partition.costs, dtype=float).tolist()]
+        cells, k0 = [], 0
+        for k in range(n_sites):
+            cell_rings = []
+            for ring in partition.cells[k]:
+                m = len(ring)
+                cell_rings.append(flat[k0:k0 + m])
+                k0 += m
+            cell = {"id": ids[k], "rings": cell_rings, "centroid": centroids[k], "mass": masses[k], "cost": costs[k]}
+            if targets[k] != centroids[k]:
+                cell["target"] = targets[k]
+            cells.append(cell)
+        return encode_json({"t_s": t, "H": float(partition.H), "cells": cells})
+
+    def _scene_bytes(
+        self, t: float, cols: Any, modes: Any, scenario: Scenario, partition: Any, paths: tuple[Any, ...]
+    ) -> bytes:
         deleted: list[str] = []
         if self._scene is None or scenario is not self._scene_scenario:
             self._scene = foxglove.SceneBuilder.from_scenario(scenario)
@@ -456,26 +520,23 @@ class McapRecorder(SimObserverBase):
             deleted = [i for i in self._static_ids if i not in ids]  # e.g. the density after a uniform edit
             self._static_ids = ids
             self._static_due = True
-        partition = sim.partition
-        t = float(state.t_s)
         # Static entities (area, land, density, docks) persist in Foxglove (lifetime 0: until replaced), so
         # they are sent with the first scene and again after an edit; the rest at the scene rate.
         with_static, self._static_due = self._static_due, False
-        data = self._scene.encode(
+        return self._scene.encode(
             t,
             encode_json,
             with_static=with_static,
             deleted=deleted,
             ids=self._ids,
-            modes=state.modes,
-            x=state.x.tolist(),
-            y=state.y.tolist(),
-            psi_b=state.psi_b.tolist(),
-            energy_mv=state.E.tolist(),
-            h_en_mv=state.h_en.tolist(),
+            modes=[_MODE_NAMES[m] for m in modes.tolist()],
+            x=cols[0].tolist(),
+            y=cols[1].tolist(),
+            psi_b=cols[2].tolist(),
+            energy_mv=cols[9].tolist(),
+            h_en_mv=cols[10].tolist(),
             cells=partition.cells if partition is not None else (),
             centroids=partition.centroids if partition is not None else None,
             H=float(partition.H) if partition is not None else None,
-            paths=getattr(sim, "paths", ()),
+            paths=paths,
         )
-        self._write_bytes("/scene", t, data)

@@ -390,6 +390,28 @@ class Simulation:
             g_u_hat=z[GU_HAT].copy(), r_hat=z[R_HAT].copy(), g_r_hat=z[GR_HAT].copy(),
         )
 
+    # Rows of z in FLEET_SCALARS order (logfile.FLEET_SCALARS); -1 marks a row computed in fleet_columns.
+    _FLEET_Z_ROWS = np.array([X, Y, PSI_B, -1, -1, SURGE, SWAY, YAW_RATE, -1, ENERGY, -1, -1, -1, -1, -1, -1,
+                              UC_HAT, RC_HAT, U_HAT, GU_HAT, R_HAT, GR_HAT])  # fmt: skip
+
+    def fleet_columns(self) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+        """What `state()` holds for the log, in ~5 us instead of ~40: (24, N) rows FLEET_SCALARS then the
+        target's x and y, and the mode codes (N,). The recorder takes one per /fleet sample."""
+        z = self._z
+        out = np.empty((24, self.n))
+        rows = self._FLEET_Z_ROWS
+        take = rows >= 0
+        out[:22][take] = z[rows[take]]
+        beta, U = course(z[SURGE], z[SWAY])
+        out[3] = wrap(z[PSI_B] + beta)
+        out[2] = wrap(out[2])
+        out[4] = beta
+        out[8] = U
+        out[10], out[11] = self._h_en, self._h
+        out[12], out[13], out[14], out[15] = self._tau_u, self._tau_r, self._U_c, self._r_c
+        out[22:24] = self._target_now.T
+        return out, self.modes.copy()
+
     def run(
         self, *, until_s: float | None = None, progress: Callable[[float], None] | None = None,
         progress_every_s: float = 1.0,

@@ -117,3 +117,34 @@ class ServerProcess:
                 self.terminate()
             except subprocess.TimeoutExpired:
                 self.kill()
+
+
+def rewrite_fleet_as_records(src: Path, dst: Path) -> None:
+    """A copy of a run log with /fleet in the per-vehicle record format of logs written before the columnar
+    /fleet (`{"t_s", "vehicles": [{"id", "mode", "x", ..., "target"}]}`), to check that old logs still read."""
+    import json
+
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    with open(src, "rb") as f, open(dst, "wb") as out:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        w = Writer(out, compression=CompressionType.ZSTD)
+        w.start(profile="", library="tests")
+        schema_ids = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
+        channels = {cid: w.register_channel(c.topic, c.message_encoding, schema_ids[c.schema_id])
+                    for cid, c in summary.channels.items()}  # fmt: skip
+        for meta in reader.iter_metadata():
+            w.add_metadata(meta.name, meta.metadata)
+        for _, channel, m in reader.iter_messages(log_time_order=False):
+            data = m.data
+            if channel.topic == "/fleet":
+                msg = json.loads(data)
+                names = [k for k in msg if k not in ("t_s", "id", "mode", "target")]
+                vehicles = [{"id": vid, "mode": msg["mode"][i], **{k: msg[k][i] for k in names},
+                             "target": msg["target"][i]} for i, vid in enumerate(msg["id"])]  # fmt: skip
+                data = json.dumps({"t_s": msg["t_s"], "vehicles": vehicles}).encode()
+            w.add_message(channels[channel.id], m.log_time, data, m.publish_time)
+        w.finish()

@@ -50,8 +50,17 @@ class _FleetVehicle(msgspec.Struct):
 
 
 class _Fleet(msgspec.Struct):
+    """A /fleet message: columnar (id, mode, x, ... arrays), or per-vehicle records in logs written before
+    the columnar format. Only what the index keeps is decoded (msgspec skips the other fields)."""
+
     t_s: float
-    vehicles: list[_FleetVehicle]
+    vehicles: list[_FleetVehicle] | None = None
+    id: list[str] | None = None
+    mode: list[str] | None = None
+    x: list[float | None] | None = None
+    y: list[float | None] | None = None
+    E: list[float | None] | None = None
+    h_en: list[float | None] | None = None
 
 
 _fleet_decoder = msgspec.json.Decoder(_Fleet)
@@ -141,23 +150,27 @@ def build_index(path: Path, *, max_samples: int = MAX_INDEX_SAMPLES) -> ReviewIn
                     continue
                 next_fleet = t + step
                 fleet = _fleet_decoder.decode(msg.data)
-                vs = fleet.vehicles
+                if fleet.vehicles is not None:  # per-vehicle records
+                    vs = fleet.vehicles
+                    cols = {"id": [v.id for v in vs], "mode": [v.mode for v in vs], "x": [v.x for v in vs],
+                            "y": [v.y for v in vs], "E": [v.E for v in vs], "h_en": [v.h_en for v in vs]}
+                else:
+                    cols = {"id": fleet.id or [], "mode": fleet.mode or [], "x": fleet.x or [], "y": fleet.y or [],
+                            "E": fleet.E or [], "h_en": fleet.h_en or []}
                 if not ids:
-                    ids = [v.id for v in vs]
+                    ids = list(cols["id"])
                     arrays = {k: np.full((cap, len(ids)), np.nan, dtype=np.float32) for k in ("x", "y", "E", "h_en")}
                     arrays["mode"] = np.full((cap, len(ids)), -1, dtype=np.int8)
-                if len(vs) != len(ids):
+                if any(len(cols[name]) != len(ids) for name in cols):
                     continue  # a fleet of another size cannot share the arrays (never written by the engine)
                 k = len(ts)
                 if k == cap:  # more samples than planned (uneven message times): grow by half
                     cap += cap // 2 + 1
                     arrays = {name: np.resize(a, (cap, len(ids))) for name, a in arrays.items()}
                 ts.append(t)
-                arrays["x"][k] = [_float(v.x) for v in vs]
-                arrays["y"][k] = [_float(v.y) for v in vs]
-                arrays["E"][k] = [_float(v.E) for v in vs]
-                arrays["h_en"][k] = [_float(v.h_en) for v in vs]
-                arrays["mode"][k] = [code.get(v.mode, -1) for v in vs]
+                for name in ("x", "y", "E", "h_en"):
+                    arrays[name][k] = [_float(v) for v in cols[name]]
+                arrays["mode"][k] = [code.get(m, -1) for m in cols["mode"]]
             elif topic == "/coverage":
                 if t < next_cov:
                     continue
@@ -326,8 +339,12 @@ def frame_at(index: ReviewIndex, t: float, *, trail_s: float = 30.0, trail_point
                 break
     vehicles = []
     if fleet is not None:
-        for v in fleet["vehicles"]:
-            vehicles.append({k: v.get(k) for k in ("id", "mode", "x", "y", "psi_b", "psi", "U", "E", "h_en", "target")})
+        keys = ("id", "mode", "x", "y", "psi_b", "psi", "U", "E", "h_en", "target")
+        if "vehicles" in fleet:  # per-vehicle records (logs before the columnar /fleet)
+            vehicles = [{k: v.get(k) for k in keys} for v in fleet["vehicles"]]
+        else:
+            n = len(fleet.get("id", []))
+            vehicles = [{k: (fleet.get(k) or [None] * n)[i] for k in keys} for i in range(n)]
     cells, centroids = [], []
     if coverage is not None:
         for c in coverage.get("cells", []):

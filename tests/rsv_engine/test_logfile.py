@@ -190,3 +190,19 @@ def test_truncated_log_is_refused_with_a_hint_unless_partial(run, tmp_path):
         assert "truncated" in proc.stderr and "rsv log recover" in proc.stderr
     proc = rsv("log", "info", str(cut), "--partial")
     assert proc.returncode == 0 and "finished:  no" in proc.stdout, proc.stderr
+
+
+def test_logs_with_per_vehicle_fleet_records_read_the_same(run, tmp_path):
+    """Logs written before the columnar /fleet (one record per vehicle) give the same arrays."""
+    from rsv_testing import rewrite_fleet_as_records
+
+    path, _ = run
+    old = tmp_path / "records.mcap"
+    rewrite_fleet_as_records(path, old)
+    new_log, old_log = load_log(path), load_log(old)
+    assert np.array_equal(new_log.t, old_log.t) and new_log.ids == old_log.ids
+    for vid in new_log.ids:
+        a, b = new_log.vehicles[vid], old_log.vehicles[vid]
+        for name in FLEET_SCALARS:
+            assert np.array_equal(a[name], b[name], equal_nan=True), name
+        assert np.array_equal(a.target, b.target) and list(a.mode) == list(b.mode)

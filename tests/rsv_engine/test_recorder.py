@@ -20,7 +20,7 @@ from mcap.reader import NonSeekingReader, make_reader
 from mcap.stream_reader import StreamReader
 
 from rsv_engine.presets import get_preset
-from rsv_engine.recorder import TOPICS, McapRecorder, t_ns
+from rsv_engine.recorder import FLEET_SCALARS, TOPICS, McapRecorder, t_ns
 from rsv_engine.simulation import Simulation
 
 BIN = Path(sys.executable).parent
@@ -188,7 +188,8 @@ def test_topics_rates_and_log_times(paper_run):
     assert len(fleet) == round(duration * 20) + 1
     assert np.allclose(np.diff(times), 0.05, atol=1e-9)
     assert all(lt == round(m["t_s"] * 1e9) for m, lt in fleet)
-    assert all(len(m["vehicles"]) == 6 for m, _ in fleet)
+    # Columnar: ids, modes, one array per field and the targets, each with one entry per vehicle.
+    assert all(len(m[k]) == 6 for m, _ in fleet for k in ("id", "mode", *FLEET_SCALARS, "target"))
     # /scene at ~5 Hz, /coverage at every CVT update (10 Hz), /summary = summary.json at the end.
     assert len(by_topic["/scene"]) == round(duration * 5) + 1
     assert abs(len(by_topic["/coverage"]) - duration * 10) <= 20
@@ -199,7 +200,7 @@ def test_topics_rates_and_log_times(paper_run):
     }
     # /coverage carries polygons, centroids, masses and H.
     ((cov, _),) = decoded(by_topic["/coverage"][-1:])
-    assert math.isclose(cov["H"], sum(c["cost"] for c in cov["cells"]), rel_tol=1e-6)  # costs to 7 digits
+    assert math.isclose(cov["H"], sum(c["cost"] for c in cov["cells"]), rel_tol=1e-4)  # costs to 5 digits
     assert sum(c["mass"] for c in cov["cells"]) == pytest.approx(100.0 * 100.0, rel=1e-6)
 
 
@@ -237,15 +238,16 @@ def test_scene_update_draws_boats_cells_stations_and_battery_bars(paper_run):
         for e in ents.values():
             assert e["frame_id"] == "map"
             assert e["timestamp"]["sec"] * 10**9 + e["timestamp"]["nsec"] == lt
-        state = {v["id"]: v for v in fleet[lt]["vehicles"]}
+        f = fleet[lt]
+        state = {vid: {k: f[k][i] for k in ("mode", "psi_b", "E", "h_en")} for i, vid in enumerate(f["id"])}
         for vid, v in state.items():
             ent = ents[f"vehicle/{vid}"]
             (arrow,) = ent["arrows"]
             q = arrow["pose"]["orientation"]
-            # drawn to 1e-4 of the quaternion, logged to 1 mrad
-            assert math.isclose(q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2, 1.0, rel_tol=1e-3)
+            # drawn to 1e-3 of the quaternion (heading within ~2 mrad), logged to 1 mrad
+            assert math.isclose(q["x"] ** 2 + q["y"] ** 2 + q["z"] ** 2 + q["w"] ** 2, 1.0, rel_tol=3e-3)
             heading = 2 * math.atan2(q["z"], q["w"])
-            assert abs(math.remainder(heading - v["psi_b"], 2 * math.pi)) < 1e-3
+            assert abs(math.remainder(heading - v["psi_b"], 2 * math.pi)) < 3e-3
             (bar,) = ent["cubes"]
             frac = (v["E"] - 3000.0) / 1200.0
             assert bar["size"]["z"] == pytest.approx(max(frac, 0.01) * 2 * 2.5, abs=1e-3)

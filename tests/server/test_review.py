@@ -85,3 +85,22 @@ def test_downsample_keeps_the_ends() -> None:
     assert downsample(5, 10).tolist() == [0, 1, 2, 3, 4]
     pick = downsample(1001, 11)
     assert pick.tolist() == list(range(0, 1001, 100))
+
+
+def test_logs_with_per_vehicle_fleet_records_index_and_frame_the_same(client: TestClient, tmp_path) -> None:
+    """A log written before the columnar /fleet (one record per vehicle) is reviewed as its columnar twin."""
+    from rsv_testing import rewrite_fleet_as_records
+
+    from server.runs.review import frame_at
+
+    run = start_run(client, mode="batch", duration_s=4.0)
+    wait_status(client, run["id"], {"finished"})
+    path = client.app.state.manager.log_path(run["id"])
+    old = tmp_path / "records.mcap"
+    rewrite_fleet_as_records(path, old)
+    a, b = build_index(path), build_index(old)
+    assert a.ids == b.ids and np.array_equal(a.t, b.t)
+    for name in ("x", "y", "E", "h_en", "mode"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    fa, fb = frame_at(a, 2.26), frame_at(b, 2.26)
+    assert fa["vehicles"] == fb["vehicles"] and fa["vehicles"][0]["psi_b"] is not None
