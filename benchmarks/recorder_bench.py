@@ -1,4 +1,9 @@
-"""Cost of the MCAP run log: the paper preset with and without `McapRecorder`, and the log's size."""
+"""Cost of the MCAP run log: the paper preset with and without `McapRecorder`, and the log's size per simulated
+minute for the paper preset and for 200 boats (issue #11: <= 0.6 MB and <= 20 MB).
+
+The size is the marginal rate (bytes added per simulated minute between two run lengths), so the fixed part of
+a log (schemas, metadata, summary; ~60 kB) does not count against short runs.
+"""
 
 from __future__ import annotations
 
@@ -11,13 +16,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rsv_engine.presets import get_preset
+from rsv_engine.presets import get_preset, random_fleet
 from rsv_engine.recorder import McapRecorder
 from rsv_engine.simulation import Simulation
 
 __all__ = ["main", "measure"]
 
 TARGET_RATIO = 1.05  # issue #11: the recorder adds under 5% to the run time
+TARGET_MB_PER_MIN = {"paper": 0.6, "200 boats": 20.0}  # issue #11
 HOOKS = ("on_start", "on_step", "on_coverage", "on_event", "on_edit", "on_finish")
 
 
@@ -87,16 +93,32 @@ def measure(duration_s: float = 30.0, pairs: int = 10, seed: int = 0, engine: st
     }
 
 
+def log_rate(case: str, t1_s: float, t2_s: float) -> dict[str, Any]:
+    """MB per simulated minute added between a t1_s and a t2_s run of `case` ("paper" or "200 boats")."""
+    scenario = get_preset("paper") if case == "paper" else random_fleet(200, seed=1)
+    sizes = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for d in (t1_s, t2_s):
+            path = Path(tmp) / f"{d:g}.mcap"
+            Simulation(scenario.model_copy(update={"duration_s": d}), observers=[McapRecorder(path)]).run()
+            sizes.append(path.stat().st_size)
+    rate = (sizes[1] - sizes[0]) / 1e6 / ((t2_s - t1_s) / 60.0)
+    return {"case": case, "t_s": [t1_s, t2_s], "bytes": sizes, "mb_per_sim_minute": round(rate, 3),
+            "target": TARGET_MB_PER_MIN[case]}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run (default 30)")
     parser.add_argument("--pairs", type=int, default=10, help="pairs of runs without/with the recorder (default 10)")
     parser.add_argument("--engine", choices=("compiled", "numpy"), default="compiled", help="the control step")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
+    parser.add_argument("--no-size", action="store_true", help="skip the log-size runs (paper 60/240 s, 200 boats)")
     args = parser.parse_args()
     r = measure(args.duration, args.pairs, engine=args.engine)
+    sizes = [] if args.no_size else [log_rate("paper", 60.0, 240.0), log_rate("200 boats", 5.0, 15.0)]
     if args.json:
-        print(json.dumps(r, indent=2))
+        print(json.dumps({**r, "log_rates": sizes}, indent=2))
         return
     print(f"paper preset ({r['engine']} step), {r['duration_s']:g} s simulated, {r['pairs']} pairs of runs (CPU time)")
     print(f"  without recorder: median {statistics.median(r['cpu_s_off']):.3f} s")
@@ -110,7 +132,11 @@ def main() -> None:
         f"  ratio: {r['ratio']:.3f} (quartiles {lo:.3f} .. {hi:.3f}; target < {TARGET_RATIO}: {ok}); "
         f"within a run {r['ratio_in_run']:.3f}"
     )
-    print(f"  log: {r['log_bytes'] / 1e6:.2f} MB, {r['mb_per_sim_minute']:.3f} MB per simulated minute")
+    print(f"  log of one run: {r['log_bytes'] / 1e6:.2f} MB ({r['mb_per_sim_minute']:.3f} MB per simulated minute)")
+    for z in sizes:
+        ok = "OK" if z["mb_per_sim_minute"] <= z["target"] else "over target"
+        print(f"  log rate, {z['case']} ({z['t_s'][0]:g} -> {z['t_s'][1]:g} s simulated): "
+              f"{z['mb_per_sim_minute']:.3f} MB per simulated minute (target <= {z['target']:g}: {ok})")
 
 
 if __name__ == "__main__":

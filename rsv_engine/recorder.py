@@ -32,7 +32,7 @@ from rsv_engine.logfile import (
 )
 from rsv_engine.modes import Mode
 from rsv_engine.scenario import Scenario, scenario_json_schema
-from rsv_engine.simulation import SimObserverBase
+from rsv_engine.simulation import SimObserverBase, complete_fleet_columns
 
 try:  # msgspec (a dependency of viser) writes floats ~10x faster than json; same bytes semantics
     import msgspec
@@ -275,7 +275,7 @@ class McapRecorder(SimObserverBase):
         fleet_due = t * self.fleet_rate_hz >= self._next_fleet - 1e-6
         scene_due = t * self.scene_rate_hz >= self._next_scene - 1e-6
         if fleet_due or scene_due:
-            cols, modes = sim.fleet_columns()
+            cols, modes = sim.fleet_columns(derived=False)
             if fleet_due:
                 self._pending.append((_FLEET, t, cols, modes))
                 self._last_fleet_ns = t_ns(t)
@@ -324,7 +324,7 @@ class McapRecorder(SimObserverBase):
             self._open(sim)
         t = sim.t_s
         if t_ns(t) != self._last_fleet_ns:  # the final state, so a replay compares the very end too
-            cols, modes = sim.fleet_columns()
+            cols, modes = sim.fleet_columns(derived=False)
             self._pending.append((_FLEET, t, cols, modes))
             self._last_fleet_ns = t_ns(t)
         self._pending.append((_JSON, t, "/summary", summary))
@@ -419,7 +419,7 @@ class McapRecorder(SimObserverBase):
         )
         t0 = sim.t_s
         self._write("/scenario", t0, scenario_json)
-        cols, modes = sim.fleet_columns()
+        cols, modes = sim.fleet_columns(derived=False)
         self._pending.append((_FLEET, t0, cols, modes))
         self._last_fleet_ns = t_ns(t0)
         self._next_fleet = math.floor(t0 * self.fleet_rate_hz + 1e-6) + 1
@@ -472,7 +472,7 @@ class McapRecorder(SimObserverBase):
         """The /fleet messages of queued (kind, t, cols (24, N), modes (N,)) snapshots, columnar JSON."""
         if not items:
             return []
-        cols = np.stack([it[2] for it in items])  # (K, 24, N)
+        cols = complete_fleet_columns(np.stack([it[2] for it in items]))  # (K, 24, N)
         # np.round(a, d) is rint(a * 10**d) / 10**d; one product over the batch with each row's factor.
         cols = np.rint(cols * _FLEET_SCALE) / _FLEET_SCALE
         ids = self._ids

@@ -74,6 +74,17 @@ class _Pre(NamedTuple):
     h: FloatArray
 
 
+def complete_fleet_columns(cols: FloatArray) -> FloatArray:
+    """Fill rows psi_b (wrapped), psi, beta and U of `Simulation.fleet_columns(derived=False)` arrays
+    (..., 24, N) in place, from the raw psi_b, u and v rows (as `state()` computes them)."""
+    beta, U = course(cols[..., 5, :], cols[..., 6, :])
+    cols[..., 3, :] = wrap(cols[..., 2, :] + beta)
+    cols[..., 2, :] = wrap(cols[..., 2, :])
+    cols[..., 4, :] = beta
+    cols[..., 8, :] = U
+    return cols
+
+
 class SimulationError(RuntimeError):
     """The closed loop failed numerically (a non-finite state); the run cannot continue."""
 
@@ -394,22 +405,20 @@ class Simulation:
     _FLEET_Z_ROWS = np.array([X, Y, PSI_B, -1, -1, SURGE, SWAY, YAW_RATE, -1, ENERGY, -1, -1, -1, -1, -1, -1,
                               UC_HAT, RC_HAT, U_HAT, GU_HAT, R_HAT, GR_HAT])  # fmt: skip
 
-    def fleet_columns(self) -> tuple[FloatArray, npt.NDArray[np.int64]]:
-        """What `state()` holds for the log, in ~5 us instead of ~40: (24, N) rows FLEET_SCALARS then the
-        target's x and y, and the mode codes (N,). The recorder takes one per /fleet sample."""
+    def fleet_columns(self, *, derived: bool = True) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+        """What `state()` holds for the log, in a few us instead of ~40: (24, N) rows FLEET_SCALARS then the
+        target's x and y, and the mode codes (N,). With `derived=False` the rows psi_b, psi, beta and U are
+        left for `complete_fleet_columns` (the recorder completes a whole batch of samples at once)."""
         z = self._z
         out = np.empty((24, self.n))
         rows = self._FLEET_Z_ROWS
         take = rows >= 0
         out[:22][take] = z[rows[take]]
-        beta, U = course(z[SURGE], z[SWAY])
-        out[3] = wrap(z[PSI_B] + beta)
-        out[2] = wrap(out[2])
-        out[4] = beta
-        out[8] = U
         out[10], out[11] = self._h_en, self._h
         out[12], out[13], out[14], out[15] = self._tau_u, self._tau_r, self._U_c, self._r_c
         out[22:24] = self._target_now.T
+        if derived:
+            complete_fleet_columns(out)
         return out, self.modes.copy()
 
     def run(
