@@ -257,19 +257,28 @@ class SafetyFilter:
 
     # ----------------------------------------------------------------------------- rows (per step)
 
-    def rows(self, p: FloatArray, clearance: FloatArray, on_land: BoolArrayT) -> tuple[FloatArray, FloatArray]:
+    def rows(
+        self, p: FloatArray, clearance: FloatArray, on_land: BoolArrayT, idx: IntArrayT | None = None,
+    ) -> tuple[FloatArray, FloatArray]:
         """The planned land and collision rows at positions p: A (N, K_LAND + K_NEIGHBOURS, 2), b (N, ...)
-        with rows A . q <= b (unused rows: A = 0, b = +inf). on_land (N,) flips the land normals."""
-        n = len(p)
+        with rows A . q <= b (unused rows: A = 0, b = +inf). on_land (N,) flips the land normals.
+
+        With `idx` (M,) only the rows of those boats, (M, K, 2) and (M, K): the same elementwise arithmetic
+        on the selected rows (the compiled step asks for the few boats whose velocity may violate one).
+        """
+        if idx is not None:
+            seg, nb, pp, clearance, on_land = self._seg[idx], self._nb[idx], p[idx], clearance[idx], on_land[idx]
+        else:
+            seg, nb, pp = self._seg, self._nb, p
+        n = len(pp)
         A = np.zeros((n, K_LAND + K_NEIGHBOURS, 2))
         b = np.full((n, K_LAND + K_NEIGHBOURS), np.inf)
-        seg = self._seg
         if (seg >= 0).any():
             s = self.segments[np.clip(seg, 0, None)]  # (N, K, 2, 2)
             a0, ab = s[:, :, 0], s[:, :, 1] - s[:, :, 0]
-            t = np.clip(np.einsum("nkd,nkd->nk", p[:, None] - a0, ab) / np.maximum(
+            t = np.clip(np.einsum("nkd,nkd->nk", pp[:, None] - a0, ab) / np.maximum(
                 np.einsum("nkd,nkd->nk", ab, ab), 1e-300), 0.0, 1.0)
-            d = p[:, None] - (a0 + t[..., None] * ab)
+            d = pp[:, None] - (a0 + t[..., None] * ab)
             dist = np.hypot(d[..., 0], d[..., 1])
             sign = np.where(on_land, -1.0, 1.0)[:, None]
             normal = sign[..., None] * d / np.maximum(dist, 1e-12)[..., None]
@@ -277,9 +286,8 @@ class SafetyFilter:
             use = seg >= 0
             A[:, :K_LAND] = np.where(use[..., None], -normal, 0.0)
             b[:, :K_LAND] = np.where(use, self.alpha_land * h, np.inf)
-        nb = self._nb
         if (nb >= 0).any():
-            d = p[:, None] - p[np.clip(nb, 0, None)]  # (N, K, 2)
+            d = pp[:, None] - p[np.clip(nb, 0, None)]  # (N, K, 2)
             dist = np.hypot(d[..., 0], d[..., 1])
             u = d / np.maximum(dist, 1e-12)[..., None]
             use = nb >= 0
@@ -291,33 +299,40 @@ class SafetyFilter:
 
     def solve(
         self, q0: FloatArray, q_c: FloatArray, n_en: FloatArray, b_en: FloatArray, A: FloatArray, b: FloatArray,
+        idx: IntArrayT | None = None,
     ) -> tuple[FloatArray, list[SafetyAlert]]:
         """q* (N, 2): q0 (the closed-form energy projection of q_c) where it meets the extra rows, else the
-        boat's OSQP solution of min |q - q_c|^2 s.t. energy and extra rows (see the class docstring)."""
-        viol = np.einsum("nkd,nd->nk", A, q0) - b
-        need = np.flatnonzero((viol > 1e-9).any(axis=1))
+        boat's OSQP solution of min |q - q_c|^2 s.t. energy and extra rows (see the class docstring).
+
+        With `idx` (M,), A and b are `rows(..., idx=idx)` of those boats only (the others meet their rows);
+        the same boats, in the same order, get the same OSQP calls as with the whole fleet's rows.
+        """
+        rows_of = np.arange(len(q0)) if idx is None else np.asarray(idx)
+        viol = np.einsum("nkd,nd->nk", A, q0[rows_of] if idx is not None else q0) - b
+        need = np.flatnonzero((viol > 1e-9).any(axis=1))  # into A, b
         if need.size == 0:
             return q0, []
         q = q0.copy()
         alerts: list[SafetyAlert] = []
-        for i in need:
-            Ai = np.vstack([n_en[i][None, :], A[i]])  # (K, 2)
-            ui = np.concatenate([[b_en[i] if n_en[i] @ n_en[i] > 0 else np.inf], b[i]])
-            x = self._solve_one(int(i), Ai, ui, q_c[i])
+        for r in need:
+            i = int(rows_of[r])
+            Ai = np.vstack([n_en[i][None, :], A[r]])  # (K, 2)
+            ui = np.concatenate([[b_en[i] if n_en[i] @ n_en[i] > 0 else np.inf], b[r]])
+            x = self._solve_one(i, Ai, ui, q_c[i])
             if x is not None:
                 q[i] = x
                 continue
             kinds = tuple(sorted({_ROW_NAMES[ROW_LAND if k < K_LAND else ROW_COLLISION]
-                                  for k in np.flatnonzero(np.isfinite(b[i]))} | {"energy"}))
+                                  for k in np.flatnonzero(np.isfinite(b[r]))} | {"energy"}))
             safe = ui.copy()
             safe[0] = np.inf
-            x = self._solve_one(int(i), Ai, safe, np.zeros(2))
+            x = self._solve_one(i, Ai, safe, np.zeros(2))
             if x is not None:
                 q[i] = x
-                alerts.append(SafetyAlert(int(i), kinds, "safe_least_norm"))
+                alerts.append(SafetyAlert(i, kinds, "safe_least_norm"))
             else:
                 q[i] = 0.0
-                alerts.append(SafetyAlert(int(i), kinds, "stop"))
+                alerts.append(SafetyAlert(i, kinds, "stop"))
         return q, alerts
 
     def _solve_one(self, i: int, A: FloatArray, u: FloatArray, q_c: FloatArray) -> FloatArray | None:

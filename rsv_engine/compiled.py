@@ -53,12 +53,14 @@ except ImportError:  # pragma: no cover - numba is a dependency; the numpy path 
 DONE = 0  # k_max steps done; the next step's discrete part has not been checked
 NEED_PRE = 1  # stopped before a step whose discrete part Python must run
 NON_FINITE = 2  # the last attempted step produced a non-finite state (not committed; it is in work[1])
+NEED_QP = 3  # stopped inside a step: boats flagged in `cand` may violate a keep-in / keep-apart row (Python's QPs)
+CAND_MARGIN = 1e-10  # the kernel flags a row violated by more than 1e-9 - this; Python then decides exactly
 
 # Indices into the scalar parameter vector `prm`.
 (P_DT, P_KQ, P_DQ, P_RATE_MAX, P_MAX_SPEED, P_HOLD, P_KR, P_DR, P_RMAX, P_ALPHA, P_TRIG, P_FULL, P_EMIN, P_EMAX,
  P_RES, P_SLOPE, P_KDIS, P_KCHG, P_TAU_PC, P_TAU_D, P_FAC_PC, P_FAC_D, P_COV_TOL, P_ESO_SETTLE, P_HAS_LIMIT,
- P_COV_TOL_LOST, P_M_U, P_M_R) = range(28)
-N_PRM = 28
+ P_COV_TOL_LOST, P_M_U, P_M_R, P_ALPHA_LAND, P_ALPHA_COL, P_D_SAFE) = range(31)
+N_PRM = 31
 # Indices into `stats` (the invariant monitors the kernel updates).
 S_MIN_E, S_MAX_E, S_MIN_H, S_MIN_H_EN, S_ESO_SQ_U, S_ESO_SQ_R, S_ESO_MAX_U, S_ESO_MAX_R, S_ESO_COUNT = range(9)
 N_STATS = 9
@@ -71,6 +73,7 @@ _BLEND_START = 0.05  # vessel.BLEND_START_M_PER_S
 _BLEND_INV_WIDTH = 1.0 / 0.15  # 1 / vessel.BLEND_WIDTH_M_PER_S
 _FD_H = 1e-6  # directional difference of the ESO truth monitor (Simulation._monitor_eso)
 _TINY = float(np.finfo(float).tiny)  # guidance.saturate_norm's denominator floor for a zero limit
+_NO_SEGMENTS = np.zeros((1, 2, 2))  # a (never read) stand-in for "no coast segments"
 
 
 def _njit(fn: Any) -> Any:
@@ -219,6 +222,9 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     law_val: FloatArray, exps: FloatArray, inv_mass2: FloatArray,
     inv_mass3: FloatArray, limit: FloatArray, vessel: FloatArray, stats: FloatArray, pre_e_dot: FloatArray,
     pre_h_en: FloatArray, pre_h: FloatArray, pre_n: FloatArray,
+    rows_on: bool, qstar_given: bool, seg: npt.NDArray[np.int64], nb: npt.NDArray[np.int64], segments: FloatArray,
+    keep_clear: FloatArray, on_land: npt.NDArray[np.bool_], qs: FloatArray, qc: FloatArray,
+    cand: npt.NDArray[np.bool_], hold: FloatArray, hold_n: FloatArray,
 ) -> tuple[int, int]:
     """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
 
@@ -227,6 +233,16 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     states (pc_xi (N, 2), pc_rate (N, 2), beta_xi, psic_xi, psi_c (N,)) and `stats` are updated in place.
     The first step's discrete part is skipped when `pre_done` (Python ran it); that step then uses Python's
     E', h_en, h and grad eps (pre_* (N,), pre_n (N, 2)), evaluated before the discrete part moved any anchor.
+
+    Keep-in / keep-apart rows (`rows_on`: SafetyFilter planned some this interval; seg (N, K_LAND) and nb (N,
+    K_NEIGHBOURS) its plan, -1 unused, segments (S, 2, 2), keep_clear (N,), on_land (N,)): as in
+    Simulation._continuous_phase the energy bound is capped (b_cap) and q0 = the closed-form projection under
+    it; each boat's planned rows are evaluated at p and a boat whose q0 may violate one is flagged in cand (N,).
+    If any is, the kernel returns NEED_QP *inside* that step (after the centroid filter's update, before
+    anything q*-dependent), with q_c in qc (N, 2), q0 in qs (N, 2), b_cap in hold[3] and the step's E', h_en,
+    h in hold[0:3], grad eps in hold_n (N, 2). Python solves those boats' QPs exactly as the numpy step does
+    (SafetyFilter.solve) and calls again with `qstar_given` (q* in qs), pre_done and pre_* = hold: the step
+    then continues from its q*. [deviation] The numpy step evaluates every boat's rows; here only planned ones.
     """
     n = z.shape[1]
     dt = prm[P_DT]
@@ -322,34 +338,95 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             if now_covered != covered:
                 return k, NEED_PRE
         # --- guidance (4), QP (5), saturation, yaw guidance (6)
+        if not (k == 0 and qstar_given):  # (else: q* of this step from Python's QPs, the filter already run)
+            flagged = False
+            for i in range(n):
+                # centroid feed-forward: DirtyDerivative.update then saturate_norm
+                dxc = targets[i, 0] - pc_xi[i, 0]
+                dyc = targets[i, 1] - pc_xi[i, 1]
+                rx = dxc / prm[P_TAU_PC]
+                ry = dyc / prm[P_TAU_PC]
+                pc_rate[i, 0] = rx
+                pc_rate[i, 1] = ry
+                pc_xi[i, 0] = pc_xi[i, 0] + dxc * prm[P_FAC_PC]
+                pc_xi[i, 1] = pc_xi[i, 1] + dyc * prm[P_FAC_PC]
+                lim = prm[P_RATE_MAX]
+                f = lim / _nmax(math.hypot(rx, ry), lim if lim > 0 else _TINY)  # limit 0: exact zeros
+                ffx = rx * f
+                ffy = ry * f
+                ex = z[0, i] - goal[i, 0]
+                ey = z[1, i] - goal[i, 1]
+                scale = prm[P_KQ] / math.sqrt(ex * ex + ey * ey + prm[P_DQ] * prm[P_DQ])
+                act = 1.0 if active[i] and direct[i] else 0.0
+                qx = -scale * ex + ffx * act
+                qy = -scale * ey + ffy * act
+                qc[i, 0] = qx
+                qc[i, 1] = qy
+                # project_single_constraint
+                nn = n0[i] * n0[i] + n1[i] * n1[i]
+                b_en = e_dot[i] + prm[P_ALPHA] * h_en[i]
+                viol = (n0[i] * qx + n1[i] * qy) - b_en
+                lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
+                q0[i, 0] = qx - lam * n0[i]
+                q0[i, 1] = qy - lam * n1[i]
+                if not rows_on:
+                    qs[i, 0] = q0[i, 0]
+                    qs[i, 1] = q0[i, 1]
+                    continue
+                # the capped energy row of the extra-constraint step, its projection and the planned rows
+                b_cap = _nmax(b_en, -math.hypot(n0[i], n1[i]) * prm[P_MAX_SPEED])
+                viol = (n0[i] * qx + n1[i] * qy) - b_cap
+                lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
+                qx = qx - lam * n0[i]
+                qy = qy - lam * n1[i]
+                qs[i, 0] = qx
+                qs[i, 1] = qy
+                hold[3, i] = b_cap
+                c_i = False
+                px = z[0, i]
+                py = z[1, i]
+                sign = -1.0 if on_land[i] else 1.0
+                for kk in range(seg.shape[1]):
+                    sg = seg[i, kk]
+                    if sg < 0:
+                        continue
+                    a0x = segments[sg, 0, 0]
+                    a0y = segments[sg, 0, 1]
+                    abx = segments[sg, 1, 0] - a0x
+                    aby = segments[sg, 1, 1] - a0y
+                    tt = ((px - a0x) * abx + (py - a0y) * aby) / _nmax(abx * abx + aby * aby, 1e-300)
+                    tt = _nmin(_nmax(tt, 0.0), 1.0)
+                    ddx = px - (a0x + tt * abx)
+                    ddy = py - (a0y + tt * aby)
+                    dist = math.hypot(ddx, ddy)
+                    m = _nmax(dist, 1e-12)
+                    bb = prm[P_ALPHA_LAND] * (sign * dist - keep_clear[i])
+                    if (-(sign * ddx / m) * qx + -(sign * ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
+                        c_i = True
+                for kk in range(nb.shape[1]):
+                    j = nb[i, kk]
+                    if j < 0:
+                        continue
+                    ddx = px - z[0, j]
+                    ddy = py - z[1, j]
+                    dist = math.hypot(ddx, ddy)
+                    m = _nmax(dist, 1e-12)
+                    bb = 0.5 * prm[P_ALPHA_COL] * (dist - prm[P_D_SAFE])
+                    if (-(ddx / m) * qx + -(ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
+                        c_i = True
+                cand[i] = c_i
+                flagged = flagged or c_i
+            if flagged:
+                for i in range(n):
+                    hold[0, i] = e_dot[i]
+                    hold[1, i] = h_en[i]
+                    hold[2, i] = h[i]
+                    hold_n[i, 0] = n0[i]
+                    hold_n[i, 1] = n1[i]
+                return k, NEED_QP
         for i in range(n):
-            # centroid feed-forward: DirtyDerivative.update then saturate_norm
-            dxc = targets[i, 0] - pc_xi[i, 0]
-            dyc = targets[i, 1] - pc_xi[i, 1]
-            rx = dxc / prm[P_TAU_PC]
-            ry = dyc / prm[P_TAU_PC]
-            pc_rate[i, 0] = rx
-            pc_rate[i, 1] = ry
-            pc_xi[i, 0] = pc_xi[i, 0] + dxc * prm[P_FAC_PC]
-            pc_xi[i, 1] = pc_xi[i, 1] + dyc * prm[P_FAC_PC]
-            lim = prm[P_RATE_MAX]
-            f = lim / _nmax(math.hypot(rx, ry), lim if lim > 0 else _TINY)  # limit 0: exact zeros
-            ffx = rx * f
-            ffy = ry * f
-            ex = z[0, i] - goal[i, 0]
-            ey = z[1, i] - goal[i, 1]
-            scale = prm[P_KQ] / math.sqrt(ex * ex + ey * ey + prm[P_DQ] * prm[P_DQ])
-            act = 1.0 if active[i] and direct[i] else 0.0
-            qx = -scale * ex + ffx * act
-            qy = -scale * ey + ffy * act
-            # project_single_constraint
-            nn = n0[i] * n0[i] + n1[i] * n1[i]
-            viol = (n0[i] * qx + n1[i] * qy) - (e_dot[i] + prm[P_ALPHA] * h_en[i])
-            lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
-            qx = qx - lam * n0[i]
-            qy = qy - lam * n1[i]
-            q0[i, 0] = qx
-            q0[i, 1] = qy
+            qx = qs[i, 0]
+            qy = qs[i, 1]
             lim = prm[P_MAX_SPEED]
             f = lim / _nmax(math.hypot(qx, qy), lim if lim > 0 else _TINY)
             qx = qx * f
@@ -588,6 +665,8 @@ class CompiledStep:
 
         prm[P_ESO_SETTLE] = ESO_SETTLE_S
         prm[P_M_U], prm[P_M_R] = vp.m_u, vp.m_r
+        saf = sim.safety  # rebuilt with the stepper by every edit (Simulation._configure)
+        prm[P_ALPHA_LAND], prm[P_ALPHA_COL], prm[P_D_SAFE] = saf.alpha_land, saf.alpha_col, saf.d_safe
         limit = k["limit"]
         prm[P_HAS_LIMIT] = 0.0 if limit is None else 1.0
         self.prm = prm
@@ -615,13 +694,23 @@ class CompiledStep:
         self.work = np.empty((6, 15, sim.n))
         self.out = np.zeros((6, sim.n))
         self.q0 = np.zeros((sim.n, 2))
+        # The keep-in / keep-apart hand-over (NEED_QP): q0 / q* (N, 2), q_c (N, 2), flagged boats (N,), the
+        # step's E', h_en, h, b_cap (4, N) and grad eps (N, 2).
+        self.qs = np.zeros((sim.n, 2))
+        self.qc = np.zeros((sim.n, 2))
+        self.cand = np.zeros(sim.n, dtype=bool)
+        self.hold = np.zeros((4, sim.n))
+        self.hold_n = np.zeros((sim.n, 2))
         self.zeros = np.zeros(sim.n)
         self.stats = np.zeros(N_STATS)
 
-    def call(self, sim: Simulation, *, k_max: int, pre: Any = None) -> tuple[int, int]:
+    def call(self, sim: Simulation, *, k_max: int, pre: Any = None, rows_on: bool = False,
+             qstar_given: bool = False) -> tuple[int, int]:
         """Run the kernel on `sim`'s state (read and written in place); returns (steps done, code).
 
-        `pre` is the first step's discrete part as Python ran it (`Simulation._Pre`), or None.
+        `pre` is the first step's discrete part as Python ran it (`Simulation._Pre`), or None; `rows_on`: the
+        SafetyFilter's planned rows apply; `qstar_given`: continue the step NEED_QP stopped in, with q* in `qs`
+        (pre is then ignored: that step's discrete part is in `hold`).
         """
         c = np.ascontiguousarray
         pc, bf, pf = sim._pc_filter, sim._beta_filter, sim._psic_filter
@@ -636,13 +725,19 @@ class CompiledStep:
         st[S_ESO_COUNT] = sim._eso_count
         from rsv_engine.simulation import MONITOR_EVERY_STEPS
 
-        if pre is None:
+        saf = sim.safety
+        segs = saf.segments if saf.segments.shape[0] else _NO_SEGMENTS
+        segs = c(segs, dtype=float)
+        if qstar_given:
+            e_dot, h_en, h, n_grad = self.hold[0], self.hold[1], self.hold[2], self.hold_n
+        elif pre is None:
             e_dot = h_en = h = self.zeros
             n_grad = self.q0
         else:
             e_dot, h_en, h, n_grad = c(pre.e_dot, dtype=float), c(pre.h_en), c(pre.h), c(pre.n_grad, dtype=float)
         done, code = advance(
-            sim.step_index, k_max, pre is not None, sim._cvt_every, MONITOR_EVERY_STEPS, sim._covered, self.prm, sim._z,
+            sim.step_index, k_max, pre is not None or qstar_given, sim._cvt_every, MONITOR_EVERY_STEPS, sim._covered,
+            self.prm, sim._z,
             self.work, sim.modes, sim.active, c(sim._direct), c(sim.docks.may_charge()), sim._alerted,
             c(sim._targets), c(sim._goal), self.q0,
             c(sim._eps_anchor),
@@ -650,6 +745,8 @@ class CompiledStep:
             sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan,
             self.law_nnz, self.law_col, self.law_val,
             self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,
+            rows_on, qstar_given, saf._seg, saf._nb, segs, c(sim._keep_clear, dtype=float), c(sim._on_land), self.qs,
+            self.qc, self.cand, self.hold, self.hold_n,
         )
         inv["min_energy_mv"], inv["max_energy_mv"] = float(st[S_MIN_E]), float(st[S_MAX_E])
         inv["min_h_mv"], inv["min_h_en_mv"] = float(st[S_MIN_H]), float(st[S_MIN_H_EN])

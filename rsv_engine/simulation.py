@@ -247,13 +247,15 @@ class Simulation:
         # Per-interval guidance inputs, refreshed at each CVT update / mode change (10 Hz) [reading]: the point
         # steered to, the anchor and offset of the energy reserve eps(p) = E_res + K_dis / v_ret max(|p - anchor|
         # + offset - d_ch, 0), and whether any vehicle may need a constraint beyond the energy one this interval
-        # (the compiled step then defers to the numpy step); see _refresh_guidance. Convex water: anchor =
-        # station, offset = 0, no extra constraint (the paper's step).
+        # (the compiled step then hands the boats whose velocity violates one to SafetyFilter's QPs, or, for
+        # a dock queue, defers to the numpy step); see _refresh_guidance. Convex water: anchor = station,
+        # offset = 0, no extra constraint (the paper's step).
         self._goal = p0.copy()
         self._direct = np.ones(n, dtype=bool)
         self._eps_anchor = self._station.copy()
         self._eps_offset_m = np.zeros(n)
         self._extra_constraints_near = False
+        self._dock_fallback = False  # a dock queue / full dock within reach: the compiled engine takes numpy steps
         self._clear_until = -np.inf  # sim time before which the constraint plan needs no refresh
         self._q0 = np.zeros((n, 2))
         self._keep_clear = np.full(n, scenario.clearance_m)
@@ -628,7 +630,7 @@ class Simulation:
         return due
 
     def _compiled_steps(self, stepper: Any, k_max: int) -> int:
-        from rsv_engine.compiled import NEED_PRE, NON_FINITE, O_H, O_H_EN, O_RC, O_TAU_R, O_TAU_U, O_UC
+        from rsv_engine.compiled import NEED_PRE, NEED_QP, NON_FINITE, O_H, O_H_EN, O_RC, O_TAU_R, O_TAU_U, O_UC
 
         k_max = min(k_max, self._observers_due_in())
         if self._scheduled:
@@ -640,30 +642,55 @@ class Simulation:
             if self._need_pre:
                 pre = self._discrete_phase()
                 self._need_pre = False
-            if self._extra_constraints_near:
-                # Land, another boat or a dock queue within reach this interval: the numpy step (its QPs).
+            if self._dock_fallback:
+                # Still numpy: a boat queued at a dock or near a full one (zero reserve while queued, charging
+                # masked), for the whole guidance interval.
                 self._continuous_phase(pre if pre is not None else self._discrete_phase())
                 self._need_pre = True
                 return 1
             if pre is not None and np.any((pre.h < -1.0) & ~self._alerted):
                 k_max = 1  # the alert is raised after exactly this step, as in the numpy path
-            done, code = stepper.call(self, k_max=k_max, pre=pre)
+            done, code = stepper.call(self, k_max=k_max, pre=pre, rows_on=self._extra_constraints_near)
             if done > 0 or code != NEED_PRE:
                 break
             self._need_pre = True
-        self.step_index += done
-        out = stepper.out
-        if done > 0:
-            self._h_en, self._h, self._U_c, self._r_c = out[O_H_EN], out[O_H], out[O_UC], out[O_RC]
-            self._tau_u, self._tau_r = out[O_TAU_U], out[O_TAU_R]
-            self._q0 = stepper.q0
+        total = 0
+        given = False  # the call's first step was a NEED_QP step continued with Python's q*
+        while True:
+            self.step_index += done
+            total += done
+            out = stepper.out
+            if done > 0:
+                self._h_en, self._h, self._U_c, self._r_c = out[O_H_EN], out[O_H], out[O_UC], out[O_RC]
+                self._tau_u, self._tau_r = out[O_TAU_U], out[O_TAU_R]
+                self._q0 = stepper.q0
+                if self._extra_constraints_near and done > int(given):
+                    self._safety_alerted = set()  # (the numpy step's _safety_alerts([]) on a step without QPs)
+            if code != NEED_QP:
+                break
+            # Inside step `step_index`: the flagged boats' QPs, as the numpy step solves them, then the rest.
+            self._compiled_qp(stepper)
+            done, code = stepper.call(self, k_max=k_max - total, rows_on=True, qstar_given=True)
+            given = True
         if code == NON_FINITE:
             self._fail_non_finite(stepper.work[1], out[O_TAU_U:O_TAU_R + 1])
         self._need_pre = code == NEED_PRE
-        if pre is not None and done > 0 and float(pre.h.min()) < -1.0:
+        if pre is not None and total > 0 and float(pre.h.min()) < -1.0:
             self._alert_negative_margin(pre.h)
-        return done
+        return total
 
+    def _compiled_qp(self, stepper: Any) -> None:
+        """The keep-in / keep-apart QPs of the step the kernel stopped in (NEED_QP): the rows of the boats it
+        flagged, evaluated here with SafetyFilter.rows, and SafetyFilter.solve on them: the same boats get the
+        same OSQP calls on the same inputs as in _continuous_phase (its viol > 1e-9 test decides; the kernel's
+        flags are a superset). q* goes back into stepper.qs."""
+        idx = np.flatnonzero(stepper.cand)
+        p = self._z[[X, Y]].T  # the step's start (the kernel has not committed it)
+        A, b_rows = self.safety.rows(p, self._keep_clear, self._on_land, idx=idx)
+        q_star, alerts = self.safety.solve(stepper.qs, stepper.qc, stepper.hold_n, stepper.hold[3], A, b_rows, idx=idx)
+        self._safety_alerts(alerts)
+        if q_star is not stepper.qs:
+            stepper.qs[:] = q_star
 
     def _rates(
         self, z: FloatArray, tw: FloatArray, cmd: FloatArray, e_dot: FloatArray
@@ -830,7 +857,8 @@ class Simulation:
         """
         sc = self.scenario
         if self.t_s < self._clear_until:
-            self._extra_constraints_near = False  # nothing can come within reach before then (see below)
+            # nothing can come within reach before then (see below)
+            self._extra_constraints_near = self._dock_fallback = False
             return
         U = np.hypot(self._z[SURGE], self._z[SWAY])
         interval = self._cvt_every * self.dt_s
@@ -858,7 +886,8 @@ class Simulation:
         # A boat that may reach the disk of its dock while the dock is full (it would not charge there): the
         # numpy step, which masks the charging with docks.may_charge().
         at_full_dock = ~self.docks.may_charge() & (rownorm(p - self._station) < self._radius + reach + 0.5)
-        self._extra_constraints_near = bool(near or self.docks.queued.any() or at_full_dock.any())
+        self._dock_fallback = bool(self.docks.queued.any() or at_full_dock.any())
+        self._extra_constraints_near = bool(near or self._dock_fallback)
         if not self._extra_constraints_near:
             self._clear_until = self.t_s + self._clear_horizon(p, line_d, interval)
 

@@ -6,8 +6,10 @@ fixed-time differentiator's |e|^(1 - 2/k3) = |e|^0.2 amplifies last-bit differen
 the two paths drift apart at the 1e-6 m level in a minute (both equally right). With the same elementary
 functions the kernel repeats the reference operation by operation.
 
-Spans: 60 s for N = 1, 6 (the paper preset) and 50; 20 s for N = 200 and 30 s for the harbour preset (to keep
-the suite's time modest).
+Spans: 60 s for N = 1, 6 (the paper preset), 50 and a crowded fleet of 40 in an 80 m square (keep-apart and
+keep-in rows planned most of the time, boats' QPs and their alerts, the kernel stopping inside steps for them);
+20 s for N = 200 and 30 s for the harbour preset (coasts and islands, dock queues: intervals with a queue are
+the numpy step's) to keep the suite's time modest.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ def _scenario(case: str):
         sc = sc.model_validate(sc.model_dump())
     else:
         n = int(kind[1:])
-        sc = random_fleet(n, seed=3, mixture="mix" in opts)
+        sc = random_fleet(n, seed=3, mixture="mix" in opts, size_m=80.0 if "crowd" in opts else 1000.0)
         if n == 1:
             # below its reserve far from home: an alert at once, the |q*| saturation on the way home
             v = sc.vehicles[0].model_copy(update={"energy_mv": 3300.0})
@@ -91,6 +93,7 @@ def run_case(case: str, duration_s: float) -> dict:
             "edits": [r["step"] for r in sim.edits],
             "steps": sim.step_index,
             "min_h_mv": summary["invariants"]["min_h_mv"],
+            "qp_solves": sim.safety.qp_solves,
             "modes": summary["final"]["modes"],
         }
     return out
@@ -116,6 +119,7 @@ CASES = [
     ("n1:edit", 60.0),
     ("n6:sat,mix,edit", 60.0),
     ("n50:edit", 60.0),
+    ("n40:crowd", 60.0),
     ("n200:sat", 20.0),
     ("harbour:", 30.0),
 ]
@@ -135,6 +139,9 @@ def test_compiled_step_reproduces_the_numpy_reference(case, duration_s):
     if case.startswith("paper:edit"):  # the case really exercises the mode cycle and the edits
         assert {e[3] for e in ref["events"] if e[1] == "mode"} >= {"RETURN", "CHARGE", "LEAVE", "COVER"}
         assert len(ref["edits"]) == 2
+    assert got["qp_solves"] == ref["qp_solves"]
+    if "crowd" in case:  # boats' own QPs, their alerts, while the compiled step runs
+        assert ref["qp_solves"] > 20 and any(e[1] == "alert" for e in ref["events"])
     if case.startswith("n1"):
         assert any(e[1] == "alert" for e in ref["events"])
 
