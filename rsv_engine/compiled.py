@@ -7,7 +7,10 @@ the hidden plant with its disturbances, the battery, RK4) and returns *before* a
 discrete happens: a CVT update, a 10 Hz monitor step, a mode change, a coverage change, a new alert. Python
 then runs that step's discrete part with the readable numpy modules (`Simulation._discrete_phase`) and calls
 the kernel again with `pre_done=True`. The numpy path in `simulation.py` is the reference: the kernel mirrors
-its arithmetic operation by operation (tests/rsv_engine/test_compiled.py holds them within 1e-9 m).
+its arithmetic operation by operation (tests/rsv_engine/test_compiled.py holds them within 1e-9 m). The sig()
+powers, most of the kernel's cost, are numpy's own float64 power loop called from the kernel (`_power_loop`):
+bit for bit numpy's, SIMD or not; the other elementary functions are the C library's (numpy's SIMD atan2 and
+hypot differ from them in the last bit, hence the oracle's NPY_DISABLE_CPU_FEATURES).
 
 Compilation is cached on disk (`cache=True`, in `__pycache__` next to this file or under NUMBA_CACHE_DIR);
 `warm_up()` fills it, `start_background_warm_up()` does so in a thread while a server starts, and
@@ -16,6 +19,7 @@ Compilation is cached on disk (`cache=True`, in `__pycache__` next to this file 
 
 from __future__ import annotations
 
+import ctypes
 import math
 import os
 import threading
@@ -46,6 +50,8 @@ FloatArray = npt.NDArray[np.float64]
 
 try:
     import numba
+    from llvmlite import ir as _ir
+    from numba.extending import intrinsic as _intrinsic
 except ImportError:  # pragma: no cover - numba is a dependency; the numpy path still works without it
     numba = None
 
@@ -74,6 +80,33 @@ _BLEND_INV_WIDTH = 1.0 / 0.15  # 1 / vessel.BLEND_WIDTH_M_PER_S
 _FD_H = 1e-6  # directional difference of the ESO truth monitor (Simulation._monitor_eso)
 _TINY = float(np.finfo(float).tiny)  # guidance.saturate_norm's denominator floor for a zero limit
 _NO_SEGMENTS = np.zeros((1, 2, 2))  # a (never read) stand-in for "no coast segments"
+
+
+def _power_loop() -> tuple[npt.NDArray[np.uint64], Any]:
+    """numpy's float64 power loop as (function, context, auxdata) addresses (uint64 (3,)), and the capsule
+    that owns them (kept alive here), via the experimental ufunc._get_strided_loop API that numpy provides
+    for numba-like callers. With it the kernel's |e|^a are bit for bit the numpy step's, whichever of
+    numpy's SIMD or scalar loops this CPU dispatches to (the pow terms dominate the kernel; numpy's SIMD
+    pow is ~3x faster than the C library's). Zeros when unavailable: the kernel then calls libm's pow."""
+    none = np.zeros(3, dtype=np.uint64)
+    try:
+        f8 = np.dtype(np.float64)
+        _, info = np.power._resolve_dtypes_and_context((f8, f8, f8))
+        np.power._get_strided_loop(info)
+        get = ctypes.pythonapi.PyCapsule_GetPointer
+        get.restype, get.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
+        ptr = get(info, b"numpy_1.24_ufunc_call_info")
+        # struct {loop *func; context *context; NpyAuxData *auxdata; npy_bool requires_pyapi; ...}
+        fields = (ctypes.c_void_p * 3).from_address(ptr)
+        requires_pyapi = ctypes.c_bool.from_address(ptr + 3 * ctypes.sizeof(ctypes.c_void_p)).value
+        if not fields[0] or requires_pyapi:
+            return none, None
+        return np.array([fields[0], fields[1] or 0, fields[2] or 0], dtype=np.uint64), info
+    except (AttributeError, TypeError, ValueError, OSError):  # pragma: no cover - numpy without the API
+        return none, None
+
+
+_POWER_LOOP, _POWER_LOOP_OWNER = _power_loop()
 
 
 def _njit(fn: Any) -> Any:
@@ -117,39 +150,106 @@ def _sig(x: float, a: float) -> float:
     return math.copysign(abs(x) ** a, x)
 
 
+if numba is not None:
+
+    @_intrinsic
+    def _call_strided_loop(typingctx: Any, fn: Any, ctx: Any, data: Any, dims: Any, strides: Any,
+                           aux: Any) -> Any:
+        """Call numpy's strided loop `fn` (an address) as int fn(context, data, dimensions, strides, auxdata)."""
+        sig = numba.types.int32(fn, ctx, data, dims, strides, aux)
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            i8p = _ir.IntType(8).as_pointer()
+            fnty = _ir.FunctionType(_ir.IntType(32), [i8p] * 5)
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            return builder.call(f, [builder.inttoptr(a, i8p) for a in args[1:]])
+
+        return sig, codegen
+else:  # pragma: no cover
+    def _call_strided_loop(*args: Any) -> int:
+        raise RuntimeError("numba is not installed")
+
+
+@_njit
+def _abs_pow(ebuf: FloatArray, exps: FloatArray, pbuf: FloatArray, pw: npt.NDArray[np.uint64],
+             call: npt.NDArray[np.int64]) -> None:
+    """pbuf[k] = |e_src(k)| ** exps[k] (9, 2, N), as sig() computes it: numpy's float64 power loop on the
+    same values (so the same function, SIMD or not, as in the numpy step), or the C library's pow when that
+    loop could not be obtained (pw[0] = 0; identical to numpy only with its SIMD dispatch off)."""
+    n2 = pbuf.shape[1] * pbuf.shape[2]
+    if pw[0] == 0:
+        for k in range(9):
+            src = 0 if k < 5 else (1 if k < 7 else 2)
+            for c in range(2):
+                for i in range(pbuf.shape[2]):
+                    pbuf[k, c, i] = ebuf[1, src, c, i] ** exps[k]
+        return
+    # call = [data pointers (3), dimension (1), strides (3)], one call per exponent over both channels
+    call[3] = n2
+    call[4] = 8
+    call[5] = 0
+    call[6] = 8
+    base = call.ctypes.data
+    for k in range(9):
+        src = 0 if k < 5 else (1 if k < 7 else 2)
+        call[0] = ebuf[1, src].ctypes.data
+        call[1] = exps[k:].ctypes.data
+        call[2] = pbuf[k].ctypes.data
+        _call_strided_loop(pw[0], pw[1], base, base + 24, base + 32, pw[2])
+
+
 @_njit
 def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArray, r_c: FloatArray,
            e_dot: FloatArray, law_nnz: npt.NDArray[np.int64], law_col: npt.NDArray[np.int64], law_val: FloatArray,
            exps: FloatArray, inv_mass2: FloatArray, inv_mass3: FloatArray,
            limit: FloatArray, has_limit: bool, cor: FloatArray, lin: FloatArray, quad: FloatArray,
-           cub: FloatArray, tau_out: FloatArray) -> None:
-    """dz/dt of stage state z[zi] into dz (15, N), like Simulation._rates; tau into tau_out (2, N)."""
+           cub: FloatArray, tau_out: FloatArray, U_in: FloatArray, use_U_in: bool, ebuf: FloatArray,
+           pbuf: FloatArray, pw: npt.NDArray[np.uint64], call: npt.NDArray[np.int64]) -> None:
+    """dz/dt of stage state z[zi] into dz (15, N), like Simulation._rates; tau into tau_out (2, N).
+
+    U_in (N,): the total speed of z[zi] when `use_U_in` (the step's discrete part computed it from the same
+    state). [deviation] The sig() terms are evaluated in two passes over the boats: the errors first, into
+    ebuf (2, 3, 2, N) (signed, |.|; ESO, tracking, TD errors x 2 channels), then |e|^a for all boats at once
+    into pbuf (9, 2, N) with numpy's own power loop (`pw`, see `_power_loop`), then the laws.
+    """
     n = dz.shape[1]
     s = np.empty(22)
     o = np.empty(10)
     for i in range(n):
+        if use_U_in:
+            U = U_in[i]
+        else:
+            _, U = _course(z[zi, 3, i], z[zi, 4, i])
+        meas0 = U
+        meas1 = z[zi, 5, i]
+        # err rows (9, 2): ESO error x 5 exponents, tracking error x 2, TD error x 2 (three distinct errors)
+        e0 = z[zi, 11, i] - meas0
+        e1 = z[zi, 12, i] - meas1
+        ebuf[0, 0, 0, i] = e0
+        ebuf[0, 0, 1, i] = e1
+        ebuf[1, 0, 0, i] = abs(e0)
+        ebuf[1, 0, 1, i] = abs(e1)
+        e0 = meas0 - z[zi, 7, i]
+        e1 = meas1 - z[zi, 8, i]
+        ebuf[0, 1, 0, i] = e0
+        ebuf[0, 1, 1, i] = e1
+        ebuf[1, 1, 0, i] = abs(e0)
+        ebuf[1, 1, 1, i] = abs(e1)
+        e0 = z[zi, 7, i] - u_c[i]
+        e1 = z[zi, 8, i] - r_c[i]
+        ebuf[0, 2, 0, i] = e0
+        ebuf[0, 2, 1, i] = e1
+        ebuf[1, 2, 0, i] = abs(e0)
+        ebuf[1, 2, 1, i] = abs(e1)
+    _abs_pow(ebuf, exps, pbuf, pw, call)
+    for i in range(n):
         u = z[zi, 3, i]
         v = z[zi, 4, i]
         r = z[zi, 5, i]
-        _, U = _course(u, v)
-        meas0 = U
-        meas1 = r
-        # err rows (9, 2): ESO error x 5 exponents, tracking error x 2, TD error x 2; s = sig(err, exps)
-        e_eso0 = z[zi, 11, i] - meas0
-        e_eso1 = z[zi, 12, i] - meas1
-        e_trk0 = meas0 - z[zi, 7, i]
-        e_trk1 = meas1 - z[zi, 8, i]
-        e_td0 = z[zi, 7, i] - u_c[i]
-        e_td1 = z[zi, 8, i] - r_c[i]
-        for k in range(5):
-            s[2 * k] = _sig(e_eso0, exps[k])
-            s[2 * k + 1] = _sig(e_eso1, exps[k])
-        for k in range(5, 7):
-            s[2 * k] = _sig(e_trk0, exps[k])
-            s[2 * k + 1] = _sig(e_trk1, exps[k])
-        for k in range(7, 9):
-            s[2 * k] = _sig(e_td0, exps[k])
-            s[2 * k + 1] = _sig(e_td1, exps[k])
+        for k in range(9):
+            src = 0 if k < 5 else (1 if k < 7 else 2)
+            s[2 * k] = math.copysign(pbuf[k, 0, i], ebuf[0, src, 0, i])
+            s[2 * k + 1] = math.copysign(pbuf[k, 1, i], ebuf[0, src, 1, i])
         s[18] = z[zi, 13, i]
         s[19] = z[zi, 14, i]
         s[20] = z[zi, 9, i]
@@ -224,7 +324,7 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     pre_h_en: FloatArray, pre_h: FloatArray, pre_n: FloatArray,
     rows_on: bool, qstar_given: bool, seg: npt.NDArray[np.int64], nb: npt.NDArray[np.int64], segments: FloatArray,
     keep_clear: FloatArray, on_land: npt.NDArray[np.bool_], qs: FloatArray, qc: FloatArray,
-    cand: npt.NDArray[np.bool_], hold: FloatArray, hold_n: FloatArray,
+    cand: npt.NDArray[np.bool_], hold: FloatArray, hold_n: FloatArray, pw: npt.NDArray[np.uint64],
 ) -> tuple[int, int]:
     """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
 
@@ -269,6 +369,10 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     inside = np.empty(n, dtype=np.bool_)
     u_c = np.empty(n)
     r_c = np.empty(n)
+    U_now = np.empty(n)  # total speed at the step's start (its discrete part and RK stage 1)
+    ebuf = np.empty((2, 3, 2, n))
+    pbuf = np.empty((9, 2, n))
+    callbuf = np.empty(7, dtype=np.int64)
     all_active = True
     for i in range(n):
         if not active[i]:
@@ -283,7 +387,7 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             px = z[0, i]
             py = z[1, i]
             energy = z[6, i]
-            b, _ = _course(z[3, i], z[4, i])
+            b, U_now[i] = _course(z[3, i], z[4, i])
             beta[i] = b
             psi[i] = z[2, i] + b
             dx = px - station[i, 0]
@@ -451,24 +555,24 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
         _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         zs[0, :, :] = z
         _rates(zs, 0, k1, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau)
+               limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, callbuf)
         _disturbance(t + t_offs1, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + h2 * k1[j, i]
         _rates(zs, 1, k2, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1)
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + h2 * k2[j, i]
         _rates(zs, 1, k3, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1)
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf)
         _disturbance(t + dt, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + dt * k3[j, i]
         _rates(zs, 1, k4, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1)
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf)
         w6 = dt / 6.0
         finite = True
         for j in range(15):
@@ -746,7 +850,7 @@ class CompiledStep:
             self.law_nnz, self.law_col, self.law_val,
             self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,
             rows_on, qstar_given, saf._seg, saf._nb, segs, c(sim._keep_clear, dtype=float), c(sim._on_land), self.qs,
-            self.qc, self.cand, self.hold, self.hold_n,
+            self.qc, self.cand, self.hold, self.hold_n, _POWER_LOOP,
         )
         inv["min_energy_mv"], inv["max_energy_mv"] = float(st[S_MIN_E]), float(st[S_MAX_E])
         inv["min_h_mv"], inv["min_h_en_mv"] = float(st[S_MIN_H]), float(st[S_MIN_H_EN])

@@ -1,10 +1,10 @@
 """The compiled step against the numpy reference: same trajectories (within 1e-9 m), same events at the same steps.
 
 Each case runs in a subprocess with numpy's SIMD dispatch off (NPY_DISABLE_CPU_FEATURES): numpy's AVX-512
-pow/atan2/exp differ from the C library's (which numba calls) in the last bit for a few % of arguments, and the
-fixed-time differentiator's |e|^(1 - 2/k3) = |e|^0.2 amplifies last-bit differences near e = 0, so with them
-the two paths drift apart at the 1e-6 m level in a minute (both equally right). With the same elementary
-functions the kernel repeats the reference operation by operation.
+atan2/hypot (and pow, which the kernel takes from numpy's own loop unless "libm") differ from the C library's
+(which numba calls) in the last bit for a few % of arguments, and the fixed-time differentiator's
+|e|^(1 - 2/k3) = |e|^0.2 amplifies last-bit differences near e = 0, so with them the two paths drift apart (both
+equally right). With the same elementary functions the kernel repeats the reference operation by operation.
 
 Spans: 60 s for N = 1, 6 (the paper preset), 50 and a crowded fleet of 40 in an 80 m square (keep-apart and
 keep-in rows planned most of the time, boats' QPs and their alerts, the kernel stopping inside steps for them);
@@ -71,8 +71,11 @@ def _edits(sc):
 
 def run_case(case: str, duration_s: float) -> dict:
     """Both engines on one case; positions sampled every second, events with their steps."""
+    from rsv_engine import compiled
     from rsv_engine.simulation import Simulation
 
+    if "libm" in case:  # the kernel's fallback when numpy's power loop is unavailable: the C library's pow
+        compiled._POWER_LOOP[:] = 0
     sc = _scenario(case).model_copy(update={"duration_s": duration_s})
     out = {}
     for engine in ("numpy", "compiled"):
@@ -118,6 +121,7 @@ CASES = [
     ("paper:sat", 60.0),
     ("n1:edit", 60.0),
     ("n6:sat,mix,edit", 60.0),
+    ("n6:libm", 20.0),
     ("n50:edit", 60.0),
     ("n40:crowd", 60.0),
     ("n200:sat", 20.0),
