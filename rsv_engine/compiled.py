@@ -41,6 +41,7 @@ __all__ = [
     "cached",
     "ensure_ready",
     "is_ready",
+    "nearest_distances",
     "start_background_warm_up",
     "warm_up",
     "warming_in_background",
@@ -644,6 +645,81 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     return k_max, DONE
 
 
+@_njit
+def nearest_distances(px: FloatArray, py: FloatArray) -> FloatArray:
+    """Distance from each point to its nearest other point (N,), N >= 2: what
+    `cKDTree(p).query(p, k=2)[0][:, 1]` gives, bit for bit (sqrt of (x_i - x_j)^2 + (y_i - y_j)^2 summed in
+    that order), found on a uniform grid of ~1 point per cell searched ring by ring (exact, not approximate).
+    The compiled engine's 10 Hz separation monitor: ~10x cheaper than building a k-d tree each time."""
+    n = px.shape[0]
+    x0 = px[0]
+    x1 = px[0]
+    y0 = py[0]
+    y1 = py[0]
+    for i in range(n):
+        x0 = min(x0, px[i])
+        x1 = max(x1, px[i])
+        y0 = min(y0, py[i])
+        y1 = max(y1, py[i])
+    span = max(x1 - x0, y1 - y0)
+    out = np.empty(n)
+    if not (span > 0.0 and math.isfinite(span)):  # all at one point, or non-finite positions: the plain way
+        for i in range(n):
+            best = np.inf
+            for j in range(n):
+                if j != i:
+                    dx = px[i] - px[j]
+                    dy = py[i] - py[j]
+                    d = dx * dx + dy * dy
+                    if d < best or d != d:
+                        best = d
+            out[i] = math.sqrt(best)
+        return out
+    g = max(1, min(1024, int(math.sqrt(n))))
+    h = span / g * (1.0 + 1e-12) + 1e-300
+    cx = np.empty(n, dtype=np.int64)
+    cy = np.empty(n, dtype=np.int64)
+    count = np.zeros(g * g + 1, dtype=np.int64)
+    for i in range(n):
+        cx[i] = min(g - 1, int((px[i] - x0) / h))
+        cy[i] = min(g - 1, int((py[i] - y0) / h))
+        count[cx[i] * g + cy[i] + 1] += 1
+    for c in range(g * g):
+        count[c + 1] += count[c]
+    fill = count[:-1].copy()
+    items = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = cx[i] * g + cy[i]
+        items[fill[c]] = i
+        fill[c] += 1
+    for i in range(n):
+        best = np.inf
+        r = 0
+        while True:
+            for gx in range(cx[i] - r, cx[i] + r + 1):
+                if gx < 0 or gx >= g:
+                    continue
+                ring_x = gx == cx[i] - r or gx == cx[i] + r
+                for gy in range(cy[i] - r, cy[i] + r + 1):
+                    if gy < 0 or gy >= g or not (ring_x or gy == cy[i] - r or gy == cy[i] + r):
+                        continue
+                    c = gx * g + gy
+                    for m in range(count[c], count[c + 1]):
+                        j = items[m]
+                        if j != i:
+                            dx = px[i] - px[j]
+                            dy = py[i] - py[j]
+                            d = dx * dx + dy * dy
+                            if d < best:
+                                best = d
+            # points in rings beyond r are at least r cells away
+            if (best <= (r * h) * (r * h)) or r >= g:
+                break
+            r += 1
+        out[i] = math.sqrt(best)
+    return out
+
+
 def available() -> bool:
     """numba is importable (it is a dependency; without it every run uses the numpy path)."""
     return numba is not None
@@ -675,6 +751,7 @@ def warm_up() -> float:
             sim = Simulation(sc.model_copy(update={"duration_s": 0.05, "engine": "numpy"}))
             stepper = CompiledStep(sim)
             stepper.call(sim, k_max=1, pre=sim._discrete_phase())
+            nearest_distances(np.zeros(2), np.ones(2))
             _ready.set()
     return time.perf_counter() - t0
 

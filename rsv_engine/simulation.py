@@ -955,8 +955,13 @@ class Simulation:
             self._inv["max_outside_m"] = max(self._inv["max_outside_m"], float(depth.max()))
         sep = np.full(self.n, np.inf)
         if self.n > 1:
-            dd, _ = cKDTree(np.column_stack([px, py])).query(np.column_stack([px, py]), k=2)
-            sep = dd[:, 1]
+            if self._stepper is not None:  # the compiled engine: the same distances, without building a k-d tree
+                from rsv_engine.compiled import nearest_distances
+
+                sep = nearest_distances(px, py)
+            else:
+                dd, _ = cKDTree(np.column_stack([px, py])).query(np.column_stack([px, py]), k=2)
+                sep = dd[:, 1]
             self._inv["min_separation_m"] = min(self._inv["min_separation_m"], float(sep.min()))
         self._record_violations(depth, sep)
 

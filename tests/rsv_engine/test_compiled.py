@@ -76,6 +76,7 @@ def run_case(case: str, duration_s: float) -> dict:
 
     if "libm" in case:  # the kernel's fallback when numpy's power loop is unavailable: the C library's pow
         compiled._POWER_LOOP[:] = 0
+    compiled.warm_up()  # compiles now if numba's cache is stale (else "compiled" would take numpy steps meanwhile)
     sc = _scenario(case).model_copy(update={"duration_s": duration_s})
     out = {}
     for engine in ("numpy", "compiled"):
@@ -97,6 +98,7 @@ def run_case(case: str, duration_s: float) -> dict:
             "steps": sim.step_index,
             "min_h_mv": summary["invariants"]["min_h_mv"],
             "qp_solves": sim.safety.qp_solves,
+            "kernel": sim._stepper is not None,
             "modes": summary["final"]["modes"],
         }
     return out
@@ -133,6 +135,7 @@ CASES = [
 def test_compiled_step_reproduces_the_numpy_reference(case, duration_s):
     r = _compare(case, duration_s)
     ref, got = r["numpy"], r["compiled"]
+    assert got["kernel"] and not ref["kernel"]  # the comparison is not numpy against numpy
     assert got["steps"] == ref["steps"] == round(duration_s / 0.01)
     dev = np.abs(np.array(got["positions"]) - np.array(ref["positions"])).max()
     assert dev <= TOL_M, f"largest position deviation {dev:.3g} m"
@@ -185,6 +188,24 @@ def test_advance_takes_several_steps_per_call_and_stops_at_the_end():
     assert sim.step_index == 100 and sim.advance(50) == 0
     assert calls < 40  # chunks end at CVT updates (10 steps), not after every step
     assert np.array_equal(sim._z, ref._z)
+
+
+def test_nearest_distances_equal_the_k_d_tree_bit_for_bit():
+    """The compiled engine's separation monitor (a grid search) against cKDTree's k=2 query it replaces."""
+    from scipy.spatial import cKDTree
+
+    from rsv_engine.compiled import nearest_distances
+
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        n = int(rng.integers(2, 400))
+        p = rng.uniform(0.0, float(rng.choice([1.0, 80.0, 1000.0])), (n, 2))
+        if trial % 3 == 0:
+            p[: n // 2] = np.round(p[: n // 2], 1)  # coincident points and ties
+        if trial % 4 == 0:
+            p[:, 1] = 7.0  # all on a line
+        ref = cKDTree(p).query(p, k=2)[0][:, 1]
+        assert np.array_equal(nearest_distances(p[:, 0].copy(), p[:, 1].copy()), ref)
 
 
 if __name__ == "__main__":
