@@ -247,11 +247,16 @@ class SafetyFilter:
                 # The pair's own test: its h below what either boat's speed could close this interval.
                 keep = d - self.d_safe < (2.0 * np.maximum(speed_bound[i], speed_bound[j]) / self.alpha_col
                                           + reach_m[i] + reach_m[j] + PLAN_MARGIN_M)
-                for a_, b_, _ in sorted(zip(i[keep], j[keep], d[keep], strict=True), key=lambda t: t[2]):
+                # The K_NEIGHBOURS nearest, nearest first: pairs by distance (stable: ties in query order), each
+                # filling both boats' next free slot (slots fill left to right, so the next is the count).
+                order = np.argsort(d[keep], kind="stable")
+                filled = [0] * n
+                nb = self._nb
+                for a_, b_ in zip(i[keep][order].tolist(), j[keep][order].tolist(), strict=True):
                     for x, y in ((a_, b_), (b_, a_)):
-                        free = np.flatnonzero(self._nb[x] < 0)
-                        if free.size:  # the K_NEIGHBOURS nearest, nearest first
-                            self._nb[x, free[0]] = y
+                        if filled[x] < K_NEIGHBOURS:
+                            nb[x, filled[x]] = y
+                            filled[x] += 1
         self.any_rows = bool((self._seg >= 0).any() or (self._nb >= 0).any())
         return self.any_rows
 

@@ -340,10 +340,11 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     Simulation._continuous_phase the energy bound is capped (b_cap) and q0 = the closed-form projection under
     it; each boat's planned rows are evaluated at p and a boat whose q0 may violate one is flagged in cand (N,).
     If any is, the kernel returns NEED_QP *inside* that step (after the centroid filter's update, before
-    anything q*-dependent), with q_c in qc (N, 2), q0 in qs (N, 2), b_cap in hold[3] and the step's E', h_en,
-    h in hold[0:3], grad eps in hold_n (N, 2). Python solves those boats' QPs exactly as the numpy step does
-    (SafetyFilter.solve) and calls again with `qstar_given` (q* in qs), pre_done and pre_* = hold: the step
-    then continues from its q*. [deviation] The numpy step evaluates every boat's rows; here only planned ones.
+    anything q*-dependent), with q_c in qc (N, 2), q0 in qs (N, 2), b_cap in hold[3], the step's E', h_en,
+    h in hold[0:3], beta, psi, U in hold[4:7] and grad eps in hold_n (N, 2). Python solves those boats' QPs
+    exactly as the numpy step does (SafetyFilter.solve) and calls again with `qstar_given` (q* in qs): the
+    step then continues from its q*. [deviation] The numpy step evaluates every boat's rows; here only
+    planned ones, and only to flag candidates (Python re-evaluates the flagged boats' rows itself).
     """
     n = z.shape[1]
     dt = prm[P_DT]
@@ -383,8 +384,25 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     t_offs1 = 0.5 * dt
     for k in range(k_max):
         s_idx = step0 + k
-        # --- discrete-phase quantities: barrier, battery, course
+        # --- discrete-phase quantities: barrier, battery, course (the first step's from Python / a NEED_QP stop)
+        if k == 0 and qstar_given:
+            for i in range(n):
+                beta[i] = hold[4, i]
+                psi[i] = hold[5, i]
+                U_now[i] = hold[6, i]
+        elif k == 0 and pre_done:
+            for i in range(n):
+                b, U_now[i] = _course(z[3, i], z[4, i])
+                beta[i] = b
+                psi[i] = z[2, i] + b
         for i in range(n):
+            if k == 0 and pre_done:
+                e_dot[i] = pre_e_dot[i]
+                h_en[i] = pre_h_en[i]
+                h[i] = pre_h[i]
+                n0[i] = pre_n[i, 0]
+                n1[i] = pre_n[i, 1]
+                continue
             px = z[0, i]
             py = z[1, i]
             energy = z[6, i]
@@ -415,12 +433,6 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             he = energy - prm[P_EMIN] - eps
             h_en[i] = he
             h[i] = _nmin(he, prm[P_EMAX] - energy)
-            if k == 0 and pre_done:
-                e_dot[i] = pre_e_dot[i]
-                h_en[i] = pre_h_en[i]
-                h[i] = pre_h[i]
-                n0[i] = pre_n[i, 0]
-                n1[i] = pre_n[i, 1]
         if k > 0 or not pre_done:
             if s_idx % cvt_every == 0 or s_idx % monitor_every == 0:
                 return k, NEED_PRE
@@ -528,6 +540,9 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                     hold[2, i] = h[i]
                     hold_n[i, 0] = n0[i]
                     hold_n[i, 1] = n1[i]
+                    hold[4, i] = beta[i]
+                    hold[5, i] = psi[i]
+                    hold[6, i] = U_now[i]
                 return k, NEED_QP
         for i in range(n):
             qx = qs[i, 0]
@@ -839,12 +854,13 @@ class CompiledStep:
         prm[P_TAU_D] = sim._psic_filter.tau_s
         prm[P_FAC_PC] = 1.0 - np.exp(-dt / sim._pc_filter.tau_s)
         prm[P_FAC_D] = 1.0 - np.exp(-dt / sim._psic_filter.tau_s)
-        from rsv_engine.simulation import COVERAGE_LOST_MARGIN, ESO_SETTLE_S
+        from rsv_engine.simulation import COVERAGE_LOST_MARGIN, ESO_SETTLE_S, MONITOR_EVERY_STEPS
 
         prm[P_COV_TOL] = sc.coverage_tolerance_m
         prm[P_COV_TOL_LOST] = sc.coverage_tolerance_m * (1.0 + COVERAGE_LOST_MARGIN)
 
         prm[P_ESO_SETTLE] = ESO_SETTLE_S
+        self.monitor_every = MONITOR_EVERY_STEPS
         prm[P_M_U], prm[P_M_R] = vp.m_u, vp.m_r
         saf = sim.safety  # rebuilt with the stepper by every edit (Simulation._configure)
         prm[P_ALPHA_LAND], prm[P_ALPHA_COL], prm[P_D_SAFE] = saf.alpha_land, saf.alpha_col, saf.d_safe
@@ -876,11 +892,11 @@ class CompiledStep:
         self.out = np.zeros((6, sim.n))
         self.q0 = np.zeros((sim.n, 2))
         # The keep-in / keep-apart hand-over (NEED_QP): q0 / q* (N, 2), q_c (N, 2), flagged boats (N,), the
-        # step's E', h_en, h, b_cap (4, N) and grad eps (N, 2).
+        # step's E', h_en, h, b_cap, beta, psi, U (7, N) and grad eps (N, 2).
         self.qs = np.zeros((sim.n, 2))
         self.qc = np.zeros((sim.n, 2))
         self.cand = np.zeros(sim.n, dtype=bool)
-        self.hold = np.zeros((4, sim.n))
+        self.hold = np.zeros((7, sim.n))
         self.hold_n = np.zeros((sim.n, 2))
         self.zeros = np.zeros(sim.n)
         self.stats = np.zeros(N_STATS)
@@ -898,14 +914,10 @@ class CompiledStep:
         pc.xi, pc.rate, bf.xi, pf.xi = c(pc.xi), c(pc.rate), c(bf.xi), c(pf.xi)
         sim._psi_c = c(sim._psi_c)
         inv = sim._inv
-        st = self.stats
-        st[S_MIN_E], st[S_MAX_E] = inv["min_energy_mv"], inv["max_energy_mv"]
-        st[S_MIN_H], st[S_MIN_H_EN] = inv["min_h_mv"], inv["min_h_en_mv"]
-        st[S_ESO_SQ_U], st[S_ESO_SQ_R] = sim._eso_sq
-        st[S_ESO_MAX_U], st[S_ESO_MAX_R] = sim._eso_max
-        st[S_ESO_COUNT] = sim._eso_count
-        from rsv_engine.simulation import MONITOR_EVERY_STEPS
-
+        st = self.stats  # in S_* order
+        eso_sq, eso_max = sim._eso_sq, sim._eso_max
+        st[:] = (inv["min_energy_mv"], inv["max_energy_mv"], inv["min_h_mv"], inv["min_h_en_mv"], eso_sq[0],
+                 eso_sq[1], eso_max[0], eso_max[1], sim._eso_count)
         saf = sim.safety
         segs = saf.segments if saf.segments.shape[0] else _NO_SEGMENTS
         segs = c(segs, dtype=float)
@@ -917,7 +929,7 @@ class CompiledStep:
         else:
             e_dot, h_en, h, n_grad = c(pre.e_dot, dtype=float), c(pre.h_en), c(pre.h), c(pre.n_grad, dtype=float)
         done, code = advance(
-            sim.step_index, k_max, pre is not None or qstar_given, sim._cvt_every, MONITOR_EVERY_STEPS, sim._covered,
+            sim.step_index, k_max, pre is not None or qstar_given, sim._cvt_every, self.monitor_every, sim._covered,
             self.prm, sim._z,
             self.work, sim.modes, sim.active, c(sim._direct), c(sim.docks.may_charge()), sim._alerted,
             c(sim._targets), c(sim._goal), self.q0,
@@ -929,12 +941,11 @@ class CompiledStep:
             rows_on, qstar_given, saf._seg, saf._nb, segs, c(sim._keep_clear, dtype=float), c(sim._on_land), self.qs,
             self.qc, self.cand, self.hold, self.hold_n, _POWER_LOOP,
         )
-        inv["min_energy_mv"], inv["max_energy_mv"] = float(st[S_MIN_E]), float(st[S_MAX_E])
-        inv["min_h_mv"], inv["min_h_en_mv"] = float(st[S_MIN_H]), float(st[S_MIN_H_EN])
-        sim._eso_sq[:] = st[S_ESO_SQ_U:S_ESO_SQ_R + 1]
-        sim._eso_max[:] = st[S_ESO_MAX_U:S_ESO_MAX_R + 1]
-        sim._eso_count = int(st[S_ESO_COUNT])
-        return int(done), int(code)
+        e_lo, e_hi, h_lo, h_en_lo, sq_u, sq_r, mx_u, mx_r, count = st.tolist()
+        inv["min_energy_mv"], inv["max_energy_mv"], inv["min_h_mv"], inv["min_h_en_mv"] = e_lo, e_hi, h_lo, h_en_lo
+        eso_sq[0], eso_sq[1], eso_max[0], eso_max[1] = sq_u, sq_r, mx_u, mx_r
+        sim._eso_count = int(count)
+        return done, code
 
 
 def main() -> None:

@@ -983,6 +983,9 @@ class Simulation:
 
     def _record_violations(self, depth: FloatArray, sep: FloatArray) -> None:
         """Episodes of a broken invariant (on land, too close, energy margin), one entry when each starts."""
+        if not self._violating and not ((depth > MAX_OUTSIDE_TOL_M).any() or (self._h_en < MIN_H_EN_TOL_MV).any()
+                                        or (sep < self.scenario.d_safe_m - SEPARATION_TOL_M).any()):
+            return  # nothing broken and no episode open (the common case; the loop below would do nothing)
         checks = {
             "on_land": (depth > MAX_OUTSIDE_TOL_M, depth),
             "separation": (sep < self.scenario.d_safe_m - SEPARATION_TOL_M, sep),
