@@ -8,9 +8,10 @@ discrete happens: a CVT update, a 10 Hz monitor step, a mode change, a coverage 
 then runs that step's discrete part with the readable numpy modules (`Simulation._discrete_phase`) and calls
 the kernel again with `pre_done=True`. The numpy path in `simulation.py` is the reference: the kernel mirrors
 its arithmetic operation by operation (tests/rsv_engine/test_compiled.py holds them within 1e-9 m). The sig()
-powers, most of the kernel's cost, are numpy's own float64 power loop called from the kernel (`_power_loop`):
-bit for bit numpy's, SIMD or not; the other elementary functions are the C library's (numpy's SIMD atan2 and
-hypot differ from them in the last bit, hence the oracle's NPY_DISABLE_CPU_FEATURES).
+powers (most of the kernel's cost) and the arctan2s are numpy's own float64 loops called from the kernel
+(`_ufunc_loop`): bit for bit numpy's, SIMD or not; the other elementary functions are the C library's (as
+numpy's own sin/cos; numpy's SIMD hypot differs from it in the last bit, hence the oracle's
+NPY_DISABLE_CPU_FEATURES).
 
 Compilation is cached on disk (`cache=True`, in `__pycache__` next to this file or under NUMBA_CACHE_DIR);
 `warm_up()` fills it, `start_background_warm_up()` does so in a thread while a server starts, and
@@ -83,17 +84,17 @@ _TINY = float(np.finfo(float).tiny)  # guidance.saturate_norm's denominator floo
 _NO_SEGMENTS = np.zeros((1, 2, 2))  # a (never read) stand-in for "no coast segments"
 
 
-def _power_loop() -> tuple[npt.NDArray[np.uint64], Any]:
-    """numpy's float64 power loop as (function, context, auxdata) addresses (uint64 (3,)), and the capsule
-    that owns them (kept alive here), via the experimental ufunc._get_strided_loop API that numpy provides
-    for numba-like callers. With it the kernel's |e|^a are bit for bit the numpy step's, whichever of
-    numpy's SIMD or scalar loops this CPU dispatches to (the pow terms dominate the kernel; numpy's SIMD
-    pow is ~3x faster than the C library's). Zeros when unavailable: the kernel then calls libm's pow."""
+def _ufunc_loop(ufunc: np.ufunc) -> tuple[npt.NDArray[np.uint64], Any]:
+    """numpy's float64 loop of a binary ufunc as (function, context, auxdata) addresses (uint64 (3,)), and the
+    capsule that owns them (kept alive by the caller), via the experimental ufunc._get_strided_loop API that
+    numpy provides for numba-like callers. The kernel calls it on contiguous buffers, so its results are bit
+    for bit the numpy step's, whichever of numpy's SIMD or scalar loops this CPU dispatches to. Zeros when
+    unavailable: the kernel then calls the C library's function."""
     none = np.zeros(3, dtype=np.uint64)
     try:
         f8 = np.dtype(np.float64)
-        _, info = np.power._resolve_dtypes_and_context((f8, f8, f8))
-        np.power._get_strided_loop(info)
+        _, info = ufunc._resolve_dtypes_and_context((f8, f8, f8))  # type: ignore[attr-defined]
+        ufunc._get_strided_loop(info)  # type: ignore[attr-defined]
         get = ctypes.pythonapi.PyCapsule_GetPointer
         get.restype, get.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
         ptr = get(info, b"numpy_1.24_ufunc_call_info")
@@ -107,7 +108,10 @@ def _power_loop() -> tuple[npt.NDArray[np.uint64], Any]:
         return none, None
 
 
-_POWER_LOOP, _POWER_LOOP_OWNER = _power_loop()
+# power: the sig() terms, most of the kernel's cost (numpy's SIMD pow is ~3x cheaper than libm's); arctan2:
+# the course angle and psi_c. Kept alive with their capsules for the process.
+_POWER_LOOP, _POWER_LOOP_OWNER = _ufunc_loop(np.power)
+_ATAN2_LOOP, _ATAN2_LOOP_OWNER = _ufunc_loop(np.arctan2)
 
 
 def _njit(fn: Any) -> Any:
@@ -200,28 +204,63 @@ def _abs_pow(ebuf: FloatArray, exps: FloatArray, pbuf: FloatArray, pw: npt.NDArr
 
 
 @_njit
+def _binary_loop(loop: npt.NDArray[np.uint64], a: FloatArray, b: FloatArray, out: FloatArray,
+                 call: npt.NDArray[np.int64]) -> None:
+    """out = ufunc(a, b) over contiguous 1-D arrays with the numpy loop `loop` (see `_ufunc_loop`)."""
+    call[0] = a.ctypes.data
+    call[1] = b.ctypes.data
+    call[2] = out.ctypes.data
+    call[3] = out.shape[0]
+    call[4] = 8
+    call[5] = 8
+    call[6] = 8
+    base = call.ctypes.data
+    _call_strided_loop(loop[0], loop[1], base, base + 24, base + 32, loop[2])
+
+
+@_njit
+def _course_all(u: FloatArray, v: FloatArray, beta: FloatArray, U: FloatArray, xbuf: FloatArray,
+                abuf: FloatArray, at: npt.NDArray[np.uint64], call: npt.NDArray[np.int64]) -> None:
+    """vessel.course for all boats: beta, U (N,) from u, v (N,); arctan2 by numpy's loop `at` (if any)."""
+    n = u.shape[0]
+    for i in range(n):
+        xbuf[i] = _nmax(u[i], 1e-9)
+    if at[0] != 0:
+        _binary_loop(at, v, xbuf, abuf, call)
+    else:
+        for i in range(n):
+            abuf[i] = math.atan2(v[i], xbuf[i])
+    for i in range(n):
+        w = _nmin(_nmax((u[i] - _BLEND_START) * _BLEND_INV_WIDTH, 0.0), 1.0)
+        b = w * abuf[i]
+        beta[i] = b
+        U[i] = u[i] * math.cos(b) + v[i] * math.sin(b)
+
+
+@_njit
 def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArray, r_c: FloatArray,
            e_dot: FloatArray, law_nnz: npt.NDArray[np.int64], law_col: npt.NDArray[np.int64], law_val: FloatArray,
            exps: FloatArray, inv_mass2: FloatArray, inv_mass3: FloatArray,
            limit: FloatArray, has_limit: bool, cor: FloatArray, lin: FloatArray, quad: FloatArray,
            cub: FloatArray, tau_out: FloatArray, U_in: FloatArray, use_U_in: bool, ebuf: FloatArray,
-           pbuf: FloatArray, pw: npt.NDArray[np.uint64], call: npt.NDArray[np.int64]) -> None:
+           pbuf: FloatArray, pw: npt.NDArray[np.uint64], call: npt.NDArray[np.int64], cbuf: FloatArray,
+           at: npt.NDArray[np.uint64]) -> None:
     """dz/dt of stage state z[zi] into dz (15, N), like Simulation._rates; tau into tau_out (2, N).
 
     U_in (N,): the total speed of z[zi] when `use_U_in` (the step's discrete part computed it from the same
-    state). [deviation] The sig() terms are evaluated in two passes over the boats: the errors first, into
-    ebuf (2, 3, 2, N) (signed, |.|; ESO, tracking, TD errors x 2 channels), then |e|^a for all boats at once
-    into pbuf (9, 2, N) with numpy's own power loop (`pw`, see `_power_loop`), then the laws.
+    state); else computed by `_course_all` (scratch cbuf (4, N), arctan2 loop `at`). [deviation] The sig()
+    terms are evaluated in passes over all boats: the errors first, into ebuf (2, 3, 2, N) (signed, |.|; ESO,
+    tracking, TD errors x 2 channels), then |e|^a at once into pbuf (9, 2, N) with numpy's own power loop
+    (`pw`, see `_ufunc_loop`), then the laws.
     """
     n = dz.shape[1]
     s = np.empty(22)
     o = np.empty(10)
+    if not use_U_in:
+        _course_all(z[zi, 3], z[zi, 4], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, call)
+        U_in = cbuf[1]
     for i in range(n):
-        if use_U_in:
-            U = U_in[i]
-        else:
-            _, U = _course(z[zi, 3, i], z[zi, 4, i])
-        meas0 = U
+        meas0 = U_in[i]
         meas1 = z[zi, 5, i]
         # err rows (9, 2): ESO error x 5 exponents, tracking error x 2, TD error x 2 (three distinct errors)
         e0 = z[zi, 11, i] - meas0
@@ -326,12 +365,14 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     rows_on: bool, qstar_given: bool, seg: npt.NDArray[np.int64], nb: npt.NDArray[np.int64], segments: FloatArray,
     keep_clear: FloatArray, on_land: npt.NDArray[np.bool_], qs: FloatArray, qc: FloatArray,
     cand: npt.NDArray[np.bool_], hold: FloatArray, hold_n: FloatArray, pw: npt.NDArray[np.uint64],
+    tw_end: FloatArray, tw_t: FloatArray, at: npt.NDArray[np.uint64],
 ) -> tuple[int, int]:
     """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
 
     z (15, N) is updated in place, work (6, 15, N) is scratch, out (6, N) gets h_en, h, U_c, r_c, tau_u, tau_r of
     the last step and q0 (N, 2) its velocity after the energy QP (before the |q*| saturation); the filter
     states (pc_xi (N, 2), pc_rate (N, 2), beta_xi, psic_xi, psi_c (N,)) and `stats` are updated in place.
+    tw_end (3, N) keeps tau_w at the last step's t + dt, tw_t (1,) that time (NaN: none), across calls.
     The first step's discrete part is skipped when `pre_done` (Python ran it); that step then uses Python's
     E', h_en, h and grad eps (pre_* (N,), pre_n (N, 2)), evaluated before the discrete part moved any anchor.
 
@@ -375,6 +416,8 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     ebuf = np.empty((2, 3, 2, n))
     pbuf = np.empty((9, 2, n))
     callbuf = np.empty(7, dtype=np.int64)
+    cbuf = np.empty((4, n))  # _course_all's scratch
+    sat = np.empty((3, n))  # saturated q* (x, y) and its atan2
     all_active = True
     for i in range(n):
         if not active[i]:
@@ -390,11 +433,10 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                 beta[i] = hold[4, i]
                 psi[i] = hold[5, i]
                 U_now[i] = hold[6, i]
-        elif k == 0 and pre_done:
+        else:
+            _course_all(z[3], z[4], beta, U_now, cbuf[2], cbuf[3], at, callbuf)
             for i in range(n):
-                b, U_now[i] = _course(z[3, i], z[4, i])
-                beta[i] = b
-                psi[i] = z[2, i] + b
+                psi[i] = z[2, i] + beta[i]
         for i in range(n):
             if k == 0 and pre_done:
                 e_dot[i] = pre_e_dot[i]
@@ -406,9 +448,6 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             px = z[0, i]
             py = z[1, i]
             energy = z[6, i]
-            b, U_now[i] = _course(z[3, i], z[4, i])
-            beta[i] = b
-            psi[i] = z[2, i] + b
             dx = px - station[i, 0]
             dy = py - station[i, 1]
             # in its dock's disk, and the dock would take it (docks.may_charge; held over the interval)
@@ -551,11 +590,20 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             f = lim / _nmax(math.hypot(qx, qy), lim if lim > 0 else _TINY)
             qx = qx * f
             qy = qy * f
+            sat[0, i] = qx
+            sat[1, i] = qy
             cpsi = math.cos(psi[i])
             spsi = math.sin(psi[i])
             u_c[i] = _nmax(0.0, qx * cpsi + qy * spsi)
-            if math.hypot(qx, qy) >= prm[P_HOLD]:
-                psi_c[i] = math.atan2(qy, qx)
+        # course_command's arctan2 of every boat's q* (numpy's loop), kept where |q*| >= the hold speed
+        if at[0] != 0:
+            _binary_loop(at, sat[1], sat[0], sat[2], callbuf)
+        else:
+            for i in range(n):
+                sat[2, i] = math.atan2(sat[1, i], sat[0, i])
+        for i in range(n):
+            if math.hypot(sat[0, i], sat[1, i]) >= prm[P_HOLD]:
+                psi_c[i] = sat[2, i]
             # dirty derivatives of psi_c and beta (angular)
             d = _wrap(psi_c[i] - psic_xi[i])
             psic_rate = d / prm[P_TAU_D]
@@ -568,27 +616,31 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             r_c[i] = _nmin(_nmax(rc, -prm[P_RMAX]), prm[P_RMAX])
         # --- RK4 (SPEC 11), guidance held over the step
         t = s_idx * dt
-        _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, tw)
+        if t + 0.0 == tw_t[0]:  # the same double as the last step's t + dt (most steps): the same tau_w
+            tw[:, :] = tw_end
+        else:
+            _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         zs[0, :, :] = z
         _rates(zs, 0, k1, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, callbuf)
+               limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, callbuf, cbuf, at)
         _disturbance(t + t_offs1, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + h2 * k1[j, i]
         _rates(zs, 1, k2, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf)
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + h2 * k2[j, i]
         _rates(zs, 1, k3, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf)
-        _disturbance(t + dt, d_const, d_amp, d_omega, d_phase, d_chan, tw)
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at)
+        tw_t[0] = t + dt
+        _disturbance(tw_t[0], d_const, d_amp, d_omega, d_phase, d_chan, tw_end)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + dt * k3[j, i]
-        _rates(zs, 1, k4, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf)
+        _rates(zs, 1, k4, tw_end, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at)
         w6 = dt / 6.0
         finite = True
         for j in range(15):
@@ -898,6 +950,8 @@ class CompiledStep:
         self.cand = np.zeros(sim.n, dtype=bool)
         self.hold = np.zeros((7, sim.n))
         self.hold_n = np.zeros((sim.n, 2))
+        self.tw_end = np.zeros((3, sim.n))  # the disturbance at the last step's t + dt, and that t
+        self.tw_t = np.full(1, np.nan)
         self.zeros = np.zeros(sim.n)
         self.stats = np.zeros(N_STATS)
 
@@ -939,7 +993,8 @@ class CompiledStep:
             self.law_nnz, self.law_col, self.law_val,
             self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,
             rows_on, qstar_given, saf._seg, saf._nb, segs, c(sim._keep_clear, dtype=float), c(sim._on_land), self.qs,
-            self.qc, self.cand, self.hold, self.hold_n, _POWER_LOOP,
+            self.qc, self.cand, self.hold, self.hold_n, _POWER_LOOP, self.tw_end, self.tw_t,
+            _ATAN2_LOOP,
         )
         e_lo, e_hi, h_lo, h_en_lo, sq_u, sq_r, mx_u, mx_r, count = st.tolist()
         inv["min_energy_mv"], inv["max_energy_mv"], inv["min_h_mv"], inv["min_h_en_mv"] = e_lo, e_hi, h_lo, h_en_lo

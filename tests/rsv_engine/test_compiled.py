@@ -1,10 +1,10 @@
 """The compiled step against the numpy reference: same trajectories (within 1e-9 m), same events at the same steps.
 
-Each case runs in a subprocess with numpy's SIMD dispatch off (NPY_DISABLE_CPU_FEATURES): numpy's AVX-512
-atan2/hypot (and pow, which the kernel takes from numpy's own loop unless "libm") differ from the C library's
+Each case runs in a subprocess with numpy's SIMD dispatch off (NPY_DISABLE_CPU_FEATURES): numpy's AVX-512 hypot
+(and pow and arctan2, which the kernel takes from numpy's own loops unless "libm") differ from the C library's
 (which numba calls) in the last bit for a few % of arguments, and the fixed-time differentiator's
-|e|^(1 - 2/k3) = |e|^0.2 amplifies last-bit differences near e = 0, so with them the two paths drift apart (both
-equally right). With the same elementary functions the kernel repeats the reference operation by operation.
+|e|^(1 - 2/k3) = |e|^0.2 amplifies last-bit differences near e = 0, so with them the two paths may drift apart
+(both equally right). With the same elementary functions the kernel repeats the reference operation by operation.
 
 Spans: 60 s for N = 1, 6 (the paper preset), 50 and a crowded fleet of 40 in an 80 m square (keep-apart and
 keep-in rows planned most of the time, boats' QPs and their alerts, the kernel stopping inside steps for them);
@@ -74,8 +74,9 @@ def run_case(case: str, duration_s: float) -> dict:
     from rsv_engine import compiled
     from rsv_engine.simulation import Simulation
 
-    if "libm" in case:  # the kernel's fallback when numpy's power loop is unavailable: the C library's pow
+    if "libm" in case:  # the kernel's fallback when numpy's loops are unavailable: the C library's pow, atan2
         compiled._POWER_LOOP[:] = 0
+        compiled._ATAN2_LOOP[:] = 0
     compiled.warm_up()  # compiles now if numba's cache is stale (else "compiled" would take numpy steps meanwhile)
     sc = _scenario(case).model_copy(update={"duration_s": duration_s})
     out = {}
