@@ -54,7 +54,7 @@ def _run(duration_s: float, log_path: Path | None, engine: str = "compiled") -> 
     return time.perf_counter() - wall0, time.process_time() - cpu0, recorder.cpu_s if recorder else 0.0
 
 
-def measure(duration_s: float = 30.0, pairs: int = 10, seed: int = 0, engine: str = "compiled") -> dict[str, Any]:
+def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: str = "compiled") -> dict[str, Any]:
     """`pairs` back-to-back pairs of runs, one without and one with the recorder, in random order.
 
     Other load on a shared machine comes in bursts, so the two runs of a pair see about the same machine:
@@ -109,7 +109,7 @@ def log_rate(case: str, t1_s: float, t2_s: float) -> dict[str, Any]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run (default 30)")
+    parser.add_argument("--duration", type=float, default=120.0, help="simulated seconds per run (default 120)")
     parser.add_argument("--pairs", type=int, default=10, help="pairs of runs without/with the recorder (default 10)")
     parser.add_argument("--engine", choices=("compiled", "numpy"), default="compiled", help="the control step")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")

@@ -21,6 +21,7 @@ __all__ = [
     "LINE_LOOP",
     "SceneBuilder",
     "draw_decimals",
+    "rounded_rings",
     "event_log",
     "land_entities",
     "log_message",
@@ -164,6 +165,14 @@ _MODE_COLOR_DICTS = {mode: _color(rgb) for mode, rgb in _MODE_COLORS.items()}
 _OTHER_COLOR = _color((0.7, 0.7, 0.7))
 _MODE_COLOR_JSON = {mode: b'{"r":%r,"g":%r,"b":%r,"a":%r}' % tuple(c.values()) for mode, c in _MODE_COLOR_DICTS.items()}
 _OTHER_COLOR_JSON = b'{"r":%r,"g":%r,"b":%r,"a":%r}' % tuple(_OTHER_COLOR.values())
+
+
+def rounded_rings(cells: Sequence[Sequence[Any]], decimals: int) -> tuple[list[list[float]], list[list[int]]]:
+    """Every ring vertex of `cells` (per cell, its rings (M, 2)) rounded to `decimals`, as one list [x, y],
+    and the ring lengths per cell: what /coverage and the scene's `voronoi` both draw, rounded once."""
+    rings = [np.asarray(ring, dtype=float)[:, :2] for cell in cells for ring in cell]
+    flat = np.round(np.concatenate(rings), decimals).tolist() if rings else []
+    return flat, [[len(ring) for ring in cell] for cell in cells]
 
 
 def draw_decimals(extent_m: float) -> int:
@@ -430,6 +439,37 @@ class SceneBuilder:
                             px, py, lz, vid, mode.encode(), e))  # fmt: skip
         return b",".join(parts)
 
+    def voronoi_json(
+        self, stamp_json: bytes, encode: Callable[[Any], bytes], flat: list[list[float]], lengths: list[list[int]]
+    ) -> bytes:
+        """The `voronoi` entity of `cell_entities` as JSON from `rounded_rings` output (vertices already
+        rounded to `decimals`): the same values, through a template made from the dict form."""
+        template = self.__dict__.get("_voronoi_template")
+        if template is None:
+            ent = encode(_entity(_STAMP_PLACEHOLDER, "voronoi",  # type: ignore[arg-type]
+                                 lines=[_line(LINE_LIST, [], _EDGE_COLOR, indices=[])]))
+            template = self.__dict__["_voronoi_template"] = ent.split(b'"' + _STAMP_PLACEHOLDER.encode() + b'"')
+        points: list[bytes] = []
+        indices: list[int] = []
+        k = 0
+        for cell in lengths:
+            for m in cell:
+                ring = flat[k:k + m]
+                k += m
+                if m > 1 and ring[0] == ring[-1]:
+                    ring = ring[:-1]  # closed ring: the LINE_LIST closes it through the indices
+                n = len(ring)
+                if n < 2:
+                    continue
+                k0 = len(points)
+                points.extend(b'{"x":%r,"y":%r,"z":0.0}' % (px, py) for px, py, *_ in ring)
+                for i in range(n):
+                    indices.extend((k0 + i, k0 + (i + 1) % n))
+        head, tail = template
+        tail = tail.replace(b'"points":[]', b'"points":[' + b",".join(points) + b"]", 1)
+        tail = tail.replace(b'"indices":[]', b'"indices":' + encode(indices), 1)
+        return head + stamp_json + tail
+
     def _vehicle_template(self, encode: Callable[[Any], bytes]) -> tuple[bytes, bytes, bytes]:
         cached = self.__dict__.get("_template")
         if cached is None:
@@ -477,6 +517,13 @@ class SceneBuilder:
             parts.append(static.replace(b'"' + _STAMP_PLACEHOLDER.encode() + b'"', ts))
         vehicle_keys = ("ids", "modes", "x", "y", "psi_b", "energy_mv", "h_en_mv")
         vehicles = {k: dynamic.pop(k) for k in vehicle_keys}
+        rounded = dynamic.pop("cells_rounded", None)
+        if rounded is not None:  # the Voronoi edges through a template (paths first, as in cell_entities)
+            paths = dynamic.pop("paths", ())
+            if len(paths):
+                parts.append(encode(path_entity(stamp, paths)))
+            parts.append(self.voronoi_json(ts, encode, *rounded))
+            dynamic.pop("cells", None)
         dyn = encode(self.cell_entities(t_s, stamp, **dynamic))[1:-1]
         if dyn:
             parts.append(dyn)

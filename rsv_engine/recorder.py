@@ -255,6 +255,7 @@ class McapRecorder(SimObserverBase):
         self._next_flush = 0.0
         self._dirty = False
         self._pending: deque[Any] = deque()  # snapshots not encoded yet (see _drain)
+        self._rings_cache: tuple[Any, Any] | None = None
         self._lock = threading.Lock()  # the writer is shared with the idle flusher thread
         self._stop = threading.Event()
         self._flusher: threading.Thread | None = None
@@ -490,8 +491,7 @@ class McapRecorder(SimObserverBase):
             ids = tuple(f"site{k}" for k in range(n_sites))
         # Vertices as drawn (foxglove.draw_decimals: 1 cm in a 100 m area), centroids and targets to 1 mm, masses
         # and costs to 5 significant digits (H itself in full); a target is left out where it is the centroid.
-        rings = [np.asarray(ring, dtype=float) for cell in partition.cells for ring in cell]
-        flat = np.round(np.concatenate(rings), self._draw_decimals).tolist() if rings else []
+        flat, lengths = self._rounded_rings(partition)
         centroids = np.round(np.asarray(partition.centroids, dtype=float), 3).tolist()
         targets = np.round(np.asarray(partition.targets, dtype=float), 3).tolist()
         masses = [float(f"{m:.5g}") for m in np.asarray(partition.masses, dtype=float).tolist()]
@@ -499,8 +499,7 @@ class McapRecorder(SimObserverBase):
         cells, k0 = [], 0
         for k in range(n_sites):
             cell_rings = []
-            for ring in partition.cells[k]:
-                m = len(ring)
+            for m in lengths[k]:
                 cell_rings.append(flat[k0:k0 + m])
                 k0 += m
             cell = {"id": ids[k], "rings": cell_rings, "centroid": centroids[k], "mass": masses[k], "cost": costs[k]}
@@ -508,6 +507,13 @@ class McapRecorder(SimObserverBase):
                 cell["target"] = targets[k]
             cells.append(cell)
         return encode_json({"t_s": t, "H": float(partition.H), "cells": cells})
+
+    def _rounded_rings(self, partition: Any) -> tuple[list[list[float]], list[list[int]]]:
+        """foxglove.rounded_rings of a partition, once for its /coverage and its scene."""
+        cached = self._rings_cache
+        if cached is None or cached[0] is not partition:
+            cached = self._rings_cache = (partition, foxglove.rounded_rings(partition.cells, self._draw_decimals))
+        return cached[1]
 
     def _scene_bytes(
         self, t: float, cols: Any, modes: Any, scenario: Scenario, partition: Any, paths: tuple[Any, ...]
@@ -535,7 +541,7 @@ class McapRecorder(SimObserverBase):
             psi_b=cols[2].tolist(),
             energy_mv=cols[9].tolist(),
             h_en_mv=cols[10].tolist(),
-            cells=partition.cells if partition is not None else (),
+            cells_rounded=self._rounded_rings(partition) if partition is not None and len(partition.cells) else None,
             centroids=partition.centroids if partition is not None else None,
             H=float(partition.H) if partition is not None else None,
             paths=paths,

@@ -234,6 +234,11 @@ class FrameObserver(SimObserverBase):
         self.hub.publish(frame)
         return frame
 
+    def steps_until_due(self, sim: Simulation) -> int:
+        # Frames follow the wall clock; the live run's thread keeps each `advance` call to ~10 ms of wall
+        # time, so this observer never needs the compiled engine to stop at a given step.
+        return 1 << 30
+
     def on_step(self, sim: Simulation) -> None:
         now = time.monotonic()
         period = self.period_s if self.hub.has_subscribers() else IDLE_FRAME_PERIOD_S

@@ -7,17 +7,21 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rsv_engine.edits import ParamEdit
 from rsv_engine.scenario import Scenario
 from server.runs.frames import FrameHub, FrameObserver
 from server.runs.logcap import LogCap
 
+if TYPE_CHECKING:
+    from rsv_engine.simulation import Simulation
+
 __all__ = ["LiveRun"]
 
 log = logging.getLogger(__name__)
 
+CALL_WALL_S = 0.01  # wall time of one `advance` call of the run's thread (see LiveRun._steps_per_call)
 MAX_LAG_S = 1.0  # wall time a paced run may fall behind (and catch up on) before it re-anchors its pacing
 PAUSED_FRAME_PERIOD_S = 0.5  # frames keep coming while paused (status, edits queued)
 
@@ -131,8 +135,11 @@ class LiveRun:
                 if self._repace:
                     self._repace = False
                     anchor_wall, anchor_sim = time.monotonic(), sim.t_s
-                sim.step()
                 speed = self.speed
+                t0 = time.perf_counter()
+                done = sim.advance(self._steps_per_call(sim, speed))
+                if done:  # wall time per step, smoothed over ~20 calls
+                    self._step_wall_s += 0.05 * ((time.perf_counter() - t0) / done - self._step_wall_s)
                 if speed > 0:
                     delay = anchor_wall + (sim.t_s - anchor_sim) / speed - time.monotonic()
                     if delay > 0.0005:
@@ -161,6 +168,16 @@ class LiveRun:
             log.exception("live run %s: last frame failed", self.run_id)
         self.hub.end(final)
         self._on_end(self, final, summary, error)
+
+    _step_wall_s = 0.0  # smoothed wall time of one step (for speed 0: as fast as it goes)
+
+    def _steps_per_call(self, sim: Simulation, speed: float) -> int:
+        """Steps for one `advance`: about CALL_WALL_S of wall time, so pacing, edits, pause and stop act
+        within that; more than one lets the compiled engine take several steps per kernel call (it stops
+        earlier for anything discrete and for the recorder's samples)."""
+        if speed > 0:
+            return max(1, int(speed * CALL_WALL_S / sim.dt_s))
+        return max(1, min(1000, int(CALL_WALL_S / self._step_wall_s))) if self._step_wall_s > 0 else 1
 
     def _paused_loop(self) -> None:
         self._held.set()

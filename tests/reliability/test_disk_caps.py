@@ -34,7 +34,7 @@ def test_log_estimate_and_free_space_refuse_new_runs(server_factory: Any) -> Non
         expected_mb = LOG_MB_PER_VEHICLE_MINUTE * 200 * 1440
         assert f"~{expected_mb:.0f} MB" in err["msg"]
         # A preset with a duration override: the override is what is named.
-        # (12 boats for a day ~ 3.5 GB at the measured rate; the paper's 6 boats for a day now fit in 2048 MB.)
+        # (12 boats for a day ~ 2.2 GB at the measured rate; the paper's 6 boats for a day fit in 2048 MB.)
         r = c.post("/api/runs", json={"preset": "archipelago", "mode": "batch", "duration_s": 86_400.0})
         assert r.status_code == 422 and r.json()["detail"][0]["loc"][-1] == "duration_s"
         # What fits (6 boats x 10 min ~ 25 MB) meets the free-space floor: 507, for both modes.

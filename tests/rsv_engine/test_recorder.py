@@ -201,7 +201,7 @@ def test_topics_rates_and_log_times(paper_run):
     # /coverage carries polygons, centroids, masses and H.
     ((cov, _),) = decoded(by_topic["/coverage"][-1:])
     assert math.isclose(cov["H"], sum(c["cost"] for c in cov["cells"]), rel_tol=1e-4)  # costs to 5 digits
-    assert sum(c["mass"] for c in cov["cells"]) == pytest.approx(100.0 * 100.0, rel=1e-6)
+    assert sum(c["mass"] for c in cov["cells"]) == pytest.approx(100.0 * 100.0, rel=1e-4)  # masses to 5 digits
 
 
 def test_events_are_foxglove_logs_of_the_mode_changes(paper_run):
@@ -367,3 +367,25 @@ def test_sigkill_at_random_moments_leaves_a_recoverable_log(tmp_path):
             assert reader.get_summary().statistics.message_count == kept
             again = list(reader.iter_messages(log_time_order=False))
         assert [m.data for _s, _c, m in again] == [m.data for m in messages]
+
+
+def test_scene_json_templates_give_the_values_of_the_dict_messages():
+    """The recorder's fast /scene path (vehicles and Voronoi edges through JSON templates) decodes to the
+    same message as the readable dict builder, ids that need JSON escaping and non-finite values included."""
+    from rsv_engine import foxglove
+    from rsv_engine.recorder import encode_json
+
+    scenario = get_preset("paper").model_copy(update={"duration_s": 3.0})
+    sim = Simulation(scenario)
+    sim.run()
+    st, p = sim.state(), sim.partition
+    builder = foxglove.SceneBuilder.from_scenario(scenario)
+    ids = ['rsv"1', "rsv\\2", "rsv3 é", "rsv4", "rsv5", "rsv6"]
+    for energy in (st.E.tolist(), [float("nan"), *st.E.tolist()[1:]]):
+        kw = dict(ids=ids, modes=list(st.modes), x=st.x.tolist(), y=st.y.tolist(), psi_b=st.psi_b.tolist(),
+                  energy_mv=energy, h_en_mv=st.h_en.tolist(), cells=p.cells, centroids=p.centroids, H=float(p.H),
+                  paths=())  # fmt: skip
+        fast = builder.encode(3.0, encode_json, cells_rounded=foxglove.rounded_rings(p.cells, builder.decimals), **kw)
+        assert json.loads(fast) == json.loads(encode_json(builder.message(3.0, **kw)))
+    assert builder.decimals == 2  # a 100 m area is drawn to 1 cm
+    assert [foxglove.draw_decimals(e) for e in (5.0, 100.0, 1000.0, 5000.0, 1e5)] == [3, 2, 1, 0, 0]

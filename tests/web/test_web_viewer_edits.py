@@ -84,7 +84,8 @@ def test_click_on_the_water_adds_a_gaussian_where_the_ray_meets_z0(make_manager:
     assert abs(g.mean[0] - 50) < 1e-6 and abs(g.mean[1] - 50) < 1e-3
     assert g.sigma == (8.0, 8.0) and g.weight == 3.0
     wait_for(lambda: _n_edits(manager, rid) == 1, 10, 0.02, what="one edit recorded by the run")
-    (record,) = manager.latest_frame(rid)["edits"]
+    # The frame echoing the edit follows the step that applied it.
+    (record,) = wait_for(lambda: manager.latest_frame(rid)["edits"], 10, 0.02, what="the edit in the run's frame")
     assert record["edit"]["add_gaussians"][0]["mean"] == [g.mean[0], g.mean[1]]
 
 
@@ -110,7 +111,8 @@ def test_station_drag_sends_one_edit_at_the_end_and_a_refusal_names_the_field(
     station = manager.scenario(rid).stations[0]
     assert station.id == "base1"
     wait_for(lambda: _n_edits(manager, rid) == 1, 10, 0.02, what="one edit recorded by the run")
-    (record,) = manager.latest_frame(rid)["edits"]
+    # The frame echoing the edit follows the step that applied it.
+    (record,) = wait_for(lambda: manager.latest_frame(rid)["edits"], 10, 0.02, what="the edit in the run's frame")
     assert record["edit"]["stations"] == [{"id": "base1", "position": [20.0, 30.0]}]
 
     target.position = (500.0, 30.0, 0.3)
