@@ -160,6 +160,11 @@ PLAN_MARGIN_M = 0.2  # slack of the "may become active this interval" test
 # the margin to land.
 SEPARATION_MARGIN_M = 0.3
 SMALL_FLEET = 32  # up to this many boats the neighbour search is a distance matrix, beyond a k-d tree
+# osqp's bound for "infinite" (its wrapper clips u to it before handing u to the solver); None: use the wrapper.
+try:
+    _OSQP_INFTY: float | None = float(osqp.constant("OSQP_INFTY")) if osqp.__version__.startswith("1.") else None
+except (AttributeError, TypeError, ValueError):  # pragma: no cover
+    _OSQP_INFTY = None
 ROW_ENERGY, ROW_LAND, ROW_COLLISION = 0, 1, 2
 _ROW_NAMES = {ROW_ENERGY: "energy", ROW_LAND: "land", ROW_COLLISION: "collision"}
 
@@ -352,11 +357,23 @@ class SafetyFilter:
                          warm_starting=True, max_iter=4000)
             self._solvers[i] = solver
         # Column-major data of the dense (m, 2) pattern: column 0 then column 1.
-        solver.update(q=-2.0 * q_c, Ax=np.concatenate([A[:, 0], A[:, 1]]), u=u)
-        res = solver.solve(raise_error=False)
+        q, Ax = -2.0 * q_c, np.concatenate([A[:, 0], A[:, 1]])
+        ext = getattr(solver, "_solver", None) if _OSQP_INFTY is not None else None
+        if ext is not None:
+            # What OSQP.update(q=, Ax=, u=) and OSQP.solve() hand the solver (the same calls in the same order,
+            # so the same iterates), without the wrapper's derivative cache and result namespace: ~half the
+            # cost of a boat's QP at 2 variables.
+            ext.update_data_vec(q=q, l=None, u=np.minimum(u, _OSQP_INFTY))
+            ext.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
+            ext.solve()
+            status, x = ext.info.status, ext.solution.x
+        else:  # pragma: no cover - another osqp version: its public API
+            solver.update(q=q, Ax=Ax, u=u)
+            res = solver.solve(raise_error=False)
+            status, x = res.info.status, res.x
         self.qp_solves += 1
-        if res.info.status in ("solved", "solved inaccurate") and res.x is not None and np.all(np.isfinite(res.x)):
-            x = np.asarray(res.x, dtype=float)
+        if status in ("solved", "solved inaccurate") and x is not None and np.all(np.isfinite(x)):
+            x = np.asarray(x, dtype=float)
             # Accept only a point that meets every row (OSQP's tolerance is relative to the data).
             if np.all(A @ x <= u + 1e-6 * (1.0 + np.abs(u))):
                 return x

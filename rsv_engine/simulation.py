@@ -685,7 +685,7 @@ class Simulation:
         same OSQP calls on the same inputs as in _continuous_phase (its viol > 1e-9 test decides; the kernel's
         flags are a superset). q* goes back into stepper.qs."""
         idx = np.flatnonzero(stepper.cand)
-        p = self._z[[X, Y]].T  # the step's start (the kernel has not committed it)
+        p = self._z[X:Y + 1].T  # (N, 2) view: the step's start (the kernel has not committed it)
         A, b_rows = self.safety.rows(p, self._keep_clear, self._on_land, idx=idx)
         q_star, alerts = self.safety.solve(stepper.qs, stepper.qc, stepper.hold_n, stepper.hold[3], A, b_rows, idx=idx)
         self._safety_alerts(alerts)
