@@ -109,8 +109,12 @@ def _ufunc_loop(ufunc: np.ufunc) -> tuple[npt.NDArray[np.uint64], Any]:
 
 
 # power: the sig() terms, most of the kernel's cost (numpy's SIMD pow is ~3x cheaper than libm's); arctan2:
-# the course angle and psi_c. Kept alive with their capsules for the process.
+# the course angle and psi_c. Kept alive with their capsules for the process. _POWER_LOOP[3] = 1: numpy's pow
+# gives exactly 1 for exponent 0 (IEEE 754; checked here on special values), so the kernel skips those calls.
 _POWER_LOOP, _POWER_LOOP_OWNER = _ufunc_loop(np.power)
+_POW0 = np.array([0.0, -0.0, 5e-324, 1e-300, 0.3, 1.0, 7.0, 1e300, np.inf, np.nan] * 2)
+with np.errstate(all="ignore"):
+    _POWER_LOOP = np.append(_POWER_LOOP, np.uint64(bool(np.all(np.power(_POW0, np.zeros(1)) == 1.0))))
 _ATAN2_LOOP, _ATAN2_LOOP_OWNER = _ufunc_loop(np.arctan2)
 
 
@@ -197,6 +201,9 @@ def _abs_pow(ebuf: FloatArray, exps: FloatArray, pbuf: FloatArray, pw: npt.NDArr
     base = call.ctypes.data
     for k in range(9):
         src = 0 if k < 5 else (1 if k < 7 else 2)
+        if exps[k] == 0.0 and pw[3] != 0:  # the sign term: numpy's pow(x, 0) is 1 for every x (checked)
+            pbuf[k, :, :] = 1.0
+            continue
         call[0] = ebuf[1, src].ctypes.data
         call[1] = exps[k:].ctypes.data
         call[2] = pbuf[k].ctypes.data

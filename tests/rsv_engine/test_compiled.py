@@ -175,8 +175,11 @@ def test_runs_before_the_kernel_is_compiled_use_the_numpy_step_and_give_the_same
 
 
 def test_advance_takes_several_steps_per_call_and_stops_at_the_end():
+    from rsv_engine import compiled
     from rsv_engine.presets import get_preset
     from rsv_engine.simulation import Simulation
+
+    compiled.warm_up()  # a stale numba cache would otherwise mean numpy steps while it compiles
 
     sc = get_preset("paper").model_copy(update={"duration_s": 1.0})
     ref = Simulation(sc)
