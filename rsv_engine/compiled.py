@@ -251,18 +251,16 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
            limit: FloatArray, has_limit: bool, cor: FloatArray, lin: FloatArray, quad: FloatArray,
            cub: FloatArray, tau_out: FloatArray, U_in: FloatArray, use_U_in: bool, ebuf: FloatArray,
            pbuf: FloatArray, pw: npt.NDArray[np.uint64], call: npt.NDArray[np.int64], cbuf: FloatArray,
-           at: npt.NDArray[np.uint64]) -> None:
+           at: npt.NDArray[np.uint64], sbuf: FloatArray) -> None:
     """dz/dt of stage state z[zi] into dz (15, N), like Simulation._rates; tau into tau_out (2, N).
 
     U_in (N,): the total speed of z[zi] when `use_U_in` (the step's discrete part computed it from the same
     state); else computed by `_course_all` (scratch cbuf (4, N), arctan2 loop `at`). [deviation] The sig()
     terms are evaluated in passes over all boats: the errors first, into ebuf (2, 3, 2, N) (signed, |.|; ESO,
     tracking, TD errors x 2 channels), then |e|^a at once into pbuf (9, 2, N) with numpy's own power loop
-    (`pw`, see `_ufunc_loop`), then the laws.
+    (`pw`, see `_ufunc_loop`), then the laws (scratch sbuf (32, N)).
     """
     n = dz.shape[1]
-    s = np.empty(22)
-    o = np.empty(10)
     if not use_U_in:
         _course_all(z[zi, 3], z[zi, 4], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, call)
         U_in = cbuf[1]
@@ -289,38 +287,53 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
         ebuf[1, 2, 0, i] = abs(e0)
         ebuf[1, 2, 1, i] = abs(e1)
     _abs_pow(ebuf, exps, pbuf, pw, call)
+    # The rest in passes over the boats (structure of arrays: the arithmetic passes vectorise across boats;
+    # each element's operations are the per-boat ones, in the same order).
+    S = sbuf[0:22]  # the terms [sig (18), g_hat (2), cmd_dot (2)] (22, N)
+    O = sbuf[22:32]  # the laws' outputs [tau (2), TD rates (4), ESO rates (4)] (10, N)
+    for k in range(9):
+        src = 0 if k < 5 else (1 if k < 7 else 2)
+        for c in range(2):
+            for i in range(n):
+                S[2 * k + c, i] = math.copysign(pbuf[k, c, i], ebuf[0, src, c, i])
+    for i in range(n):
+        S[18, i] = z[zi, 13, i]
+        S[19, i] = z[zi, 14, i]
+        S[20, i] = z[zi, 9, i]
+        S[21, i] = z[zi, 10, i]
+    # the linear laws, nonzero entries only, in column order (the reference's einsum order)
+    for row in range(10):
+        for i in range(n):
+            O[row, i] = 0.0
+        for j in range(law_nnz[row]):
+            val = law_val[row, j]
+            col = law_col[row, j]
+            for i in range(n):
+                O[row, i] += val * S[col, i]
+    if has_limit:
+        for i in range(n):
+            tau0 = O[0, i]
+            tau1 = O[1, i]
+            a0 = _nmin(_nmax(tau0, -limit[0]), limit[0])
+            a1 = _nmin(_nmax(tau1, -limit[1]), limit[1])
+            O[6, i] += (a0 - tau0) * inv_mass2[0]
+            O[7, i] += (a1 - tau1) * inv_mass2[1]
+            O[0, i] = a0
+            O[1, i] = a1
     for i in range(n):
         u = z[zi, 3, i]
         v = z[zi, 4, i]
-        r = z[zi, 5, i]
-        for k in range(9):
-            src = 0 if k < 5 else (1 if k < 7 else 2)
-            s[2 * k] = math.copysign(pbuf[k, 0, i], ebuf[0, src, 0, i])
-            s[2 * k + 1] = math.copysign(pbuf[k, 1, i], ebuf[0, src, 1, i])
-        s[18] = z[zi, 13, i]
-        s[19] = z[zi, 14, i]
-        s[20] = z[zi, 9, i]
-        s[21] = z[zi, 10, i]
-        # the linear laws, nonzero entries only, in column order (the reference's einsum order)
-        for row in range(10):
-            acc = 0.0
-            for j in range(law_nnz[row]):
-                acc += law_val[row, j] * s[law_col[row, j]]
-            o[row] = acc
-        tau0 = o[0]
-        tau1 = o[1]
-        if has_limit:
-            a0 = _nmin(_nmax(tau0, -limit[0]), limit[0])
-            a1 = _nmin(_nmax(tau1, -limit[1]), limit[1])
-            o[6] += (a0 - tau0) * inv_mass2[0]
-            o[7] += (a1 - tau1) * inv_mass2[1]
-            tau0 = a0
-            tau1 = a1
         psi_b = z[zi, 2, i]
         cps = math.cos(psi_b)
         sps = math.sin(psi_b)
         dz[0, i] = u * cps - v * sps
         dz[1, i] = u * sps + v * cps
+    for i in range(n):
+        u = z[zi, 3, i]
+        v = z[zi, 4, i]
+        r = z[zi, 5, i]
+        tau0 = O[0, i]
+        tau1 = O[1, i]
         dz[2, i] = r
         # vessel.hidden_forces: coriolis - (lin + quad |w| + cub w w) w, then + tau_w and the inputs
         f0 = cor[0] * v * r - (lin[0] + quad[0] * abs(u) + cub[0] * u * u) * u
@@ -335,10 +348,11 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
         dz[4, i] = f1 * inv_mass3[1]
         dz[5, i] = f2 * inv_mass3[2]
         dz[6, i] = e_dot[i]
-        for row in range(8):
-            dz[7 + row, i] = o[2 + row]
         tau_out[0, i] = tau0
         tau_out[1, i] = tau1
+    for row in range(8):
+        for i in range(n):
+            dz[7 + row, i] = O[2 + row, i]
 
 
 @_njit
@@ -424,6 +438,7 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     pbuf = np.empty((9, 2, n))
     callbuf = np.empty(7, dtype=np.int64)
     cbuf = np.empty((4, n))  # _course_all's scratch
+    sbuf = np.empty((32, n))  # _rates' terms and law outputs
     sat = np.empty((3, n))  # saturated q* (x, y) and its atan2
     all_active = True
     for i in range(n):
@@ -629,25 +644,25 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         zs[0, :, :] = z
         _rates(zs, 0, k1, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, callbuf, cbuf, at)
+               limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
         _disturbance(t + t_offs1, d_const, d_amp, d_omega, d_phase, d_chan, tw)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + h2 * k1[j, i]
         _rates(zs, 1, k2, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at)
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + h2 * k2[j, i]
         _rates(zs, 1, k3, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at)
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
         tw_t[0] = t + dt
         _disturbance(tw_t[0], d_const, d_amp, d_omega, d_phase, d_chan, tw_end)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + dt * k3[j, i]
         _rates(zs, 1, k4, tw_end, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at)
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
         w6 = dt / 6.0
         finite = True
         for j in range(15):
