@@ -146,13 +146,6 @@ def _wrap(x: float) -> float:
 
 
 @_njit
-def _course(u: float, v: float) -> tuple[float, float]:
-    w = _nmin(_nmax((u - _BLEND_START) * _BLEND_INV_WIDTH, 0.0), 1.0)
-    beta = w * math.atan2(v, _nmax(u, 1e-9))
-    return beta, u * math.cos(beta) + v * math.sin(beta)
-
-
-@_njit
 def _sig(x: float, a: float) -> float:
     if a == 0.0:  # |x|^0 = 1 for every x (numpy's power too)
         return math.copysign(1.0, x)
@@ -664,18 +657,21 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
         _rates(zs, 1, k4, tw_end, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
                limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
         w6 = dt / 6.0
-        finite = True
         for j in range(15):
             for i in range(n):
-                val = z[j, i] + w6 * (k1[j, i] + 2.0 * (k2[j, i] + k3[j, i]) + k4[j, i])
-                if j == 6:
-                    val = _nmin(val, prm[P_EMAX])
-                zs[1, j, i] = val
-                if not math.isfinite(val):
-                    finite = False
+                zs[1, j, i] = z[j, i] + w6 * (k1[j, i] + 2.0 * (k2[j, i] + k3[j, i]) + k4[j, i])
+        e_max = prm[P_EMAX]
         for i in range(n):
-            if not (math.isfinite(tau[0, i]) and math.isfinite(tau[1, i])):
-                finite = False
+            zs[1, 6, i] = _nmin(zs[1, 6, i], e_max)
+        # finiteness of the new state and of tau as one branch-free pass (x - x is 0 only for finite x)
+        ok = True
+        for j in range(15):
+            for i in range(n):
+                ok &= zs[1, j, i] - zs[1, j, i] == 0.0
+        for c in range(2):
+            for i in range(n):
+                ok &= tau[c, i] - tau[c, i] == 0.0
+        finite = ok
         if not finite:  # every step, before anything is committed (Simulation._fail_non_finite)
             for i in range(n):
                 out[O_TAU_U, i] = tau[0, i]
@@ -688,11 +684,14 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                 sq_r = 0.0
                 mx_u = stats[S_ESO_MAX_U]
                 mx_r = stats[S_ESO_MAX_R]
+                # U at z is the step's U_now; U at z + h z' by _course_all (numpy's arctan2, as the monitor's)
                 for i in range(n):
-                    u = z[3, i]
-                    v = z[4, i]
-                    _, U0 = _course(u, v)
-                    _, U1 = _course(u + _FD_H * k1[3, i], v + _FD_H * k1[4, i])
+                    sbuf[0, i] = z[3, i] + _FD_H * k1[3, i]
+                    sbuf[1, i] = z[4, i] + _FD_H * k1[4, i]
+                _course_all(sbuf[0], sbuf[1], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, callbuf)
+                for i in range(n):
+                    U0 = U_now[i]
+                    U1 = cbuf[1, i]
                     g_u = (U1 - U0) / _FD_H - tau[0, i] / prm[P_M_U]
                     g_r = k1[5, i] - tau[1, i] / prm[P_M_R]
                     eu = abs(z[13, i] - g_u)
@@ -707,9 +706,7 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                 stats[S_ESO_MAX_R] = mx_r
                 stats[S_ESO_COUNT] += n
         # --- commit
-        for j in range(15):
-            for i in range(n):
-                z[j, i] = zs[1, j, i]
+        z[:, :] = zs[1]
         e_lo = z[6, 0]
         e_hi = z[6, 0]
         hmin = h[0]
