@@ -359,7 +359,7 @@ class SceneBuilder:
 
     def _vehicle_numbers(
         self, x: Sequence[float], y: Sequence[float], psi_b: Sequence[float], energy_mv: Sequence[float]
-    ) -> list[list[float]]:
+    ) -> np.ndarray:
         """Rows (N, 11) px, py, arrow x, arrow y, qz, qw, bar x, bar y, bar z, bar height, label z: drawn to
         `decimals` and 1e-3 of the unit quaternion (what a 3D view shows)."""
         v = np.array([x, y, psi_b, energy_mv], dtype=float)  # (4, N)
@@ -374,7 +374,7 @@ class SceneBuilder:
         rows[10] = self._label_z
         rows = np.rint(rows * self._vehicle_scale) / self._vehicle_scale  # np.round row by row
         rows[8] = 0.5 * rows[9]
-        return rows.T.tolist()
+        return rows.T
 
     def vehicle_entities(
         self, stamp: dict[str, int], *, ids: Sequence[str], modes: Sequence[str], x: Sequence[float],
@@ -384,7 +384,7 @@ class SceneBuilder:
         L, w, az = self.boat_m, self._bar_w, self._arrow_z
         out = []
         for vid, mode, e, h_en, (px, py, ax, ay, qz, qw, bx, by, bz, bh, lz) in zip(
-            ids, modes, energy_mv, h_en_mv, self._vehicle_numbers(x, y, psi_b, energy_mv), strict=True
+            ids, modes, energy_mv, h_en_mv, self._vehicle_numbers(x, y, psi_b, energy_mv).tolist(), strict=True
         ):
             out.append({
                 "timestamp": stamp, "frame_id": FRAME_ID, "id": f"vehicle/{vid}", "lifetime": _ZERO_DURATION,
@@ -412,13 +412,14 @@ class SceneBuilder:
         x: Sequence[float], y: Sequence[float], psi_b: Sequence[float], energy_mv: Sequence[float],
         h_en_mv: Sequence[float],
     ) -> bytes:
-        """`vehicle_entities` as JSON (comma-separated entities), filled into a template: 5-10x faster than
-        building and encoding the dicts, which was most of the recorder's time. Same JSON values."""
-        rows = self._vehicle_numbers(x, y, psi_b, energy_mv)
-        if not all(math.isfinite(v) for row in rows for v in row) or not all(
-                math.isfinite(v) for v in chain(energy_mv, h_en_mv)):
+        """`vehicle_entities` as JSON (comma-separated entities), filled into a template instead of building and
+        encoding the dicts (the larger part of the recorder's time). Same JSON values; %r writes a float's
+        shortest repr, valid JSON for the finite values checked here (else the dict path)."""
+        numbers = self._vehicle_numbers(x, y, psi_b, energy_mv)
+        if not (np.isfinite(numbers).all() and np.isfinite(np.asarray(h_en_mv, dtype=float)).all()):
             return encode(self.vehicle_entities(json_stamp(stamp_json), ids=ids, modes=modes, x=x, y=y, psi_b=psi_b,
                                                 energy_mv=energy_mv, h_en_mv=h_en_mv))[1:-1]
+        rows = numbers.tolist()
         head, arrow, tail = self._vehicle_template(encode)
         esc = self._escaped_ids(ids, encode)
         parts = []

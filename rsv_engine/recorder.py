@@ -65,10 +65,10 @@ _FLEET, _SCENE, _COVERAGE, _JSON = "fleet", "scene", "coverage", "json"
 _MODE_NAMES = tuple(m.name for m in Mode)
 # 10**decimals per row of Simulation.fleet_columns (FLEET_SCALARS, then the target's x and y), as a column.
 _FLEET_SCALE = np.array([10.0 ** FLEET_DECIMALS[name] for name in (*FLEET_SCALARS, "target", "target")])[:, None]
-# zstd level of the chunks. mcap's Writer compresses with zstandard's default (3); 6 makes logs ~13% smaller for
-# ~25 ms more CPU per simulated minute of the paper preset (benchmarks/recorder_bench.py). Level 9 would save
-# another 7% for twice that again.
-ZSTD_LEVEL = 6
+# zstd level of the chunks. mcap's Writer compresses with zstandard's default (3). Measured on the paper preset
+# (per simulated minute: log rate, compression CPU): level 3 0.61 MB, 11 ms; 5 0.56 MB, 22 ms; 6 0.51 MB, 36 ms;
+# 200 boats: 20.6 / 19.4 / 18.4 MB. Level 5 keeps both under issue #11's 0.6 and 20 MB for ~6% of a compiled run.
+ZSTD_LEVEL = 5
 
 
 class _ZstdAtLevel:
