@@ -33,6 +33,7 @@ if TYPE_CHECKING:
     from rsv_engine.simulation import Simulation
 
 __all__ = [
+    "NEED_CVT",
     "NEED_PRE",
     "NON_FINITE",
     "CompiledStep",
@@ -61,6 +62,7 @@ except ImportError:  # pragma: no cover - numba is a dependency; the numpy path 
 DONE = 0  # k_max steps done; the next step's discrete part has not been checked
 NEED_PRE = 1  # stopped before a step whose discrete part Python must run
 NON_FINITE = 2  # the last attempted step produced a non-finite state (not committed; it is in work[1])
+NEED_CVT = 4  # stopped before a CVT / monitor step without mode changes: E', h_en, h, grad eps in hold, hold_n
 NEED_QP = 3  # stopped inside a step: boats flagged in `cand` may violate a keep-in / keep-apart row (Python's QPs)
 CAND_MARGIN = 1e-10  # the kernel flags a row violated by more than 1e-9 - this; Python then decides exactly
 
@@ -488,8 +490,6 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             h_en[i] = he
             h[i] = _nmin(he, prm[P_EMAX] - energy)
         if k > 0 or not pre_done:
-            if s_idx % cvt_every == 0 or s_idx % monitor_every == 0:
-                return k, NEED_PRE
             for i in range(n):
                 m_i = modes[i]
                 if ((m_i == 0 and h_en[i] <= prm[P_TRIG]) or (m_i == 1 and inside[i])
@@ -497,6 +497,16 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                     return k, NEED_PRE
                 if h[i] < -1.0 and not alerted[i]:
                     return k, NEED_PRE
+            if s_idx % cvt_every == 0 or s_idx % monitor_every == 0:
+                # a CVT update / the 10 Hz monitors, no mode change nor alert: Python's short discrete part
+                # (Simulation._cvt_phase) with this step's E', h_en, h and grad eps
+                for i in range(n):
+                    hold[0, i] = e_dot[i]
+                    hold[1, i] = h_en[i]
+                    hold[2, i] = h[i]
+                    hold_n[i, 0] = n0[i]
+                    hold_n[i, 1] = n1[i]
+                return k, NEED_CVT
             now_covered = False
             if all_active:
                 dmax = -np.inf

@@ -608,6 +608,7 @@ class Simulation:
     # ----------------------------------------------------------------------------------- compiled engine
 
     _need_pre = True  # the next step's discrete part must run in Python before the kernel takes it
+    _need_cvt = False  # ... its short form (_cvt_phase): the kernel stopped before it with NEED_CVT
     _stepper: Any = None  # compiled.CompiledStep for the current parameters (rebuilt after an edit)
 
     def _compiled_stepper(self) -> Any:
@@ -630,7 +631,18 @@ class Simulation:
         return due
 
     def _compiled_steps(self, stepper: Any, k_max: int) -> int:
-        from rsv_engine.compiled import NEED_PRE, NEED_QP, NON_FINITE, O_H, O_H_EN, O_RC, O_TAU_R, O_TAU_U, O_UC
+        from rsv_engine.compiled import (
+            NEED_CVT,
+            NEED_PRE,
+            NEED_QP,
+            NON_FINITE,
+            O_H,
+            O_H_EN,
+            O_RC,
+            O_TAU_R,
+            O_TAU_U,
+            O_UC,
+        )
 
         k_max = min(k_max, self._observers_due_in())
         if self._scheduled:
@@ -641,7 +653,10 @@ class Simulation:
         for _attempt in range(2):
             if self._need_pre:
                 pre = self._discrete_phase()
-                self._need_pre = False
+                self._need_pre = self._need_cvt = False
+            elif self._need_cvt:
+                pre = self._cvt_phase(stepper)
+                self._need_cvt = False
             if self._dock_fallback:
                 # Still numpy: a boat queued at a dock or near a full one (zero reserve while queued, charging
                 # masked), for the whole guidance interval.
@@ -651,9 +666,9 @@ class Simulation:
             if pre is not None and np.any((pre.h < -1.0) & ~self._alerted):
                 k_max = 1  # the alert is raised after exactly this step, as in the numpy path
             done, code = stepper.call(self, k_max=k_max, pre=pre, rows_on=self._extra_constraints_near)
-            if done > 0 or code != NEED_PRE:
+            if done > 0 or code not in (NEED_PRE, NEED_CVT):
                 break
-            self._need_pre = True
+            self._need_pre, self._need_cvt = code == NEED_PRE, code == NEED_CVT
         total = 0
         given = False  # the call's first step was a NEED_QP step continued with Python's q*
         while True:
@@ -674,10 +689,33 @@ class Simulation:
             given = True
         if code == NON_FINITE:
             self._fail_non_finite(stepper.work[1], out[O_TAU_U:O_TAU_R + 1])
-        self._need_pre = code == NEED_PRE
+        self._need_pre, self._need_cvt = code == NEED_PRE, code == NEED_CVT
         if pre is not None and total > 0 and float(pre.h.min()) < -1.0:
             self._alert_negative_margin(pre.h)
         return total
+
+    def _cvt_phase(self, stepper: Any) -> _Pre:
+        """_discrete_phase for a step the kernel stopped before with NEED_CVT: a CVT update and/or the 10 Hz
+        monitors, with no mode change and no new alert (the kernel checked next_modes' and the margin alert's
+        conditions). The barrier values are the kernel's for this step (stepper.hold, hold_n); the rest is
+        _discrete_phase's order: partition, guidance interval, coverage check, monitors. [deviation] Skips
+        recomputing the barrier and the modes in numpy (as every other kernel step does)."""
+        z = self._z
+        p = z[[X, Y]].T
+        hold = stepper.hold
+        h_en, h = hold[1].copy(), hold[2].copy()
+        self._h_en, self._h = h_en, h
+        repartition = self.step_index % self._cvt_every == 0 or self._edit_forces_cvt
+        self._edit_forces_cvt = False
+        if repartition:
+            self._update_partition(p)
+            self._refresh_guidance(p)
+        self._check_coverage(p)
+        if self.step_index % MONITOR_EVERY_STEPS == 0:
+            self._monitor_invariants(z)
+        # beta and psi as _discrete_phase computes them, for a numpy step (_dock_fallback) that may follow
+        beta, _ = course(z[SURGE], z[SWAY])
+        return _Pre(p, z[ENERGY], beta, z[PSI_B] + beta, hold[0].copy(), h_en, stepper.hold_n.copy(), h)
 
     def _compiled_qp(self, stepper: Any) -> None:
         """The keep-in / keep-apart QPs of the step the kernel stopped in (NEED_QP): the rows of the boats it
