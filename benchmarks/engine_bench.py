@@ -25,13 +25,21 @@ from rsv_engine.simulation import Simulation  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 
 
-def time_sim(scenario, sim_s: float, engine: str = "compiled") -> tuple[float, float]:
-    """(wall seconds per simulated second, seconds per CVT partition) over `sim_s` after a 1 s warm-up."""
+def time_sim(scenario, sim_s: float, engine: str = "compiled", stats: dict | None = None) -> tuple[float, float]:
+    """(wall seconds per simulated second, seconds per CVT partition) over `sim_s` after a 1 s warm-up.
+
+    `stats` (if given) receives the share of the timed steps taken by the numpy step (the compiled engine's
+    fallback: dock queues) and the boats' keep-in / keep-apart QP solves per step."""
     sim = Simulation(scenario.model_copy(update={"duration_s": sim_s + 1.0, "engine": engine}))
     sim.run(until_s=1.0)
+    steps0, np0, qp0 = sim.step_index, sim._numpy_steps, sim.safety.qp_solves
     t0 = time.perf_counter()
     sim.run(until_s=1.0 + sim_s)
     wall = time.perf_counter() - t0
+    if stats is not None:
+        steps = max(1, sim.step_index - steps0)
+        stats["numpy_share"] = (sim._numpy_steps - np0) / steps
+        stats["qp_per_step"] = (sim.safety.qp_solves - qp0) / steps
     p = sim.positions[sim.active]
     reps = []
     for _ in range(5):
@@ -59,8 +67,9 @@ def engine_table(quick: bool = False) -> list[dict]:
     for label, sc, sim_s in engine_cases(quick):
         r = {"case": label, "sim_s": sim_s}
         for engine in ("numpy", "compiled"):
-            per_s, cvt = time_sim(sc, sim_s, engine)
-            r[engine] = {"wall_per_sim_s": per_s, "rtf": 1.0 / per_s, "step_ms": per_s * sc.dt_s * 1e3}
+            stats: dict = {}
+            per_s, cvt = time_sim(sc, sim_s, engine, stats)
+            r[engine] = {"wall_per_sim_s": per_s, "rtf": 1.0 / per_s, "step_ms": per_s * sc.dt_s * 1e3, **stats}
         r["cvt_ms"] = cvt * 1e3
         r["ratio"] = r["numpy"]["wall_per_sim_s"] / r["compiled"]["wall_per_sim_s"]
         rows.append(r)
@@ -68,12 +77,14 @@ def engine_table(quick: bool = False) -> list[dict]:
 
 
 def print_engine_table(rows: list[dict]) -> None:
+    # "np steps": share of the compiled run's steps that fell back to the numpy step; "QP/step": boats' QPs.
     print(f"{'case':20s} {'sim s':>6s} | {'numpy x RT':>10s} {'step ms':>8s} | {'compiled x RT':>13s} {'step ms':>8s} "
-          f"| {'ratio':>6s} {'CVT ms':>7s}")
+          f"| {'ratio':>6s} {'CVT ms':>7s} | {'np steps':>8s} {'QP/step':>7s}")
     for r in rows:
         a, b = r["numpy"], r["compiled"]
         print(f"{r['case']:20s} {r['sim_s']:6.1f} | {a['rtf']:10.1f} {a['step_ms']:8.3f} | {b['rtf']:13.1f} "
-              f"{b['step_ms']:8.3f} | {r['ratio']:5.1f}x {r['cvt_ms']:7.2f}")
+              f"{b['step_ms']:8.3f} | {r['ratio']:5.1f}x {r['cvt_ms']:7.2f} | {100 * b.get('numpy_share', 0.0):7.1f}% "
+              f"{b.get('qp_per_step', 0.0):7.2f}")
 
 
 def main() -> None:

@@ -261,6 +261,7 @@ class Simulation:
         self._keep_clear = np.full(n, scenario.clearance_m)
         self._on_land = np.zeros(n, dtype=bool)
         self._safety_alerted: set[tuple[int, tuple[str, ...]]] = set()
+        self._numpy_steps = 0  # steps taken by _continuous_phase (with engine "compiled": its fallbacks)
         self.paths: tuple[FloatArray, ...] = ()
         if not self.water.convex:
             home = self.water.route(p0, self._station)
@@ -540,6 +541,7 @@ class Simulation:
         """The rest of a step with the numpy modules: guidance, QPs, yaw guidance, RK4, monitors, invariants."""
         p, energy, beta, psi, e_dot, h_en, n_grad, h = pre
         z, dt, sc = self._z, self.dt_s, self.scenario
+        self._numpy_steps += 1
         g, bg = sc.gains.guidance, sc.gains.barrier
         # Position guidance (4) toward the centroid, or the station in RETURN / CHARGE; in non-convex water
         # toward the next vertex of the shortest path (then without the centroid's feed-forward).

@@ -8,8 +8,9 @@ Each case runs in a subprocess with numpy's SIMD dispatch off (NPY_DISABLE_CPU_F
 
 Spans: 60 s for N = 1, 6 (the paper preset), 50 and a crowded fleet of 40 in an 80 m square (keep-apart and
 keep-in rows planned most of the time, boats' QPs and their alerts, the kernel stopping inside steps for them);
-20 s for N = 200 and 30 s for the harbour preset (coasts and islands, dock queues: intervals with a queue are
-the numpy step's) to keep the suite's time modest.
+20 s for N = 200 and 30 s for the harbour preset (coasts and islands); 60 s of the harbour with every boat near
+its reserve (QPs at the docks, a dock queue: intervals with a queue are the numpy step's) to keep the suite's
+time modest.
 """
 
 from __future__ import annotations
@@ -33,7 +34,14 @@ def _scenario(case: str):
 
     kind, _, opts = case.partition(":")
     if kind in ("harbour", "archipelago"):
-        sc = get_preset(kind)  # islands, coasts and shared docks: intervals near land are the numpy step's
+        sc = get_preset(kind)  # islands, coasts and shared docks: keep-in rows, the boats' QPs near them
+        if "queue" in opts:
+            # every boat near its reserve: returns, QPs at the docks, a boat queued at a busy dock at 50.8 s
+            # (intervals with a queue or a full dock within reach are the numpy step's, in both engines)
+            veh = [v.model_copy(update={"energy_mv": 3580.0}) for v in sc.vehicles]
+            sc = sc.model_copy(update={"vehicles": veh,
+                                       "battery": sc.battery.model_copy(update={"charge_mv_per_s": 50.0})})
+            sc = sc.model_validate(sc.model_dump())
     elif kind == "paper":
         sc = get_preset("paper")
         # rsv1 starts next to its station just above its reserve: RETURN, CHARGE, LEAVE, COVER within 60 s.
@@ -129,6 +137,7 @@ CASES = [
     ("n40:crowd", 60.0),
     ("n200:sat", 20.0),
     ("harbour:", 30.0),
+    ("harbour:queue", 60.0),
 ]
 
 
@@ -148,6 +157,8 @@ def test_compiled_step_reproduces_the_numpy_reference(case, duration_s):
         assert {e[3] for e in ref["events"] if e[1] == "mode"} >= {"RETURN", "CHARGE", "LEAVE", "COVER"}
         assert len(ref["edits"]) == 2
     assert got["qp_solves"] == ref["qp_solves"]
+    if "queue" in case:
+        assert ref["qp_solves"] > 100 and any(e[1] == "queued" for e in ref["events"])
     if "crowd" in case:  # boats' own QPs, their alerts, while the compiled step runs
         assert ref["qp_solves"] > 20 and any(e[1] == "alert" for e in ref["events"])
     if case.startswith("n1"):
