@@ -3,15 +3,23 @@
 `advance` runs up to `k_max` steps of the closed loop (guidance (4) with the saturated feed-forward, the
 single-constraint energy QP (5) in closed form, |q*| saturation, yaw guidance (6) with its dirty derivatives,
 tracking differentiators (8), fixed-time ESOs (10), kinetic laws (13) with the optional actuator saturation,
-the hidden plant with its disturbances, the battery, RK4) and returns *before* a step in which anything
-discrete happens: a CVT update, a 10 Hz monitor step, a mode change, a coverage change, a new alert. Python
-then runs that step's discrete part with the readable numpy modules (`Simulation._discrete_phase`) and calls
-the kernel again with `pre_done=True`. The numpy path in `simulation.py` is the reference: the kernel mirrors
-its arithmetic operation by operation (tests/rsv_engine/test_compiled.py holds them within 1e-9 m). The sig()
-powers (most of the kernel's cost) and the arctan2s are numpy's own float64 loops called from the kernel
-(`_ufunc_loop`): bit for bit numpy's, SIMD or not; the other elementary functions are the C library's (as
-numpy's own sin/cos; numpy's SIMD hypot differs from it in the last bit, hence the oracle's
-NPY_DISABLE_CPU_FEATURES).
+the hidden plant with its disturbances, the battery, RK4) and returns where Python has to act:
+- NEED_PRE, *before* a step with a mode change, a coverage change or a new alert: Python runs that step's
+  discrete part with the readable numpy modules (`Simulation._discrete_phase`);
+- NEED_CVT, before a CVT update / 10 Hz monitor step without any of these: Python runs only the partition,
+  the guidance interval, the coverage check and the monitors (`Simulation._cvt_phase`), with the kernel's
+  barrier values for the step;
+- NEED_QP, *inside* a step in which some boat's closed-form velocity may violate one of its planned keep-in
+  or keep-apart rows (barrier.SafetyFilter): Python solves exactly those boats' QPs as the numpy step does
+  (`Simulation._compiled_qp`) and the kernel finishes the step from their q*.
+It is then called again with `pre_done=True` (and `qstar_given` after NEED_QP). Intervals with a boat queued
+at a dock or near a full one still take the numpy step (`Simulation._dock_fallback`).
+
+The numpy path in `simulation.py` is the reference: the kernel mirrors its arithmetic operation by operation
+(tests/rsv_engine/test_compiled.py holds them within 1e-9 m). The sig() powers (most of the kernel's cost)
+and the arctan2s are numpy's own float64 loops called from the kernel (`_ufunc_loop`): bit for bit numpy's,
+SIMD or not; the other elementary functions are the C library's (as numpy's own sin/cos; numpy's SIMD hypot
+differs from it in the last bit, hence the oracle's NPY_DISABLE_CPU_FEATURES).
 
 Compilation is cached on disk (`cache=True`, in `__pycache__` next to this file or under NUMBA_CACHE_DIR);
 `warm_up()` fills it, `start_background_warm_up()` does so in a thread while a server starts, and

@@ -894,6 +894,10 @@ class Simulation:
         (U + 0.2 m/s) * interval, and |q| is bounded by 1.2 |q0| + 0.2 m/s (q0 = its last closed-form
         velocity). True also while a boat is queued at a dock (boats gather there). Open water far from
         land and other boats gives False: the step is then exactly the paper's single-constraint step.
+
+        Also sets `_dock_fallback` (a boat queued at a dock, or one that may reach a full dock): the one case
+        in which the compiled engine still takes the numpy step, for the whole interval (zero reserve while
+        queued, charging masked by docks.may_charge). Rows alone run in the kernel (NEED_QP, _compiled_qp).
         """
         sc = self.scenario
         if self.t_s < self._clear_until:
