@@ -361,8 +361,8 @@ class SafetyFilter:
         ext = getattr(solver, "_solver", None) if _OSQP_INFTY is not None else None
         if ext is not None:
             # What OSQP.update(q=, Ax=, u=) and OSQP.solve() hand the solver (the same calls in the same order,
-            # so the same iterates), without the wrapper's derivative cache and result namespace: ~half the
-            # cost of a boat's QP at 2 variables.
+            # so the same iterates), without the wrapper's derivative cache and result namespace (~16 of the
+            # ~60 us of a boat's QP at 2 variables).
             ext.update_data_vec(q=q, l=None, u=np.minimum(u, _OSQP_INFTY))
             ext.update_data_mat(P_x=None, P_i=None, A_x=Ax, A_i=None)
             ext.solve()

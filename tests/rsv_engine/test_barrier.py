@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from rsv_engine.barrier import EnergyBarrier, EnergyQP, project_single_constraint
+from rsv_engine.barrier import K_LAND, EnergyBarrier, EnergyQP, SafetyFilter, project_single_constraint
 
 BARRIER = EnergyBarrier(e_min_mv=3000, e_max_mv=4200, reserve_mv=524, discharge_mv_per_s=0.2,
                         return_speed_m_per_s=0.5)
@@ -70,3 +70,39 @@ def test_infeasible_qp_warns_and_falls_back_to_the_energy_projection():
     with pytest.warns(UserWarning, match="falling back"):
         q = EnergyQP(1, speed_limit_m_per_s=1.0).solve(q_c, n, bound)
     np.testing.assert_allclose(q, project_single_constraint(q_c, n, bound))
+
+
+def _crowded_filter(rng, n=60):
+    """A SafetyFilter planned for n boats in a 30 m square with its four sides as coast."""
+    p = rng.uniform(0.5, 29.5, (n, 2))
+    corners = np.array([[0.0, 0.0], [30.0, 0.0], [30.0, 30.0], [0.0, 30.0]])
+    segments = np.stack([corners, np.roll(corners, -1, axis=0)], axis=1)  # (4, 2, 2)
+    dist = np.stack([p[:, 1], 30.0 - p[:, 0], 30.0 - p[:, 1], p[:, 0]], axis=1)[:, :K_LAND]
+    idx = np.tile(np.arange(K_LAND), (n, 1))
+    f = SafetyFilter(n, land_alpha_per_s=2.0, collision_alpha_per_s=1.0, d_safe_m=2.0)
+    assert f.plan(p, (dist, idx), np.full(n, 2.0), np.full(n, 1.5), np.full(n, 0.3), land_segments=segments)
+    return f, p
+
+
+def test_rows_and_solve_of_a_subset_are_those_of_the_whole_fleet():
+    """The compiled engine evaluates only the flagged boats' rows (idx): the same values and the same QPs."""
+    rng = np.random.default_rng(7)
+    full, p = _crowded_filter(rng)
+    sub, _ = _crowded_filter(np.random.default_rng(7))
+    clearance, on_land = np.full(len(p), 2.0), np.zeros(len(p), dtype=bool)
+    q_c = rng.normal(scale=1.5, size=p.shape)
+    n_en = rng.normal(scale=0.4, size=p.shape)
+    b_en = rng.normal(size=len(p))
+    q0 = project_single_constraint(q_c, n_en, b_en)
+    A, b = full.rows(p, clearance, on_land)
+    viol = (np.einsum("nkd,nd->nk", A, q0) - b > 1e-9).any(axis=1)
+    assert viol.sum() >= 5 and (~viol).any()
+    idx = np.flatnonzero(viol | (rng.random(len(p)) < 0.2))  # a superset of the violators, as the kernel flags
+    A_s, b_s = sub.rows(p, clearance, on_land, idx=idx)
+    assert np.array_equal(A_s, A[idx]) and np.array_equal(b_s, b[idx])
+    for _ in range(3):  # warm-started solvers: the same calls in the same order give the same iterates
+        q_full, alerts_full = full.solve(q0, q_c, n_en, b_en, A, b)
+        q_sub, alerts_sub = sub.solve(q0, q_c, n_en, b_en, A_s, b_s, idx=idx)
+        assert np.array_equal(q_full, q_sub) and alerts_full == alerts_sub
+        assert full.qp_solves == sub.qp_solves > 0
+        q_c = q_c + 0.05
