@@ -52,6 +52,7 @@ __all__ = [
     "ensure_ready",
     "is_ready",
     "nearest_distances",
+    "safety_rows",
     "start_background_warm_up",
     "warm_up",
     "warming_in_background",
@@ -126,6 +127,7 @@ _POW0 = np.array([0.0, -0.0, 5e-324, 1e-300, 0.3, 1.0, 7.0, 1e300, np.inf, np.na
 with np.errstate(all="ignore"):
     _POWER_LOOP = np.append(_POWER_LOOP, np.uint64(bool(np.all(np.power(_POW0, np.zeros(1)) == 1.0))))
 _ATAN2_LOOP, _ATAN2_LOOP_OWNER = _ufunc_loop(np.arctan2)
+_HYPOT_LOOP, _HYPOT_LOOP_OWNER = _ufunc_loop(np.hypot)  # the keep-in / keep-apart rows' distances
 
 
 def _njit(fn: Any) -> Any:
@@ -824,6 +826,78 @@ def nearest_distances(px: FloatArray, py: FloatArray) -> FloatArray:
     return out
 
 
+@_njit
+def _safety_rows(idx: npt.NDArray[np.int64], px: FloatArray, py: FloatArray, seg: npt.NDArray[np.int64],
+                 nb: npt.NDArray[np.int64], segments: FloatArray, clearance: FloatArray,
+                 on_land: npt.NDArray[np.bool_], alpha_land: float, half_alpha_col: float, d_safe: float,
+                 hy: npt.NDArray[np.uint64]) -> tuple[FloatArray, FloatArray]:
+    """barrier.SafetyFilter.rows(p, clearance, on_land, idx=idx), element for element: the same operations in
+    the same order (its 2-term einsums are plain a0 b0 + a1 b1; np.hypot is numpy's own loop `hy`, over all
+    the rows at once), without ~30 small numpy calls. (M, K, 2) and (M, K); unused rows A = 0, b = +inf."""
+    m = idx.shape[0]
+    kl = seg.shape[1]
+    k = kl + nb.shape[1]
+    A = np.zeros((m, k, 2))
+    b = np.full((m, k), np.inf)
+    dx = np.zeros(m * k)
+    dy = np.zeros(m * k)
+    dist = np.zeros(m * k)
+    for r in range(m):
+        i = idx[r]
+        for kk in range(kl):
+            sg = seg[i, kk]
+            if sg < 0:
+                continue
+            a0x = segments[sg, 0, 0]
+            a0y = segments[sg, 0, 1]
+            abx = segments[sg, 1, 0] - a0x
+            aby = segments[sg, 1, 1] - a0y
+            t = ((px[i] - a0x) * abx + (py[i] - a0y) * aby) / _nmax(abx * abx + aby * aby, 1e-300)
+            t = _nmin(_nmax(t, 0.0), 1.0)
+            dx[r * k + kk] = px[i] - (a0x + t * abx)
+            dy[r * k + kk] = py[i] - (a0y + t * aby)
+        for kk in range(nb.shape[1]):
+            j = nb[i, kk]
+            if j >= 0:
+                dx[r * k + kl + kk] = px[i] - px[j]
+                dy[r * k + kl + kk] = py[i] - py[j]
+    if m * k > 0:
+        if hy[0] != 0:
+            _binary_loop(hy, dx, dy, dist, np.empty(7, dtype=np.int64))
+        else:
+            for q in range(m * k):
+                dist[q] = math.hypot(dx[q], dy[q])
+    for r in range(m):
+        i = idx[r]
+        sign = -1.0 if on_land[i] else 1.0
+        for kk in range(k):
+            used = seg[i, kk] >= 0 if kk < kl else nb[i, kk - kl] >= 0
+            if not used:
+                continue
+            q = r * k + kk
+            mm = _nmax(dist[q], 1e-12)
+            if kk < kl:
+                A[r, kk, 0] = -(sign * dx[q] / mm)
+                A[r, kk, 1] = -(sign * dy[q] / mm)
+                b[r, kk] = alpha_land * (sign * dist[q] - clearance[i])
+            else:
+                A[r, kk, 0] = -(dx[q] / mm)
+                A[r, kk, 1] = -(dy[q] / mm)
+                b[r, kk] = half_alpha_col * (dist[q] - d_safe)
+    return A, b
+
+
+def safety_rows(sim: Simulation, idx: npt.NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
+    """`sim.safety.rows(p, sim._keep_clear, sim._on_land, idx=idx)` at the current positions, compiled."""
+    saf = sim.safety
+    segs = saf.segments if saf.segments.shape[0] else _NO_SEGMENTS
+    z = sim._z
+    return _safety_rows(np.ascontiguousarray(idx, dtype=np.int64), z[0], z[1], saf._seg, saf._nb,
+                        np.ascontiguousarray(segs, dtype=float), np.ascontiguousarray(sim._keep_clear, dtype=float),
+                        np.ascontiguousarray(sim._on_land), saf.alpha_land, 0.5 * saf.alpha_col, saf.d_safe,
+                        _HYPOT_LOOP)
+
+
 def available() -> bool:
     """numba is importable (it is a dependency; without it every run uses the numpy path)."""
     return numba is not None
@@ -856,6 +930,7 @@ def warm_up() -> float:
             stepper = CompiledStep(sim)
             stepper.call(sim, k_max=1, pre=sim._discrete_phase())
             nearest_distances(np.zeros(2), np.ones(2))
+            safety_rows(sim, np.zeros(0, dtype=np.intp))
             _ready.set()
     return time.perf_counter() - t0
 

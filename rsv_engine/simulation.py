@@ -721,12 +721,14 @@ class Simulation:
 
     def _compiled_qp(self, stepper: Any) -> None:
         """The keep-in / keep-apart QPs of the step the kernel stopped in (NEED_QP): the rows of the boats it
-        flagged, evaluated here with SafetyFilter.rows, and SafetyFilter.solve on them: the same boats get the
-        same OSQP calls on the same inputs as in _continuous_phase (its viol > 1e-9 test decides; the kernel's
-        flags are a superset). q* goes back into stepper.qs."""
+        flagged, evaluated as SafetyFilter.rows does (compiled.safety_rows: the same operations, numpy's own
+        hypot), and SafetyFilter.solve on them: the same boats get the same OSQP calls on the same inputs as in
+        _continuous_phase (its viol > 1e-9 test decides; the kernel's flags are a superset). q* goes back into
+        stepper.qs. The positions are the step's start (the kernel has not committed it)."""
+        from rsv_engine.compiled import safety_rows
+
         idx = np.flatnonzero(stepper.cand)
-        p = self._z[X:Y + 1].T  # (N, 2) view: the step's start (the kernel has not committed it)
-        A, b_rows = self.safety.rows(p, self._keep_clear, self._on_land, idx=idx)
+        A, b_rows = safety_rows(self, idx)
         q_star, alerts = self.safety.solve(stepper.qs, stepper.qc, stepper.hold_n, stepper.hold[3], A, b_rows, idx=idx)
         self._safety_alerts(alerts)
         if q_star is not stepper.qs:

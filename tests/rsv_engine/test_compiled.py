@@ -223,6 +223,29 @@ def test_nearest_distances_equal_the_k_d_tree_bit_for_bit():
         assert np.array_equal(nearest_distances(p[:, 0].copy(), p[:, 1].copy()), ref)
 
 
+def test_compiled_safety_rows_equal_the_safety_filters_bit_for_bit():
+    """The rows the compiled engine hands to the boats' QPs (compiled.safety_rows) against SafetyFilter.rows,
+    in this process (numpy's SIMD dispatch on): a crowded fleet near the coast, keep-in and keep-apart rows."""
+    from rsv_engine import compiled
+    from rsv_engine.simulation import Simulation, X, Y
+
+    sc = _scenario("n40:crowd").model_copy(update={"duration_s": 3.0})
+    sim = Simulation(sc)
+    compiled.warm_up()
+    checked = 0
+    while not sim.done:
+        sim.advance(7)
+        if sim._extra_constraints_near:
+            p = sim._z[X:Y + 1].T
+            planned = np.flatnonzero((sim.safety._seg >= 0).any(axis=1) | (sim.safety._nb >= 0).any(axis=1))
+            for idx in (planned, np.arange(sim.n), planned[::3]):
+                A, b = sim.safety.rows(p, sim._keep_clear, sim._on_land, idx=idx)
+                A_c, b_c = compiled.safety_rows(sim, idx)
+                assert np.array_equal(A, A_c) and np.array_equal(b, b_c)
+                checked += int(np.isfinite(b).sum())
+    assert checked > 100
+
+
 if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
     print(json.dumps(run_case(sys.argv[1], float(sys.argv[2]))))
