@@ -362,16 +362,25 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
 
 @_njit
 def _disturbance(t: float, const: FloatArray, amp: FloatArray, omega: FloatArray, phase: FloatArray,
-                 chan: npt.NDArray[np.int64], tw: FloatArray) -> None:
-    """Disturbance.at_times for one time: tau_w (3, N)."""
+                 chan: npt.NDArray[np.int64], uniform: npt.NDArray[np.bool_], tw: FloatArray) -> None:
+    """Disturbance.at_times for one time: tau_w (3, N). A term whose phase is the same double for every boat
+    (uniform (T,); per_vehicle_phase off) has the same sine for all: computed once."""
     n = tw.shape[1]
     for c in range(3):
         for i in range(n):
-            acc = 0.0
-            for j in range(amp.shape[0]):
-                if chan[j] == c:
-                    acc += amp[j] * math.sin(omega[j] * t + phase[j, i])
-            tw[c, i] = const[c] + acc
+            tw[c, i] = 0.0  # the sum of the channel's terms, in term order, then the constant
+        for j in range(amp.shape[0]):
+            if chan[j] != c:
+                continue
+            if uniform[j]:
+                val = amp[j] * math.sin(omega[j] * t + phase[j, 0])
+                for i in range(n):
+                    tw[c, i] += val
+            else:
+                for i in range(n):
+                    tw[c, i] += amp[j] * math.sin(omega[j] * t + phase[j, i])
+        for i in range(n):
+            tw[c, i] = const[c] + tw[c, i]
 
 
 @_njit
@@ -391,7 +400,7 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     rows_on: bool, qstar_given: bool, seg: npt.NDArray[np.int64], nb: npt.NDArray[np.int64], segments: FloatArray,
     keep_clear: FloatArray, on_land: npt.NDArray[np.bool_], qs: FloatArray, qc: FloatArray,
     cand: npt.NDArray[np.bool_], hold: FloatArray, hold_n: FloatArray, pw: npt.NDArray[np.uint64],
-    tw_end: FloatArray, tw_t: FloatArray, at: npt.NDArray[np.uint64],
+    tw_end: FloatArray, tw_t: FloatArray, at: npt.NDArray[np.uint64], d_uniform: npt.NDArray[np.bool_],
 ) -> tuple[int, int]:
     """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
 
@@ -654,11 +663,11 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
         if t + 0.0 == tw_t[0]:  # the same double as the last step's t + dt (most steps): the same tau_w
             tw[:, :] = tw_end
         else:
-            _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, tw)
+            _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
         zs[0, :, :] = z
         _rates(zs, 0, k1, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
                limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
-        _disturbance(t + t_offs1, d_const, d_amp, d_omega, d_phase, d_chan, tw)
+        _disturbance(t + t_offs1, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + h2 * k1[j, i]
@@ -670,7 +679,7 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
         _rates(zs, 1, k3, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
                limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
         tw_t[0] = t + dt
-        _disturbance(tw_t[0], d_const, d_amp, d_omega, d_phase, d_chan, tw_end)
+        _disturbance(tw_t[0], d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw_end)
         for j in range(15):
             for i in range(n):
                 zs[1, j, i] = z[j, i] + dt * k3[j, i]
@@ -1050,6 +1059,9 @@ class CompiledStep:
         self.d_amp = np.ascontiguousarray(d.amplitude[:, 0])
         self.d_omega = np.ascontiguousarray(d.omega[:, 0])
         self.d_phase = np.ascontiguousarray(d.phase)
+        # terms whose phase is one double for all boats (no per-vehicle phase): one sine per time
+        self.d_uniform = np.ascontiguousarray(np.all(d.phase == d.phase[:, :1], axis=1)) if d.phase.size else (
+            np.zeros(d.phase.shape[0], dtype=bool))
         self.d_chan = np.ascontiguousarray(np.argmax(d.select, axis=0).astype(np.int64)) if d.select.size else (
             np.zeros(0, dtype=np.int64))
         self.work = np.empty((6, 15, sim.n))
@@ -1106,7 +1118,7 @@ class CompiledStep:
             self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,
             rows_on, qstar_given, saf._seg, saf._nb, segs, c(sim._keep_clear, dtype=float), c(sim._on_land), self.qs,
             self.qc, self.cand, self.hold, self.hold_n, _POWER_LOOP, self.tw_end, self.tw_t,
-            _ATAN2_LOOP,
+            _ATAN2_LOOP, self.d_uniform,
         )
         e_lo, e_hi, h_lo, h_en_lo, sq_u, sq_r, mx_u, mx_r, count = st.tolist()
         inv["min_energy_mv"], inv["max_energy_mv"], inv["min_h_mv"], inv["min_h_en_mv"] = e_lo, e_hi, h_lo, h_en_lo
