@@ -1,7 +1,8 @@
 """Engine speed: real-time factor of the numpy and the compiled step for N = 6 ... 1000, and the CVT step.
 
 Run: `make bench` or `.venv/bin/python benchmarks/engine_bench.py [--quick]`. Prints tables; asserts nothing
-(these machines are noisy: compare ratios measured in one run).
+(these machines are noisy: the two engines run interleaved per case, `time_pair`; compare ratios measured in
+one run).
 """
 
 from __future__ import annotations
@@ -49,6 +50,31 @@ def time_sim(scenario, sim_s: float, engine: str = "compiled", stats: dict | Non
     return wall / sim_s, float(np.median(reps))
 
 
+def time_pair(scenario, sim_s: float, chunks: int = 8) -> dict[str, dict]:
+    """Both engines on one scenario, interleaved: after a 1 s warm-up each, `chunks` slices of sim_s / chunks
+    alternately, numpy then compiled, the wall times summed per engine. On a shared machine the load drifts
+    over a case's seconds; interleaving gives both engines the same conditions, so their ratio is not skewed
+    by when each ran. Per engine: wall seconds per simulated second, the share of steps taken by the numpy
+    step (the compiled engine's fallback: dock queues) and the boats' QP solves per step."""
+    sims = {e: Simulation(scenario.model_copy(update={"duration_s": sim_s + 1.0, "engine": e}))
+            for e in ("numpy", "compiled")}
+    for sim in sims.values():
+        sim.run(until_s=1.0)
+    start = {e: (sim.step_index, sim._numpy_steps, sim.safety.qp_solves) for e, sim in sims.items()}
+    wall = dict.fromkeys(sims, 0.0)
+    for k in range(1, chunks + 1):
+        for e, sim in sims.items():
+            t0 = time.perf_counter()
+            sim.run(until_s=1.0 + sim_s * k / chunks)
+            wall[e] += time.perf_counter() - t0
+    out = {}
+    for e, sim in sims.items():
+        steps = max(1, sim.step_index - start[e][0])
+        out[e] = {"wall_per_sim_s": wall[e] / sim_s, "numpy_share": (sim._numpy_steps - start[e][1]) / steps,
+                  "qp_per_step": (sim.safety.qp_solves - start[e][2]) / steps, "sim": sim}
+    return out
+
+
 def engine_cases(quick: bool = False) -> list[tuple[str, object, float]]:
     cases = [("paper (N=6)", get_preset("paper"), 30.0 if quick else 60.0)]
     for n, sim_s in [(50, 10.0), (200, 5.0), (1000, 2.0 if quick else 4.0)]:
@@ -59,18 +85,26 @@ def engine_cases(quick: bool = False) -> list[tuple[str, object, float]]:
 
 
 def engine_table(quick: bool = False) -> list[dict]:
-    """Both engines on every case, one after the other in the same run (compare the ratio, not the times)."""
+    """Both engines on every case, interleaved in the same run (`time_pair`; compare the ratio, not the times)."""
     from rsv_engine import compiled
 
     compiled.warm_up()  # loads the kernel from numba's cache (filled by `make install`), else compiles it
     rows = []
     for label, sc, sim_s in engine_cases(quick):
         r = {"case": label, "sim_s": sim_s}
-        for engine in ("numpy", "compiled"):
-            stats: dict = {}
-            per_s, cvt = time_sim(sc, sim_s, engine, stats)
-            r[engine] = {"wall_per_sim_s": per_s, "rtf": 1.0 / per_s, "step_ms": per_s * sc.dt_s * 1e3, **stats}
-        r["cvt_ms"] = cvt * 1e3
+        pair = time_pair(sc, sim_s)
+        for engine, m in pair.items():
+            per_s = m["wall_per_sim_s"]
+            r[engine] = {"wall_per_sim_s": per_s, "rtf": 1.0 / per_s, "step_ms": per_s * sc.dt_s * 1e3,
+                         "numpy_share": m["numpy_share"], "qp_per_step": m["qp_per_step"]}
+        sim = pair["compiled"]["sim"]
+        p = sim.positions[sim.active]
+        reps = []
+        for _ in range(5):
+            t1 = time.perf_counter()
+            partition(p, sim._region, sim.density)
+            reps.append(time.perf_counter() - t1)
+        r["cvt_ms"] = float(np.median(reps)) * 1e3
         r["ratio"] = r["numpy"]["wall_per_sim_s"] / r["compiled"]["wall_per_sim_s"]
         rows.append(r)
     return rows

@@ -153,8 +153,16 @@ def _nmin(a: float, b: float) -> float:
 
 @_njit
 def _wrap(x: float) -> float:
-    # _math.wrap: pi - mod(pi - x, 2 pi), numpy's floored modulo
-    return _PI - ((_PI - x) % _TWO_PI)
+    # _math.wrap: pi - mod(pi - x, 2 pi) with numpy's floored modulo (npy_divmod's remainder: fmod, then the
+    # divisor's sign). fmod(a, 2 pi) is exactly a for |a| < 2 pi (the usual case), so fmod runs only beyond.
+    a = _PI - x
+    m = a if -_TWO_PI < a < _TWO_PI else np.fmod(a, _TWO_PI)
+    if m != 0.0:
+        if m < 0.0:  # (the divisor 2 pi is positive)
+            m += _TWO_PI
+    else:
+        m = 0.0  # copysign(0, 2 pi)
+    return _PI - m
 
 
 @_njit
