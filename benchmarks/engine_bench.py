@@ -62,10 +62,15 @@ def time_pair(scenario, sim_s: float, chunks: int = 8) -> dict[str, dict]:
         sim.run(until_s=1.0)
     start = {e: (sim.step_index, sim._numpy_steps, sim.safety.qp_solves) for e, sim in sims.items()}
     wall = dict.fromkeys(sims, 0.0)
+    steps = round(sim_s / scenario.dt_s)
     for k in range(1, chunks + 1):
         for e, sim in sims.items():
+            target = start[e][0] + steps * k // chunks
             t0 = time.perf_counter()
-            sim.run(until_s=1.0 + sim_s * k / chunks)
+            # run()'s loop without its summary() at the end of every slice (that would be timed `chunks` times)
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                while sim.step_index < target:
+                    sim.advance(min(100, target - sim.step_index))
             wall[e] += time.perf_counter() - t0
     out = {}
     for e, sim in sims.items():
