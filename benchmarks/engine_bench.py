@@ -26,28 +26,15 @@ from rsv_engine.simulation import Simulation  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 
 
-def time_sim(scenario, sim_s: float, engine: str = "compiled", stats: dict | None = None) -> tuple[float, float]:
-    """(wall seconds per simulated second, seconds per CVT partition) over `sim_s` after a 1 s warm-up.
-
-    `stats` (if given) receives the share of the timed steps taken by the numpy step (the compiled engine's
-    fallback: dock queues) and the boats' keep-in / keep-apart QP solves per step."""
-    sim = Simulation(scenario.model_copy(update={"duration_s": sim_s + 1.0, "engine": engine}))
-    sim.run(until_s=1.0)
-    steps0, np0, qp0 = sim.step_index, sim._numpy_steps, sim.safety.qp_solves
-    t0 = time.perf_counter()
-    sim.run(until_s=1.0 + sim_s)
-    wall = time.perf_counter() - t0
-    if stats is not None:
-        steps = max(1, sim.step_index - steps0)
-        stats["numpy_share"] = (sim._numpy_steps - np0) / steps
-        stats["qp_per_step"] = (sim.safety.qp_solves - qp0) / steps
+def cvt_ms(sim: Simulation) -> float:
+    """Median ms of the CVT partition of `sim`'s active boats where they are (5 repetitions)."""
     p = sim.positions[sim.active]
     reps = []
     for _ in range(5):
         t1 = time.perf_counter()
         partition(p, sim._region, sim.density)
         reps.append(time.perf_counter() - t1)
-    return wall / sim_s, float(np.median(reps))
+    return float(np.median(reps)) * 1e3
 
 
 def time_pair(scenario, sim_s: float, chunks: int = 8) -> dict[str, dict]:
@@ -102,14 +89,7 @@ def engine_table(quick: bool = False) -> list[dict]:
             per_s = m["wall_per_sim_s"]
             r[engine] = {"wall_per_sim_s": per_s, "rtf": 1.0 / per_s, "step_ms": per_s * sc.dt_s * 1e3,
                          "numpy_share": m["numpy_share"], "qp_per_step": m["qp_per_step"]}
-        sim = pair["compiled"]["sim"]
-        p = sim.positions[sim.active]
-        reps = []
-        for _ in range(5):
-            t1 = time.perf_counter()
-            partition(p, sim._region, sim.density)
-            reps.append(time.perf_counter() - t1)
-        r["cvt_ms"] = float(np.median(reps)) * 1e3
+        r["cvt_ms"] = cvt_ms(pair["compiled"]["sim"])
         r["ratio"] = r["numpy"]["wall_per_sim_s"] / r["compiled"]["wall_per_sim_s"]
         rows.append(r)
     return rows
