@@ -163,8 +163,16 @@ _EDGE_COLOR = {"r": 0.9, "g": 0.9, "b": 0.9, "a": 0.8}
 _REGION_COLOR = {"r": 0.8, "g": 0.8, "b": 0.8, "a": 1.0}
 _MODE_COLOR_DICTS = {mode: _color(rgb) for mode, rgb in _MODE_COLORS.items()}
 _OTHER_COLOR = _color((0.7, 0.7, 0.7))
-_MODE_COLOR_JSON = {mode: b'{"r":%r,"g":%r,"b":%r,"a":%r}' % tuple(c.values()) for mode, c in _MODE_COLOR_DICTS.items()}
-_OTHER_COLOR_JSON = b'{"r":%r,"g":%r,"b":%r,"a":%r}' % tuple(_OTHER_COLOR.values())
+
+
+def _color_json(c: dict[str, float]) -> bytes:
+    return b'{"r":%r,"g":%r,"b":%r,"a":%r}' % (c["r"], c["g"], c["b"], c["a"])
+
+
+# The colours of the vehicle template (SceneBuilder.vehicle_entities_json), as JSON.
+_MODE_COLOR_JSON = {mode: _color_json(c) for mode, c in _MODE_COLOR_DICTS.items()}
+_OTHER_COLOR_JSON = _color_json(_OTHER_COLOR)
+_BATTERY_JSON = tuple(_color_json(c) for c in (_GREEN, _AMBER, _RED))  # indexed by SceneBuilder._battery_level
 
 
 def rounded_rings(cells: Sequence[Sequence[Any]], decimals: int) -> tuple[list[list[float]], list[list[int]]]:
@@ -180,14 +188,6 @@ def draw_decimals(extent_m: float) -> int:
     100 m area and 10 cm in a 1 km one, between 1 mm and 1 m. Finer digits are invisible and are most of what
     zstd cannot compress in a log."""
     return int(min(3, max(0, round(4.0 - math.log10(max(extent_m, 1e-9))))))
-_BATTERY_JSON = tuple(b'{"r":%r,"g":%r,"b":%r,"a":%r}' % tuple(c.values()) for c in (_GREEN, _AMBER, _RED))
-
-
-def json_stamp(stamp_json: bytes) -> dict[str, int]:
-    """A `time` back from its JSON form b'{"sec":S,"nsec":N}'."""
-    import json
-
-    return json.loads(stamp_json)
 
 
 class SceneBuilder:
@@ -265,6 +265,10 @@ class SceneBuilder:
         self._bar_min = 0.02 * L
         self._label_z = self.bar_height_m + 0.5 * L
         self._sphere = {"x": 0.3 * L, "y": 0.3 * L, "z": 0.3 * L}
+        self._arrow_json = b'"shaft_length":%r,"shaft_diameter":%r,"head_length":%r,"head_diameter":%r,' % (
+            0.65 * L, 0.18 * L, 0.35 * L, 0.40 * L)  # the arrow's sizes in vehicle_entities_json
+        self._voronoi_template: list[bytes] | None = None  # voronoi_json's entity, split at its timestamp
+        self._ids_json: tuple[tuple[str, ...], list[bytes]] = ((), [])  # ids and their escaped JSON text
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> SceneBuilder:
@@ -408,7 +412,8 @@ class SceneBuilder:
         return out
 
     def vehicle_entities_json(
-        self, stamp_json: bytes, encode: Callable[[Any], bytes], *, ids: Sequence[str], modes: Sequence[str],
+        self, stamp: dict[str, int], stamp_json: bytes, encode: Callable[[Any], bytes], *, ids: Sequence[str],
+        modes: Sequence[str],
         x: Sequence[float], y: Sequence[float], psi_b: Sequence[float], energy_mv: Sequence[float],
         h_en_mv: Sequence[float],
     ) -> bytes:
@@ -417,26 +422,27 @@ class SceneBuilder:
         shortest repr, valid JSON for the finite values checked here (else the dict path)."""
         numbers = self._vehicle_numbers(x, y, psi_b, energy_mv)
         if not (np.isfinite(numbers).all() and np.isfinite(np.asarray(h_en_mv, dtype=float)).all()):
-            return encode(self.vehicle_entities(json_stamp(stamp_json), ids=ids, modes=modes, x=x, y=y, psi_b=psi_b,
+            return encode(self.vehicle_entities(stamp, ids=ids, modes=modes, x=x, y=y, psi_b=psi_b,
                                                 energy_mv=energy_mv, h_en_mv=h_en_mv))[1:-1]
         rows = numbers.tolist()
-        head, arrow, tail = self._vehicle_template(encode)
         esc = self._escaped_ids(ids, encode)
         parts = []
         for vid, mode, e, h_en, (px, py, ax, ay, qz, qw, bx, by, bz, bh, lz) in zip(
             esc, modes, energy_mv, h_en_mv, rows, strict=True
         ):
             color = _MODE_COLOR_JSON.get(mode, _OTHER_COLOR_JSON)
-            parts.append(b'{"timestamp":%b,"frame_id":"map","id":"vehicle/%b",%b"metadata":[{"key":"mode","value":"%b"},'
+            parts.append(b'{"timestamp":%b,"frame_id":"map","id":"vehicle/%b","lifetime":{"sec":0,"nsec":0},'
+                         b'"frame_locked":false,"metadata":[{"key":"mode","value":"%b"},'
                          b'{"key":"E_mv","value":"%.1f"},{"key":"h_en_mv","value":"%.1f"}],"arrows":[{"pose":{"position":'
                          b'{"x":%r,"y":%r,"z":%r},"orientation":{"x":0.0,"y":0.0,"z":%r,"w":%r}},%b"color":%b}],'
                          b'"cubes":[{"pose":{"position":{"x":%r,"y":%r,"z":%r},"orientation":{"x":0.0,"y":0.0,"z":0.0,'
-                         b'"w":1.0}},"size":{"x":%r,"y":%r,"z":%r},"color":%b}],%b"texts":[{"pose":{"position":'
+                         b'"w":1.0}},"size":{"x":%r,"y":%r,"z":%r},"color":%b}],"spheres":[],"cylinders":[],"lines":[],'
+                         b'"triangles":[],"texts":[{"pose":{"position":'
                          b'{"x":%r,"y":%r,"z":%r},"orientation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}},"billboard":true,'
                          b'"font_size":13.0,"scale_invariant":true,"color":{"r":1.0,"g":1.0,"b":1.0,"a":1.0},'
                          b'"text":"%b %b %.0f mV"}],"models":[]}'
-                         % (stamp_json, vid, head, mode.encode(), e, h_en, ax, ay, self._arrow_z, qz, qw, arrow, color,
-                            bx, by, bz, self._bar_w, self._bar_w, bh, _BATTERY_JSON[self._battery_level(h_en)], tail,
+                         % (stamp_json, vid, mode.encode(), e, h_en, ax, ay, self._arrow_z, qz, qw, self._arrow_json,
+                            color, bx, by, bz, self._bar_w, self._bar_w, bh, _BATTERY_JSON[self._battery_level(h_en)],
                             px, py, lz, vid, mode.encode(), e))  # fmt: skip
         return b",".join(parts)
 
@@ -445,11 +451,11 @@ class SceneBuilder:
     ) -> bytes:
         """The `voronoi` entity of `cell_entities` as JSON from `rounded_rings` output (vertices already
         rounded to `decimals`): the same values, through a template made from the dict form."""
-        template = self.__dict__.get("_voronoi_template")
+        template = self._voronoi_template
         if template is None:
             ent = encode(_entity(_STAMP_PLACEHOLDER, "voronoi",  # type: ignore[arg-type]
                                  lines=[_line(LINE_LIST, [], _EDGE_COLOR, indices=[])]))
-            template = self.__dict__["_voronoi_template"] = ent.split(b'"' + _STAMP_PLACEHOLDER.encode() + b'"')
+            template = self._voronoi_template = ent.split(b'"' + _STAMP_PLACEHOLDER.encode() + b'"')
         points: list[bytes] = []
         indices: list[int] = []
         k = 0
@@ -471,23 +477,11 @@ class SceneBuilder:
         tail = tail.replace(b'"indices":[]', b'"indices":' + encode(indices), 1)
         return head + stamp_json + tail
 
-    def _vehicle_template(self, encode: Callable[[Any], bytes]) -> tuple[bytes, bytes, bytes]:
-        cached = self.__dict__.get("_template")
-        if cached is None:
-            L = self.boat_m
-            head = b'"lifetime":{"sec":0,"nsec":0},"frame_locked":false,'
-            arrow = b'"shaft_length":%r,"shaft_diameter":%r,"head_length":%r,"head_diameter":%r,' % (
-                0.65 * L, 0.18 * L, 0.35 * L, 0.40 * L)
-            tail = b'"spheres":[],"cylinders":[],"lines":[],"triangles":[],'
-            cached = self.__dict__["_template"] = (head, arrow, tail)
-        return cached
-
     def _escaped_ids(self, ids: Sequence[str], encode: Callable[[Any], bytes]) -> list[bytes]:
         key = tuple(ids)
-        cached = self.__dict__.get("_ids_json")
-        if cached is None or cached[0] != key:
-            cached = self.__dict__["_ids_json"] = (key, [encode(v)[1:-1] for v in key])
-        return cached[1]
+        if self._ids_json[0] != key:
+            self._ids_json = (key, [encode(v)[1:-1] for v in key])
+        return self._ids_json[1]
 
     def _battery_level(self, h_en_mv: float) -> int:
         return 2 if h_en_mv <= self.trigger_mv else 1 if h_en_mv <= AMBER_MARGIN_MV else 0
@@ -529,7 +523,7 @@ class SceneBuilder:
         if dyn:
             parts.append(dyn)
         if len(vehicles["ids"]):
-            parts.append(self.vehicle_entities_json(ts, encode, **vehicles))
+            parts.append(self.vehicle_entities_json(stamp, ts, encode, **vehicles))
         deletions = encode([{"timestamp": stamp, "type": 0, "id": i} for i in deleted])  # 0: MATCHING_ID
         return b'{"deletions":' + deletions + b',"entities":[' + b",".join(p for p in parts if p) + b"]}"
 

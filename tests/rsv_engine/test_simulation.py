@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from rsv_engine.edits import EditError, ParamEdit
+from rsv_engine.modes import Mode
 from rsv_engine.presets import get_preset
 from rsv_engine.scenario import BatterySpec, Scenario, StationSpec, VehicleSpec
 from rsv_engine.simulation import SimObserverBase, Simulation
@@ -180,3 +181,24 @@ def test_vehicle_far_below_its_reserve_heads_home_at_a_bounded_speed():
     assert s["alerts"] and "energy margin" in s["alerts"][0]["message"]
     assert np.hypot(*(sim.positions[0] - (10.0, 10.0))) < np.hypot(80.0, 80.0) - 30.0  # well on its way home
     assert sim.state().U.max() <= 2.0 + 0.2
+
+
+def test_fleet_columns_hold_what_state_holds_and_batches_complete_the_same():
+    """The recorder's snapshot: fleet_columns() rows are state()'s FLEET_SCALARS and target, exactly; raw rows
+    completed as a (K, 24, N) batch (complete_fleet_columns) equal each sample completed alone."""
+    from rsv_engine.logfile import FLEET_SCALARS
+    from rsv_engine.simulation import complete_fleet_columns
+
+    sim = Simulation(get_preset("paper").model_copy(update={"duration_s": 3.0}))
+    raws, full = [], []
+    while not sim.done:
+        sim.advance(7)
+        cols, modes = sim.fleet_columns()
+        st = sim.state()
+        for k, name in enumerate(FLEET_SCALARS):
+            assert np.array_equal(cols[k], getattr(st, name)), name
+        assert np.array_equal(cols[22:24].T, st.target)
+        assert [m.name for m in map(Mode, modes)] == list(st.modes)
+        raws.append(sim.fleet_columns(derived=False)[0])
+        full.append(cols)
+    assert np.array_equal(complete_fleet_columns(np.stack(raws)), np.stack(full))
