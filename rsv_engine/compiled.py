@@ -152,6 +152,19 @@ def _nmin(a: float, b: float) -> float:
 
 
 @_njit
+def _segment_offset(px: float, py: float, segments: FloatArray, sg: int) -> tuple[float, float]:
+    """p minus its closest point on coast segment `sg` (as SafetyFilter.rows computes it, operation for
+    operation): shared by the kernel's row check and `_safety_rows`."""
+    a0x = segments[sg, 0, 0]
+    a0y = segments[sg, 0, 1]
+    abx = segments[sg, 1, 0] - a0x
+    aby = segments[sg, 1, 1] - a0y
+    t = ((px - a0x) * abx + (py - a0y) * aby) / _nmax(abx * abx + aby * aby, 1e-300)
+    t = _nmin(_nmax(t, 0.0), 1.0)
+    return px - (a0x + t * abx), py - (a0y + t * aby)
+
+
+@_njit
 def _wrap(x: float) -> float:
     # _math.wrap: pi - mod(pi - x, 2 pi) with numpy's floored modulo (npy_divmod's remainder: fmod, then the
     # divisor's sign). fmod(a, 2 pi) is exactly a for |a| < 2 pi (the usual case), so fmod runs only beyond.
@@ -598,14 +611,7 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                     sg = seg[i, kk]
                     if sg < 0:
                         continue
-                    a0x = segments[sg, 0, 0]
-                    a0y = segments[sg, 0, 1]
-                    abx = segments[sg, 1, 0] - a0x
-                    aby = segments[sg, 1, 1] - a0y
-                    tt = ((px - a0x) * abx + (py - a0y) * aby) / _nmax(abx * abx + aby * aby, 1e-300)
-                    tt = _nmin(_nmax(tt, 0.0), 1.0)
-                    ddx = px - (a0x + tt * abx)
-                    ddy = py - (a0y + tt * aby)
+                    ddx, ddy = _segment_offset(px, py, segments, sg)
                     dist = math.hypot(ddx, ddy)
                     m = _nmax(dist, 1e-12)
                     bb = prm[P_ALPHA_LAND] * (sign * dist - keep_clear[i])
@@ -865,14 +871,7 @@ def _safety_rows(idx: npt.NDArray[np.int64], px: FloatArray, py: FloatArray, seg
             sg = seg[i, kk]
             if sg < 0:
                 continue
-            a0x = segments[sg, 0, 0]
-            a0y = segments[sg, 0, 1]
-            abx = segments[sg, 1, 0] - a0x
-            aby = segments[sg, 1, 1] - a0y
-            t = ((px[i] - a0x) * abx + (py[i] - a0y) * aby) / _nmax(abx * abx + aby * aby, 1e-300)
-            t = _nmin(_nmax(t, 0.0), 1.0)
-            dx[r * k + kk] = px[i] - (a0x + t * abx)
-            dy[r * k + kk] = py[i] - (a0y + t * aby)
+            dx[r * k + kk], dy[r * k + kk] = _segment_offset(px[i], py[i], segments, sg)
         for kk in range(nb.shape[1]):
             j = nb[i, kk]
             if j >= 0:
