@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Path, Request, Security, status
+from fastapi import Depends, HTTPException, Path, Query, Request, Security, status
 from fastapi.security import APIKeyHeader
 
 from server.core.config import Settings
@@ -17,6 +17,8 @@ __all__ = [
     "ApiKeyDep",
     "ManagerDep",
     "NOT_FOUND",
+    "OffsetQuery",
+    "PageLimitQuery",
     "RunIdDep",
     "SettingsDep",
     "api_key_header",
@@ -41,6 +43,9 @@ def get_manager(request: Request) -> RunManager:
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
+# Pagination of the list routes (runs, plans, sweeps); each route keeps its own default page size.
+OffsetQuery = Annotated[int, Query(ge=0, le=1_000_000_000)]
+PageLimitQuery = Annotated[int, Query(ge=1, le=500)]
 ManagerDep = Annotated[RunManager, Depends(get_manager)]
 
 

@@ -12,7 +12,7 @@ from starlette.concurrency import run_in_threadpool
 from rsv_engine.edits import ParamEdit
 from rsv_engine.presets import get_preset
 from rsv_engine.scenario import Scenario
-from server.api.deps import NOT_FOUND, ManagerDep, RunIdDep
+from server.api.deps import NOT_FOUND, ManagerDep, OffsetQuery, PageLimitQuery, RunIdDep
 from server.core.limits import limit_error
 from server.models import Message, RunCreate, RunDetail, RunList, RunPublic, RunStatus, RunUpdate
 from server.runs.manager import RunLimitError
@@ -78,8 +78,8 @@ def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunP
 @router.get("", response_model=RunList, summary="List runs (newest first)")
 async def list_runs(
     manager: ManagerDep,
-    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
-    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: OffsetQuery = 0,
+    limit: PageLimitQuery = 50,
     status: Annotated[RunStatus | None, Query(description="only runs with this status")] = None,
     search: Annotated[str | None, Query(max_length=120, description="a substring of the run's name or id")] = None,
 ) -> RunList:

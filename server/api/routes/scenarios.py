@@ -10,7 +10,7 @@ from starlette.convertors import Convertor, register_url_convertor
 
 from rsv_engine.presets import get_preset
 from rsv_engine.scenario import Scenario, scenario_json_schema
-from server.api.deps import ManagerDep
+from server.api.deps import ManagerDep, OffsetQuery, PageLimitQuery
 from server.api.routes.runs import TOO_LARGE
 from server.models import Message, PlanCreate, PlanList, PlanPublic, PlanSummary, PlanUpdate, PlanWarning
 from server.runs.geojson import GeoJSONError, geojson_to_scenario, scenario_to_geojson
@@ -145,8 +145,8 @@ def create_plan(body: PlanCreate, manager: ManagerDep, response: Response) -> Pl
 @router.get("", response_model=PlanList, summary="List saved plans (most recently changed first)")
 def list_plans(
     manager: ManagerDep,
-    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
-    limit: Annotated[int, Query(ge=1, le=500)] = 100,
+    offset: OffsetQuery = 0,
+    limit: PageLimitQuery = 100,
     search: Annotated[str | None, Query(max_length=120, description="a substring of the name")] = None,
 ) -> PlanList:
     """A page of plans."""

@@ -12,6 +12,7 @@ from starlette.background import BackgroundTask
 from starlette.concurrency import run_in_threadpool
 
 from rsv_engine.sweep import SweepSpec
+from server.api.deps import OffsetQuery, PageLimitQuery
 from server.models import Message, RunPublic
 from server.sweeps.manager import ACTIVE, FORMATS, SweepManager
 from server.sweeps.store import SweepRecord
@@ -81,8 +82,8 @@ def create_sweep(
 @router.get("", response_model=SweepList, summary="List sweeps (newest first)")
 def list_sweeps(
     request: Request,
-    offset: Annotated[int, Query(ge=0, le=1_000_000_000)] = 0,
-    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: OffsetQuery = 0,
+    limit: PageLimitQuery = 50,
 ) -> SweepList:
     items, total = _sweeps(request).list(offset=offset, limit=limit)
     return SweepList(items=[_pub(r) for r in items], total=total, offset=offset, limit=limit)
