@@ -281,21 +281,188 @@ def _delaunay(pts: FloatArray) -> Delaunay:
         return Delaunay(pts, qhull_options="QJ Qbb Qc")
 
 
+# Shewchuk's stage-A error bounds of orient2d and incircle (eps = 2^-53): a determinant larger in magnitude
+# than the bound times the permanent has the sign of the exact one.
+_EPS = 2.0**-53
+_CCW_ERR = (3.0 + 16.0 * _EPS) * _EPS
+_ICC_ERR = (10.0 + 96.0 * _EPS) * _EPS
+
+
+def _delaunay_py(pts: FloatArray) -> tuple[IntArray, IntArray]:  # pragma: no cover - runs compiled
+    """Delaunay triangulation of pts (n + 4, 2) whose last four points are the guard square (CCW, around
+    all others): simplices (2 n + 2, 3) CCW and neighbours (2 n + 2, 3) as scipy's (neighbours[t, k] across
+    the side opposite corner k, -1 on the hull). Incremental insertion in a row-snake order with Lawson
+    flips, every orientation and in-circle sign decided by Shewchuk's filter; where one is not certain
+    (duplicates, points on an edge, co-circular points) it gives up and returns (0, 3) arrays: Qhull then
+    runs. Where it succeeds, no decision depended on rounding: the triangulation is the Delaunay one
+    (unique, as no four points it compared are co-circular)."""
+    n = pts.shape[0] - 4
+    cap = 2 * n + 2
+    fail = (np.empty((0, 3), np.intp), np.empty((0, 3), np.intp))
+    tri = np.empty((cap, 3), np.intp)
+    nbr = np.full((cap, 3), -1, np.intp)
+    g = n
+    tri[0, 0], tri[0, 1], tri[0, 2] = g, g + 1, g + 2
+    tri[1, 0], tri[1, 1], tri[1, 2] = g, g + 2, g + 3
+    nbr[0, 1] = 1
+    nbr[1, 2] = 0
+    nt = 2
+    # Insertion order: rows of a k x k grid over the sites' box, alternate rows reversed (short walks).
+    order = np.arange(n)
+    if n > 8:
+        xmin, ymin = pts[0, 0], pts[0, 1]
+        xmax, ymax = xmin, ymin
+        for i in range(n):
+            xmin, xmax = min(xmin, pts[i, 0]), max(xmax, pts[i, 0])
+            ymin, ymax = min(ymin, pts[i, 1]), max(ymax, pts[i, 1])
+        k = max(1, int(math.sqrt(0.5 * n)))
+        hx = max(xmax - xmin, 1e-300) / k
+        hy = max(ymax - ymin, 1e-300) / k
+        key = np.empty(n, np.int64)
+        for i in range(n):
+            row = min(int((pts[i, 1] - ymin) / hy), k - 1)
+            col = min(int((pts[i, 0] - xmin) / hx), k - 1)
+            key[i] = row * k + (col if row % 2 == 0 else k - 1 - col)
+        order = np.argsort(key, kind="mergesort")
+    stack = np.empty(8 * cap + 16, np.intp)
+    last = 0
+    for oi in range(n):
+        p = order[oi]
+        px, py = pts[p, 0], pts[p, 1]
+        t = last
+        steps = 0
+        while True:  # visibility walk (it terminates on a Delaunay triangulation)
+            steps += 1
+            if steps > 4 * cap + 16 or t < 0:
+                return fail
+            moved = False
+            unsure = False
+            for kk in range(3):
+                k = (kk + steps) % 3
+                a, b = tri[t, (k + 1) % 3], tri[t, (k + 2) % 3]
+                detl = (pts[a, 0] - px) * (pts[b, 1] - py)
+                detr = (pts[a, 1] - py) * (pts[b, 0] - px)
+                det = detl - detr  # > 0: p left of a -> b, the inner side
+                err = _CCW_ERR * (abs(detl) + abs(detr))
+                if det < -err:
+                    t = nbr[t, k]
+                    moved = True
+                    break
+                if det <= err:
+                    unsure = True
+            if not moved:
+                if unsure:
+                    return fail
+                break
+        # Split t = (a, b, c) into (a, b, p), (b, c, p), (c, a, p).
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+        na, nb, nc = nbr[t, 0], nbr[t, 1], nbr[t, 2]
+        t1, t2 = nt, nt + 1
+        nt += 2
+        tri[t, 0], tri[t, 1], tri[t, 2] = a, b, p
+        nbr[t, 0], nbr[t, 1], nbr[t, 2] = t1, t2, nc
+        tri[t1, 0], tri[t1, 1], tri[t1, 2] = b, c, p
+        nbr[t1, 0], nbr[t1, 1], nbr[t1, 2] = t2, t, na
+        tri[t2, 0], tri[t2, 1], tri[t2, 2] = c, a, p
+        nbr[t2, 0], nbr[t2, 1], nbr[t2, 2] = t, t1, nb
+        for q, new in ((na, t1), (nb, t2)):
+            if q >= 0:
+                for j in range(3):
+                    if nbr[q, j] == t:
+                        nbr[q, j] = new
+        stack[0], stack[1], stack[2] = t, t1, t2
+        sp = 3
+        while sp > 0:  # Lawson flips of the sides opposite p
+            sp -= 1
+            t = stack[sp]
+            last = t
+            k = 0 if tri[t, 0] == p else (1 if tri[t, 1] == p else 2)
+            u = nbr[t, k]
+            if u < 0:
+                continue
+            j = 0 if nbr[u, 0] == t else (1 if nbr[u, 1] == t else 2)
+            a, b, d = tri[t, (k + 1) % 3], tri[t, (k + 2) % 3], tri[u, j]
+            adx, ady = px - pts[d, 0], py - pts[d, 1]
+            bdx, bdy = pts[a, 0] - pts[d, 0], pts[a, 1] - pts[d, 1]
+            cdx, cdy = pts[b, 0] - pts[d, 0], pts[b, 1] - pts[d, 1]
+            bdxcdy, cdxbdy = bdx * cdy, cdx * bdy
+            cdxady, adxcdy = cdx * ady, adx * cdy
+            adxbdy, bdxady = adx * bdy, bdx * ady
+            alift = adx * adx + ady * ady
+            blift = bdx * bdx + bdy * bdy
+            clift = cdx * cdx + cdy * cdy
+            det = alift * (bdxcdy - cdxbdy) + blift * (cdxady - adxcdy) + clift * (adxbdy - bdxady)
+            perm = ((abs(bdxcdy) + abs(cdxbdy)) * alift + (abs(cdxady) + abs(adxcdy)) * blift
+                    + (abs(adxbdy) + abs(bdxady)) * clift)
+            err = _ICC_ERR * perm
+            if det < -err:
+                continue  # d outside the circle through p, a, b: the side is Delaunay
+            if det <= err or sp + 2 > stack.size:
+                return fail
+            # Flip a-b to p-d: t = (p, a, d), u = (p, d, b).
+            ta, tb = nbr[t, (k + 1) % 3], nbr[t, (k + 2) % 3]
+            ub, ua = nbr[u, (j + 1) % 3], nbr[u, (j + 2) % 3]
+            tri[t, 0], tri[t, 1], tri[t, 2] = p, a, d
+            nbr[t, 0], nbr[t, 1], nbr[t, 2] = ub, u, tb
+            tri[u, 0], tri[u, 1], tri[u, 2] = p, d, b
+            nbr[u, 0], nbr[u, 1], nbr[u, 2] = ua, ta, t
+            if ub >= 0:
+                for q in range(3):
+                    if nbr[ub, q] == u:
+                        nbr[ub, q] = t
+            if ta >= 0:
+                for q in range(3):
+                    if nbr[ta, q] == t:
+                        nbr[ta, q] = u
+            stack[sp], stack[sp + 1] = t, u
+            sp += 2
+    for t in range(nt):  # every triangle certainly CCW
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+        detl = (pts[a, 0] - pts[c, 0]) * (pts[b, 1] - pts[c, 1])
+        detr = (pts[a, 1] - pts[c, 1]) * (pts[b, 0] - pts[c, 0])
+        if detl - detr <= _CCW_ERR * (abs(detl) + abs(detr)):
+            return fail
+    return tri, nbr
+
+
+@dataclass(frozen=True)
+class _CompiledDelaunay:
+    """The attributes of scipy's Delaunay that the partition reads, from `_delaunay_py`."""
+
+    points: FloatArray
+    simplices: IntArray
+    neighbors: IntArray
+    coplanar: IntArray  # (0, 3): every point is a vertex
+
+
 @dataclass(frozen=True)
 class _Triangulation:
     """Guarded Delaunay triangulation of the distinct sites (the first n points) and four guards."""
 
-    tri: Delaunay
+    tri: Delaunay | _CompiledDelaunay
     corners: FloatArray  # (T, 3, 2)
     sides: FloatArray  # (T, 3, 2) side opposite each corner, corners[k + 2] - corners[k + 1]
     side2: FloatArray  # (T, 3) squared side lengths
+    cc: FloatArray | None = None  # (T, 2) circumcentres, where computed already
 
 
 def _triangulate(sites: FloatArray, centre: FloatArray, half_diag: float) -> _Triangulation:
     guards = centre + GUARD_DISTANCE * half_diag * np.array(
         [[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]
     )
-    tri = _delaunay(np.vstack([sites, guards]))
+    pts = np.vstack([sites, guards])
+    kernel = _compiled(_delaunay_py)
+    if kernel is not None:
+        simp, nbr = kernel(pts)
+        if simp.shape[0]:
+            tr = _sides(_CompiledDelaunay(pts, simp, nbr, np.zeros((0, 3), np.intp)))
+            cc, ok = _circumcentre_values(tr)
+            if ok.all():  # else Qhull's lifted plane is needed for the flat triangles
+                return _Triangulation(tr.tri, tr.corners, tr.sides, tr.side2, cc)
+    return _sides(_delaunay(pts))
+
+
+def _sides(tri: Delaunay | _CompiledDelaunay) -> _Triangulation:
     corners = tri.points[tri.simplices]
     sides = corners[:, _PREV] - corners[:, _NEXT]
     return _Triangulation(tri, corners, sides, np.einsum("tkd,tkd->tk", sides, sides))
@@ -336,8 +503,8 @@ def _distinct_sites(
     raise RuntimeError("partition: could not separate coincident sites")  # pragma: no cover
 
 
-def _circumcentres(tr: _Triangulation) -> FloatArray:
-    """Circumcentres of the triangles, shape (T, 2); degenerate triangles use Qhull's lifted plane."""
+def _circumcentre_values(tr: _Triangulation) -> tuple[FloatArray, BoolArray]:
+    """Circumcentres (T, 2) of the triangles and where they are well defined (T,) (elsewhere: garbage)."""
     # Origin at the corner opposite the longest side: for a needle (two nearly coincident sites and a far
     # one) the two side vectors are then short x long, and their cross product keeps full precision.
     o = np.argmax(tr.side2, axis=1)
@@ -354,6 +521,14 @@ def _circumcentres(tr: _Triangulation) -> FloatArray:
     out = np.empty_like(p0)
     out[:, 0] = p0[:, 0] + (cy * bb - by * cc) * inv
     out[:, 1] = p0[:, 1] + (bx * cc - cx * bb) * inv
+    return out, ok
+
+
+def _circumcentres(tr: _Triangulation) -> FloatArray:
+    """Circumcentres of the triangles, shape (T, 2); degenerate triangles use Qhull's lifted plane."""
+    if tr.cc is not None:
+        return tr.cc
+    out, ok = _circumcentre_values(tr)
     if not np.all(ok):
         eq = tr.tri.equations[~ok]
         out[~ok] = -eq[:, :2] / (2.0 * eq[:, 2:3] * tr.tri.paraboloid_scale)
@@ -1129,6 +1304,7 @@ def _example_ring() -> tuple[FloatArray, IntArray, IntArray, IntArray, FloatArra
 
 
 _KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
+    "_delaunay_py": lambda: (np.array([[0.0, 0.0], [-9.0, -9.0], [9.0, -9.0], [9.0, 9.0], [-9.0, 9.0]]),),
     "_cells_py": lambda: (
         np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], np.intp),
         np.full((1, 3), -1, np.intp), np.array([[0.5, 0.5]]), np.zeros((0, 4)), 0.0,

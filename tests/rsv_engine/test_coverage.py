@@ -634,3 +634,56 @@ def test_live_density_edit_partitions_with_the_new_density() -> None:
         total_old = partition([[50.0, 50.0]], region, old).masses.sum()
     assert part.masses.sum() == pytest.approx(total_new, rel=1e-10)
     assert abs(total_new - total_old) > 100.0, "the edit added mass"
+
+
+def _guarded(pts: np.ndarray) -> np.ndarray:
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, half_diag = 0.5 * (lo + hi), 0.5 * float(np.hypot(*(hi - lo))) + 1.0
+    square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    return np.vstack([pts, centre + coverage.GUARD_DISTANCE * half_diag * square])
+
+
+def test_compiled_delaunay_is_qhulls_triangulation() -> None:
+    from scipy.spatial import Delaunay
+
+    kernel = coverage._compiled(coverage._delaunay_py)
+    rng = np.random.default_rng(3)
+    clusters = np.concatenate([rng.normal(c, 2.0, size=(40, 2)) for c in ((20, 20), (80, 30), (50, 90))])
+    cases = [rng.uniform(0, 100, size=(n, 2)) for n in (2, 3, 7, 50, 400)]
+    cases += [clusters, rng.normal(size=(200, 2)) * [100.0, 0.1], rng.uniform(0, 10.0, size=(30, 2)) + 1e5]
+    for pts in cases:
+        allp = _guarded(pts)
+        simp, nbr = kernel(allp)
+        assert simp.shape == (2 * len(pts) + 2, 3)
+        qhull = Delaunay(allp).simplices
+        assert {tuple(s) for s in np.sort(simp, axis=1)} == {tuple(s) for s in np.sort(qhull, axis=1)}
+        d1, d2 = allp[simp[:, 1]] - allp[simp[:, 0]], allp[simp[:, 2]] - allp[simp[:, 0]]
+        assert np.all(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0] > 0)  # CCW
+        for t, k in zip(*np.nonzero(nbr >= 0), strict=True):  # the side opposite corner k is shared with nbr
+            side = set(simp[t]) - {simp[t, k]}
+            assert side <= set(simp[nbr[t, k]]) and t in nbr[nbr[t, k]]
+        hull = set(range(len(pts), len(pts) + 4))
+        assert all(set(simp[t]) - {simp[t, k]} <= hull for t, k in zip(*np.nonzero(nbr < 0), strict=True))
+    # Undecidable signs (duplicates, co-circular lattices, a site on the guards' diagonal): it gives up.
+    lattice = np.stack(np.meshgrid(np.arange(5), np.arange(5)), -1).reshape(-1, 2) * 20.0 + 10.0
+    for pts in (np.array([[1.0, 2.0], [1.0, 2.0], [5.0, 0.0]]), lattice, np.array([[3.0, 3.0]])):
+        assert kernel(_guarded(pts))[0].shape == (0, 3)
+
+
+@pytest.mark.parametrize("density", [UNIFORM, MIXTURE], ids=["uniform", "mixture"])
+def test_partition_is_the_same_with_qhull(density: Density, monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(5)
+    cases = [rng.uniform(-5, 105, size=(n, 2)) for n in (2, 9, 60, 300)] + list(_degenerate_cases().values())
+    for pts in cases:
+        fast = partition(pts, WATER, density, clearance_m=1.0)
+        monkeypatch.setitem(coverage._kernels, "_delaunay_py", False)  # Qhull only
+        ref = partition(pts, WATER, density, clearance_m=1.0)
+        monkeypatch.undo()
+        for a, b in zip(fast.cells + fast.holes, ref.cells + ref.holes, strict=True):
+            assert len(a) == len(b)
+            for ra, rb in zip(a, b, strict=True):
+                np.testing.assert_allclose(ra, rb, rtol=0, atol=1e-12 * 100)
+        np.testing.assert_allclose(fast.masses, ref.masses, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(fast.centroids, ref.centroids, rtol=0, atol=1e-12 * 100)
+        np.testing.assert_allclose(fast.targets, ref.targets, rtol=0, atol=1e-12 * 100)
+        assert fast.H == pytest.approx(ref.H, rel=1e-12)
