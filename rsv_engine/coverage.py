@@ -288,17 +288,21 @@ _CCW_ERR = (3.0 + 16.0 * _EPS) * _EPS
 _ICC_ERR = (10.0 + 96.0 * _EPS) * _EPS
 
 
-def _delaunay_py(pts: FloatArray) -> tuple[IntArray, IntArray]:  # pragma: no cover - runs compiled
+def _delaunay_py(
+    pts: FloatArray,
+) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:  # pragma: no cover - runs compiled
     """Delaunay triangulation of pts (n + 4, 2) whose last four points are the guard square (CCW, around
-    all others): simplices (2 n + 2, 3) CCW and neighbours (2 n + 2, 3) as scipy's (neighbours[t, k] across
-    the side opposite corner k, -1 on the hull). Incremental insertion in a row-snake order with Lawson
-    flips, every orientation and in-circle sign decided by Shewchuk's filter; where one is not certain
-    (duplicates, points on an edge, co-circular points) it gives up and returns (0, 3) arrays: Qhull then
-    runs. Where it succeeds, no decision depended on rounding: the triangulation is the Delaunay one
-    (unique, as no four points it compared are co-circular)."""
+    all others): simplices (T, 3) CCW, T = 2 n + 2, neighbours (T, 3) as scipy's (neighbours[t, k] across
+    the side opposite corner k, -1 on the hull), then as `_sides` and `_circumcentre_values` compute them,
+    the squared sides (T, 3) and the circumcentres (T, 2). Incremental insertion in a row-snake order with
+    Lawson flips, every orientation and in-circle sign decided by Shewchuk's filter; where one is not
+    certain (duplicates, points on an edge, co-circular points) or a triangle is too flat for its
+    circumcentre, it gives up and returns empty arrays: Qhull then runs. Where it succeeds, no decision
+    depended on rounding: the triangulation is the Delaunay one (unique, as no four points it compared are
+    co-circular)."""
     n = pts.shape[0] - 4
     cap = 2 * n + 2
-    fail = (np.empty((0, 3), np.intp), np.empty((0, 3), np.intp))
+    fail = (np.empty((0, 3), np.intp), np.empty((0, 3), np.intp), np.empty((0, 3)), np.empty((0, 2)))
     tri = np.empty((cap, 3), np.intp)
     nbr = np.full((cap, 3), -1, np.intp)
     g = n
@@ -416,13 +420,37 @@ def _delaunay_py(pts: FloatArray) -> tuple[IntArray, IntArray]:  # pragma: no co
                         nbr[ta, q] = u
             stack[sp], stack[sp + 1] = t, u
             sp += 2
-    for t in range(nt):  # every triangle certainly CCW
+    side2 = np.empty((nt, 3))
+    cc = np.empty((nt, 2))
+    sx = np.empty(3)
+    sy = np.empty(3)
+    for t in range(nt):
         a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
         detl = (pts[a, 0] - pts[c, 0]) * (pts[b, 1] - pts[c, 1])
         detr = (pts[a, 1] - pts[c, 1]) * (pts[b, 0] - pts[c, 0])
         if detl - detr <= _CCW_ERR * (abs(detl) + abs(detr)):
-            return fail
-    return tri, nbr
+            return fail  # not certainly CCW
+        o = 0
+        for k in range(3):  # side opposite corner k: corners[k + 2] - corners[k + 1]
+            sx[k] = pts[tri[t, (k + 2) % 3], 0] - pts[tri[t, (k + 1) % 3], 0]
+            sy[k] = pts[tri[t, (k + 2) % 3], 1] - pts[tri[t, (k + 1) % 3], 1]
+            side2[t, k] = sx[k] * sx[k] + sy[k] * sy[k]
+            if side2[t, k] > side2[t, o]:
+                o = k
+        ib, ic = (o + 2) % 3, (o + 1) % 3
+        bx, by, cx, cy = sx[ib], sy[ib], -sx[ic], -sy[ic]
+        bb, cq = side2[t, ib], side2[t, ic]
+        det = 2.0 * (bx * cy - by * cx)
+        if not abs(det) > 1e-14 * math.sqrt(bb * cq):
+            return fail  # flat: Qhull's lifted plane gives its circumcentre
+        inv = 1.0 / det
+        p0 = tri[t, o]
+        cc[t, 0] = pts[p0, 0] + (cy * bb - by * cq) * inv
+        cc[t, 1] = pts[p0, 1] + (bx * cq - cx * bb) * inv
+    return tri, nbr, side2, cc
+
+
+_NO_COPLANAR = np.zeros((0, 3), np.intp)
 
 
 @dataclass(frozen=True)
@@ -440,8 +468,8 @@ class _Triangulation:
     """Guarded Delaunay triangulation of the distinct sites (the first n points) and four guards."""
 
     tri: Delaunay | _CompiledDelaunay
-    corners: FloatArray  # (T, 3, 2)
-    sides: FloatArray  # (T, 3, 2) side opposite each corner, corners[k + 2] - corners[k + 1]
+    corners: FloatArray | None  # (T, 3, 2) (None where `cc` is given)
+    sides: FloatArray | None  # (T, 3, 2) side opposite each corner, corners[k + 2] - corners[k + 1]
     side2: FloatArray  # (T, 3) squared side lengths
     cc: FloatArray | None = None  # (T, 2) circumcentres, where computed already
 
@@ -453,12 +481,9 @@ def _triangulate(sites: FloatArray, centre: FloatArray, half_diag: float) -> _Tr
     pts = np.vstack([sites, guards])
     kernel = _compiled(_delaunay_py)
     if kernel is not None:
-        simp, nbr = kernel(pts)
+        simp, nbr, side2, cc = kernel(pts)
         if simp.shape[0]:
-            tr = _sides(_CompiledDelaunay(pts, simp, nbr, np.zeros((0, 3), np.intp)))
-            cc, ok = _circumcentre_values(tr)
-            if ok.all():  # else Qhull's lifted plane is needed for the flat triangles
-                return _Triangulation(tr.tri, tr.corners, tr.sides, tr.side2, cc)
+            return _Triangulation(_CompiledDelaunay(pts, simp, nbr, _NO_COPLANAR), None, None, side2, cc)
     return _sides(_delaunay(pts))
 
 
@@ -507,6 +532,7 @@ def _circumcentre_values(tr: _Triangulation) -> tuple[FloatArray, BoolArray]:
     """Circumcentres (T, 2) of the triangles and where they are well defined (T,) (elsewhere: garbage)."""
     # Origin at the corner opposite the longest side: for a needle (two nearly coincident sites and a far
     # one) the two side vectors are then short x long, and their cross product keeps full precision.
+    assert tr.corners is not None and tr.sides is not None
     o = np.argmax(tr.side2, axis=1)
     rows = np.arange(o.size)
     p0 = tr.corners[rows, o]
@@ -763,7 +789,10 @@ def _cells_py(
         px, py = sites[i, 0], sites[i, 1]
         for k in range(d):  # circumcentres by angle about the site (insertion sort: d ~ 6)
             t = tris[deg[i] + k]
-            a = math.atan2(cc[t, 1] - py, cc[t, 0] - px)
+            # A pseudo-angle in (-2, 2], increasing with atan2(dy, dx) (the same order, far cheaper).
+            dx, dy = cc[t, 0] - px, cc[t, 1] - py
+            r = dx / (abs(dx) + abs(dy)) if dx != 0.0 or dy != 0.0 else 1.0
+            a = r - 1.0 if dy < 0.0 or (dy == 0.0 and math.copysign(1.0, dy) < 0.0) else 1.0 - r
             j = k
             while j > 0 and ang[j - 1] > a:
                 ang[j] = ang[j - 1]

@@ -653,8 +653,11 @@ def test_compiled_delaunay_is_qhulls_triangulation() -> None:
     cases += [clusters, rng.normal(size=(200, 2)) * [100.0, 0.1], rng.uniform(0, 10.0, size=(30, 2)) + 1e5]
     for pts in cases:
         allp = _guarded(pts)
-        simp, nbr = kernel(allp)
+        simp, nbr, side2, cc = kernel(allp)
         assert simp.shape == (2 * len(pts) + 2, 3)
+        numpy_tr = coverage._sides(coverage._CompiledDelaunay(allp, simp, nbr, coverage._NO_COPLANAR))
+        np.testing.assert_array_equal(side2, numpy_tr.side2)  # as the numpy code computes them
+        np.testing.assert_array_equal(cc, coverage._circumcentre_values(numpy_tr)[0])
         qhull = Delaunay(allp).simplices
         assert {tuple(s) for s in np.sort(simp, axis=1)} == {tuple(s) for s in np.sort(qhull, axis=1)}
         d1, d2 = allp[simp[:, 1]] - allp[simp[:, 0]], allp[simp[:, 2]] - allp[simp[:, 0]]
