@@ -422,6 +422,8 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     keep_clear: FloatArray, on_land: npt.NDArray[np.bool_], qs: FloatArray, qc: FloatArray,
     cand: npt.NDArray[np.bool_], hold: FloatArray, hold_n: FloatArray, pw: npt.NDArray[np.uint64],
     tw_end: FloatArray, tw_t: FloatArray, at: npt.NDArray[np.uint64], d_uniform: npt.NDArray[np.bool_],
+    smp_steps: npt.NDArray[np.int64], smp_buf: FloatArray, smp_n: npt.NDArray[np.int64],
+    smp_rows: npt.NDArray[np.int64], target_now: FloatArray,
 ) -> tuple[int, int]:
     """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
 
@@ -442,6 +444,10 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     exactly as the numpy step does (SafetyFilter.solve) and calls again with `qstar_given` (q* in qs): the
     step then continues from its q*. [deviation] The numpy step evaluates every boat's rows; here only
     planned ones, and only to flag candidates (Python re-evaluates the flagged boats' rows itself).
+
+    Fleet samples without stopping: after the step that makes the step index smp_steps[smp_n[0]] (sorted
+    (M,)), its `Simulation.fleet_columns(derived=False)` goes to smp_buf[smp_n[0]] (M, 24, N) and smp_n[0]
+    counts up (smp_rows (22,): the z row of each FLEET_SCALARS row, -1 for a computed one; target_now (N, 2)).
     """
     n = z.shape[1]
     dt = prm[P_DT]
@@ -771,7 +777,31 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             stats[S_MIN_H] = hmin
         if hmin < stats[S_MIN_H_EN]:
             stats[S_MIN_H_EN] = min(stats[S_MIN_H_EN], hemin)
+        j = smp_n[0]
+        if j < smp_steps.shape[0] and smp_steps[j] == s_idx + 1:
+            _fleet_sample(z, out, smp_rows, target_now, smp_buf[j])
+            smp_n[0] = j + 1
     return k_max, DONE
+
+
+@_njit
+def _fleet_sample(z: FloatArray, out: FloatArray, rows: npt.NDArray[np.int64], target_now: FloatArray,
+                  dst: FloatArray) -> None:
+    """Simulation.fleet_columns(derived=False) into dst (24, N); its derived rows (psi, beta, U) as zeros."""
+    n = z.shape[1]
+    for r in range(rows.shape[0]):
+        zr = rows[r]
+        for i in range(n):
+            dst[r, i] = z[zr, i] if zr >= 0 else 0.0
+    for i in range(n):
+        dst[10, i] = out[O_H_EN, i]
+        dst[11, i] = out[O_H, i]
+        dst[12, i] = out[O_TAU_U, i]
+        dst[13, i] = out[O_TAU_R, i]
+        dst[14, i] = out[O_UC, i]
+        dst[15, i] = out[O_RC, i]
+        dst[22, i] = target_now[i, 0]
+        dst[23, i] = target_now[i, 1]
 
 
 @_njit
@@ -1085,6 +1115,19 @@ class CompiledStep:
         self.tw_t = np.full(1, np.nan)
         self.zeros = np.zeros(sim.n)
         self.stats = np.zeros(N_STATS)
+        # Fleet samples taken inside the kernel (Simulation._plan_samples): their steps, columns and count.
+        self.smp_steps = np.zeros(0, dtype=np.int64)
+        self.smp_buf = np.zeros((0, 24, sim.n))
+        self.smp_n = np.zeros(1, dtype=np.int64)
+        self.smp_rows = np.ascontiguousarray(sim._FLEET_Z_ROWS, dtype=np.int64)
+
+    def plan_samples(self, steps: list[int]) -> None:
+        """The steps after which the kernel records the fleet's columns in this _advance (its calls share them)."""
+        m = len(steps)
+        if self.smp_buf.shape[0] < m:
+            self.smp_buf = np.empty((max(m, 8), 24, self.smp_buf.shape[2]))
+        self.smp_steps = np.array(steps, dtype=np.int64)
+        self.smp_n[0] = 0
 
     def call(self, sim: Simulation, *, k_max: int, pre: Any = None, rows_on: bool = False,
              qstar_given: bool = False) -> tuple[int, int]:
@@ -1125,7 +1168,8 @@ class CompiledStep:
             self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,
             rows_on, qstar_given, saf._seg, saf._nb, segs, c(sim._keep_clear, dtype=float), c(sim._on_land), self.qs,
             self.qc, self.cand, self.hold, self.hold_n, _POWER_LOOP, self.tw_end, self.tw_t,
-            _ATAN2_LOOP, self.d_uniform,
+            _ATAN2_LOOP, self.d_uniform, self.smp_steps, self.smp_buf, self.smp_n, self.smp_rows,
+            c(sim._target_now, dtype=float),
         )
         e_lo, e_hi, h_lo, h_en_lo, sq_u, sq_r, mx_u, mx_r, count = st.tolist()
         inv["min_energy_mv"], inv["max_energy_mv"], inv["min_h_mv"], inv["min_h_en_mv"] = e_lo, e_hi, h_lo, h_en_lo

@@ -196,13 +196,21 @@ def topic_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
     return out
 
 
-def _steps_until(sim: Simulation, k: int, rate_hz: float) -> int:
-    """Fewest steps (>= 1) after which `on_step` sees t * rate >= k - 1e-6 (the sampling test of on_step)."""
-    dt, s0 = sim.dt_s, sim.step_index
-    s = max(s0 + 1, math.ceil((k - 1e-6) / (rate_hz * dt)) - 1)
-    while s * dt * rate_hz < k - 1e-6:
+def _due_steps(step0: int, dt: float, k: int, rate_hz: float, until: int) -> list[int]:
+    """The steps s in (step0, until] at which sampling at `rate_hz` from sample index k takes a sample: the
+    first s with s * dt * rate >= k - 1e-6, then k = floor(s * dt * rate + 1e-6) + 1, and so on (a tolerance:
+    sim.t_s = step * dt may land a hair below k / rate)."""
+    out: list[int] = []
+    s = step0 + 1
+    while True:
+        s = max(s, math.ceil((k - 1e-6) / (rate_hz * dt)) - 1)
+        while s * dt * rate_hz < k - 1e-6:
+            s += 1
+        if s > until:
+            return out
+        out.append(s)
+        k = math.floor(s * dt * rate_hz + 1e-6) + 1
         s += 1
-    return s - s0
 
 
 class McapRecorder(SimObserverBase):
@@ -266,25 +274,38 @@ class McapRecorder(SimObserverBase):
         if self._writer is None and not self._finished:
             self._open(sim)
 
+    def sample_steps(self, sim: Simulation, until: int) -> list[int]:
+        """The steps in (sim.step_index, until] with a /fleet or a /scene sample due (Simulation's sampling
+        protocol: the compiled kernel records the fleet there without stopping)."""
+        if self._writer is None:
+            return []
+        fleet = _due_steps(sim.step_index, sim.dt_s, self._next_fleet, self.fleet_rate_hz, until)
+        scene = _due_steps(sim.step_index, sim.dt_s, self._next_scene, self.scene_rate_hz, until)
+        if not scene or set(scene) <= set(fleet):  # the defaults: every scene sample is also a fleet sample
+            return fleet
+        return sorted(set(fleet) | set(scene))
+
+    def on_samples(self, sim: Simulation, steps: list[int], cols: Any, modes: Any) -> None:
+        """Queue the samples of `steps` (cols (K, 24, N) as fleet_columns(derived=False), modes (N,))."""
+        if self._writer is None:
+            return
+        dt, fr, sr = sim.dt_s, self.fleet_rate_hz, self.scene_rate_hz
+        for k, s in enumerate(steps):
+            t = s * dt  # sim.t_s at that step
+            if t * fr >= self._next_fleet - 1e-6:
+                self._pending.append((_FLEET, t, cols[k], modes))
+                self._last_fleet_ns = t_ns(t)
+                self._next_fleet = math.floor(t * fr + 1e-6) + 1
+            if t * sr >= self._next_scene - 1e-6:
+                self._pending.append((_SCENE, t, cols[k], modes, sim.scenario, sim.partition,
+                                      tuple(getattr(sim, "paths", ()))))
+                self._next_scene = math.floor(t * sr + 1e-6) + 1
+
     def on_step(self, sim: Simulation) -> None:
         if self._writer is None:
             if self._finished:
                 return
             self._open(sim)
-        t = sim.t_s
-        # k / rate with a tolerance: sim.t_s accumulates dt and may land a hair below k / rate.
-        fleet_due = t * self.fleet_rate_hz >= self._next_fleet - 1e-6
-        scene_due = t * self.scene_rate_hz >= self._next_scene - 1e-6
-        if fleet_due or scene_due:
-            cols, modes = sim.fleet_columns(derived=False)
-            if fleet_due:
-                self._pending.append((_FLEET, t, cols, modes))
-                self._last_fleet_ns = t_ns(t)
-                self._next_fleet = math.floor(t * self.fleet_rate_hz + 1e-6) + 1
-            if scene_due:
-                self._pending.append((_SCENE, t, cols, modes, sim.scenario, sim.partition,
-                                      tuple(getattr(sim, "paths", ()))))
-                self._next_scene = math.floor(t * self.scene_rate_hz + 1e-6) + 1
         now = time.monotonic()
         if now >= self._next_flush:
             self.flush(now)
@@ -293,13 +314,8 @@ class McapRecorder(SimObserverBase):
                 self._drain()
 
     def steps_until_due(self, sim: Simulation) -> int:
-        """Steps until the next /fleet or /scene sample (the compiled engine calls on_step only then)."""
-        if self._writer is None:
-            return 1
-        return min(
-            _steps_until(sim, self._next_fleet, self.fleet_rate_hz),
-            _steps_until(sim, self._next_scene, self.scene_rate_hz),
-        )
+        """No stop needed for the samples (`sample_steps`); on_step only flushes (at the kernel's CVT stops)."""
+        return 1 if self._writer is None else 1 << 30
 
     def on_coverage(self, sim: Simulation, partition: Any) -> None:
         if self._writer is None:

@@ -172,6 +172,14 @@ class SimObserver:
         """
         return 1
 
+    # Fleet samples without stopping the compiled kernel. An observer that defines `sample_steps` gets, before
+    # each `on_step`, the `fleet_columns(derived=False)` of every step it asked for that was done:
+    #   sample_steps(sim, until: int) -> Sequence[int]: the step indices in (sim.step_index, until] it wants,
+    #       ascending; a pure function of its state (steps the engine did not reach are asked again later);
+    #   on_samples(sim, steps: list[int], cols (K, 24, N), modes (N,)): those done, in order. Modes, targets,
+    #       the partition and the scenario do not change between the samples of one call.
+    # With the numpy engine the samples are the same arrays, taken after each step.
+
 
 SimObserverBase = SimObserver
 
@@ -371,6 +379,30 @@ class Simulation:
     def add_observer(self, observer: SimObserver) -> None:
         self.observers.append(observer)
 
+    # Most fleet samples one _advance takes inside the kernel (it then stops at the last one's step).
+    MAX_SAMPLES_PER_CALL = 64
+
+    def _samplers(self) -> list[SimObserver]:
+        return [ob for ob in self.observers if getattr(ob, "sample_steps", None) is not None]
+
+    def _plan_samples(self, samplers: list[SimObserver], until: int) -> tuple[list[int], list[list[int]]]:
+        """The union of the samplers' steps in (step_index, until] (at most MAX_SAMPLES_PER_CALL), and each's."""
+        own = [list(ob.sample_steps(self, until)) for ob in samplers]  # type: ignore[attr-defined]
+        steps = own[0] if len(own) == 1 else sorted({int(s) for mine in own for s in mine})
+        return steps[: self.MAX_SAMPLES_PER_CALL], own
+
+    def _deliver_samples(self, samplers: list[SimObserver], own: list[list[int]], steps: list[int],
+                         cols: FloatArray) -> None:
+        modes = self.modes.copy()
+        if len(samplers) == 1:
+            samplers[0].on_samples(self, steps, cols, modes)  # type: ignore[attr-defined]
+            return
+        for ob, mine in zip(samplers, own, strict=True):
+            wanted = set(mine)
+            keep = [k for k, s in enumerate(steps) if s in wanted]
+            if keep:
+                ob.on_samples(self, [steps[k] for k in keep], cols[keep], modes)  # type: ignore[attr-defined]
+
     def submit_edit(self, edit: ParamEdit, *, check: Callable[[Scenario], None] | None = None) -> Scenario:
         """Validate `edit` now (raises EditError naming the field) and apply it at the next step.
 
@@ -473,13 +505,33 @@ class Simulation:
         if self._apply_edits():
             self._need_pre = True
             stepper = self._compiled_stepper()  # rebuilt for the new parameters
+        samplers = self._samplers()
+        plan: list[int] = []
         if stepper is None:
+            if samplers:
+                plan, own = self._plan_samples(samplers, self.step_index + 1)
             self._continuous_phase(self._discrete_phase())
             self._need_pre = True
-            n = 1
+            n, filled = 1, 0
         else:
+            k_max = min(k_max, self._observers_due_in())
+            if samplers:
+                plan, own = self._plan_samples(samplers, self.step_index + k_max)
+                if len(plan) == self.MAX_SAMPLES_PER_CALL:
+                    k_max = min(k_max, plan[-1] - self.step_index)
+            if plan or stepper.smp_steps.shape[0]:
+                stepper.plan_samples(plan)
             n = self._compiled_steps(stepper, k_max)
+            filled = int(stepper.smp_n[0]) if plan else 0
         self._wall_s += time.perf_counter() - t0
+        if plan:
+            # The kernel's samples, then (a step Python took: numpy engine, dock fallback) this step's own.
+            parts = [stepper.smp_buf[:filled].copy()] if filled else []
+            if filled < len(plan) and plan[filled] == self.step_index:
+                parts.append(self.fleet_columns(derived=False)[0][None])
+            if parts:
+                cols = parts[0] if len(parts) == 1 else np.concatenate(parts)
+                self._deliver_samples(samplers, own, plan[: cols.shape[0]], cols)
         for ob in self.observers:
             ob.on_step(self)
         return n
@@ -633,6 +685,7 @@ class Simulation:
         return due
 
     def _compiled_steps(self, stepper: Any, k_max: int) -> int:
+        # (k_max is already bounded by the observers' steps_until_due: _advance)
         from rsv_engine.compiled import (
             NEED_CVT,
             NEED_PRE,
@@ -646,7 +699,6 @@ class Simulation:
             O_UC,
         )
 
-        k_max = min(k_max, self._observers_due_in())
         if self._scheduled:
             later = [s for s in self._scheduled if s > self.step_index]
             if later:

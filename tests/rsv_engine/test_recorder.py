@@ -389,3 +389,44 @@ def test_scene_json_templates_give_the_values_of_the_dict_messages():
         assert json.loads(fast) == json.loads(encode_json(builder.message(3.0, **kw)))
     assert builder.decimals == 2  # a 100 m area is drawn to 1 cm
     assert [foxglove.draw_decimals(e) for e in (5.0, 100.0, 1000.0, 5000.0, 1e5)] == [3, 2, 1, 0, 0]
+
+
+def _messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+    out: dict[str, list[tuple[int, bytes]]] = {}
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            out.setdefault(channel.topic, []).append((message.log_time, message.data))
+    return out
+
+
+@pytest.mark.parametrize("rates", [(20.0, 5.0), (7.0, 3.0)])
+def test_kernel_samples_log_the_same_messages_as_the_numpy_steps(tmp_path, rates):
+    """The compiled kernel records the /fleet and /scene samples without stopping (Simulation.sample_steps);
+    its log is the numpy engine's, message for message, at any rates (7 / 3 Hz: samples between CVT stops).
+    Two recorders on one run (different rates) each get exactly their own samples."""
+    from rsv_engine import compiled
+
+    compiled.warm_up()  # else a stale numba cache would mean numpy steps while it compiles
+    fleet_hz, scene_hz = rates
+    base = get_preset("paper").model_copy(update={"duration_s": 6.0})
+    logs = {}
+    for engine in ("numpy", "compiled"):
+        path, other = tmp_path / f"{engine}.mcap", tmp_path / f"{engine}-other.mcap"
+        recorders = [McapRecorder(path, fleet_rate_hz=fleet_hz, scene_rate_hz=scene_hz)]
+        if engine == "compiled":
+            recorders.append(McapRecorder(other, fleet_rate_hz=4.0, scene_rate_hz=1.0))
+        sim = Simulation(base.model_copy(update={"engine": engine}), observers=recorders)
+        sim.run()
+        assert sim._numpy_steps == (sim.step_index if engine == "numpy" else 0)
+        logs[engine] = _messages(path)
+    a, b = logs["numpy"], logs["compiled"]
+    assert len(a["/fleet"]) == math.floor(6.0 * fleet_hz + 1e-6) + 1
+    assert len(a["/scene"]) == math.floor(6.0 * scene_hz + 1e-6) + 1
+    for topic in ("/fleet", "/scene", "/coverage", "/events", "/params"):
+        assert a.get(topic) == b.get(topic), topic
+    solo = tmp_path / "solo.mcap"
+    Simulation(base, observers=[McapRecorder(solo, fleet_rate_hz=4.0, scene_rate_hz=1.0)]).run()
+    two, one = _messages(tmp_path / "compiled-other.mcap"), _messages(solo)
+    assert len(one["/fleet"]) == 25
+    for topic in ("/fleet", "/scene", "/coverage"):
+        assert two[topic] == one[topic], topic
