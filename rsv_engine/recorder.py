@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import struct
 import threading
 import time
 from collections import deque
@@ -15,6 +16,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import mcap.writer
 import numpy as np
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 from rsv_engine import foxglove
@@ -89,6 +91,55 @@ class _ZstdAtLevel:
 if getattr(mcap.writer, "zstandard", None) is not None and not isinstance(mcap.writer.zstandard, _ZstdAtLevel):
     mcap.writer.zstandard = _ZstdAtLevel(mcap.writer.zstandard, ZSTD_LEVEL)  # type: ignore[attr-defined]
 
+
+
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel, sequence, log, publish
+_OP_MESSAGE = 0x05
+_WRITER_STATE = ("_Writer__statistics", "_Writer__chunk_size", "_Writer__finalize_chunk")
+
+
+class _BatchWriter(Writer):
+    """mcap's Writer with `add_batch`: the messages of a batch appended to the open chunk in one pass, what
+    `add_message` does per message (statistics, the chunk's message index, the record) without building a
+    Message object and packing its fields one by one (~4 us a message otherwise, a third of the encoding).
+
+    It reaches into the Writer's private state (its statistics and chunk builder, name-mangled), so mcap is
+    checked for (else add_message per message) and the tests read every log back with mcap's readers."""
+
+    def add_batch(self, items: list[tuple[int, int, bytes]], publish_time: int) -> None:
+        """(channel id, log time ns, data) in order, all with one publish time."""
+        cb = getattr(self, "_Writer__chunk_builder", None)
+        if cb is None or not all(hasattr(self, a) for a in _WRITER_STATE) or not hasattr(cb, "record_writer"):
+            # unchunked, or an mcap whose Writer keeps its state otherwise: one message at a time
+            for channel_id, log_time, data in items:
+                self.add_message(channel_id, log_time, data, publish_time)
+            return
+        stats = self._Writer__statistics  # type: ignore[attr-defined]
+        counts = stats.channel_message_counts
+        chunk_size = self._Writer__chunk_size  # type: ignore[attr-defined]
+        pack = _MESSAGE_HEAD.pack
+        for channel_id, log_time, data in items:
+            if stats.message_count == 0 or log_time < stats.message_start_time:
+                stats.message_start_time = log_time
+            if log_time > stats.message_end_time:
+                stats.message_end_time = log_time
+            counts[channel_id] += 1
+            stats.message_count += 1
+            if cb.num_messages == 0 or log_time < cb.message_start_time:
+                cb.message_start_time = log_time
+            if log_time > cb.message_end_time:
+                cb.message_end_time = log_time
+            index = cb.message_indices.get(channel_id)
+            if index is None:
+                index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+            buf = cb.record_writer._buffer
+            index.records.append((log_time, buf.tell()))
+            cb.num_messages += 1
+            buf.write(pack(_OP_MESSAGE, len(data) + 22, channel_id, 0, log_time, publish_time))
+            buf.write(data)
+            if buf.tell() > chunk_size:
+                self._Writer__finalize_chunk()  # type: ignore[attr-defined]
+                cb = self._Writer__chunk_builder  # type: ignore[attr-defined]
 
 
 def _enc_hook(obj: Any) -> Any:
@@ -249,7 +300,7 @@ class McapRecorder(SimObserverBase):
         self.message_counts: dict[str, int] = {topic: 0 for topic in TOPICS}
         self.n_flushes = 0
         self._stream: IO[bytes] | None = None
-        self._writer: Writer | None = None
+        self._writer: _BatchWriter | None = None
         self._channels: dict[str, int] = {}
         self._finished = False
         self._ids: list[str] = []
@@ -409,7 +460,7 @@ class McapRecorder(SimObserverBase):
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._stream = open(self.path, "wb")  # noqa: SIM115 - closed in close()
         chunked = hasattr(Writer, "flush")
-        writer = Writer(
+        writer = _BatchWriter(
             self._stream,
             chunk_size=self.chunk_size,
             compression=CompressionType.ZSTD,
@@ -469,21 +520,26 @@ class McapRecorder(SimObserverBase):
         if not items or self._writer is None:
             return
         fleet = iter(self._fleet_messages([it for it in items if it[0] is _FLEET]))
-        # One publish time per batch (when it was written): ns digits per message would be ~1% of the log.
-        now = time.time_ns()
+        channels, counts = self._channels, self.message_counts
+        batch: list[tuple[int, int, bytes]] = []
         for item in items:
             kind, t = item[0], item[1]
             if kind is _FLEET:
-                self._write_bytes("/fleet", t, next(fleet), now)
+                topic, data = "/fleet", next(fleet)
             elif kind is _SCENE:
-                self._write_bytes("/scene", t, self._scene_bytes(*item[1:]), now)
+                topic, data = "/scene", self._scene_bytes(*item[1:])
             elif kind is _COVERAGE:
-                self._write_bytes("/coverage", t, self._coverage_bytes(t, item[2], item[3]), now)
+                topic, data = "/coverage", self._coverage_bytes(t, item[2], item[3])
             else:
-                topic, message = item[2], item[3]
+                topic = item[2]
                 if topic == "/params":
                     self._scene_scenario = None  # stations or density may have changed: static entities again
-                self._write_bytes(topic, t, encode_json(message), now)
+                data = encode_json(item[3])
+            batch.append((channels[topic], t_ns(t), data))
+            counts[topic] += 1
+        # One publish time per batch (when it was written): ns digits per message would be ~1% of the log.
+        self._writer.add_batch(batch, time.time_ns())
+        self._dirty = True
 
     def _fleet_messages(self, items: list[Any]) -> list[bytes]:
         """The /fleet messages of queued (kind, t, cols (24, N), modes (N,)) snapshots, columnar JSON."""
