@@ -387,7 +387,11 @@ class RunManager:
             live = self._live.get(rec.id)
             fut = self._batch.get(rec.id)
         if live is not None:
-            status, sim_time, speed = live.status, live.sim_time_s, live.speed
+            sim_time, speed = live.sim_time_s, live.speed
+            # An ended live run shows its end once _live_ended has recorded it: status and error together (the
+            # thread sets its status a moment before; a client would see "failed" with no error meanwhile).
+            if live.status in ACTIVE_STATUSES:
+                status = live.status
         elif fut is not None:
             # A process pool marks a future running once it is handed to the call queue, a worker or not; a
             # worker has started the run when its log exists (the recorder creates it first thing).

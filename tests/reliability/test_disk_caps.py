@@ -61,7 +61,9 @@ def test_a_run_reaching_the_cap_fails_with_a_finished_log(server_factory: Any) -
             run = _ended(c, rid)
             assert run["status"] == "failed", (mode, run)
             assert "RSV_MAX_LOG_MB" in (run["error"] or ""), (mode, run)
-            assert run["sim_time_s"] < 100.0
+            # Stopped long before its 700 s. (How far it got depends on the machine: the file grows at each ~1 s
+            # wall-time flush, and a fast engine covers 100-200 s of simulation in that second.)
+            assert run["sim_time_s"] < 350.0
             path = srv.data_dir / "logs" / f"{rid}.mcap"
             size_mb = path.stat().st_size / 2**20
             assert 0.3 < size_mb < 1.5, (mode, size_mb)  # stopped at the cap (plus ~1.5 s of wall-time data at most)
