@@ -2,21 +2,23 @@
 
 `fleet_messages` gives, byte for byte, what the recorder's reference gives: every row r of the columns rounded
 as `np.rint(v * 10**d_r) / 10**d_r` and each message encoded by msgspec as
-`{"t_s":..,"id":[..],"mode":[..],"x":[..],...,"target":[[x,y],..]}` (non-finite values as null). The numbers are
-written from the integers `m = rint(v * 10**d)` themselves (the digits of m with the decimal point d places from
-the right, trailing zeros of the fraction dropped, at least one fraction digit), which is msgspec's (shortest
-round-trip) text of the float `m / 10**d` in the range the kernel accepts:
+`{"t_s":..,"id":[..],"mode":[..],"x":[..],...,"target":[[x,y],..]}` (non-finite values as null). The kernel
+writes each number from the integer m = rint(v * 10**d) itself: the digits of |m| with the point d places from
+the right, the fraction's trailing zeros dropped but one digit kept, "-" if m is negative (-0.0 included). That
+text D (the exact decimal m / 10**d) is what msgspec writes for x = m / 10**d, its shortest round-trip text, in
+the range the kernel accepts: 0 <= d <= 5 and |m| < L_d * 10**d / 2, where L_d = min(2**k, 1e15) with k the
+largest for which 2**(k - 53) < 10**-d (d = 3: |x| <= 2**42, 4.4e12). Why:
 
-- |m| < 2**53, so m is an exact integer, and 0 <= d <= 5, so 10**d is exact; IEEE division is correctly rounded,
-  so x = m / 10**d is the double nearest the decimal D = m / 10**d: D reads back as x.
-- |x| < L_d, the largest power of two with ulp(x) < 10**-d below it (and |x| < 1e15). Let D have its last
-  non-zero digit at 10**-j (j <= d). Any decimal D' != D with no more significant digits than D is a multiple
-  of 10**-j as well (its last digit is no finer: it has at most as many digits and its leading digit is at most
-  one place lower), so |D - D'| >= 10**-j >= 10**-d > ulp(x). Every decimal that reads back as x lies within
-  half an ulp of x on either side, so no such D' does: D is the unique shortest text, the one msgspec writes.
-- msgspec writes such numbers in fixed notation (it uses exponents only below 1e-5 and from 1e16 on; the
-  smallest non-zero |x| here is 10**-d >= 1e-5), with ".0" for integral values and "-0.0" for a negative zero
-  (m carries the sign of v * 10**d; x = m / 10**d has m's sign).
+- m is an exact integer (|m| < 2**52) and 10**d exact, so x, their correctly rounded quotient, is the double
+  nearest D: D reads back as x. |x| <= L_d / 2 = 2**(k-1), so the set I of reals that read back as x is at
+  most ulp = 2**(k - 53) < 10**-d wide.
+- No other decimal D' in I has as few significant digits (n' <= n, D's n). Let D's last non-zero digit be at
+  10**-j (j <= d) and its leading digit at 10**L. Multiples of 10**-j are >= 10**-j > |I| apart, so D' is not
+  one: its last digit is finer than D's, so with no more digits its leading digit is lower, |D'| < 10**L <= |D|.
+  If |D| > 10**L, |D| - 10**L is a positive multiple of 10**-j, so |D - D'| > 10**-j > |I|. If |D| = 10**L
+  (n = 1), D' has one digit below 10**L: |D - D'| >= |D| / 10 > 2**-52 |x| >= |I|. So D' is not in I.
+- msgspec writes these in fixed notation (exponents only below 1e-5 and from 1e16 on; the smallest non-zero
+  |x| here is 10**-d >= 1e-5), with ".0" for integral values and "-0.0" for a negative zero.
 
 A value outside that range (huge, or decimals outside 0..5, or a mode code out of range) sends its message to
 the reference encoding, so the output is always the reference's. `t_s` is encoded by msgspec itself (one
@@ -44,7 +46,7 @@ __all__ = ["fleet_messages", "warm_up"]
 
 FloatArray = npt.NDArray[np.float64]
 
-# Longest number the kernel writes: sign, 16 digits of m (|m| < 2**53), a leading "0", the point and a "0".
+# Longest number the kernel writes: sign, 16 digits of m (|m| < 2**52), a leading "0", the point and a "0".
 _MAX_NUMBER = 20
 _MAX_DECIMALS = 5
 _MAX_ABS = 1e15
@@ -232,14 +234,17 @@ def _fleet_kernel(tbuf, cols, modes, blob, ints, floats):  # pragma: no cover - 
     for c in range(n_names):
         max_name = max(max_name, name_off[c + 1] - name_off[c])
     per_msg = (piece[-1] - piece[0]) + n * (max_name + 1) + n * n_rows * (_MAX_NUMBER + 1) + 3 * n
-    buf = np.empty(len(tbuf) + n_msg * per_msg, dtype=np.uint8)
+    buf = np.empty(len(tbuf) + n_msg * per_msg + 8, dtype=np.uint8)  # + the last group's unused digits
     offsets = np.zeros(n_msg + 1, dtype=np.int64)
     pos = 0
-    t0 = 1  # tbuf is msgspec's "[t0,t1,...]": the pieces between the commas
+    t0 = 1  # tbuf is msgspec's "[t0,t1,...]" with K - 1 commas: the pieces between them
     for k in range(n_msg):
         t1 = t0
-        while tbuf[t1] != 44 and tbuf[t1] != 93:
-            t1 += 1
+        if k == n_msg - 1:
+            t1 = len(tbuf) - 1
+        else:
+            while tbuf[t1] != 44:
+                t1 += 1
         end = _message(buf, pos, k, tbuf, t0, t1, cols, modes, blob, piece, dec, name_off, scale, bound)
         if end >= 0:
             pos = end
@@ -303,11 +308,15 @@ def _put(buf, pos, src, a, b):  # pragma: no cover - compiled
 if numba is not None:
     _jit = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
     _inline = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False, inline="always")
-    _put, _lead, _full, _number = _inline(_put), _inline(_lead), _inline(_full), _inline(_number)
+    _put, _lead, _full, _number = _jit(_put), _inline(_lead), _inline(_full), _inline(_number)
     _message = _jit(_message)
     _kernel: Any = _jit(_fleet_kernel)
 else:  # pragma: no cover
     _kernel = None
+
+
+def _writable(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
+    return a if a.flags.writeable else a.copy()  # (np.require does the same, at 10x the cost on small arrays)
 
 
 def fleet_messages(t_s: Sequence[float], cols: FloatArray, modes: npt.NDArray[np.integer], *, ids: Sequence[str],
@@ -317,23 +326,28 @@ def fleet_messages(t_s: Sequence[float], cols: FloatArray, modes: npt.NDArray[np
 
     Byte for byte the reference encoding (msgspec of the rounded floats, non-finite as null); thread-safe and
     releases the GIL in the kernel. The first call in a process compiles or loads the kernel (`warm_up`)."""
-    cols = np.ascontiguousarray(cols, dtype=np.float64)
+    # One signature for the kernel (float64, int64, C order, writable as numba types them): no compilation
+    # in a writer thread because a caller passed int8 modes or a read-only view.
+    cols = _writable(np.ascontiguousarray(cols, dtype=np.float64))
     if cols.ndim != 3 or cols.shape[1] != len(scalars) + 2:
         raise ValueError(f"cols must be (K, {len(scalars) + 2}, N), got {cols.shape}")
     n_msg, _, n = cols.shape
-    modes = np.ascontiguousarray(modes, dtype=np.int64)
+    modes = _writable(np.ascontiguousarray(modes, dtype=np.int64))
     if modes.shape != (n_msg, n) or len(t_s) != n_msg:
         raise ValueError(f"modes {modes.shape} and t_s ({len(t_s)}) must match cols {cols.shape}")
     if n_msg == 0:
         return []
-    decimals = np.asarray(decimals, dtype=np.int64)
     times = t_s.tolist() if isinstance(t_s, np.ndarray) else list(t_s)
     layout = None
     if _kernel is not None:
-        layout = _layout(tuple(ids), tuple(mode_names), tuple(scalars), tuple(decimals.tolist()))
+        dec = tuple(decimals.tolist()) if isinstance(decimals, np.ndarray) else tuple(map(int, decimals))
+        layout = _layout(tuple(ids), tuple(mode_names), tuple(scalars), dec)
     if layout is None:
         return _reference(times, cols, modes, ids, mode_names, scalars, decimals)
-    tbuf = np.frombuffer(_encode(times), dtype=np.uint8)
+    text = _encode(times)
+    if text.count(b",") != n_msg - 1:  # not one number per message (strings? lists?): no pieces to cut
+        return _reference(times, cols, modes, ids, mode_names, scalars, decimals)
+    tbuf = np.frombuffer(text, dtype=np.uint8)
     buf, offsets = _kernel(tbuf, cols, modes, *layout)
     bounds = offsets.tolist()
     data = buf[: bounds[-1]].tobytes()

@@ -5,6 +5,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 from typing import Any
 
 import msgspec
@@ -41,6 +45,19 @@ def encode(t_s: Any, cols: Any, modes: Any, ids: Any, **kw: Any) -> list[bytes]:
     return jsonfmt.fleet_messages(t_s, cols, modes, ids=ids, **kw)
 
 
+def declined(t_s: Any, cols: Any, modes: Any, ids: Any, scalars: Any = FLEET_SCALARS,
+             decimals: Any = DECIMALS) -> list[int]:
+    """The messages the kernel leaves to the reference (it writes the others itself)."""
+    layout = jsonfmt._layout(tuple(ids), MODE_NAMES, tuple(scalars), tuple(np.asarray(decimals).tolist()))
+    tbuf = np.frombuffer(msgspec.json.encode(list(t_s)), dtype=np.uint8)
+    _, offsets = jsonfmt._kernel(tbuf, np.ascontiguousarray(cols, dtype=float), np.asarray(modes, dtype=np.int64),
+                                 *layout)
+    return np.flatnonzero(np.diff(offsets) == 0).tolist()
+
+
+needs_numba = pytest.mark.skipif(jsonfmt._kernel is None, reason="numba is not installed")
+
+
 def random_fleet(rng: np.random.Generator, k: int, n: int) -> tuple[list[float], np.ndarray, np.ndarray, list[str]]:
     """Values over magnitudes 1e-5 .. 1e6 of both signs, with exact zeros, -0.0, NaN/inf, rounding ties
     (j + 0.5) * 10**-d and the doubles next to them, and small negatives that round to -0.0."""
@@ -68,6 +85,8 @@ def random_fleet(rng: np.random.Generator, k: int, n: int) -> tuple[list[float],
 def test_byte_identical_to_the_reference_on_random_fleets(k: int, n: int, seed: int) -> None:
     t_s, cols, modes, ids = random_fleet(np.random.default_rng(seed), k, n)
     assert encode(t_s, cols, modes, ids) == reference(t_s, cols, modes, ids)
+    if jsonfmt._kernel is not None:
+        assert declined(t_s, cols, modes, ids) == []  # all of it written by the kernel
 
 
 def test_byte_identical_on_many_random_values_per_decimals_including_ties() -> None:
@@ -78,8 +97,9 @@ def test_byte_identical_on_many_random_values_per_decimals_including_ties() -> N
     n = 4000
     cols = np.empty((1, len(decimals), n))
     for r, d in enumerate(decimals.tolist()):
-        top = math.log10(0.5 * jsonfmt._limit(d))
-        v = rng.choice([-1.0, 1.0], size=n) * 10.0 ** rng.uniform(-d - 1.0, top, size=n)
+        top = 0.499 * jsonfmt._limit(d)  # the kernel's bound, where its argument is tightest
+        v = rng.choice([-1.0, 1.0], size=n) * 10.0 ** rng.uniform(-d - 1.0, math.log10(top), size=n)
+        v[-n // 4 :] = np.copysign(rng.uniform(0.25 * top, top, size=n // 4), v[-n // 4 :])
         tie = (np.floor(v * 10.0**d) + 0.5) / 10.0**d
         v[: n // 4] = tie[: n // 4]
         v[n // 4 : n // 3] = np.nextafter(tie[n // 4 : n // 3], np.inf)
@@ -91,12 +111,8 @@ def test_byte_identical_on_many_random_values_per_decimals_including_ties() -> N
     kw = {"mode_names": MODE_NAMES, "scalars": scalars, "decimals": decimals}
     got = jsonfmt.fleet_messages([1.5], cols, modes, ids=ids, **kw)
     assert got == reference([1.5], cols, modes, ids, MODE_NAMES, scalars, decimals)
-    # ... and the kernel wrote all of it (nothing declined to the reference).
-    tbuf = np.frombuffer(b"[1.5]", dtype=np.uint8)
-    layout = jsonfmt._layout(tuple(ids), MODE_NAMES, scalars, tuple(decimals.tolist()))
     if jsonfmt._kernel is not None:
-        _, offsets = jsonfmt._kernel(tbuf, cols, modes, *layout)
-        assert offsets[1] == len(got[0])
+        assert declined([1.5], cols, modes, ids, scalars, decimals) == []
 
 
 def test_small_numbers_zero_and_negative_zero_as_msgspec_writes_them() -> None:
@@ -144,6 +160,27 @@ def test_the_fallback_without_the_kernel_gives_the_same_bytes(monkeypatch: pytes
     assert encode(t_s, cols, modes, ids) == compiled == reference(t_s, cols, modes, ids)
 
 
+def test_without_numba_installed_the_module_still_gives_the_same_bytes(tmp_path: Path) -> None:
+    t_s, cols, modes, ids = random_fleet(np.random.default_rng(13), 3, 4)
+    code = (
+        "import sys; sys.modules['numba'] = None\n"  # `import numba` raises ImportError
+        "import numpy as np; from rsv_engine import jsonfmt; assert jsonfmt._kernel is None\n"
+        "from rsv_engine.logfile import FLEET_DECIMALS, FLEET_SCALARS; from rsv_engine.modes import Mode\n"
+        "d = np.array([FLEET_DECIMALS[s] for s in (*FLEET_SCALARS, 'target', 'target')])\n"
+        "a = np.load(sys.argv[1]); out = jsonfmt.fleet_messages(a['t'].tolist(), a['cols'], a['modes'],"
+        " ids=[f'rsv{i}' for i in range(a['cols'].shape[2])], mode_names=[m.name for m in Mode],"
+        " scalars=FLEET_SCALARS, decimals=d)\n"
+        "sys.stdout.buffer.write(b'\\n'.join(out))\n"
+    )
+    root = Path(__file__).resolve().parents[2]
+    path = tmp_path / "fleet.npz"
+    np.savez(path, t=np.array(t_s), cols=cols, modes=modes)
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    proc = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, env=env, timeout=120,
+                          cwd=root, check=True)
+    assert proc.stdout.split(b"\n") == reference(t_s, cols, modes, ids)
+
+
 def test_huge_values_fall_back_to_the_reference_exactly() -> None:
     rng = np.random.default_rng(5)
     t_s, cols, modes, ids = random_fleet(rng, 4, 6)
@@ -155,7 +192,9 @@ def test_huge_values_fall_back_to_the_reference_exactly() -> None:
     cols[3, 22, 1] = 1e18  # target x
     got = encode(t_s, cols, modes, ids)
     assert got == reference(t_s, cols, modes, ids)
-    assert b"1e300" in got[3].replace(b"e+", b"e") or b"e300" in got[3]
+    assert b"-1.2345678e300" in got[3] and b"[1e18," in got[3]
+    if jsonfmt._kernel is not None:
+        assert declined(t_s, cols, modes, ids) == [1, 3]
 
 
 def test_out_of_range_modes_and_unsupported_layouts_match_the_reference() -> None:
@@ -186,3 +225,50 @@ def test_times_and_ids_encoded_as_msgspec_does() -> None:
 def test_warm_up_compiles_and_then_costs_nothing() -> None:
     assert jsonfmt.warm_up() >= 0.0
     assert jsonfmt.warm_up() < 0.5
+
+
+@needs_numba
+def test_one_kernel_signature_whatever_the_input_dtypes_and_flags() -> None:
+    # A new signature would compile (seconds) inside the caller's writer thread.
+    jsonfmt.warm_up()
+    t_s, cols, modes, ids = random_fleet(np.random.default_rng(8), 3, 5)
+    want = reference(t_s, cols, modes, ids)
+    ro = cols.copy()
+    ro.flags.writeable = False
+    for c, m in [(ro, modes.astype(np.int8)), (np.asfortranarray(cols), modes.astype(np.uint8)),
+                 (cols[:, :, ::-1][:, :, ::-1], modes.astype(np.int32))]:
+        assert encode(np.array(t_s), c, m, ids) == want
+    assert len(jsonfmt._kernel.signatures) == 1
+
+
+def test_times_that_are_not_numbers_still_give_the_reference() -> None:
+    _, cols, modes, ids = random_fleet(np.random.default_rng(6), 3, 2)
+    t_s: list[Any] = ["1,5", [1.0, 2.0], None]
+    assert encode(t_s, cols, modes, ids) == reference(t_s, cols, modes, ids)
+
+
+def point_inserted(m: int, d: int) -> str:
+    digits = str(abs(m)).rjust(d + 1, "0")
+    return f"{'-' if m < 0 else ''}{digits[: len(digits) - d]}.{digits[len(digits) - d :].rstrip('0') or '0'}"
+
+
+def test_past_the_bound_where_inserting_the_point_would_be_wrong_the_reference_writes() -> None:
+    # At 3 decimals above 2**43 (ulp >= 1e-3) msgspec's shortest text often differs from the digits of m with a
+    # point: the kernel must decline those; just below its bound (2**42) it writes them and matches.
+    rng = np.random.default_rng(12)
+    n = 200
+    cols = np.zeros((2, 3, n))
+    cols[0, 0] = rng.uniform(2.0**43, 2.0**44, size=n)
+    cols[1, 0] = rng.uniform(2.0**41, 0.999 * 2.0**42, size=n) * rng.choice([-1.0, 1.0], size=n)
+    m = np.rint(cols[0, 0] * 1e3).tolist()
+    wrong = [v for v in m if msgspec.json.encode(v / 1e3).decode() != point_inserted(int(v), 3)]
+    assert len(wrong) > 10
+    assert all(msgspec.json.encode(v / 1e3).decode() == point_inserted(int(v), 3)
+               for v in np.rint(cols[1, 0] * 1e3).tolist())
+    kw = {"mode_names": MODE_NAMES, "scalars": ("x",), "decimals": np.array([3, 3, 3])}
+    ids = [f"v{i}" for i in range(n)]
+    modes = np.zeros((2, n), dtype=np.int64)
+    got = jsonfmt.fleet_messages([0.0, 0.2], cols, modes, ids=ids, **kw)
+    assert got == reference([0.0, 0.2], cols, modes, ids, MODE_NAMES, ("x",), kw["decimals"])
+    if jsonfmt._kernel is not None:
+        assert declined([0.0, 0.2], cols, modes, ids, ("x",), kw["decimals"]) == [0]
