@@ -274,27 +274,23 @@ def _message(buf, pos, k, tbuf, t0, t1, cols, modes, blob, piece, dec, name_off,
         s, b, d = scale[r], bound[r], dec[r]
         for i in range(n):
             if i:
-                buf[pos] = 44
+                buf[pos] = 44  # ,
                 pos += 1
             pos = _number(buf, pos, cols[k, r, i], s, b, d)
             if pos < 0:
                 return -1
-    rx, ry = n_rows - 2, n_rows - 1
     pos = _put(buf, pos, blob, piece[n_rows], piece[n_rows + 1])
-    for i in range(n):
-        if i:
-            buf[pos] = 44
-            pos += 1
+    for i in range(n):  # [x,y] pairs
+        buf[pos] = 44  # , (overwritten by [ for the first)
+        pos += np.intp(i > 0)
         buf[pos] = 91  # [
-        pos = _number(buf, pos + 1, cols[k, rx, i], scale[rx], bound[rx], dec[rx])
-        if pos < 0:
-            return -1
-        buf[pos] = 44
-        pos = _number(buf, pos + 1, cols[k, ry, i], scale[ry], bound[ry], dec[ry])
-        if pos < 0:
-            return -1
-        buf[pos] = 93  # ]
         pos += 1
+        for r in range(n_rows - 2, n_rows):  # one call site of the inlined writer (compilation time)
+            pos = _number(buf, pos, cols[k, r, i], scale[r], bound[r], dec[r])
+            if pos < 0:
+                return -1
+            buf[pos] = 44 if r == n_rows - 2 else 93  # , ]
+            pos += 1
     return _put(buf, pos, blob, piece[n_rows + 1], piece[n_rows + 2])
 
 
