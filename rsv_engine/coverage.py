@@ -157,6 +157,7 @@ class _Region:
     hole_lo: FloatArray  # (H, 2) lower corner of the bounding box of each hole edge
     hole_hi: FloatArray  # (H, 2) upper corner
     bounds_key: tuple[float, float, float, float]
+    size: float  # diagonal of the bounding box
     shrunk: dict[float, shapely.Geometry] = field(default_factory=dict)  # by clearance, see `_shrunk`
 
 
@@ -214,7 +215,7 @@ def _region_from_wkb(wkb: bytes) -> _Region:
     bounds_key = (float(bounds[0]), float(bounds[1]), float(bounds[2]), float(bounds[3]))
     return _Region(
         region, convex, ring, d, edges, bounds, float(region.area), lo, hi, edge_array,
-        exterior_edges, hole_lo, hole_hi, bounds_key,
+        exterior_edges, hole_lo, hole_hi, bounds_key, float(np.hypot(bounds[2] - bounds[0], bounds[3] - bounds[1])),
     )
 
 
@@ -504,11 +505,11 @@ def _distinct_sites(
     for _ in range(8):
         tr = _triangulate(pts[reps], centre, half_diag)
         n = reps.size
-        close = tr.side2 <= tol * tol
         # Duplicates (and near-duplicates below Qhull's precision) are left out as "coplanar" points.
         cop = tr.tri.coplanar
-        if not close.any() and cop.shape[0] == 0:
+        if cop.shape[0] == 0 and tr.side2.min() > tol * tol:
             return reps, group, tr
+        close = tr.side2 <= tol * tol
         simp = tr.tri.simplices
         i, j = simp[:, _NEXT][close], simp[:, _PREV][close]
         real = (i < n) & (j < n)
@@ -745,11 +746,12 @@ def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region, *, hol
 
 def _cells_py(
     sites: FloatArray, simplices: IntArray, neighbors: IntArray, cc: FloatArray, edges: FloatArray, tol: float
-) -> tuple[FloatArray, IntArray, IntArray]:  # pragma: no cover - runs compiled
+) -> tuple[FloatArray, IntArray, IntArray, IntArray, IntArray, IntArray]:  # pragma: no cover - runs compiled
     """`_raw_cells`, then (if `edges` (E, 4) = (qx, qy, ex, ey) of a convex CCW region is not empty)
-    `_cells_convex`'s clipping, as one loop over the sites: vertices (M, 2), their sites (M,), and for
-    each vertex the vertex of the neighbouring cell that starts the same Voronoi edge reversed (M,), -1
-    if none (edges made by clipping, rings that lost a vertex to the tolerance)."""
+    `_cells_convex`'s clipping, as one loop over the sites: vertices (M, 2), their sites (M,), for each
+    vertex the vertex of the neighbouring cell that starts the same Voronoi edge reversed (M,), -1 if none
+    (edges made by clipping, rings that lost a vertex to the tolerance), and the rings (one per site with
+    a cell): their starts, lengths and sites (R,)."""
     n = sites.shape[0]
     deg = np.zeros(n + 1, np.intp)
     for t in range(simplices.shape[0]):
@@ -902,7 +904,21 @@ def _cells_py(
                 partner[k] = first[slot]
                 partner[first[slot]] = k
         k0 = k_end
-    return out_v[:m].copy(), out_s[:m].copy(), partner
+    n_rings = 0
+    for k in range(m):
+        if k == 0 or out_s[k] != out_s[k - 1]:
+            n_rings += 1
+    ring_start = np.empty(n_rings, np.intp)
+    ring_len = np.zeros(n_rings, np.intp)
+    ring_site = np.empty(n_rings, np.intp)
+    r = -1
+    for k in range(m):
+        if k == 0 or out_s[k] != out_s[k - 1]:
+            r += 1
+            ring_start[r] = k
+            ring_site[r] = out_s[k]
+        ring_len[r] += 1
+    return out_v[:m].copy(), out_s[:m].copy(), partner, ring_start, ring_len, ring_site
 
 
 def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_tol: float) -> _Cells:
@@ -919,7 +935,7 @@ def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_t
     edges = reg.edge_array if reg.convex else reg.exterior_edges
     simp = tr.tri.simplices.astype(np.intp, copy=False)
     try:
-        verts, vsite, partner = kernel(
+        verts, vsite, partner, ring_start, ring_len, ring_site = kernel(
             sites, simp, tr.tri.neighbors.astype(np.intp, copy=False), _circumcentres(tr), edges, vertex_tol
         )
     except ValueError:  # pragma: no cover - a ring far from convex: the numpy reference copes
@@ -929,10 +945,6 @@ def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_t
         return _cells_geos(verts, vsite, n, reg)
     if not reg.convex:
         return _cells_geos(verts, vsite, n, reg, holes_only=edges.shape[0] > 0)
-    counts = np.bincount(vsite, minlength=n)
-    ring_site = np.flatnonzero(counts)
-    ring_len = counts[ring_site]
-    ring_start = np.cumsum(ring_len) - ring_len
     return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None, partner)
 
 
@@ -1463,13 +1475,14 @@ def _centroids(mom: _Moments, sites: FloatArray, region: shapely.Geometry) -> Fl
     """Mass centroids (n, 2). Zero mass cannot happen inside the region (floor > 0): an empty cell (a site
     outside the region whose cell misses it) takes the nearest point of the region to its site."""
     good = np.isfinite(mom.mass) & (mom.mass > 0)
+    if good.all():
+        return sites + mom.first / mom.mass[:, None]
     out = np.empty_like(sites)
     out[good] = sites[good] + mom.first[good] / mom.mass[good, None]
-    if not np.all(good):
-        geo = ~good & (mom.area > 0)
-        out[geo] = sites[geo] + mom.area_first[geo] / mom.area[geo, None]
-        rest = ~good & ~geo
-        out[rest] = nearest_inside(sites[rest], region)
+    geo = ~good & (mom.area > 0)
+    out[geo] = sites[geo] + mom.area_first[geo] / mom.area[geo, None]
+    rest = ~good & ~geo
+    out[rest] = nearest_inside(sites[rest], region)
     return out
 
 
@@ -1513,6 +1526,8 @@ def _ring_tuples(cells: _Cells, n: int) -> tuple[list[tuple[FloatArray, ...]], l
     verts.flags.writeable = False
     starts, ends = cells.ring_start.tolist(), (cells.ring_start + cells.ring_len).tolist()
     ring_site, exterior = cells.ring_site.tolist(), cells.ring_exterior.tolist()
+    if len(ring_site) == n and all(exterior) and ring_site == list(range(n)):  # a ring per cell, in order
+        return [(verts[a:b],) for a, b in zip(starts, ends, strict=True)], [()] * n
     if all(exterior) and len(set(ring_site)) == len(ring_site):  # one ring per cell (convex regions)
         rings: list[tuple[FloatArray, ...]] = [()] * n
         for a, b, si in zip(starts, ends, ring_site, strict=True):
@@ -1545,13 +1560,15 @@ def partition(
         return _empty_partition()
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"positions: expected shape (N, 2), got {pts.shape}")
-    if not np.all(np.isfinite(pts)):
+    x0, y0 = pts.min(axis=0).tolist()  # NaN propagates into min and max
+    x1, y1 = pts.max(axis=0).tolist()
+    if not (math.isfinite(x0) and math.isfinite(y0) and math.isfinite(x1) and math.isfinite(y1)):
         raise ValueError("positions: values must be finite")
     reg = _region(region)
-    lo = np.minimum(pts.min(axis=0), reg.bounds[:2])
-    hi = np.maximum(pts.max(axis=0), reg.bounds[2:])
-    centre, half_diag = 0.5 * (lo + hi), 0.5 * float(np.hypot(*(hi - lo)))
-    region_size = float(np.hypot(reg.bounds[2] - reg.bounds[0], reg.bounds[3] - reg.bounds[1]))
+    bx0, by0, bx1, by1 = reg.bounds_key
+    x0, y0, x1, y1 = min(x0, bx0), min(y0, by0), max(x1, bx1), max(y1, by1)
+    centre, half_diag = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)]), 0.5 * float(np.hypot(x1 - x0, y1 - y0))
+    region_size = reg.size
 
     reps, group, tri = _distinct_sites(pts, MERGE_TOL_REL * region_size, centre, half_diag)
     sites = pts[reps]
