@@ -290,8 +290,8 @@ _ICC_ERR = (10.0 + 96.0 * _EPS) * _EPS
 
 
 def _delaunay_py(
-    pts: FloatArray,
-) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:  # pragma: no cover - runs compiled
+    pts: FloatArray, prev_simp: IntArray, prev_nbr: IntArray
+) -> tuple[IntArray, IntArray, FloatArray, FloatArray, bool]:  # pragma: no cover - runs compiled
     """Delaunay triangulation of pts (n + 4, 2) whose last four points are the guard square (CCW, around
     all others): simplices (T, 3) CCW, T = 2 n + 2, neighbours (T, 3) as scipy's (neighbours[t, k] across
     the side opposite corner k, -1 on the hull), then as `_sides` and `_circumcentre_values` compute them,
@@ -300,127 +300,198 @@ def _delaunay_py(
     certain (duplicates, points on an edge, co-circular points) or a triangle is too flat for its
     circumcentre, it gives up and returns empty arrays: Qhull then runs. Where it succeeds, no decision
     depended on rounding: the triangulation is the Delaunay one (unique, as no four points it compared are
-    co-circular)."""
+    co-circular). `prev_simp`, `prev_nbr`: a triangulation of as many points to repair by flips instead of
+    building anew (`_LAST_TRIANGULATION`), or (0, 3) arrays; the last value returned says if it was used."""
     n = pts.shape[0] - 4
     cap = 2 * n + 2
-    fail = (np.empty((0, 3), np.intp), np.empty((0, 3), np.intp), np.empty((0, 3)), np.empty((0, 2)))
-    tri = np.empty((cap, 3), np.intp)
-    nbr = np.full((cap, 3), -1, np.intp)
-    g = n
-    tri[0, 0], tri[0, 1], tri[0, 2] = g, g + 1, g + 2
-    tri[1, 0], tri[1, 1], tri[1, 2] = g, g + 2, g + 3
-    nbr[0, 1] = 1
-    nbr[1, 2] = 0
-    nt = 2
-    # Insertion order: rows of a k x k grid over the sites' box, alternate rows reversed (short walks).
-    order = np.arange(n)
-    if n > 8:
-        xmin, ymin = pts[0, 0], pts[0, 1]
-        xmax, ymax = xmin, ymin
-        for i in range(n):
-            xmin, xmax = min(xmin, pts[i, 0]), max(xmax, pts[i, 0])
-            ymin, ymax = min(ymin, pts[i, 1]), max(ymax, pts[i, 1])
-        k = max(1, int(math.sqrt(0.5 * n)))
-        hx = max(xmax - xmin, 1e-300) / k
-        hy = max(ymax - ymin, 1e-300) / k
-        key = np.empty(n, np.int64)
-        for i in range(n):
-            row = min(int((pts[i, 1] - ymin) / hy), k - 1)
-            col = min(int((pts[i, 0] - xmin) / hx), k - 1)
-            key[i] = row * k + (col if row % 2 == 0 else k - 1 - col)
-        order = np.argsort(key, kind="mergesort")
-    stack = np.empty(8 * cap + 16, np.intp)
-    last = 0
-    for oi in range(n):
-        p = order[oi]
-        px, py = pts[p, 0], pts[p, 1]
-        t = last
-        steps = 0
-        while True:  # visibility walk (it terminates on a Delaunay triangulation)
-            steps += 1
-            if steps > 4 * cap + 16 or t < 0:
-                return fail
-            moved = False
-            unsure = False
-            for kk in range(3):
-                k = (kk + steps) % 3
-                a, b = tri[t, (k + 1) % 3], tri[t, (k + 2) % 3]
-                detl = (pts[a, 0] - px) * (pts[b, 1] - py)
-                detr = (pts[a, 1] - py) * (pts[b, 0] - px)
-                det = detl - detr  # > 0: p left of a -> b, the inner side
-                err = _CCW_ERR * (abs(detl) + abs(detr))
-                if det < -err:
-                    t = nbr[t, k]
-                    moved = True
-                    break
-                if det <= err:
-                    unsure = True
-            if not moved:
-                if unsure:
-                    return fail
+    fail = (np.empty((0, 3), np.intp), np.empty((0, 3), np.intp), np.empty((0, 3)), np.empty((0, 2)), False)
+    repaired = False
+    nt = cap
+    if prev_simp.shape[0] == cap and prev_nbr.shape[0] == cap:
+        # Start from the previous triangulation of as many points (the sites have moved a little): if all
+        # its triangles are still certainly CCW, Lawson flips of every edge not locally Delaunay end at
+        # the same Delaunay triangulation the insertion would build.
+        tri = prev_simp.copy()
+        nbr = prev_nbr.copy()
+        repaired = True
+        for t in range(cap):
+            a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+            detl = (pts[a, 0] - pts[c, 0]) * (pts[b, 1] - pts[c, 1])
+            detr = (pts[a, 1] - pts[c, 1]) * (pts[b, 0] - pts[c, 0])
+            if detl - detr <= _CCW_ERR * (abs(detl) + abs(detr)):
+                repaired = False
                 break
-        # Split t = (a, b, c) into (a, b, p), (b, c, p), (c, a, p).
-        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
-        na, nb, nc = nbr[t, 0], nbr[t, 1], nbr[t, 2]
-        t1, t2 = nt, nt + 1
-        nt += 2
-        tri[t, 0], tri[t, 1], tri[t, 2] = a, b, p
-        nbr[t, 0], nbr[t, 1], nbr[t, 2] = t1, t2, nc
-        tri[t1, 0], tri[t1, 1], tri[t1, 2] = b, c, p
-        nbr[t1, 0], nbr[t1, 1], nbr[t1, 2] = t2, t, na
-        tri[t2, 0], tri[t2, 1], tri[t2, 2] = c, a, p
-        nbr[t2, 0], nbr[t2, 1], nbr[t2, 2] = t, t1, nb
-        for q, new in ((na, t1), (nb, t2)):
-            if q >= 0:
-                for j in range(3):
-                    if nbr[q, j] == t:
-                        nbr[q, j] = new
-        stack[0], stack[1], stack[2] = t, t1, t2
-        sp = 3
-        while sp > 0:  # Lawson flips of the sides opposite p
-            sp -= 1
-            t = stack[sp]
-            last = t
-            k = 0 if tri[t, 0] == p else (1 if tri[t, 1] == p else 2)
-            u = nbr[t, k]
-            if u < 0:
-                continue
-            j = 0 if nbr[u, 0] == t else (1 if nbr[u, 1] == t else 2)
-            a, b, d = tri[t, (k + 1) % 3], tri[t, (k + 2) % 3], tri[u, j]
-            adx, ady = px - pts[d, 0], py - pts[d, 1]
-            bdx, bdy = pts[a, 0] - pts[d, 0], pts[a, 1] - pts[d, 1]
-            cdx, cdy = pts[b, 0] - pts[d, 0], pts[b, 1] - pts[d, 1]
-            bdxcdy, cdxbdy = bdx * cdy, cdx * bdy
-            cdxady, adxcdy = cdx * ady, adx * cdy
-            adxbdy, bdxady = adx * bdy, bdx * ady
-            alift = adx * adx + ady * ady
-            blift = bdx * bdx + bdy * bdy
-            clift = cdx * cdx + cdy * cdy
-            det = alift * (bdxcdy - cdxbdy) + blift * (cdxady - adxcdy) + clift * (adxbdy - bdxady)
-            perm = ((abs(bdxcdy) + abs(cdxbdy)) * alift + (abs(cdxady) + abs(adxcdy)) * blift
-                    + (abs(adxbdy) + abs(bdxady)) * clift)
-            err = _ICC_ERR * perm
-            if det < -err:
-                continue  # d outside the circle through p, a, b: the side is Delaunay
-            if det <= err or sp + 2 > stack.size:
-                return fail
-            # Flip a-b to p-d: t = (p, a, d), u = (p, d, b).
-            ta, tb = nbr[t, (k + 1) % 3], nbr[t, (k + 2) % 3]
-            ub, ua = nbr[u, (j + 1) % 3], nbr[u, (j + 2) % 3]
-            tri[t, 0], tri[t, 1], tri[t, 2] = p, a, d
-            nbr[t, 0], nbr[t, 1], nbr[t, 2] = ub, u, tb
-            tri[u, 0], tri[u, 1], tri[u, 2] = p, d, b
-            nbr[u, 0], nbr[u, 1], nbr[u, 2] = ua, ta, t
-            if ub >= 0:
-                for q in range(3):
-                    if nbr[ub, q] == u:
-                        nbr[ub, q] = t
-            if ta >= 0:
-                for q in range(3):
-                    if nbr[ta, q] == t:
-                        nbr[ta, q] = u
-            stack[sp], stack[sp + 1] = t, u
-            sp += 2
+        if repaired:
+            stack = np.empty(6 * cap + 16, np.intp)  # sides as 3 t + k (the side opposite corner k of t)
+            sp = 0
+            for t in range(cap):
+                for k in range(3):
+                    if nbr[t, k] > t:
+                        stack[sp] = 3 * t + k
+                        sp += 1
+            flips = 0
+            while sp > 0:
+                sp -= 1
+                t, k = stack[sp] // 3, stack[sp] % 3
+                u = nbr[t, k]
+                if u < 0:
+                    continue
+                j = 0 if nbr[u, 0] == t else (1 if nbr[u, 1] == t else 2)
+                p, a, b, d = tri[t, k], tri[t, (k + 1) % 3], tri[t, (k + 2) % 3], tri[u, j]
+                adx, ady = pts[p, 0] - pts[d, 0], pts[p, 1] - pts[d, 1]
+                bdx, bdy = pts[a, 0] - pts[d, 0], pts[a, 1] - pts[d, 1]
+                cdx, cdy = pts[b, 0] - pts[d, 0], pts[b, 1] - pts[d, 1]
+                bdxcdy, cdxbdy = bdx * cdy, cdx * bdy
+                cdxady, adxcdy = cdx * ady, adx * cdy
+                adxbdy, bdxady = adx * bdy, bdx * ady
+                alift = adx * adx + ady * ady
+                blift = bdx * bdx + bdy * bdy
+                clift = cdx * cdx + cdy * cdy
+                det = alift * (bdxcdy - cdxbdy) + blift * (cdxady - adxcdy) + clift * (adxbdy - bdxady)
+                perm = ((abs(bdxcdy) + abs(cdxbdy)) * alift + (abs(cdxady) + abs(adxcdy)) * blift
+                        + (abs(adxbdy) + abs(bdxady)) * clift)
+                err = _ICC_ERR * perm
+                if det < -err:
+                    continue  # locally Delaunay
+                flips += 1
+                if det <= err or sp + 4 > stack.size or flips > 4 * cap:
+                    repaired = False
+                    break
+                # Flip a-b to p-d: t = (p, a, d), u = (p, d, b) (the quad is convex: d is in p's circle).
+                ta, tb = nbr[t, (k + 1) % 3], nbr[t, (k + 2) % 3]
+                ub, ua = nbr[u, (j + 1) % 3], nbr[u, (j + 2) % 3]
+                tri[t, 0], tri[t, 1], tri[t, 2] = p, a, d
+                nbr[t, 0], nbr[t, 1], nbr[t, 2] = ub, u, tb
+                tri[u, 0], tri[u, 1], tri[u, 2] = p, d, b
+                nbr[u, 0], nbr[u, 1], nbr[u, 2] = ua, ta, t
+                if ub >= 0:
+                    for q in range(3):
+                        if nbr[ub, q] == u:
+                            nbr[ub, q] = t
+                if ta >= 0:
+                    for q in range(3):
+                        if nbr[ta, q] == t:
+                            nbr[ta, q] = u
+                stack[sp], stack[sp + 1], stack[sp + 2], stack[sp + 3] = 3 * t, 3 * t + 2, 3 * u, 3 * u + 1
+                sp += 4
+    if not repaired:
+        tri = np.empty((cap, 3), np.intp)
+        nbr = np.full((cap, 3), -1, np.intp)
+        g = n
+        tri[0, 0], tri[0, 1], tri[0, 2] = g, g + 1, g + 2
+        tri[1, 0], tri[1, 1], tri[1, 2] = g, g + 2, g + 3
+        nbr[0, 1] = 1
+        nbr[1, 2] = 0
+        nt = 2
+        # Insertion order: rows of a k x k grid over the sites' box, alternate rows reversed (short walks).
+        order = np.arange(n)
+        if n > 8:
+            xmin, ymin = pts[0, 0], pts[0, 1]
+            xmax, ymax = xmin, ymin
+            for i in range(n):
+                xmin, xmax = min(xmin, pts[i, 0]), max(xmax, pts[i, 0])
+                ymin, ymax = min(ymin, pts[i, 1]), max(ymax, pts[i, 1])
+            k = max(1, int(math.sqrt(0.5 * n)))
+            hx = max(xmax - xmin, 1e-300) / k
+            hy = max(ymax - ymin, 1e-300) / k
+            key = np.empty(n, np.int64)
+            for i in range(n):
+                row = min(int((pts[i, 1] - ymin) / hy), k - 1)
+                col = min(int((pts[i, 0] - xmin) / hx), k - 1)
+                key[i] = row * k + (col if row % 2 == 0 else k - 1 - col)
+            order = np.argsort(key, kind="mergesort")
+        stack = np.empty(8 * cap + 16, np.intp)
+        last = 0
+        for oi in range(n):
+            p = order[oi]
+            px, py = pts[p, 0], pts[p, 1]
+            t = last
+            steps = 0
+            while True:  # visibility walk (it terminates on a Delaunay triangulation)
+                steps += 1
+                if steps > 4 * cap + 16 or t < 0:
+                    return fail
+                moved = False
+                unsure = False
+                for kk in range(3):
+                    k = (kk + steps) % 3
+                    a, b = tri[t, (k + 1) % 3], tri[t, (k + 2) % 3]
+                    detl = (pts[a, 0] - px) * (pts[b, 1] - py)
+                    detr = (pts[a, 1] - py) * (pts[b, 0] - px)
+                    det = detl - detr  # > 0: p left of a -> b, the inner side
+                    err = _CCW_ERR * (abs(detl) + abs(detr))
+                    if det < -err:
+                        t = nbr[t, k]
+                        moved = True
+                        break
+                    if det <= err:
+                        unsure = True
+                if not moved:
+                    if unsure:
+                        return fail
+                    break
+            # Split t = (a, b, c) into (a, b, p), (b, c, p), (c, a, p).
+            a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+            na, nb, nc = nbr[t, 0], nbr[t, 1], nbr[t, 2]
+            t1, t2 = nt, nt + 1
+            nt += 2
+            tri[t, 0], tri[t, 1], tri[t, 2] = a, b, p
+            nbr[t, 0], nbr[t, 1], nbr[t, 2] = t1, t2, nc
+            tri[t1, 0], tri[t1, 1], tri[t1, 2] = b, c, p
+            nbr[t1, 0], nbr[t1, 1], nbr[t1, 2] = t2, t, na
+            tri[t2, 0], tri[t2, 1], tri[t2, 2] = c, a, p
+            nbr[t2, 0], nbr[t2, 1], nbr[t2, 2] = t, t1, nb
+            for q, new in ((na, t1), (nb, t2)):
+                if q >= 0:
+                    for j in range(3):
+                        if nbr[q, j] == t:
+                            nbr[q, j] = new
+            stack[0], stack[1], stack[2] = t, t1, t2
+            sp = 3
+            while sp > 0:  # Lawson flips of the sides opposite p
+                sp -= 1
+                t = stack[sp]
+                last = t
+                k = 0 if tri[t, 0] == p else (1 if tri[t, 1] == p else 2)
+                u = nbr[t, k]
+                if u < 0:
+                    continue
+                j = 0 if nbr[u, 0] == t else (1 if nbr[u, 1] == t else 2)
+                a, b, d = tri[t, (k + 1) % 3], tri[t, (k + 2) % 3], tri[u, j]
+                adx, ady = px - pts[d, 0], py - pts[d, 1]
+                bdx, bdy = pts[a, 0] - pts[d, 0], pts[a, 1] - pts[d, 1]
+                cdx, cdy = pts[b, 0] - pts[d, 0], pts[b, 1] - pts[d, 1]
+                bdxcdy, cdxbdy = bdx * cdy, cdx * bdy
+                cdxady, adxcdy = cdx * ady, adx * cdy
+                adxbdy, bdxady = adx * bdy, bdx * ady
+                alift = adx * adx + ady * ady
+                blift = bdx * bdx + bdy * bdy
+                clift = cdx * cdx + cdy * cdy
+                det = alift * (bdxcdy - cdxbdy) + blift * (cdxady - adxcdy) + clift * (adxbdy - bdxady)
+                perm = ((abs(bdxcdy) + abs(cdxbdy)) * alift + (abs(cdxady) + abs(adxcdy)) * blift
+                        + (abs(adxbdy) + abs(bdxady)) * clift)
+                err = _ICC_ERR * perm
+                if det < -err:
+                    continue  # d outside the circle through p, a, b: the side is Delaunay
+                if det <= err or sp + 2 > stack.size:
+                    return fail
+                # Flip a-b to p-d: t = (p, a, d), u = (p, d, b).
+                ta, tb = nbr[t, (k + 1) % 3], nbr[t, (k + 2) % 3]
+                ub, ua = nbr[u, (j + 1) % 3], nbr[u, (j + 2) % 3]
+                tri[t, 0], tri[t, 1], tri[t, 2] = p, a, d
+                nbr[t, 0], nbr[t, 1], nbr[t, 2] = ub, u, tb
+                tri[u, 0], tri[u, 1], tri[u, 2] = p, d, b
+                nbr[u, 0], nbr[u, 1], nbr[u, 2] = ua, ta, t
+                if ub >= 0:
+                    for q in range(3):
+                        if nbr[ub, q] == u:
+                            nbr[ub, q] = t
+                if ta >= 0:
+                    for q in range(3):
+                        if nbr[ta, q] == t:
+                            nbr[ta, q] = u
+                stack[sp], stack[sp + 1] = t, u
+                sp += 2
     side2 = np.empty((nt, 3))
     cc = np.empty((nt, 2))
     sx = np.empty(3)
@@ -448,10 +519,15 @@ def _delaunay_py(
         p0 = tri[t, o]
         cc[t, 0] = pts[p0, 0] + (cy * bb - by * cq) * inv
         cc[t, 1] = pts[p0, 1] + (bx * cq - cx * bb) * inv
-    return tri, nbr, side2, cc
+    return tri, nbr, side2, cc, repaired
 
 
 _NO_COPLANAR = np.zeros((0, 3), np.intp)
+# The last compiled triangulation by number of points, where the next one starts (the CVT runs at 10 Hz on
+# sites that move little in between: flips repair it in a fraction of the insertion's time). The result
+# does not depend on it: both routes end at the one Delaunay triangulation (else Qhull runs).
+_NO_TRIANGULATION = (np.zeros((0, 3), np.intp), np.zeros((0, 3), np.intp))
+_LAST_TRIANGULATION: dict[int, tuple[IntArray, IntArray]] = {}
 
 
 @dataclass(frozen=True)
@@ -482,8 +558,12 @@ def _triangulate(sites: FloatArray, centre: FloatArray, half_diag: float) -> _Tr
     pts = np.vstack([sites, guards])
     kernel = _compiled(_delaunay_py)
     if kernel is not None:
-        simp, nbr, side2, cc = kernel(pts)
+        prev = _LAST_TRIANGULATION.get(pts.shape[0], _NO_TRIANGULATION)
+        simp, nbr, side2, cc, _ = kernel(pts, *prev)
         if simp.shape[0]:
+            if len(_LAST_TRIANGULATION) >= 16:
+                _LAST_TRIANGULATION.clear()
+            _LAST_TRIANGULATION[pts.shape[0]] = (simp, nbr)
             return _Triangulation(_CompiledDelaunay(pts, simp, nbr, _NO_COPLANAR), None, None, side2, cc)
     return _sides(_delaunay(pts))
 
@@ -1345,7 +1425,9 @@ def _example_ring() -> tuple[FloatArray, IntArray, IntArray, IntArray, FloatArra
 
 
 _KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
-    "_delaunay_py": lambda: (np.array([[0.0, 0.0], [-9.0, -9.0], [9.0, -9.0], [9.0, 9.0], [-9.0, 9.0]]),),
+    "_delaunay_py": lambda: (
+        np.array([[0.0, 1.0], [-9.0, -9.0], [9.0, -9.0], [9.0, 9.0], [-9.0, 9.0]]), *_NO_TRIANGULATION,
+    ),
     "_cells_py": lambda: (
         np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], np.intp),
         np.full((1, 3), -1, np.intp), np.array([[0.5, 0.5]]), np.zeros((0, 4)), 0.0,

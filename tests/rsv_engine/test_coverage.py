@@ -653,8 +653,8 @@ def test_compiled_delaunay_is_qhulls_triangulation() -> None:
     cases += [clusters, rng.normal(size=(200, 2)) * [100.0, 0.1], rng.uniform(0, 10.0, size=(30, 2)) + 1e5]
     for pts in cases:
         allp = _guarded(pts)
-        simp, nbr, side2, cc = kernel(allp)
-        assert simp.shape == (2 * len(pts) + 2, 3)
+        simp, nbr, side2, cc, repaired = kernel(allp, *coverage._NO_TRIANGULATION)
+        assert simp.shape == (2 * len(pts) + 2, 3) and not repaired
         numpy_tr = coverage._sides(coverage._CompiledDelaunay(allp, simp, nbr, coverage._NO_COPLANAR))
         np.testing.assert_array_equal(side2, numpy_tr.side2)  # as the numpy code computes them
         np.testing.assert_array_equal(cc, coverage._circumcentre_values(numpy_tr)[0])
@@ -670,7 +670,43 @@ def test_compiled_delaunay_is_qhulls_triangulation() -> None:
     # Undecidable signs (duplicates, co-circular lattices, a site on the guards' diagonal): it gives up.
     lattice = np.stack(np.meshgrid(np.arange(5), np.arange(5)), -1).reshape(-1, 2) * 20.0 + 10.0
     for pts in (np.array([[1.0, 2.0], [1.0, 2.0], [5.0, 0.0]]), lattice, np.array([[3.0, 3.0]])):
-        assert kernel(_guarded(pts))[0].shape == (0, 3)
+        assert kernel(_guarded(pts), *coverage._NO_TRIANGULATION)[0].shape == (0, 3)
+
+
+def test_compiled_delaunay_repairs_the_previous_triangulation() -> None:
+    kernel = coverage._compiled(coverage._delaunay_py)
+    rng = np.random.default_rng(8)
+    pts = rng.uniform(0, 100, size=(300, 2))
+    allp = _guarded(pts)
+    prev = kernel(allp, *coverage._NO_TRIANGULATION)[:2]
+    for step, expect_repair in ((0.0, True), (0.001, True), (30.0, False)):
+        moved = allp.copy()
+        moved[:-4] += rng.normal(size=pts.shape) * step
+        fresh = kernel(moved, *coverage._NO_TRIANGULATION)
+        again = kernel(moved, *prev)
+        assert again[4] is expect_repair  # far moves invert triangles: it builds afresh
+        # The same triangles, their squared sides and circumcentres bit for bit (rows in another order).
+        key = {tuple(sorted(s)): (s2, c) for s, s2, c in zip(fresh[0], fresh[2], fresh[3], strict=True)}
+        assert len(key) == again[0].shape[0]
+        for s, s2, c in zip(again[0], again[2], again[3], strict=True):
+            f2, fc = key[tuple(sorted(s))]
+            np.testing.assert_array_equal(np.sort(s2), np.sort(f2))
+            np.testing.assert_array_equal(c, fc)
+
+
+def test_partition_does_not_depend_on_the_previous_call(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(9)
+    pts = rng.uniform(0, 100, size=(80, 2))
+    monkeypatch.setattr(coverage, "_LAST_TRIANGULATION", {})
+    partition(pts, SQUARE, MIXTURE)  # leaves its triangulation to start the next one from
+    moved = pts + rng.normal(size=pts.shape) * 0.1
+    after = partition(moved, SQUARE, MIXTURE, clearance_m=1.0)
+    coverage._LAST_TRIANGULATION.clear()
+    fresh = partition(moved, SQUARE, MIXTURE, clearance_m=1.0)
+    for a, b in zip(after.cells, fresh.cells, strict=True):
+        np.testing.assert_array_equal(a[0], b[0])
+    for name in ("centroids", "targets", "masses", "costs"):
+        np.testing.assert_array_equal(getattr(after, name), getattr(fresh, name))
 
 
 @pytest.mark.parametrize("density", [UNIFORM, MIXTURE], ids=["uniform", "mixture"])
