@@ -91,6 +91,9 @@ class Partition:
             object.__setattr__(self, "holes", ((),) * n)
         if len(self.holes) != n:
             raise ValueError(f"holes: expected {n} entries, got {len(self.holes)}")
+        self._freeze_arrays(n)
+
+    def _freeze_arrays(self, n: int) -> None:
         for name, shape in (("centroids", (n, 2)), ("targets", (n, 2)), ("masses", (n,)), ("costs", (n,))):
             arr = getattr(self, name)
             if arr.shape != shape:
@@ -100,6 +103,40 @@ class Partition:
     @property
     def n(self) -> int:
         return len(self.cells)
+
+
+class _LazyRings(Partition):
+    """The Partition `partition` returns: its `cells` and `holes` (a view per ring, tuples per site) are
+    made on first access, as most CVT updates read only the targets and H (at N = 1000 the views cost
+    ~0.2 ms, 7% of a partition)."""
+
+    def __init__(
+        self, rings: Callable[[], tuple[tuple[tuple[FloatArray, ...], ...], tuple[tuple[FloatArray, ...], ...]]],
+        n: int, centroids: FloatArray, targets: FloatArray, masses: FloatArray, costs: FloatArray, H: float,
+    ) -> None:
+        for name, value in (("_rings", rings), ("_n", n), ("centroids", centroids), ("targets", targets),
+                            ("masses", masses), ("costs", costs), ("H", H)):
+            object.__setattr__(self, name, value)
+        self._freeze_arrays(n)
+
+    def _made(self) -> tuple[tuple[tuple[FloatArray, ...], ...], tuple[tuple[FloatArray, ...], ...]]:
+        made = self.__dict__.get("_made_rings")
+        if made is None:
+            made = self._rings()  # type: ignore[attr-defined]
+            object.__setattr__(self, "_made_rings", made)
+        return made
+
+    @property  # type: ignore[misc]
+    def cells(self) -> tuple[tuple[FloatArray, ...], ...]:  # type: ignore[override]
+        return self._made()[0]
+
+    @property  # type: ignore[misc]
+    def holes(self) -> tuple[tuple[FloatArray, ...], ...]:  # type: ignore[override]
+        return self._made()[1]
+
+    @property
+    def n(self) -> int:
+        return self._n  # type: ignore[attr-defined,no-any-return]
 
 
 # --- compiled kernels ---------------------------------------------------------------------------------------
@@ -1642,8 +1679,8 @@ def partition(
         return _empty_partition()
     if pts.ndim != 2 or pts.shape[1] != 2:
         raise ValueError(f"positions: expected shape (N, 2), got {pts.shape}")
-    x0, y0 = pts.min(axis=0).tolist()  # NaN propagates into min and max
-    x1, y1 = pts.max(axis=0).tolist()
+    xs, ys = pts[:, 0], pts[:, 1]  # per column: far faster than reductions along axis 0 of (N, 2)
+    x0, y0, x1, y1 = float(xs.min()), float(ys.min()), float(xs.max()), float(ys.max())  # NaN propagates
     if not (math.isfinite(x0) and math.isfinite(y0) and math.isfinite(x1) and math.isfinite(y1)):
         raise ValueError("positions: values must be finite")
     reg = _region(region)
@@ -1659,20 +1696,18 @@ def partition(
     mom = _moments(cells, sites, density, reg)
     centroids = _centroids(mom, sites, reg.geom)
     targets = _targets(centroids, cells, reg, _shrunk(reg, clearance_m))
-    rings, holes = _ring_tuples(cells, n)
+    cells.verts.flags.writeable = False  # the rings are views of it
 
     # Back to the input sites: members of a group share the cell and split its integrals equally; the
     # cost moves to each member's own position, J_p = J_r + 2 (r - p).S_r + |r - p|^2 M, |r - p| <= tol.
     if n == pts.shape[0]:  # no coincident sites
-        return Partition(
-            cells=tuple(rings),
-            centroids=centroids,
-            targets=targets,
-            masses=mom.mass,
-            costs=mom.second,
-            H=float(mom.second.sum()),
-            holes=tuple(holes),
-        )
+
+        def rings() -> tuple[tuple[tuple[FloatArray, ...], ...], tuple[tuple[FloatArray, ...], ...]]:
+            outer, inner = _ring_tuples(cells, n)
+            return tuple(outer), tuple(inner)
+
+        return _LazyRings(rings, n, centroids, targets, mom.mass, mom.second, float(mom.second.sum()))
+    rings, holes = _ring_tuples(cells, n)
     local = np.empty(pts.shape[0], dtype=np.intp)
     local[reps] = np.arange(n)
     gi = local[group]

@@ -726,3 +726,26 @@ def test_partition_is_the_same_with_qhull(density: Density, monkeypatch: pytest.
         np.testing.assert_allclose(fast.centroids, ref.centroids, rtol=0, atol=1e-12 * 100)
         np.testing.assert_allclose(fast.targets, ref.targets, rtol=0, atol=1e-12 * 100)
         assert fast.H == pytest.approx(ref.H, rel=1e-12)
+
+
+def test_rings_made_on_first_access_are_the_eager_ones() -> None:
+    rng = np.random.default_rng(12)
+    pts = rng.uniform(0, 100, size=(40, 2))
+    for region in (SQUARE, WATER):
+        p = partition(pts, region, MIXTURE)
+        assert p.n == 40 and "_made_rings" not in vars(p)  # not made until read
+        outer, inner = coverage._ring_tuples(coverage._voronoi_cells(*_cells_args(pts, region)), 40)
+        assert p.cells is p.cells and p.holes is p.holes and isinstance(p.cells, tuple)
+        for a, b in zip(p.cells + p.holes, tuple(outer) + tuple(inner), strict=True):
+            assert isinstance(a, tuple) and len(a) == len(b)
+            for ra, rb in zip(a, b, strict=True):
+                np.testing.assert_array_equal(ra, rb)
+                assert not ra.flags.writeable
+
+
+def _cells_args(pts: np.ndarray, region: shapely.Polygon) -> tuple:
+    reg = coverage._region(region)
+    lo, hi = np.minimum(pts.min(axis=0), reg.bounds[:2]), np.maximum(pts.max(axis=0), reg.bounds[2:])
+    centre, half_diag = 0.5 * (lo + hi), 0.5 * float(np.hypot(*(hi - lo)))
+    tri = coverage._triangulate(pts, centre, half_diag)
+    return pts, tri, reg, coverage.VERTEX_TOL_REL * half_diag
