@@ -67,30 +67,39 @@ _FLEET, _SCENE, _COVERAGE, _JSON = "fleet", "scene", "coverage", "json"
 _MODE_NAMES = tuple(m.name for m in Mode)
 # 10**decimals per row of Simulation.fleet_columns (FLEET_SCALARS, then the target's x and y), as a column.
 _FLEET_SCALE = np.array([10.0 ** FLEET_DECIMALS[name] for name in (*FLEET_SCALARS, "target", "target")])[:, None]
-# zstd level of the chunks. mcap's Writer compresses with zstandard's default (3). Measured on the paper preset
-# (per simulated minute: log rate, compression CPU): level 3 0.61 MB, 11 ms; 5 0.56 MB, 22 ms; 6 0.51 MB, 36 ms;
-# 200 boats: 20.6 / 19.4 / 18.4 MB. Level 5 keeps both under issue #11's 0.6 and 20 MB for ~6% of a compiled run.
+# zstd level of the chunks (mcap's Writer compresses at zstandard's default, 3). Measured on whole-minute logs
+# (per simulated minute: log rate, compression CPU): paper preset, level 1 0.62 MB in 8 ms, 3 0.66 MB in 12 ms,
+# 5 0.62 MB in 25 ms; 200 boats 21.9 MB in 236 ms, 20.4 MB in 352 ms, 19.1 MB in 765 ms. Level 1 is as small as
+# 5 for a small fleet at a third of the CPU (~6% of a compiled paper run saved); a large fleet needs level 5
+# for issue #11's 20 MB per simulated minute at 200 boats. FAST_UP_TO_VEHICLES sets the line.
 ZSTD_LEVEL = 5
+ZSTD_LEVEL_FAST = 1
+FAST_UP_TO_VEHICLES = 50
+_zstd_level = threading.local()  # the level of the recorder calling the writer on this thread (see _drain)
+
+
+def zstd_level_for(n_vehicles: int) -> int:
+    """The recorder's default zstd level for a fleet of `n_vehicles` (see ZSTD_LEVEL)."""
+    return ZSTD_LEVEL_FAST if n_vehicles <= FAST_UP_TO_VEHICLES else ZSTD_LEVEL
 
 
 class _ZstdAtLevel:
     """Stands for the `zstandard` module inside mcap.writer, which calls `zstandard.compress(data)`: the same
-    call at ZSTD_LEVEL. A compressor per call: ZstdCompressor objects are not thread-safe, and live runs
-    flush from their own threads."""
+    call at the level the calling recorder set on this thread (ZSTD_LEVEL if none). A compressor per call:
+    ZstdCompressor objects are not thread-safe, and live runs flush from their own threads."""
 
-    def __init__(self, module: Any, level: int) -> None:
-        self._module, self.level = module, level
+    def __init__(self, module: Any) -> None:
+        self._module = module
 
     def compress(self, data: bytes) -> bytes:
-        return self._module.ZstdCompressor(level=self.level).compress(data)
+        return self._module.ZstdCompressor(level=getattr(_zstd_level, "level", ZSTD_LEVEL)).compress(data)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._module, name)
 
 
 if getattr(mcap.writer, "zstandard", None) is not None and not isinstance(mcap.writer.zstandard, _ZstdAtLevel):
-    mcap.writer.zstandard = _ZstdAtLevel(mcap.writer.zstandard, ZSTD_LEVEL)  # type: ignore[attr-defined]
-
+    mcap.writer.zstandard = _ZstdAtLevel(mcap.writer.zstandard)  # type: ignore[attr-defined]
 
 
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel, sequence, log, publish
@@ -283,6 +292,7 @@ class McapRecorder(SimObserverBase):
         flush_interval_s: float = 1.0,
         chunk_size: int = DEFAULT_CHUNK_SIZE_BYTES,
         batch_messages: int = 256,
+        zstd_level: int | None = None,
     ) -> None:
         for name, value in (
             ("fleet_rate_hz", fleet_rate_hz),
@@ -291,6 +301,9 @@ class McapRecorder(SimObserverBase):
         ):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if zstd_level is not None and not (isinstance(zstd_level, int) and 1 <= zstd_level <= 22):
+            raise ValueError(f"zstd_level must be an integer from 1 to 22, got {zstd_level!r}")
+        self.zstd_level = zstd_level  # None: zstd_level_for(the fleet's size), set when the file is opened
         self.path = Path(path)
         self.fleet_rate_hz = float(fleet_rate_hz)
         self.scene_rate_hz = float(scene_rate_hz)
@@ -455,6 +468,8 @@ class McapRecorder(SimObserverBase):
     def _open(self, sim: Simulation) -> None:
         scenario: Scenario = sim.scenario
         self._ids = [v.id for v in scenario.vehicles]
+        if self.zstd_level is None:
+            self.zstd_level = zstd_level_for(len(self._ids))
         x0, y0, x1, y1 = scenario.polygon().bounds
         self._draw_decimals = foxglove.draw_decimals(max(x1 - x0, y1 - y0))
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -515,6 +530,7 @@ class McapRecorder(SimObserverBase):
 
     def _drain(self) -> None:
         """Encode and write every queued message, in order (the caller holds self._lock)."""
+        _zstd_level.level = self.zstd_level  # for the chunks the writer closes on this thread (until the next)
         pending = self._pending
         items = [pending.popleft() for _ in range(len(pending))]  # a deque: appends meanwhile wait for the next
         if not items or self._writer is None:

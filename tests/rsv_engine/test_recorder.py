@@ -430,3 +430,33 @@ def test_kernel_samples_log_the_same_messages_as_the_numpy_steps(tmp_path, rates
     assert len(one["/fleet"]) == 25
     for topic in ("/fleet", "/scene", "/coverage"):
         assert two[topic] == one[topic], topic
+
+
+def test_each_recorder_compresses_at_its_own_level_on_any_thread(tmp_path):
+    """The zstd level is per recorder (the fast one for small fleets, 5 for large ones), also with two
+    recorders writing at once on two threads; a level outside zstd's 1..22 is refused."""
+    import threading
+
+    from rsv_engine.recorder import zstd_level_for
+
+    assert zstd_level_for(6) == 1 and zstd_level_for(200) == 5
+    scenario = get_preset("paper").model_copy(update={"duration_s": 20.0})
+
+    def run(level: int) -> None:
+        # one chunk per run (no timed flush within it): its size says which level compressed it
+        Simulation(scenario, observers=[McapRecorder(tmp_path / f"{level}.mcap", zstd_level=level,
+                                                     flush_interval_s=3600.0)]).run()
+
+    threads = [threading.Thread(target=run, args=(level,)) for level in (1, 19)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    fast, strong = ((tmp_path / f"{level}.mcap").stat().st_size for level in (1, 19))
+    run(1)
+    alone = (tmp_path / "1.mcap").stat().st_size
+    assert strong < 0.9 * fast
+    assert abs(alone - fast) < 0.01 * fast  # (publish times differ between runs, so not to the byte)
+    for bad in (0, 23, 2.5):
+        with pytest.raises(ValueError, match="zstd_level"):
+            McapRecorder(tmp_path / "bad.mcap", zstd_level=bad)
