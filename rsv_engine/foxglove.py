@@ -9,6 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rsv_engine.modes import Mode
+
 if TYPE_CHECKING:
     from rsv_engine.scenario import Scenario
 
@@ -190,6 +192,42 @@ def draw_decimals(extent_m: float) -> int:
     return int(min(3, max(0, round(4.0 - math.log10(max(extent_m, 1e-9))))))
 
 
+# One `vehicle/<id>` entity of SceneBuilder.vehicle_entities_json, its %-directives filled in this order:
+# stamp, id, mode, E (%.1f), h_en (%.1f), arrow x, y, z, qz, qw, the arrow's sizes, mode colour, bar x, y, z,
+# bar width twice, bar height, battery colour, label x, y, z, id, mode, E (%.0f) (see vehicle_template_slots).
+VEHICLE_TEMPLATE = (
+    b'{"timestamp":%b,"frame_id":"map","id":"vehicle/%b","lifetime":{"sec":0,"nsec":0},'
+    b'"frame_locked":false,"metadata":[{"key":"mode","value":"%b"},'
+    b'{"key":"E_mv","value":"%.1f"},{"key":"h_en_mv","value":"%.1f"}],"arrows":[{"pose":{"position":'
+    b'{"x":%r,"y":%r,"z":%r},"orientation":{"x":0.0,"y":0.0,"z":%r,"w":%r}},%b"color":%b}],'
+    b'"cubes":[{"pose":{"position":{"x":%r,"y":%r,"z":%r},"orientation":{"x":0.0,"y":0.0,"z":0.0,'
+    b'"w":1.0}},"size":{"x":%r,"y":%r,"z":%r},"color":%b}],"spheres":[],"cylinders":[],"lines":[],'
+    b'"triangles":[],"texts":[{"pose":{"position":'
+    b'{"x":%r,"y":%r,"z":%r},"orientation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}},"billboard":true,'
+    b'"font_size":13.0,"scale_invariant":true,"color":{"r":1.0,"g":1.0,"b":1.0,"a":1.0},'
+    b'"text":"%b %b %.0f mV"}],"models":[]}'
+)  # fmt: skip
+BATTERY_JSON = _BATTERY_JSON
+_MODE_NAMES = tuple(m.name for m in Mode)
+_MODE_CODE = {name: code for code, name in enumerate(_MODE_NAMES)}
+
+
+def mode_color_json(mode: str) -> bytes:
+    """The vehicle arrow's colour of a mode, as JSON."""
+    return _MODE_COLOR_JSON.get(mode, _OTHER_COLOR_JSON)
+
+
+def vehicle_template_slots(builder: SceneBuilder) -> list[tuple[str, Any]]:
+    """What fills each directive of VEHICLE_TEMPLATE (for jsonscene's compiled writer): ("num", column of
+    `_vehicle_numbers`), ("const", its text) or a name (stamp, id, mode, color, battery, energy1, h_en1,
+    energy0: E and h_en with one decimal, E with none)."""
+    arrow_z, bar_w = b"%r" % builder._arrow_z, b"%r" % builder._bar_w
+    return [("stamp", None), ("id", None), ("mode", None), ("energy1", None), ("h_en1", None), ("num", 2),
+            ("num", 3), ("const", arrow_z), ("num", 4), ("num", 5), ("const", builder._arrow_json), ("color", None),
+            ("num", 6), ("num", 7), ("num", 8), ("const", bar_w), ("const", bar_w), ("num", 9), ("battery", None),
+            ("num", 0), ("num", 1), ("num", 10), ("id", None), ("mode", None), ("energy0", None)]
+
+
 class SceneBuilder:
     """Builds the `foxglove.SceneUpdate` of a run; what only an edit can change is computed once.
 
@@ -267,6 +305,7 @@ class SceneBuilder:
         self._sphere = {"x": 0.3 * L, "y": 0.3 * L, "z": 0.3 * L}
         self._arrow_json = b'"shaft_length":%r,"shaft_diameter":%r,"head_length":%r,"head_diameter":%r,' % (
             0.65 * L, 0.18 * L, 0.35 * L, 0.40 * L)  # the arrow's sizes in vehicle_entities_json
+        self._vehicle_program: Any = None  # jsonscene.VehicleProgram of this builder (made at first use)
         self._voronoi_template: list[bytes] | None = None  # voronoi_json's entity, split at its timestamp
         self._ids_json: tuple[tuple[str, ...], list[bytes]] = ((), [])  # ids and their escaped JSON text
 
@@ -424,26 +463,20 @@ class SceneBuilder:
         if not (np.isfinite(numbers).all() and np.isfinite(np.asarray(h_en_mv, dtype=float)).all()):
             return encode(self.vehicle_entities(stamp, ids=ids, modes=modes, x=x, y=y, psi_b=psi_b,
                                                 energy_mv=energy_mv, h_en_mv=h_en_mv))[1:-1]
-        rows = numbers.tolist()
         esc = self._escaped_ids(ids, encode)
+        compiled = self._vehicles_compiled(stamp_json, esc, modes, numbers, energy_mv, h_en_mv)
+        if compiled is not None:
+            return compiled
+        rows = numbers.tolist()
         parts = []
         for vid, mode, e, h_en, (px, py, ax, ay, qz, qw, bx, by, bz, bh, lz) in zip(
             esc, modes, energy_mv, h_en_mv, rows, strict=True
         ):
             color = _MODE_COLOR_JSON.get(mode, _OTHER_COLOR_JSON)
-            parts.append(b'{"timestamp":%b,"frame_id":"map","id":"vehicle/%b","lifetime":{"sec":0,"nsec":0},'
-                         b'"frame_locked":false,"metadata":[{"key":"mode","value":"%b"},'
-                         b'{"key":"E_mv","value":"%.1f"},{"key":"h_en_mv","value":"%.1f"}],"arrows":[{"pose":{"position":'
-                         b'{"x":%r,"y":%r,"z":%r},"orientation":{"x":0.0,"y":0.0,"z":%r,"w":%r}},%b"color":%b}],'
-                         b'"cubes":[{"pose":{"position":{"x":%r,"y":%r,"z":%r},"orientation":{"x":0.0,"y":0.0,"z":0.0,'
-                         b'"w":1.0}},"size":{"x":%r,"y":%r,"z":%r},"color":%b}],"spheres":[],"cylinders":[],"lines":[],'
-                         b'"triangles":[],"texts":[{"pose":{"position":'
-                         b'{"x":%r,"y":%r,"z":%r},"orientation":{"x":0.0,"y":0.0,"z":0.0,"w":1.0}},"billboard":true,'
-                         b'"font_size":13.0,"scale_invariant":true,"color":{"r":1.0,"g":1.0,"b":1.0,"a":1.0},'
-                         b'"text":"%b %b %.0f mV"}],"models":[]}'
+            parts.append(VEHICLE_TEMPLATE
                          % (stamp_json, vid, mode.encode(), e, h_en, ax, ay, self._arrow_z, qz, qw, self._arrow_json,
                             color, bx, by, bz, self._bar_w, self._bar_w, bh, _BATTERY_JSON[self._battery_level(h_en)],
-                            px, py, lz, vid, mode.encode(), e))  # fmt: skip
+                            px, py, lz, vid, mode.encode(), e))
         return b",".join(parts)
 
     def voronoi_json(
@@ -451,11 +484,7 @@ class SceneBuilder:
     ) -> bytes:
         """The `voronoi` entity of `cell_entities` as JSON from `rounded_rings` output (vertices already
         rounded to `decimals`): the same values, through a template made from the dict form."""
-        template = self._voronoi_template
-        if template is None:
-            ent = encode(_entity(_STAMP_PLACEHOLDER, "voronoi",  # type: ignore[arg-type]
-                                 lines=[_line(LINE_LIST, [], _EDGE_COLOR, indices=[])]))
-            template = self._voronoi_template = ent.split(b'"' + _STAMP_PLACEHOLDER.encode() + b'"')
+        template = self._voronoi_parts(encode)
         points: list[bytes] = []
         indices: list[int] = []
         k = 0
@@ -476,6 +505,72 @@ class SceneBuilder:
         tail = tail.replace(b'"points":[]', b'"points":[' + b",".join(points) + b"]", 1)
         tail = tail.replace(b'"indices":[]', b'"indices":' + encode(indices), 1)
         return head + stamp_json + tail
+
+    def _voronoi_parts(self, encode: Callable[[Any], bytes]) -> list[bytes]:
+        """The `voronoi` entity with no points, split at its timestamp (voronoi_json's template)."""
+        template = self._voronoi_template
+        if template is None:
+            ent = encode(_entity(_STAMP_PLACEHOLDER, "voronoi",  # type: ignore[arg-type]
+                                 lines=[_line(LINE_LIST, [], _EDGE_COLOR, indices=[])]))
+            template = self._voronoi_template = ent.split(b'"' + _STAMP_PLACEHOLDER.encode() + b'"')
+        return template
+
+    def _voronoi_compiled(self, stamp_json: bytes, encode: Callable[[Any], bytes],
+                          cells: Sequence[Sequence[Any]]) -> bytes | None:
+        """voronoi_json's entity from jsonscene's kernel and the raw rings (the same bytes), or None."""
+        from rsv_engine import jsonscene
+
+        if not jsonscene.available():
+            return None
+        rings = [np.asarray(ring, dtype=float) for cell in cells for ring in cell]
+        head, tail = self._voronoi_parts(encode)
+        return jsonscene.voronoi_json((head, tail), stamp_json, rings, self.decimals)
+
+    def _vehicles_compiled(self, stamp_json: bytes, esc: list[bytes], modes: Sequence[str], numbers: np.ndarray,
+                           energy_mv: Sequence[float], h_en_mv: Sequence[float]) -> bytes | None:
+        """vehicle_entities_json's text from jsonscene's kernel (the same bytes), or None (no numba, a mode
+        outside Mode, a value the kernel declines): the template loop then."""
+        try:
+            codes = np.array([[_MODE_CODE[m] for m in modes]], dtype=np.int64)
+        except KeyError:
+            return None
+        values = np.empty((1, numbers.shape[0], 13))
+        values[0, :, :11] = numbers
+        values[0, :, 11] = energy_mv
+        values[0, :, 12] = h_en_mv
+        out = self._vehicles_kernel([stamp_json], esc, codes, values)
+        return None if out is None else out[0]
+
+    def _vehicles_kernel(self, stamps_json: Sequence[bytes], esc: Sequence[bytes], codes: np.ndarray,
+                         values: np.ndarray) -> list[bytes | None] | None:
+        from rsv_engine import jsonscene
+
+        if not jsonscene.available():
+            return None
+        prog = self._vehicle_program
+        if prog is None:
+            prog = self._vehicle_program = jsonscene.VehicleProgram(self, _MODE_NAMES)
+        h = values[..., 12]
+        levels = np.where(h <= self.trigger_mv, 2, np.where(h <= AMBER_MARGIN_MV, 1, 0))
+        return jsonscene.vehicles_json(prog, stamps_json, esc, codes, levels, values)
+
+    def vehicles_json_batch(self, t_s: Sequence[float], encode: Callable[[Any], bytes], *, ids: Sequence[str],
+                            modes: np.ndarray, x: np.ndarray, y: np.ndarray, psi_b: np.ndarray,
+                            energy_mv: np.ndarray, h_en_mv: np.ndarray) -> list[bytes | None] | None:
+        """vehicle_entities_json of K scene messages at once (times (K,); mode codes and the values (K, N)):
+        their numbers computed in one pass, the JSON by one kernel call. None (or None for a message) where
+        the compiled writer is missing or declines (non-finite values): vehicle_entities_json then."""
+        k, n = np.shape(x)
+        numbers = self._vehicle_numbers(np.ravel(x), np.ravel(y), np.ravel(psi_b), np.ravel(energy_mv))
+        values = np.empty((k, n, 13))
+        values[:, :, :11] = numbers.reshape(k, n, 11)
+        values[:, :, 11] = energy_mv
+        values[:, :, 12] = h_en_mv
+        if not np.isfinite(values).all():
+            return None
+        stamps = [b'{"sec":%d,"nsec":%d}' % (st["sec"], st["nsec"]) for st in map(timestamp, t_s)]
+        return self._vehicles_kernel(stamps, self._escaped_ids(ids, encode), np.asarray(modes, dtype=np.int64),
+                                     values)
 
     def _escaped_ids(self, ids: Sequence[str], encode: Callable[[Any], bytes]) -> list[bytes]:
         key = tuple(ids)
@@ -510,19 +605,27 @@ class SceneBuilder:
             if static is None:
                 static = self._static_bytes[encode] = encode(self._static)[1:-1]
             parts.append(static.replace(b'"' + _STAMP_PLACEHOLDER.encode() + b'"', ts))
+        vehicles_text = dynamic.pop("vehicles_text", None)  # vehicles_json_batch's text of this message
         vehicle_keys = ("ids", "modes", "x", "y", "psi_b", "energy_mv", "h_en_mv")
-        vehicles = {k: dynamic.pop(k) for k in vehicle_keys}
+        vehicles = {k: dynamic.pop(k, None) for k in vehicle_keys}
         rounded = dynamic.pop("cells_rounded", None)
-        if rounded is not None:  # the Voronoi edges through a template (paths first, as in cell_entities)
+        raw = dynamic.pop("cells_raw", None)  # the rings as the partition has them (compiled path)
+        if rounded is not None or raw is not None:  # the Voronoi edges through a template (paths first)
             paths = dynamic.pop("paths", ())
             if len(paths):
                 parts.append(encode(path_entity(stamp, paths)))
-            parts.append(self.voronoi_json(ts, encode, *rounded))
+            vor = self._voronoi_compiled(ts, encode, raw) if raw is not None else None
+            if vor is None:
+                vor = self.voronoi_json(ts, encode, *(rounded if rounded is not None else
+                                                      rounded_rings(raw, self.decimals)))
+            parts.append(vor)
             dynamic.pop("cells", None)
         dyn = encode(self.cell_entities(t_s, stamp, **dynamic))[1:-1]
         if dyn:
             parts.append(dyn)
-        if len(vehicles["ids"]):
+        if vehicles_text is not None:
+            parts.append(vehicles_text)
+        elif len(vehicles["ids"]):
             parts.append(self.vehicle_entities_json(stamp, ts, encode, **vehicles))
         deletions = encode([{"timestamp": stamp, "type": 0, "id": i} for i in deleted])  # 0: MATCHING_ID
         return b'{"deletions":' + deletions + b',"entities":[' + b",".join(p for p in parts if p) + b"]}"

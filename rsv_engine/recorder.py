@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 import os
@@ -19,7 +20,7 @@ import numpy as np
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
-from rsv_engine import foxglove
+from rsv_engine import foxglove, jsonfmt, jsonscene
 from rsv_engine.edits import ParamEdit
 from rsv_engine.logfile import (
     DEFAULT_CHUNK_SIZE_BYTES,
@@ -65,8 +66,8 @@ JSON_SCHEMA_DIALECT = "https://json-schema.org/draft/2020-12/schema"
 # Kinds of queued messages (see McapRecorder._drain).
 _FLEET, _SCENE, _COVERAGE, _JSON = "fleet", "scene", "coverage", "json"
 _MODE_NAMES = tuple(m.name for m in Mode)
-# 10**decimals per row of Simulation.fleet_columns (FLEET_SCALARS, then the target's x and y), as a column.
-_FLEET_SCALE = np.array([10.0 ** FLEET_DECIMALS[name] for name in (*FLEET_SCALARS, "target", "target")])[:, None]
+# decimals per row of Simulation.fleet_columns (FLEET_SCALARS, then the target's x and y), for jsonfmt.
+_FLEET_DECIMALS = np.array([FLEET_DECIMALS[name] for name in (*FLEET_SCALARS, "target", "target")])
 # zstd level of the chunks (mcap's Writer compresses at zstandard's default, 3). Measured on whole-minute logs
 # (per simulated minute: log rate, compression CPU): paper preset, level 1 0.62 MB in 8 ms, 3 0.66 MB in 12 ms,
 # 5 0.62 MB in 25 ms; 200 boats 21.9 MB in 236 ms, 20.4 MB in 352 ms, 19.1 MB in 765 ms. Level 1 is as small as
@@ -102,6 +103,7 @@ if getattr(mcap.writer, "zstandard", None) is not None and not isinstance(mcap.w
     mcap.writer.zstandard = _ZstdAtLevel(mcap.writer.zstandard)  # type: ignore[attr-defined]
 
 
+_PLAN_STEPS = 1024  # steps of sampling schedule planned at a time (sample_steps)
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel, sequence, log, publish
 _OP_MESSAGE = 0x05
 _WRITER_STATE = ("_Writer__statistics", "_Writer__chunk_size", "_Writer__finalize_chunk")
@@ -323,11 +325,15 @@ class McapRecorder(SimObserverBase):
         self._static_due = True
         self._next_fleet = 0  # index k of the next /fleet sample, due at k / fleet_rate_hz
         self._next_scene = 0
+        self._plan: list[int] | None = None  # the sample steps ahead (sample_steps), the next one's index, the end
+        self._plan_pos = 0
+        self._plan_end = -1
         self._last_fleet_ns = -1
         self._next_flush = 0.0
         self._dirty = False
         self._pending: deque[Any] = deque()  # snapshots not encoded yet (see _drain)
         self._rings_cache: tuple[Any, Any] | None = None
+        self._escaped_cache: tuple[tuple[str, ...], tuple[bytes, ...]] | None = None
         self._lock = threading.Lock()  # the writer is shared with the idle flusher thread
         self._stop = threading.Event()
         self._flusher: threading.Thread | None = None
@@ -340,20 +346,27 @@ class McapRecorder(SimObserverBase):
 
     def sample_steps(self, sim: Simulation, until: int) -> list[int]:
         """The steps in (sim.step_index, until] with a /fleet or a /scene sample due (Simulation's sampling
-        protocol: the compiled kernel records the fleet there without stopping)."""
+        protocol: the compiled kernel records the fleet there without stopping). Planned _PLAN_STEPS ahead:
+        the schedule depends only on the sampling state, which on_samples advances along it."""
         if self._writer is None:
             return []
-        fleet = _due_steps(sim.step_index, sim.dt_s, self._next_fleet, self.fleet_rate_hz, until)
-        scene = _due_steps(sim.step_index, sim.dt_s, self._next_scene, self.scene_rate_hz, until)
-        if not scene or set(scene) <= set(fleet):  # the defaults: every scene sample is also a fleet sample
-            return fleet
-        return sorted(set(fleet) | set(scene))
+        plan, pos = self._plan, self._plan_pos
+        if plan is None or self._plan_end < until or (pos < len(plan) and plan[pos] <= sim.step_index):
+            self._plan_end = max(until, sim.step_index + _PLAN_STEPS)
+            fleet = _due_steps(sim.step_index, sim.dt_s, self._next_fleet, self.fleet_rate_hz, self._plan_end)
+            scene = _due_steps(sim.step_index, sim.dt_s, self._next_scene, self.scene_rate_hz, self._plan_end)
+            # the defaults: every scene sample is also a fleet sample
+            plan = self._plan = fleet if set(scene) <= set(fleet) else sorted(set(fleet) | set(scene))
+            pos = self._plan_pos = 0
+        return plan[pos:bisect.bisect_right(plan, until, lo=pos)]
 
     def on_samples(self, sim: Simulation, steps: list[int], cols: Any, modes: Any) -> None:
         """Queue the samples of `steps` (cols (K, 24, N) as fleet_columns(derived=False), modes (N,))."""
         if self._writer is None:
             return
         dt, fr, sr = sim.dt_s, self.fleet_rate_hz, self.scene_rate_hz
+        if self._plan is not None:
+            self._plan_pos = bisect.bisect_right(self._plan, steps[-1], lo=self._plan_pos)
         for k, s in enumerate(steps):
             t = s * dt  # sim.t_s at that step
             if t * fr >= self._next_fleet - 1e-6:
@@ -536,6 +549,7 @@ class McapRecorder(SimObserverBase):
         if not items or self._writer is None:
             return
         fleet = iter(self._fleet_messages([it for it in items if it[0] is _FLEET]))
+        vehicles = iter(self._vehicle_texts(items))
         channels, counts = self._channels, self.message_counts
         batch: list[tuple[int, int, bytes]] = []
         for item in items:
@@ -543,7 +557,7 @@ class McapRecorder(SimObserverBase):
             if kind is _FLEET:
                 topic, data = "/fleet", next(fleet)
             elif kind is _SCENE:
-                topic, data = "/scene", self._scene_bytes(*item[1:])
+                topic, data = "/scene", self._scene_bytes(*item[1:], vehicles_text=next(vehicles))
             elif kind is _COVERAGE:
                 topic, data = "/coverage", self._coverage_bytes(t, item[2], item[3])
             else:
@@ -561,17 +575,26 @@ class McapRecorder(SimObserverBase):
         """The /fleet messages of queued (kind, t, cols (24, N), modes (N,)) snapshots, columnar JSON."""
         if not items:
             return []
-        cols = complete_fleet_columns(np.stack([it[2] for it in items]))  # (K, 24, N)
-        # np.round(a, d) is rint(a * 10**d) / 10**d; one product over the batch with each row's factor.
-        cols = np.rint(cols * _FLEET_SCALE) / _FLEET_SCALE
-        ids = self._ids
-        out = []
-        for (_, t, _, modes), rows in zip(items, cols.tolist(), strict=True):
-            msg: dict[str, Any] = {"t_s": t, "id": ids, "mode": [_MODE_NAMES[m] for m in modes.tolist()]}
-            msg.update(zip(FLEET_SCALARS, rows[:-2], strict=True))
-            msg["target"] = [list(p) for p in zip(rows[-2], rows[-1], strict=True)]
-            out.append(encode_json(msg))
-        return out
+        cols = complete_fleet_columns(np.stack([it[2] for it in items]))  # (K, 24, N), not rounded
+        return jsonfmt.fleet_messages([it[1] for it in items], cols, np.stack([it[3] for it in items]),
+                                      ids=self._ids, mode_names=_MODE_NAMES, scalars=FLEET_SCALARS,
+                                      decimals=_FLEET_DECIMALS)
+
+    def _vehicle_texts(self, items: list[Any]) -> list[bytes | None]:
+        """Per queued scene, its vehicle entities as JSON, all in one pass (SceneBuilder.vehicles_json_batch)
+        when the scene builder stays the same over the batch (else None each: the scene encodes its own)."""
+        scenes = [it for it in items if it[0] is _SCENE]
+        builder = self._scene
+        if (not scenes or builder is None or not self._ids
+                or any(it[4] is not self._scene_scenario for it in scenes)
+                or any(it[0] is _JSON and it[2] == "/params" for it in items)):
+            return [None] * len(scenes)
+        cols = np.stack([it[2] for it in scenes])  # (K, 24, N)
+        modes = np.stack([it[3] for it in scenes])
+        texts = builder.vehicles_json_batch([it[1] for it in scenes], encode_json, ids=self._ids, modes=modes,
+                                            x=cols[:, 0], y=cols[:, 1], psi_b=cols[:, 2], energy_mv=cols[:, 9],
+                                            h_en_mv=cols[:, 10])
+        return [None] * len(scenes) if texts is None else texts
 
     def _coverage_bytes(self, t: float, partition: Any, ids: tuple[str, ...]) -> bytes:
         n_sites = len(partition.masses)
@@ -579,6 +602,10 @@ class McapRecorder(SimObserverBase):
             ids = tuple(f"site{k}" for k in range(n_sites))
         # Vertices as drawn (foxglove.draw_decimals: 1 cm in a 100 m area), centroids and targets to 1 mm, masses
         # and costs to 5 significant digits (H itself in full); a target is left out where it is the centroid.
+        if jsonscene.available():
+            data = self._coverage_compiled(t, partition, ids)
+            if data is not None:
+                return data
         flat, lengths = self._rounded_rings(partition)
         centroids = np.round(np.asarray(partition.centroids, dtype=float), 3).tolist()
         targets = np.round(np.asarray(partition.targets, dtype=float), 3).tolist()
@@ -596,6 +623,24 @@ class McapRecorder(SimObserverBase):
             cells.append(cell)
         return encode_json({"t_s": t, "H": float(partition.H), "cells": cells})
 
+    def _coverage_compiled(self, t: float, partition: Any, ids: tuple[str, ...]) -> bytes | None:
+        """_coverage_bytes' message from jsonscene's kernel (the same bytes), or None where it declines."""
+        cells = partition.cells
+        rings = [np.asarray(ring, dtype=float) for cell in cells for ring in cell]
+        counts = np.array([len(cell) for cell in cells], dtype=np.int64)
+        masses = encode_json([float(f"{m:.5g}") for m in np.asarray(partition.masses, dtype=float).tolist()])
+        costs = encode_json([float(f"{c:.5g}") for c in np.asarray(partition.costs, dtype=float).tolist()])
+        head = b'{"t_s":' + encode_json(t) + b',"H":' + encode_json(float(partition.H)) + b',"cells":['
+        return jsonscene.coverage_json(head, self._escaped(ids), rings, counts, self._draw_decimals,
+                                       np.asarray(partition.centroids, dtype=float),
+                                       np.asarray(partition.targets, dtype=float), masses, costs)
+
+    def _escaped(self, ids: tuple[str, ...]) -> tuple[bytes, ...]:
+        cached = self._escaped_cache
+        if cached is None or cached[0] != ids:
+            cached = self._escaped_cache = (ids, tuple(encode_json(i)[1:-1] for i in ids))
+        return cached[1]
+
     def _rounded_rings(self, partition: Any) -> tuple[list[list[float]], list[list[int]]]:
         """foxglove.rounded_rings of a partition, once for its /coverage and its scene."""
         cached = self._rings_cache
@@ -604,7 +649,8 @@ class McapRecorder(SimObserverBase):
         return cached[1]
 
     def _scene_bytes(
-        self, t: float, cols: Any, modes: Any, scenario: Scenario, partition: Any, paths: tuple[Any, ...]
+        self, t: float, cols: Any, modes: Any, scenario: Scenario, partition: Any, paths: tuple[Any, ...], *,
+        vehicles_text: bytes | None = None,
     ) -> bytes:
         deleted: list[str] = []
         if self._scene is None or scenario is not self._scene_scenario:
@@ -617,20 +663,20 @@ class McapRecorder(SimObserverBase):
         # Static entities (area, land, density, docks) persist in Foxglove (lifetime 0: until replaced), so
         # they are sent with the first scene and again after an edit; the rest at the scene rate.
         with_static, self._static_due = self._static_due, False
+        if vehicles_text is not None:  # from _vehicle_texts: the per-vehicle lists are not needed
+            vehicles: dict[str, Any] = {"vehicles_text": vehicles_text}
+        else:
+            vehicles = {"ids": self._ids, "modes": [_MODE_NAMES[m] for m in modes.tolist()], "x": cols[0].tolist(),
+                        "y": cols[1].tolist(), "psi_b": cols[2].tolist(), "energy_mv": cols[9].tolist(),
+                        "h_en_mv": cols[10].tolist()}
         return self._scene.encode(
             t,
             encode_json,
             with_static=with_static,
             deleted=deleted,
-            ids=self._ids,
-            modes=[_MODE_NAMES[m] for m in modes.tolist()],
-            x=cols[0].tolist(),
-            y=cols[1].tolist(),
-            psi_b=cols[2].tolist(),
-            energy_mv=cols[9].tolist(),
-            h_en_mv=cols[10].tolist(),
-            cells_rounded=self._rounded_rings(partition) if partition is not None and len(partition.cells) else None,
+            cells_raw=partition.cells if partition is not None and len(partition.cells) else None,
             centroids=partition.centroids if partition is not None else None,
             H=float(partition.H) if partition is not None else None,
             paths=paths,
+            **vehicles,
         )

@@ -460,3 +460,42 @@ def test_each_recorder_compresses_at_its_own_level_on_any_thread(tmp_path):
     for bad in (0, 23, 2.5):
         with pytest.raises(ValueError, match="zstd_level"):
             McapRecorder(tmp_path / "bad.mcap", zstd_level=bad)
+
+
+@pytest.mark.parametrize("preset", ["paper", "harbour"])
+def test_compiled_json_writers_log_the_bytes_of_the_python_templates(tmp_path, monkeypatch, preset):
+    """jsonfmt (/fleet) and jsonscene (the scene's vehicles and Voronoi edges, /coverage) write exactly what
+    the Python templates write: a run with them and one without give the same messages, byte for byte, over
+    mode changes and live edits (a density edit, then the mixture removed: the scene's deletion)."""
+    from rsv_engine import jsonfmt, jsonscene
+    from rsv_engine.edits import ParamEdit
+
+    assert jsonscene.available()
+    base = get_preset(preset).model_copy(update={"duration_s": 30.0 if preset == "paper" else 12.0})
+    # the first boat starts near its trigger, so it goes home and charges within the run (mode changes)
+    low = base.vehicles[0].model_copy(update={"energy_mv": base.battery.e_min_mv + 120.0})
+    base = base.model_copy(update={"vehicles": [low, *base.vehicles[1:]]})
+
+    def run(path: Path) -> dict[str, list[tuple[int, bytes]]]:
+        sim = Simulation(base, observers=[McapRecorder(path)])
+        sim.run(until_s=4.0)
+        sim.submit_edit(ParamEdit.model_validate({"add_gaussians": [{"mean": [30.0, 40.0], "sigma": [8.0, 8.0],
+                                                                     "weight": 2.0}]}))
+        sim.run(until_s=8.0)
+        sim.submit_edit(ParamEdit.model_validate({"density": {"kind": "uniform"}}))
+        sim.run()
+        return _messages(path)
+
+    fast = run(tmp_path / "compiled.mcap")
+    for name in ("_vehicles", "_coverage", "_voronoi"):
+        monkeypatch.setattr(jsonscene, name, None)
+    monkeypatch.setattr(jsonfmt, "_kernel", None)
+    slow = run(tmp_path / "python.mcap")
+    assert fast.keys() == slow.keys()
+    for topic in fast:
+        if topic != "/summary":  # (it holds wall times)
+            assert fast[topic] == slow[topic], topic
+    scenes = [json.loads(data) for _, data in fast["/scene"]]
+    assert any(d["id"] == "density" for s in scenes for d in s["deletions"])
+    modes = {m for _, data in fast["/fleet"] for m in json.loads(data)["mode"]}
+    assert len(modes) >= 2, modes  # mode changes in the window
