@@ -955,7 +955,8 @@ _warm_thread: threading.Thread | None = None
 
 
 def is_ready() -> bool:
-    """The kernel is compiled (or loaded from the cache) in this process: calling it costs no compilation."""
+    """The kernel (and the run log's JSON writers, jsonfmt and jsonscene) are compiled or loaded from the cache
+    in this process: calling them costs no compilation."""
     return _ready.is_set()
 
 
@@ -977,6 +978,10 @@ def warm_up() -> float:
             stepper.call(sim, k_max=1, pre=sim._discrete_phase())
             nearest_distances(np.zeros(2), np.ones(2))
             safety_rows(sim, np.zeros(0, dtype=np.intp))
+            from rsv_engine import jsonfmt, jsonscene  # the run log's JSON writers (McapRecorder)
+
+            jsonfmt.warm_up()
+            jsonscene.warm_up()
             _ready.set()
     return time.perf_counter() - t0
 

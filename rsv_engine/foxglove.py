@@ -414,6 +414,7 @@ class SceneBuilder:
         rows[4], rows[5] = np.sin(0.5 * yaw), np.cos(0.5 * yaw)
         rows[6:8] = v[0:2] + self._bar_offset
         rows[9] = np.maximum(np.clip((v[3] - self.e_min_mv) / span, 0.0, 1.0) * self.bar_height_m, self._bar_min)
+        rows[8] = 0.0  # (set below from the rounded bar height; not left uninitialised for the product)
         rows[10] = self._label_z
         rows = np.rint(rows * self._vehicle_scale) / self._vehicle_scale  # np.round row by row
         rows[8] = 0.5 * rows[9]

@@ -316,12 +316,14 @@ def _writable(a: npt.NDArray[Any]) -> npt.NDArray[Any]:
 
 
 def fleet_messages(t_s: Sequence[float], cols: FloatArray, modes: npt.NDArray[np.integer], *, ids: Sequence[str],
-                   mode_names: Sequence[str], scalars: Sequence[str], decimals: npt.NDArray[np.int64]) -> list[bytes]:
+                   mode_names: Sequence[str], scalars: Sequence[str], decimals: npt.NDArray[np.int64],
+                   use_kernel: bool = True) -> list[bytes]:
     """(K,) times, cols (K, len(scalars) + 2, N) NOT yet rounded (the function rounds each row to its decimals;
     the last two rows are the target's x and y), modes (K, N) codes into mode_names -> K JSON messages.
 
     Byte for byte the reference encoding (msgspec of the rounded floats, non-finite as null); thread-safe and
-    releases the GIL in the kernel. The first call in a process compiles or loads the kernel (`warm_up`)."""
+    releases the GIL in the kernel. The first call in a process compiles or loads the kernel (`warm_up`);
+    `use_kernel=False` takes the reference path (e.g. while the kernel is still being compiled elsewhere)."""
     # One signature for the kernel (float64, int64, C order, writable as numba types them): no compilation
     # in a writer thread because a caller passed int8 modes or a read-only view.
     cols = _writable(np.ascontiguousarray(cols, dtype=np.float64))
@@ -335,7 +337,7 @@ def fleet_messages(t_s: Sequence[float], cols: FloatArray, modes: npt.NDArray[np
         return []
     times = t_s.tolist() if isinstance(t_s, np.ndarray) else list(t_s)
     layout = None
-    if _kernel is not None:
+    if _kernel is not None and use_kernel:
         dec = tuple(decimals.tolist()) if isinstance(decimals, np.ndarray) else tuple(map(int, decimals))
         layout = _layout(tuple(ids), tuple(mode_names), tuple(scalars), dec)
     if layout is None:

@@ -347,7 +347,12 @@ else:  # pragma: no cover
 
 
 def available() -> bool:
-    return _vehicles is not None
+    """The kernels can be called without compiling now (loaded with the control step's: compiled.warm_up)."""
+    if _vehicles is None:
+        return False
+    from rsv_engine import compiled
+
+    return compiled.is_ready()
 
 
 @functools.lru_cache(maxsize=64)
@@ -449,9 +454,17 @@ def coverage_json(head: bytes, escaped_ids: Sequence[bytes], rings: Sequence[Flo
 
 
 def warm_up() -> None:
-    """Compile the kernels (or load them from numba's cache)."""
+    """Compile the kernels (or load them from numba's cache) on a tiny scene and coverage message."""
     if _coverage is None:
         return
+    from rsv_engine import foxglove
+
     rings = [np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])]
     coverage_json(b'{"cells":[', [b"a"], rings, np.array([1]), 2, np.zeros((1, 2)), np.zeros((1, 2)), b"[1.0]",
                   b"[1.0]")
+    builder = foxglove.SceneBuilder([(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)], e_min_mv=0.0, e_max_mv=1.0,
+                                    trigger_mv=0.1)
+    voronoi_json(tuple(builder._voronoi_parts(jsonfmt._encode)), b"{}", rings, builder.decimals)
+    program = VehicleProgram(builder, ("A",))
+    vehicles_json(program, [b"{}"], [b"a"], np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1), dtype=np.int64),
+                  np.zeros((1, 1, 13)))

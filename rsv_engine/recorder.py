@@ -20,7 +20,7 @@ import numpy as np
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
-from rsv_engine import foxglove, jsonfmt, jsonscene
+from rsv_engine import compiled, foxglove, jsonfmt, jsonscene
 from rsv_engine.edits import ParamEdit
 from rsv_engine.logfile import (
     DEFAULT_CHUNK_SIZE_BYTES,
@@ -481,6 +481,9 @@ class McapRecorder(SimObserverBase):
     def _open(self, sim: Simulation) -> None:
         scenario: Scenario = sim.scenario
         self._ids = [v.id for v in scenario.vehicles]
+        # The compiled JSON writers (loaded with the control step's kernel; the Python templates, which write
+        # the same bytes, until they are ready: a cold cache compiles in the background).
+        compiled.ensure_ready()
         if self.zstd_level is None:
             self.zstd_level = zstd_level_for(len(self._ids))
         x0, y0, x1, y1 = scenario.polygon().bounds
@@ -578,7 +581,7 @@ class McapRecorder(SimObserverBase):
         cols = complete_fleet_columns(np.stack([it[2] for it in items]))  # (K, 24, N), not rounded
         return jsonfmt.fleet_messages([it[1] for it in items], cols, np.stack([it[3] for it in items]),
                                       ids=self._ids, mode_names=_MODE_NAMES, scalars=FLEET_SCALARS,
-                                      decimals=_FLEET_DECIMALS)
+                                      decimals=_FLEET_DECIMALS, use_kernel=compiled.is_ready())
 
     def _vehicle_texts(self, items: list[Any]) -> list[bytes | None]:
         """Per queued scene, its vehicle entities as JSON, all in one pass (SceneBuilder.vehicles_json_batch)

@@ -467,9 +467,10 @@ def test_compiled_json_writers_log_the_bytes_of_the_python_templates(tmp_path, m
     """jsonfmt (/fleet) and jsonscene (the scene's vehicles and Voronoi edges, /coverage) write exactly what
     the Python templates write: a run with them and one without give the same messages, byte for byte, over
     mode changes and live edits (a density edit, then the mixture removed: the scene's deletion)."""
-    from rsv_engine import jsonfmt, jsonscene
+    from rsv_engine import compiled, jsonfmt, jsonscene
     from rsv_engine.edits import ParamEdit
 
+    compiled.warm_up()  # (the writers load with the control step's kernel)
     assert jsonscene.available()
     base = get_preset(preset).model_copy(update={"duration_s": 30.0 if preset == "paper" else 12.0})
     # the first boat starts near its trigger, so it goes home and charges within the run (mode changes)
