@@ -1347,6 +1347,10 @@ _TABULATE = True
 # The table's error is absolute (~1e-14 of a bump's row integral), so it is used only where the floor keeps
 # every cell's mass far above it: floor >= TABLE_MIN_FLOOR_RATIO x the highest peak (the bench: 0.1 vs 4).
 TABLE_MIN_FLOOR_RATIO = 1e-6
+# Tiles with at least _TABLE_BLOCK_MIN Gauss points sum over x as one matrix product, of at most
+# _TABLE_BLOCK_MAX points (far below OpenBLAS's threading threshold of 4 x 65536 multiply-adds).
+_TABLE_BLOCK_MIN = 4
+_TABLE_BLOCK_MAX = 256
 
 
 def _table_pass_py(
@@ -1378,75 +1382,121 @@ def _table_pass_py(
     ny, nx, d1 = coefs.shape[0], coefs.shape[1], coefs.shape[2]
     m3 = coefs.shape[3]
     n_rules = limits.size
-    tx = np.empty(d1)
-    ty = np.empty(d1)
-    acc = np.empty(m3)
+    n_tiles = ny * nx
     site_of = np.empty(verts.shape[0], np.intp)
     for r in range(ring_start.size):
         for k in range(ring_start[r], ring_start[r] + ring_len[r]):
             site_of[k] = ring_site[r]
-    for r in range(ring_start.size):
-        k0, nr = ring_start[r], ring_len[r]
-        s = ring_site[r]
-        for k in range(k0, k0 + nr):
-            p = partner[k]
-            if p >= 0 and p < k:
-                continue  # done with its partner
-            k1 = k + 1 if k + 1 < k0 + nr else k0
-            x0, y0 = verts[k, 0], verts[k, 1]
-            dx, dy = verts[k1, 0] - x0, verts[k1, 1] - y0
-            if dy == 0.0:
-                continue  # edges parallel to x add nothing to a "F dy" integral
-            norm = math.hypot(dx / sig_x, dy / sig_y)
-            n_pieces = max(1, int(math.ceil(norm / PIECE_SIGMA)))
-            piece = norm / n_pieces * (1.0 - 1e-12)
-            rule = 0
-            while rule < n_rules and limits[rule] < piece:
-                rule += 1
-            rule = min(rule, n_rules - 1)
-            s2 = site_of[p] if p >= 0 else -1
-            inv = 1.0 / n_pieces
-            for j in range(n_pieces):
-                for q in range(npts[rule]):
-                    t = (j + taus[rule, q]) * inv
-                    w = wts[rule, q] * inv * dy
-                    x = x0 + t * dx
-                    y = y0 + t * dy
-                    fx = (x - ox) / hx
-                    fy = (y - oy) / hy
-                    ix = min(max(int(math.floor(fx)), 0), nx - 1)
-                    iy = min(max(int(math.floor(fy)), 0), ny - 1)
-                    xi = 2.0 * (fx - ix) - 1.0
-                    eta = 2.0 * (fy - iy) - 1.0
-                    tx[0], ty[0] = 1.0, 1.0
-                    tx[1], ty[1] = xi, eta
-                    for c in range(2, d1):
-                        tx[c] = 2.0 * xi * tx[c - 1] - tx[c - 2]
-                        ty[c] = 2.0 * eta * ty[c - 1] - ty[c - 2]
+    # 1. The Gauss points of all edges (weight, the site of each side or -1, tile, tile coordinates),
+    # counted first, then made.
+    n_q = 0
+    first = np.zeros(n_tiles + 1, np.intp)
+    for phase in range(2):
+        if phase == 1:
+            qx, qy, qw = np.empty(n_q), np.empty(n_q), np.empty(n_q)
+            qxi, qeta = np.empty(n_q), np.empty(n_q)
+            qs, qs2, qt = np.empty(n_q, np.intp), np.empty(n_q, np.intp), np.empty(n_q, np.intp)
+            n_q = 0
+        for r in range(ring_start.size):
+            k0, nr = ring_start[r], ring_len[r]
+            s = ring_site[r]
+            for k in range(k0, k0 + nr):
+                p = partner[k]
+                if p >= 0 and p < k:
+                    continue  # done with its partner
+                k1 = k + 1 if k + 1 < k0 + nr else k0
+                x0, y0 = verts[k, 0], verts[k, 1]
+                dx, dy = verts[k1, 0] - x0, verts[k1, 1] - y0
+                if dy == 0.0:
+                    continue  # edges parallel to x add nothing to a "F dy" integral
+                norm = math.hypot(dx / sig_x, dy / sig_y)
+                n_pieces = max(1, int(math.ceil(norm / PIECE_SIGMA)))
+                piece = norm / n_pieces * (1.0 - 1e-12)
+                rule = 0
+                while rule < n_rules and limits[rule] < piece:
+                    rule += 1
+                rule = min(rule, n_rules - 1)
+                if phase == 0:
+                    n_q += n_pieces * npts[rule]
+                    continue
+                s2 = site_of[p] if p >= 0 else -1
+                inv = 1.0 / n_pieces
+                for j in range(n_pieces):
+                    for q in range(npts[rule]):
+                        t = (j + taus[rule, q]) * inv
+                        x = x0 + t * dx
+                        y = y0 + t * dy
+                        fx = (x - ox) / hx
+                        fy = (y - oy) / hy
+                        ix = min(max(int(math.floor(fx)), 0), nx - 1)
+                        iy = min(max(int(math.floor(fy)), 0), ny - 1)
+                        qx[n_q], qy[n_q], qw[n_q] = x, y, wts[rule, q] * inv * dy
+                        qxi[n_q], qeta[n_q] = 2.0 * (fx - ix) - 1.0, 2.0 * (fy - iy) - 1.0
+                        qs[n_q], qs2[n_q], qt[n_q] = s, s2, iy * nx + ix
+                        first[iy * nx + ix + 1] += 1
+                        n_q += 1
+    # 2. By tile: the sum over the x index for all points of a tile is one matrix product (BLAS; at most
+    # _TABLE_BLOCK_MAX points, single-threaded at these sizes), a tile with few points goes point by
+    # point; then the y index per point, and the point into its sites' sums.
+    block = 1
+    for c in range(n_tiles):
+        block = max(block, first[c + 1])
+        first[c + 1] += first[c]
+    fill = first[:-1].copy()
+    by_tile = np.empty(n_q, np.intp)
+    for i in range(n_q):
+        by_tile[fill[qt[i]]] = i
+        fill[qt[i]] += 1
+    block = min(block, _TABLE_BLOCK_MAX)
+    tx = np.empty((block, d1))
+    ty = np.empty(d1)
+    acc1 = np.empty((1, m3))
+    for tl in range(n_tiles):
+        iy, ix = tl // nx, tl % nx
+        for i0 in range(first[tl], first[tl + 1], block):
+            n_p = min(block, first[tl + 1] - i0)
+            for q in range(n_p):
+                xi = qxi[by_tile[i0 + q]]
+                tx[q, 0], tx[q, 1] = 1.0, xi
+                for c in range(2, d1):
+                    tx[q, c] = 2.0 * xi * tx[q, c - 1] - tx[q, c - 2]
+            if n_p >= _TABLE_BLOCK_MIN:  # acc[q, (f, a)] = sum_b T_b(xi_q) c[b, (f, a)]
+                acc = np.dot(tx[:n_p], coefs[iy, ix])
+            else:
+                acc = acc1
+            for q in range(n_p):
+                aq = 0 if n_p < _TABLE_BLOCK_MIN else q
+                if n_p < _TABLE_BLOCK_MIN:
                     for c in range(m3):
-                        acc[c] = 0.0
-                    for b in range(d1):  # acc[f, a] = sum_b c[f, a, b] T_b(xi): contiguous in (f, a)
-                        tb = tx[b]
+                        acc[0, c] = 0.0
+                    for b in range(d1):
+                        tb = tx[q, b]
                         for c in range(m3):
-                            acc[c] += coefs[iy, ix, b, c] * tb
-                    g0 = 0.0
-                    g1 = 0.0
-                    g2 = 0.0
-                    for a in range(d1):
-                        g0 += ty[a] * acc[a]
-                        g1 += ty[a] * acc[d1 + a]
-                        g2 += ty[a] * acc[2 * d1 + a]
-                    for side in range(2):
-                        ss = s if side == 0 else s2
-                        if ss < 0:
-                            break
-                        ww = w if side == 0 else -w
-                        u = x - sites[ss, 0]
-                        v = y - sites[ss, 1]
-                        out[0, ss] += ww * g0
-                        out[1, ss] += ww * (g1 + u * g0)
-                        out[2, ss] += ww * v * g0
-                        out[3, ss] += ww * (g2 + 2.0 * u * g1 + (u * u + v * v) * g0)
+                            acc[0, c] += coefs[iy, ix, b, c] * tb
+                i = by_tile[i0 + q]
+                eta = qeta[i]
+                ty[0], ty[1] = 1.0, eta
+                for c in range(2, d1):
+                    ty[c] = 2.0 * eta * ty[c - 1] - ty[c - 2]
+                g0 = 0.0
+                g1 = 0.0
+                g2 = 0.0
+                for a in range(d1):
+                    g0 += ty[a] * acc[aq, a]
+                    g1 += ty[a] * acc[aq, d1 + a]
+                    g2 += ty[a] * acc[aq, 2 * d1 + a]
+                x, y, w = qx[i], qy[i], qw[i]
+                for side in range(2):
+                    ss = qs[i] if side == 0 else qs2[i]
+                    if ss < 0:
+                        break
+                    ww = w if side == 0 else -w
+                    u = x - sites[ss, 0]
+                    v = y - sites[ss, 1]
+                    out[0, ss] += ww * g0
+                    out[1, ss] += ww * (g1 + u * g0)
+                    out[2, ss] += ww * v * g0
+                    out[3, ss] += ww * (g2 + 2.0 * u * g1 + (u * u + v * v) * g0)
 
 
 _TAUS = np.zeros((len(_RULES), max(_RULE_POINTS)))

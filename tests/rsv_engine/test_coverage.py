@@ -749,3 +749,49 @@ def _cells_args(pts: np.ndarray, region: shapely.Polygon) -> tuple:
     centre, half_diag = 0.5 * (lo + hi), 0.5 * float(np.hypot(*(hi - lo)))
     tri = coverage._triangulate(pts, centre, half_diag)
     return pts, tri, reg, coverage.VERTEX_TOL_REL * half_diag
+
+
+def _table_pass_reference(cells, sites: np.ndarray, table) -> np.ndarray:  # noqa: ANN001 - private types
+    """The compiled tabulated pass in plain Python and numpy (`AntiderivativeTable.evaluate`), shape (4, n)."""
+    out = np.zeros((4, sites.shape[0]))
+    site_of = np.repeat(cells.ring_site, cells.ring_len)
+    for r in range(cells.ring_start.size):
+        k0, nr = int(cells.ring_start[r]), int(cells.ring_len[r])
+        for k in range(k0, k0 + nr):
+            p = int(cells.partner[k])
+            if 0 <= p < k:
+                continue
+            (x0, y0), (x1, y1) = cells.verts[k], cells.verts[k + 1 if k + 1 < k0 + nr else k0]
+            dx, dy = x1 - x0, y1 - y0
+            if dy == 0.0:
+                continue
+            norm = np.hypot(dx / table.sigma_min[0], dy / table.sigma_min[1])
+            pieces = max(1, int(np.ceil(norm / coverage.PIECE_SIGMA)))
+            tau, wq = coverage._RULES[int(coverage._rule_of(np.array([norm / pieces]))[0])]
+            t = ((np.arange(pieces)[:, None] + tau) / pieces).ravel()
+            w = np.tile(wq, pieces) / pieces * dy
+            x, y = x0 + t * dx, y0 + t * dy
+            g0, g1, g2 = table.evaluate(x, y)
+            for s, sign in ((site_of[k], 1.0), (site_of[p] if p >= 0 else -1, -1.0)):
+                if s < 0:
+                    continue
+                u, v = x - sites[s, 0], y - sites[s, 1]
+                ww = sign * w
+                out[:, s] += [ww @ g0, ww @ (g1 + u * g0), ww @ (v * g0), ww @ (g2 + 2 * u * g1 + (u * u + v * v) * g0)]
+    return out
+
+
+@pytest.mark.parametrize("n", [3, 40, 400])
+def test_tabulated_pass_matches_its_numpy_counterpart(n: int) -> None:
+    # 400 sites put many Gauss points in a tile (one matrix product per tile), 3 put few (point by point).
+    size = 1000.0
+    dens = _random_mixture(8, size, seed=n)
+    pts = np.random.default_rng(n).uniform(0, size, size=(n, 2))
+    square = shapely.box(0, 0, size, size)
+    reg = coverage._region(square)
+    table = coverage._table_for(dens, reg)
+    cells = coverage._voronoi_cells(*_cells_args(pts, square))
+    got = np.array(coverage._tabulated_moments(cells, pts, table))
+    ref = _table_pass_reference(cells, pts, table)
+    for a, b in zip(got, ref, strict=True):  # mass, first moments, second moment
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
