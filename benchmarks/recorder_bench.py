@@ -132,6 +132,10 @@ def main() -> None:
         f"  ratio: {r['ratio']:.3f} (quartiles {lo:.3f} .. {hi:.3f}; target < {TARGET_RATIO}: {ok}); "
         f"within a run {r['ratio_in_run']:.3f}"
     )
+    per_s = statistics.median(r["recorder_cpu_s"]) / r["duration_s"] * 1e3
+    extra = (statistics.median(r["cpu_s_on"]) - statistics.median(r["cpu_s_off"])) / r["duration_s"] * 1e3
+    print(f"  per simulated second: {per_s:.2f} ms of CPU in the recorder's hooks, {extra:.2f} ms added in all "
+          f"(the samples' plumbing and cache effects besides)")
     print(f"  log of one run: {r['log_bytes'] / 1e6:.2f} MB ({r['mb_per_sim_minute']:.3f} MB per simulated minute)")
     for z in sizes:
         ok = "OK" if z["mb_per_sim_minute"] <= z["target"] else "over target"
