@@ -138,6 +138,9 @@ class _LazyRings(Partition):
     def n(self) -> int:
         return self._n  # type: ignore[attr-defined,no-any-return]
 
+    def __reduce__(self) -> tuple[Any, ...]:  # pickled and copied as a plain Partition (no closure)
+        return Partition, (self.cells, self.centroids, self.targets, self.masses, self.costs, self.H, self.holes)
+
 
 # --- compiled kernels ---------------------------------------------------------------------------------------
 # The hot loops (cell assembly and clipping, polygon moments, the tabulated Gaussian pass) also exist as

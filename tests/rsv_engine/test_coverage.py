@@ -795,3 +795,15 @@ def test_tabulated_pass_matches_its_numpy_counterpart(n: int) -> None:
     ref = _table_pass_reference(cells, pts, table)
     for a, b in zip(got, ref, strict=True):  # mass, first moments, second moment
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
+
+
+def test_partition_pickles_and_copies_with_its_rings() -> None:
+    import copy
+    import pickle
+
+    p = partition(np.random.default_rng(13).uniform(0, 100, size=(12, 2)), WATER, MIXTURE)
+    for q in (pickle.loads(pickle.dumps(p)), copy.deepcopy(p), copy.copy(p)):
+        assert isinstance(q, Partition) and q.n == p.n and q.H == p.H
+        np.testing.assert_array_equal(q.targets, p.targets)
+        for a, b in zip(q.cells + q.holes, p.cells + p.holes, strict=True):
+            assert len(a) == len(b) and all(np.array_equal(r, s) for r, s in zip(a, b, strict=True))
