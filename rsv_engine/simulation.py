@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -381,15 +382,34 @@ class Simulation:
 
     # Most fleet samples one _advance takes inside the kernel (it then stops at the last one's step).
     MAX_SAMPLES_PER_CALL = 64
+    SAMPLE_HORIZON_STEPS = 512  # steps of the samplers' schedules asked for at a time (_plan_samples)
+    _sample_plan: tuple[int, tuple[SimObserver, ...], list[int], list[list[int]]] | None = None
 
     def _samplers(self) -> list[SimObserver]:
         return [ob for ob in self.observers if getattr(ob, "sample_steps", None) is not None]
 
     def _plan_samples(self, samplers: list[SimObserver], until: int) -> tuple[list[int], list[list[int]]]:
-        """The union of the samplers' steps in (step_index, until] (at most MAX_SAMPLES_PER_CALL), and each's."""
-        own = [list(ob.sample_steps(self, until)) for ob in samplers]  # type: ignore[attr-defined]
-        steps = own[0] if len(own) == 1 else sorted({int(s) for mine in own for s in mine})
-        return steps[: self.MAX_SAMPLES_PER_CALL], own
+        """The union of the samplers' steps in (step_index, until] (at most MAX_SAMPLES_PER_CALL), and each's.
+
+        Their schedules are asked for SAMPLE_HORIZON_STEPS ahead and kept: each is a pure function of its
+        observer's state, which only on_samples advances, along it (the numpy engine would otherwise ask at
+        every step)."""
+        key = tuple(samplers)
+        plan = self._sample_plan
+        if (plan is None or plan[0] < until or plan[1] != key
+                or (plan[2] and plan[2][0] <= self.step_index)):
+            horizon = max(until, self.step_index + self.SAMPLE_HORIZON_STEPS)
+            own = [list(ob.sample_steps(self, horizon)) for ob in samplers]  # type: ignore[attr-defined]
+            steps = own[0] if len(own) == 1 else sorted({int(s) for mine in own for s in mine})
+            plan = self._sample_plan = (horizon, key, steps, own)
+        steps = plan[2]
+        n = bisect.bisect_right(steps, until, hi=min(len(steps), self.MAX_SAMPLES_PER_CALL))
+        return steps[:n], plan[3]
+
+    def _drop_planned(self, n_done: int) -> None:
+        plan = self._sample_plan
+        if plan is not None:
+            self._sample_plan = (plan[0], plan[1], plan[2][n_done:], plan[3])
 
     def _deliver_samples(self, samplers: list[SimObserver], own: list[list[int]], steps: list[int],
                          cols: FloatArray) -> None:
@@ -531,6 +551,7 @@ class Simulation:
                 parts.append(self.fleet_columns(derived=False)[0][None])
             if parts:
                 cols = parts[0] if len(parts) == 1 else np.concatenate(parts)
+                self._drop_planned(cols.shape[0])
                 self._deliver_samples(samplers, own, plan[: cols.shape[0]], cols)
         for ob in self.observers:
             ob.on_step(self)
