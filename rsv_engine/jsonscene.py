@@ -186,21 +186,9 @@ def _voronoi_kernel(pieces, piece_off, stamp, flat, ring_len, s, b, d):  # pragm
                 if n_pts:
                     buf[pos] = 44
                     pos += 1
-                for ch in b'{"x":':
-                    buf[pos] = ch
-                    pos += 1
-                pos = jsonfmt._number(buf, pos, flat[v + j, 0], s, b, d)
+                pos = _point(buf, pos, flat[v + j, 0], flat[v + j, 1], s, b, d)
                 if pos < 0:
                     return buf, -1
-                for ch in b',"y":':
-                    buf[pos] = ch
-                    pos += 1
-                pos = jsonfmt._number(buf, pos, flat[v + j, 1], s, b, d)
-                if pos < 0:
-                    return buf, -1
-                for ch in b',"z":0.0}':
-                    buf[pos] = ch
-                    pos += 1
                 n_pts += 1
         v += m
     pos = jsonfmt._put(buf, pos, pieces, piece_off[2], piece_off[3])
@@ -320,6 +308,26 @@ def _coverage_kernel(head, cells_text, cell_off, flat, ring_len, cell_rings, cen
     return buf, pos + 2
 
 
+def _point(buf, pos, x, y, s, b, d):  # pragma: no cover - compiled
+    """{"x":<x>,"y":<y>,"z":0.0} at pos (x, y to d decimals): the end, or -1."""
+    for ch in b'{"x":':
+        buf[pos] = ch
+        pos += 1
+    pos = jsonfmt._number(buf, pos, x, s, b, d)
+    if pos < 0:
+        return -1
+    for ch in b',"y":':
+        buf[pos] = ch
+        pos += 1
+    pos = jsonfmt._number(buf, pos, y, s, b, d)
+    if pos < 0:
+        return -1
+    for ch in b',"z":0.0}':
+        buf[pos] = ch
+        pos += 1
+    return pos
+
+
 def _pair(buf, pos, x, y, s, b):  # pragma: no cover - compiled
     buf[pos] = 91
     pos = jsonfmt._number(buf, pos + 1, x, s, b, 3)
@@ -338,6 +346,7 @@ if jsonfmt.numba is not None:
     _integer = jsonfmt.numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False,
                                   inline="always")(_integer)
     _pair = _jit(_pair)
+    _point = _jit(_point)
     _vehicles_one = _jit(_vehicles_one)
     _vehicles: Any = _jit(_vehicles_kernel)
     _coverage: Any = _jit(_coverage_kernel)
