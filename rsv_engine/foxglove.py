@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Sequence
 from itertools import chain
@@ -61,6 +62,18 @@ def timestamp(t_s: float) -> dict[str, int]:
     """Simulation time as a Foxglove `time` ({"sec", "nsec"}); negative times clamp to 0."""
     ns = max(0, int(round(t_s * 1e9)))
     return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+
+
+def stamp_json(t_s: float) -> bytes:
+    """`timestamp(t_s)` as JSON text."""
+    st = timestamp(t_s)
+    return b'{"sec":%d,"nsec":%d}' % (st["sec"], st["nsec"])
+
+
+@functools.lru_cache(maxsize=64)
+def escaped_ids(ids: tuple[str, ...], encode: Callable[[Any], bytes]) -> tuple[bytes, ...]:
+    """Each id as the inside of its JSON string (what the templates put between quotes)."""
+    return tuple(encode(v)[1:-1] for v in ids)
 
 
 def log_message(t_s: float, level: int, message: str, *, name: str = "rsv") -> dict[str, Any]:
@@ -307,7 +320,6 @@ class SceneBuilder:
             0.65 * L, 0.18 * L, 0.35 * L, 0.40 * L)  # the arrow's sizes in vehicle_entities_json
         self._vehicle_program: Any = None  # jsonscene.VehicleProgram of this builder (made at first use)
         self._voronoi_template: list[bytes] | None = None  # voronoi_json's entity, split at its timestamp
-        self._ids_json: tuple[tuple[str, ...], list[bytes]] = ((), [])  # ids and their escaped JSON text
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> SceneBuilder:
@@ -460,14 +472,17 @@ class SceneBuilder:
         """`vehicle_entities` as JSON (comma-separated entities), filled into a template instead of building and
         encoding the dicts (the larger part of the recorder's time). Same JSON values; %r writes a float's
         shortest repr, valid JSON for the finite values checked here (else the dict path)."""
+        codes = [_MODE_CODE.get(m, -1) for m in modes]
+        if min(codes, default=0) >= 0:  # (else a mode outside Mode: the template loop)
+            compiled = self.vehicles_json_batch([stamp_json], encode, ids=ids, modes=[codes], x=[x], y=[y],
+                                                psi_b=[psi_b], energy_mv=[energy_mv], h_en_mv=[h_en_mv])
+            if compiled is not None and compiled[0] is not None:
+                return compiled[0]
         numbers = self._vehicle_numbers(x, y, psi_b, energy_mv)
         if not (np.isfinite(numbers).all() and np.isfinite(np.asarray(h_en_mv, dtype=float)).all()):
             return encode(self.vehicle_entities(stamp, ids=ids, modes=modes, x=x, y=y, psi_b=psi_b,
                                                 energy_mv=energy_mv, h_en_mv=h_en_mv))[1:-1]
-        esc = self._escaped_ids(ids, encode)
-        compiled = self._vehicles_compiled(stamp_json, esc, modes, numbers, energy_mv, h_en_mv)
-        if compiled is not None:
-            return compiled
+        esc = escaped_ids(tuple(ids), encode)
         rows = numbers.tolist()
         parts = []
         for vid, mode, e, h_en, (px, py, ax, ay, qz, qw, bx, by, bz, bh, lz) in zip(
@@ -527,57 +542,33 @@ class SceneBuilder:
         head, tail = self._voronoi_parts(encode)
         return jsonscene.voronoi_json((head, tail), stamp_json, rings, self.decimals)
 
-    def _vehicles_compiled(self, stamp_json: bytes, esc: list[bytes], modes: Sequence[str], numbers: np.ndarray,
-                           energy_mv: Sequence[float], h_en_mv: Sequence[float]) -> bytes | None:
-        """vehicle_entities_json's text from jsonscene's kernel (the same bytes), or None (no numba, a mode
-        outside Mode, a value the kernel declines): the template loop then."""
-        try:
-            codes = np.array([[_MODE_CODE[m] for m in modes]], dtype=np.int64)
-        except KeyError:
-            return None
-        values = np.empty((1, numbers.shape[0], 13))
-        values[0, :, :11] = numbers
-        values[0, :, 11] = energy_mv
-        values[0, :, 12] = h_en_mv
-        out = self._vehicles_kernel([stamp_json], esc, codes, values)
-        return None if out is None else out[0]
-
-    def _vehicles_kernel(self, stamps_json: Sequence[bytes], esc: Sequence[bytes], codes: np.ndarray,
-                         values: np.ndarray) -> list[bytes | None] | None:
+    def vehicles_json_batch(self, stamps_json: Sequence[bytes], encode: Callable[[Any], bytes], *,
+                            ids: Sequence[str], modes: Any, x: Any, y: Any, psi_b: Any, energy_mv: Any,
+                            h_en_mv: Any) -> list[bytes | None] | None:
+        """vehicle_entities_json of K scene messages at once (their stamps as JSON (K,); mode codes and the
+        values (K, N)): the numbers computed in one pass, the JSON by one jsonscene kernel call (the same
+        bytes). None, or None for a message, where the kernel is not loaded or declines (non-finite values, a
+        mode code outside Mode): vehicle_entities_json's template then."""
         from rsv_engine import jsonscene
 
         if not jsonscene.available():
             return None
-        prog = self._vehicle_program
-        if prog is None:
-            prog = self._vehicle_program = jsonscene.VehicleProgram(self, _MODE_NAMES)
-        h = values[..., 12]
-        levels = np.where(h <= self.trigger_mv, 2, np.where(h <= AMBER_MARGIN_MV, 1, 0))
-        return jsonscene.vehicles_json(prog, stamps_json, esc, codes, levels, values)
-
-    def vehicles_json_batch(self, t_s: Sequence[float], encode: Callable[[Any], bytes], *, ids: Sequence[str],
-                            modes: np.ndarray, x: np.ndarray, y: np.ndarray, psi_b: np.ndarray,
-                            energy_mv: np.ndarray, h_en_mv: np.ndarray) -> list[bytes | None] | None:
-        """vehicle_entities_json of K scene messages at once (times (K,); mode codes and the values (K, N)):
-        their numbers computed in one pass, the JSON by one kernel call. None (or None for a message) where
-        the compiled writer is missing or declines (non-finite values): vehicle_entities_json then."""
-        k, n = np.shape(x)
-        numbers = self._vehicle_numbers(np.ravel(x), np.ravel(y), np.ravel(psi_b), np.ravel(energy_mv))
+        xa = np.asarray(x, dtype=float)
+        k, n = xa.shape
+        numbers = self._vehicle_numbers(xa.ravel(), np.ravel(y), np.ravel(psi_b), np.ravel(energy_mv))
         values = np.empty((k, n, 13))
         values[:, :, :11] = numbers.reshape(k, n, 11)
         values[:, :, 11] = energy_mv
         values[:, :, 12] = h_en_mv
         if not np.isfinite(values).all():
             return None
-        stamps = [b'{"sec":%d,"nsec":%d}' % (st["sec"], st["nsec"]) for st in map(timestamp, t_s)]
-        return self._vehicles_kernel(stamps, self._escaped_ids(ids, encode), np.asarray(modes, dtype=np.int64),
-                                     values)
-
-    def _escaped_ids(self, ids: Sequence[str], encode: Callable[[Any], bytes]) -> list[bytes]:
-        key = tuple(ids)
-        if self._ids_json[0] != key:
-            self._ids_json = (key, [encode(v)[1:-1] for v in key])
-        return self._ids_json[1]
+        prog = self._vehicle_program
+        if prog is None:
+            prog = self._vehicle_program = jsonscene.VehicleProgram(self, _MODE_NAMES)
+        h = values[..., 12]
+        levels = np.where(h <= self.trigger_mv, 2, np.where(h <= AMBER_MARGIN_MV, 1, 0))
+        return jsonscene.vehicles_json(prog, stamps_json, escaped_ids(tuple(ids), encode),
+                                       np.asarray(modes, dtype=np.int64), levels, values)
 
     def _battery_level(self, h_en_mv: float) -> int:
         return 2 if h_en_mv <= self.trigger_mv else 1 if h_en_mv <= AMBER_MARGIN_MV else 0
@@ -599,7 +590,7 @@ class SceneBuilder:
         `with_static`: they have lifetime 0, so Foxglove keeps them until they are replaced. `deleted` are
         ids of entities sent before that no longer exist (deleted by id)."""
         stamp = timestamp(t_s)
-        ts = b'{"sec":%d,"nsec":%d}' % (stamp["sec"], stamp["nsec"])
+        ts = stamp_json(t_s)
         parts = []
         if with_static:
             static = self._static_bytes.get(encode)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import bisect
 import json
 import math
 import os
@@ -103,7 +102,6 @@ if getattr(mcap.writer, "zstandard", None) is not None and not isinstance(mcap.w
     mcap.writer.zstandard = _ZstdAtLevel(mcap.writer.zstandard)  # type: ignore[attr-defined]
 
 
-_PLAN_STEPS = 1024  # steps of sampling schedule planned at a time (sample_steps)
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel, sequence, log, publish
 _OP_MESSAGE = 0x05
 _WRITER_STATE = ("_Writer__statistics", "_Writer__chunk_size", "_Writer__finalize_chunk")
@@ -275,6 +273,11 @@ def _due_steps(step0: int, dt: float, k: int, rate_hz: float, until: int) -> lis
         s += 1
 
 
+def _five_digits(values: Any) -> list[float]:
+    """Masses and costs as /coverage logs them: 5 significant digits."""
+    return [float(f"{v:.5g}") for v in np.asarray(values, dtype=float).tolist()]
+
+
 class McapRecorder(SimObserverBase):
     """Writes a simulation to `path` as MCAP (json messages, jsonschema schemas, zstd chunks).
 
@@ -325,15 +328,11 @@ class McapRecorder(SimObserverBase):
         self._static_due = True
         self._next_fleet = 0  # index k of the next /fleet sample, due at k / fleet_rate_hz
         self._next_scene = 0
-        self._plan: list[int] | None = None  # the sample steps ahead (sample_steps), the next one's index, the end
-        self._plan_pos = 0
-        self._plan_end = -1
         self._last_fleet_ns = -1
         self._next_flush = 0.0
         self._dirty = False
         self._pending: deque[Any] = deque()  # snapshots not encoded yet (see _drain)
         self._rings_cache: tuple[Any, Any] | None = None
-        self._escaped_cache: tuple[tuple[str, ...], tuple[bytes, ...]] | None = None
         self._lock = threading.Lock()  # the writer is shared with the idle flusher thread
         self._stop = threading.Event()
         self._flusher: threading.Thread | None = None
@@ -346,27 +345,20 @@ class McapRecorder(SimObserverBase):
 
     def sample_steps(self, sim: Simulation, until: int) -> list[int]:
         """The steps in (sim.step_index, until] with a /fleet or a /scene sample due (Simulation's sampling
-        protocol: the compiled kernel records the fleet there without stopping). Planned _PLAN_STEPS ahead:
-        the schedule depends only on the sampling state, which on_samples advances along it."""
+        protocol: the compiled kernel records the fleet there without stopping; Simulation keeps the schedule
+        for its SAMPLE_HORIZON_STEPS)."""
         if self._writer is None:
             return []
-        plan, pos = self._plan, self._plan_pos
-        if plan is None or self._plan_end < until or (pos < len(plan) and plan[pos] <= sim.step_index):
-            self._plan_end = max(until, sim.step_index + _PLAN_STEPS)
-            fleet = _due_steps(sim.step_index, sim.dt_s, self._next_fleet, self.fleet_rate_hz, self._plan_end)
-            scene = _due_steps(sim.step_index, sim.dt_s, self._next_scene, self.scene_rate_hz, self._plan_end)
-            # the defaults: every scene sample is also a fleet sample
-            plan = self._plan = fleet if set(scene) <= set(fleet) else sorted(set(fleet) | set(scene))
-            pos = self._plan_pos = 0
-        return plan[pos:bisect.bisect_right(plan, until, lo=pos)]
+        fleet = _due_steps(sim.step_index, sim.dt_s, self._next_fleet, self.fleet_rate_hz, until)
+        scene = _due_steps(sim.step_index, sim.dt_s, self._next_scene, self.scene_rate_hz, until)
+        # the defaults: every scene sample is also a fleet sample
+        return fleet if set(scene) <= set(fleet) else sorted(set(fleet) | set(scene))
 
     def on_samples(self, sim: Simulation, steps: list[int], cols: Any, modes: Any) -> None:
         """Queue the samples of `steps` (cols (K, 24, N) as fleet_columns(derived=False), modes (N,))."""
         if self._writer is None:
             return
         dt, fr, sr = sim.dt_s, self.fleet_rate_hz, self.scene_rate_hz
-        if self._plan is not None:
-            self._plan_pos = bisect.bisect_right(self._plan, steps[-1], lo=self._plan_pos)
         for k, s in enumerate(steps):
             t = s * dt  # sim.t_s at that step
             if t * fr >= self._next_fleet - 1e-6:
@@ -594,8 +586,9 @@ class McapRecorder(SimObserverBase):
             return [None] * len(scenes)
         cols = np.stack([it[2] for it in scenes])  # (K, 24, N)
         modes = np.stack([it[3] for it in scenes])
-        texts = builder.vehicles_json_batch([it[1] for it in scenes], encode_json, ids=self._ids, modes=modes,
-                                            x=cols[:, 0], y=cols[:, 1], psi_b=cols[:, 2], energy_mv=cols[:, 9],
+        stamps = [foxglove.stamp_json(it[1]) for it in scenes]
+        texts = builder.vehicles_json_batch(stamps, encode_json, ids=self._ids, modes=modes, x=cols[:, 0],
+                                            y=cols[:, 1], psi_b=cols[:, 2], energy_mv=cols[:, 9],
                                             h_en_mv=cols[:, 10])
         return [None] * len(scenes) if texts is None else texts
 
@@ -612,8 +605,7 @@ class McapRecorder(SimObserverBase):
         flat, lengths = self._rounded_rings(partition)
         centroids = np.round(np.asarray(partition.centroids, dtype=float), 3).tolist()
         targets = np.round(np.asarray(partition.targets, dtype=float), 3).tolist()
-        masses = [float(f"{m:.5g}") for m in np.asarray(partition.masses, dtype=float).tolist()]
-        costs = [float(f"{c:.5g}") for c in np.asarray(partition.costs, dtype=float).tolist()]
+        masses, costs = _five_digits(partition.masses), _five_digits(partition.costs)
         cells, k0 = [], 0
         for k in range(n_sites):
             cell_rings = []
@@ -631,18 +623,12 @@ class McapRecorder(SimObserverBase):
         cells = partition.cells
         rings = [np.asarray(ring, dtype=float) for cell in cells for ring in cell]
         counts = np.array([len(cell) for cell in cells], dtype=np.int64)
-        masses = encode_json([float(f"{m:.5g}") for m in np.asarray(partition.masses, dtype=float).tolist()])
-        costs = encode_json([float(f"{c:.5g}") for c in np.asarray(partition.costs, dtype=float).tolist()])
+        masses, costs = encode_json(_five_digits(partition.masses)), encode_json(_five_digits(partition.costs))
         head = b'{"t_s":' + encode_json(t) + b',"H":' + encode_json(float(partition.H)) + b',"cells":['
-        return jsonscene.coverage_json(head, self._escaped(ids), rings, counts, self._draw_decimals,
+        return jsonscene.coverage_json(head, foxglove.escaped_ids(ids, encode_json), rings, counts,
+                                       self._draw_decimals,
                                        np.asarray(partition.centroids, dtype=float),
                                        np.asarray(partition.targets, dtype=float), masses, costs)
-
-    def _escaped(self, ids: tuple[str, ...]) -> tuple[bytes, ...]:
-        cached = self._escaped_cache
-        if cached is None or cached[0] != ids:
-            cached = self._escaped_cache = (ids, tuple(encode_json(i)[1:-1] for i in ids))
-        return cached[1]
 
     def _rounded_rings(self, partition: Any) -> tuple[list[list[float]], list[list[int]]]:
         """foxglove.rounded_rings of a partition, once for its /coverage and its scene."""
