@@ -546,12 +546,7 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             if s_idx % cvt_every == 0 or s_idx % monitor_every == 0:
                 # a CVT update / the 10 Hz monitors, no mode change nor alert: Python's short discrete part
                 # (Simulation._cvt_phase) with this step's E', h_en, h and grad eps
-                for i in range(n):
-                    hold[0, i] = e_dot[i]
-                    hold[1, i] = h_en[i]
-                    hold[2, i] = h[i]
-                    hold_n[i, 0] = n0[i]
-                    hold_n[i, 1] = n1[i]
+                _hold_barrier(hold, hold_n, e_dot, h_en, h, n0, n1)
                 return k, NEED_CVT
             now_covered = False
             if all_active:
@@ -637,12 +632,8 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                 cand[i] = c_i
                 flagged = flagged or c_i
             if flagged:
+                _hold_barrier(hold, hold_n, e_dot, h_en, h, n0, n1)
                 for i in range(n):
-                    hold[0, i] = e_dot[i]
-                    hold[1, i] = h_en[i]
-                    hold[2, i] = h[i]
-                    hold_n[i, 0] = n0[i]
-                    hold_n[i, 1] = n1[i]
                     hold[4, i] = beta[i]
                     hold[5, i] = psi[i]
                     hold[6, i] = U_now[i]
@@ -782,6 +773,18 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             _fleet_sample(z, out, smp_rows, target_now, smp_buf[j])
             smp_n[0] = j + 1
     return k_max, DONE
+
+
+@_njit
+def _hold_barrier(hold: FloatArray, hold_n: FloatArray, e_dot: FloatArray, h_en: FloatArray, h: FloatArray,
+                  n0: FloatArray, n1: FloatArray) -> None:
+    """The step's E', h_en, h (hold[0:3]) and grad eps (hold_n (N, 2)) for Python (NEED_CVT, NEED_QP)."""
+    for i in range(e_dot.shape[0]):
+        hold[0, i] = e_dot[i]
+        hold[1, i] = h_en[i]
+        hold[2, i] = h[i]
+        hold_n[i, 0] = n0[i]
+        hold_n[i, 1] = n1[i]
 
 
 @_njit
