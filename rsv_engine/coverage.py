@@ -167,6 +167,10 @@ def _compiled(fn: Any) -> Any:
                 except ImportError:  # pragma: no cover - a dependency; without it: the numpy code
                     k = False
                 else:
+                    for name in _KERNEL_HELPERS:
+                        if not isinstance(globals()[name], numba.core.registry.CPUDispatcher):
+                            globals()[name] = numba.njit(cache=True, nogil=True, error_model="numpy",
+                                                         boundscheck=False, inline="always")(globals()[name])
                     k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
                     try:  # compile now, on a tiny input of the real argument types
                         k(*_KERNEL_EXAMPLES[fn.__name__]())
@@ -329,6 +333,47 @@ _CCW_ERR = (3.0 + 16.0 * _EPS) * _EPS
 _ICC_ERR = (10.0 + 96.0 * _EPS) * _EPS
 
 
+def _incircle(pts: FloatArray, px: float, py: float, a: int, b: int, d: int) -> tuple[float, float]:
+    """Shewchuk's in-circle determinant of (p, a, b) and d with its error bound: d is certainly inside the
+    circle through p, a, b (CCW) if det > err, certainly outside if det < -err."""
+    adx, ady = px - pts[d, 0], py - pts[d, 1]
+    bdx, bdy = pts[a, 0] - pts[d, 0], pts[a, 1] - pts[d, 1]
+    cdx, cdy = pts[b, 0] - pts[d, 0], pts[b, 1] - pts[d, 1]
+    bdxcdy, cdxbdy = bdx * cdy, cdx * bdy
+    cdxady, adxcdy = cdx * ady, adx * cdy
+    adxbdy, bdxady = adx * bdy, bdx * ady
+    alift = adx * adx + ady * ady
+    blift = bdx * bdx + bdy * bdy
+    clift = cdx * cdx + cdy * cdy
+    det = alift * (bdxcdy - cdxbdy) + blift * (cdxady - adxcdy) + clift * (adxbdy - bdxady)
+    perm = ((abs(bdxcdy) + abs(cdxbdy)) * alift + (abs(cdxady) + abs(adxcdy)) * blift
+            + (abs(adxbdy) + abs(bdxady)) * clift)
+    return det, _ICC_ERR * perm
+
+
+def _flip(tri: IntArray, nbr: IntArray, t: int, u: int, k: int, j: int, p: int, a: int, b: int, d: int) -> None:
+    """Flip side a-b (opposite p = corner k of t; d = corner j of its neighbour u) to p-d: t = (p, a, d),
+    u = (p, d, b), with the neighbours' links."""
+    ta, tb = nbr[t, (k + 1) % 3], nbr[t, (k + 2) % 3]
+    ub, ua = nbr[u, (j + 1) % 3], nbr[u, (j + 2) % 3]
+    tri[t, 0], tri[t, 1], tri[t, 2] = p, a, d
+    nbr[t, 0], nbr[t, 1], nbr[t, 2] = ub, u, tb
+    tri[u, 0], tri[u, 1], tri[u, 2] = p, d, b
+    nbr[u, 0], nbr[u, 1], nbr[u, 2] = ua, ta, t
+    if ub >= 0:
+        for q in range(3):
+            if nbr[ub, q] == u:
+                nbr[ub, q] = t
+    if ta >= 0:
+        for q in range(3):
+            if nbr[ta, q] == t:
+                nbr[ta, q] = u
+
+
+# Plain functions the kernels call: compiled (inlined) with the first kernel (_compiled).
+_KERNEL_HELPERS = ("_incircle", "_flip")
+
+
 def _delaunay_py(
     pts: FloatArray, prev_simp: IntArray, prev_nbr: IntArray
 ) -> tuple[IntArray, IntArray, FloatArray, FloatArray, bool]:  # pragma: no cover - runs compiled
@@ -378,19 +423,7 @@ def _delaunay_py(
                     continue
                 j = 0 if nbr[u, 0] == t else (1 if nbr[u, 1] == t else 2)
                 p, a, b, d = tri[t, k], tri[t, (k + 1) % 3], tri[t, (k + 2) % 3], tri[u, j]
-                adx, ady = pts[p, 0] - pts[d, 0], pts[p, 1] - pts[d, 1]
-                bdx, bdy = pts[a, 0] - pts[d, 0], pts[a, 1] - pts[d, 1]
-                cdx, cdy = pts[b, 0] - pts[d, 0], pts[b, 1] - pts[d, 1]
-                bdxcdy, cdxbdy = bdx * cdy, cdx * bdy
-                cdxady, adxcdy = cdx * ady, adx * cdy
-                adxbdy, bdxady = adx * bdy, bdx * ady
-                alift = adx * adx + ady * ady
-                blift = bdx * bdx + bdy * bdy
-                clift = cdx * cdx + cdy * cdy
-                det = alift * (bdxcdy - cdxbdy) + blift * (cdxady - adxcdy) + clift * (adxbdy - bdxady)
-                perm = ((abs(bdxcdy) + abs(cdxbdy)) * alift + (abs(cdxady) + abs(adxcdy)) * blift
-                        + (abs(adxbdy) + abs(bdxady)) * clift)
-                err = _ICC_ERR * perm
+                det, err = _incircle(pts, pts[p, 0], pts[p, 1], a, b, d)
                 if det < -err:
                     continue  # locally Delaunay
                 flips += 1
@@ -398,20 +431,7 @@ def _delaunay_py(
                     repaired = False
                     break
                 # Flip a-b to p-d: t = (p, a, d), u = (p, d, b) (the quad is convex: d is in p's circle).
-                ta, tb = nbr[t, (k + 1) % 3], nbr[t, (k + 2) % 3]
-                ub, ua = nbr[u, (j + 1) % 3], nbr[u, (j + 2) % 3]
-                tri[t, 0], tri[t, 1], tri[t, 2] = p, a, d
-                nbr[t, 0], nbr[t, 1], nbr[t, 2] = ub, u, tb
-                tri[u, 0], tri[u, 1], tri[u, 2] = p, d, b
-                nbr[u, 0], nbr[u, 1], nbr[u, 2] = ua, ta, t
-                if ub >= 0:
-                    for q in range(3):
-                        if nbr[ub, q] == u:
-                            nbr[ub, q] = t
-                if ta >= 0:
-                    for q in range(3):
-                        if nbr[ta, q] == t:
-                            nbr[ta, q] = u
+                _flip(tri, nbr, t, u, k, j, p, a, b, d)
                 stack[sp], stack[sp + 1], stack[sp + 2], stack[sp + 3] = 3 * t, 3 * t + 2, 3 * u, 3 * u + 1
                 sp += 4
     if not repaired:
@@ -498,38 +518,13 @@ def _delaunay_py(
                     continue
                 j = 0 if nbr[u, 0] == t else (1 if nbr[u, 1] == t else 2)
                 a, b, d = tri[t, (k + 1) % 3], tri[t, (k + 2) % 3], tri[u, j]
-                adx, ady = px - pts[d, 0], py - pts[d, 1]
-                bdx, bdy = pts[a, 0] - pts[d, 0], pts[a, 1] - pts[d, 1]
-                cdx, cdy = pts[b, 0] - pts[d, 0], pts[b, 1] - pts[d, 1]
-                bdxcdy, cdxbdy = bdx * cdy, cdx * bdy
-                cdxady, adxcdy = cdx * ady, adx * cdy
-                adxbdy, bdxady = adx * bdy, bdx * ady
-                alift = adx * adx + ady * ady
-                blift = bdx * bdx + bdy * bdy
-                clift = cdx * cdx + cdy * cdy
-                det = alift * (bdxcdy - cdxbdy) + blift * (cdxady - adxcdy) + clift * (adxbdy - bdxady)
-                perm = ((abs(bdxcdy) + abs(cdxbdy)) * alift + (abs(cdxady) + abs(adxcdy)) * blift
-                        + (abs(adxbdy) + abs(bdxady)) * clift)
-                err = _ICC_ERR * perm
+                det, err = _incircle(pts, px, py, a, b, d)
                 if det < -err:
                     continue  # d outside the circle through p, a, b: the side is Delaunay
                 if det <= err or sp + 2 > stack.size:
                     return fail
                 # Flip a-b to p-d: t = (p, a, d), u = (p, d, b).
-                ta, tb = nbr[t, (k + 1) % 3], nbr[t, (k + 2) % 3]
-                ub, ua = nbr[u, (j + 1) % 3], nbr[u, (j + 2) % 3]
-                tri[t, 0], tri[t, 1], tri[t, 2] = p, a, d
-                nbr[t, 0], nbr[t, 1], nbr[t, 2] = ub, u, tb
-                tri[u, 0], tri[u, 1], tri[u, 2] = p, d, b
-                nbr[u, 0], nbr[u, 1], nbr[u, 2] = ua, ta, t
-                if ub >= 0:
-                    for q in range(3):
-                        if nbr[ub, q] == u:
-                            nbr[ub, q] = t
-                if ta >= 0:
-                    for q in range(3):
-                        if nbr[ta, q] == t:
-                            nbr[ta, q] = u
+                _flip(tri, nbr, t, u, k, j, p, a, b, d)
                 stack[sp], stack[sp + 1] = t, u
                 sp += 2
     side2 = np.empty((nt, 3))
