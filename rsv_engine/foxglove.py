@@ -173,6 +173,7 @@ def _line(
 
 _EMPTY: tuple[()] = ()  # shared by every unused primitive list (encodes as [])
 _STAMP_PLACEHOLDER = "@@rsv-stamp@@"  # stands for the timestamp in the cached encoding of the static entities
+_MARK_X, _MARK_Y = 918273.645, 546372.819  # stand for a centroid's coordinates in marks_json's sphere template
 _STATION_COLOR = {"r": 0.2, "g": 0.9, "b": 0.4, "a": 0.45}
 _EDGE_COLOR = {"r": 0.9, "g": 0.9, "b": 0.9, "a": 0.8}
 _REGION_COLOR = {"r": 0.8, "g": 0.8, "b": 0.8, "a": 1.0}
@@ -320,6 +321,7 @@ class SceneBuilder:
             0.65 * L, 0.18 * L, 0.35 * L, 0.40 * L)  # the arrow's sizes in vehicle_entities_json
         self._vehicle_program: Any = None  # jsonscene.VehicleProgram of this builder (made at first use)
         self._voronoi_template: list[bytes] | None = None  # voronoi_json's entity, split at its timestamp
+        self._marks_template: tuple[bytes, ...] | None = None  # marks_json's pieces
 
     @classmethod
     def from_scenario(cls, scenario: Scenario) -> SceneBuilder:
@@ -531,6 +533,35 @@ class SceneBuilder:
             template = self._voronoi_template = ent.split(b'"' + _STAMP_PLACEHOLDER.encode() + b'"')
         return template
 
+    def marks_json(self, t_s: float, stamp_json: bytes, encode: Callable[[Any], bytes], centroids: Any,
+                   H: float | None) -> bytes:
+        """cell_entities' `centroids` and `status` entities (no paths, no cells) as JSON, the same bytes, through
+        templates made from the dict form: the per-message part is the stamp, the numbers and the text."""
+        tpl = self._marks_template
+        if tpl is None:
+            stamp = b'"' + _STAMP_PLACEHOLDER.encode() + b'"'
+            sx, sy = self._status_xy
+            sphere = encode({"pose": {"position": {"x": _MARK_X, "y": _MARK_Y, "z": 0.0}, "orientation": _IDENTITY},
+                             "size": self._sphere, "color": _WHITE})
+            s0, rest = sphere.split(encode(_MARK_X))
+            s1, s2 = rest.split(encode(_MARK_Y))
+            c0, rest = encode(_entity(_STAMP_PLACEHOLDER, "centroids")).split(stamp)  # type: ignore[arg-type]
+            c1, c2 = rest.split(b'"spheres":[]')
+            status = encode(_entity(_STAMP_PLACEHOLDER, "status",  # type: ignore[arg-type]
+                                    texts=[_text(sx, sy, 0.0, _STAMP_PLACEHOLDER)]))
+            t0, t1, t2 = status.split(stamp)
+            tpl = self._marks_template = (s0, s1, s2, c0, c1 + b'"spheres":[', b"]" + c2, t0, t1, t2)
+        s0, s1, s2, c0, c1, c2, t0, t1, t2 = tpl
+        parts = []
+        if centroids is not None and len(centroids):
+            nums = encode(np.round(np.asarray(centroids, dtype=float), self.decimals).ravel().tolist())[1:-1]
+            xy = nums.split(b",")
+            parts.append(c0 + stamp_json + c1
+                         + b",".join(s0 + x + s1 + y + s2 for x, y in zip(xy[0::2], xy[1::2], strict=True)) + c2)
+        if H is not None:
+            parts.append(t0 + stamp_json + t1 + encode(f"t = {t_s:.1f} s   H = {H:.4g}") + t2)
+        return b",".join(parts)
+
     def _voronoi_compiled(self, stamp_json: bytes, encode: Callable[[Any], bytes],
                           cells: Sequence[Sequence[Any]]) -> bytes | None:
         """voronoi_json's entity from jsonscene's kernel and the raw rings (the same bytes), or None."""
@@ -612,7 +643,10 @@ class SceneBuilder:
                                                       rounded_rings(raw, self.decimals)))
             parts.append(vor)
             dynamic.pop("cells", None)
-        dyn = encode(self.cell_entities(t_s, stamp, **dynamic))[1:-1]
+        if dynamic.keys() <= {"centroids", "H"}:
+            dyn = self.marks_json(t_s, ts, encode, dynamic.get("centroids"), dynamic.get("H"))
+        else:
+            dyn = encode(self.cell_entities(t_s, stamp, **dynamic))[1:-1]
         if dyn:
             parts.append(dyn)
         if vehicles_text is not None:

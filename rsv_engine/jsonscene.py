@@ -228,84 +228,98 @@ def _integer(buf, pos, v):  # pragma: no cover - compiled
     return pos + n_digits
 
 
-def _coverage_kernel(head, cells_text, cell_off, flat, ring_len, cell_rings, cent, targ, masses, costs, draw_dec,
-                     draw_scale, draw_bound, c_scale, c_bound):  # pragma: no cover - compiled
-    """The /coverage message after its head ({"t_s":..,"H":..,"cells":[): (buffer, length), -1 declines.
+def _coverage_kernel(heads, head_off, cells_text, cell_off, flat, ring_len, cell_rings, cent, targ, masses, costs,
+                     draw_dec, draw_scale, draw_bound, c_scale, c_bound):  # pragma: no cover - compiled
+    """K /coverage messages of N cells each: (buffer, offsets (K + 1,) of the messages in it); offsets[0] = -1
+    declines (a number out of the writer's range).
 
-    cells_text holds per cell the pieces {"id":<id>,"rings":[ , ],"centroid": and the tail, cell_off their
-    offsets (4 per cell + 1); masses / costs are msgspec's "[m0,m1,..]" texts (their numbers are copied)."""
-    n = cent.shape[0]
-    n_vert = flat.shape[0]
-    buf = np.empty(len(head) + len(cells_text) + n_vert * (2 * _MAX_TEXT + 3) + n * (8 * _MAX_TEXT + 64)
-                   + len(masses) + len(costs) + len(ring_len) * 4 + 16, dtype=np.uint8)
-    pos = jsonfmt._put(buf, 0, head, 0, len(head))
+    heads holds each message's {"t_s":..,"H":..,"cells":[ (head_off: K + 1 offsets); cells_text per cell the
+    pieces {"id":<id>,"rings":[ , ],"centroid": and the tail, cell_off their offsets (4 per cell + 1); flat
+    (V, 2) the vertices of every ring in message then cell order, ring_len (R,) per ring, cell_rings (K * N,)
+    rings per cell; cent, targ (K, N, 2); masses / costs msgspec's "[m0,m1,..]" texts of all K * N values in
+    order (their numbers are copied)."""
+    n_msg, n = cent.shape[0], cent.shape[1]
+    offsets = np.empty(n_msg + 1, dtype=np.int64)
+    buf = np.empty(len(heads) + n_msg * (len(cells_text) + n * (8 * _MAX_TEXT + 64) + 2)
+                   + flat.shape[0] * (2 * _MAX_TEXT + 3) + len(masses) + len(costs) + len(ring_len) * 4 + 16,
+                   dtype=np.uint8)
+    pos = 0
     v = 0
     r = 0
     m0 = 1
     c0 = 1
-    for k in range(n):
-        if k:
-            buf[pos] = 44
-            pos += 1
-        pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k], cell_off[4 * k + 1])  # {"id":..,"rings":[
-        for rr in range(cell_rings[k]):
-            if rr:
+    for i in range(n_msg):
+        offsets[i] = pos
+        pos = jsonfmt._put(buf, pos, heads, head_off[i], head_off[i + 1])
+        for k in range(n):
+            if k:
                 buf[pos] = 44
                 pos += 1
-            buf[pos] = 91  # [
-            pos += 1
-            for j in range(ring_len[r]):
-                if j:
+            pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k], cell_off[4 * k + 1])  # {"id":..,"rings":[
+            for rr in range(cell_rings[i * n + k]):
+                if rr:
                     buf[pos] = 44
                     pos += 1
-                buf[pos] = 91
+                buf[pos] = 91  # [
                 pos += 1
-                pos = jsonfmt._number(buf, pos, flat[v, 0], draw_scale, draw_bound, draw_dec)
-                if pos < 0:
-                    return buf, -1
-                buf[pos] = 44
-                pos += 1
-                pos = jsonfmt._number(buf, pos, flat[v, 1], draw_scale, draw_bound, draw_dec)
-                if pos < 0:
-                    return buf, -1
+                for j in range(ring_len[r]):
+                    if j:
+                        buf[pos] = 44
+                        pos += 1
+                    buf[pos] = 91
+                    pos += 1
+                    pos = jsonfmt._number(buf, pos, flat[v, 0], draw_scale, draw_bound, draw_dec)
+                    if pos < 0:
+                        offsets[0] = -1
+                        return buf, offsets
+                    buf[pos] = 44
+                    pos += 1
+                    pos = jsonfmt._number(buf, pos, flat[v, 1], draw_scale, draw_bound, draw_dec)
+                    if pos < 0:
+                        offsets[0] = -1
+                        return buf, offsets
+                    buf[pos] = 93
+                    pos += 1
+                    v += 1
                 buf[pos] = 93
                 pos += 1
-                v += 1
-            buf[pos] = 93
-            pos += 1
-            r += 1
-        pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k + 1], cell_off[4 * k + 2])  # ],"centroid":
-        pos = _pair(buf, pos, cent[k, 0], cent[k, 1], c_scale, c_bound)
-        if pos < 0:
-            return buf, -1
-        # ,"mass":<m>,"cost":<c>
-        pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k + 2], cell_off[4 * k + 3])
-        m1 = m0
-        while masses[m1] != 44 and masses[m1] != 93:
-            m1 += 1
-        pos = jsonfmt._put(buf, pos, masses, m0, m1)
-        m0 = m1 + 1
-        pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k + 3], cell_off[4 * k + 4])
-        c1 = c0
-        while costs[c1] != 44 and costs[c1] != 93:
-            c1 += 1
-        pos = jsonfmt._put(buf, pos, costs, c0, c1)
-        c0 = c1 + 1
-        # the target where it is not the centroid (both as logged: rounded to 3 decimals)
-        same = (np.rint(targ[k, 0] * c_scale) == np.rint(cent[k, 0] * c_scale)
-                and np.rint(targ[k, 1] * c_scale) == np.rint(cent[k, 1] * c_scale))
-        if not same:
-            for ch in b',"target":':
-                buf[pos] = ch
-                pos += 1
-            pos = _pair(buf, pos, targ[k, 0], targ[k, 1], c_scale, c_bound)
+                r += 1
+            pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k + 1], cell_off[4 * k + 2])  # ],"centroid":
+            pos = _pair(buf, pos, cent[i, k, 0], cent[i, k, 1], c_scale, c_bound)
             if pos < 0:
-                return buf, -1
-        buf[pos] = 125  # }
-        pos += 1
-    buf[pos] = 93  # ]
-    buf[pos + 1] = 125  # }
-    return buf, pos + 2
+                offsets[0] = -1
+                return buf, offsets
+            # ,"mass":<m>,"cost":<c>
+            pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k + 2], cell_off[4 * k + 3])
+            m1 = m0
+            while masses[m1] != 44 and masses[m1] != 93:
+                m1 += 1
+            pos = jsonfmt._put(buf, pos, masses, m0, m1)
+            m0 = m1 + 1
+            pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k + 3], cell_off[4 * k + 4])
+            c1 = c0
+            while costs[c1] != 44 and costs[c1] != 93:
+                c1 += 1
+            pos = jsonfmt._put(buf, pos, costs, c0, c1)
+            c0 = c1 + 1
+            # the target where it is not the centroid (both as logged: rounded to 3 decimals)
+            same = (np.rint(targ[i, k, 0] * c_scale) == np.rint(cent[i, k, 0] * c_scale)
+                    and np.rint(targ[i, k, 1] * c_scale) == np.rint(cent[i, k, 1] * c_scale))
+            if not same:
+                for ch in b',"target":':
+                    buf[pos] = ch
+                    pos += 1
+                pos = _pair(buf, pos, targ[i, k, 0], targ[i, k, 1], c_scale, c_bound)
+                if pos < 0:
+                    offsets[0] = -1
+                    return buf, offsets
+            buf[pos] = 125  # }
+            pos += 1
+        buf[pos] = 93  # ]
+        buf[pos + 1] = 125  # }
+        pos += 2
+    offsets[n_msg] = pos
+    return buf, offsets
 
 
 def _point(buf, pos, x, y, s, b, d):  # pragma: no cover - compiled
@@ -371,10 +385,11 @@ def _ids_blob(escaped: tuple[bytes, ...]) -> tuple[npt.NDArray[np.uint8], IntArr
     return np.frombuffer(b"".join(escaped) or b"\0", dtype=np.uint8).copy(), off
 
 
-def _stamps(stamps_json: Sequence[bytes]) -> tuple[npt.NDArray[np.uint8], IntArray]:
-    off = np.zeros(len(stamps_json) + 1, dtype=np.int64)
-    np.cumsum([len(t) for t in stamps_json], out=off[1:])
-    return np.frombuffer(b"".join(stamps_json), dtype=np.uint8), off
+def _blob(texts: Sequence[bytes]) -> tuple[npt.NDArray[np.uint8], IntArray]:
+    """The texts end to end, and their K + 1 offsets."""
+    off = np.zeros(len(texts) + 1, dtype=np.int64)
+    np.cumsum([len(t) for t in texts], out=off[1:])
+    return np.frombuffer(b"".join(texts), dtype=np.uint8), off
 
 
 def vehicles_json(program: VehicleProgram, stamps_json: Sequence[bytes], escaped_ids: Sequence[bytes],
@@ -387,7 +402,7 @@ def vehicles_json(program: VehicleProgram, stamps_json: Sequence[bytes], escaped
     if _vehicles is None:
         return None
     ids, id_off = _ids_blob(tuple(escaped_ids))
-    stamps, stamp_off = _stamps(stamps_json)
+    stamps, stamp_off = _blob(stamps_json)
     buf, offsets = _vehicles(program.blob, program.piece_off, program.str_off, program.kind, program.arg,
                              program.dec, program.scale, program.bound, program.n_modes, stamps, stamp_off, ids,
                              id_off, np.ascontiguousarray(modes, dtype=np.int64),
@@ -442,24 +457,30 @@ def _draw_limits(decimals: int) -> tuple[float, float]:
 _C_SCALE, _C_BOUND = (float(a[0]) for a in _number_limits([3]))
 
 
-def coverage_json(head: bytes, escaped_ids: Sequence[bytes], rings: Sequence[FloatArray], ring_counts: IntArray,
-                  decimals: int, centroids: FloatArray, targets: FloatArray, masses_json: bytes,
-                  costs_json: bytes) -> bytes | None:
-    """A /coverage message from its head `{"t_s":..,"H":..,"cells":[`, each cell's escaped id, its rings
-    (one (M, 2) array each, in cell order; ring_counts (N,) per cell), the centroids and targets (N, 2) (3
-    decimals), masses / costs as JSON lists of already rounded numbers; None where the kernel declines."""
+def coverage_json(heads: Sequence[bytes], escaped_ids: Sequence[bytes], rings: Sequence[FloatArray],
+                  ring_counts: IntArray, decimals: int, centroids: FloatArray, targets: FloatArray, masses_json: bytes,
+                  costs_json: bytes) -> list[bytes] | None:
+    """K /coverage messages of the same N cells, from each one's head `{"t_s":..,"H":..,"cells":[`, each
+    cell's escaped id, the rings (one (M, 2) array each, in message then cell order; ring_counts (K * N,) per
+    cell), the centroids and targets (K, N, 2) (3 decimals), masses / costs as JSON lists of the K * N
+    already rounded numbers in order; None where the kernel declines."""
     if _coverage is None:
         return None
     texts, off = _cell_texts(tuple(escaped_ids))
     flat = np.concatenate(rings)[:, :2] if len(rings) else np.zeros((0, 2))
     lengths = np.array([len(r) for r in rings], dtype=np.int64)
+    head_blob, head_off = _blob(heads)
     s, b = _draw_limits(decimals)
-    buf, end = _coverage(np.frombuffer(head, dtype=np.uint8), texts, off, np.ascontiguousarray(flat, dtype=np.float64),
-                         lengths, np.ascontiguousarray(ring_counts, dtype=np.int64),
-                         np.ascontiguousarray(centroids, dtype=np.float64),
-                         np.ascontiguousarray(targets, dtype=np.float64), np.frombuffer(masses_json, dtype=np.uint8),
-                         np.frombuffer(costs_json, dtype=np.uint8), decimals, s, b, _C_SCALE, _C_BOUND)
-    return None if end < 0 else buf[:end].tobytes()
+    buf, offsets = _coverage(head_blob, head_off, texts, off, np.ascontiguousarray(flat, dtype=np.float64), lengths,
+                             np.ascontiguousarray(ring_counts, dtype=np.int64),
+                             np.ascontiguousarray(centroids, dtype=np.float64),
+                             np.ascontiguousarray(targets, dtype=np.float64), np.frombuffer(masses_json, dtype=np.uint8),
+                             np.frombuffer(costs_json, dtype=np.uint8), decimals, s, b, _C_SCALE, _C_BOUND)
+    bounds = offsets.tolist()
+    if bounds[0] < 0:
+        return None
+    data = buf[: bounds[-1]].tobytes()
+    return [data[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
 def warm_up() -> None:
@@ -469,8 +490,8 @@ def warm_up() -> None:
     from rsv_engine import foxglove
 
     rings = [np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])]
-    coverage_json(b'{"cells":[', [b"a"], rings, np.array([1]), 2, np.zeros((1, 2)), np.zeros((1, 2)), b"[1.0]",
-                  b"[1.0]")
+    coverage_json([b'{"cells":['], [b"a"], rings, np.array([1]), 2, np.zeros((1, 1, 2)), np.zeros((1, 1, 2)),
+                  b"[1.0]", b"[1.0]")
     builder = foxglove.SceneBuilder([(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)], e_min_mv=0.0, e_max_mv=1.0,
                                     trigger_mv=0.1)
     voronoi_json(tuple(builder._voronoi_parts(jsonfmt._encode)), b"{}", rings, builder.decimals)

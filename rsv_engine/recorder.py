@@ -16,6 +16,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 import mcap.writer
 import numpy as np
+from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
@@ -107,6 +108,19 @@ _OP_MESSAGE = 0x05
 _WRITER_STATE = ("_Writer__statistics", "_Writer__chunk_size", "_Writer__finalize_chunk")
 
 
+class _PackedIndex(MessageIndex):
+    """A chunk's message index for one channel, its (log time, offset) pairs packed by numpy in one call
+    (mcap packs them two struct calls a pair, ~1 us a message)."""
+
+    def write(self, stream: Any) -> None:
+        body = np.asarray(self.records, dtype="<u8").tobytes()
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(body))
+        stream.write(body)
+        stream.finish_record()
+
+
 class _BatchWriter(Writer):
     """mcap's Writer with `add_batch`: the messages of a batch appended to the open chunk in one pass, what
     `add_message` does per message (statistics, the chunk's message index, the record) without building a
@@ -127,26 +141,38 @@ class _BatchWriter(Writer):
         counts = stats.channel_message_counts
         chunk_size = self._Writer__chunk_size  # type: ignore[attr-defined]
         pack = _MESSAGE_HEAD.pack
-        for channel_id, log_time, data in items:
-            if stats.message_count == 0 or log_time < stats.message_start_time:
-                stats.message_start_time = log_time
-            if log_time > stats.message_end_time:
-                stats.message_end_time = log_time
-            counts[channel_id] += 1
-            stats.message_count += 1
-            if cb.num_messages == 0 or log_time < cb.message_start_time:
-                cb.message_start_time = log_time
-            if log_time > cb.message_end_time:
-                cb.message_end_time = log_time
-            index = cb.message_indices.get(channel_id)
-            if index is None:
-                index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        i, n = 0, len(items)
+        while i < n:
+            # the messages up to the one that takes the open chunk over its size, written in one go
             buf = cb.record_writer._buffer
-            index.records.append((log_time, buf.tell()))
-            cb.num_messages += 1
-            buf.write(pack(_OP_MESSAGE, len(data) + 22, channel_id, 0, log_time, publish_time))
-            buf.write(data)
-            if buf.tell() > chunk_size:
+            pos = buf.tell()
+            parts: list[bytes] = []
+            indices = cb.message_indices
+            j = i
+            while j < n and pos <= chunk_size:
+                channel_id, log_time, data = items[j]
+                index = indices.get(channel_id)
+                if index is None:
+                    index = indices[channel_id] = _PackedIndex(channel_id=channel_id, records=[])
+                index.records.append((log_time, pos))
+                counts[channel_id] += 1
+                parts.append(pack(_OP_MESSAGE, len(data) + 22, channel_id, 0, log_time, publish_time))
+                parts.append(data)
+                pos += len(data) + 31
+                j += 1
+            times = [it[1] for it in items[i:j]]
+            lo, hi = min(times), max(times)
+            if stats.message_count == 0 or lo < stats.message_start_time:
+                stats.message_start_time = lo
+            stats.message_end_time = max(stats.message_end_time, hi)
+            stats.message_count += j - i
+            if cb.num_messages == 0 or lo < cb.message_start_time:
+                cb.message_start_time = lo
+            cb.message_end_time = max(cb.message_end_time, hi)
+            cb.num_messages += j - i
+            buf.write(b"".join(parts))
+            i = j
+            if pos > chunk_size:
                 self._Writer__finalize_chunk()  # type: ignore[attr-defined]
                 cb = self._Writer__chunk_builder  # type: ignore[attr-defined]
 
@@ -274,8 +300,16 @@ def _due_steps(step0: int, dt: float, k: int, rate_hz: float, until: int) -> lis
 
 
 def _five_digits(values: Any) -> list[float]:
-    """Masses and costs as /coverage logs them: 5 significant digits."""
-    return [float(f"{v:.5g}") for v in np.asarray(values, dtype=float).tolist()]
+    """Masses and costs as /coverage logs them: 5 significant digits, rint(v * 10**(4 - e)) / 10**(4 - e) for
+    e = floor(log10|v|) (vectorised; "%.5g" only where that has no finite answer: 0, tiny, non-finite)."""
+    v = np.asarray(values, dtype=float).ravel()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        scale = 10.0 ** (4.0 - np.floor(np.log10(np.abs(v))))
+        out = np.rint(v * scale) / scale
+    bad = ~np.isfinite(out)
+    if bad.any():
+        out[bad] = [float(f"{x:.5g}") for x in v[bad].tolist()]
+    return out.tolist()
 
 
 class McapRecorder(SimObserverBase):
@@ -545,6 +579,7 @@ class McapRecorder(SimObserverBase):
             return
         fleet = iter(self._fleet_messages([it for it in items if it[0] is _FLEET]))
         vehicles = iter(self._vehicle_texts(items))
+        coverage = iter(self._coverage_texts([it for it in items if it[0] is _COVERAGE]))
         channels, counts = self._channels, self.message_counts
         batch: list[tuple[int, int, bytes]] = []
         for item in items:
@@ -554,7 +589,7 @@ class McapRecorder(SimObserverBase):
             elif kind is _SCENE:
                 topic, data = "/scene", self._scene_bytes(*item[1:], vehicles_text=next(vehicles))
             elif kind is _COVERAGE:
-                topic, data = "/coverage", self._coverage_bytes(t, item[2], item[3])
+                topic, data = "/coverage", next(coverage)
             else:
                 topic = item[2]
                 if topic == "/params":
@@ -593,15 +628,11 @@ class McapRecorder(SimObserverBase):
         return [None] * len(scenes) if texts is None else texts
 
     def _coverage_bytes(self, t: float, partition: Any, ids: tuple[str, ...]) -> bytes:
+        """A /coverage message by the Python template (the reference of jsonscene's kernel)."""
         n_sites = len(partition.masses)
-        if len(ids) != n_sites:  # the vehicles of the partition, in its order
-            ids = tuple(f"site{k}" for k in range(n_sites))
+        ids = self._coverage_ids(partition, ids)
         # Vertices as drawn (foxglove.draw_decimals: 1 cm in a 100 m area), centroids and targets to 1 mm, masses
         # and costs to 5 significant digits (H itself in full); a target is left out where it is the centroid.
-        if jsonscene.available():
-            data = self._coverage_compiled(t, partition, ids)
-            if data is not None:
-                return data
         flat, lengths = self._rounded_rings(partition)
         centroids = np.round(np.asarray(partition.centroids, dtype=float), 3).tolist()
         targets = np.round(np.asarray(partition.targets, dtype=float), 3).tolist()
@@ -618,17 +649,35 @@ class McapRecorder(SimObserverBase):
             cells.append(cell)
         return encode_json({"t_s": t, "H": float(partition.H), "cells": cells})
 
-    def _coverage_compiled(self, t: float, partition: Any, ids: tuple[str, ...]) -> bytes | None:
-        """_coverage_bytes' message from jsonscene's kernel (the same bytes), or None where it declines."""
-        cells = partition.cells
-        rings = [np.asarray(ring, dtype=float) for cell in cells for ring in cell]
-        counts = np.array([len(cell) for cell in cells], dtype=np.int64)
-        masses, costs = encode_json(_five_digits(partition.masses)), encode_json(_five_digits(partition.costs))
-        head = b'{"t_s":' + encode_json(t) + b',"H":' + encode_json(float(partition.H)) + b',"cells":['
-        return jsonscene.coverage_json(head, foxglove.escaped_ids(ids, encode_json), rings, counts,
-                                       self._draw_decimals,
-                                       np.asarray(partition.centroids, dtype=float),
-                                       np.asarray(partition.targets, dtype=float), masses, costs)
+    def _coverage_texts(self, items: list[Any]) -> list[bytes]:
+        """The /coverage messages of queued (kind, t, partition, ids) snapshots: one jsonscene call for the
+        batch (the same bytes as _coverage_bytes) where it holds the same cells throughout, else one by one."""
+        if not items:
+            return []
+        parts = [it[2] for it in items]
+        ids = self._coverage_ids(parts[0], items[0][3])
+        n = len(parts[0].masses)
+        if (jsonscene.available() and n
+                and all(len(p.masses) == n and self._coverage_ids(p, it[3]) == ids for p, it in zip(parts, items))):
+            heads = [b'{"t_s":%b,"H":%b,"cells":[' % (encode_json(it[1]), encode_json(float(p.H)))
+                     for p, it in zip(parts, items, strict=True)]
+            cells = [p.cells for p in parts]
+            rings = [ring for cs in cells for cell in cs for ring in cell]
+            counts = np.array([len(cell) for cs in cells for cell in cs], dtype=np.int64)
+            masses = encode_json(_five_digits(np.concatenate([p.masses for p in parts])))
+            costs = encode_json(_five_digits(np.concatenate([p.costs for p in parts])))
+            texts = jsonscene.coverage_json(heads, foxglove.escaped_ids(ids, encode_json), rings, counts,
+                                            self._draw_decimals, np.stack([p.centroids for p in parts]),
+                                            np.stack([p.targets for p in parts]), masses, costs)
+            if texts is not None:
+                return texts
+        return [self._coverage_bytes(it[1], it[2], it[3]) for it in items]
+
+    @staticmethod
+    def _coverage_ids(partition: Any, ids: tuple[str, ...]) -> tuple[str, ...]:
+        """The cells' ids: the vehicles of the partition, in its order (site<k> where they do not match)."""
+        n_sites = len(partition.masses)
+        return ids if len(ids) == n_sites else tuple(f"site{k}" for k in range(n_sites))
 
     def _rounded_rings(self, partition: Any) -> tuple[list[list[float]], list[list[int]]]:
         """foxglove.rounded_rings of a partition, once for its /coverage and its scene."""

@@ -391,6 +391,48 @@ def test_scene_json_templates_give_the_values_of_the_dict_messages():
     assert [foxglove.draw_decimals(e) for e in (5.0, 100.0, 1000.0, 5000.0, 1e5)] == [3, 2, 1, 0, 0]
 
 
+
+def test_marks_template_writes_the_bytes_of_the_dict_entities():
+    """The scene's centroids and status text (SceneBuilder.marks_json, a template per message) are the bytes
+    the dict builder's entities encode to: negative zero, NaN, large and tiny values, no centroids, no H."""
+    from rsv_engine import foxglove
+    from rsv_engine.recorder import encode_json
+
+    builder = foxglove.SceneBuilder.from_scenario(get_preset("paper"))
+    rng = np.random.default_rng(3)
+    cases = [rng.uniform(-50.0, 150.0, (6, 2)), np.array([[-0.0, 0.004], [float("nan"), 1e7], [1e-9, -3.3333]]),
+             np.zeros((0, 2))]
+    for t, centroids in zip((0.25, 1234.5, 3.0), cases, strict=True):
+        for H in (float(rng.uniform(0, 1e6)), None):
+            stamp = foxglove.timestamp(t)
+            want = encode_json(builder.cell_entities(t, stamp, centroids=centroids, H=H))[1:-1]
+            assert builder.marks_json(t, foxglove.stamp_json(t), encode_json, centroids, H) == want
+
+
+@pytest.mark.parametrize("preset", ["paper", "harbour"])
+def test_coverage_batches_are_the_bytes_of_the_template_one_by_one(tmp_path, monkeypatch, preset):
+    """A batch of /coverage messages written by one jsonscene call (McapRecorder._coverage_texts) is, message
+    for message, what the Python template writes; the kernel does not decline on a real run (islands too)."""
+    from rsv_engine import compiled, jsonscene
+
+    compiled.warm_up()
+    parts: list[tuple[str, float, object, tuple[str, ...]]] = []
+
+    class Keep(McapRecorder):
+        def on_coverage(self, sim, partition):
+            parts.append(("coverage", sim.t_s, partition, tuple(sim.partition_ids)))
+
+    rec = Keep(tmp_path / "run.mcap")
+    Simulation(get_preset(preset).model_copy(update={"duration_s": 3.0}), observers=[rec]).run()
+    assert len(parts) >= 20
+    calls: list[object] = []
+    kernel = jsonscene.coverage_json
+    monkeypatch.setattr(jsonscene, "coverage_json", lambda *a: calls.append(kernel(*a)) or calls[-1])
+    batch = rec._coverage_texts(parts)
+    monkeypatch.undo()
+    assert len(calls) == 1 and calls[0] is not None
+    assert batch == [rec._coverage_bytes(t, p, ids) for _, t, p, ids in parts]
+
 def _messages(path: Path) -> dict[str, list[tuple[int, bytes]]]:
     out: dict[str, list[tuple[int, bytes]]] = {}
     with open(path, "rb") as f:
