@@ -562,16 +562,17 @@ class SceneBuilder:
             parts.append(t0 + stamp_json + t1 + encode(f"t = {t_s:.1f} s   H = {H:.4g}") + t2)
         return b",".join(parts)
 
-    def _voronoi_compiled(self, stamp_json: bytes, encode: Callable[[Any], bytes],
-                          cells: Sequence[Sequence[Any]]) -> bytes | None:
-        """voronoi_json's entity from jsonscene's kernel and the raw rings (the same bytes), or None."""
+    def voronoi_json_batch(self, stamps_json: Sequence[bytes], encode: Callable[[Any], bytes],
+                           cells: Sequence[Sequence[Sequence[Any]]]) -> list[bytes] | None:
+        """voronoi_json's entity of K messages (their stamps as JSON, each one's raw cells) from one jsonscene
+        kernel call (the same bytes), or None (the kernel missing or declining)."""
         from rsv_engine import jsonscene
 
         if not jsonscene.available():
             return None
-        rings = [np.asarray(ring, dtype=float) for cell in cells for ring in cell]
-        head, tail = self._voronoi_parts(encode)
-        return jsonscene.voronoi_json((head, tail), stamp_json, rings, self.decimals)
+        rings = [np.asarray(ring, dtype=float) for one in cells for cell in one for ring in cell]
+        counts = [sum(len(cell) for cell in one) for one in cells]
+        return jsonscene.voronoi_json(tuple(self._voronoi_parts(encode)), stamps_json, rings, counts, self.decimals)
 
     def vehicles_json_batch(self, stamps_json: Sequence[bytes], encode: Callable[[Any], bytes], *,
                             ids: Sequence[str], modes: Any, x: Any, y: Any, psi_b: Any, energy_mv: Any,
@@ -631,13 +632,16 @@ class SceneBuilder:
         vehicles_text = dynamic.pop("vehicles_text", None)  # vehicles_json_batch's text of this message
         vehicle_keys = ("ids", "modes", "x", "y", "psi_b", "energy_mv", "h_en_mv")
         vehicles = {k: dynamic.pop(k, None) for k in vehicle_keys}
+        vor_text = dynamic.pop("voronoi_text", None)  # voronoi_json_batch's text of this message
         rounded = dynamic.pop("cells_rounded", None)
         raw = dynamic.pop("cells_raw", None)  # the rings as the partition has them (compiled path)
         if rounded is not None or raw is not None:  # the Voronoi edges through a template (paths first)
             paths = dynamic.pop("paths", ())
             if len(paths):
                 parts.append(encode(path_entity(stamp, paths)))
-            vor = self._voronoi_compiled(ts, encode, raw) if raw is not None else None
+            vor = vor_text
+            if vor is None and raw is not None:
+                vor = (self.voronoi_json_batch([ts], encode, [raw]) or [None])[0]
             if vor is None:
                 vor = self.voronoi_json(ts, encode, *(rounded if rounded is not None else
                                                       rounded_rings(raw, self.decimals)))

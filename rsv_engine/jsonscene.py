@@ -159,52 +159,60 @@ def _vehicles_one(buf, pos, blob, piece_off, str_off, kind, arg, dec, scale, bou
     return pos
 
 
-def _voronoi_kernel(pieces, piece_off, stamp, flat, ring_len, s, b, d):  # pragma: no cover - compiled
-    """The `voronoi` entity: pieces[0] stamp pieces[1] points pieces[2] indices pieces[3], the points those of
-    the rings (each rounded to d decimals, a closed ring without its repeated last vertex, rings of under 2
-    vertices left out) and the LINE_LIST indices around each ring: (buffer, length), -1 declines."""
-    n_vert = flat.shape[0]
-    buf = np.empty(piece_off[-1] + len(stamp) + n_vert * (2 * _MAX_TEXT + 24) + 64, dtype=np.uint8)
-    pos = jsonfmt._put(buf, 0, pieces, piece_off[0], piece_off[1])
-    pos = jsonfmt._put(buf, pos, stamp, 0, len(stamp))
-    pos = jsonfmt._put(buf, pos, pieces, piece_off[1], piece_off[2])
-    # the points, and each kept ring's (first point, count) for the indices
-    starts = np.empty(len(ring_len), dtype=np.int64)
+def _voronoi_kernel(pieces, piece_off, stamps, stamp_off, flat, ring_len, msg_rings, s, b, d):  # pragma: no cover
+    """K `voronoi` entities (message k: stamps[stamp_off[k]:stamp_off[k + 1]], rings msg_rings[k] ..
+    msg_rings[k + 1] - 1 of ring_len, their vertices in flat in order): (buffer, offsets (K + 1,)), offsets[0]
+    = -1 declines. Each is pieces[0] stamp pieces[1] points pieces[2] indices pieces[3], the points those of the
+    rings (each rounded to d decimals, a closed ring without its repeated last vertex, rings of under 2
+    vertices left out) and the LINE_LIST indices around each ring."""
+    n_msg = len(stamp_off) - 1
+    offsets = np.empty(n_msg + 1, dtype=np.int64)
+    buf = np.empty(n_msg * (piece_off[-1] + 64) + len(stamps) + flat.shape[0] * (2 * _MAX_TEXT + 24 + 2 * 18),
+                   dtype=np.uint8)
+    starts = np.empty(len(ring_len), dtype=np.int64)  # each kept ring's first point and count, for the indices
     counts = np.empty(len(ring_len), dtype=np.int64)
+    pos = 0
     v = 0
-    n_pts = 0
-    for r in range(len(ring_len)):
-        m = ring_len[r]
-        cnt = m
-        if m > 1 and (np.rint(flat[v, 0] * s) == np.rint(flat[v + m - 1, 0] * s)
-                      and np.rint(flat[v, 1] * s) == np.rint(flat[v + m - 1, 1] * s)):
-            cnt = m - 1  # closed ring: the LINE_LIST closes it through the indices
-        starts[r] = n_pts
-        counts[r] = cnt if cnt >= 2 else 0
-        if cnt >= 2:
-            for j in range(cnt):
-                if n_pts:
-                    buf[pos] = 44
-                    pos += 1
-                pos = _point(buf, pos, flat[v + j, 0], flat[v + j, 1], s, b, d)
-                if pos < 0:
-                    return buf, -1
-                n_pts += 1
-        v += m
-    pos = jsonfmt._put(buf, pos, pieces, piece_off[2], piece_off[3])
-    first = True
-    for r in range(len(ring_len)):
-        k0 = starts[r]
-        cnt = counts[r]
-        for i in range(cnt):
-            for idx in (k0 + i, k0 + (i + 1) % cnt):
-                if not first:
-                    buf[pos] = 44
-                    pos += 1
-                first = False
-                pos = _integer(buf, pos, float(idx))
-    pos = jsonfmt._put(buf, pos, pieces, piece_off[3], piece_off[4])
-    return buf, pos
+    for k in range(n_msg):
+        offsets[k] = pos
+        pos = jsonfmt._put(buf, pos, pieces, piece_off[0], piece_off[1])
+        pos = jsonfmt._put(buf, pos, stamps, stamp_off[k], stamp_off[k + 1])
+        pos = jsonfmt._put(buf, pos, pieces, piece_off[1], piece_off[2])
+        n_pts = 0
+        for r in range(msg_rings[k], msg_rings[k + 1]):
+            m = ring_len[r]
+            cnt = m
+            if m > 1 and (np.rint(flat[v, 0] * s) == np.rint(flat[v + m - 1, 0] * s)
+                          and np.rint(flat[v, 1] * s) == np.rint(flat[v + m - 1, 1] * s)):
+                cnt = m - 1  # closed ring: the LINE_LIST closes it through the indices
+            starts[r] = n_pts
+            counts[r] = cnt if cnt >= 2 else 0
+            if cnt >= 2:
+                for j in range(cnt):
+                    if n_pts:
+                        buf[pos] = 44
+                        pos += 1
+                    pos = _point(buf, pos, flat[v + j, 0], flat[v + j, 1], s, b, d)
+                    if pos < 0:
+                        offsets[0] = -1
+                        return buf, offsets
+                    n_pts += 1
+            v += m
+        pos = jsonfmt._put(buf, pos, pieces, piece_off[2], piece_off[3])
+        first = True
+        for r in range(msg_rings[k], msg_rings[k + 1]):
+            k0 = starts[r]
+            cnt = counts[r]
+            for i in range(cnt):
+                for idx in (k0 + i, k0 + (i + 1) % cnt):
+                    if not first:
+                        buf[pos] = 44
+                        pos += 1
+                    first = False
+                    pos = _integer(buf, pos, float(idx))
+        pos = jsonfmt._put(buf, pos, pieces, piece_off[3], piece_off[4])
+    offsets[n_msg] = pos
+    return buf, offsets
 
 
 def _integer(buf, pos, v):  # pragma: no cover - compiled
@@ -424,18 +432,22 @@ def _voronoi_pieces(template: tuple[bytes, bytes]) -> tuple[npt.NDArray[np.uint8
     return np.frombuffer(b"".join(pieces), dtype=np.uint8).copy(), off
 
 
-def voronoi_json(template: tuple[bytes, bytes], stamp_json: bytes, rings: Sequence[FloatArray],
-                 decimals: int) -> bytes | None:
-    """SceneBuilder.voronoi_json's entity from the raw rings (their vertices rounded here); None if declined."""
+def voronoi_json(template: tuple[bytes, bytes], stamps_json: Sequence[bytes], rings: Sequence[FloatArray],
+                 ring_counts: Sequence[int], decimals: int) -> list[bytes] | None:
+    """SceneBuilder.voronoi_json's entity of K messages (their stamps as JSON; their raw rings in order,
+    ring_counts (K,) per message; the vertices rounded here); None if declined."""
     if _voronoi is None:
         return None
     pieces, off = _voronoi_pieces(template)
     flat = np.concatenate(rings)[:, :2] if len(rings) else np.zeros((0, 2))
     lengths = np.array([len(r) for r in rings], dtype=np.int64)
+    msg_rings = np.zeros(len(ring_counts) + 1, dtype=np.int64)
+    np.cumsum(ring_counts, out=msg_rings[1:])
+    stamps, stamp_off = _blob(stamps_json)
     s, b = _draw_limits(decimals)
-    buf, end = _voronoi(pieces, off, np.frombuffer(stamp_json, dtype=np.uint8),
-                        np.ascontiguousarray(flat, dtype=np.float64), lengths, s, b, decimals)
-    return None if end < 0 else buf[:end].tobytes()
+    buf, offsets = _voronoi(pieces, off, stamps, stamp_off, np.ascontiguousarray(flat, dtype=np.float64), lengths,
+                            msg_rings, s, b, decimals)
+    return _split(buf, offsets)
 
 
 @functools.lru_cache(maxsize=64)
@@ -476,6 +488,11 @@ def coverage_json(heads: Sequence[bytes], escaped_ids: Sequence[bytes], rings: S
                              np.ascontiguousarray(centroids, dtype=np.float64),
                              np.ascontiguousarray(targets, dtype=np.float64), np.frombuffer(masses_json, dtype=np.uint8),
                              np.frombuffer(costs_json, dtype=np.uint8), decimals, s, b, _C_SCALE, _C_BOUND)
+    return _split(buf, offsets)
+
+
+def _split(buf: npt.NDArray[np.uint8], offsets: IntArray) -> list[bytes] | None:
+    """A batch kernel's messages (offsets (K + 1,) into buf; offsets[0] = -1: declined)."""
     bounds = offsets.tolist()
     if bounds[0] < 0:
         return None
@@ -494,7 +511,7 @@ def warm_up() -> None:
                   b"[1.0]", b"[1.0]")
     builder = foxglove.SceneBuilder([(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)], e_min_mv=0.0, e_max_mv=1.0,
                                     trigger_mv=0.1)
-    voronoi_json(tuple(builder._voronoi_parts(jsonfmt._encode)), b"{}", rings, builder.decimals)
+    voronoi_json(tuple(builder._voronoi_parts(jsonfmt._encode)), [b"{}"], rings, [1], builder.decimals)
     program = VehicleProgram(builder, ("A",))
     vehicles_json(program, [b"{}"], [b"a"], np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1), dtype=np.int64),
                   np.zeros((1, 1, 13)))

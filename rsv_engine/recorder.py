@@ -578,7 +578,7 @@ class McapRecorder(SimObserverBase):
         if not items or self._writer is None:
             return
         fleet = iter(self._fleet_messages([it for it in items if it[0] is _FLEET]))
-        vehicles = iter(self._vehicle_texts(items))
+        scene_texts = iter(self._scene_texts(items))
         coverage = iter(self._coverage_texts([it for it in items if it[0] is _COVERAGE]))
         channels, counts = self._channels, self.message_counts
         batch: list[tuple[int, int, bytes]] = []
@@ -587,7 +587,7 @@ class McapRecorder(SimObserverBase):
             if kind is _FLEET:
                 topic, data = "/fleet", next(fleet)
             elif kind is _SCENE:
-                topic, data = "/scene", self._scene_bytes(*item[1:], vehicles_text=next(vehicles))
+                topic, data = "/scene", self._scene_bytes(*item[1:], texts=next(scene_texts))
             elif kind is _COVERAGE:
                 topic, data = "/coverage", next(coverage)
             else:
@@ -610,22 +610,28 @@ class McapRecorder(SimObserverBase):
                                       ids=self._ids, mode_names=_MODE_NAMES, scalars=FLEET_SCALARS,
                                       decimals=_FLEET_DECIMALS, use_kernel=compiled.is_ready())
 
-    def _vehicle_texts(self, items: list[Any]) -> list[bytes | None]:
-        """Per queued scene, its vehicle entities as JSON, all in one pass (SceneBuilder.vehicles_json_batch)
-        when the scene builder stays the same over the batch (else None each: the scene encodes its own)."""
+    def _scene_texts(self, items: list[Any]) -> list[tuple[bytes | None, bytes | None]]:
+        """Per queued scene, its vehicle entities and its Voronoi edges as JSON, each kind in one pass
+        (SceneBuilder.vehicles_json_batch, voronoi_json_batch) when the scene builder stays the same over the
+        batch (else None: the scene encodes its own)."""
         scenes = [it for it in items if it[0] is _SCENE]
         builder = self._scene
         if (not scenes or builder is None or not self._ids
                 or any(it[4] is not self._scene_scenario for it in scenes)
                 or any(it[0] is _JSON and it[2] == "/params" for it in items)):
-            return [None] * len(scenes)
+            return [(None, None)] * len(scenes)
         cols = np.stack([it[2] for it in scenes])  # (K, 24, N)
         modes = np.stack([it[3] for it in scenes])
         stamps = [foxglove.stamp_json(it[1]) for it in scenes]
-        texts = builder.vehicles_json_batch(stamps, encode_json, ids=self._ids, modes=modes, x=cols[:, 0],
-                                            y=cols[:, 1], psi_b=cols[:, 2], energy_mv=cols[:, 9],
-                                            h_en_mv=cols[:, 10])
-        return [None] * len(scenes) if texts is None else texts
+        vehicles = builder.vehicles_json_batch(stamps, encode_json, ids=self._ids, modes=modes, x=cols[:, 0],
+                                               y=cols[:, 1], psi_b=cols[:, 2], energy_mv=cols[:, 9],
+                                               h_en_mv=cols[:, 10]) or [None] * len(scenes)
+        drawn = [k for k, it in enumerate(scenes) if it[5] is not None and len(it[5].cells)]
+        voronoi: list[bytes | None] = [None] * len(scenes)
+        edges = builder.voronoi_json_batch([stamps[k] for k in drawn], encode_json, [scenes[k][5].cells for k in drawn])
+        for k, text in zip(drawn, edges or (), strict=False):
+            voronoi[k] = text
+        return list(zip(vehicles, voronoi, strict=True))
 
     def _coverage_bytes(self, t: float, partition: Any, ids: tuple[str, ...]) -> bytes:
         """A /coverage message by the Python template (the reference of jsonscene's kernel)."""
@@ -688,7 +694,7 @@ class McapRecorder(SimObserverBase):
 
     def _scene_bytes(
         self, t: float, cols: Any, modes: Any, scenario: Scenario, partition: Any, paths: tuple[Any, ...], *,
-        vehicles_text: bytes | None = None,
+        texts: tuple[bytes | None, bytes | None] = (None, None),
     ) -> bytes:
         deleted: list[str] = []
         if self._scene is None or scenario is not self._scene_scenario:
@@ -701,7 +707,8 @@ class McapRecorder(SimObserverBase):
         # Static entities (area, land, density, docks) persist in Foxglove (lifetime 0: until replaced), so
         # they are sent with the first scene and again after an edit; the rest at the scene rate.
         with_static, self._static_due = self._static_due, False
-        if vehicles_text is not None:  # from _vehicle_texts: the per-vehicle lists are not needed
+        vehicles_text, voronoi_text = texts  # from _scene_texts
+        if vehicles_text is not None:  # the per-vehicle lists are not needed
             vehicles: dict[str, Any] = {"vehicles_text": vehicles_text}
         else:
             vehicles = {"ids": self._ids, "modes": [_MODE_NAMES[m] for m in modes.tolist()], "x": cols[0].tolist(),
@@ -716,5 +723,6 @@ class McapRecorder(SimObserverBase):
             centroids=partition.centroids if partition is not None else None,
             H=float(partition.H) if partition is not None else None,
             paths=paths,
+            voronoi_text=voronoi_text,
             **vehicles,
         )

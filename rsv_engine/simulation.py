@@ -459,6 +459,8 @@ class Simulation:
     # Rows of z in FLEET_SCALARS order (logfile.FLEET_SCALARS); -1 marks a row computed in fleet_columns.
     _FLEET_Z_ROWS = np.array([X, Y, PSI_B, -1, -1, SURGE, SWAY, YAW_RATE, -1, ENERGY, -1, -1, -1, -1, -1, -1,
                               UC_HAT, RC_HAT, U_HAT, GU_HAT, R_HAT, GR_HAT])  # fmt: skip
+    _FLEET_FROM_Z = np.flatnonzero(_FLEET_Z_ROWS >= 0)  # the rows of fleet_columns copied from z ...
+    _FLEET_Z_TAKEN = _FLEET_Z_ROWS[_FLEET_FROM_Z]  # ... and the rows of z they are
 
     def fleet_columns(self, *, derived: bool = True) -> tuple[FloatArray, npt.NDArray[np.int64]]:
         """What `state()` holds for the log, in a few us instead of ~40: (24, N) rows FLEET_SCALARS then the
@@ -466,9 +468,7 @@ class Simulation:
         left for `complete_fleet_columns` (the recorder completes a whole batch of samples at once)."""
         z = self._z
         out = np.empty((24, self.n))
-        rows = self._FLEET_Z_ROWS
-        take = rows >= 0
-        out[:22][take] = z[rows[take]]
+        out[self._FLEET_FROM_Z] = z[self._FLEET_Z_TAKEN]
         out[10], out[11] = self._h_en, self._h
         out[12], out[13], out[14], out[15] = self._tau_u, self._tau_r, self._U_c, self._r_c
         out[22:24] = self._target_now.T
