@@ -44,23 +44,25 @@ class _TimedRecorder(McapRecorder):
             setattr(self, name, timed)
 
 
-def _run(duration_s: float, log_path: Path | None, engine: str = "compiled") -> tuple[float, float, float]:
-    """(wall s, CPU s, CPU s inside the recorder's hooks) of one run."""
+def _run(duration_s: float, log_path: Path | None, engine: str, *, timed: bool = False) -> tuple[float, float, float]:
+    """(wall s, CPU s, CPU s inside the recorder's hooks: only `timed`, else 0) of one run."""
     scenario = get_preset("paper").model_copy(update={"duration_s": duration_s, "engine": engine})
-    recorder = _TimedRecorder(log_path) if log_path is not None else None
+    recorder = None if log_path is None else _TimedRecorder(log_path) if timed else McapRecorder(log_path)
     sim = Simulation(scenario, observers=[recorder] if recorder is not None else [])
     wall0, cpu0 = time.perf_counter(), time.process_time()
     sim.run()
-    return time.perf_counter() - wall0, time.process_time() - cpu0, recorder.cpu_s if recorder else 0.0
+    return time.perf_counter() - wall0, time.process_time() - cpu0, getattr(recorder, "cpu_s", 0.0)
 
 
 def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: str = "compiled") -> dict[str, Any]:
     """`pairs` back-to-back pairs of runs, one without and one with the recorder, in random order.
 
     Other load on a shared machine comes in bursts, so the two runs of a pair see about the same machine:
-    the median of the per-pair CPU ratios is the estimate (`ratio`), with its quartiles. `ratio_in_run` is,
-    within each recorded run, CPU over CPU less the recorder's hooks (it misses what the recorder costs the
-    simulation indirectly, e.g. through the caches).
+    the median of the per-pair CPU ratios is the estimate (`ratio`), with its quartiles. The recorded runs
+    of the pairs use the plain recorder; the CPU in its hooks is taken in `pairs // 2` more runs whose hooks
+    are timed (the timing itself would add ~1 us a hook call to the ratio). `ratio_in_run` is, within those,
+    CPU over CPU less the hooks (it misses what the recorder costs the simulation indirectly: the samples'
+    plumbing, the caches).
     """
     rng = random.Random(seed)
     off: list[tuple[float, float, float]] = []
@@ -74,6 +76,7 @@ def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: s
             for path in order:
                 (off if path is None else on).append(_run(duration_s, path, engine))
         size = log.stat().st_size
+        timed = [_run(duration_s, log, engine, timed=True) for _ in range(max(1, pairs // 2))]
     ratios = sorted(b[1] / a[1] for a, b in zip(off, on, strict=True))
     q = statistics.quantiles(ratios, n=4) if len(ratios) >= 2 else [ratios[0]] * 3
     return {
@@ -83,10 +86,10 @@ def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: s
         "pairs": pairs,
         "cpu_s_off": [round(r[1], 3) for r in off],
         "cpu_s_on": [round(r[1], 3) for r in on],
-        "recorder_cpu_s": [round(r[2], 3) for r in on],
+        "recorder_cpu_s": [round(r[2], 3) for r in timed],
         "ratio": round(statistics.median(ratios), 4),
         "ratio_quartiles": [round(q[0], 4), round(q[2], 4)],
-        "ratio_in_run": round(statistics.median(c / (c - rec) for _, c, rec in on), 4),
+        "ratio_in_run": round(statistics.median(c / (c - rec) for _, c, rec in timed), 4),
         "log_bytes": size,
         "mb_per_sim_minute": round(size / 1e6 / (duration_s / 60.0), 3),
         "target_ratio": TARGET_RATIO,
@@ -111,32 +114,37 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--duration", type=float, default=120.0, help="simulated seconds per run (default 120)")
     parser.add_argument("--pairs", type=int, default=10, help="pairs of runs without/with the recorder (default 10)")
-    parser.add_argument("--engine", choices=("compiled", "numpy"), default="compiled", help="the control step")
+    parser.add_argument("--engine", choices=("both", "compiled", "numpy"), default="both",
+                        help="the control step (default: both, one after the other)")
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
     parser.add_argument("--no-size", action="store_true", help="skip the log-size runs (paper 60/240 s, 200 boats)")
     args = parser.parse_args()
-    r = measure(args.duration, args.pairs, engine=args.engine)
+    engines = ("numpy", "compiled") if args.engine == "both" else (args.engine,)
+    results = [measure(args.duration, args.pairs, engine=e) for e in engines]
     sizes = [] if args.no_size else [log_rate("paper", 60.0, 240.0), log_rate("200 boats", 5.0, 15.0)]
     if args.json:
-        print(json.dumps({**r, "log_rates": sizes}, indent=2))
+        print(json.dumps({"runs": results, "log_rates": sizes}, indent=2))
         return
-    print(f"paper preset ({r['engine']} step), {r['duration_s']:g} s simulated, {r['pairs']} pairs of runs (CPU time)")
-    print(f"  without recorder: median {statistics.median(r['cpu_s_off']):.3f} s")
-    print(
-        f"  with recorder:    median {statistics.median(r['cpu_s_on']):.3f} s "
-        f"(of which {statistics.median(r['recorder_cpu_s']):.3f} s in its hooks)"
-    )
-    ok = "OK" if r["ratio"] < TARGET_RATIO else "over target"
-    lo, hi = r["ratio_quartiles"]
-    print(
-        f"  ratio: {r['ratio']:.3f} (quartiles {lo:.3f} .. {hi:.3f}; target < {TARGET_RATIO}: {ok}); "
-        f"within a run {r['ratio_in_run']:.3f}"
-    )
-    per_s = statistics.median(r["recorder_cpu_s"]) / r["duration_s"] * 1e3
-    extra = (statistics.median(r["cpu_s_on"]) - statistics.median(r["cpu_s_off"])) / r["duration_s"] * 1e3
-    print(f"  per simulated second: {per_s:.2f} ms of CPU in the recorder's hooks, {extra:.2f} ms added in all "
-          f"(the samples' plumbing and cache effects besides)")
-    print(f"  log of one run: {r['log_bytes'] / 1e6:.2f} MB ({r['mb_per_sim_minute']:.3f} MB per simulated minute)")
+    for r in results:
+        print(f"paper preset ({r['engine']} step), {r['duration_s']:g} s simulated, {r['pairs']} pairs of runs "
+              f"(CPU time)")
+        print(f"  without recorder: median {statistics.median(r['cpu_s_off']):.3f} s")
+        print(
+            f"  with recorder:    median {statistics.median(r['cpu_s_on']):.3f} s "
+            f"(of which {statistics.median(r['recorder_cpu_s']):.3f} s in its hooks, timed runs)"
+        )
+        ok = "OK" if r["ratio"] < TARGET_RATIO else "over target"
+        lo, hi = r["ratio_quartiles"]
+        print(
+            f"  ratio: {r['ratio']:.3f} (quartiles {lo:.3f} .. {hi:.3f}; target < {TARGET_RATIO}: {ok}); "
+            f"within a run {r['ratio_in_run']:.3f}"
+        )
+        per_s = statistics.median(r["recorder_cpu_s"]) / r["duration_s"] * 1e3
+        extra = (statistics.median(r["cpu_s_on"]) - statistics.median(r["cpu_s_off"])) / r["duration_s"] * 1e3
+        print(f"  per simulated second: {per_s:.2f} ms of CPU in the recorder's hooks, {extra:.2f} ms added in all "
+              f"(the samples' plumbing and cache effects besides)")
+        print(f"  log of one run: {r['log_bytes'] / 1e6:.2f} MB ({r['mb_per_sim_minute']:.3f} MB per simulated "
+              f"minute)")
     for z in sizes:
         ok = "OK" if z["mb_per_sim_minute"] <= z["target"] else "over target"
         print(f"  log rate, {z['case']} ({z['t_s'][0]:g} -> {z['t_s'][1]:g} s simulated): "
