@@ -19,7 +19,13 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, QhullError
 from scipy.special import erfc
 
-from rsv_engine.density import AntiderivativeTable, Density, GaussianMixtureDensity, UniformDensity
+from rsv_engine.density import (
+    TABLE_DEGREE,
+    AntiderivativeTable,
+    Density,
+    GaussianMixtureDensity,
+    UniformDensity,
+)
 
 __all__ = ["Partition", "nearest_inside", "partition", "tabulation_ready", "warm_up"]
 
@@ -167,10 +173,10 @@ def _compiled(fn: Any) -> Any:
                 except ImportError:  # pragma: no cover - a dependency; without it: the numpy code
                     k = False
                 else:
-                    for name in _KERNEL_HELPERS:
+                    for name, options in _KERNEL_HELPERS.items():
                         if not isinstance(globals()[name], numba.core.registry.CPUDispatcher):
                             globals()[name] = numba.njit(cache=True, nogil=True, error_model="numpy",
-                                                         boundscheck=False, inline="always")(globals()[name])
+                                                         boundscheck=False, **options)(globals()[name])
                     k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
                     try:  # compile now, on a tiny input of the real argument types
                         k(*_KERNEL_EXAMPLES[fn.__name__]())
@@ -370,8 +376,14 @@ def _flip(tri: IntArray, nbr: IntArray, t: int, u: int, k: int, j: int, p: int, 
                 nbr[ta, q] = u
 
 
-# Plain functions the kernels call: compiled (inlined) with the first kernel (_compiled).
-_KERNEL_HELPERS = ("_incircle", "_flip")
+# Plain functions the kernels call, compiled with the first kernel (`_compiled`) with these options: inlined
+# into the kernel, or (a sum that runs in SIMD lanes only where it may be reassociated) with fast-math flags
+# of its own, which stay on its instructions when LLVM inlines it.
+_INLINE: dict[str, Any] = {"inline": "always"}
+_KERNEL_HELPERS: dict[str, dict[str, Any]] = {
+    "_incircle": _INLINE, "_flip": _INLINE, "_chebyshev": {"fastmath": {"contract"}},
+    "_tile_values": {"fastmath": {"contract", "reassoc"}}, "_add_edge": _INLINE,
+}
 
 
 def _delaunay_py(
@@ -1339,16 +1351,56 @@ def _windowed_pass(
 
 # --- tabulated antiderivatives (issue: partition cost independent of the number of bumps) --------------
 # A Gaussian mixture's bumps go through `AntiderivativeTable` (per density object): one compiled pass
-# evaluates G0, G1, G2 at every Gauss point from a Chebyshev tile, whatever the number of bumps. The
+# evaluates its G and H at every Gauss point from a Chebyshev tile, whatever the number of bumps. The
 # closed form (`_gaussian_moments`) stays the reference and integrates the bumps too narrow to tabulate.
 _TABULATE = True
 # The table's error is absolute (~1e-14 of a bump's row integral), so it is used only where the floor keeps
 # every cell's mass far above it: floor >= TABLE_MIN_FLOOR_RATIO x the highest peak (the bench: 0.1 vs 4).
 TABLE_MIN_FLOOR_RATIO = 1e-6
-# Tiles with at least _TABLE_BLOCK_MIN Gauss points sum over x as one matrix product, of at most
-# _TABLE_BLOCK_MAX points (far below OpenBLAS's threading threshold of 4 x 65536 multiply-adds).
-_TABLE_BLOCK_MIN = 4
-_TABLE_BLOCK_MAX = 256
+_TABLE_D1 = TABLE_DEGREE + 1
+_TAUS = np.zeros((len(_RULES), max(_RULE_POINTS)))
+_WTS = np.zeros_like(_TAUS)
+for _r, (_tau, _wq) in enumerate(_RULES):
+    _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau - 0.5, _wq  # nodes about the piece's middle
+_NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
+
+
+def _chebyshev(x: float, t: FloatArray) -> None:  # pragma: no cover - runs compiled
+    """T_0 .. T_D at x into t (D + 1,), by T_k = 2 T_(k - k//2) T_(k//2) - T_(k % 2): a dependency chain
+    of log2(D) products instead of the recurrence's D."""
+    t[0] = 1.0
+    t[1] = x
+    for k in range(2, _TABLE_D1):
+        t[k] = 2.0 * t[k - k // 2] * t[k // 2] - t[k % 2]
+
+
+def _tile_values(c: FloatArray, tx: FloatArray, ty: FloatArray) -> tuple[float, float]:  # pragma: no cover
+    """G and H of one tile (`AntiderivativeTable.coefs[iy, ix]`, (D + 1, 2 (D + 1))) at the point with
+    Chebyshev values tx, ty (D + 1,) (compiled with reassociation: the sum over i runs in SIMD lanes)."""
+    g = 0.0
+    h = 0.0
+    for i in range(_TABLE_D1):
+        cg = c[0, i]
+        ch = c[0, _TABLE_D1 + i]
+        for j in range(1, _TABLE_D1):
+            cg += c[j, i] * tx[j]
+            ch += c[j, _TABLE_D1 + i] * tx[j]
+        g += ty[i] * cg
+        h += ty[i] * ch
+    return g, h
+
+
+def _add_edge(
+    out: FloatArray, site: int, ea: float, eb: float, dx: float, dy: float, sign: float, sums: FloatArray
+) -> None:  # pragma: no cover - runs compiled
+    """Add sign x the integrals along one edge to site's sums out[:, site] (see `_table_pass_py`): the
+    edge's middle at (ea, eb) from the site, sums (6,) = S_0, S_1, S_2, R_0, R_1, R_2."""
+    s0, s1, s2, r0, r1, r2 = sums[0], sums[1], sums[2], sums[3], sums[4], sums[5]
+    out[0, site] += sign * dy * s0
+    out[1, site] -= sign * dx * (ea * r0 + dx * r1)
+    out[2, site] += sign * dy * (eb * s0 + dy * s1)
+    out[3, site] += sign * (dy * (eb * eb * s0 + 2.0 * eb * dy * s1 + dy * dy * s2)
+                            - dx * (ea * ea * r0 + 2.0 * ea * dx * r1 + dx * dx * r2))
 
 
 def _table_pass_py(
@@ -1358,150 +1410,73 @@ def _table_pass_py(
     ring_site: IntArray,
     partner: IntArray,
     sites: FloatArray,
-    sig_x: float,
-    sig_y: float,
-    limits: FloatArray,
-    taus: FloatArray,
-    wts: FloatArray,
-    npts: IntArray,
-    ox: float,
-    oy: float,
-    hx: float,
-    hy: float,
+    sigma: FloatArray,
+    origin: FloatArray,
+    tile: FloatArray,
     coefs: FloatArray,
     out: FloatArray,
 ) -> None:  # pragma: no cover - runs compiled (its numpy counterpart: AntiderivativeTable.evaluate)
-    """Add the boundary integrals of all ring edges to out (4, n): int phi_b, int u phi_b, int v phi_b, J.
+    """Add the bumps' integrals over every cell to out (4, n): int phi_b, int u phi_b, int v phi_b and
+    int (u^2 + v^2) phi_b, as the boundary integrals of `AntiderivativeTable` (coefs, origin, tile (2,)).
 
-    Each edge in pieces of at most PIECE_SIGMA (sig_x, sig_y), Gauss-Legendre rule by piece length
-    (`_rule_of`: limits (R,), taus, wts (R, 8), npts (R,)). An edge with a partner (the same edge reversed
-    in the neighbouring cell, `partner` (M,)) is evaluated once for both cells: G does not depend on the
-    site, only the site-relative combination does. coefs: `AntiderivativeTable.coefs`."""
-    ny, nx, d1 = coefs.shape[0], coefs.shape[1], coefs.shape[2]
-    m3 = coefs.shape[3]
-    n_rules = limits.size
-    n_tiles = ny * nx
+    Each edge in pieces of at most PIECE_SIGMA (sigma (2,): the narrowest tabulated bump), Gauss-Legendre
+    rule by piece length (`_rule_of`). On the edge x = xm + tau dx, y = ym + tau dy (xm, ym its middle,
+    tau in [-1/2, 1/2]), so its integrals for a site p are quadratics in (xm - p) of the sums
+    S_k = sum w tau^k G, R_k = sum w tau^k H (k = 0, 1, 2) over its Gauss points: an edge with a partner
+    (the same edge reversed in the neighbouring cell, `partner` (M,)) is evaluated once for both cells."""
+    ny, nx = coefs.shape[0], coefs.shape[1]
+    isx, isy = 1.0 / sigma[0], 1.0 / sigma[1]
+    ihx, ihy = 1.0 / tile[0], 1.0 / tile[1]
+    tx, ty, sums = np.empty(_TABLE_D1), np.empty(_TABLE_D1), np.empty(6)
     site_of = np.empty(verts.shape[0], np.intp)
     for r in range(ring_start.size):
         for k in range(ring_start[r], ring_start[r] + ring_len[r]):
             site_of[k] = ring_site[r]
-    # 1. The Gauss points of all edges (weight, the site of each side or -1, tile, tile coordinates),
-    # counted first, then made.
-    n_q = 0
-    first = np.zeros(n_tiles + 1, np.intp)
-    for phase in range(2):
-        if phase == 1:
-            qx, qy, qw = np.empty(n_q), np.empty(n_q), np.empty(n_q)
-            qxi, qeta = np.empty(n_q), np.empty(n_q)
-            qs, qs2, qt = np.empty(n_q, np.intp), np.empty(n_q, np.intp), np.empty(n_q, np.intp)
-            n_q = 0
-        for r in range(ring_start.size):
-            k0, nr = ring_start[r], ring_len[r]
+    for r in range(ring_start.size):
+        k0, nr = ring_start[r], ring_len[r]
+        for k in range(k0, k0 + nr):
+            p = partner[k]
+            if p >= 0 and p < k:
+                continue  # done with its partner
+            k1 = k + 1 if k + 1 < k0 + nr else k0
+            dx, dy = verts[k1, 0] - verts[k, 0], verts[k1, 1] - verts[k, 1]
+            xm, ym = verts[k, 0] + 0.5 * dx, verts[k, 1] + 0.5 * dy
+            lx, ly = dx * isx, dy * isy
+            norm = math.sqrt(lx * lx + ly * ly)
+            if norm == 0.0:
+                continue
+            n_pieces = max(1, int(math.ceil(norm / PIECE_SIGMA)))
+            piece = norm / n_pieces * (1.0 - 1e-12)
+            rule = 0
+            for i in range(_NPTS.size - 1):  # as `_rule_of`, without branches
+                rule += _RULE_LIMITS[i] < piece
+            inv = 1.0 / n_pieces
+            fxm, fym = (xm - origin[0]) * ihx, (ym - origin[1]) * ihy
+            dfx, dfy = dx * ihx, dy * ihy
+            sums[:] = 0.0
+            for j in range(n_pieces):
+                mid = (j + 0.5) * inv - 0.5  # the piece's middle, in tau
+                for q in range(_NPTS[rule]):
+                    tau = mid + _TAUS[rule, q] * inv
+                    fx, fy = fxm + tau * dfx, fym + tau * dfy
+                    ix = min(max(int(math.floor(fx)), 0), nx - 1)
+                    iy = min(max(int(math.floor(fy)), 0), ny - 1)
+                    _chebyshev(2.0 * (fx - ix) - 1.0, tx)
+                    _chebyshev(2.0 * (fy - iy) - 1.0, ty)
+                    g, h = _tile_values(coefs[iy, ix], tx, ty)
+                    wg, wh = _WTS[rule, q] * inv * g, _WTS[rule, q] * inv * h
+                    sums[0] += wg
+                    sums[1] += tau * wg
+                    sums[2] += tau * tau * wg
+                    sums[3] += wh
+                    sums[4] += tau * wh
+                    sums[5] += tau * tau * wh
             s = ring_site[r]
-            for k in range(k0, k0 + nr):
-                p = partner[k]
-                if p >= 0 and p < k:
-                    continue  # done with its partner
-                k1 = k + 1 if k + 1 < k0 + nr else k0
-                x0, y0 = verts[k, 0], verts[k, 1]
-                dx, dy = verts[k1, 0] - x0, verts[k1, 1] - y0
-                if dy == 0.0:
-                    continue  # edges parallel to x add nothing to a "F dy" integral
-                norm = math.hypot(dx / sig_x, dy / sig_y)
-                n_pieces = max(1, int(math.ceil(norm / PIECE_SIGMA)))
-                piece = norm / n_pieces * (1.0 - 1e-12)
-                rule = 0
-                while rule < n_rules and limits[rule] < piece:
-                    rule += 1
-                rule = min(rule, n_rules - 1)
-                if phase == 0:
-                    n_q += n_pieces * npts[rule]
-                    continue
-                s2 = site_of[p] if p >= 0 else -1
-                inv = 1.0 / n_pieces
-                for j in range(n_pieces):
-                    for q in range(npts[rule]):
-                        t = (j + taus[rule, q]) * inv
-                        x = x0 + t * dx
-                        y = y0 + t * dy
-                        fx = (x - ox) / hx
-                        fy = (y - oy) / hy
-                        ix = min(max(int(math.floor(fx)), 0), nx - 1)
-                        iy = min(max(int(math.floor(fy)), 0), ny - 1)
-                        qx[n_q], qy[n_q], qw[n_q] = x, y, wts[rule, q] * inv * dy
-                        qxi[n_q], qeta[n_q] = 2.0 * (fx - ix) - 1.0, 2.0 * (fy - iy) - 1.0
-                        qs[n_q], qs2[n_q], qt[n_q] = s, s2, iy * nx + ix
-                        first[iy * nx + ix + 1] += 1
-                        n_q += 1
-    # 2. By tile: the sum over the x index for all points of a tile is one matrix product (BLAS; at most
-    # _TABLE_BLOCK_MAX points, single-threaded at these sizes), a tile with few points goes point by
-    # point; then the y index per point, and the point into its sites' sums.
-    block = 1
-    for c in range(n_tiles):
-        block = max(block, first[c + 1])
-        first[c + 1] += first[c]
-    fill = first[:-1].copy()
-    by_tile = np.empty(n_q, np.intp)
-    for i in range(n_q):
-        by_tile[fill[qt[i]]] = i
-        fill[qt[i]] += 1
-    block = min(block, _TABLE_BLOCK_MAX)
-    tx = np.empty((block, d1))
-    ty = np.empty(d1)
-    acc1 = np.empty((1, m3))
-    for tl in range(n_tiles):
-        iy, ix = tl // nx, tl % nx
-        for i0 in range(first[tl], first[tl + 1], block):
-            n_p = min(block, first[tl + 1] - i0)
-            for q in range(n_p):
-                xi = qxi[by_tile[i0 + q]]
-                tx[q, 0], tx[q, 1] = 1.0, xi
-                for c in range(2, d1):
-                    tx[q, c] = 2.0 * xi * tx[q, c - 1] - tx[q, c - 2]
-            if n_p >= _TABLE_BLOCK_MIN:  # acc[q, (f, a)] = sum_b T_b(xi_q) c[b, (f, a)]
-                acc = np.dot(tx[:n_p], coefs[iy, ix])
-            else:
-                acc = acc1
-            for q in range(n_p):
-                aq = 0 if n_p < _TABLE_BLOCK_MIN else q
-                if n_p < _TABLE_BLOCK_MIN:
-                    for c in range(m3):
-                        acc[0, c] = 0.0
-                    for b in range(d1):
-                        tb = tx[q, b]
-                        for c in range(m3):
-                            acc[0, c] += coefs[iy, ix, b, c] * tb
-                i = by_tile[i0 + q]
-                eta = qeta[i]
-                ty[0], ty[1] = 1.0, eta
-                for c in range(2, d1):
-                    ty[c] = 2.0 * eta * ty[c - 1] - ty[c - 2]
-                g0 = 0.0
-                g1 = 0.0
-                g2 = 0.0
-                for a in range(d1):
-                    g0 += ty[a] * acc[aq, a]
-                    g1 += ty[a] * acc[aq, d1 + a]
-                    g2 += ty[a] * acc[aq, 2 * d1 + a]
-                x, y, w = qx[i], qy[i], qw[i]
-                for side in range(2):
-                    ss = qs[i] if side == 0 else qs2[i]
-                    if ss < 0:
-                        break
-                    ww = w if side == 0 else -w
-                    u = x - sites[ss, 0]
-                    v = y - sites[ss, 1]
-                    out[0, ss] += ww * g0
-                    out[1, ss] += ww * (g1 + u * g0)
-                    out[2, ss] += ww * v * g0
-                    out[3, ss] += ww * (g2 + 2.0 * u * g1 + (u * u + v * v) * g0)
+            _add_edge(out, s, xm - sites[s, 0], ym - sites[s, 1], dx, dy, 1.0, sums)
+            if p >= 0:
+                s = site_of[p]
+                _add_edge(out, s, xm - sites[s, 0], ym - sites[s, 1], dx, dy, -1.0, sums)
 
-
-_TAUS = np.zeros((len(_RULES), max(_RULE_POINTS)))
-_WTS = np.zeros_like(_TAUS)
-for _r, (_tau, _wq) in enumerate(_RULES):
-    _TAUS[_r, : _tau.size], _WTS[_r, : _wq.size] = _tau, _wq
-_NPTS = np.asarray(_RULE_POINTS, dtype=np.intp)
 
 def _example_ring() -> tuple[FloatArray, IntArray, IntArray, IntArray, FloatArray]:
     verts = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
@@ -1519,8 +1494,8 @@ _KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
     ),
     "_ring_moments_py": _example_ring,
     "_table_pass_py": lambda: (
-        *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), 1.0, 1.0, _RULE_LIMITS, _TAUS, _WTS,
-        _NPTS, 0.0, 0.0, 1.0, 1.0, np.zeros((1, 1, 2, 6)), np.zeros((4, 1)),
+        *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), np.ones(2), np.zeros(2), np.ones(2),
+        np.zeros((1, 1, _TABLE_D1, 2 * _TABLE_D1)), np.zeros((4, 1)),
     ),
 }
 
@@ -1552,19 +1527,18 @@ def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeT
     return density.antiderivative_table(reg.bounds_key)
 
 
-def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTable) -> tuple[FloatArray, ...]:
+def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTable) -> FloatArray:
     """As `_gaussian_moments`, for the tabulated bumps: Gauss-Legendre points on all edges, pieces sized
-    by the narrowest tabulated bump, each point one Chebyshev tile evaluation."""
+    by the narrowest tabulated bump, each point one Chebyshev tile evaluation. Rows: int phi_b,
+    int u phi_b, int v phi_b, int (u^2 + v^2) phi_b; shape (4, n)."""
     out = np.zeros((4, sites.shape[0]))
     if cells.ring_start.size:
         partner = cells.partner if cells.partner is not None else np.full(cells.verts.shape[0], -1, np.intp)
         _compiled(_table_pass_py)(
-            cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites,
-            float(table.sigma_min[0]), float(table.sigma_min[1]), _RULE_LIMITS, _TAUS, _WTS, _NPTS,
-            float(table.origin[0]), float(table.origin[1]), float(table.tile[0]), float(table.tile[1]),
-            table.coefs, out,
+            cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites, table.sigma_min,
+            table.origin, table.tile, table.coefs, out,
         )
-    return out[0], out[1], out[2], out[3]
+    return out
 
 
 def _ring_moments_py(

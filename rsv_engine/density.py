@@ -21,9 +21,9 @@ IntArray = npt.NDArray[np.intp]
 
 # evaluate() works in chunks so that (points x components) temporaries stay below ~8 MB.
 _EVAL_CHUNK_ELEMENTS = 1 << 20
-# Tabulated x-antiderivatives (SPEC section 3: "F can also be tabulated once per density edit"). Tensor
+# Tabulated antiderivatives (SPEC section 3: "F can also be tabulated once per density edit"). Tensor
 # Chebyshev interpolants of degree TABLE_DEGREE on tiles of TABLE_TILE_SIGMA standard deviations of the
-# narrowest tabulated bump: measured worst error 1.6e-13 of the peak for a Gaussian, erf, x g and x^2 g.
+# narrowest tabulated bump: measured worst error 1.6e-13 of the peak for a Gaussian and erf.
 TABLE_TILE_SIGMA = 0.5
 TABLE_DEGREE = 10
 # A bump so narrow against the box that the table would need more tiles than this stays in closed form
@@ -118,9 +118,9 @@ class GaussianMixtureDensity:
         object.__setattr__(self, "_tables_lock", threading.Lock())
 
     def antiderivative_table(self, bounds: tuple[float, float, float, float]) -> AntiderivativeTable | None:
-        """The x-antiderivatives of the bumps (those broad enough to tabulate) on the box (xmin, ymin, xmax,
-        ymax), built once per density object and box: a density edit builds a new density, hence a new
-        table. None when no bump is broad enough or there are none."""
+        """The antiderivatives along x and y of the bumps (those broad enough to tabulate) on the box (xmin,
+        ymin, xmax, ymax), built once per density object and box: a density edit builds a new density, hence
+        a new table. None when no bump is broad enough or there are none."""
         key = tuple(float(b) for b in bounds)
         tables: dict[tuple[float, ...], AntiderivativeTable | None] = self._tables  # type: ignore[attr-defined]
         if key not in tables:
@@ -166,15 +166,16 @@ class GaussianMixtureDensity:
 
 @dataclass(frozen=True, eq=False)
 class AntiderivativeTable:
-    """x-antiderivatives of some bumps of a mixture on a box, as tensor Chebyshev tiles (no floor).
+    """Antiderivatives of some bumps of a mixture along x and along y, on a box, as tensor Chebyshev tiles
+    (no floor).
 
-    With phi_b the sum of the tabulated bumps and x_a the left side of the box:
-        G0(x, y) = int_{x_a}^x phi_b(s, y) ds
-        G1(x, y) = int_{x_a}^x (s - x) phi_b(s, y) ds
-        G2(x, y) = int_{x_a}^x (s - x)^2 phi_b(s, y) ds
-    so that for a site p, with u = x - p_x, int^x (s - p_x)^k phi_b ds is G0, G1 + u G0, G2 + 2 u G1 + u^2 G0
-    (site-relative, so no |p|^2 M - 2 p.S + J cancellation). One anchor x_a for every ring is valid (any
-    function of y is), and bounded by the box it keeps G small, unlike an anchor at -infinity.
+    With phi_b the sum of the tabulated bumps and (x_a, y_a) the lower-left corner of the box:
+        G(x, y) = int_{x_a}^x phi_b(s, y) ds,   H(x, y) = int_{y_a}^y phi_b(x, s) ds
+    so that over a cell V with site p, u = x - p_x, v = y - p_y (Green's theorem on its rings):
+        int_V phi_b = oint G dy,  int_V v^k phi_b = oint v^k G dy,  int_V u^k phi_b = -oint u^k H dx
+    (site-relative: no |p|^2 M - 2 p.S + J cancellation). One anchor for every ring is valid (G and H
+    change by a function of y, resp. x, only), and bounded by the box it keeps G and H small, unlike an
+    anchor at -infinity.
     """
 
     origin: FloatArray
@@ -182,9 +183,9 @@ class AntiderivativeTable:
     tile: FloatArray
     """Tile sides (hx, hy) in m. Shape (2,)."""
     coefs: FloatArray
-    """Chebyshev coefficients of G_f on tile (ix, iy): G_f = sum_{i, j} c[iy, ix, j, f (D + 1) + i] T_i(eta)
-    T_j(xi), xi, eta in [-1, 1] across the tile (x index first: the compiled pass sums over j innermost
-    with contiguous (f, i)). Shape (ny, nx, D + 1, 3 (D + 1)), D = TABLE_DEGREE."""
+    """Chebyshev coefficients on tile (ix, iy): G = sum_{i, j} c[iy, ix, j, i] T_i(eta) T_j(xi) and H the same
+    with c[iy, ix, j, D + 1 + i], xi, eta in [-1, 1] across the tile (x index first: the compiled pass sums
+    over j innermost with contiguous (f, i)). Shape (ny, nx, D + 1, 2 (D + 1)), D = TABLE_DEGREE."""
     components: IntArray
     """Indices of the tabulated bumps in the mixture. Shape (K_t,)."""
     sigma_min: FloatArray
@@ -193,7 +194,7 @@ class AntiderivativeTable:
     """The bumps left out (too narrow to tabulate), to integrate in closed form; None if there are none."""
 
     def evaluate(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
-        """G0, G1, G2 at points (x, y) of shape (M,) by the interpolant; shape (3, M)."""
+        """G, H at points (x, y) of shape (M,) by the interpolant; shape (2, M)."""
         xs, ys = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
         ny, nx = self.coefs.shape[:2]
         fx, fy = (xs - self.origin[0]) / self.tile[0], (ys - self.origin[1]) / self.tile[1]
@@ -201,28 +202,21 @@ class AntiderivativeTable:
         iy = np.clip(np.floor(fy).astype(np.intp), 0, ny - 1)
         tx = np.polynomial.chebyshev.chebvander(2.0 * (fx - ix) - 1.0, TABLE_DEGREE)  # (M, D + 1)
         ty = np.polynomial.chebyshev.chebvander(2.0 * (fy - iy) - 1.0, TABLE_DEGREE)
-        c = self.coefs[iy, ix].reshape(xs.size, TABLE_DEGREE + 1, 3, TABLE_DEGREE + 1)  # (M, j, f, i)
+        c = self.coefs[iy, ix].reshape(xs.size, TABLE_DEGREE + 1, 2, TABLE_DEGREE + 1)  # (M, j, f, i)
         return np.einsum("mjfi,mi,mj->fm", c, ty, tx)
 
 
-def _bump_x_integrals(
+def _bump_x_antiderivative(
     xs: FloatArray, ys: FloatArray, x_a: float, means: FloatArray, sigmas: FloatArray, weights: FloatArray
 ) -> FloatArray:
-    """G0, G1, G2 of `AntiderivativeTable` in closed form on the lattice xs (P,) x ys (Q,), summed over the
-    bumps; shape (3, Q, P). Each bump is separable, so each G is one (Q, K) @ (K, P) product."""
-    mx, my, sx, sy = means[:, 0], means[:, 1], sigmas[:, 0], sigmas[:, 1]
-    x = xs[None, :]  # (1, P) against (K, 1) bump parameters
-    mxc, sxc = mx[:, None], sx[:, None]
-    sx2 = sxc * sxc
-    ga = np.exp(-0.5 * ((x_a - mxc) / sxc) ** 2)
-    g = np.exp(-0.5 * ((x - mxc) / sxc) ** 2)  # (K, P)
-    # int_{x_a}^x exp(..) ds; erf differences are exact enough here: the table's error is relative to its peak.
-    e0 = sxc * _SQRT_HALF_PI * (erf((x - mxc) / (math.sqrt(2.0) * sxc)) - erf((x_a - mxc) / (math.sqrt(2.0) * sxc)))
-    m1 = sx2 * (ga - g)  # int_{x_a}^x (s - mx) exp(..) ds
-    m2 = sx2 * e0 - sx2 * ((x - mxc) * g - (x_a - mxc) * ga)  # int_{x_a}^x (s - mx)^2 exp(..) ds
-    d = mxc - x  # s - x = (s - mx) + d
-    yf = weights * np.exp(-0.5 * ((ys[:, None] - my) / sy) ** 2)  # (Q, K)
-    return np.stack([yf @ e0, yf @ (m1 + d * e0), yf @ (m2 + 2.0 * d * m1 + d * d * e0)])
+    """G of `AntiderivativeTable` in closed form on the lattice xs (P,) x ys (Q,), summed over the bumps;
+    shape (Q, P). Each bump is separable, so G is one (Q, K) @ (K, P) product."""
+    mxc, sxc = means[:, :1], sigmas[:, :1]  # (K, 1) against (1, P) points
+    # erf differences are exact enough here: the table's error is relative to its peak.
+    e0 = sxc * _SQRT_HALF_PI * (erf((xs[None, :] - mxc) / (math.sqrt(2.0) * sxc))
+                                - erf((x_a - mxc) / (math.sqrt(2.0) * sxc)))  # int_{x_a}^x exp(..) ds
+    yf = weights * np.exp(-0.5 * ((ys[:, None] - means[:, 1]) / sigmas[:, 1]) ** 2)  # (Q, K)
+    return yf @ e0
 
 
 def _build_table(
@@ -247,13 +241,15 @@ def _build_table(
     h = size / np.array([nx, ny])
     # Sample points: tile (ix, iy), node (i, j) at (x_a + (ix + (1 + t_j)/2) hx, y_a + (iy + (1 + t_i)/2) hy).
     u = 0.5 * (1.0 + _CHEB_NODES)
-    xs = xmin + (np.arange(nx)[:, None] + u) * h[0]  # (nx, D+1)
-    ys = ymin + (np.arange(ny)[:, None] + u) * h[1]  # (ny, D+1)
+    xs = (xmin + (np.arange(nx)[:, None] + u) * h[0]).ravel()  # (nx (D+1),)
+    ys = (ymin + (np.arange(ny)[:, None] + u) * h[1]).ravel()  # (ny (D+1),)
     d1 = TABLE_DEGREE + 1
-    vals = _bump_x_integrals(
-        xs.ravel(), ys.ravel(), xmin, density.means[comps], density.sigmas[comps], density.weights[comps]
-    )  # (3, ny * (D+1), nx * (D+1))
-    vals = vals.reshape(3, ny, d1, nx, d1).transpose(0, 1, 3, 2, 4)  # [f, iy, ix, i (y node), j (x node)]
+    means, sigmas, weights = density.means[comps], density.sigmas[comps], density.weights[comps]
+    vals = np.stack([
+        _bump_x_antiderivative(xs, ys, xmin, means, sigmas, weights),
+        _bump_x_antiderivative(ys, xs, ymin, means[:, ::-1], sigmas[:, ::-1], weights).T,  # H: x and y swapped
+    ])  # (2, ny * (D+1), nx * (D+1))
+    vals = vals.reshape(2, ny, d1, nx, d1).transpose(0, 1, 3, 2, 4)  # [f, iy, ix, i (y node), j (x node)]
     # Chebyshev coefficients from values at first-kind nodes: a DCT-II along each node axis (pocketfft,
     # single-threaded: a BLAS product here slowed to seconds when BLAS threads met a loaded machine).
     coefs = dct(dct(vals, type=2, axis=-1), type=2, axis=-2) / (d1 * d1)
@@ -272,7 +268,7 @@ def _build_table(
     return AntiderivativeTable(
         origin=np.array([xmin, ymin]),
         tile=h,
-        coefs=np.ascontiguousarray(coefs).reshape(ny, nx, d1, 3 * d1),
+        coefs=np.ascontiguousarray(coefs).reshape(ny, nx, d1, 2 * d1),
         components=comps,
         sigma_min=sigma_min,
         rest=rest,

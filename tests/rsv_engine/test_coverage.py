@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import shapely
@@ -752,7 +754,9 @@ def _cells_args(pts: np.ndarray, region: shapely.Polygon) -> tuple:
 
 
 def _table_pass_reference(cells, sites: np.ndarray, table) -> np.ndarray:  # noqa: ANN001 - private types
-    """The compiled tabulated pass in plain Python and numpy (`AntiderivativeTable.evaluate`), shape (4, n)."""
+    """The compiled tabulated pass in plain Python and numpy (`AntiderivativeTable.evaluate`), shape (4, n):
+    per edge and site, oint G dy, -oint u H dx, oint v G dy, oint v^2 G dy - oint u^2 H dx at the edge's
+    Gauss points."""
     out = np.zeros((4, sites.shape[0]))
     site_of = np.repeat(cells.ring_site, cells.ring_len)
     for r in range(cells.ring_start.size):
@@ -763,35 +767,43 @@ def _table_pass_reference(cells, sites: np.ndarray, table) -> np.ndarray:  # noq
                 continue
             (x0, y0), (x1, y1) = cells.verts[k], cells.verts[k + 1 if k + 1 < k0 + nr else k0]
             dx, dy = x1 - x0, y1 - y0
-            if dy == 0.0:
-                continue
             norm = np.hypot(dx / table.sigma_min[0], dy / table.sigma_min[1])
+            if norm == 0.0:
+                continue
             pieces = max(1, int(np.ceil(norm / coverage.PIECE_SIGMA)))
             tau, wq = coverage._RULES[int(coverage._rule_of(np.array([norm / pieces]))[0])]
             t = ((np.arange(pieces)[:, None] + tau) / pieces).ravel()
-            w = np.tile(wq, pieces) / pieces * dy
+            w = np.tile(wq, pieces) / pieces
             x, y = x0 + t * dx, y0 + t * dy
-            g0, g1, g2 = table.evaluate(x, y)
+            g, h = table.evaluate(x, y)
             for s, sign in ((site_of[k], 1.0), (site_of[p] if p >= 0 else -1, -1.0)):
                 if s < 0:
                     continue
                 u, v = x - sites[s, 0], y - sites[s, 1]
                 ww = sign * w
-                out[:, s] += [ww @ g0, ww @ (g1 + u * g0), ww @ (v * g0), ww @ (g2 + 2 * u * g1 + (u * u + v * v) * g0)]
+                out[:, s] += [dy * (ww @ g), -dx * (ww @ (u * h)), dy * (ww @ (v * g)),
+                              dy * (ww @ (v * v * g)) - dx * (ww @ (u * u * h))]
     return out
 
 
 @pytest.mark.parametrize("n", [3, 40, 400])
-def test_tabulated_pass_matches_its_numpy_counterpart(n: int) -> None:
-    # 400 sites put many Gauss points in a tile (one matrix product per tile), 3 put few (point by point).
+@pytest.mark.parametrize("region", ["square", "water"])
+def test_tabulated_pass_matches_its_numpy_counterpart(n: int, region: str) -> None:
+    # 3 sites: long edges in many pieces across tiles; 400: short edges, mostly within one tile. The water
+    # (L-shaped coast, islands) has cells clipped by GEOS, with hole rings and no edge partners.
     size = 1000.0
     dens = _random_mixture(8, size, seed=n)
-    pts = np.random.default_rng(n).uniform(0, size, size=(n, 2))
-    square = shapely.box(0, 0, size, size)
-    reg = coverage._region(square)
-    table = coverage._table_for(dens, reg)
-    cells = coverage._voronoi_cells(*_cells_args(pts, square))
-    got = np.array(coverage._tabulated_moments(cells, pts, table))
+    water = shapely.box(0, 0, size, size)
+    if region == "water":
+        water = shapely.affinity.scale(WATER, 10, 10, origin=(0, 0))
+    rng = np.random.default_rng(n)
+    pts = rng.uniform(0, size, size=(n, 2))
+    pts = pts[shapely.contains_xy(water, pts[:, 0], pts[:, 1])]
+    table = coverage._table_for(dens, coverage._region(water))
+    cells = coverage._voronoi_cells(*_cells_args(pts, water))
+    if cells.partner is None:
+        cells = dataclasses.replace(cells, partner=np.full(cells.verts.shape[0], -1, np.intp))
+    got = coverage._tabulated_moments(cells, pts, table)
     ref = _table_pass_reference(cells, pts, table)
     for a, b in zip(got, ref, strict=True):  # mass, first moments, second moment
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())

@@ -109,26 +109,35 @@ def _mixture(k: int, seed: int, sigma: float = 10.0) -> GaussianMixtureDensity:
     )
 
 
-def test_closed_form_x_integrals_match_adaptive_quadrature() -> None:
+def _antiderivatives(
+    dens: GaussianMixtureDensity, x: np.ndarray, y: np.ndarray, origin: tuple[float, float]
+) -> np.ndarray:
+    """G and H of `AntiderivativeTable` for the bumps, in closed form at points (M,); shape (2, M)."""
+    from rsv_engine.density import _bump_x_antiderivative
+
+    m, s, w = dens.means, dens.sigmas, dens.weights
+    return np.array([[_bump_x_antiderivative(np.array([xi]), np.array([yi]), origin[0], m, s, w)[0, 0],
+                      _bump_x_antiderivative(np.array([yi]), np.array([xi]), origin[1], m[:, ::-1], s[:, ::-1],
+                                             w)[0, 0]] for xi, yi in zip(x, y, strict=True)]).T
+
+
+def test_closed_form_antiderivatives_match_adaptive_quadrature() -> None:
     from scipy.integrate import quad
 
-    from rsv_engine.density import _bump_x_integrals
-
     dens = _mixture(5, seed=3)
-    x_a = 0.0
-    for x, y in ((37.0, 41.0), (95.0, 12.0), (3.0, 77.0)):
-        def phi(s: float, y: float = y) -> float:
-            return float(dens.evaluate([[s, y]])[0] - dens.floor)
+    origin = (0.0, -5.0)
 
-        ref = [quad(lambda s, k=k, x=x: phi(s) * (s - x) ** k, x_a, x, epsabs=0, epsrel=1e-13, limit=200)[0]
-               for k in range(3)]
-        got = _bump_x_integrals(np.array([x]), np.array([y]), x_a, dens.means, dens.sigmas, dens.weights)
-        np.testing.assert_allclose(got[:, 0, 0], ref, rtol=1e-11, atol=1e-11 * abs(ref[2]))
+    def phi(x: float, y: float) -> float:
+        return float(dens.evaluate([[x, y]])[0] - dens.floor)
+
+    for x, y in ((37.0, 41.0), (95.0, 12.0), (3.0, 77.0)):
+        ref = [quad(lambda s, y=y: phi(s, y), origin[0], x, epsabs=0, epsrel=1e-13, limit=200)[0],
+               quad(lambda s, x=x: phi(x, s), origin[1], y, epsabs=0, epsrel=1e-13, limit=200)[0]]
+        got = _antiderivatives(dens, np.array([x]), np.array([y]), origin)[:, 0]
+        np.testing.assert_allclose(got, ref, rtol=1e-11, atol=1e-11 * max(ref))
 
 
 def test_table_interpolates_the_closed_form_to_1e_12_of_its_peak() -> None:
-    from rsv_engine.density import _bump_x_integrals
-
     dens = _mixture(32, seed=4)
     bounds = (0.0, -5.0, 100.0, 110.0)
     table = dens.antiderivative_table(bounds)
@@ -136,8 +145,7 @@ def test_table_interpolates_the_closed_form_to_1e_12_of_its_peak() -> None:
     rng = np.random.default_rng(5)
     x, y = rng.uniform(0, 100, 400), rng.uniform(-5, 110, 400)
     got = table.evaluate(x, y)
-    ref = np.stack([_bump_x_integrals(x[i : i + 1], y[i : i + 1], 0.0, dens.means, dens.sigmas, dens.weights)
-                    [:, 0, 0] for i in range(x.size)], axis=1)
+    ref = _antiderivatives(dens, x, y, bounds[:2])
     assert np.all(np.abs(got - ref).max(axis=1) <= 1e-12 * np.abs(ref).max(axis=1))
 
 
