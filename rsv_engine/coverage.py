@@ -173,11 +173,12 @@ def _compiled(fn: Any) -> Any:
                 except ImportError:  # pragma: no cover - a dependency; without it: the numpy code
                     k = False
                 else:
-                    for name, options in _KERNEL_HELPERS.items():
+                    for name in _KERNEL_HELPERS:
                         if not isinstance(globals()[name], numba.core.registry.CPUDispatcher):
                             globals()[name] = numba.njit(cache=True, nogil=True, error_model="numpy",
-                                                         boundscheck=False, **options)(globals()[name])
-                    k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+                                                         boundscheck=False, inline="always")(globals()[name])
+                    k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False,
+                                   fastmath=_KERNEL_FASTMATH.get(fn.__name__, False))(fn)
                     try:  # compile now, on a tiny input of the real argument types
                         k(*_KERNEL_EXAMPLES[fn.__name__]())
                     except Exception as exc:  # pragma: no cover - a numba that cannot compile it
@@ -376,14 +377,10 @@ def _flip(tri: IntArray, nbr: IntArray, t: int, u: int, k: int, j: int, p: int, 
                 nbr[ta, q] = u
 
 
-# Plain functions the kernels call, compiled with the first kernel (`_compiled`) with these options: inlined
-# into the kernel, or (a sum that runs in SIMD lanes only where it may be reassociated) with fast-math flags
-# of its own, which stay on its instructions when LLVM inlines it.
-_INLINE: dict[str, Any] = {"inline": "always"}
-_KERNEL_HELPERS: dict[str, dict[str, Any]] = {
-    "_incircle": _INLINE, "_flip": _INLINE, "_chebyshev": {"fastmath": {"contract"}},
-    "_tile_values": {"fastmath": {"contract", "reassoc"}}, "_add_edge": _INLINE,
-}
+# Plain functions the kernels call: compiled (inlined) with the first kernel (_compiled).
+_KERNEL_HELPERS = ("_incircle", "_flip", "_chebyshev", "_tile_values", "_add_edge")
+# Kernels compiled with fast-math flags (FMA contraction, reassociation: the tile sums run in SIMD lanes).
+_KERNEL_FASTMATH = {"_table_pass_py": {"contract", "reassoc"}}
 
 
 def _delaunay_py(
@@ -1374,28 +1371,30 @@ def _chebyshev(x: float, t: FloatArray) -> None:  # pragma: no cover - runs comp
         t[k] = 2.0 * t[k - k // 2] * t[k // 2] - t[k % 2]
 
 
-def _tile_values(c: FloatArray, tx: FloatArray, ty: FloatArray) -> tuple[float, float]:  # pragma: no cover
-    """G and H of one tile (`AntiderivativeTable.coefs[iy, ix]`, (D + 1, 2 (D + 1))) at the point with
-    Chebyshev values tx, ty (D + 1,) (compiled with reassociation: the sum over i runs in SIMD lanes)."""
+def _tile_values(
+    coefs: FloatArray, iy: int, ix: int, tx: FloatArray, ty: FloatArray
+) -> tuple[float, float]:  # pragma: no cover - runs compiled
+    """G and H of tile (ix, iy) of `AntiderivativeTable.coefs` at the point with Chebyshev values tx, ty
+    (D + 1,) (the sum over i runs in SIMD lanes)."""
     g = 0.0
     h = 0.0
     for i in range(_TABLE_D1):
-        cg = c[0, i]
-        ch = c[0, _TABLE_D1 + i]
+        cg = coefs[iy, ix, 0, i]
+        ch = coefs[iy, ix, 0, _TABLE_D1 + i]
         for j in range(1, _TABLE_D1):
-            cg += c[j, i] * tx[j]
-            ch += c[j, _TABLE_D1 + i] * tx[j]
+            cg += coefs[iy, ix, j, i] * tx[j]
+            ch += coefs[iy, ix, j, _TABLE_D1 + i] * tx[j]
         g += ty[i] * cg
         h += ty[i] * ch
     return g, h
 
 
 def _add_edge(
-    out: FloatArray, site: int, ea: float, eb: float, dx: float, dy: float, sign: float, sums: FloatArray
+    out: FloatArray, site: int, ea: float, eb: float, dx: float, dy: float, sign: float,
+    s0: float, s1: float, s2: float, r0: float, r1: float, r2: float,
 ) -> None:  # pragma: no cover - runs compiled
     """Add sign x the integrals along one edge to site's sums out[:, site] (see `_table_pass_py`): the
-    edge's middle at (ea, eb) from the site, sums (6,) = S_0, S_1, S_2, R_0, R_1, R_2."""
-    s0, s1, s2, r0, r1, r2 = sums[0], sums[1], sums[2], sums[3], sums[4], sums[5]
+    edge's middle at (ea, eb) from the site, its sums S_0, S_1, S_2, R_0, R_1, R_2."""
     out[0, site] += sign * dy * s0
     out[1, site] -= sign * dx * (ea * r0 + dx * r1)
     out[2, site] += sign * dy * (eb * s0 + dy * s1)
@@ -1427,7 +1426,7 @@ def _table_pass_py(
     ny, nx = coefs.shape[0], coefs.shape[1]
     isx, isy = 1.0 / sigma[0], 1.0 / sigma[1]
     ihx, ihy = 1.0 / tile[0], 1.0 / tile[1]
-    tx, ty, sums = np.empty(_TABLE_D1), np.empty(_TABLE_D1), np.empty(6)
+    tx, ty = np.empty(_TABLE_D1), np.empty(_TABLE_D1)
     site_of = np.empty(verts.shape[0], np.intp)
     for r in range(ring_start.size):
         for k in range(ring_start[r], ring_start[r] + ring_len[r]):
@@ -1453,29 +1452,35 @@ def _table_pass_py(
             inv = 1.0 / n_pieces
             fxm, fym = (xm - origin[0]) * ihx, (ym - origin[1]) * ihy
             dfx, dfy = dx * ihx, dy * ihy
-            sums[:] = 0.0
+            # Both ends in one tile (most edges): so is every point, found once.
+            ix = min(max(int(math.floor(fxm - 0.5 * dfx)), 0), nx - 1)
+            iy = min(max(int(math.floor(fym - 0.5 * dfy)), 0), ny - 1)
+            one_tile = (ix == min(max(int(math.floor(fxm + 0.5 * dfx)), 0), nx - 1)
+                        and iy == min(max(int(math.floor(fym + 0.5 * dfy)), 0), ny - 1))
+            s0 = s1 = s2 = r0 = r1 = r2 = 0.0
             for j in range(n_pieces):
                 mid = (j + 0.5) * inv - 0.5  # the piece's middle, in tau
                 for q in range(_NPTS[rule]):
                     tau = mid + _TAUS[rule, q] * inv
                     fx, fy = fxm + tau * dfx, fym + tau * dfy
-                    ix = min(max(int(math.floor(fx)), 0), nx - 1)
-                    iy = min(max(int(math.floor(fy)), 0), ny - 1)
+                    if not one_tile:
+                        ix = min(max(int(math.floor(fx)), 0), nx - 1)
+                        iy = min(max(int(math.floor(fy)), 0), ny - 1)
                     _chebyshev(2.0 * (fx - ix) - 1.0, tx)
                     _chebyshev(2.0 * (fy - iy) - 1.0, ty)
-                    g, h = _tile_values(coefs[iy, ix], tx, ty)
+                    g, h = _tile_values(coefs, iy, ix, tx, ty)
                     wg, wh = _WTS[rule, q] * inv * g, _WTS[rule, q] * inv * h
-                    sums[0] += wg
-                    sums[1] += tau * wg
-                    sums[2] += tau * tau * wg
-                    sums[3] += wh
-                    sums[4] += tau * wh
-                    sums[5] += tau * tau * wh
+                    s0 += wg
+                    s1 += tau * wg
+                    s2 += tau * tau * wg
+                    r0 += wh
+                    r1 += tau * wh
+                    r2 += tau * tau * wh
             s = ring_site[r]
-            _add_edge(out, s, xm - sites[s, 0], ym - sites[s, 1], dx, dy, 1.0, sums)
+            _add_edge(out, s, xm - sites[s, 0], ym - sites[s, 1], dx, dy, 1.0, s0, s1, s2, r0, r1, r2)
             if p >= 0:
                 s = site_of[p]
-                _add_edge(out, s, xm - sites[s, 0], ym - sites[s, 1], dx, dy, -1.0, sums)
+                _add_edge(out, s, xm - sites[s, 0], ym - sites[s, 1], dx, dy, -1.0, s0, s1, s2, r0, r1, r2)
 
 
 def _example_ring() -> tuple[FloatArray, IntArray, IntArray, IntArray, FloatArray]:
