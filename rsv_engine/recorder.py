@@ -362,7 +362,7 @@ class McapRecorder(SimObserverBase):
         self._static_due = True
         self._next_fleet = 0  # index k of the next /fleet sample, due at k / fleet_rate_hz
         self._next_scene = 0
-        self._last_fleet_ns = -1
+        self._last_fleet_t: float | None = None  # time of the last /fleet sample queued, s
         self._next_flush = 0.0
         self._dirty = False
         self._pending: deque[Any] = deque()  # snapshots not encoded yet (see _drain)
@@ -397,7 +397,7 @@ class McapRecorder(SimObserverBase):
             t = s * dt  # sim.t_s at that step
             if t * fr >= self._next_fleet - 1e-6:
                 self._pending.append((_FLEET, t, cols[k], modes))
-                self._last_fleet_ns = t_ns(t)
+                self._last_fleet_t = t
                 self._next_fleet = math.floor(t * fr + 1e-6) + 1
             if t * sr >= self._next_scene - 1e-6:
                 self._pending.append((_SCENE, t, cols[k], modes, sim.scenario, sim.partition,
@@ -443,10 +443,11 @@ class McapRecorder(SimObserverBase):
         if self._writer is None:
             self._open(sim)
         t = sim.t_s
-        if t_ns(t) != self._last_fleet_ns:  # the final state, so a replay compares the very end too
+        # the final state, so a replay compares the very end too
+        if self._last_fleet_t is None or t_ns(t) != t_ns(self._last_fleet_t):
             cols, modes = sim.fleet_columns(derived=False)
             self._pending.append((_FLEET, t, cols, modes))
-            self._last_fleet_ns = t_ns(t)
+            self._last_fleet_t = t
         self._pending.append((_JSON, t, "/summary", summary))
         self.close()
 
@@ -546,7 +547,7 @@ class McapRecorder(SimObserverBase):
         self._write("/scenario", t0, scenario_json)
         cols, modes = sim.fleet_columns(derived=False)
         self._pending.append((_FLEET, t0, cols, modes))
-        self._last_fleet_ns = t_ns(t0)
+        self._last_fleet_t = t0
         self._next_fleet = math.floor(t0 * self.fleet_rate_hz + 1e-6) + 1
         self._pending.append((_SCENE, t0, cols, modes, scenario, sim.partition, tuple(getattr(sim, "paths", ()))))
         self._next_scene = math.floor(t0 * self.scene_rate_hz + 1e-6) + 1
