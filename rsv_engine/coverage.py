@@ -378,7 +378,7 @@ def _flip(tri: IntArray, nbr: IntArray, t: int, u: int, k: int, j: int, p: int, 
 
 
 # Plain functions the kernels call: compiled (inlined) with the first kernel (_compiled).
-_KERNEL_HELPERS = ("_incircle", "_flip", "_chebyshev", "_tile_values", "_add_edge")
+_KERNEL_HELPERS = ("_incircle", "_flip", "_chebyshev", "_tile_values", "_add_edge", "_add_ring_moments")
 # Kernels compiled with fast-math flags (FMA contraction, reassociation: the tile sums run in SIMD lanes).
 _KERNEL_FASTMATH = {"_table_pass_py": {"contract", "reassoc"}}
 
@@ -1393,12 +1393,12 @@ def _add_edge(
     out: FloatArray, site: int, ea: float, eb: float, dx: float, dy: float, sign: float,
     s0: float, s1: float, s2: float, r0: float, r1: float, r2: float,
 ) -> None:  # pragma: no cover - runs compiled
-    """Add sign x the integrals along one edge to site's sums out[:, site] (see `_table_pass_py`): the
+    """Add sign x the integrals along one edge to site's sums out[4:8, site] (see `_table_pass_py`): the
     edge's middle at (ea, eb) from the site, its sums S_0, S_1, S_2, R_0, R_1, R_2."""
-    out[0, site] += sign * dy * s0
-    out[1, site] -= sign * dx * (ea * r0 + dx * r1)
-    out[2, site] += sign * dy * (eb * s0 + dy * s1)
-    out[3, site] += sign * (dy * (eb * eb * s0 + 2.0 * eb * dy * s1 + dy * dy * s2)
+    out[4, site] += sign * dy * s0
+    out[5, site] -= sign * dx * (ea * r0 + dx * r1)
+    out[6, site] += sign * dy * (eb * s0 + dy * s1)
+    out[7, site] += sign * (dy * (eb * eb * s0 + 2.0 * eb * dy * s1 + dy * dy * s2)
                             - dx * (ea * ea * r0 + 2.0 * ea * dx * r1 + dx * dx * r2))
 
 
@@ -1415,8 +1415,9 @@ def _table_pass_py(
     coefs: FloatArray,
     out: FloatArray,
 ) -> None:  # pragma: no cover - runs compiled (its numpy counterpart: AntiderivativeTable.evaluate)
-    """Add the bumps' integrals over every cell to out (4, n): int phi_b, int u phi_b, int v phi_b and
-    int (u^2 + v^2) phi_b, as the boundary integrals of `AntiderivativeTable` (coefs, origin, tile (2,)).
+    """Add the integrals over every cell to out (8, n): rows 0-3 those of 1 (`_ring_moments_py`, in the same
+    pass), rows 4-7 those of the bumps, int phi_b, int u phi_b, int v phi_b and int (u^2 + v^2) phi_b, as
+    the boundary integrals of `AntiderivativeTable` (coefs, origin, tile (2,)).
 
     Each edge in pieces of at most PIECE_SIGMA (sigma (2,): the narrowest tabulated bump), Gauss-Legendre
     rule by piece length (`_rule_of`). On the edge x = xm + tau dx, y = ym + tau dy (xm, ym its middle,
@@ -1433,6 +1434,8 @@ def _table_pass_py(
             site_of[k] = ring_site[r]
     for r in range(ring_start.size):
         k0, nr = ring_start[r], ring_len[r]
+        s = ring_site[r]
+        _add_ring_moments(out, verts, k0, nr, s, sites)
         for k in range(k0, k0 + nr):
             p = partner[k]
             if p >= 0 and p < k:
@@ -1476,11 +1479,10 @@ def _table_pass_py(
                     r0 += wh
                     r1 += tau * wh
                     r2 += tau * tau * wh
-            s = ring_site[r]
             _add_edge(out, s, xm - sites[s, 0], ym - sites[s, 1], dx, dy, 1.0, s0, s1, s2, r0, r1, r2)
             if p >= 0:
-                s = site_of[p]
-                _add_edge(out, s, xm - sites[s, 0], ym - sites[s, 1], dx, dy, -1.0, s0, s1, s2, r0, r1, r2)
+                sp = site_of[p]
+                _add_edge(out, sp, xm - sites[sp, 0], ym - sites[sp, 1], dx, dy, -1.0, s0, s1, s2, r0, r1, r2)
 
 
 def _example_ring() -> tuple[FloatArray, IntArray, IntArray, IntArray, FloatArray]:
@@ -1500,7 +1502,7 @@ _KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
     "_ring_moments_py": _example_ring,
     "_table_pass_py": lambda: (
         *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), np.ones(2), np.zeros(2), np.ones(2),
-        np.zeros((1, 1, _TABLE_D1, 2 * _TABLE_D1)), np.zeros((4, 1)),
+        np.zeros((1, 1, _TABLE_D1, 2 * _TABLE_D1)), np.zeros((8, 1)),
     ),
 }
 
@@ -1533,10 +1535,11 @@ def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeT
 
 
 def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTable) -> FloatArray:
-    """As `_gaussian_moments`, for the tabulated bumps: Gauss-Legendre points on all edges, pieces sized
-    by the narrowest tabulated bump, each point one Chebyshev tile evaluation. Rows: int phi_b,
-    int u phi_b, int v phi_b, int (u^2 + v^2) phi_b; shape (4, n)."""
-    out = np.zeros((4, sites.shape[0]))
+    """`_ring_moments_py` and, in the same pass, as `_gaussian_moments` for the tabulated bumps: Gauss-Legendre
+    points on all edges, pieces sized by the narrowest tabulated bump, each point one Chebyshev tile
+    evaluation. Rows: area, int u, int v, int u^2 + v^2, then int phi_b, int u phi_b, int v phi_b,
+    int (u^2 + v^2) phi_b; shape (8, n)."""
+    out = np.zeros((8, sites.shape[0]))
     if cells.ring_start.size:
         partner = cells.partner if cells.partner is not None else np.full(cells.verts.shape[0], -1, np.intp)
         _compiled(_table_pass_py)(
@@ -1546,32 +1549,37 @@ def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTa
     return out
 
 
+def _add_ring_moments(
+    out: FloatArray, verts: FloatArray, k0: int, nr: int, site: int, sites: FloatArray
+) -> None:  # pragma: no cover - runs compiled
+    """Add `_uniform_moments` of the ring verts[k0 : k0 + nr] about its site to out[0:4, site]."""
+    px, py = sites[site, 0], sites[site, 1]
+    area = 0.0
+    fx = 0.0
+    fy = 0.0
+    sec = 0.0
+    for k in range(nr):
+        k1 = k0 + k + 1 if k + 1 < nr else k0
+        ax, ay = verts[k0 + k, 0] - px, verts[k0 + k, 1] - py
+        bx, by = verts[k1, 0] - px, verts[k1, 1] - py
+        cross = ax * by - bx * ay
+        area += cross
+        fx += (ax + bx) * cross
+        fy += (ay + by) * cross
+        sec += (ax * ax + ax * bx + bx * bx + ay * ay + ay * by + by * by) * cross
+    out[0, site] += area / 2.0
+    out[1, site] += fx / 6.0
+    out[2, site] += fy / 6.0
+    out[3, site] += sec / 12.0
+
+
 def _ring_moments_py(
     verts: FloatArray, ring_start: IntArray, ring_len: IntArray, ring_site: IntArray, sites: FloatArray
 ) -> FloatArray:  # pragma: no cover - runs compiled
     """`_uniform_moments` of all rings, per site: rows area, int u, int v, int u^2 + v^2; shape (4, n)."""
     out = np.zeros((4, sites.shape[0]))
     for r in range(ring_start.size):
-        s = ring_site[r]
-        px, py = sites[s, 0], sites[s, 1]
-        k0, nr = ring_start[r], ring_len[r]
-        area = 0.0
-        fx = 0.0
-        fy = 0.0
-        sec = 0.0
-        for k in range(nr):
-            k1 = k0 + k + 1 if k + 1 < nr else k0
-            ax, ay = verts[k0 + k, 0] - px, verts[k0 + k, 1] - py
-            bx, by = verts[k1, 0] - px, verts[k1, 1] - py
-            cross = ax * by - bx * ay
-            area += cross
-            fx += (ax + bx) * cross
-            fy += (ay + by) * cross
-            sec += (ax * ax + ax * bx + bx * bx + ay * ay + ay * by + by * by) * cross
-        out[0, s] += area / 2.0
-        out[1, s] += fx / 6.0
-        out[2, s] += fy / 6.0
-        out[3, s] += sec / 12.0
+        _add_ring_moments(out, verts, ring_start[r], ring_len[r], ring_site[r], sites)
     return out
 
 
@@ -1585,7 +1593,13 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
         nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
         return cells.verts, cells.verts[nxt]
 
-    if kernel is not None:
+    mixture = isinstance(density, GaussianMixtureDensity) and not density.is_uniform
+    table = _table_for(density, reg) if mixture else None  # type: ignore[arg-type]
+    parts: list[FloatArray | tuple[FloatArray, ...]] = []
+    if table is not None:
+        area, sx, sy, second, *bumps = _tabulated_moments(cells, sites, table)
+        parts.append(bumps)
+    elif kernel is not None:
         area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
     else:
         v0, v1 = edges()
@@ -1596,16 +1610,11 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
     floor = float(density.floor)
     area_first = np.stack([sx, sy], axis=1)
     mass, first, second = floor * area, floor * area_first, floor * second
-    if isinstance(density, GaussianMixtureDensity) and not density.is_uniform:
-        table = _table_for(density, reg)
-        parts: list[tuple[FloatArray, ...]] = []
-        if table is not None:
-            parts.append(_tabulated_moments(cells, sites, table))
-        rest = density if table is None else table.rest
-        if rest is not None:
-            parts.append(_gaussian_moments(cells, *edges(), sites, rest))
-        for gm, gx, gy, gj in parts:
-            mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
+    rest = table.rest if table is not None else density if mixture else None
+    if rest is not None:
+        parts.append(_gaussian_moments(cells, *edges(), sites, rest))  # type: ignore[arg-type]
+    for gm, gx, gy, gj in parts:
+        mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
     return _Moments(area=area, area_first=area_first, mass=mass, first=first, second=second)
 
 
