@@ -21,6 +21,7 @@ from scipy.special import erfc
 
 from rsv_engine.density import (
     TABLE_DEGREE,
+    TABLE_STRIDE,
     AntiderivativeTable,
     Density,
     GaussianMixtureDensity,
@@ -1374,16 +1375,16 @@ def _chebyshev(x: float, t: FloatArray) -> None:  # pragma: no cover - runs comp
 def _tile_values(
     coefs: FloatArray, iy: int, ix: int, tx: FloatArray, ty: FloatArray
 ) -> tuple[float, float]:  # pragma: no cover - runs compiled
-    """G and H of tile (ix, iy) of `AntiderivativeTable.coefs` at the point with Chebyshev values tx, ty
-    (D + 1,) (the sum over i runs in SIMD lanes)."""
+    """G and H of tile (ix, iy) of `AntiderivativeTable.coefs` at the point with Chebyshev values tx (D + 1,)
+    and ty (TABLE_STRIDE,), zero beyond T_D (the sum over i runs in SIMD lanes)."""
     g = 0.0
     h = 0.0
-    for i in range(_TABLE_D1):
+    for i in range(TABLE_STRIDE):
         cg = coefs[iy, ix, 0, i]
-        ch = coefs[iy, ix, 0, _TABLE_D1 + i]
+        ch = coefs[iy, ix, 0, TABLE_STRIDE + i]
         for j in range(1, _TABLE_D1):
             cg += coefs[iy, ix, j, i] * tx[j]
-            ch += coefs[iy, ix, j, _TABLE_D1 + i] * tx[j]
+            ch += coefs[iy, ix, j, TABLE_STRIDE + i] * tx[j]
         g += ty[i] * cg
         h += ty[i] * ch
     return g, h
@@ -1427,7 +1428,7 @@ def _table_pass_py(
     ny, nx = coefs.shape[0], coefs.shape[1]
     isx, isy = 1.0 / sigma[0], 1.0 / sigma[1]
     ihx, ihy = 1.0 / tile[0], 1.0 / tile[1]
-    tx, ty = np.empty(_TABLE_D1), np.empty(_TABLE_D1)
+    tx, ty = np.empty(_TABLE_D1), np.zeros(TABLE_STRIDE)
     site_of = np.empty(verts.shape[0], np.intp)
     for r in range(ring_start.size):
         for k in range(ring_start[r], ring_start[r] + ring_len[r]):
@@ -1502,7 +1503,7 @@ _KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
     "_ring_moments_py": _example_ring,
     "_table_pass_py": lambda: (
         *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), np.ones(2), np.zeros(2), np.ones(2),
-        np.zeros((1, 1, _TABLE_D1, 2 * _TABLE_D1)), np.zeros((8, 1)),
+        np.zeros((1, 1, _TABLE_D1, 2 * TABLE_STRIDE)), np.zeros((8, 1)),
     ),
 }
 

@@ -26,6 +26,9 @@ _EVAL_CHUNK_ELEMENTS = 1 << 20
 # narrowest tabulated bump: measured worst error 1.6e-13 of the peak for a Gaussian and erf.
 TABLE_TILE_SIGMA = 0.5
 TABLE_DEGREE = 10
+# Coefficients of one function along a tile's y index, padded with zeros to a multiple of 4 (the compiled
+# pass sums them in SIMD lanes of 4 without a masked remainder).
+TABLE_STRIDE = -(-(TABLE_DEGREE + 1) // 4) * 4
 # A bump so narrow against the box that the table would need more tiles than this stays in closed form
 # (4096 tiles: 12 MB, sigma >= 1/32 of the box; narrower bumps reach few cells, where the windowed closed
 # form is cheap).
@@ -184,8 +187,9 @@ class AntiderivativeTable:
     """Tile sides (hx, hy) in m. Shape (2,)."""
     coefs: FloatArray
     """Chebyshev coefficients on tile (ix, iy): G = sum_{i, j} c[iy, ix, j, i] T_i(eta) T_j(xi) and H the same
-    with c[iy, ix, j, D + 1 + i], xi, eta in [-1, 1] across the tile (x index first: the compiled pass sums
-    over j innermost with contiguous (f, i)). Shape (ny, nx, D + 1, 2 (D + 1)), D = TABLE_DEGREE."""
+    with c[iy, ix, j, P + i], i, j <= D, xi, eta in [-1, 1] across the tile, zero for D < i < P (x index
+    first: the compiled pass sums over j innermost with contiguous (f, i)). Shape (ny, nx, D + 1, 2 P),
+    D = TABLE_DEGREE, P = TABLE_STRIDE."""
     components: IntArray
     """Indices of the tabulated bumps in the mixture. Shape (K_t,)."""
     sigma_min: FloatArray
@@ -202,8 +206,8 @@ class AntiderivativeTable:
         iy = np.clip(np.floor(fy).astype(np.intp), 0, ny - 1)
         tx = np.polynomial.chebyshev.chebvander(2.0 * (fx - ix) - 1.0, TABLE_DEGREE)  # (M, D + 1)
         ty = np.polynomial.chebyshev.chebvander(2.0 * (fy - iy) - 1.0, TABLE_DEGREE)
-        c = self.coefs[iy, ix].reshape(xs.size, TABLE_DEGREE + 1, 2, TABLE_DEGREE + 1)  # (M, j, f, i)
-        return np.einsum("mjfi,mi,mj->fm", c, ty, tx)
+        c = self.coefs[iy, ix].reshape(xs.size, TABLE_DEGREE + 1, 2, TABLE_STRIDE)  # (M, j, f, i)
+        return np.einsum("mjfi,mi,mj->fm", c[..., : TABLE_DEGREE + 1], ty, tx)
 
 
 def _bump_x_antiderivative(
@@ -255,7 +259,8 @@ def _build_table(
     coefs = dct(dct(vals, type=2, axis=-1), type=2, axis=-2) / (d1 * d1)
     coefs[..., 0, :] *= 0.5
     coefs[..., :, 0] *= 0.5
-    coefs = coefs.transpose(1, 2, 4, 0, 3)  # [f, iy, ix, i, j] -> [iy, ix, j, f, i]
+    padded = np.zeros((ny, nx, d1, 2, TABLE_STRIDE))
+    padded[..., :d1] = coefs.transpose(1, 2, 4, 0, 3)  # [f, iy, ix, i, j] -> [iy, ix, j, f, i]
     others = np.setdiff1d(np.arange(density.n_components), comps)
     rest = None
     if others.size:
@@ -268,7 +273,7 @@ def _build_table(
     return AntiderivativeTable(
         origin=np.array([xmin, ymin]),
         tile=h,
-        coefs=np.ascontiguousarray(coefs).reshape(ny, nx, d1, 2 * d1),
+        coefs=padded.reshape(ny, nx, d1, 2 * TABLE_STRIDE),
         components=comps,
         sigma_min=sigma_min,
         rest=rest,
