@@ -1414,11 +1414,12 @@ def _table_pass_py(
     origin: FloatArray,
     tile: FloatArray,
     coefs: FloatArray,
+    floor: float,
     out: FloatArray,
 ) -> None:  # pragma: no cover - runs compiled (its numpy counterpart: AntiderivativeTable.evaluate)
     """Add the integrals over every cell to out (8, n): rows 0-3 those of 1 (`_ring_moments_py`, in the same
-    pass), rows 4-7 those of the bumps, int phi_b, int u phi_b, int v phi_b and int (u^2 + v^2) phi_b, as
-    the boundary integrals of `AntiderivativeTable` (coefs, origin, tile (2,)).
+    pass), rows 4-7 those of phi = floor + phi_b, int phi, int u phi, int v phi and int (u^2 + v^2) phi, the
+    bumps' as the boundary integrals of `AntiderivativeTable` (coefs, origin, tile (2,)).
 
     Each edge in pieces of at most PIECE_SIGMA (sigma (2,): the narrowest tabulated bump), Gauss-Legendre
     rule by piece length (`_rule_of`). On the edge x = xm + tau dx, y = ym + tau dy (xm, ym its middle,
@@ -1484,6 +1485,9 @@ def _table_pass_py(
             if p >= 0:
                 sp = site_of[p]
                 _add_edge(out, sp, xm - sites[sp, 0], ym - sites[sp, 1], dx, dy, -1.0, s0, s1, s2, r0, r1, r2)
+    for f in range(4):
+        for s in range(sites.shape[0]):
+            out[4 + f, s] += floor * out[f, s]
 
 
 def _example_ring() -> tuple[FloatArray, IntArray, IntArray, IntArray, FloatArray]:
@@ -1503,7 +1507,7 @@ _KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
     "_ring_moments_py": _example_ring,
     "_table_pass_py": lambda: (
         *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), np.ones(2), np.zeros(2), np.ones(2),
-        np.zeros((1, 1, _TABLE_D1, 2 * TABLE_STRIDE)), np.zeros((8, 1)),
+        np.zeros((1, 1, _TABLE_D1, 2 * TABLE_STRIDE)), 1.0, np.zeros((8, 1)),
     ),
 }
 
@@ -1535,17 +1539,19 @@ def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeT
     return density.antiderivative_table(reg.bounds_key)
 
 
-def _tabulated_moments(cells: _Cells, sites: FloatArray, table: AntiderivativeTable) -> FloatArray:
-    """`_ring_moments_py` and, in the same pass, as `_gaussian_moments` for the tabulated bumps: Gauss-Legendre
-    points on all edges, pieces sized by the narrowest tabulated bump, each point one Chebyshev tile
-    evaluation. Rows: area, int u, int v, int u^2 + v^2, then int phi_b, int u phi_b, int v phi_b,
-    int (u^2 + v^2) phi_b; shape (8, n)."""
+def _tabulated_moments(
+    cells: _Cells, sites: FloatArray, table: AntiderivativeTable, floor: float
+) -> FloatArray:
+    """`_ring_moments_py` and, in the same pass, the integrals of floor + the tabulated bumps (these as
+    `_gaussian_moments`: Gauss-Legendre points on all edges, pieces sized by the narrowest tabulated bump,
+    each point one Chebyshev tile evaluation). Rows: area, int u, int v, int u^2 + v^2, then int phi,
+    int u phi, int v phi, int (u^2 + v^2) phi; shape (8, n)."""
     out = np.zeros((8, sites.shape[0]))
     if cells.ring_start.size:
         partner = cells.partner if cells.partner is not None else np.full(cells.verts.shape[0], -1, np.intp)
         _compiled(_table_pass_py)(
             cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites, table.sigma_min,
-            table.origin, table.tile, table.coefs, out,
+            table.origin, table.tile, table.coefs, floor, out,
         )
     return out
 
@@ -1594,27 +1600,26 @@ def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -
         nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
         return cells.verts, cells.verts[nxt]
 
+    floor = float(density.floor)
     mixture = isinstance(density, GaussianMixtureDensity) and not density.is_uniform
     table = _table_for(density, reg) if mixture else None  # type: ignore[arg-type]
-    parts: list[FloatArray | tuple[FloatArray, ...]] = []
     if table is not None:
-        area, sx, sy, second, *bumps = _tabulated_moments(cells, sites, table)
-        parts.append(bumps)
-    elif kernel is not None:
-        area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
+        out = _tabulated_moments(cells, sites, table, floor)
+        area, area_first, mass, first, second = out[0], out[1:3].T, out[4], out[5:7].T, out[7]
     else:
-        v0, v1 = edges()
-        site_v = np.repeat(cells.ring_site, cells.ring_len)
-        # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
-        a, b = v0 - sites[site_v], v1 - sites[site_v]
-        area, sx, sy, second = _uniform_moments(a, b, site_v, n)
-    floor = float(density.floor)
-    area_first = np.stack([sx, sy], axis=1)
-    mass, first, second = floor * area, floor * area_first, floor * second
+        if kernel is not None:
+            area, sx, sy, second = kernel(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, sites)
+        else:
+            v0, v1 = edges()
+            site_v = np.repeat(cells.ring_site, cells.ring_len)
+            # Site-relative coordinates keep the second moment about the site exact (no |p|^2 M - 2 p.S + J).
+            a, b = v0 - sites[site_v], v1 - sites[site_v]
+            area, sx, sy, second = _uniform_moments(a, b, site_v, n)
+        area_first = np.stack([sx, sy], axis=1)
+        mass, first, second = floor * area, floor * area_first, floor * second
     rest = table.rest if table is not None else density if mixture else None
     if rest is not None:
-        parts.append(_gaussian_moments(cells, *edges(), sites, rest))  # type: ignore[arg-type]
-    for gm, gx, gy, gj in parts:
+        gm, gx, gy, gj = _gaussian_moments(cells, *edges(), sites, rest)  # type: ignore[arg-type]
         mass, first, second = mass + gm, first + np.stack([gx, gy], axis=1), second + gj
     return _Moments(area=area, area_first=area_first, mass=mass, first=first, second=second)
 

@@ -803,12 +803,12 @@ def test_tabulated_pass_matches_its_numpy_counterpart(n: int, region: str) -> No
     cells = coverage._voronoi_cells(*_cells_args(pts, water))
     if cells.partner is None:
         cells = dataclasses.replace(cells, partner=np.full(cells.verts.shape[0], -1, np.intp))
-    got = coverage._tabulated_moments(cells, pts, table)
-    # The same pass adds the rings' polygon moments, as the ring kernel does (up to FMA contraction).
+    got = coverage._tabulated_moments(cells, pts, table, dens.floor)
+    # The same pass makes the rings' polygon moments, as the ring kernel does (up to FMA contraction).
     ring = coverage._compiled(coverage._ring_moments_py)(cells.verts, cells.ring_start, cells.ring_len,
                                                          cells.ring_site, pts)
     np.testing.assert_allclose(got[:4], ring, rtol=1e-13, atol=1e-13 * np.abs(ring).max())
-    ref = _table_pass_reference(cells, pts, table)
+    ref = _table_pass_reference(cells, pts, table) + dens.floor * ring
     for a, b in zip(got[4:], ref, strict=True):  # mass, first moments, second moment
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
 
