@@ -384,9 +384,14 @@ class Simulation:
     MAX_SAMPLES_PER_CALL = 64
     SAMPLE_HORIZON_STEPS = 512  # steps of the samplers' schedules asked for at a time (_plan_samples)
     _sample_plan: tuple[int, tuple[SimObserver, ...], list[int], list[list[int]]] | None = None
+    _samplers_of: tuple[list[SimObserver], list[SimObserver]] = ([], [])  # (observers, their samplers)
 
     def _samplers(self) -> list[SimObserver]:
-        return [ob for ob in self.observers if getattr(ob, "sample_steps", None) is not None]
+        known, samplers = self._samplers_of
+        if known != self.observers:  # (elements compared by identity first: ~0.1 us a step)
+            samplers = [ob for ob in self.observers if getattr(ob, "sample_steps", None) is not None]
+            self._samplers_of = (list(self.observers), samplers)
+        return samplers
 
     def _plan_samples(self, samplers: list[SimObserver], until: int) -> tuple[list[int], list[list[int]]]:
         """The union of the samplers' steps in (step_index, until] (at most MAX_SAMPLES_PER_CALL), and each's.
@@ -394,8 +399,11 @@ class Simulation:
         Their schedules are asked for SAMPLE_HORIZON_STEPS ahead and kept: each is a pure function of its
         observer's state, which only on_samples advances, along it (the numpy engine would otherwise ask at
         every step)."""
-        key = tuple(samplers)
         plan = self._sample_plan
+        if (plan is not None and plan[0] >= until and (not plan[2] or plan[2][0] > until)
+                and plan[1] == tuple(samplers)):
+            return [], plan[3]  # nothing due by `until` (the numpy engine's usual step)
+        key = tuple(samplers)
         if (plan is None or plan[0] < until or plan[1] != key
                 or (plan[2] and plan[2][0] <= self.step_index)):
             horizon = max(until, self.step_index + self.SAMPLE_HORIZON_STEPS)
