@@ -274,42 +274,24 @@ def _coverage_kernel(heads, head_off, cells_text, cell_off, flat, ring_len, cell
                     if j:
                         buf[pos] = 44
                         pos += 1
-                    buf[pos] = 91
-                    pos += 1
-                    pos = jsonfmt._number(buf, pos, flat[v, 0], draw_scale, draw_bound, draw_dec)
+                    pos = _pair(buf, pos, flat[v, 0], flat[v, 1], draw_scale, draw_bound, draw_dec)
                     if pos < 0:
                         offsets[0] = -1
                         return buf, offsets
-                    buf[pos] = 44
-                    pos += 1
-                    pos = jsonfmt._number(buf, pos, flat[v, 1], draw_scale, draw_bound, draw_dec)
-                    if pos < 0:
-                        offsets[0] = -1
-                        return buf, offsets
-                    buf[pos] = 93
-                    pos += 1
                     v += 1
                 buf[pos] = 93
                 pos += 1
                 r += 1
             pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k + 1], cell_off[4 * k + 2])  # ],"centroid":
-            pos = _pair(buf, pos, cent[i, k, 0], cent[i, k, 1], c_scale, c_bound)
+            pos = _pair(buf, pos, cent[i, k, 0], cent[i, k, 1], c_scale, c_bound, 3)
             if pos < 0:
                 offsets[0] = -1
                 return buf, offsets
             # ,"mass":<m>,"cost":<c>
             pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k + 2], cell_off[4 * k + 3])
-            m1 = m0
-            while masses[m1] != 44 and masses[m1] != 93:
-                m1 += 1
-            pos = jsonfmt._put(buf, pos, masses, m0, m1)
-            m0 = m1 + 1
+            pos, m0 = _list_item(buf, pos, masses, m0)
             pos = jsonfmt._put(buf, pos, cells_text, cell_off[4 * k + 3], cell_off[4 * k + 4])
-            c1 = c0
-            while costs[c1] != 44 and costs[c1] != 93:
-                c1 += 1
-            pos = jsonfmt._put(buf, pos, costs, c0, c1)
-            c0 = c1 + 1
+            pos, c0 = _list_item(buf, pos, costs, c0)
             # the target where it is not the centroid (both as logged: rounded to 3 decimals)
             same = (np.rint(targ[i, k, 0] * c_scale) == np.rint(cent[i, k, 0] * c_scale)
                     and np.rint(targ[i, k, 1] * c_scale) == np.rint(cent[i, k, 1] * c_scale))
@@ -317,7 +299,7 @@ def _coverage_kernel(heads, head_off, cells_text, cell_off, flat, ring_len, cell
                 for ch in b',"target":':
                     buf[pos] = ch
                     pos += 1
-                pos = _pair(buf, pos, targ[i, k, 0], targ[i, k, 1], c_scale, c_bound)
+                pos = _pair(buf, pos, targ[i, k, 0], targ[i, k, 1], c_scale, c_bound, 3)
                 if pos < 0:
                     offsets[0] = -1
                     return buf, offsets
@@ -350,13 +332,23 @@ def _point(buf, pos, x, y, s, b, d):  # pragma: no cover - compiled
     return pos
 
 
-def _pair(buf, pos, x, y, s, b):  # pragma: no cover - compiled
+def _list_item(buf, pos, items, a):  # pragma: no cover - compiled
+    """The item of the JSON list text `items` that starts at a (up to its "," or "]") copied to pos: (the
+    end, where the next item starts)."""
+    b = a
+    while items[b] != 44 and items[b] != 93:
+        b += 1
+    return jsonfmt._put(buf, pos, items, a, b), b + 1
+
+
+def _pair(buf, pos, x, y, s, b, d):  # pragma: no cover - compiled
+    """[<x>,<y>] at pos (to d decimals): the end, or -1."""
     buf[pos] = 91
-    pos = jsonfmt._number(buf, pos + 1, x, s, b, 3)
+    pos = jsonfmt._number(buf, pos + 1, x, s, b, d)
     if pos < 0:
         return -1
     buf[pos] = 44
-    pos = jsonfmt._number(buf, pos + 1, y, s, b, 3)
+    pos = jsonfmt._number(buf, pos + 1, y, s, b, d)
     if pos < 0:
         return -1
     buf[pos] = 93
@@ -368,6 +360,7 @@ if jsonfmt.numba is not None:
     _integer = jsonfmt.numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False,
                                   inline="always")(_integer)
     _pair = _jit(_pair)
+    _list_item = _jit(_list_item)
     _point = _jit(_point)
     _vehicles_one = _jit(_vehicles_one)
     _vehicles: Any = _jit(_vehicles_kernel)
