@@ -479,8 +479,9 @@ def coverage_json(heads: Sequence[bytes], escaped_ids: Sequence[bytes], rings: S
     buf, offsets = _coverage(head_blob, head_off, texts, off, np.ascontiguousarray(flat, dtype=np.float64), lengths,
                              np.ascontiguousarray(ring_counts, dtype=np.int64),
                              np.ascontiguousarray(centroids, dtype=np.float64),
-                             np.ascontiguousarray(targets, dtype=np.float64), np.frombuffer(masses_json, dtype=np.uint8),
-                             np.frombuffer(costs_json, dtype=np.uint8), decimals, s, b, _C_SCALE, _C_BOUND)
+                             np.ascontiguousarray(targets, dtype=np.float64),
+                             np.frombuffer(masses_json, dtype=np.uint8), np.frombuffer(costs_json, dtype=np.uint8),
+                             decimals, s, b, _C_SCALE, _C_BOUND)
     return _split(buf, offsets)
 
 

@@ -149,7 +149,7 @@ class _BatchWriter(Writer):
             parts: list[bytes] = []
             indices = cb.message_indices
             j = i
-            while j < n and pos <= chunk_size:
+            while j < n and (j == i or pos <= chunk_size):  # (at least one: a chunk may start over its size)
                 channel_id, log_time, data = items[j]
                 index = indices.get(channel_id)
                 if index is None:
@@ -664,8 +664,9 @@ class McapRecorder(SimObserverBase):
         parts = [it[2] for it in items]
         ids = self._coverage_ids(parts[0], items[0][3])
         n = len(parts[0].masses)
-        if (jsonscene.available() and n
-                and all(len(p.masses) == n and self._coverage_ids(p, it[3]) == ids for p, it in zip(parts, items))):
+        same = all(len(p.masses) == n and self._coverage_ids(p, it[3]) == ids
+                   for p, it in zip(parts, items, strict=True))
+        if jsonscene.available() and n and same:
             heads = [b'{"t_s":%b,"H":%b,"cells":[' % (encode_json(it[1]), encode_json(float(p.H)))
                      for p, it in zip(parts, items, strict=True)]
             cells = [p.cells for p in parts]
