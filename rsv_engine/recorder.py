@@ -630,8 +630,9 @@ class McapRecorder(SimObserverBase):
         drawn = [k for k, it in enumerate(scenes) if it[5] is not None and len(it[5].cells)]
         voronoi: list[bytes | None] = [None] * len(scenes)
         edges = builder.voronoi_json_batch([stamps[k] for k in drawn], encode_json, [scenes[k][5].cells for k in drawn])
-        for k, text in zip(drawn, edges or (), strict=False):
-            voronoi[k] = text
+        if edges is not None:
+            for k, text in zip(drawn, edges, strict=True):
+                voronoi[k] = text
         return list(zip(vehicles, voronoi, strict=True))
 
     def _coverage_bytes(self, t: float, partition: Any, ids: tuple[str, ...]) -> bytes:

@@ -399,11 +399,10 @@ class Simulation:
         Their schedules are asked for SAMPLE_HORIZON_STEPS ahead and kept: each is a pure function of its
         observer's state, which only on_samples advances, along it (the numpy engine would otherwise ask at
         every step)."""
-        plan = self._sample_plan
-        if (plan is not None and plan[0] >= until and (not plan[2] or plan[2][0] > until)
-                and plan[1] == tuple(samplers)):
-            return [], plan[3]  # nothing due by `until` (the numpy engine's usual step)
         key = tuple(samplers)
+        plan = self._sample_plan
+        if plan is not None and plan[1] == key and plan[0] >= until and (not plan[2] or plan[2][0] > until):
+            return [], plan[3]  # nothing due by `until` (the numpy engine's usual step)
         if (plan is None or plan[0] < until or plan[1] != key
                 or (plan[2] and plan[2][0] <= self.step_index)):
             horizon = max(until, self.step_index + self.SAMPLE_HORIZON_STEPS)
