@@ -7,7 +7,7 @@ import math
 import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,7 +28,7 @@ from rsv_engine.density import (
     UniformDensity,
 )
 
-__all__ = ["Partition", "nearest_inside", "partition", "tabulation_ready", "warm_up"]
+__all__ = ["Partition", "flat_rings", "nearest_inside", "partition", "tabulation_ready", "warm_up"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -111,6 +111,19 @@ class Partition:
     def n(self) -> int:
         return len(self.cells)
 
+    def flat_cells(self) -> tuple[FloatArray, IntArray, IntArray]:
+        """`cells` end to end (flat_rings): what the log's JSON kernels read."""
+        return flat_rings(self.cells)
+
+
+def flat_rings(cells: Sequence[Sequence[npt.ArrayLike]]) -> tuple[FloatArray, IntArray, IntArray]:
+    """Per-site rings end to end: the vertices of every ring in site then ring order (M, 2), each ring's
+    length (R,) and each site's number of rings (N,)."""
+    rings = [np.asarray(ring, dtype=np.float64) for cell in cells for ring in cell]
+    verts = np.concatenate(rings)[:, :2] if rings else np.zeros((0, 2))
+    return (np.ascontiguousarray(verts), np.array([len(r) for r in rings], dtype=np.int64),
+            np.array([len(c) for c in cells], dtype=np.int64))
+
 
 class _LazyRings(Partition):
     """The Partition `partition` returns: its `cells` and `holes` (a view per ring, tuples per site) are
@@ -120,11 +133,20 @@ class _LazyRings(Partition):
     def __init__(
         self, rings: Callable[[], tuple[tuple[tuple[FloatArray, ...], ...], tuple[tuple[FloatArray, ...], ...]]],
         n: int, centroids: FloatArray, targets: FloatArray, masses: FloatArray, costs: FloatArray, H: float,
+        flat: Callable[[], tuple[FloatArray, IntArray, IntArray]] | None = None,
     ) -> None:
         for name, value in (("_rings", rings), ("_n", n), ("centroids", centroids), ("targets", targets),
-                            ("masses", masses), ("costs", costs), ("H", H)):
+                            ("masses", masses), ("costs", costs), ("H", H), ("_flat", flat)):
             object.__setattr__(self, name, value)
         self._freeze_arrays(n)
+
+    def flat_cells(self) -> tuple[FloatArray, IntArray, IntArray]:
+        # From the cells' vertex buffer, without the views (the log reads every partition, twice, this way)
+        made = self.__dict__.get("_made_flat")
+        if made is None:
+            made = self._flat() if self._flat is not None else super().flat_cells()  # type: ignore[attr-defined]
+            object.__setattr__(self, "_made_flat", made)
+        return made  # type: ignore[no-any-return]
 
     def _made(self) -> tuple[tuple[tuple[FloatArray, ...], ...], tuple[tuple[FloatArray, ...], ...]]:
         made = self.__dict__.get("_made_rings")
@@ -1681,6 +1703,29 @@ def _targets(centroids: FloatArray, cells: _Cells, reg: _Region, water: shapely.
     return targets
 
 
+def _flat_exterior(cells: _Cells, n: int) -> tuple[FloatArray, IntArray, IntArray]:
+    """Partition.flat_cells of the distinct sites' cells: the exterior rings in site order (stable: each
+    site's in ring order, as _ring_tuples lists them) gathered from the vertex buffer."""
+    ring_site, starts, lens = cells.ring_site.tolist(), cells.ring_start, cells.ring_len
+    ends = starts + lens
+    if (ring_site == list(range(n)) and n and starts[0] == 0 and ends[-1] == len(cells.verts)
+            and np.array_equal(starts[1:], ends[:-1]) and cells.ring_exterior.all()):
+        # a ring per cell, in order, and nothing else in the buffer (convex regions): the buffer itself
+        # (numpy calls on tiny arrays cost more than the views at small N: ~1 us each)
+        return cells.verts, lens.astype(np.int64), np.ones(n, dtype=np.int64)
+    ext = np.flatnonzero(cells.ring_exterior)
+    order = ext[np.argsort(cells.ring_site[ext], kind="stable")]
+    starts, lens = cells.ring_start[order], cells.ring_len[order].astype(np.int64)
+    counts = np.bincount(cells.ring_site[order], minlength=n).astype(np.int64)
+    total = int(lens.sum())
+    offsets = np.cumsum(lens) - lens
+    if total == len(cells.verts) and np.array_equal(starts, offsets):
+        verts = cells.verts  # already end to end in that order (one ring per cell, in site order)
+    else:
+        verts = cells.verts[np.repeat(starts - offsets, lens) + np.arange(total)]
+    return np.ascontiguousarray(verts[:, :2], dtype=np.float64), lens, counts
+
+
 def _ring_tuples(cells: _Cells, n: int) -> tuple[list[tuple[FloatArray, ...]], list[tuple[FloatArray, ...]]]:
     """Per distinct site, its exterior rings and its interior rings as read-only views of the vertices."""
     verts = cells.verts
@@ -1748,7 +1793,8 @@ def partition(
             outer, inner = _ring_tuples(cells, n)
             return tuple(outer), tuple(inner)
 
-        return _LazyRings(rings, n, centroids, targets, mom.mass, mom.second, float(mom.second.sum()))
+        return _LazyRings(rings, n, centroids, targets, mom.mass, mom.second, float(mom.second.sum()),
+                          lambda: _flat_exterior(cells, n))
     rings, holes = _ring_tuples(cells, n)
     local = np.empty(pts.shape[0], dtype=np.intp)
     local[reps] = np.arange(n)

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rsv_engine.coverage import flat_rings
 from rsv_engine.modes import Mode
 
 if TYPE_CHECKING:
@@ -563,16 +564,22 @@ class SceneBuilder:
         return b",".join(parts)
 
     def voronoi_json_batch(self, stamps_json: Sequence[bytes], encode: Callable[[Any], bytes],
-                           cells: Sequence[Sequence[Sequence[Any]]]) -> list[bytes] | None:
-        """voronoi_json's entity of K messages (their stamps as JSON, each one's raw cells) from one jsonscene
+                           flats: Sequence[tuple[Any, Any, Any]]) -> list[bytes] | None:
+        """voronoi_json's entity of K messages (their stamps as JSON, each one's raw cells as
+        coverage.flat_rings gives them: vertices (M, 2), ring lengths, rings per site) from one jsonscene
         kernel call (the same bytes), or None (the kernel missing or declining)."""
         from rsv_engine import jsonscene
 
         if not jsonscene.available():
             return None
-        rings = [np.asarray(ring, dtype=float) for one in cells for cell in one for ring in cell]
-        counts = [sum(len(cell) for cell in one) for one in cells]
-        return jsonscene.voronoi_json(tuple(self._voronoi_parts(encode)), stamps_json, rings, counts, self.decimals)
+        if len(flats) == 1:
+            flat, lengths, _ = flats[0]
+        else:
+            flat = np.concatenate([f[0] for f in flats]) if flats else np.zeros((0, 2))
+            lengths = np.concatenate([f[1] for f in flats]) if flats else np.zeros(0, dtype=np.int64)
+        counts = [len(f[1]) for f in flats]
+        return jsonscene.voronoi_json(tuple(self._voronoi_parts(encode)), stamps_json, flat, lengths, counts,
+                                      self.decimals)
 
     def vehicles_json_batch(self, stamps_json: Sequence[bytes], encode: Callable[[Any], bytes], *,
                             ids: Sequence[str], modes: Any, x: Any, y: Any, psi_b: Any, energy_mv: Any,
@@ -635,13 +642,13 @@ class SceneBuilder:
         vor_text = dynamic.pop("voronoi_text", None)  # voronoi_json_batch's text of this message
         rounded = dynamic.pop("cells_rounded", None)
         raw = dynamic.pop("cells_raw", None)  # the rings as the partition has them (compiled path)
-        if rounded is not None or raw is not None:  # the Voronoi edges through a template (paths first)
+        if vor_text is not None or rounded is not None or raw is not None:  # the Voronoi edges (paths first)
             paths = dynamic.pop("paths", ())
             if len(paths):
                 parts.append(encode(path_entity(stamp, paths)))
             vor = vor_text
             if vor is None and raw is not None:
-                vor = (self.voronoi_json_batch([ts], encode, [raw]) or [None])[0]
+                vor = (self.voronoi_json_batch([ts], encode, [flat_rings(raw)]) or [None])[0]
             if vor is None:
                 vor = self.voronoi_json(ts, encode, *(rounded if rounded is not None else
                                                       rounded_rings(raw, self.decimals)))

@@ -425,21 +425,20 @@ def _voronoi_pieces(template: tuple[bytes, bytes]) -> tuple[npt.NDArray[np.uint8
     return np.frombuffer(b"".join(pieces), dtype=np.uint8).copy(), off
 
 
-def voronoi_json(template: tuple[bytes, bytes], stamps_json: Sequence[bytes], rings: Sequence[FloatArray],
-                 ring_counts: Sequence[int], decimals: int) -> list[bytes] | None:
-    """SceneBuilder.voronoi_json's entity of K messages (their stamps as JSON; their raw rings in order,
-    ring_counts (K,) per message; the vertices rounded here); None if declined."""
+def voronoi_json(template: tuple[bytes, bytes], stamps_json: Sequence[bytes], flat: FloatArray, lengths: IntArray,
+                 ring_counts: Sequence[int] | IntArray, decimals: int) -> list[bytes] | None:
+    """SceneBuilder.voronoi_json's entity of K messages (their stamps as JSON; their raw rings end to end,
+    vertices flat (M, 2) and lengths (R,), in message order, ring_counts (K,) per message; the vertices
+    rounded here); None if declined."""
     if _voronoi is None:
         return None
     pieces, off = _voronoi_pieces(template)
-    flat = np.concatenate(rings)[:, :2] if len(rings) else np.zeros((0, 2))
-    lengths = np.array([len(r) for r in rings], dtype=np.int64)
     msg_rings = np.zeros(len(ring_counts) + 1, dtype=np.int64)
     np.cumsum(ring_counts, out=msg_rings[1:])
     stamps, stamp_off = _blob(stamps_json)
     s, b = _draw_limits(decimals)
-    buf, offsets = _voronoi(pieces, off, stamps, stamp_off, np.ascontiguousarray(flat, dtype=np.float64), lengths,
-                            msg_rings, s, b, decimals)
+    buf, offsets = _voronoi(pieces, off, stamps, stamp_off, np.ascontiguousarray(flat, dtype=np.float64),
+                            np.ascontiguousarray(lengths, dtype=np.int64), msg_rings, s, b, decimals)
     return _split(buf, offsets)
 
 
@@ -462,21 +461,20 @@ def _draw_limits(decimals: int) -> tuple[float, float]:
 _C_SCALE, _C_BOUND = (float(a[0]) for a in _number_limits([3]))
 
 
-def coverage_json(heads: Sequence[bytes], escaped_ids: Sequence[bytes], rings: Sequence[FloatArray],
+def coverage_json(heads: Sequence[bytes], escaped_ids: Sequence[bytes], flat: FloatArray, lengths: IntArray,
                   ring_counts: IntArray, decimals: int, centroids: FloatArray, targets: FloatArray, masses_json: bytes,
                   costs_json: bytes) -> list[bytes] | None:
     """K /coverage messages of the same N cells, from each one's head `{"t_s":..,"H":..,"cells":[`, each
-    cell's escaped id, the rings (one (M, 2) array each, in message then cell order; ring_counts (K * N,) per
-    cell), the centroids and targets (K, N, 2) (3 decimals), masses / costs as JSON lists of the K * N
-    already rounded numbers in order; None where the kernel declines."""
+    cell's escaped id, the rings end to end in message then cell order (vertices flat (M, 2), lengths (R,);
+    ring_counts (K * N,) per cell), the centroids and targets (K, N, 2) (3 decimals), masses / costs as JSON
+    lists of the K * N already rounded numbers in order; None where the kernel declines."""
     if _coverage is None:
         return None
     texts, off = _cell_texts(tuple(escaped_ids))
-    flat = np.concatenate(rings)[:, :2] if len(rings) else np.zeros((0, 2))
-    lengths = np.array([len(r) for r in rings], dtype=np.int64)
     head_blob, head_off = _blob(heads)
     s, b = _draw_limits(decimals)
-    buf, offsets = _coverage(head_blob, head_off, texts, off, np.ascontiguousarray(flat, dtype=np.float64), lengths,
+    buf, offsets = _coverage(head_blob, head_off, texts, off, np.ascontiguousarray(flat, dtype=np.float64),
+                             np.ascontiguousarray(lengths, dtype=np.int64),
                              np.ascontiguousarray(ring_counts, dtype=np.int64),
                              np.ascontiguousarray(centroids, dtype=np.float64),
                              np.ascontiguousarray(targets, dtype=np.float64),
@@ -500,12 +498,12 @@ def warm_up() -> None:
         return
     from rsv_engine import foxglove
 
-    rings = [np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])]
-    coverage_json([b'{"cells":['], [b"a"], rings, np.array([1]), 2, np.zeros((1, 1, 2)), np.zeros((1, 1, 2)),
+    ring, lengths = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([3])
+    coverage_json([b'{"cells":['], [b"a"], ring, lengths, np.array([1]), 2, np.zeros((1, 1, 2)), np.zeros((1, 1, 2)),
                   b"[1.0]", b"[1.0]")
     builder = foxglove.SceneBuilder([(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)], e_min_mv=0.0, e_max_mv=1.0,
                                     trigger_mv=0.1)
-    voronoi_json(tuple(builder._voronoi_parts(jsonfmt._encode)), [b"{}"], rings, [1], builder.decimals)
+    voronoi_json(tuple(builder._voronoi_parts(jsonfmt._encode)), [b"{}"], ring, lengths, [1], builder.decimals)
     program = VehicleProgram(builder, ("A",))
     vehicles_json(program, [b"{}"], [b"a"], np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1), dtype=np.int64),
                   np.zeros((1, 1, 13)))

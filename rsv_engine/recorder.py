@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import struct
 import threading
 import time
 from collections import deque
@@ -103,7 +102,9 @@ if getattr(mcap.writer, "zstandard", None) is not None and not isinstance(mcap.w
     mcap.writer.zstandard = _ZstdAtLevel(mcap.writer.zstandard)  # type: ignore[attr-defined]
 
 
-_MESSAGE_HEAD = struct.Struct("<BQHIQQ")  # MCAP Message record: opcode, length, channel, sequence, log, publish
+# MCAP Message record's head (31 B, packed): opcode, record length, channel, sequence, log time, publish time
+_MESSAGE_HEAD = np.dtype([("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log", "<u8"),
+                          ("publish", "<u8")])
 _OP_MESSAGE = 0x05
 _WRITER_STATE = ("_Writer__statistics", "_Writer__chunk_size", "_Writer__finalize_chunk")
 
@@ -129,39 +130,40 @@ class _BatchWriter(Writer):
     It reaches into the Writer's private state (its statistics and chunk builder, name-mangled), so mcap is
     checked for (else add_message per message) and the tests read every log back with mcap's readers."""
 
-    def add_batch(self, items: list[tuple[int, int, bytes]], publish_time: int) -> None:
-        """(channel id, log time ns, data) in order, all with one publish time."""
+    def add_batch(self, channels: Any, log_times: Any, datas: list[bytes], publish_time: int) -> None:
+        """Messages in order: channel ids (n,), log times ns (n,) and data (n,), all with one publish time."""
         cb = getattr(self, "_Writer__chunk_builder", None)
         if cb is None or not all(hasattr(self, a) for a in _WRITER_STATE) or not hasattr(cb, "record_writer"):
             # unchunked, or an mcap whose Writer keeps its state otherwise: one message at a time
-            for channel_id, log_time, data in items:
+            for channel_id, log_time, data in zip(channels.tolist(), log_times.tolist(), datas, strict=True):
                 self.add_message(channel_id, log_time, data, publish_time)
             return
         stats = self._Writer__statistics  # type: ignore[attr-defined]
         counts = stats.channel_message_counts
         chunk_size = self._Writer__chunk_size  # type: ignore[attr-defined]
-        pack = _MESSAGE_HEAD.pack
-        i, n = 0, len(items)
+        n = len(datas)
+        sizes = np.fromiter(map(len, datas), dtype=np.int64, count=n)
+        heads = np.zeros(n, dtype=_MESSAGE_HEAD)  # the records' heads, packed by numpy (~1 us a message by struct)
+        heads["op"], heads["length"] = _OP_MESSAGE, sizes + (_MESSAGE_HEAD.itemsize - 9)  # (opcode, length: 9 B)
+        heads["channel"], heads["log"], heads["publish"] = channels, log_times, publish_time
+        head_bytes = heads.tobytes()
+        w = _MESSAGE_HEAD.itemsize
+        i = 0
         while i < n:
             # the messages up to the one that takes the open chunk over its size, written in one go
             buf = cb.record_writer._buffer
-            pos = buf.tell()
-            parts: list[bytes] = []
+            starts = buf.tell() + np.cumsum(sizes[i:] + w) - (sizes[i:] + w)
+            j = i + max(1, int(np.searchsorted(starts, chunk_size, side="right")))  # (a chunk may start over its size)
+            seg_ch, seg_t, seg_pos = channels[i:j], log_times[i:j], starts[: j - i]
             indices = cb.message_indices
-            j = i
-            while j < n and (j == i or pos <= chunk_size):  # (at least one: a chunk may start over its size)
-                channel_id, log_time, data = items[j]
+            for channel_id in dict.fromkeys(seg_ch.tolist()):  # in order of first message, as add_message
+                mine = seg_ch == channel_id
                 index = indices.get(channel_id)
                 if index is None:
                     index = indices[channel_id] = _PackedIndex(channel_id=channel_id, records=[])
-                index.records.append((log_time, pos))
-                counts[channel_id] += 1
-                parts.append(pack(_OP_MESSAGE, len(data) + 22, channel_id, 0, log_time, publish_time))
-                parts.append(data)
-                pos += len(data) + 31
-                j += 1
-            times = [it[1] for it in items[i:j]]
-            lo, hi = min(times), max(times)
+                index.records.extend(zip(seg_t[mine].tolist(), seg_pos[mine].tolist(), strict=True))
+                counts[channel_id] += int(np.count_nonzero(mine))
+            lo, hi = int(seg_t.min()), int(seg_t.max())
             if stats.message_count == 0 or lo < stats.message_start_time:
                 stats.message_start_time = lo
             stats.message_end_time = max(stats.message_end_time, hi)
@@ -170,9 +172,13 @@ class _BatchWriter(Writer):
                 cb.message_start_time = lo
             cb.message_end_time = max(cb.message_end_time, hi)
             cb.num_messages += j - i
+            parts: list[bytes] = [b""] * (2 * (j - i))
+            parts[0::2] = [head_bytes[k:k + w] for k in range(i * w, j * w, w)]
+            parts[1::2] = datas[i:j]
             buf.write(b"".join(parts))
+            end = int(seg_pos[-1] + sizes[j - 1] + w)  # the open chunk's size now
             i = j
-            if pos > chunk_size:
+            if end > chunk_size:
                 self._Writer__finalize_chunk()  # type: ignore[attr-defined]
                 cb = self._Writer__chunk_builder  # type: ignore[attr-defined]
 
@@ -582,24 +588,34 @@ class McapRecorder(SimObserverBase):
         scene_texts = iter(self._scene_texts(items))
         coverage = iter(self._coverage_texts([it for it in items if it[0] is _COVERAGE]))
         channels, counts = self._channels, self.message_counts
-        batch: list[tuple[int, int, bytes]] = []
+        fleet_ch, scene_ch, coverage_ch = channels["/fleet"], channels["/scene"], channels["/coverage"]
+        ids: list[int] = []
+        datas: list[bytes] = []
         for item in items:
-            kind, t = item[0], item[1]
+            kind = item[0]
             if kind is _FLEET:
-                topic, data = "/fleet", next(fleet)
+                ids.append(fleet_ch)
+                datas.append(next(fleet))
             elif kind is _SCENE:
-                topic, data = "/scene", self._scene_bytes(*item[1:], texts=next(scene_texts))
+                ids.append(scene_ch)
+                datas.append(self._scene_bytes(*item[1:], texts=next(scene_texts)))
             elif kind is _COVERAGE:
-                topic, data = "/coverage", next(coverage)
+                ids.append(coverage_ch)
+                datas.append(next(coverage))
             else:
                 topic = item[2]
                 if topic == "/params":
                     self._scene_scenario = None  # stations or density may have changed: static entities again
-                data = encode_json(item[3])
-            batch.append((channels[topic], t_ns(t), data))
-            counts[topic] += 1
+                ids.append(channels[topic])
+                datas.append(encode_json(item[3]))
+        chans = np.array(ids, dtype=np.int64)
+        for topic, k in zip(channels, np.bincount(chans, minlength=max(channels.values()) + 1)[
+                list(channels.values())].tolist(), strict=True):
+            counts[topic] += k
+        # t_ns over the batch: round half to even of t * 1e9 (Python's round), never negative
+        log_ns = np.maximum(np.rint(np.array([it[1] for it in items], dtype=np.float64) * 1e9), 0).astype(np.int64)
         # One publish time per batch (when it was written): ns digits per message would be ~1% of the log.
-        self._writer.add_batch(batch, time.time_ns())
+        self._writer.add_batch(chans, log_ns, datas, time.time_ns())
         self._dirty = True
 
     def _fleet_messages(self, items: list[Any]) -> list[bytes]:
@@ -627,9 +643,10 @@ class McapRecorder(SimObserverBase):
         vehicles = builder.vehicles_json_batch(stamps, encode_json, ids=self._ids, modes=modes, x=cols[:, 0],
                                                y=cols[:, 1], psi_b=cols[:, 2], energy_mv=cols[:, 9],
                                                h_en_mv=cols[:, 10]) or [None] * len(scenes)
-        drawn = [k for k, it in enumerate(scenes) if it[5] is not None and len(it[5].cells)]
+        drawn = [k for k, it in enumerate(scenes) if it[5] is not None and it[5].n]
         voronoi: list[bytes | None] = [None] * len(scenes)
-        edges = builder.voronoi_json_batch([stamps[k] for k in drawn], encode_json, [scenes[k][5].cells for k in drawn])
+        edges = builder.voronoi_json_batch([stamps[k] for k in drawn], encode_json,
+                                           [scenes[k][5].flat_cells() for k in drawn])
         if edges is not None:
             for k, text in zip(drawn, edges, strict=True):
                 voronoi[k] = text
@@ -670,12 +687,11 @@ class McapRecorder(SimObserverBase):
         if jsonscene.available() and n and same:
             heads = [b'{"t_s":%b,"H":%b,"cells":[' % (encode_json(it[1]), encode_json(float(p.H)))
                      for p, it in zip(parts, items, strict=True)]
-            cells = [p.cells for p in parts]
-            rings = [ring for cs in cells for cell in cs for ring in cell]
-            counts = np.array([len(cell) for cs in cells for cell in cs], dtype=np.int64)
+            flats = [p.flat_cells() for p in parts]
+            flat, lengths, counts = (np.concatenate([f[k] for f in flats]) for k in range(3))
             masses = encode_json(_five_digits(np.concatenate([p.masses for p in parts])))
             costs = encode_json(_five_digits(np.concatenate([p.costs for p in parts])))
-            texts = jsonscene.coverage_json(heads, foxglove.escaped_ids(ids, encode_json), rings, counts,
+            texts = jsonscene.coverage_json(heads, foxglove.escaped_ids(ids, encode_json), flat, lengths, counts,
                                             self._draw_decimals, np.stack([p.centroids for p in parts]),
                                             np.stack([p.targets for p in parts]), masses, costs)
             if texts is not None:
@@ -722,7 +738,7 @@ class McapRecorder(SimObserverBase):
             encode_json,
             with_static=with_static,
             deleted=deleted,
-            cells_raw=partition.cells if partition is not None and len(partition.cells) else None,
+            cells_raw=partition.cells if voronoi_text is None and partition is not None and partition.n else None,
             centroids=partition.centroids if partition is not None else None,
             H=float(partition.H) if partition is not None else None,
             paths=paths,

@@ -745,6 +745,22 @@ def test_rings_made_on_first_access_are_the_eager_ones() -> None:
                 assert not ra.flags.writeable
 
 
+@pytest.mark.parametrize("region", [SQUARE, L_SHAPE, WATER], ids=["square", "l-shape", "islands"])
+def test_flat_cells_are_the_rings_end_to_end(region: shapely.Polygon) -> None:
+    # read from the vertex buffer before any ring is made, then again from the rings: the same arrays
+    rng = np.random.default_rng(5)
+    pts = np.concatenate([rng.uniform(0, 100, size=(30, 2)), [[62.0, 60.0], [22.0, 25.0]]])  # two on islands
+    for sites in (pts, np.concatenate([pts, pts[:3]])):  # distinct sites (lazy rings); coincident ones
+        p = partition(sites, region, MIXTURE)
+        flat, lengths, counts = p.flat_cells()
+        ref = coverage.flat_rings(p.cells)
+        assert flat.shape == (int(lengths.sum()), 2) and flat.flags.c_contiguous
+        assert counts.tolist() == [len(c) for c in p.cells] and len(counts) == len(sites)
+        for got, want in zip((flat, lengths, counts), ref, strict=True):
+            np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(np.concatenate([r for c in p.cells for r in c]), flat)
+
+
 def _cells_args(pts: np.ndarray, region: shapely.Polygon) -> tuple:
     reg = coverage._region(region)
     lo, hi = np.minimum(pts.min(axis=0), reg.bounds[:2]), np.maximum(pts.max(axis=0), reg.bounds[2:])

@@ -542,3 +542,43 @@ def test_compiled_json_writers_log_the_bytes_of_the_python_templates(tmp_path, m
     assert any(d["id"] == "density" for s in scenes for d in s["deletions"])
     modes = {m for _, data in fast["/fleet"] for m in json.loads(data)["mode"]}
     assert len(modes) >= 2, modes  # mode changes in the window
+
+
+@pytest.mark.parametrize("chunk_size", [1, 700, 4096, 1 << 20])
+def test_batch_writer_writes_the_bytes_of_mcaps_add_message(chunk_size):
+    """_BatchWriter.add_batch (heads packed by numpy, a chunk's messages written in one go) gives the file
+    mcap's Writer.add_message gives message by message: the same chunks, indexes and statistics, with
+    chunks closed where mcap closes them (after the message that takes one over its size)."""
+    import io
+
+    from mcap.writer import CompressionType, Writer
+
+    from rsv_engine.recorder import _BatchWriter
+
+    rng = np.random.default_rng(3)
+    n = 300
+    channels = rng.integers(0, 3, size=n)
+    log_times = np.sort(rng.integers(0, 10**10, size=n)).astype(np.int64)
+    datas = [bytes(rng.integers(32, 127, size=int(rng.integers(1, 900)), dtype=np.uint8)) for _ in range(n)]
+    batches = np.split(np.arange(n), [7, 8, 150, 290])  # uneven batches, one of a single message
+
+    def write(batched: bool) -> bytes:
+        out = io.BytesIO()
+        w = (_BatchWriter if batched else Writer)(out, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        w.start(profile="", library="test")
+        sid = w.register_schema("s", "jsonschema", b"{}")
+        ids = [w.register_channel(f"/t{k}", "json", sid) for k in range(3)]
+        for publish, batch in enumerate(batches):
+            chans = np.array([ids[c] for c in channels[batch]], dtype=np.int64)
+            if batched:
+                w.add_batch(chans, log_times[batch], [datas[k] for k in batch], publish)
+            else:
+                for c, k in zip(chans.tolist(), batch.tolist(), strict=True):
+                    w.add_message(c, int(log_times[k]), datas[k], publish)
+        w.finish()
+        return out.getvalue()
+
+    ours, theirs = write(True), write(False)
+    assert ours == theirs
+    messages = list(make_reader(io.BytesIO(ours)).iter_messages(log_time_order=False))
+    assert [m.data for _, _, m in messages] == datas
