@@ -538,6 +538,12 @@ class SceneBuilder:
                    H: float | None) -> bytes:
         """cell_entities' `centroids` and `status` entities (no paths, no cells) as JSON, the same bytes, through
         templates made from the dict form: the per-message part is the stamp, the numbers and the text."""
+        return self.marks_json_batch([t_s], [stamp_json], encode, [centroids], [H])[0]
+
+    def marks_json_batch(self, times: Sequence[float], stamps_json: Sequence[bytes], encode: Callable[[Any], bytes],
+                         centroids: Sequence[Any], Hs: Sequence[float | None]) -> list[bytes]:
+        """marks_json of K messages (times, stamps as JSON, centroids (N, 2) or None, H or None, each (K,)):
+        the centroids of all rounded and written by one encode call."""
         tpl = self._marks_template
         if tpl is None:
             stamp = b'"' + _STAMP_PLACEHOLDER.encode() + b'"'
@@ -553,15 +559,21 @@ class SceneBuilder:
             t0, t1, t2 = status.split(stamp)
             tpl = self._marks_template = (s0, s1, s2, c0, c1 + b'"spheres":[', b"]" + c2, t0, t1, t2)
         s0, s1, s2, c0, c1, c2, t0, t1, t2 = tpl
-        parts = []
-        if centroids is not None and len(centroids):
-            nums = encode(np.round(np.asarray(centroids, dtype=float), self.decimals).ravel().tolist())[1:-1]
-            xy = nums.split(b",")
-            parts.append(c0 + stamp_json + c1
-                         + b",".join(s0 + x + s1 + y + s2 for x, y in zip(xy[0::2], xy[1::2], strict=True)) + c2)
-        if H is not None:
-            parts.append(t0 + stamp_json + t1 + encode(f"t = {t_s:.1f} s   H = {H:.4g}") + t2)
-        return b",".join(parts)
+        drawn = [np.asarray(c, dtype=float).reshape(-1, 2) for c in centroids if c is not None and len(c)]
+        nums = encode(np.round(np.concatenate(drawn), self.decimals).ravel().tolist())[1:-1].split(b",") if drawn \
+            else []
+        out, k0 = [], 0
+        for t_s, stamp_json, c, H in zip(times, stamps_json, centroids, Hs, strict=True):
+            parts = []
+            if c is not None and len(c):
+                xy = nums[k0:k0 + 2 * len(c)]
+                k0 += 2 * len(c)
+                parts.append(c0 + stamp_json + c1
+                             + b",".join(s0 + x + s1 + y + s2 for x, y in zip(xy[0::2], xy[1::2], strict=True)) + c2)
+            if H is not None:
+                parts.append(t0 + stamp_json + t1 + encode(f"t = {t_s:.1f} s   H = {H:.4g}") + t2)
+            out.append(b",".join(parts))
+        return out
 
     def voronoi_json_batch(self, stamps_json: Sequence[bytes], encode: Callable[[Any], bytes],
                            flats: Sequence[tuple[Any, Any, Any]]) -> list[bytes] | None:
@@ -654,7 +666,10 @@ class SceneBuilder:
                                                       rounded_rings(raw, self.decimals)))
             parts.append(vor)
             dynamic.pop("cells", None)
-        if dynamic.keys() <= {"centroids", "H"}:
+        marks_text = dynamic.pop("marks_text", None)  # marks_json_batch's text of this message
+        if marks_text is not None and dynamic.keys() <= {"centroids", "H"}:
+            dyn = marks_text
+        elif dynamic.keys() <= {"centroids", "H"}:
             dyn = self.marks_json(t_s, ts, encode, dynamic.get("centroids"), dynamic.get("H"))
         else:
             dyn = encode(self.cell_entities(t_s, stamp, **dynamic))[1:-1]

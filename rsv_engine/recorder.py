@@ -627,16 +627,16 @@ class McapRecorder(SimObserverBase):
                                       ids=self._ids, mode_names=_MODE_NAMES, scalars=FLEET_SCALARS,
                                       decimals=_FLEET_DECIMALS, use_kernel=compiled.is_ready())
 
-    def _scene_texts(self, items: list[Any]) -> list[tuple[bytes | None, bytes | None]]:
-        """Per queued scene, its vehicle entities and its Voronoi edges as JSON, each kind in one pass
-        (SceneBuilder.vehicles_json_batch, voronoi_json_batch) when the scene builder stays the same over the
-        batch (else None: the scene encodes its own)."""
+    def _scene_texts(self, items: list[Any]) -> list[tuple[bytes | None, bytes | None, bytes | None]]:
+        """Per queued scene, its vehicle entities, its Voronoi edges and its centroids and status as JSON, each
+        kind in one pass (SceneBuilder.vehicles_json_batch, voronoi_json_batch, marks_json_batch) when the
+        scene builder stays the same over the batch (else None: the scene encodes its own)."""
         scenes = [it for it in items if it[0] is _SCENE]
         builder = self._scene
         if (not scenes or builder is None or not self._ids
                 or any(it[4] is not self._scene_scenario for it in scenes)
                 or any(it[0] is _JSON and it[2] == "/params" for it in items)):
-            return [(None, None)] * len(scenes)
+            return [(None, None, None)] * len(scenes)
         cols = np.stack([it[2] for it in scenes])  # (K, 24, N)
         modes = np.stack([it[3] for it in scenes])
         stamps = [foxglove.stamp_json(it[1]) for it in scenes]
@@ -650,7 +650,11 @@ class McapRecorder(SimObserverBase):
         if edges is not None:
             for k, text in zip(drawn, edges, strict=True):
                 voronoi[k] = text
-        return list(zip(vehicles, voronoi, strict=True))
+        parts = [it[5] for it in scenes]
+        marks = builder.marks_json_batch([it[1] for it in scenes], stamps, encode_json,
+                                         [None if p is None else p.centroids for p in parts],
+                                         [None if p is None else float(p.H) for p in parts])
+        return list(zip(vehicles, voronoi, marks, strict=True))
 
     def _coverage_bytes(self, t: float, partition: Any, ids: tuple[str, ...]) -> bytes:
         """A /coverage message by the Python template (the reference of jsonscene's kernel)."""
@@ -713,7 +717,7 @@ class McapRecorder(SimObserverBase):
 
     def _scene_bytes(
         self, t: float, cols: Any, modes: Any, scenario: Scenario, partition: Any, paths: tuple[Any, ...], *,
-        texts: tuple[bytes | None, bytes | None] = (None, None),
+        texts: tuple[bytes | None, bytes | None, bytes | None] = (None, None, None),
     ) -> bytes:
         deleted: list[str] = []
         if self._scene is None or scenario is not self._scene_scenario:
@@ -726,7 +730,7 @@ class McapRecorder(SimObserverBase):
         # Static entities (area, land, density, docks) persist in Foxglove (lifetime 0: until replaced), so
         # they are sent with the first scene and again after an edit; the rest at the scene rate.
         with_static, self._static_due = self._static_due, False
-        vehicles_text, voronoi_text = texts  # from _scene_texts
+        vehicles_text, voronoi_text, marks_text = texts  # from _scene_texts
         if vehicles_text is not None:  # the per-vehicle lists are not needed
             vehicles: dict[str, Any] = {"vehicles_text": vehicles_text}
         else:
@@ -743,5 +747,6 @@ class McapRecorder(SimObserverBase):
             H=float(partition.H) if partition is not None else None,
             paths=paths,
             voronoi_text=voronoi_text,
+            marks_text=marks_text,
             **vehicles,
         )

@@ -402,11 +402,18 @@ def test_marks_template_writes_the_bytes_of_the_dict_entities():
     rng = np.random.default_rng(3)
     cases = [rng.uniform(-50.0, 150.0, (6, 2)), np.array([[-0.0, 0.004], [float("nan"), 1e7], [1e-9, -3.3333]]),
              np.zeros((0, 2))]
+    batch: list[tuple[float, object, float | None, bytes]] = []
     for t, centroids in zip((0.25, 1234.5, 3.0), cases, strict=True):
         for H in (float(rng.uniform(0, 1e6)), None):
             stamp = foxglove.timestamp(t)
             want = encode_json(builder.cell_entities(t, stamp, centroids=centroids, H=H))[1:-1]
             assert builder.marks_json(t, foxglove.stamp_json(t), encode_json, centroids, H) == want
+            batch.append((t, centroids, H, want))
+    batch.insert(2, (7.5, None, None, b""))  # a scene before the first partition
+    # marks_json_batch (the recorder's: one encode call for the centroids of all) gives each message's bytes
+    times, cents, Hs, wants = zip(*batch, strict=True)
+    stamps = [foxglove.stamp_json(t) for t in times]
+    assert builder.marks_json_batch(times, stamps, encode_json, cents, Hs) == list(wants)
 
 
 @pytest.mark.parametrize("preset", ["paper", "harbour"])
