@@ -609,9 +609,9 @@ class McapRecorder(SimObserverBase):
                 ids.append(channels[topic])
                 datas.append(encode_json(item[3]))
         chans = np.array(ids, dtype=np.int64)
-        for topic, k in zip(channels, np.bincount(chans, minlength=max(channels.values()) + 1)[
-                list(channels.values())].tolist(), strict=True):
-            counts[topic] += k
+        per_channel = np.bincount(chans, minlength=max(channels.values()) + 1).tolist()
+        for topic, channel_id in channels.items():
+            counts[topic] += per_channel[channel_id]
         # t_ns over the batch: round half to even of t * 1e9 (Python's round), never negative
         log_ns = np.maximum(np.rint(np.array([it[1] for it in items], dtype=np.float64) * 1e9), 0).astype(np.int64)
         # One publish time per batch (when it was written): ns digits per message would be ~1% of the log.

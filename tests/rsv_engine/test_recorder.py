@@ -589,3 +589,12 @@ def test_batch_writer_writes_the_bytes_of_mcaps_add_message(chunk_size):
     assert ours == theirs
     messages = list(make_reader(io.BytesIO(ours)).iter_messages(log_time_order=False))
     assert [m.data for _, _, m in messages] == datas
+
+
+def test_recorder_counts_the_messages_the_file_holds(tmp_path):
+    rec = McapRecorder(tmp_path / "run.mcap", batch_messages=16)  # several batches, each of all kinds
+    Simulation(get_preset("paper").model_copy(update={"duration_s": 6.0}), observers=[rec]).run()
+    with open(tmp_path / "run.mcap", "rb") as f:
+        summary = make_reader(f).get_summary()
+    in_file = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
+    assert rec.message_counts == in_file and in_file["/fleet"] == 121 and in_file["/scene"] == 31
