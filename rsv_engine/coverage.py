@@ -346,6 +346,7 @@ class _Cells:
     ring_exterior: BoolArray  # (R,)
     geoms: npt.NDArray[np.object_] | None  # (n,) geometry of the GEOS-clipped cells, else None (convex)
     partner: IntArray | None = None  # (M,) the vertex starting the same edge reversed in the neighbour's cell
+    runs: bool = False  # the rings are the runs of one site each that make up `verts`, end to end (convex clip)
 
 
 def _delaunay(pts: FloatArray) -> Delaunay:
@@ -848,7 +849,7 @@ def _cells_convex(verts: FloatArray, vsite: IntArray, n: int, reg: _Region, vert
     ring_site = np.flatnonzero(counts)
     ring_len = counts[ring_site]
     ring_start = np.cumsum(ring_len) - ring_len
-    return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None)
+    return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None, runs=True)
 
 
 def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region, *, holes_only: bool = False) -> _Cells:
@@ -1092,7 +1093,8 @@ def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_t
         return _cells_geos(verts, vsite, n, reg)
     if not reg.convex:
         return _cells_geos(verts, vsite, n, reg, holes_only=edges.shape[0] > 0)
-    return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None, partner)
+    return _Cells(verts, ring_start, ring_len, ring_site, np.ones(ring_site.size, dtype=bool), None, partner,
+                  runs=True)
 
 
 # --- integrals ---------------------------------------------------------------------------------------------
@@ -1706,13 +1708,10 @@ def _targets(centroids: FloatArray, cells: _Cells, reg: _Region, water: shapely.
 def _flat_exterior(cells: _Cells, n: int) -> tuple[FloatArray, IntArray, IntArray]:
     """Partition.flat_cells of the distinct sites' cells: the exterior rings in site order (stable: each
     site's in ring order, as _ring_tuples lists them) gathered from the vertex buffer."""
-    ring_site, starts, lens = cells.ring_site.tolist(), cells.ring_start, cells.ring_len
-    ends = starts + lens
-    if (ring_site == list(range(n)) and n and starts[0] == 0 and ends[-1] == len(cells.verts)
-            and np.array_equal(starts[1:], ends[:-1]) and cells.ring_exterior.all()):
+    if cells.runs and cells.ring_site.tolist() == list(range(n)):
         # a ring per cell, in order, and nothing else in the buffer (convex regions): the buffer itself
         # (numpy calls on tiny arrays cost more than the views at small N: ~1 us each)
-        return cells.verts, lens.astype(np.int64), np.ones(n, dtype=np.int64)
+        return cells.verts, cells.ring_len.astype(np.int64, copy=False), np.ones(n, dtype=np.int64)
     ext = np.flatnonzero(cells.ring_exterior)
     order = ext[np.argsort(cells.ring_site[ext], kind="stable")]
     starts, lens = cells.ring_start[order], cells.ring_len[order].astype(np.int64)
