@@ -689,8 +689,10 @@ class McapRecorder(SimObserverBase):
         same = all(len(p.masses) == n and self._coverage_ids(p, it[3]) == ids
                    for p, it in zip(parts, items, strict=True))
         if jsonscene.available() and n and same:
-            heads = [b'{"t_s":%b,"H":%b,"cells":[' % (encode_json(it[1]), encode_json(float(p.H)))
-                     for p, it in zip(parts, items, strict=True)]
+            # each number as encode_json writes it alone, all in one call
+            times = encode_json([float(it[1]) for it in items])[1:-1].split(b",")
+            hs = encode_json([float(p.H) for p in parts])[1:-1].split(b",")
+            heads = [b'{"t_s":%b,"H":%b,"cells":[' % th for th in zip(times, hs, strict=True)]
             flats = [p.flat_cells() for p in parts]
             flat, lengths, counts = (np.concatenate([f[k] for f in flats]) for k in range(3))
             masses = encode_json(_five_digits(np.concatenate([p.masses for p in parts])))
