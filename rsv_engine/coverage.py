@@ -133,7 +133,7 @@ class _LazyRings(Partition):
     def __init__(
         self, rings: Callable[[], tuple[tuple[tuple[FloatArray, ...], ...], tuple[tuple[FloatArray, ...], ...]]],
         n: int, centroids: FloatArray, targets: FloatArray, masses: FloatArray, costs: FloatArray, H: float,
-        flat: Callable[[], tuple[FloatArray, IntArray, IntArray]] | None = None,
+        flat: Callable[[], tuple[FloatArray, IntArray, IntArray]],
     ) -> None:
         for name, value in (("_rings", rings), ("_n", n), ("centroids", centroids), ("targets", targets),
                             ("masses", masses), ("costs", costs), ("H", H), ("_flat", flat)):
@@ -144,7 +144,7 @@ class _LazyRings(Partition):
         # From the cells' vertex buffer, without the views (the log reads every partition, twice, this way)
         made = self.__dict__.get("_made_flat")
         if made is None:
-            made = self._flat() if self._flat is not None else super().flat_cells()  # type: ignore[attr-defined]
+            made = self._flat()  # type: ignore[attr-defined]
             object.__setattr__(self, "_made_flat", made)
         return made  # type: ignore[no-any-return]
 
@@ -1716,13 +1716,8 @@ def _flat_exterior(cells: _Cells, n: int) -> tuple[FloatArray, IntArray, IntArra
     order = ext[np.argsort(cells.ring_site[ext], kind="stable")]
     starts, lens = cells.ring_start[order], cells.ring_len[order].astype(np.int64)
     counts = np.bincount(cells.ring_site[order], minlength=n).astype(np.int64)
-    total = int(lens.sum())
     offsets = np.cumsum(lens) - lens
-    if total == len(cells.verts) and np.array_equal(starts, offsets):
-        verts = cells.verts  # already end to end in that order (one ring per cell, in site order)
-    else:
-        verts = cells.verts[np.repeat(starts - offsets, lens) + np.arange(total)]
-    return np.ascontiguousarray(verts[:, :2], dtype=np.float64), lens, counts
+    return cells.verts[np.repeat(starts - offsets, lens) + np.arange(int(lens.sum()))], lens, counts
 
 
 def _ring_tuples(cells: _Cells, n: int) -> tuple[list[tuple[FloatArray, ...]], list[tuple[FloatArray, ...]]]:

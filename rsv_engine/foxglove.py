@@ -584,11 +584,9 @@ class SceneBuilder:
 
         if not jsonscene.available():
             return None
-        if len(flats) == 1:
-            flat, lengths, _ = flats[0]
-        else:
-            flat = np.concatenate([f[0] for f in flats]) if flats else np.zeros((0, 2))
-            lengths = np.concatenate([f[1] for f in flats]) if flats else np.zeros(0, dtype=np.int64)
+        flat, lengths = ((flats[0][0], flats[0][1]) if len(flats) == 1 else  # (one message: no copy)
+                         (np.concatenate([f[0] for f in flats] or [np.zeros((0, 2))]),
+                          np.concatenate([f[1] for f in flats] or [np.zeros(0, dtype=np.int64)])))
         counts = [len(f[1]) for f in flats]
         return jsonscene.voronoi_json(tuple(self._voronoi_parts(encode)), stamps_json, flat, lengths, counts,
                                       self.decimals)
@@ -640,12 +638,6 @@ class SceneBuilder:
         """`message(...)` as JSON bytes with `encode`; the static entities (encoded once and reused) only
         `with_static`: they have lifetime 0, so Foxglove keeps them until they are replaced. `deleted` are
         ids of entities sent before that no longer exist (deleted by id)."""
-        texts = (dynamic.get("voronoi_text"), dynamic.get("marks_text"), dynamic.get("vehicles_text"))
-        if (not with_static and not deleted and texts[1] is not None and texts[2] is not None
-                and not len(dynamic.get("paths", ())) and dynamic.get("cells_rounded") is None
-                and (texts[0] is not None or dynamic.get("cells_raw") is None)):
-            # every entity already written (the recorder's batches): what the general path below joins
-            return b'{"deletions":[],"entities":[' + b",".join(t for t in texts if t) + b"]}"
         stamp = timestamp(t_s)
         ts = stamp_json(t_s)
         parts = []

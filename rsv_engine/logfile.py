@@ -55,6 +55,7 @@ __all__ = [
     "recover",
     "replay",
     "t_ns",
+    "t_ns_array",
 ]
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -102,6 +103,11 @@ POSITION_DECIMALS = FLEET_DECIMALS["x"]
 def t_ns(t_s: float) -> int:
     """Log time of a simulation time: integer nanoseconds (never negative)."""
     return max(0, int(round(t_s * 1e9)))
+
+
+def t_ns_array(t_s: npt.ArrayLike) -> npt.NDArray[np.int64]:
+    """`t_ns` of each time (M,): np.rint rounds half to even, as Python's round does."""
+    return np.maximum(np.rint(np.asarray(t_s, dtype=np.float64) * 1e9), 0.0).astype(np.int64)
 
 
 @cache

@@ -31,6 +31,7 @@ from rsv_engine.logfile import (
     engine_fingerprint,
     engine_version,
     t_ns,
+    t_ns_array,
 )
 from rsv_engine.modes import Mode
 from rsv_engine.scenario import Scenario, scenario_json_schema
@@ -148,11 +149,12 @@ class _BatchWriter(Writer):
         heads["channel"], heads["log"], heads["publish"] = channels, log_times, publish_time
         head_bytes = heads.tobytes()
         w = _MESSAGE_HEAD.itemsize
+        records = sizes + w  # each message's record length in the chunk
         i = 0
         while i < n:
             # the messages up to the one that takes the open chunk over its size, written in one go
             buf = cb.record_writer._buffer
-            starts = buf.tell() + np.cumsum(sizes[i:] + w) - (sizes[i:] + w)
+            starts = buf.tell() + np.cumsum(records[i:]) - records[i:]
             j = i + max(1, int(np.searchsorted(starts, chunk_size, side="right")))  # (a chunk may start over its size)
             seg_ch, seg_t, seg_pos = channels[i:j], log_times[i:j], starts[: j - i]
             indices = cb.message_indices
@@ -176,7 +178,7 @@ class _BatchWriter(Writer):
             parts[0::2] = [head_bytes[k:k + w] for k in range(i * w, j * w, w)]
             parts[1::2] = datas[i:j]
             buf.write(b"".join(parts))
-            end = int(seg_pos[-1] + sizes[j - 1] + w)  # the open chunk's size now
+            end = int(seg_pos[-1] + records[j - 1])  # the open chunk's size now
             i = j
             if end > chunk_size:
                 self._Writer__finalize_chunk()  # type: ignore[attr-defined]
@@ -612,8 +614,7 @@ class McapRecorder(SimObserverBase):
         per_channel = np.bincount(chans, minlength=max(channels.values()) + 1).tolist()
         for topic, channel_id in channels.items():
             counts[topic] += per_channel[channel_id]
-        # t_ns over the batch: round half to even of t * 1e9 (Python's round), never negative
-        log_ns = np.maximum(np.rint(np.array([it[1] for it in items], dtype=np.float64) * 1e9), 0).astype(np.int64)
+        log_ns = t_ns_array([it[1] for it in items])
         # One publish time per batch (when it was written): ns digits per message would be ~1% of the log.
         self._writer.add_batch(chans, log_ns, datas, time.time_ns())
         self._dirty = True

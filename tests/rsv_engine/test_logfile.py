@@ -206,3 +206,15 @@ def test_logs_with_per_vehicle_fleet_records_read_the_same(run, tmp_path):
         for name in FLEET_SCALARS:
             assert np.array_equal(a[name], b[name], equal_nan=True), name
         assert np.array_equal(a.target, b.target) and list(a.mode) == list(b.mode)
+
+
+def test_log_times_of_a_batch_are_t_ns_of_each():
+    from rsv_engine.logfile import t_ns, t_ns_array
+
+    rng = np.random.default_rng(8)
+    # steps of the paper's dt, random times, halves of a ns (ties round to even), negatives (clamped to 0)
+    times = np.concatenate([np.arange(0, 30001) * 0.01, rng.uniform(0, 1e5, 5000), [0.5e-9, 1.5e-9, 2.5e-9],
+                            [-1.0, -1e-12, 0.0]])
+    got = t_ns_array(times)
+    assert got.dtype == np.int64
+    assert got.tolist() == [t_ns(t) for t in times.tolist()]
