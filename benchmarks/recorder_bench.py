@@ -1,6 +1,12 @@
 """Cost of the MCAP run log: the paper preset with and without `McapRecorder`, and the log's size per simulated
 minute for the paper preset and for 200 boats (issue #11: <= 0.6 MB and <= 20 MB).
 
+The same rounds also run two partial recorders, to show what any recorder of these topics at these rates
+pays before it encodes a byte: `samples only` takes the fleet samples out of the simulation on the
+recorder's schedule and drops them (Simulation's sampling protocol), `capture only` runs the recorder's hooks
+as they are (the queue of snapshots) but drops the queue instead of encoding it and opens no file. The zstd
+line is the CPU of compressing the chunks of one recorded run again, at the recorder's level.
+
 The size is the marginal rate (bytes added per simulated minute between two run lengths), so the fixed part of
 a log (schemas, metadata, summary; ~60 kB) does not count against short runs.
 """
@@ -9,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import random
 import statistics
 import tempfile
@@ -16,8 +23,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import zstandard
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
+
 from rsv_engine.presets import get_preset, random_fleet
-from rsv_engine.recorder import McapRecorder
+from rsv_engine.recorder import McapRecorder, zstd_level_for
 from rsv_engine.simulation import Simulation
 
 __all__ = ["main", "measure"]
@@ -44,10 +55,71 @@ class _TimedRecorder(McapRecorder):
             setattr(self, name, timed)
 
 
-def _run(duration_s: float, log_path: Path | None, engine: str, *, timed: bool = False) -> tuple[float, float, float]:
-    """(wall s, CPU s, CPU s inside the recorder's hooks: only `timed`, else 0) of one run."""
+class _NoFile:
+    """Stands for the MCAP writer of the partial recorders: nothing is written."""
+
+    def flush(self) -> None:
+        pass
+
+    def finish(self) -> None:
+        pass
+
+
+class _CaptureOnly(McapRecorder):
+    """The recorder's hooks as they are (the snapshots queued), the queue dropped where it would be encoded,
+    no file: the part of the recorder's cost that is taking the snapshots."""
+
+    def _open(self, sim: Any) -> None:
+        self._writer = _NoFile()  # type: ignore[assignment]
+        self._last_fleet_t = t0 = sim.t_s
+        self._next_fleet = math.floor(t0 * self.fleet_rate_hz + 1e-6) + 1
+        self._next_scene = math.floor(t0 * self.scene_rate_hz + 1e-6) + 1
+
+    def _drain(self) -> None:
+        self._pending.clear()
+
+
+class _SamplesOnly(_CaptureOnly):
+    """The recorder's sample schedule, the samples taken out of the simulation and dropped: the cost of
+    Simulation's sampling protocol alone (no hook does anything else)."""
+
+    def on_samples(self, sim: Any, steps: list[int], cols: Any, modes: Any) -> None:
+        t = steps[-1] * sim.dt_s
+        self._next_fleet = math.floor(t * self.fleet_rate_hz + 1e-6) + 1
+        self._next_scene = math.floor(t * self.scene_rate_hz + 1e-6) + 1
+
+    def on_step(self, sim: Any) -> None:
+        pass
+
+    def on_coverage(self, sim: Any, partition: Any) -> None:
+        pass
+
+
+_KINDS = {"off": None, "samples": _SamplesOnly, "capture": _CaptureOnly, "on": McapRecorder}
+
+
+def _zstd_cpu_s(log: Path, level: int, repeats: int = 5) -> float:
+    """CPU s (best of `repeats`) of compressing again, at `level`, the chunks of the MCAP file `log`."""
+    dctx = zstandard.ZstdDecompressor()
+    with log.open("rb") as f:
+        chunks = [dctx.decompress(r.data, max_output_size=r.uncompressed_size)
+                  for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.process_time()
+        for data in chunks:
+            zstandard.ZstdCompressor(level=level).compress(data)
+        best = min(best, time.process_time() - t0)
+    return best
+
+
+def _run(duration_s: float, log_path: Path | None, engine: str, *, timed: bool = False,
+         kind: str = "on") -> tuple[float, float, float]:
+    """(wall s, CPU s, CPU s inside the recorder's hooks: only `timed`, else 0) of one run; `kind` a key of
+    _KINDS (with a log_path: "on", or a partial recorder, which writes no file)."""
     scenario = get_preset("paper").model_copy(update={"duration_s": duration_s, "engine": engine})
-    recorder = None if log_path is None else _TimedRecorder(log_path) if timed else McapRecorder(log_path)
+    recorder = (None if log_path is None else _TimedRecorder(log_path) if timed
+                else _KINDS[kind](log_path))  # type: ignore[misc]
     sim = Simulation(scenario, observers=[recorder] if recorder is not None else [])
     wall0, cpu0 = time.perf_counter(), time.process_time()
     sim.run()
@@ -55,7 +127,9 @@ def _run(duration_s: float, log_path: Path | None, engine: str, *, timed: bool =
 
 
 def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: str = "compiled") -> dict[str, Any]:
-    """`pairs` back-to-back pairs of runs, one without and one with the recorder, in random order.
+    """`pairs` back-to-back pairs of runs, one without and one with the recorder, in random order (each pair
+    with a run of each partial recorder among them, in the same random order: `ratio_samples_only`,
+    `ratio_capture_only`).
 
     Other load on a shared machine comes in bursts, so the two runs of a pair see about the same machine:
     the median of the per-pair CPU ratios is the estimate (`ratio`), with its quartiles. The recorded runs
@@ -65,19 +139,23 @@ def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: s
     plumbing, the caches).
     """
     rng = random.Random(seed)
-    off: list[tuple[float, float, float]] = []
-    on: list[tuple[float, float, float]] = []
+    runs: dict[str, list[tuple[float, float, float]]] = {kind: [] for kind in _KINDS}
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "run.mcap"
-        _run(min(duration_s, 5.0), log, engine)  # warm-up: imports, caches, the schema cache
+        for kind in _KINDS:  # warm-up: imports, caches, the schema cache
+            _run(min(duration_s, 5.0), None if kind == "off" else log, engine, kind=kind)
         for _ in range(pairs):
-            order = [None, log]
+            order = list(_KINDS)
             rng.shuffle(order)
-            for path in order:
-                (off if path is None else on).append(_run(duration_s, path, engine))
+            for kind in order:
+                runs[kind].append(_run(duration_s, None if kind == "off" else log, engine, kind=kind))
         size = log.stat().st_size
+        zstd_s = _zstd_cpu_s(log, zstd_level_for(len(get_preset("paper").vehicles)))
         timed = [_run(duration_s, log, engine, timed=True) for _ in range(max(1, pairs // 2))]
+    off, on = runs["off"], runs["on"]
     ratios = sorted(b[1] / a[1] for a, b in zip(off, on, strict=True))
+    floors = {kind: round(statistics.median(b[1] / a[1] for a, b in zip(off, runs[kind], strict=True)), 4)
+              for kind in ("samples", "capture")}
     q = statistics.quantiles(ratios, n=4) if len(ratios) >= 2 else [ratios[0]] * 3
     return {
         "preset": "paper",
@@ -90,6 +168,10 @@ def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: s
         "ratio": round(statistics.median(ratios), 4),
         "ratio_quartiles": [round(q[0], 4), round(q[2], 4)],
         "ratio_in_run": round(statistics.median(c / (c - rec) for _, c, rec in timed), 4),
+        "ratio_samples_only": floors["samples"],
+        "ratio_capture_only": floors["capture"],
+        "zstd_cpu_s": round(zstd_s, 4),
+        "zstd_fraction": round(zstd_s / statistics.median(r[1] for r in off), 4),
         "log_bytes": size,
         "mb_per_sim_minute": round(size / 1e6 / (duration_s / 60.0), 3),
         "target_ratio": TARGET_RATIO,
@@ -141,6 +223,9 @@ def main() -> None:
         )
         per_s = statistics.median(r["recorder_cpu_s"]) / r["duration_s"] * 1e3
         extra = (statistics.median(r["cpu_s_on"]) - statistics.median(r["cpu_s_off"])) / r["duration_s"] * 1e3
+        print(f"  before encoding a byte: samples only x{r['ratio_samples_only']:.3f}, capture only (the hooks' "
+              f"snapshots, no encoding, no file) x{r['ratio_capture_only']:.3f}; zstd of the run's chunks alone "
+              f"{r['zstd_cpu_s'] * 1e3:.1f} ms = {100 * r['zstd_fraction']:.1f} % of a run without recorder")
         print(f"  per simulated second: {per_s:.2f} ms of CPU in the recorder's hooks, {extra:.2f} ms added in all "
               f"(the samples' plumbing and cache effects besides)")
         print(f"  log of one run: {r['log_bytes'] / 1e6:.2f} MB ({r['mb_per_sim_minute']:.3f} MB per simulated "
