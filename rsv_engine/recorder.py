@@ -726,7 +726,7 @@ class McapRecorder(SimObserverBase):
         if (vehicles_text is not None and voronoi_text is not None and marks_text is not None and not paths
                 and not self._static_due and scenario is self._scene_scenario and self._scene is not None):
             # The usual scene of a batch: SceneBuilder.encode's join of these three texts, as it writes it with
-            # no static entities, no deletions and no paths (~9 us a scene less;
+            # no static entities, no deletions and no paths (~5 us a scene less;
             # test_compiled_json_writers_log_the_bytes_of_the_python_templates checks the bytes).
             return b'{"deletions":[],"entities":[' + b",".join(p for p in (voronoi_text, marks_text, vehicles_text)
                                                                  if p) + b"]}"
