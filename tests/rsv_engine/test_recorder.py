@@ -274,7 +274,9 @@ def test_timed_flush_bounds_what_a_crash_loses(tmp_path):
     sim = Simulation(get_preset("paper"), observers=[rec])
     history: list[tuple[float, float]] = []  # (wall, sim time) after each step
     start = time.monotonic()
-    while time.monotonic() - start < 1.5:
+    # 1.5 s of stepping, and at least 4 timed flushes (a stall of the machine, e.g. kernels loading in the
+    # background on a cold process, may take some of those 1.5 s: the bound must hold all the same)
+    while time.monotonic() - start < 1.5 or (rec.n_flushes < 4 and time.monotonic() - start < 30.0):
         sim.step()
         history.append((time.monotonic(), sim.t_s))
     now = time.monotonic()
