@@ -722,14 +722,6 @@ class McapRecorder(SimObserverBase):
         self, t: float, cols: Any, modes: Any, scenario: Scenario, partition: Any, paths: tuple[Any, ...], *,
         texts: tuple[bytes | None, bytes | None, bytes | None] = (None, None, None),
     ) -> bytes:
-        vehicles_text, voronoi_text, marks_text = texts  # from _scene_texts
-        if (vehicles_text is not None and voronoi_text is not None and marks_text is not None and not paths
-                and not self._static_due and scenario is self._scene_scenario and self._scene is not None):
-            # The usual scene of a batch: SceneBuilder.encode's join of these three texts, as it writes it with
-            # no static entities, no deletions and no paths (~5 us a scene less;
-            # test_compiled_json_writers_log_the_bytes_of_the_python_templates checks the bytes).
-            return b'{"deletions":[],"entities":[' + b",".join(p for p in (voronoi_text, marks_text, vehicles_text)
-                                                                 if p) + b"]}"
         deleted: list[str] = []
         if self._scene is None or scenario is not self._scene_scenario:
             self._scene = foxglove.SceneBuilder.from_scenario(scenario)
@@ -741,6 +733,7 @@ class McapRecorder(SimObserverBase):
         # Static entities (area, land, density, docks) persist in Foxglove (lifetime 0: until replaced), so
         # they are sent with the first scene and again after an edit; the rest at the scene rate.
         with_static, self._static_due = self._static_due, False
+        vehicles_text, voronoi_text, marks_text = texts  # from _scene_texts
         if vehicles_text is not None:  # the per-vehicle lists are not needed
             vehicles: dict[str, Any] = {"vehicles_text": vehicles_text}
         else:
