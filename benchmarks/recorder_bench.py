@@ -5,7 +5,9 @@ The same rounds also run two partial recorders, to show what any recorder of the
 pays before it encodes a byte: `samples only` takes the fleet samples out of the simulation on the
 recorder's schedule and drops them (Simulation's sampling protocol), `capture only` runs the recorder's hooks
 as they are (the queue of snapshots) but drops the queue instead of encoding it and opens no file. The zstd
-line is the CPU of compressing the chunks of one recorded run again, at the recorder's level.
+line is the CPU of compressing the chunks of one recorded run again, at the recorder's level; the budget
+line sets it against what the target allows (5 % of a run without recorder) and against one memory copy of
+the run's uncompressed messages.
 
 The size is the marginal rate (bytes added per simulated minute between two run lengths), so the fixed part of
 a log (schemas, metadata, summary; ~60 kB) does not count against short runs.
@@ -98,19 +100,24 @@ class _SamplesOnly(_CaptureOnly):
 _KINDS = {"off": None, "samples": _SamplesOnly, "capture": _CaptureOnly, "on": McapRecorder}
 
 
-def _zstd_cpu_s(log: Path, level: int, repeats: int = 5) -> float:
-    """CPU s (best of `repeats`) of compressing again, at `level`, the chunks of the MCAP file `log`."""
+def _chunk_costs(log: Path, level: int, repeats: int = 5) -> tuple[float, int, float]:
+    """(CPU s of compressing again at `level`, their raw bytes, CPU s of copying them once) for the chunks of
+    the MCAP file `log`, each time the best of `repeats`."""
     dctx = zstandard.ZstdDecompressor()
     with log.open("rb") as f:
         chunks = [dctx.decompress(r.data, max_output_size=r.uncompressed_size)
                   for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
-    best = math.inf
+    zstd_s = copy_s = math.inf
     for _ in range(repeats):
         t0 = time.process_time()
         for data in chunks:
             zstandard.ZstdCompressor(level=level).compress(data)
-        best = min(best, time.process_time() - t0)
-    return best
+        t1 = time.process_time()
+        for data in chunks:
+            bytearray(data)  # one memcpy of the chunk
+        t2 = time.process_time()
+        zstd_s, copy_s = min(zstd_s, t1 - t0), min(copy_s, t2 - t1)
+    return zstd_s, sum(map(len, chunks)), copy_s
 
 
 def _run(duration_s: float, log_path: Path | None, engine: str, *, timed: bool = False,
@@ -150,7 +157,7 @@ def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: s
             for kind in order:
                 runs[kind].append(_run(duration_s, None if kind == "off" else log, engine, kind=kind))
         size = log.stat().st_size
-        zstd_s = _zstd_cpu_s(log, zstd_level_for(len(get_preset("paper").vehicles)))
+        zstd_s, raw_bytes, copy_s = _chunk_costs(log, zstd_level_for(len(get_preset("paper").vehicles)))
         timed = [_run(duration_s, log, engine, timed=True) for _ in range(max(1, pairs // 2))]
     off, on = runs["off"], runs["on"]
     ratios = sorted(b[1] / a[1] for a, b in zip(off, on, strict=True))
@@ -172,6 +179,10 @@ def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: s
         "ratio_capture_only": floors["capture"],
         "zstd_cpu_s": round(zstd_s, 4),
         "zstd_fraction": round(zstd_s / statistics.median(r[1] for r in off), 4),
+        # what the target leaves: 5 % of a run without recorder, and the run's uncompressed messages
+        "budget_cpu_s": round((TARGET_RATIO - 1.0) * statistics.median(r[1] for r in off), 4),
+        "raw_bytes": raw_bytes,
+        "copy_cpu_s": round(copy_s, 5),
         "log_bytes": size,
         "mb_per_sim_minute": round(size / 1e6 / (duration_s / 60.0), 3),
         "target_ratio": TARGET_RATIO,
@@ -226,6 +237,10 @@ def main() -> None:
         print(f"  before encoding a byte: samples only x{r['ratio_samples_only']:.3f}, capture only (the hooks' "
               f"snapshots, no encoding, no file) x{r['ratio_capture_only']:.3f}; zstd of the run's chunks alone "
               f"{r['zstd_cpu_s'] * 1e3:.1f} ms = {100 * r['zstd_fraction']:.1f} % of a run without recorder")
+        left = r["budget_cpu_s"] - r["zstd_cpu_s"]
+        print(f"  the target's budget: {100 * (TARGET_RATIO - 1):.0f} % of a run is {r['budget_cpu_s'] * 1e3:.1f} ms; "
+              f"zstd takes {r['zstd_cpu_s'] * 1e3:.1f} ms of it, leaving {left * 1e3:.1f} ms to sample, encode and "
+              f"write {r['raw_bytes'] / 1e6:.2f} MB of messages (copying them once: {r['copy_cpu_s'] * 1e3:.2f} ms)")
         print(f"  per simulated second: {per_s:.2f} ms of CPU in the recorder's hooks, {extra:.2f} ms added in all "
               f"(the samples' plumbing and cache effects besides)")
         print(f"  log of one run: {r['log_bytes'] / 1e6:.2f} MB ({r['mb_per_sim_minute']:.3f} MB per simulated "
