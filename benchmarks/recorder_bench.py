@@ -238,9 +238,11 @@ def main() -> None:
               f"snapshots, no encoding, no file) x{r['ratio_capture_only']:.3f}; zstd of the run's chunks alone "
               f"{r['zstd_cpu_s'] * 1e3:.1f} ms = {100 * r['zstd_fraction']:.1f} % of a run without recorder")
         left = r["budget_cpu_s"] - r["zstd_cpu_s"]
+        rest = (f"leaving {left * 1e3:.1f} ms to sample, encode and write" if left > 0
+                else "more than all of it, leaving nothing to sample, encode and write")
         print(f"  the target's budget: {100 * (TARGET_RATIO - 1):.0f} % of a run is {r['budget_cpu_s'] * 1e3:.1f} ms; "
-              f"zstd takes {r['zstd_cpu_s'] * 1e3:.1f} ms of it, leaving {left * 1e3:.1f} ms to sample, encode and "
-              f"write {r['raw_bytes'] / 1e6:.2f} MB of messages (copying them once: {r['copy_cpu_s'] * 1e3:.2f} ms)")
+              f"zstd takes {r['zstd_cpu_s'] * 1e3:.1f} ms of it, {rest} {r['raw_bytes'] / 1e6:.2f} MB of messages "
+              f"(copying them once: {r['copy_cpu_s'] * 1e3:.2f} ms)")
         print(f"  per simulated second: {per_s:.2f} ms of CPU in the recorder's hooks, {extra:.2f} ms added in all "
               f"(the samples' plumbing and cache effects besides)")
         print(f"  log of one run: {r['log_bytes'] / 1e6:.2f} MB ({r['mb_per_sim_minute']:.3f} MB per simulated "
