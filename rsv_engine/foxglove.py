@@ -318,8 +318,10 @@ class SceneBuilder:
         self._bar_min = 0.02 * L
         self._label_z = self.bar_height_m + 0.5 * L
         self._sphere = {"x": 0.3 * L, "y": 0.3 * L, "z": 0.3 * L}
-        self._arrow_json = b'"shaft_length":%r,"shaft_diameter":%r,"head_length":%r,"head_diameter":%r,' % (
-            0.65 * L, 0.18 * L, 0.35 * L, 0.40 * L)  # the arrow's sizes in vehicle_entities_json
+        # The arrow's sizes, m, to 1 mm (0.18 * 2.5 is 0.44999999999999996 in float64: 19 bytes a boat and scene).
+        self._arrow_sizes = tuple(round(f * L, 3) for f in (0.65, 0.18, 0.35, 0.40))
+        self._arrow_json = (b'"shaft_length":%r,"shaft_diameter":%r,"head_length":%r,"head_diameter":%r,'
+                            % self._arrow_sizes)  # in vehicle_entities_json
         self._vehicle_program: Any = None  # jsonscene.VehicleProgram of this builder (made at first use)
         self._voronoi_template: list[bytes] | None = None  # voronoi_json's entity, split at its timestamp
         self._marks_template: tuple[bytes, ...] | None = None  # marks_json's pieces
@@ -440,7 +442,8 @@ class SceneBuilder:
         y: Sequence[float], psi_b: Sequence[float], energy_mv: Sequence[float], h_en_mv: Sequence[float],
     ) -> list[dict[str, Any]]:
         """One `vehicle/<id>` entity per boat: arrow along psi_b coloured by mode, battery bar, label."""
-        L, w, az = self.boat_m, self._bar_w, self._arrow_z
+        w, az = self._bar_w, self._arrow_z
+        shaft_l, shaft_d, head_l, head_d = self._arrow_sizes
         out = []
         for vid, mode, e, h_en, (px, py, ax, ay, qz, qw, bx, by, bz, bh, lz) in zip(
             ids, modes, energy_mv, h_en_mv, self._vehicle_numbers(x, y, psi_b, energy_mv).tolist(), strict=True
@@ -453,8 +456,8 @@ class SceneBuilder:
                 "arrows": [{
                     "pose": {"position": {"x": ax, "y": ay, "z": az}, "orientation": {"x": 0.0, "y": 0.0, "z": qz,
                                                                                        "w": qw}},
-                    "shaft_length": 0.65 * L, "shaft_diameter": 0.18 * L, "head_length": 0.35 * L,
-                    "head_diameter": 0.40 * L, "color": _MODE_COLOR_DICTS.get(mode, _OTHER_COLOR),
+                    "shaft_length": shaft_l, "shaft_diameter": shaft_d, "head_length": head_l,
+                    "head_diameter": head_d, "color": _MODE_COLOR_DICTS.get(mode, _OTHER_COLOR),
                 }],
                 "cubes": [{"pose": {"position": {"x": bx, "y": by, "z": bz}, "orientation": _IDENTITY},
                            "size": {"x": w, "y": w, "z": bh}, "color": self.battery_color(h_en)}],
