@@ -119,9 +119,9 @@ class Partition:
 def flat_rings(cells: Sequence[Sequence[npt.ArrayLike]]) -> tuple[FloatArray, IntArray, IntArray]:
     """Per-site rings end to end: the vertices of every ring in site then ring order (M, 2), each ring's
     length (R,) and each site's number of rings (N,)."""
-    rings = [np.asarray(ring, dtype=np.float64) for cell in cells for ring in cell]
-    verts = np.concatenate(rings)[:, :2] if rings else np.zeros((0, 2))
-    return (np.ascontiguousarray(verts), np.array([len(r) for r in rings], dtype=np.int64),
+    rings = [np.asarray(ring, dtype=np.float64)[:, :2] for cell in cells for ring in cell]
+    verts = np.concatenate(rings) if rings else np.zeros((0, 2))
+    return (verts, np.array([len(r) for r in rings], dtype=np.int64),
             np.array([len(c) for c in cells], dtype=np.int64))
 
 

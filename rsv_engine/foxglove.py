@@ -195,9 +195,9 @@ _BATTERY_JSON = tuple(_color_json(c) for c in (_GREEN, _AMBER, _RED))  # indexed
 def rounded_rings(cells: Sequence[Sequence[Any]], decimals: int) -> tuple[list[list[float]], list[list[int]]]:
     """Every ring vertex of `cells` (per cell, its rings (M, 2)) rounded to `decimals`, as one list [x, y],
     and the ring lengths per cell: what /coverage and the scene's `voronoi` both draw, rounded once."""
-    rings = [np.asarray(ring, dtype=float)[:, :2] for cell in cells for ring in cell]
-    flat = np.round(np.concatenate(rings), decimals).tolist() if rings else []
-    return flat, [[len(ring) for ring in cell] for cell in cells]
+    flat, lengths, counts = flat_rings(cells)
+    lens, ends = lengths.tolist(), np.cumsum(counts).tolist()
+    return np.round(flat, decimals).tolist(), [lens[e - c:e] for c, e in zip(counts.tolist(), ends, strict=True)]
 
 
 def draw_decimals(extent_m: float) -> int:
