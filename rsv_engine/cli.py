@@ -35,8 +35,21 @@ def format_validation_error(exc: ValidationError) -> str:
     return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
 
 
-def load_scenario(path: str | None, preset: str | None):  # -> Scenario
-    """A scenario from a JSON file or a preset name, with one-line errors for the CLI."""
+def validation_lines(exc: ValidationError) -> list[str]:
+    """Every invalid field of `exc`, one line each: `loc: reason`."""
+    from rsv_engine.scenario import field_errors
+
+    out = []
+    for e in field_errors(exc):
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"].removeprefix("Value error, ")
+        out.append(f"{loc}: {msg}" if loc else msg)
+    return out
+
+
+def load_scenario(path: str | None, preset: str | None, *, all_errors: bool = False):  # -> Scenario
+    """A scenario from a JSON file or a preset name, with one-line errors for the CLI (`all_errors`: each
+    invalid field printed on its own line to stdout first)."""
     from rsv_engine.presets import get_preset
     from rsv_engine.scenario import Scenario
 
@@ -62,6 +75,9 @@ def load_scenario(path: str | None, preset: str | None):  # -> Scenario
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
+        if all_errors:
+            for line in validation_lines(exc):
+                print(f"invalid  {line}")
         raise CliError(f"{path}: invalid scenario: {format_validation_error(exc)}") from None
     except RecursionError:
         raise CliError(f"{path}: invalid scenario: nested too deeply") from None
@@ -140,11 +156,62 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             scenario = Scenario.model_validate({**scenario.model_dump(), **update})
         except ValidationError as exc:
             raise CliError(f"invalid option: {format_validation_error(exc)}") from None
+    _refuse_infeasible(scenario, allow=args.allow_infeasible)
     out = _out_dir(args.out)
     _, summary = run_scenario(scenario, out, log=not args.no_log)
     print(f"{summary['scenario']}: {summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.2f} s "
           f"({summary['real_time_factor']}x real time); wrote {out / 'summary.json'}"
           + ("" if args.no_log else f" and {out / 'run.mcap'}"))
+    return 0
+
+
+def _finding_line(f: Any) -> str:
+    loc = ".".join(str(p) for p in f.loc)
+    return f"{f.severity:10s} {f.code:20s} {loc:24s} {f.message}"
+
+
+def _refuse_infeasible(scenario: Any, *, allow: bool) -> None:
+    """The plan-time check before a run: doubtful findings are warnings (stderr); infeasible ones refuse the
+    run (exit 2) unless `allow`."""
+    from rsv_engine.sim.feasibility import check
+
+    report = check(scenario)
+    for f in report.doubtful:
+        print(f"rsv: warning: {f.message}", file=sys.stderr)
+    bad = report.infeasible
+    if bad and allow:
+        for f in bad:
+            print(f"rsv: warning: infeasible, run anyway (--allow-infeasible): {f.message}", file=sys.stderr)
+    elif bad:
+        more = f" (and {len(bad) - 1} more; `rsv check` lists them)" if len(bad) > 1 else ""
+        raise CliError(f"infeasible plan: {bad[0].message}{more}; --allow-infeasible runs it anyway")
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from rsv_engine.sim.feasibility import check
+
+    scenario = load_scenario(args.scenario, args.preset, all_errors=True)
+    report = check(scenario)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        for f in report.infeasible:
+            print(_finding_line(f))
+        for d in report.docks:
+            print(f"dock {d.id}: {d.assigned} boats on {d.capacity} berth(s), sustains {d.sustainable}; berths busy "
+                  f"{100 * d.utilisation:.0f}% in the long run; longest wait {d.max_wait_s:.0f} s of "
+                  f"{d.wait_budget_s:.0f} s" + (f"; stranded: {', '.join(d.stranded)}" if d.stranded else ""))
+        for s in report.one_way:
+            a, b = s.path[0], s.path[-1]
+            print(f"one-way: ({a[0]:.1f}, {a[1]:.1f}) -> ({b[0]:.1f}, {b[1]:.1f}), {s.width_m:.1f} m wide "
+                  f"(two-way needs {s.needed_m:g} m)")
+        print(f"availability: {100 * report.availability:.0f}% of the fleet covering on average over "
+              f"{scenario.duration_s:g} s")
+    for f in report.doubtful:
+        print(f"rsv check: warning: {_finding_line(f)}", file=sys.stderr)
+    if report.infeasible:
+        raise CliError(f"{len(report.infeasible)} infeasible finding(s): the plan cannot keep its guarantees "
+                       "(rsv simulate refuses it without --allow-infeasible)")
     return 0
 
 
@@ -257,7 +324,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="seed of the random per-vehicle disturbance phases (overrides the "
                    "scenario's; needs disturbance.random_phase, the only random element of a run)")
     p.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
+    p.add_argument("--allow-infeasible", action="store_true",
+                   help="run even when the plan-time check finds the plan infeasible (see `rsv check`)")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("check", help="plan-time feasibility: energy, reachability, one-way channels, dock load; "
+                       "exit 2 if infeasible")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("scenario", nargs="?", help="scenario JSON file")
+    src.add_argument("--preset", help="a built-in scenario (see `rsv presets`)")
+    p.add_argument("--json", action="store_true", help="the whole report as JSON on stdout")
+    p.set_defaults(func=_cmd_check)
 
     p = sub.add_parser("reproduce", help="the paper's simulation (Fig. 1) with a paper-vs-this-run table")
     p.add_argument("--out", required=True, help="output directory")

@@ -8,6 +8,7 @@ from typing import Annotated, Any, Literal
 
 import shapely
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, model_validator
+from pydantic_core import InitErrorDetails, PydanticCustomError
 from shapely.geometry import LinearRing, Point, Polygon
 from shapely.geometry.polygon import orient
 
@@ -416,87 +417,127 @@ class Scenario(_Model):
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
-        poly = self._validated_polygon()
+        # Every semantic error at once, each at its field (a planner fixes them all in one pass, not one per
+        # try): the checks collect, and one ValidationError carries them all.
+        errors: list[tuple[tuple[str | int, ...], str, Any]] = []
+
+        def fail(loc: str, msg: str, value: Any = None) -> None:
+            errors.append((tuple(int(p) if p.isdigit() else p for p in loc.split(".")), msg, value))
+
+        poly = self._validated_polygon(fail)
         station_ids = [s.id for s in self.stations]
-        if len(set(station_ids)) != len(station_ids):
-            raise ValueError("stations: ids must be unique")
+        for k, sid in enumerate(station_ids):
+            if sid in station_ids[:k]:
+                fail(f"stations.{k}.id", f"dock id '{sid}' is used twice (ids must be unique)", sid)
         vehicle_ids = [v.id for v in self.vehicles]
-        if len(set(vehicle_ids)) != len(vehicle_ids):
-            raise ValueError("vehicles: ids must be unique")
-        # A tolerance of 1 um so vertices and edge points count as inside (and a dock exactly the clearance
-        # from the coast, like the paper's at x = 2 m, is valid).
-        grown = poly.buffer(1e-6)
-        land = poly.boundary
-        for k, s in enumerate(self.stations):
-            if not grown.covers(Point(s.position)):
-                raise ValueError(f"stations.{k}.position: station '{s.id}' is not in the water")
-            gap = land.distance(Point(s.position))
-            if gap < self.clearance_m - 1e-6:
-                raise ValueError(f"stations.{k}.position: station '{s.id}' is {gap:.3g} m from land, closer than "
-                                 f"the clearance {self.clearance_m:g} m")
+        for k, vid in enumerate(vehicle_ids):
+            if vid in vehicle_ids[:k]:
+                fail(f"vehicles.{k}.id", f"boat id '{vid}' is used twice (ids must be unique)", vid)
+        if poly is not None:
+            # A tolerance of 1 um so vertices and edge points count as inside (and a dock exactly the clearance
+            # from the coast, like the paper's at x = 2 m, is valid).
+            grown = poly.buffer(1e-6)
+            outer = Polygon(self.exterior()).buffer(1e-6)
+            land = poly.boundary
+            c = self.clearance_m
+            placed = [("stations", "dock", s.id, s.position) for s in self.stations]
+            placed += [("vehicles", "boat", v.id, v.position) for v in self.vehicles]
+            counters = {"stations": 0, "vehicles": 0}
+            for group, what, ident, xy in placed:
+                k = counters[group]
+                counters[group] += 1
+                pt = Point(xy)
+                if not grown.covers(pt):
+                    where = "on land (on an island)" if outer.covers(pt) else "not in the water (outside the area)"
+                    fail(f"{group}.{k}.position", f"{what} {ident} is {where}", list(xy))
+                    continue
+                gap = land.distance(pt)
+                if gap < c - 1e-6:
+                    fail(f"{group}.{k}.position", f"{what} {ident} is {gap:.3g} m from land; the clearance is "
+                         f"{c:g} m (move it {c - gap:.3g} m further out, or lower clearance_m)", list(xy))
         b = self.battery
         for k, v in enumerate(self.vehicles):
-            if not grown.covers(Point(v.position)):
-                raise ValueError(f"vehicles.{k}.position: vehicle '{v.id}' is not in the water")
-            gap = land.distance(Point(v.position))
-            if gap < self.clearance_m - 1e-6:
-                raise ValueError(f"vehicles.{k}.position: vehicle '{v.id}' is {gap:.3g} m from land, closer than "
-                                 f"the clearance {self.clearance_m:g} m")
             if v.station not in station_ids:
-                raise ValueError(f"vehicles.{k}.station: unknown station '{v.station}'")
+                known = ", ".join(station_ids[:8]) + (", ..." if len(station_ids) > 8 else "")
+                fail(f"vehicles.{k}.station", f"boat {v.id} names dock '{v.station}', which does not exist "
+                     f"(docks: {known})", v.station)
             if not b.e_min_mv <= v.energy_mv <= b.e_max_mv:
-                raise ValueError(
-                    f"vehicles.{k}.energy_mv: {v.energy_mv} mV is outside [{b.e_min_mv}, {b.e_max_mv}]"
-                )
+                fail(f"vehicles.{k}.energy_mv", f"boat {v.id} starts with {v.energy_mv:g} mV, outside the battery's "
+                     f"[{b.e_min_mv:g}, {b.e_max_mv:g}] mV", v.energy_mv)
         # [choice] A run is a whole number of control steps (no shortened last step): every step is the same
         # RK4 step of dt_s, the CLI and the service take the same round(duration_s / dt_s) steps.
         steps = self.duration_s / self.dt_s
         if abs(steps - round(steps)) > 1e-6:
             lo, hi = math.floor(steps) * self.dt_s, math.ceil(steps) * self.dt_s
             hint = f"{lo:.6g} or {hi:.6g} s" if lo > 0 else f"{hi:.6g} s"
-            raise ValueError(
-                f"duration_s: {self.duration_s:g} s is not a whole number of control steps dt_s = "
-                f"{self.dt_s:g} s (use {hint})"
-            )
+            fail("duration_s", f"{self.duration_s:g} s is not a whole number of control steps dt_s = "
+                 f"{self.dt_s:g} s (use {hint})", self.duration_s)
         if self.dt_s * self.cvt_rate_hz > 1.0 + 1e-9:
-            raise ValueError("cvt_rate_hz: the CVT cannot run faster than the control step 1/dt_s")
-        if self.density.kind == "gaussian_mixture":
+            fail("cvt_rate_hz", "the CVT cannot run faster than the control step 1/dt_s", self.cvt_rate_hz)
+        if self.density.kind == "gaussian_mixture" and poly is not None:
             holes = [Polygon(h) for h in self.holes()]
-            for k, c in enumerate(self.density.components):
-                if not Polygon(self.exterior()).buffer(3 * max(c.sigma) + 1e-6).covers(Point(c.mean)):
-                    raise ValueError(f"density.components.{k}.mean: more than 3 sigma outside the region")
-                if any(h.contains(Point(c.mean)) for h in holes):
-                    raise ValueError(f"density.components.{k}.mean: centre on an island (not in the water)")
+            for k, comp in enumerate(self.density.components):
+                if not Polygon(self.exterior()).buffer(3 * max(comp.sigma) + 1e-6).covers(Point(comp.mean)):
+                    fail(f"density.components.{k}.mean", "hotspot centre more than 3 sigma outside the region",
+                         list(comp.mean))
+                elif any(h.contains(Point(comp.mean)) for h in holes):
+                    fail(f"density.components.{k}.mean", "hotspot centre on an island (not in the water)",
+                         list(comp.mean))
+        if errors:
+            raise ValidationError.from_exception_data("Scenario", [
+                InitErrorDetails(type=PydanticCustomError("value_error", _braces(msg)), loc=loc, input=value)
+                for loc, msg, value in errors
+            ])
         return self
 
-    def _validated_polygon(self) -> Polygon:
-        """The region as a polygon with holes, or ValueError naming the offending ring."""
+    def _validated_polygon(self, fail: Any = None) -> Polygon | None:
+        """The region as a polygon with holes; each invalid ring goes to `fail(loc, msg)` (None is returned
+        when there is one), or, without `fail`, raises ValueError naming the first."""
+        found: list[tuple[str, str]] = []
+
+        def bad(loc: str, msg: str) -> None:
+            if fail is None:
+                raise ValueError(f"{loc}: {msg}")
+            found.append((loc, msg))
+            fail(loc, msg)
+
         ext, holes = self.exterior(), self.holes()
         n_vertices = len(ext) + sum(len(h) for h in holes)
         if n_vertices > MAX_POLYGON_VERTICES:
-            raise ValueError(f"region: {n_vertices} vertices, at most {MAX_POLYGON_VERTICES}")
+            bad("region", f"{n_vertices} vertices, at most {MAX_POLYGON_VERTICES}")
+            return None
         where = "region.exterior" if isinstance(self.region, RegionSpec) else "region"
         if not LinearRing(ext).is_simple:
-            raise ValueError(f"{where}: polygon is self-intersecting")
+            bad(where, "the water's outline crosses itself")
+            return None
         outer = Polygon(ext)
         if not outer.is_valid or outer.area <= 0:
-            raise ValueError(f"{where}: invalid polygon ({shapely.is_valid_reason(outer)})")
-        islands: list[Polygon] = []
+            bad(where, f"invalid polygon ({shapely.is_valid_reason(outer)})")
+            return None
+        islands: list[tuple[int, Polygon]] = []
         for k, ring in enumerate(holes):
             if not LinearRing(ring).is_simple:
-                raise ValueError(f"region.holes.{k}: ring is self-intersecting")
+                bad(f"region.holes.{k}", f"island {k}'s outline crosses itself")
+                continue
             hole = Polygon(ring)
             if not hole.is_valid or hole.area <= 0:
-                raise ValueError(f"region.holes.{k}: invalid ring ({shapely.is_valid_reason(hole)})")
+                bad(f"region.holes.{k}", f"invalid ring ({shapely.is_valid_reason(hole)})")
+                continue
             if not outer.contains(hole) or hole.boundary.intersects(outer.boundary):
-                raise ValueError(f"region.holes.{k}: the hole must lie strictly inside the exterior")
-            for j, other in enumerate(islands):
-                if hole.intersects(other):
-                    raise ValueError(f"region.holes.{k}: overlaps or touches hole {j} (holes must be disjoint)")
-            islands.append(hole)
+                bad(f"region.holes.{k}", f"island {k} must lie strictly inside the water's outline")
+                continue
+            touching = [j for j, other in islands if hole.intersects(other)]
+            if touching:
+                bad(f"region.holes.{k}", f"island {k} overlaps or touches island {touching[0]} (islands must be "
+                    "disjoint: merge them into one ring)")
+                continue
+            islands.append((k, hole))
+        if found:
+            return None
         poly = self.polygon()
         if not poly.is_valid:  # not expected after the checks above
-            raise ValueError(f"region: invalid polygon ({shapely.is_valid_reason(poly)})")
+            bad("region", f"invalid polygon ({shapely.is_valid_reason(poly)})")
+            return None
         return poly
 
     # Convenience accessors used by the engine (cheap; the model is frozen).
@@ -517,6 +558,33 @@ class Scenario(_Model):
 
     def station_index(self) -> dict[str, int]:
         return {s.id: k for k, s in enumerate(self.stations)}
+
+
+def _braces(msg: str) -> str:
+    """`msg` as a PydanticCustomError template (whose {name} are placeholders): braces doubled."""
+    return msg.replace("{", "{{").replace("}", "}}")
+
+
+# Pydantic's words for the common mistakes of a plan, in a planner's: (loc without list indices, error type).
+_HUMAN: dict[tuple[tuple[str, ...], str], str] = {
+    (("stations",), "too_short"): "add at least one dock",
+    (("vehicles",), "too_short"): "add at least one boat",
+    (("region",), "too_short"): "draw the water area: at least 3 points",
+    (("region", "exterior"), "too_short"): "draw the water area: at least 3 points",
+    (("region", "holes"), "too_short"): "an island needs at least 3 points",
+    (("stations",), "missing"): "add at least one dock",
+    (("vehicles",), "missing"): "add at least one boat",
+    (("region",), "missing"): "draw the water area",
+}
+
+
+def _human(err: dict[str, Any]) -> dict[str, Any]:
+    """`err` with a planner's message when it is a common mistake (the loc may carry a prefix: body.scenario)."""
+    names = tuple(p for p in err["loc"] if isinstance(p, str))
+    for (tail, type_), msg in _HUMAN.items():
+        if err.get("type") == type_ and names[-len(tail):] == tail and (len(names) == len(tail) or names[-len(tail) - 1] == "scenario"):
+            return {**err, "msg": msg}
+    return err
 
 
 def _union_label(part: Any) -> bool:
@@ -545,7 +613,7 @@ def field_errors(exc: ValidationError | Sequence[dict[str, Any]]) -> list[dict[s
         if not any(loc[: len(e["loc"])] == e["loc"] for loc in kept):
             out.append(e)
             kept.add(e["loc"])
-    return out
+    return [_human(e) for e in out]
 
 
 def scenario_json_schema() -> dict[str, Any]:

@@ -13,6 +13,8 @@ from rsv_engine.scenario import Scenario
 __all__ = [
     "ConfigPublic",
     "EventPublic",
+    "FindingPublic",
+    "OneWayPublic",
     "Health",
     "LimitsPublic",
     "Message",
@@ -25,6 +27,7 @@ __all__ = [
     "PlanWarning",
     "PresetList",
     "RunCreate",
+    "RunCreated",
     "RunUpdate",
     "RunDetail",
     "RunList",
@@ -112,6 +115,10 @@ class RunCreate(BaseModel):
     mode: RunMode = Field("live", description="live: paced, streamed, editable; batch: as fast as possible")
     speed: Speed = Field(1.0, description="live pacing, x real time (0 = as fast as possible)")
     duration_s: Duration | None = Field(None, description="override of the scenario's duration_s")
+    allow_infeasible: bool = Field(
+        False, description="run even when the plan-time check finds the plan infeasible (else 422 naming the "
+        "findings; see POST /api/scenarios/check)"
+    )
 
     @model_validator(mode="after")
     def _one_source(self) -> RunCreate:
@@ -159,6 +166,39 @@ class RunPublic(BaseModel):
     sim_time_s: float = Field(description="simulated time reached")
     duration_s: float = Field(description="simulated time the run will reach")
     error: str | None = Field(None, description="why a run failed or was interrupted")
+
+
+class FindingPublic(BaseModel):
+    """A plan-time feasibility finding: what the plan cannot do (infeasible) or may not (doubtful), with a fix."""
+
+    loc: list[str | int] = Field(description="the scenario field, e.g. ['vehicles', 3, 'energy_mv']")
+    severity: Literal["infeasible", "doubtful"]
+    code: str = Field(description="e.g. start_below_reserve, boat_cut_off, unreachable_water, one_way_channel, "
+                      "dock_overloaded, dock_queue, dock_busy, low_availability")
+    msg: str
+    subject: str | None = Field(None, description="the boat or dock id, 'region' or 'fleet'")
+    location: tuple[float, float] | None = Field(None, description="[x, y] in m where to look")
+    path: list[tuple[float, float]] | None = Field(None, description="a polyline [[x, y], ...] (one-way channels)")
+
+    @classmethod
+    def of(cls, finding: Any) -> FindingPublic:
+        return cls(loc=list(finding.loc), severity=finding.severity, code=finding.code, msg=finding.message,
+                   subject=finding.subject, location=finding.location,
+                   path=list(finding.path) if finding.path is not None else None)
+
+
+class OneWayPublic(BaseModel):
+    """Water too narrow for two boats to pass: boats take it one at a time."""
+
+    path: list[tuple[float, float]] = Field(description="[[x, y], ...] in m along the channel")
+    width_m: float
+    needed_m: float = Field(description="the width two-way traffic needs: 2 clearance + d_safe + margin")
+
+
+class RunCreated(RunPublic):
+    """A started run, with the plan-time check's doubtful findings (and the infeasible ones it was allowed)."""
+
+    warnings: list[FindingPublic] = Field(default_factory=list)
 
 
 class RunDetail(RunPublic):

@@ -30,6 +30,14 @@ def message(data) -> str:
     return info.value.errors()[0]["msg"]
 
 
+def located(data) -> str:
+    """The first error as 'loc: msg' (the field in the loc, the reason in the message)."""
+    with pytest.raises(ValidationError) as info:
+        Scenario.model_validate(data)
+    err = info.value.errors()[0]
+    return ".".join(str(p) for p in err["loc"]) + ": " + err["msg"]
+
+
 def test_plain_vertex_list_still_means_no_holes():
     sc = get_preset("paper")
     assert isinstance(sc.region, list) and sc.holes() == []
@@ -68,7 +76,7 @@ def test_region_with_a_hole_is_water_minus_island():
     ],
 )
 def test_invalid_waters_name_the_field(data, prefix):
-    assert prefix in message(data)
+    assert located(data).startswith(prefix)
 
 
 def test_clearance_and_capacity_ranges():
@@ -85,7 +93,7 @@ def test_paper_docks_sit_exactly_at_the_default_clearance():
     d = get_preset("paper").model_dump(mode="json")
     assert min(s["position"][0] for s in d["stations"]) == 2.0
     Scenario.model_validate(d)  # exactly 2 m from the coast: valid
-    assert "stations.0.position:" in message({**d, "clearance_m": 2.5})
+    assert located({**d, "clearance_m": 2.5}).startswith("stations.0.position:")
     Scenario.model_validate({**d, "clearance_m": 0.0})
 
 

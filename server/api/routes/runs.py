@@ -12,9 +12,20 @@ from starlette.concurrency import run_in_threadpool
 from rsv_engine.edits import ParamEdit
 from rsv_engine.presets import get_preset
 from rsv_engine.scenario import Scenario
+from rsv_engine.sim import feasibility
 from server.api.deps import NOT_FOUND, ManagerDep, OffsetQuery, PageLimitQuery, RunIdDep
 from server.core.limits import limit_error
-from server.models import Message, RunCreate, RunDetail, RunList, RunPublic, RunStatus, RunUpdate
+from server.models import (
+    FindingPublic,
+    Message,
+    RunCreate,
+    RunCreated,
+    RunDetail,
+    RunList,
+    RunPublic,
+    RunStatus,
+    RunUpdate,
+)
 from server.runs.manager import RunLimitError
 
 __all__ = ["router"]
@@ -41,18 +52,22 @@ class EditResult(BaseModel):
 
 @router.post(
     "",
-    response_model=RunPublic,
+    response_model=RunCreated,
     status_code=status.HTTP_201_CREATED,
     responses={
         **TOO_LARGE,
         409: {"model": Message, "description": "the server is shutting down"},
+        422: {"description": "invalid, beyond the limits, or infeasible (each finding named; allow_infeasible)"},
         429: {"model": Message, "description": "RSV_MAX_CONCURRENT_RUNS runs are already active"},
         507: {"model": Message, "description": "the data dir's free space is below RSV_MIN_FREE_MB"},
     },
     summary="Start a run",
 )
-def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunPublic:
-    """Start a live (paced, streamed, editable) or batch (as fast as possible, on the pool) run."""
+def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunCreated:
+    """Start a live (paced, streamed, editable) or batch (as fast as possible, on the pool) run.
+
+    The plan-time check runs first: an infeasible plan is a 422 naming each finding unless `allow_infeasible`;
+    doubtful findings come back as `warnings`."""
     name, source = body.name, body.source
     if body.plan is not None:
         plan = manager.plans.get(body.plan)
@@ -70,9 +85,19 @@ def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunP
         except ValidationError as exc:
             errors = [limit_error(["body", "duration_s"], e["msg"], type_=e["type"]) for e in exc.errors()]
             raise RunLimitError(errors) from None
+    manager.validate_scenario(scenario, loc=["body", "scenario"])  # the limits first: the check costs more
+    report = feasibility.check(scenario)
+    if report.infeasible and not body.allow_infeasible:
+        where = ["body", "scenario"] if body.scenario is not None else ["body", "plan" if body.plan else "preset"]
+        raise RunLimitError([
+            limit_error([*where, *f.loc], f"infeasible ({f.code}): {f.message}; allow_infeasible runs it anyway",
+                        type_="infeasible")
+            for f in report.infeasible
+        ])
     run = manager.create(scenario, mode=body.mode, speed=body.speed, name=name, source=source)
     response.headers["Location"] = f"/api/runs/{run.id}"
-    return run
+    warnings = [FindingPublic.of(f) for f in (*report.infeasible, *report.doubtful)]
+    return RunCreated(**run.model_dump(), warnings=warnings)
 
 
 @router.get("", response_model=RunList, summary="List runs (newest first)")

@@ -10,9 +10,20 @@ from starlette.convertors import Convertor, register_url_convertor
 
 from rsv_engine.presets import get_preset
 from rsv_engine.scenario import Scenario, scenario_json_schema
+from rsv_engine.sim import feasibility
 from server.api.deps import ManagerDep, OffsetQuery, PageLimitQuery
 from server.api.routes.runs import TOO_LARGE
-from server.models import Message, PlanCreate, PlanList, PlanPublic, PlanSummary, PlanUpdate, PlanWarning
+from server.models import (
+    FindingPublic,
+    Message,
+    OneWayPublic,
+    PlanCreate,
+    PlanList,
+    PlanPublic,
+    PlanSummary,
+    PlanUpdate,
+    PlanWarning,
+)
 from server.runs.geojson import GeoJSONError, geojson_to_scenario, scenario_to_geojson
 from server.runs.manager import RunLimitError, RunManager, RunNotFound
 from server.runs.plans import PLAN_ID_RE, PlanRecord, plan_warnings
@@ -47,10 +58,17 @@ class PlanCheck(BaseModel):
 
 
 class PlanCheckResult(BaseModel):
-    """The plan-time warnings of a valid scenario (an invalid one is a 422 naming the field)."""
+    """The plan-time warnings and feasibility findings of a valid scenario (an invalid one is a 422 naming
+    every invalid field)."""
 
     warnings: list[PlanWarning]
     scenario: Scenario = Field(description="the scenario as validated (defaults filled, a GeoJSON region in m)")
+    feasible: bool = Field(True, description="no infeasible finding: POST /api/runs accepts it as it is")
+    findings: list[FindingPublic] = Field(default_factory=list, description="infeasible first, then doubtful")
+    one_way: list[OneWayPublic] = Field(default_factory=list, description="channels boats take one at a time")
+    availability: float | None = Field(
+        None, description="expected fraction of the fleet covering (the rest charging, queued or in transit)"
+    )
 
 
 def _summary(rec: PlanRecord) -> PlanSummary:
@@ -90,10 +108,17 @@ async def read_schema() -> dict[str, Any]:
     "/check", response_model=PlanCheckResult, responses=TOO_LARGE, summary="Check a scenario without saving it"
 )
 def check_scenario(body: PlanCheck, manager: ManagerDep) -> PlanCheckResult:
-    """422 naming the field if invalid or beyond the service's limits; else the plan-time warnings."""
+    """422 naming every invalid field (or limit exceeded); else the plan-time warnings and the feasibility
+    findings (infeasible ones make POST /api/runs answer 422 unless `allow_infeasible`)."""
     manager.validate_scenario(body.scenario, loc=["body", "scenario"])
     warnings = [PlanWarning.model_validate(w) for w in plan_warnings(body.scenario)]
-    return PlanCheckResult(warnings=warnings, scenario=body.scenario)
+    report = feasibility.check(body.scenario)
+    return PlanCheckResult(
+        warnings=warnings, scenario=body.scenario, feasible=report.feasible,
+        findings=[FindingPublic.of(f) for f in report.findings],
+        one_way=[OneWayPublic(path=list(s.path), width_m=s.width_m, needed_m=s.needed_m) for s in report.one_way],
+        availability=report.availability,
+    )
 
 
 class GeoJSONImport(BaseModel):
