@@ -309,7 +309,7 @@ def _narrow_channels(scenario: Scenario, water: Water) -> tuple[list[OneWaySegme
         rect = piece.minimum_rotated_rectangle
         xy = np.asarray(rect.exterior.coords)[:4] if isinstance(rect, Polygon) else np.zeros((0, 2))
         sides = np.hypot(*(np.roll(xy, -1, axis=0) - xy).T) if len(xy) == 4 else np.zeros(1)
-        if piece.area < r * r or float(sides.max()) < 3 * r:
+        if piece.area < r * r or float(sides.max()) < 2 * r:
             continue  # a corner the disk does not reach into, not a channel
         mouths = _mouths(piece, opened)
         ends = _ends(piece, mouths)

@@ -540,7 +540,13 @@ async function check() {
     clearMarks();
     box.hidden = true;
     P.warnings = res.warnings;
-    showWarnings(res.warnings);
+    // Feasibility findings next to the warnings: infeasible ones in red (a run is refused), doubtful in amber.
+    const findings = (res.findings || []).map((f) => ({ loc: f.loc, msg: f.msg, at: f.location, level: f.severity === "infeasible" ? "danger" : "warning" }));
+    showWarnings([...res.warnings, ...findings]);
+    for (const s of res.one_way || []) {
+      P.marks.addLayer(L.polyline(s.path.map(ll), { color: "#ffb300", weight: 5, opacity: 0.8, dashArray: "8 6", className: "one-way" })
+        .bindTooltip(`one-way: ${s.width_m} m wide, two-way needs ${s.needed_m} m`, { sticky: true }));
+    }
   } catch (err) {
     if (seq !== P.checkSeq) return;
     clearMarks();
@@ -569,7 +575,12 @@ function showWarnings(warnings) {
   const ul = $("#plan-warnings");
   ul.replaceChildren(...warnings.map((w) => el("li", { class: `w-${w.level}` }, el("b", { text: w.level === "danger" ? "Danger: " : "Warning: " }), w.msg)));
   ul.hidden = !warnings.length;
-  for (const w of warnings) mark(w.loc, w.msg, w.level === "danger" ? "danger" : "warning");
+  for (const w of warnings) {
+    const level = w.level === "danger" ? "danger" : "warning";
+    // A finding about the water or the fleet is marked where it is, not at the region's first vertex.
+    if (w.at && (w.loc[0] === "region" || w.loc.length < 2)) markAt(w.at, w.msg, level);
+    else mark(w.loc, w.msg, level);
+  }
 }
 
 // --- saving, files, running -----------------------------------------------------------------------------------

@@ -88,9 +88,10 @@ def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunC
     manager.validate_scenario(scenario, loc=["body", "scenario"])  # the limits first: the check costs more
     report = feasibility.check(scenario)
     if report.infeasible and not body.allow_infeasible:
-        where = ["body", "scenario"] if body.scenario is not None else ["body", "plan" if body.plan else "preset"]
+        # At the scenario's field whatever the source (a plan or preset too): the plan page marks it there.
         raise RunLimitError([
-            limit_error([*where, *f.loc], f"infeasible ({f.code}): {f.message}; allow_infeasible runs it anyway",
+            limit_error(["body", "scenario", *f.loc], f"infeasible ({f.code}): {f.message}; allow_infeasible runs "
+                        "it anyway",
                         type_="infeasible")
             for f in report.infeasible
         ])
