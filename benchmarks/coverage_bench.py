@@ -24,9 +24,9 @@ import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 import shapely  # noqa: E402
 
-from rsv_engine import coverage  # noqa: E402
-from rsv_engine.coverage import partition  # noqa: E402
-from rsv_engine.density import Density, GaussianMixtureDensity, UniformDensity  # noqa: E402
+from rsv_engine.coverage import cvt as coverage  # noqa: E402
+from rsv_engine.coverage.cvt import partition  # noqa: E402
+from rsv_engine.world.density import Density, GaussianMixtureDensity, UniformDensity  # noqa: E402
 
 __all__ = ["coverage_table", "main", "shapely_baseline"]
 

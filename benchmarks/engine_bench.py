@@ -19,9 +19,9 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from rsv_engine.coverage import partition  # noqa: E402
-from rsv_engine.presets import get_preset, random_fleet  # noqa: E402
-from rsv_engine.simulation import Simulation  # noqa: E402
+from rsv_engine.coverage.cvt import partition  # noqa: E402
+from rsv_engine.mission.presets import get_preset, random_fleet  # noqa: E402
+from rsv_engine.sim.simulation import Simulation  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 
@@ -78,7 +78,7 @@ def engine_cases(quick: bool = False) -> list[tuple[str, object, float]]:
 
 def engine_table(quick: bool = False) -> list[dict]:
     """Both engines on every case, interleaved in the same run (`time_pair`; compare the ratio, not the times)."""
-    from rsv_engine import compiled
+    from rsv_engine.sim import compiled
 
     compiled.warm_up()  # loads the kernel from numba's cache (filled by `make install`), else compiles it
     rows = []

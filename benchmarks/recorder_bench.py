@@ -29,9 +29,9 @@ import zstandard
 from mcap.records import Chunk
 from mcap.stream_reader import StreamReader
 
-from rsv_engine.presets import get_preset, random_fleet
-from rsv_engine.recorder import McapRecorder, zstd_level_for
-from rsv_engine.simulation import Simulation
+from rsv_engine.log.recorder import McapRecorder, zstd_level_for
+from rsv_engine.mission.presets import get_preset, random_fleet
+from rsv_engine.sim.simulation import Simulation
 
 __all__ = ["main", "measure"]
 

@@ -30,9 +30,9 @@ from mcap.writer import CompressionType, Writer
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.append(str(Path(__file__).resolve().parents[1] / "tests"))
 
-from rsv_engine.logfile import DEFAULT_CHUNK_SIZE_BYTES, FLEET_SCALARS, t_ns  # noqa: E402
-from rsv_engine.presets import get_preset  # noqa: E402
-from rsv_engine.recorder import encode_json, topic_schemas  # noqa: E402
+from rsv_engine.log.logfile import DEFAULT_CHUNK_SIZE_BYTES, FLEET_SCALARS, t_ns  # noqa: E402
+from rsv_engine.log.recorder import encode_json, topic_schemas  # noqa: E402
+from rsv_engine.mission.presets import get_preset  # noqa: E402
 
 FLEET_HZ = 20.0
 COVERAGE_HZ = 10.0

@@ -20,10 +20,10 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from rsv_engine.cluster import dask_client  # noqa: E402
-from rsv_engine.presets import get_preset  # noqa: E402
-from rsv_engine.simulation import Simulation  # noqa: E402
-from rsv_engine.sweep import expand, parse_sweep, run_sweep  # noqa: E402
+from rsv_engine.mission.presets import get_preset  # noqa: E402
+from rsv_engine.sim.simulation import Simulation  # noqa: E402
+from rsv_engine.sweep.cluster import dask_client  # noqa: E402
+from rsv_engine.sweep.run import expand, parse_sweep, run_sweep  # noqa: E402
 
 
 def sweep_points(n_runs: int, duration_s: float):
@@ -50,7 +50,7 @@ def on_dask(points, workers: int) -> tuple[float, float, float]:
     with dask_client(None, workers=workers) as client:
         client.wait_for_workers(workers, timeout=120)
         client.submit(sum, [1, 2]).result()  # the first task pays the worker's imports of distributed
-        client.run(lambda: __import__("rsv_engine.sweep") and __import__("rsv_engine.simulation"))
+        client.run(lambda: __import__("rsv_engine.sweep.run") and __import__("rsv_engine.sim.simulation"))
         up = time.perf_counter() - t0
         with tempfile.TemporaryDirectory(prefix="rsv-sweep-bench-") as tmp:
             t1 = time.perf_counter()
@@ -64,7 +64,7 @@ def on_dask(points, workers: int) -> tuple[float, float, float]:
 
 def _one_run(scenario_json: str) -> float:
     """Wall seconds of one run of `scenario_json` here (in this process or on a Dask worker)."""
-    from rsv_engine.scenario import Scenario
+    from rsv_engine.mission.scenario import Scenario
 
     sc = Scenario.model_validate_json(scenario_json)
     t0 = time.perf_counter()

@@ -17,8 +17,8 @@ from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from rsv_engine.presets import get_preset  # noqa: E402
-from rsv_engine.simulation import Simulation  # noqa: E402
+from rsv_engine.mission.presets import get_preset  # noqa: E402
+from rsv_engine.sim.simulation import Simulation  # noqa: E402
 
 
 def _timed(obj: Any, name: str, acc: list[float]) -> None:

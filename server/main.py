@@ -102,7 +102,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # Live runs are soft real time on threads: a 1 ms GIL switch interval (default 5 ms) bounds how long
         # a simulation thread waits for the interpreter while the event loop serves a burst of requests.
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-        from rsv_engine import compiled
+        from rsv_engine.sim import compiled
 
         compiled.start_background_warm_up()  # runs started before it is loaded use the numpy step
         manager = RunManager(settings)

@@ -7,8 +7,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
-from rsv_engine.presets import preset_names
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.presets import preset_names
+from rsv_engine.mission.scenario import Scenario
 
 __all__ = [
     "ConfigPublic",

@@ -23,8 +23,8 @@ import viser
 from shapely import contains_xy
 from shapely.geometry import Point, Polygon
 
-from rsv_engine.edits import EditError, GainsPatch, ParamEdit, StationEdit
-from rsv_engine.scenario import DensitySpec, GaussianSpec
+from rsv_engine.mission.edits import EditError, GainsPatch, ParamEdit, StationEdit
+from rsv_engine.mission.scenario import DensitySpec, GaussianSpec
 
 __all__ = [
     "PROXY_TOKEN_HEADER",
@@ -124,7 +124,7 @@ def density_grid(
     """phi sampled on an (ny, nx) grid over bounds (xmin, ymin, xmax, ymax); row 0 is ymin."""
     xmin, ymin, xmax, ymax = bounds
     try:
-        from rsv_engine.density import build_density  # the engine's own evaluation when it exists
+        from rsv_engine.world.density import build_density  # the engine's own evaluation when it exists
 
         return np.asarray(build_density(spec).grid(xmin, xmax, ymin, ymax, nx, ny), dtype=float).reshape(ny, nx)
     except (ImportError, AttributeError):
@@ -1114,7 +1114,7 @@ class FleetViewer:
                                                    thickness=4.0, thickness_units="screen"))
         if clearance > 0:
             with contextlib.suppress(Exception):
-                from rsv_engine.water import Water
+                from rsv_engine.world.water import Water
 
                 rings = Water(poly, clearance_m=clearance).clearance_rings()
                 cs = [np.stack([r[:-1], r[1:]], axis=1) for r in rings if len(r) > 2]

@@ -19,7 +19,7 @@ from pydantic import ValidationError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from rsv_engine.scenario import field_errors
+from rsv_engine.mission.scenario import field_errors
 from server.runs.manager import RunError, RunLimitError
 
 __all__ = [

@@ -8,7 +8,7 @@ from typing import Any
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.scenario import Scenario
 from server.core.config import LOG_MB_BASE, Settings
 
 __all__ = ["BodySizeLimitMiddleware", "estimated_log_mb", "limit_error", "scenario_limit_errors"]

@@ -18,7 +18,7 @@ from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Protocol
 
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.scenario import Scenario
 
 __all__ = ["Executor", "ProcessExecutor", "RunFuture", "ThreadExecutor", "run_batch", "worker_init"]
 
@@ -130,8 +130,8 @@ def run_batch(
 def _simulate(
     scenario: Scenario, log_path: str, stop_path: Path, progress_path: Path, watch_parent: bool, parent: int
 ) -> dict[str, Any]:
-    from rsv_engine.recorder import McapRecorder
-    from rsv_engine.simulation import Simulation
+    from rsv_engine.log.recorder import McapRecorder
+    from rsv_engine.sim.simulation import Simulation
     from server.runs.logcap import LogCap  # RSV_MAX_LOG_MB (harden-server)
 
     recorder = McapRecorder(Path(log_path))
@@ -287,7 +287,7 @@ class DaskExecutor(_FileControlled):
             if self._client is None:
                 from distributed import Client, LocalCluster
 
-                from rsv_engine.cluster import LOOPBACK_ANY_PORT, SCHEDULER_ENV
+                from rsv_engine.sweep.cluster import LOOPBACK_ANY_PORT, SCHEDULER_ENV
 
                 address = self.scheduler or os.environ.get(SCHEDULER_ENV) or None
                 if address:

@@ -12,10 +12,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rsv_engine.simulation import SimObserverBase
+from rsv_engine.sim.simulation import SimObserverBase
 
 if TYPE_CHECKING:
-    from rsv_engine.simulation import Event, Simulation
+    from rsv_engine.sim.simulation import Event, Simulation
 
 __all__ = ["FrameHub", "FrameObserver", "build_frame", "frame_metrics"]
 

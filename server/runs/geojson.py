@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.scenario import Scenario
 
 __all__ = ["GeoJSONError", "geojson_to_scenario", "scenario_to_geojson"]
 
@@ -24,7 +24,7 @@ def _to_lonlat(scenario: Scenario) -> Transform | None:
     geo = getattr(scenario, "geo", None)
     if geo is None:
         return None
-    from rsv_engine.geo import GeoFrame
+    from rsv_engine.mission.geo import GeoFrame
 
     frame = GeoFrame.from_dict(geo)
     return lambda x, y: tuple(frame.to_lonlat([(x, y)])[0].tolist())  # type: ignore[return-value]
@@ -80,7 +80,7 @@ def geojson_to_scenario(doc: dict[str, Any], base: Scenario, *, name: str | None
     import shapely
     from shapely.geometry import Polygon
 
-    from rsv_engine.geo import GeoFrame
+    from rsv_engine.mission.geo import GeoFrame
 
     if doc.get("type") == "FeatureCollection" and isinstance(doc.get("scenario"), dict):
         return dict(doc["scenario"])

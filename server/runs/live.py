@@ -9,13 +9,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rsv_engine.edits import ParamEdit
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.edits import ParamEdit
+from rsv_engine.mission.scenario import Scenario
 from server.runs.frames import FrameHub, FrameObserver
 from server.runs.logcap import LogCap
 
 if TYPE_CHECKING:
-    from rsv_engine.simulation import Simulation
+    from rsv_engine.sim.simulation import Simulation
 
 __all__ = ["LiveRun"]
 
@@ -42,8 +42,8 @@ class LiveRun:
         on_end: EndCallback,
         max_log_mb: float | None = None,
     ) -> None:
-        from rsv_engine.recorder import McapRecorder
-        from rsv_engine.simulation import Simulation
+        from rsv_engine.log.recorder import McapRecorder
+        from rsv_engine.sim.simulation import Simulation
 
         self.run_id = run_id
         self.speed = speed

@@ -11,7 +11,7 @@ import os
 import time
 from pathlib import Path
 
-from rsv_engine.simulation import SimObserver, Simulation
+from rsv_engine.sim.simulation import SimObserver, Simulation
 
 __all__ = ["CHECK_PERIOD_S", "LogCap", "LogCapExceeded", "cap_file", "write_cap_file"]
 

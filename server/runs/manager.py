@@ -12,8 +12,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, get_args
 
-from rsv_engine.edits import EditError, ParamEdit
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.edits import EditError, ParamEdit
+from rsv_engine.mission.scenario import Scenario
 from server.core.config import Settings
 from server.core.limits import limit_error, scenario_limit_errors
 from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunMode, RunPublic, RunStatus
@@ -166,7 +166,7 @@ class RunManager:
 
     def _recover_in_place(self, path: Path) -> dict[str, Any]:
         """Finish a cut log where it lies; returns what the registry learns from it (time reached, edits)."""
-        from rsv_engine.logfile import log_info, recover
+        from rsv_engine.log.logfile import log_info, recover
 
         if path.stat().st_size == 0:
             raise ValueError("empty log")
@@ -510,7 +510,7 @@ class RunManager:
             live = self._live.get(run_id)
         if live is not None:
             return live.sim.scenario
-        from rsv_engine.edits import apply_edit
+        from rsv_engine.mission.edits import apply_edit
 
         scenario = Scenario.model_validate(rec.scenario)
         for record in self._ended_edits(rec):
@@ -535,7 +535,7 @@ class RunManager:
 
     def _summary_from_log(self, run_id: str) -> dict[str, Any] | None:
         """The /summary message of an ended run's log (then kept in the registry), None if it has none."""
-        from rsv_engine.logfile import log_info
+        from rsv_engine.log.logfile import log_info
 
         path = self.log_path(run_id)
         try:
@@ -682,7 +682,7 @@ class RunManager:
             raise RunNotFound("this run has no log")
         if not active:
             return path, False
-        from rsv_engine.logfile import recover
+        from rsv_engine.log.logfile import recover
 
         self.scratch_dir.mkdir(parents=True, exist_ok=True)
         copy = self.scratch_dir / f"{rec.id}-{uuid.uuid4().hex[:8]}.mcap"

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.scenario import Scenario
 from server.core.db import LockedSqlite
 from server.runs.registry import utcnow
 

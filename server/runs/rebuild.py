@@ -45,7 +45,7 @@ class RebuildReport:
 
 def record_from_log(path: Path) -> RunRecord:
     """The registry record a run log implies (a cut log is recovered in place first). Raises on a bad log."""
-    from rsv_engine.logfile import load_log, log_info, recover
+    from rsv_engine.log.logfile import load_log, log_info, recover
     from server.runs.manager import RUN_ID_RE, _metrics_from_summary
 
     run_id = path.stem

@@ -12,9 +12,9 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from rsv_engine.plan_docks import dask_map, plan_docks, plot_convergence
-from rsv_engine.scenario import Scenario
-from rsv_engine.sweep import BaseSpec, SweepError, SweepSpec, resolve_base
+from rsv_engine.mission.scenario import Scenario
+from rsv_engine.sweep.plan_docks import dask_map, plan_docks, plot_convergence
+from rsv_engine.sweep.run import BaseSpec, SweepError, SweepSpec, resolve_base
 from server.core.limits import limit_error, scenario_limit_errors
 from server.runs.manager import RunConflict, RunLimitError, RunNotFound
 from server.runs.registry import utcnow

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rsv_engine.scenario import Scenario
-from rsv_engine.sweep import (
+from rsv_engine.mission.scenario import Scenario
+from rsv_engine.sweep.run import (
     SweepError,
     SweepPoint,
     SweepSpec,
@@ -225,7 +225,7 @@ class SweepManager:
                 self._jobs.pop(sid, None)
 
     def _write_outputs(self, sweep_id: str, rows: list[dict[str, Any]]) -> None:
-        from rsv_engine.sweep_plots import plot_sweep
+        from rsv_engine.sweep.plots import plot_sweep
 
         rec = self.store.get(sweep_id)
         assert rec is not None
@@ -330,6 +330,6 @@ def _is_id(s: str) -> bool:
 
 
 def _finished(out: Path, point: SweepPoint) -> dict[str, Any] | None:
-    from rsv_engine.sweep import finished
+    from rsv_engine.sweep.run import finished
 
     return finished(out, point)

@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))
 
 import server.runs.executor as executor  # noqa: E402
-from rsv_engine.presets import get_preset  # noqa: E402
+from rsv_engine.mission.presets import get_preset  # noqa: E402
 from server.core.config import Settings  # noqa: E402
 from server.runs.manager import RunManager  # noqa: E402
 

@@ -8,8 +8,8 @@ from typing import Any
 
 from rsv_testing import ServerProcess, wait_for
 
-from rsv_engine.logfile import log_info
-from rsv_engine.presets import random_fleet
+from rsv_engine.log.logfile import log_info
+from rsv_engine.mission.presets import random_fleet
 from server.core.config import LOG_MB_PER_VEHICLE_MINUTE
 
 

@@ -18,8 +18,8 @@ from typing import Any
 import pytest
 from rsv_testing import ServerProcess, wait_for
 
-from rsv_engine.edits import ParamEdit, StationEdit
-from rsv_engine.presets import get_preset
+from rsv_engine.mission.edits import ParamEdit, StationEdit
+from rsv_engine.mission.presets import get_preset
 
 # Raw JSON text spliced in for the field ("NaN"/"Infinity" are not JSON, Python's parser takes them; 1e999 overflows).
 NON_FINITE = ["NaN", "Infinity", "1e999"]  # -Infinity takes the path of Infinity (tests/server/test_error_bodies.py)

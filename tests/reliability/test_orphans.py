@@ -10,7 +10,7 @@ from typing import Any
 from rsv_fault_testing import descendants, wait_gone
 from rsv_testing import wait_for
 
-from rsv_engine.logfile import load_log
+from rsv_engine.log.logfile import load_log
 
 EXIT_WITHIN_S = 5.0  # issue #9 item 6
 SEED = 6  # the kill comes at a seeded random moment of the long run

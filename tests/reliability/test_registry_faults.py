@@ -15,7 +15,7 @@ from typing import Any
 import pytest
 from rsv_testing import REPO, free_port
 
-from rsv_engine.presets import get_preset
+from rsv_engine.mission.presets import get_preset
 from server.core.config import Settings
 from server.runs.manager import RunManager
 from server.runs.registry import Registry

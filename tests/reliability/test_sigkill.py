@@ -16,7 +16,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from rsv_engine.logfile import load_log
+from rsv_engine.log.logfile import load_log
 from server.core.config import Settings
 from server.runs.manager import RunManager
 

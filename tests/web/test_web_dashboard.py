@@ -9,7 +9,7 @@ from typing import Any
 
 from rsv_web_testing import Server, wait_for
 
-from rsv_engine.presets import get_preset
+from rsv_engine.mission.presets import get_preset
 
 
 def _card_values(page: Any) -> dict[str, str]:

@@ -10,7 +10,7 @@ from typing import Any
 
 from rsv_web_testing import Server, wait_for
 
-from rsv_engine.presets import get_preset
+from rsv_engine.mission.presets import get_preset
 
 AXE = Path(__file__).resolve().parent / "vendor" / "axe-core" / "axe.min.js"
 

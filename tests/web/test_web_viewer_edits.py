@@ -12,7 +12,7 @@ from typing import Any
 
 from rsv_web_testing import wait_for
 
-from rsv_engine.presets import get_preset
+from rsv_engine.mission.presets import get_preset
 from server.viewer import FleetViewer, SceneFrame, _ClientView
 
 SPEED = 2.0  # x real time: a few engine steps per test, little CPU

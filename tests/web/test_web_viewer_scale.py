@@ -9,7 +9,7 @@ from typing import Any
 
 from rsv_web_testing import free_port, wait_for
 
-from rsv_engine.presets import random_fleet
+from rsv_engine.mission.presets import random_fleet
 from server.viewer import FleetViewer
 
 FRAME_BUDGET_MS = 50.0  # 20 Hz

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException
 
-from rsv_engine.presets import PRESETS, get_preset, preset_names
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.presets import PRESETS, get_preset, preset_names
+from rsv_engine.mission.scenario import Scenario
 from server.models import Message, PresetInfo, PresetList
 
 __all__ = ["router"]

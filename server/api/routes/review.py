@@ -11,8 +11,8 @@ import msgspec
 from fastapi import APIRouter, Query, Response
 from starlette.concurrency import run_in_threadpool
 
-from rsv_engine.edits import ParamEdit, apply_edit
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.edits import ParamEdit, apply_edit
+from rsv_engine.mission.scenario import Scenario
 from server.api.deps import NOT_FOUND, ManagerDep, RunIdDep
 from server.models import Message
 from server.runs.manager import RunConflict, RunManager

@@ -9,9 +9,9 @@ from fastapi.responses import FileResponse
 from pydantic import BaseModel, ValidationError
 from starlette.concurrency import run_in_threadpool
 
-from rsv_engine.edits import ParamEdit
-from rsv_engine.presets import get_preset
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.edits import ParamEdit
+from rsv_engine.mission.presets import get_preset
+from rsv_engine.mission.scenario import Scenario
 from server.api.deps import NOT_FOUND, ManagerDep, OffsetQuery, PageLimitQuery, RunIdDep
 from server.core.limits import limit_error
 from server.models import Message, RunCreate, RunDetail, RunList, RunPublic, RunStatus, RunUpdate

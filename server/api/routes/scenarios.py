@@ -8,8 +8,8 @@ from fastapi import APIRouter, Path, Query, Response, status
 from pydantic import BaseModel, Field
 from starlette.convertors import Convertor, register_url_convertor
 
-from rsv_engine.presets import get_preset
-from rsv_engine.scenario import Scenario, scenario_json_schema
+from rsv_engine.mission.presets import get_preset
+from rsv_engine.mission.scenario import Scenario, scenario_json_schema
 from server.api.deps import ManagerDep, OffsetQuery, PageLimitQuery
 from server.api.routes.runs import TOO_LARGE
 from server.models import Message, PlanCreate, PlanList, PlanPublic, PlanSummary, PlanUpdate, PlanWarning

@@ -11,7 +11,7 @@ from pydantic import BaseModel
 from starlette.background import BackgroundTask
 from starlette.concurrency import run_in_threadpool
 
-from rsv_engine.sweep import SweepSpec
+from rsv_engine.sweep.run import SweepSpec
 from server.api.deps import OffsetQuery, PageLimitQuery
 from server.models import Message, RunPublic
 from server.sweeps.manager import ACTIVE, FORMATS, SweepManager

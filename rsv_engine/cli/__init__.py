@@ -1,0 +1,1 @@
+"""The `rsv` command line."""

@@ -1,0 +1,62 @@
+"""What every `rsv` subcommand shares: its error types and reading a scenario from a file or a preset."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from pydantic import ValidationError
+
+__all__ = ["CliError", "RunFailed", "format_validation_error", "load_scenario"]
+
+
+class CliError(Exception):
+    """Bad input: the CLI prints the message on one line and exits with code 2."""
+
+
+class RunFailed(Exception):
+    """The run itself failed (numerically): one line and exit code 1; summary.json and the log are written."""
+
+
+def format_validation_error(exc: ValidationError) -> str:
+    """One line naming the first invalid field and the reason (and how many more there are)."""
+    from rsv_engine.mission.scenario import field_errors
+
+    errs = field_errors(exc)
+    first = errs[0]
+    loc = ".".join(str(p) for p in first["loc"])
+    msg = first["msg"].removeprefix("Value error, ")
+    more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
+    return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
+
+
+def load_scenario(path: str | None, preset: str | None):  # -> Scenario
+    """A scenario from a JSON file or a preset name, with one-line errors for the CLI."""
+    from rsv_engine.mission.presets import get_preset
+    from rsv_engine.mission.scenario import Scenario
+
+    if preset is not None:
+        try:
+            return get_preset(preset)
+        except KeyError as exc:
+            raise CliError(str(exc.args[0])) from None
+    assert path is not None
+    p = Path(path)
+    if not p.is_file():
+        raise CliError(f"{path}: no such scenario file")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except UnicodeDecodeError:
+        raise CliError(f"{path}: not a UTF-8 text file") from None
+    except json.JSONDecodeError as exc:
+        raise CliError(f"{path}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise CliError(f"{path}: JSON nested too deeply to be a scenario") from None
+    except OSError as exc:
+        raise CliError(f"{path}: cannot read the file ({exc.strerror})") from None
+    try:
+        return Scenario.model_validate(data)
+    except ValidationError as exc:
+        raise CliError(f"{path}: invalid scenario: {format_validation_error(exc)}") from None
+    except RecursionError:
+        raise CliError(f"{path}: invalid scenario: nested too deeply") from None

@@ -1,0 +1,273 @@
+"""The `rsv` command line: simulate, reproduce the paper, list presets; other packages add subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from rsv_engine.cli.common import CliError, RunFailed, format_validation_error, load_scenario
+
+__all__ = ["CliError", "RunFailed", "build_parser", "load_scenario", "main"]
+
+
+def _out_dir(path: str) -> Path:
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--out {path}: cannot create the directory ({exc.strerror})") from None
+    return out
+
+
+def _progress(total_s: float, label: str):  # -> callable
+    from tqdm import tqdm
+
+    # disable=None: no bar when stderr is not a terminal (logs and pipes get the one-line outcome only).
+    bar = tqdm(total=round(total_s, 3), unit="sim s", desc=label, file=sys.stderr, mininterval=0.5, disable=None,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+
+    def update(t_s: float) -> None:
+        bar.update(round(t_s - bar.n, 3))
+        if t_s >= total_s - 1e-9:
+            bar.close()
+
+    def abort() -> None:  # a failed run: clear the bar, the error line stands alone
+        bar.leave = False
+        bar.close()
+
+    update.close = abort  # type: ignore[attr-defined]
+    return update
+
+
+def run_scenario(scenario, out: Path, *, log: bool = True, extra_observers: Sequence[Any] = (),
+                 label: str = "simulate") -> tuple[Any, dict[str, Any]]:
+    """Run a scenario to its end with the MCAP recorder; write summary.json. Returns (sim, summary)."""
+    from rsv_engine.sim.simulation import Simulation, SimulationError
+
+    observers: list[Any] = list(extra_observers)
+    if log:
+        from rsv_engine.log.recorder import McapRecorder
+
+        observers.append(McapRecorder(out / "run.mcap"))
+    sim = Simulation(scenario, observers=observers)
+    progress = _progress(scenario.duration_s, label)
+    try:
+        summary = sim.run(progress=progress)
+    except SimulationError as exc:
+        progress.close()
+        # A numerical failure: still a finished log (finish() closes the recorder) and a summary saying why.
+        summary = sim.finish()
+        (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+        wrote = f"{out / 'summary.json'}" + (f" and {out / 'run.mcap'}" if log else "")
+        raise RunFailed(f"run failed: {exc}; wrote {wrote}") from None
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return sim, summary
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario, args.preset)
+    update: dict[str, Any] = {}
+    if args.duration is not None:
+        update["duration_s"] = args.duration
+    if args.seed is not None:
+        # The seed drives the only random element of a run, the per-vehicle disturbance phases; refuse it
+        # where it would silently change nothing.
+        if not scenario.disturbance.random_phase:
+            raise CliError("--seed: this scenario has nothing random (set disturbance.random_phase to true "
+                           "in the scenario file to draw seeded per-vehicle disturbance phases)")
+        update["seed"] = args.seed
+    if update:
+        from rsv_engine.mission.scenario import Scenario
+
+        try:
+            scenario = Scenario.model_validate({**scenario.model_dump(), **update})
+        except ValidationError as exc:
+            raise CliError(f"invalid option: {format_validation_error(exc)}") from None
+    out = _out_dir(args.out)
+    _, summary = run_scenario(scenario, out, log=not args.no_log)
+    print(f"{summary['scenario']}: {summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.2f} s "
+          f"({summary['real_time_factor']}x real time); wrote {out / 'summary.json'}"
+          + ("" if args.no_log else f" and {out / 'run.mcap'}"))
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from rsv_engine.log import report
+    from rsv_engine.mission.presets import get_preset
+
+    scenario = get_preset("paper")
+    if args.duration is not None:
+        from rsv_engine.mission.scenario import Scenario
+
+        try:
+            scenario = Scenario.model_validate({**scenario.model_dump(), "duration_s": float(args.duration)})
+        except ValidationError as exc:
+            raise CliError(f"invalid option: {format_validation_error(exc)}") from None
+    out = _out_dir(args.out)
+    history = report.History()
+    sim, summary = run_scenario(scenario, out, log=not args.no_log, extra_observers=[history], label="reproduce")
+    report.figure_coverage(sim, history, out / "fig1a_coverage.png")
+    report.figure_energy(sim, history, out / "fig1b_energy.png")
+    print(report.timeline_table(summary))
+    print(f"wrote {out / 'summary.json'}, {out / 'fig1a_coverage.png'}, {out / 'fig1b_energy.png'}"
+          + ("" if args.no_log else f", {out / 'run.mcap'}"))
+    return 0
+
+
+def _cmd_presets(args: argparse.Namespace) -> int:
+    from rsv_engine.mission.presets import PRESETS
+
+    for name in sorted(PRESETS):
+        doc = (PRESETS[name].__doc__ or "").strip().splitlines()[0]
+        print(f"{name:10s} {doc}")
+    return 0
+
+
+def _cmd_preset(args: argparse.Namespace) -> int:
+    scenario = load_scenario(None, args.name)
+    print(scenario.model_dump_json(indent=2))
+    return 0
+
+
+def _cmd_schema(args: argparse.Namespace) -> int:
+    from rsv_engine.mission.scenario import scenario_json_schema
+
+    print(json.dumps(scenario_json_schema(), indent=2))
+    return 0
+
+
+def _cmd_export_geojson(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from rsv_engine.log.logfile import LogError, load_log
+    from rsv_engine.mission.geo import GeoFrame
+    from rsv_engine.mission.geojson import export_geojson
+    from rsv_engine.mission.scenario import Scenario
+
+    src = Path(args.source)
+    tracks = None
+    if src.is_dir():
+        src = src / "run.mcap"
+    if src.suffix == ".mcap":
+        if not src.is_file():
+            raise CliError(f"{src}: no such run log")
+        try:
+            log = load_log(src)
+        except LogError as exc:
+            raise CliError(str(exc)) from None
+        if log.scenario is None:
+            raise CliError(f"{src}: the log has no scenario")
+        try:
+            scenario = Scenario.model_validate(log.scenario)
+        except ValidationError as exc:
+            raise CliError(f"{src}: invalid scenario in the log: {format_validation_error(exc)}") from None
+        tracks = {vid: np.column_stack([tr.values["x"], tr.values["y"]]) for vid, tr in log.vehicles.items()}
+    else:
+        scenario = load_scenario(args.source, None)
+    frame = None
+    if args.origin is not None:
+        try:
+            lon, lat = (float(x) for x in args.origin.split(","))
+            frame = GeoFrame(lon, lat, args.projection)
+        except ValueError:
+            raise CliError(f"--origin {args.origin}: expected LON,LAT in degrees") from None
+    elif scenario.geo is None:
+        raise CliError(f"{args.source}: the scenario has no geographic origin (geo); give --origin LON,LAT")
+    doc = export_geojson(scenario, frame=frame, tracks=tracks)
+    text = json.dumps(doc, separators=(",", ":"))
+    if args.out is None or args.out == "-":
+        print(text)
+    else:
+        try:
+            Path(args.out).write_text(text + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise CliError(f"--out {args.out}: cannot write ({exc.strerror})") from None
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rsv", description="Long-duration energy-aware coverage control of robotic surface vehicles."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("simulate", help="run a scenario headless; writes DIR/summary.json and DIR/run.mcap")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("scenario", nargs="?", help="scenario JSON file")
+    src.add_argument("--preset", help="a built-in scenario (see `rsv presets`)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--duration", type=float, help="simulated seconds (overrides the scenario)")
+    p.add_argument("--seed", type=int, help="seed of the random per-vehicle disturbance phases (overrides the "
+                   "scenario's; needs disturbance.random_phase, the only random element of a run)")
+    p.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("reproduce", help="the paper's simulation (Fig. 1) with a paper-vs-this-run table")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--duration", type=float, help="simulated seconds (default 700)")
+    p.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("presets", help="list the built-in scenarios")
+    p.set_defaults(func=_cmd_presets)
+    p = sub.add_parser("preset", help="print a built-in scenario as JSON (a starting point)")
+    p.add_argument("name")
+    p.set_defaults(func=_cmd_preset)
+    p = sub.add_parser("schema", help="print the scenario JSON schema")
+    p.set_defaults(func=_cmd_schema)
+    p = sub.add_parser("export-geojson", help="the area, docks and vehicle tracks of a run or scenario in lon/lat")
+    p.add_argument("source", metavar="RUN_OR_SCENARIO", help="a run directory, its run.mcap, or a scenario JSON file")
+    p.add_argument("--out", help="output file (default: stdout)")
+    p.add_argument("--origin", help="LON,LAT of the local frame's origin, for a scenario drawn in metres")
+    p.add_argument("--projection", choices=["aeqd", "tmerc"], default="aeqd", help="with --origin (default aeqd)")
+    p.set_defaults(func=_cmd_export_geojson)
+
+    from rsv_engine.cli import log as logcli
+
+    logcli.register(sub)
+    from rsv_engine.cli import sweep as sweep_cli
+
+    sweep_cli.register(sub)
+    # Subcommands of other installed packages (e.g. `rsv serve` from the server), without importing them here.
+    for ep in entry_points(group="rsv.commands"):
+        try:
+            ep.load()(sub)
+        except ImportError as exc:  # a broken plugin must not take the engine's commands down
+            print(f"rsv: subcommand '{ep.name}' unavailable ({exc})", file=sys.stderr)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CliError as exc:
+        print(f"rsv {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except RunFailed as exc:
+        print(f"rsv {args.command}: {exc}", file=sys.stderr)
+        return 1
+    except RecursionError:  # a hostile input (JSON nested 100 000 deep) reaching any subcommand's parser
+        print(f"rsv {args.command}: error: input nested too deeply to be read", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"rsv {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `rsv log info FILE | head`
+        sys.stderr.close()
+        return 0
+
+
+if __name__ == "__main__":
+    # Run the importable module's main, not this __main__ copy: subcommands raise rsv_engine.cli.main.CliError.
+    from rsv_engine.cli.main import main as _main
+
+    raise SystemExit(_main())

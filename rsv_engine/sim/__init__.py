@@ -1,0 +1,1 @@
+"""The closed loop: the numpy reference step, the compiled step, metrics."""

@@ -1,0 +1,1207 @@
+"""The compiled control step: everything between two discrete updates, for all vehicles, as one numba kernel.
+
+`advance` runs up to `k_max` steps of the closed loop (guidance (4) with the saturated feed-forward, the
+single-constraint energy QP (5) in closed form, |q*| saturation, yaw guidance (6) with its dirty derivatives,
+tracking differentiators (8), fixed-time ESOs (10), kinetic laws (13) with the optional actuator saturation,
+the hidden plant with its disturbances, the battery, RK4) and returns where Python has to act:
+- NEED_PRE, *before* a step with a mode change, a coverage change or a new alert: Python runs that step's
+  discrete part with the readable numpy modules (`Simulation._discrete_phase`);
+- NEED_CVT, before a CVT update / 10 Hz monitor step without any of these: Python runs only the partition,
+  the guidance interval, the coverage check and the monitors (`Simulation._cvt_phase`), with the kernel's
+  barrier values for the step;
+- NEED_QP, *inside* a step in which some boat's closed-form velocity may violate one of its planned keep-in
+  or keep-apart rows (barrier.SafetyFilter): Python solves exactly those boats' QPs as the numpy step does
+  (`Simulation._compiled_qp`) and the kernel finishes the step from their q*.
+It is then called again with `pre_done=True` (and `qstar_given` after NEED_QP). Intervals with a boat queued
+at a dock or near a full one still take the numpy step (`Simulation._dock_fallback`).
+
+The numpy path in `simulation.py` is the reference: the kernel mirrors its arithmetic operation by operation
+(tests/rsv_engine/test_compiled.py holds them within 1e-9 m). The sig() powers (most of the kernel's cost)
+and the arctan2s are numpy's own float64 loops called from the kernel (`_ufunc_loop`): bit for bit numpy's,
+SIMD or not; the other elementary functions are the C library's (as numpy's own sin/cos; numpy's SIMD hypot
+differs from it in the last bit, hence the oracle's NPY_DISABLE_CPU_FEATURES).
+
+Compilation is cached on disk (`cache=True`, in `__pycache__` next to this file or under NUMBA_CACHE_DIR);
+`warm_up()` fills it, `start_background_warm_up()` does so in a thread while a server starts, and
+`is_ready()` says whether a call would still have to compile.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import math
+import os
+import threading
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from rsv_engine.sim.simulation import Simulation
+
+__all__ = [
+    "NEED_CVT",
+    "NEED_PRE",
+    "NON_FINITE",
+    "CompiledStep",
+    "advance",
+    "available",
+    "cache_dir",
+    "cached",
+    "ensure_ready",
+    "is_ready",
+    "nearest_distances",
+    "safety_rows",
+    "start_background_warm_up",
+    "warm_up",
+    "warming_in_background",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+try:
+    import numba
+    from llvmlite import ir as _ir
+    from numba.extending import intrinsic as _intrinsic
+except ImportError:  # pragma: no cover - numba is a dependency; the numpy path still works without it
+    numba = None
+
+# Return codes of `advance` (with the number of steps done).
+DONE = 0  # k_max steps done; the next step's discrete part has not been checked
+NEED_PRE = 1  # stopped before a step whose discrete part Python must run
+NON_FINITE = 2  # the last attempted step produced a non-finite state (not committed; it is in work[1])
+NEED_CVT = 4  # stopped before a CVT / monitor step without mode changes: E', h_en, h, grad eps in hold, hold_n
+NEED_QP = 3  # stopped inside a step: boats flagged in `cand` may violate a keep-in / keep-apart row (Python's QPs)
+CAND_MARGIN = 1e-10  # the kernel flags a row violated by more than 1e-9 - this; Python then decides exactly
+
+# Indices into the scalar parameter vector `prm`.
+(P_DT, P_KQ, P_DQ, P_RATE_MAX, P_MAX_SPEED, P_HOLD, P_KR, P_DR, P_RMAX, P_ALPHA, P_TRIG, P_FULL, P_EMIN, P_EMAX,
+ P_RES, P_SLOPE, P_KDIS, P_KCHG, P_TAU_PC, P_TAU_D, P_FAC_PC, P_FAC_D, P_COV_TOL, P_ESO_SETTLE, P_HAS_LIMIT,
+ P_COV_TOL_LOST, P_M_U, P_M_R, P_ALPHA_LAND, P_ALPHA_COL, P_D_SAFE) = range(31)
+N_PRM = 31
+# Indices into `stats` (the invariant monitors the kernel updates).
+S_MIN_E, S_MAX_E, S_MIN_H, S_MIN_H_EN, S_ESO_SQ_U, S_ESO_SQ_R, S_ESO_MAX_U, S_ESO_MAX_R, S_ESO_COUNT = range(9)
+N_STATS = 9
+# Rows of `out`: quantities of the last step, for snapshots.
+O_H_EN, O_H, O_UC, O_RC, O_TAU_U, O_TAU_R = range(6)
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+_BLEND_START = 0.05  # vessel.BLEND_START_M_PER_S
+_BLEND_INV_WIDTH = 1.0 / 0.15  # 1 / vessel.BLEND_WIDTH_M_PER_S
+_FD_H = 1e-6  # directional difference of the ESO truth monitor (Simulation._monitor_eso)
+_TINY = float(np.finfo(float).tiny)  # guidance.saturate_norm's denominator floor for a zero limit
+_NO_SEGMENTS = np.zeros((1, 2, 2))  # a (never read) stand-in for "no coast segments"
+
+
+def _ufunc_loop(ufunc: np.ufunc) -> tuple[npt.NDArray[np.uint64], Any]:
+    """numpy's float64 loop of a binary ufunc as (function, context, auxdata) addresses (uint64 (3,)), and the
+    capsule that owns them (kept alive by the caller), via the experimental ufunc._get_strided_loop API that
+    numpy provides for numba-like callers. The kernel calls it on contiguous buffers, so its results are bit
+    for bit the numpy step's, whichever of numpy's SIMD or scalar loops this CPU dispatches to. Zeros when
+    unavailable: the kernel then calls the C library's function."""
+    none = np.zeros(3, dtype=np.uint64)
+    try:
+        f8 = np.dtype(np.float64)
+        _, info = ufunc._resolve_dtypes_and_context((f8, f8, f8))  # type: ignore[attr-defined]
+        ufunc._get_strided_loop(info)  # type: ignore[attr-defined]
+        get = ctypes.pythonapi.PyCapsule_GetPointer
+        get.restype, get.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
+        ptr = get(info, b"numpy_1.24_ufunc_call_info")
+        # struct {loop *func; context *context; NpyAuxData *auxdata; npy_bool requires_pyapi; ...}
+        fields = (ctypes.c_void_p * 3).from_address(ptr)
+        requires_pyapi = ctypes.c_bool.from_address(ptr + 3 * ctypes.sizeof(ctypes.c_void_p)).value
+        if not fields[0] or requires_pyapi:
+            return none, None
+        return np.array([fields[0], fields[1] or 0, fields[2] or 0], dtype=np.uint64), info
+    except (AttributeError, TypeError, ValueError, OSError):  # pragma: no cover - numpy without the API
+        return none, None
+
+
+# power: the sig() terms, most of the kernel's cost (numpy's SIMD pow is ~3x cheaper than libm's); arctan2:
+# the course angle and psi_c. Kept alive with their capsules for the process. _POWER_LOOP[3] = 1: numpy's pow
+# gives exactly 1 for exponent 0 (IEEE 754; checked here on special values), so the kernel skips those calls.
+_POWER_LOOP, _POWER_LOOP_OWNER = _ufunc_loop(np.power)
+_POW0 = np.array([0.0, -0.0, 5e-324, 1e-300, 0.3, 1.0, 7.0, 1e300, np.inf, np.nan] * 2)
+with np.errstate(all="ignore"):
+    _POWER_LOOP = np.append(_POWER_LOOP, np.uint64(bool(np.all(np.power(_POW0, np.zeros(1)) == 1.0))))
+_ATAN2_LOOP, _ATAN2_LOOP_OWNER = _ufunc_loop(np.arctan2)
+_HYPOT_LOOP, _HYPOT_LOOP_OWNER = _ufunc_loop(np.hypot)  # the keep-in / keep-apart rows' distances
+
+
+def _njit(fn: Any) -> Any:
+    if numba is None:  # pragma: no cover
+        return fn
+    return numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+
+
+@_njit
+def _nmax(a: float, b: float) -> float:
+    # np.maximum: NaN propagates
+    if a != a or a >= b:
+        return a
+    return b
+
+
+@_njit
+def _nmin(a: float, b: float) -> float:
+    if a != a or a <= b:
+        return a
+    return b
+
+
+@_njit
+def _segment_offset(px: float, py: float, segments: FloatArray, sg: int) -> tuple[float, float]:
+    """p minus its closest point on coast segment `sg` (as SafetyFilter.rows computes it, operation for
+    operation): shared by the kernel's row check and `_safety_rows`."""
+    a0x = segments[sg, 0, 0]
+    a0y = segments[sg, 0, 1]
+    abx = segments[sg, 1, 0] - a0x
+    aby = segments[sg, 1, 1] - a0y
+    t = ((px - a0x) * abx + (py - a0y) * aby) / _nmax(abx * abx + aby * aby, 1e-300)
+    t = _nmin(_nmax(t, 0.0), 1.0)
+    return px - (a0x + t * abx), py - (a0y + t * aby)
+
+
+@_njit
+def _wrap(x: float) -> float:
+    # _math.wrap: pi - mod(pi - x, 2 pi) with numpy's floored modulo (npy_divmod's remainder: fmod, then the
+    # divisor's sign). fmod(a, 2 pi) is exactly a for |a| < 2 pi (the usual case), so fmod runs only beyond.
+    a = _PI - x
+    m = a if -_TWO_PI < a < _TWO_PI else np.fmod(a, _TWO_PI)
+    if m != 0.0:
+        if m < 0.0:  # (the divisor 2 pi is positive)
+            m += _TWO_PI
+    else:
+        m = 0.0  # copysign(0, 2 pi)
+    return _PI - m
+
+
+@_njit
+def _sig(x: float, a: float) -> float:
+    if a == 0.0:  # |x|^0 = 1 for every x (numpy's power too)
+        return math.copysign(1.0, x)
+    return math.copysign(abs(x) ** a, x)
+
+
+if numba is not None:
+
+    @_intrinsic
+    def _call_strided_loop(typingctx: Any, fn: Any, ctx: Any, data: Any, dims: Any, strides: Any,
+                           aux: Any) -> Any:
+        """Call numpy's strided loop `fn` (an address) as int fn(context, data, dimensions, strides, auxdata)."""
+        sig = numba.types.int32(fn, ctx, data, dims, strides, aux)
+
+        def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+            i8p = _ir.IntType(8).as_pointer()
+            fnty = _ir.FunctionType(_ir.IntType(32), [i8p] * 5)
+            f = builder.inttoptr(args[0], fnty.as_pointer())
+            return builder.call(f, [builder.inttoptr(a, i8p) for a in args[1:]])
+
+        return sig, codegen
+else:  # pragma: no cover
+    def _call_strided_loop(*args: Any) -> int:
+        raise RuntimeError("numba is not installed")
+
+
+@_njit
+def _abs_pow(ebuf: FloatArray, exps: FloatArray, pbuf: FloatArray, pw: npt.NDArray[np.uint64],
+             call: npt.NDArray[np.int64]) -> None:
+    """pbuf[k] = |e_src(k)| ** exps[k] (9, 2, N), as sig() computes it: numpy's float64 power loop on the
+    same values (so the same function, SIMD or not, as in the numpy step), or the C library's pow when that
+    loop could not be obtained (pw[0] = 0; identical to numpy only with its SIMD dispatch off)."""
+    n2 = pbuf.shape[1] * pbuf.shape[2]
+    if pw[0] == 0:
+        for k in range(9):
+            src = 0 if k < 5 else (1 if k < 7 else 2)
+            for c in range(2):
+                for i in range(pbuf.shape[2]):
+                    pbuf[k, c, i] = ebuf[1, src, c, i] ** exps[k]
+        return
+    # call = [data pointers (3), dimension (1), strides (3)], one call per exponent over both channels
+    call[3] = n2
+    call[4] = 8
+    call[5] = 0
+    call[6] = 8
+    base = call.ctypes.data
+    for k in range(9):
+        src = 0 if k < 5 else (1 if k < 7 else 2)
+        if exps[k] == 0.0 and pw[3] != 0:  # the sign term: numpy's pow(x, 0) is 1 for every x (checked)
+            pbuf[k, :, :] = 1.0
+            continue
+        call[0] = ebuf[1, src].ctypes.data
+        call[1] = exps[k:].ctypes.data
+        call[2] = pbuf[k].ctypes.data
+        _call_strided_loop(pw[0], pw[1], base, base + 24, base + 32, pw[2])
+
+
+@_njit
+def _binary_loop(loop: npt.NDArray[np.uint64], a: FloatArray, b: FloatArray, out: FloatArray,
+                 call: npt.NDArray[np.int64]) -> None:
+    """out = ufunc(a, b) over contiguous 1-D arrays with the numpy loop `loop` (see `_ufunc_loop`)."""
+    call[0] = a.ctypes.data
+    call[1] = b.ctypes.data
+    call[2] = out.ctypes.data
+    call[3] = out.shape[0]
+    call[4] = 8
+    call[5] = 8
+    call[6] = 8
+    base = call.ctypes.data
+    _call_strided_loop(loop[0], loop[1], base, base + 24, base + 32, loop[2])
+
+
+@_njit
+def _course_all(u: FloatArray, v: FloatArray, beta: FloatArray, U: FloatArray, xbuf: FloatArray,
+                abuf: FloatArray, at: npt.NDArray[np.uint64], call: npt.NDArray[np.int64]) -> None:
+    """vessel.course for all boats: beta, U (N,) from u, v (N,); arctan2 by numpy's loop `at` (if any)."""
+    n = u.shape[0]
+    for i in range(n):
+        xbuf[i] = _nmax(u[i], 1e-9)
+    if at[0] != 0:
+        _binary_loop(at, v, xbuf, abuf, call)
+    else:
+        for i in range(n):
+            abuf[i] = math.atan2(v[i], xbuf[i])
+    for i in range(n):
+        w = _nmin(_nmax((u[i] - _BLEND_START) * _BLEND_INV_WIDTH, 0.0), 1.0)
+        b = w * abuf[i]
+        beta[i] = b
+        U[i] = u[i] * math.cos(b) + v[i] * math.sin(b)
+
+
+@_njit
+def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArray, r_c: FloatArray,
+           e_dot: FloatArray, law_nnz: npt.NDArray[np.int64], law_col: npt.NDArray[np.int64], law_val: FloatArray,
+           exps: FloatArray, inv_mass2: FloatArray, inv_mass3: FloatArray,
+           limit: FloatArray, has_limit: bool, cor: FloatArray, lin: FloatArray, quad: FloatArray,
+           cub: FloatArray, tau_out: FloatArray, U_in: FloatArray, use_U_in: bool, ebuf: FloatArray,
+           pbuf: FloatArray, pw: npt.NDArray[np.uint64], call: npt.NDArray[np.int64], cbuf: FloatArray,
+           at: npt.NDArray[np.uint64], sbuf: FloatArray) -> None:
+    """dz/dt of stage state z[zi] into dz (15, N), like Simulation._rates; tau into tau_out (2, N).
+
+    U_in (N,): the total speed of z[zi] when `use_U_in` (the step's discrete part computed it from the same
+    state); else computed by `_course_all` (scratch cbuf (4, N), arctan2 loop `at`). [deviation] The sig()
+    terms are evaluated in passes over all boats: the errors first, into ebuf (2, 3, 2, N) (signed, |.|; ESO,
+    tracking, TD errors x 2 channels), then |e|^a at once into pbuf (9, 2, N) with numpy's own power loop
+    (`pw`, see `_ufunc_loop`), then the laws (scratch sbuf (32, N)).
+    """
+    n = dz.shape[1]
+    if not use_U_in:
+        _course_all(z[zi, 3], z[zi, 4], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, call)
+        U_in = cbuf[1]
+    for i in range(n):
+        meas0 = U_in[i]
+        meas1 = z[zi, 5, i]
+        # err rows (9, 2): ESO error x 5 exponents, tracking error x 2, TD error x 2 (three distinct errors)
+        e0 = z[zi, 11, i] - meas0
+        e1 = z[zi, 12, i] - meas1
+        ebuf[0, 0, 0, i] = e0
+        ebuf[0, 0, 1, i] = e1
+        ebuf[1, 0, 0, i] = abs(e0)
+        ebuf[1, 0, 1, i] = abs(e1)
+        e0 = meas0 - z[zi, 7, i]
+        e1 = meas1 - z[zi, 8, i]
+        ebuf[0, 1, 0, i] = e0
+        ebuf[0, 1, 1, i] = e1
+        ebuf[1, 1, 0, i] = abs(e0)
+        ebuf[1, 1, 1, i] = abs(e1)
+        e0 = z[zi, 7, i] - u_c[i]
+        e1 = z[zi, 8, i] - r_c[i]
+        ebuf[0, 2, 0, i] = e0
+        ebuf[0, 2, 1, i] = e1
+        ebuf[1, 2, 0, i] = abs(e0)
+        ebuf[1, 2, 1, i] = abs(e1)
+    _abs_pow(ebuf, exps, pbuf, pw, call)
+    # The rest in passes over the boats (structure of arrays: the arithmetic passes vectorise across boats;
+    # each element's operations are the per-boat ones, in the same order).
+    S = sbuf[0:22]  # the terms [sig (18), g_hat (2), cmd_dot (2)] (22, N)
+    O = sbuf[22:32]  # the laws' outputs [tau (2), TD rates (4), ESO rates (4)] (10, N)
+    for k in range(9):
+        src = 0 if k < 5 else (1 if k < 7 else 2)
+        for c in range(2):
+            for i in range(n):
+                S[2 * k + c, i] = math.copysign(pbuf[k, c, i], ebuf[0, src, c, i])
+    for i in range(n):
+        S[18, i] = z[zi, 13, i]
+        S[19, i] = z[zi, 14, i]
+        S[20, i] = z[zi, 9, i]
+        S[21, i] = z[zi, 10, i]
+    # the linear laws, nonzero entries only, in column order (the reference's einsum order)
+    for row in range(10):
+        for i in range(n):
+            O[row, i] = 0.0
+        for j in range(law_nnz[row]):
+            val = law_val[row, j]
+            col = law_col[row, j]
+            for i in range(n):
+                O[row, i] += val * S[col, i]
+    if has_limit:
+        for i in range(n):
+            tau0 = O[0, i]
+            tau1 = O[1, i]
+            a0 = _nmin(_nmax(tau0, -limit[0]), limit[0])
+            a1 = _nmin(_nmax(tau1, -limit[1]), limit[1])
+            O[6, i] += (a0 - tau0) * inv_mass2[0]
+            O[7, i] += (a1 - tau1) * inv_mass2[1]
+            O[0, i] = a0
+            O[1, i] = a1
+    for i in range(n):
+        u = z[zi, 3, i]
+        v = z[zi, 4, i]
+        psi_b = z[zi, 2, i]
+        cps = math.cos(psi_b)
+        sps = math.sin(psi_b)
+        dz[0, i] = u * cps - v * sps
+        dz[1, i] = u * sps + v * cps
+    for i in range(n):
+        u = z[zi, 3, i]
+        v = z[zi, 4, i]
+        r = z[zi, 5, i]
+        tau0 = O[0, i]
+        tau1 = O[1, i]
+        dz[2, i] = r
+        # vessel.hidden_forces: coriolis - (lin + quad |w| + cub w w) w, then + tau_w and the inputs
+        f0 = cor[0] * v * r - (lin[0] + quad[0] * abs(u) + cub[0] * u * u) * u
+        f1 = cor[1] * u * r - (lin[1] + quad[1] * abs(v) + cub[1] * v * v) * v
+        f2 = cor[2] * u * v - (lin[2] + quad[2] * abs(r) + cub[2] * r * r) * r
+        f0 = f0 + tw[0, i]
+        f1 = f1 + tw[1, i]
+        f2 = f2 + tw[2, i]
+        f0 += tau0
+        f2 += tau1
+        dz[3, i] = f0 * inv_mass3[0]
+        dz[4, i] = f1 * inv_mass3[1]
+        dz[5, i] = f2 * inv_mass3[2]
+        dz[6, i] = e_dot[i]
+        tau_out[0, i] = tau0
+        tau_out[1, i] = tau1
+    for row in range(8):
+        for i in range(n):
+            dz[7 + row, i] = O[2 + row, i]
+
+
+@_njit
+def _disturbance(t: float, const: FloatArray, amp: FloatArray, omega: FloatArray, phase: FloatArray,
+                 chan: npt.NDArray[np.int64], uniform: npt.NDArray[np.bool_], tw: FloatArray) -> None:
+    """Disturbance.at_times for one time: tau_w (3, N). A term whose phase is the same double for every boat
+    (uniform (T,); per_vehicle_phase off) has the same sine for all: computed once."""
+    n = tw.shape[1]
+    for c in range(3):
+        for i in range(n):
+            tw[c, i] = 0.0  # the sum of the channel's terms, in term order, then the constant
+        for j in range(amp.shape[0]):
+            if chan[j] != c:
+                continue
+            if uniform[j]:
+                val = amp[j] * math.sin(omega[j] * t + phase[j, 0])
+                for i in range(n):
+                    tw[c, i] += val
+            else:
+                for i in range(n):
+                    tw[c, i] += amp[j] * math.sin(omega[j] * t + phase[j, i])
+        for i in range(n):
+            tw[c, i] = const[c] + tw[c, i]
+
+
+@_njit
+def advance(  # noqa: C901 - one flat loop mirrors one numpy step
+    step0: int, k_max: int, pre_done: bool, cvt_every: int, monitor_every: int, covered: bool,
+    prm: FloatArray, z: FloatArray, work: FloatArray, modes: npt.NDArray[np.int8],
+    active: npt.NDArray[np.bool_], direct: npt.NDArray[np.bool_], may_charge: npt.NDArray[np.bool_],
+    alerted: npt.NDArray[np.bool_],
+    targets: FloatArray, goal: FloatArray, q0: FloatArray,
+    anchor: FloatArray, offset: FloatArray, station: FloatArray, radius: FloatArray, pc_xi: FloatArray,
+    pc_rate: FloatArray, beta_xi: FloatArray, psic_xi: FloatArray, psi_c: FloatArray, out: FloatArray,
+    d_const: FloatArray, d_amp: FloatArray, d_omega: FloatArray, d_phase: FloatArray,
+    d_chan: npt.NDArray[np.int64], law_nnz: npt.NDArray[np.int64], law_col: npt.NDArray[np.int64],
+    law_val: FloatArray, exps: FloatArray, inv_mass2: FloatArray,
+    inv_mass3: FloatArray, limit: FloatArray, vessel: FloatArray, stats: FloatArray, pre_e_dot: FloatArray,
+    pre_h_en: FloatArray, pre_h: FloatArray, pre_n: FloatArray,
+    rows_on: bool, qstar_given: bool, seg: npt.NDArray[np.int64], nb: npt.NDArray[np.int64], segments: FloatArray,
+    keep_clear: FloatArray, on_land: npt.NDArray[np.bool_], qs: FloatArray, qc: FloatArray,
+    cand: npt.NDArray[np.bool_], hold: FloatArray, hold_n: FloatArray, pw: npt.NDArray[np.uint64],
+    tw_end: FloatArray, tw_t: FloatArray, at: npt.NDArray[np.uint64], d_uniform: npt.NDArray[np.bool_],
+    smp_steps: npt.NDArray[np.int64], smp_buf: FloatArray, smp_n: npt.NDArray[np.int64],
+    smp_rows: npt.NDArray[np.int64], target_now: FloatArray,
+) -> tuple[int, int]:
+    """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
+
+    z (15, N) is updated in place, work (6, 15, N) is scratch, out (6, N) gets h_en, h, U_c, r_c, tau_u, tau_r of
+    the last step and q0 (N, 2) its velocity after the energy QP (before the |q*| saturation); the filter
+    states (pc_xi (N, 2), pc_rate (N, 2), beta_xi, psic_xi, psi_c (N,)) and `stats` are updated in place.
+    tw_end (3, N) keeps tau_w at the last step's t + dt, tw_t (1,) that time (NaN: none), across calls.
+    The first step's discrete part is skipped when `pre_done` (Python ran it); that step then uses Python's
+    E', h_en, h and grad eps (pre_* (N,), pre_n (N, 2)), evaluated before the discrete part moved any anchor.
+
+    Keep-in / keep-apart rows (`rows_on`: SafetyFilter planned some this interval; seg (N, K_LAND) and nb (N,
+    K_NEIGHBOURS) its plan, -1 unused, segments (S, 2, 2), keep_clear (N,), on_land (N,)): as in
+    Simulation._continuous_phase the energy bound is capped (b_cap) and q0 = the closed-form projection under
+    it; each boat's planned rows are evaluated at p and a boat whose q0 may violate one is flagged in cand (N,).
+    If any is, the kernel returns NEED_QP *inside* that step (after the centroid filter's update, before
+    anything q*-dependent), with q_c in qc (N, 2), q0 in qs (N, 2), b_cap in hold[3], the step's E', h_en,
+    h in hold[0:3], beta, psi, U in hold[4:7] and grad eps in hold_n (N, 2). Python solves those boats' QPs
+    exactly as the numpy step does (SafetyFilter.solve) and calls again with `qstar_given` (q* in qs): the
+    step then continues from its q*. [deviation] The numpy step evaluates every boat's rows; here only
+    planned ones, and only to flag candidates (Python re-evaluates the flagged boats' rows itself).
+
+    Fleet samples without stopping: after the step that makes the step index smp_steps[smp_n[0]] (sorted
+    (M,)), its `Simulation.fleet_columns(derived=False)` goes to smp_buf[smp_n[0]] (M, 24, N) and smp_n[0]
+    counts up (smp_rows (22,): the z row of each FLEET_SCALARS row, -1 for a computed one; target_now (N, 2)).
+    """
+    n = z.shape[1]
+    dt = prm[P_DT]
+    has_limit = prm[P_HAS_LIMIT] != 0.0
+    cor = vessel[0:3]
+    lin = vessel[3:6]
+    quad = vessel[6:9]
+    cub = vessel[9:12]
+    zs = work[0:2]  # zs[0] = z (copy), zs[1] = stage state
+    k1 = work[2]
+    k2 = work[3]
+    k3 = work[4]
+    k4 = work[5]
+    tw = np.empty((3, n))
+    tau = np.empty((2, n))
+    tau1 = np.empty((2, n))
+    e_dot = np.empty(n)
+    h_en = np.empty(n)
+    h = np.empty(n)
+    n0 = np.empty(n)
+    n1 = np.empty(n)
+    psi = np.empty(n)
+    beta = np.empty(n)
+    inside = np.empty(n, dtype=np.bool_)
+    u_c = np.empty(n)
+    r_c = np.empty(n)
+    U_now = np.empty(n)  # total speed at the step's start (its discrete part and RK stage 1)
+    ebuf = np.empty((2, 3, 2, n))
+    pbuf = np.empty((9, 2, n))
+    callbuf = np.empty(7, dtype=np.int64)
+    cbuf = np.empty((4, n))  # _course_all's scratch
+    sbuf = np.empty((32, n))  # _rates' terms and law outputs
+    sat = np.empty((3, n))  # saturated q* (x, y) and its atan2
+    all_active = True
+    for i in range(n):
+        if not active[i]:
+            all_active = False
+    slope = prm[P_SLOPE]
+    h2 = 0.5 * dt
+    t_offs1 = 0.5 * dt
+    for k in range(k_max):
+        s_idx = step0 + k
+        # --- discrete-phase quantities: barrier, battery, course (the first step's from Python / a NEED_QP stop)
+        if k == 0 and qstar_given:
+            for i in range(n):
+                beta[i] = hold[4, i]
+                psi[i] = hold[5, i]
+                U_now[i] = hold[6, i]
+        else:
+            _course_all(z[3], z[4], beta, U_now, cbuf[2], cbuf[3], at, callbuf)
+            for i in range(n):
+                psi[i] = z[2, i] + beta[i]
+        for i in range(n):
+            if k == 0 and pre_done:
+                e_dot[i] = pre_e_dot[i]
+                h_en[i] = pre_h_en[i]
+                h[i] = pre_h[i]
+                n0[i] = pre_n[i, 0]
+                n1[i] = pre_n[i, 1]
+                continue
+            px = z[0, i]
+            py = z[1, i]
+            energy = z[6, i]
+            dx = px - station[i, 0]
+            dy = py - station[i, 1]
+            # in its dock's disk, and the dock would take it (docks.may_charge; held over the interval)
+            ins = dx * dx + dy * dy <= radius[i] * radius[i] and may_charge[i]
+            inside[i] = ins
+            if ins:
+                e_dot[i] = prm[P_KCHG] * (1.0 if energy < prm[P_EMAX] else 0.0)
+            else:
+                e_dot[i] = -prm[P_KDIS]
+            ax = px - anchor[i, 0]
+            ay = py - anchor[i, 1]
+            dist = math.hypot(ax, ay)
+            reach = dist + offset[i]
+            eps = prm[P_RES] + slope * _nmax(reach - radius[i], 0.0)
+            if reach > radius[i]:
+                m = _nmax(dist, 1e-12)
+                n0[i] = slope * ax / m
+                n1[i] = slope * ay / m
+            else:
+                n0[i] = 0.0
+                n1[i] = 0.0
+            he = energy - prm[P_EMIN] - eps
+            h_en[i] = he
+            h[i] = _nmin(he, prm[P_EMAX] - energy)
+        if k > 0 or not pre_done:
+            for i in range(n):
+                m_i = modes[i]
+                if ((m_i == 0 and h_en[i] <= prm[P_TRIG]) or (m_i == 1 and inside[i])
+                        or (m_i == 2 and z[6, i] >= prm[P_FULL]) or (m_i == 3 and not inside[i])):
+                    return k, NEED_PRE
+                if h[i] < -1.0 and not alerted[i]:
+                    return k, NEED_PRE
+            if s_idx % cvt_every == 0 or s_idx % monitor_every == 0:
+                # a CVT update / the 10 Hz monitors, no mode change nor alert: Python's short discrete part
+                # (Simulation._cvt_phase) with this step's E', h_en, h and grad eps
+                _hold_barrier(hold, hold_n, e_dot, h_en, h, n0, n1)
+                return k, NEED_CVT
+            now_covered = False
+            if all_active:
+                dmax = -np.inf
+                for i in range(n):
+                    d = math.hypot(z[0, i] - targets[i, 0], z[1, i] - targets[i, 1])
+                    if d > dmax or d != d:
+                        dmax = d
+                # _check_coverage's hysteresis: once achieved, lost only beyond (1 + margin) x tolerance
+                now_covered = dmax <= (prm[P_COV_TOL_LOST] if covered else prm[P_COV_TOL])
+            if now_covered != covered:
+                return k, NEED_PRE
+        # --- guidance (4), QP (5), saturation, yaw guidance (6)
+        if not (k == 0 and qstar_given):  # (else: q* of this step from Python's QPs, the filter already run)
+            flagged = False
+            for i in range(n):
+                # centroid feed-forward: DirtyDerivative.update then saturate_norm
+                dxc = targets[i, 0] - pc_xi[i, 0]
+                dyc = targets[i, 1] - pc_xi[i, 1]
+                rx = dxc / prm[P_TAU_PC]
+                ry = dyc / prm[P_TAU_PC]
+                pc_rate[i, 0] = rx
+                pc_rate[i, 1] = ry
+                pc_xi[i, 0] = pc_xi[i, 0] + dxc * prm[P_FAC_PC]
+                pc_xi[i, 1] = pc_xi[i, 1] + dyc * prm[P_FAC_PC]
+                lim = prm[P_RATE_MAX]
+                f = lim / _nmax(math.hypot(rx, ry), lim if lim > 0 else _TINY)  # limit 0: exact zeros
+                ffx = rx * f
+                ffy = ry * f
+                ex = z[0, i] - goal[i, 0]
+                ey = z[1, i] - goal[i, 1]
+                scale = prm[P_KQ] / math.sqrt(ex * ex + ey * ey + prm[P_DQ] * prm[P_DQ])
+                act = 1.0 if active[i] and direct[i] else 0.0
+                qx = -scale * ex + ffx * act
+                qy = -scale * ey + ffy * act
+                qc[i, 0] = qx
+                qc[i, 1] = qy
+                # project_single_constraint
+                nn = n0[i] * n0[i] + n1[i] * n1[i]
+                b_en = e_dot[i] + prm[P_ALPHA] * h_en[i]
+                viol = (n0[i] * qx + n1[i] * qy) - b_en
+                lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
+                q0[i, 0] = qx - lam * n0[i]
+                q0[i, 1] = qy - lam * n1[i]
+                if not rows_on:
+                    qs[i, 0] = q0[i, 0]
+                    qs[i, 1] = q0[i, 1]
+                    continue
+                # the capped energy row of the extra-constraint step, its projection and the planned rows
+                b_cap = _nmax(b_en, -math.hypot(n0[i], n1[i]) * prm[P_MAX_SPEED])
+                viol = (n0[i] * qx + n1[i] * qy) - b_cap
+                lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
+                qx = qx - lam * n0[i]
+                qy = qy - lam * n1[i]
+                qs[i, 0] = qx
+                qs[i, 1] = qy
+                hold[3, i] = b_cap
+                c_i = False
+                px = z[0, i]
+                py = z[1, i]
+                sign = -1.0 if on_land[i] else 1.0
+                for kk in range(seg.shape[1]):
+                    sg = seg[i, kk]
+                    if sg < 0:
+                        continue
+                    ddx, ddy = _segment_offset(px, py, segments, sg)
+                    dist = math.hypot(ddx, ddy)
+                    m = _nmax(dist, 1e-12)
+                    bb = prm[P_ALPHA_LAND] * (sign * dist - keep_clear[i])
+                    if (-(sign * ddx / m) * qx + -(sign * ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
+                        c_i = True
+                for kk in range(nb.shape[1]):
+                    j = nb[i, kk]
+                    if j < 0:
+                        continue
+                    ddx = px - z[0, j]
+                    ddy = py - z[1, j]
+                    dist = math.hypot(ddx, ddy)
+                    m = _nmax(dist, 1e-12)
+                    bb = 0.5 * prm[P_ALPHA_COL] * (dist - prm[P_D_SAFE])
+                    if (-(ddx / m) * qx + -(ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
+                        c_i = True
+                cand[i] = c_i
+                flagged = flagged or c_i
+            if flagged:
+                _hold_barrier(hold, hold_n, e_dot, h_en, h, n0, n1)
+                for i in range(n):
+                    hold[4, i] = beta[i]
+                    hold[5, i] = psi[i]
+                    hold[6, i] = U_now[i]
+                return k, NEED_QP
+        for i in range(n):
+            qx = qs[i, 0]
+            qy = qs[i, 1]
+            lim = prm[P_MAX_SPEED]
+            f = lim / _nmax(math.hypot(qx, qy), lim if lim > 0 else _TINY)
+            qx = qx * f
+            qy = qy * f
+            sat[0, i] = qx
+            sat[1, i] = qy
+            cpsi = math.cos(psi[i])
+            spsi = math.sin(psi[i])
+            u_c[i] = _nmax(0.0, qx * cpsi + qy * spsi)
+        # course_command's arctan2 of every boat's q* (numpy's loop), kept where |q*| >= the hold speed
+        if at[0] != 0:
+            _binary_loop(at, sat[1], sat[0], sat[2], callbuf)
+        else:
+            for i in range(n):
+                sat[2, i] = math.atan2(sat[1, i], sat[0, i])
+        for i in range(n):
+            if math.hypot(sat[0, i], sat[1, i]) >= prm[P_HOLD]:
+                psi_c[i] = sat[2, i]
+            # dirty derivatives of psi_c and beta (angular)
+            d = _wrap(psi_c[i] - psic_xi[i])
+            psic_rate = d / prm[P_TAU_D]
+            psic_xi[i] = psic_xi[i] + d * prm[P_FAC_D]
+            d = _wrap(beta[i] - beta_xi[i])
+            beta_rate = d / prm[P_TAU_D]
+            beta_xi[i] = beta_xi[i] + d * prm[P_FAC_D]
+            e = _wrap(psi[i] - psi_c[i])
+            rc = -prm[P_KR] * e / math.sqrt(e * e + prm[P_DR] * prm[P_DR]) - beta_rate + psic_rate
+            r_c[i] = _nmin(_nmax(rc, -prm[P_RMAX]), prm[P_RMAX])
+        # --- RK4 (SPEC 11), guidance held over the step
+        t = s_idx * dt
+        if t + 0.0 == tw_t[0]:  # the same double as the last step's t + dt (most steps): the same tau_w
+            tw[:, :] = tw_end
+        else:
+            _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
+        zs[0, :, :] = z
+        _rates(zs, 0, k1, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+               limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
+        _disturbance(t + t_offs1, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
+        for j in range(15):
+            for i in range(n):
+                zs[1, j, i] = z[j, i] + h2 * k1[j, i]
+        _rates(zs, 1, k2, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
+        for j in range(15):
+            for i in range(n):
+                zs[1, j, i] = z[j, i] + h2 * k2[j, i]
+        _rates(zs, 1, k3, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
+        tw_t[0] = t + dt
+        _disturbance(tw_t[0], d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw_end)
+        for j in range(15):
+            for i in range(n):
+                zs[1, j, i] = z[j, i] + dt * k3[j, i]
+        _rates(zs, 1, k4, tw_end, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
+        w6 = dt / 6.0
+        for j in range(15):
+            for i in range(n):
+                zs[1, j, i] = z[j, i] + w6 * (k1[j, i] + 2.0 * (k2[j, i] + k3[j, i]) + k4[j, i])
+        e_max = prm[P_EMAX]
+        for i in range(n):
+            zs[1, 6, i] = _nmin(zs[1, 6, i], e_max)
+        # finiteness of the new state and of tau as one branch-free pass (x - x is 0 only for finite x)
+        ok = True
+        for j in range(15):
+            for i in range(n):
+                ok &= zs[1, j, i] - zs[1, j, i] == 0.0
+        for c in range(2):
+            for i in range(n):
+                ok &= tau[c, i] - tau[c, i] == 0.0
+        finite = ok
+        if not finite:  # every step, before anything is committed (Simulation._fail_non_finite)
+            for i in range(n):
+                out[O_TAU_U, i] = tau[0, i]
+                out[O_TAU_R, i] = tau[1, i]
+            return k, NON_FINITE
+        if s_idx % monitor_every == 0:
+            if t >= prm[P_ESO_SETTLE]:
+                # Simulation._monitor: ESO error against the truth (never fed back)
+                sq_u = 0.0
+                sq_r = 0.0
+                mx_u = stats[S_ESO_MAX_U]
+                mx_r = stats[S_ESO_MAX_R]
+                # U at z is the step's U_now; U at z + h z' by _course_all (numpy's arctan2, as the monitor's)
+                for i in range(n):
+                    sbuf[0, i] = z[3, i] + _FD_H * k1[3, i]
+                    sbuf[1, i] = z[4, i] + _FD_H * k1[4, i]
+                _course_all(sbuf[0], sbuf[1], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, callbuf)
+                for i in range(n):
+                    U0 = U_now[i]
+                    U1 = cbuf[1, i]
+                    g_u = (U1 - U0) / _FD_H - tau[0, i] / prm[P_M_U]
+                    g_r = k1[5, i] - tau[1, i] / prm[P_M_R]
+                    eu = abs(z[13, i] - g_u)
+                    er = abs(z[14, i] - g_r)
+                    sq_u += eu * eu
+                    sq_r += er * er
+                    mx_u = _nmax(mx_u, eu)
+                    mx_r = _nmax(mx_r, er)
+                stats[S_ESO_SQ_U] += sq_u
+                stats[S_ESO_SQ_R] += sq_r
+                stats[S_ESO_MAX_U] = mx_u
+                stats[S_ESO_MAX_R] = mx_r
+                stats[S_ESO_COUNT] += n
+        # --- commit
+        z[:, :] = zs[1]
+        e_lo = z[6, 0]
+        e_hi = z[6, 0]
+        hmin = h[0]
+        hemin = h_en[0]
+        for i in range(n):
+            e_lo = min(e_lo, z[6, i])
+            e_hi = max(e_hi, z[6, i])
+            hmin = min(hmin, h[i])
+            hemin = min(hemin, h_en[i])
+            out[O_H_EN, i] = h_en[i]
+            out[O_H, i] = h[i]
+            out[O_UC, i] = u_c[i]
+            out[O_RC, i] = r_c[i]
+            out[O_TAU_U, i] = tau[0, i]
+            out[O_TAU_R, i] = tau[1, i]
+        stats[S_MIN_E] = min(stats[S_MIN_E], e_lo)
+        stats[S_MAX_E] = max(stats[S_MAX_E], e_hi)
+        if hmin < stats[S_MIN_H]:
+            stats[S_MIN_H] = hmin
+        if hmin < stats[S_MIN_H_EN]:
+            stats[S_MIN_H_EN] = min(stats[S_MIN_H_EN], hemin)
+        j = smp_n[0]
+        if j < smp_steps.shape[0] and smp_steps[j] == s_idx + 1:
+            _fleet_sample(z, out, smp_rows, target_now, smp_buf[j])
+            smp_n[0] = j + 1
+    return k_max, DONE
+
+
+@_njit
+def _hold_barrier(hold: FloatArray, hold_n: FloatArray, e_dot: FloatArray, h_en: FloatArray, h: FloatArray,
+                  n0: FloatArray, n1: FloatArray) -> None:
+    """The step's E', h_en, h (hold[0:3]) and grad eps (hold_n (N, 2)) for Python (NEED_CVT, NEED_QP)."""
+    for i in range(e_dot.shape[0]):
+        hold[0, i] = e_dot[i]
+        hold[1, i] = h_en[i]
+        hold[2, i] = h[i]
+        hold_n[i, 0] = n0[i]
+        hold_n[i, 1] = n1[i]
+
+
+@_njit
+def _fleet_sample(z: FloatArray, out: FloatArray, rows: npt.NDArray[np.int64], target_now: FloatArray,
+                  dst: FloatArray) -> None:
+    """Simulation.fleet_columns(derived=False) into dst (24, N); its derived rows (psi, beta, U) as zeros."""
+    n = z.shape[1]
+    for r in range(rows.shape[0]):
+        zr = rows[r]
+        for i in range(n):
+            dst[r, i] = z[zr, i] if zr >= 0 else 0.0
+    for i in range(n):
+        dst[10, i] = out[O_H_EN, i]
+        dst[11, i] = out[O_H, i]
+        dst[12, i] = out[O_TAU_U, i]
+        dst[13, i] = out[O_TAU_R, i]
+        dst[14, i] = out[O_UC, i]
+        dst[15, i] = out[O_RC, i]
+        dst[22, i] = target_now[i, 0]
+        dst[23, i] = target_now[i, 1]
+
+
+@_njit
+def nearest_distances(px: FloatArray, py: FloatArray) -> FloatArray:
+    """Distance from each point to its nearest other point (N,), N >= 2: what
+    `cKDTree(p).query(p, k=2)[0][:, 1]` gives, bit for bit (sqrt of (x_i - x_j)^2 + (y_i - y_j)^2 summed in
+    that order), found on a uniform grid of ~1 point per cell searched ring by ring (exact, not approximate).
+    The compiled engine's 10 Hz separation monitor: ~10x cheaper than building a k-d tree each time."""
+    n = px.shape[0]
+    x0 = px[0]
+    x1 = px[0]
+    y0 = py[0]
+    y1 = py[0]
+    for i in range(n):
+        x0 = min(x0, px[i])
+        x1 = max(x1, px[i])
+        y0 = min(y0, py[i])
+        y1 = max(y1, py[i])
+    span = max(x1 - x0, y1 - y0)
+    out = np.empty(n)
+    if not (span > 0.0 and math.isfinite(span)):  # all at one point, or non-finite positions: the plain way
+        for i in range(n):
+            best = np.inf
+            for j in range(n):
+                if j != i:
+                    dx = px[i] - px[j]
+                    dy = py[i] - py[j]
+                    d = dx * dx + dy * dy
+                    if d < best or d != d:
+                        best = d
+            out[i] = math.sqrt(best)
+        return out
+    g = max(1, min(1024, int(math.sqrt(n))))
+    h = span / g * (1.0 + 1e-12) + 1e-300
+    cx = np.empty(n, dtype=np.int64)
+    cy = np.empty(n, dtype=np.int64)
+    count = np.zeros(g * g + 1, dtype=np.int64)
+    for i in range(n):
+        cx[i] = min(g - 1, int((px[i] - x0) / h))
+        cy[i] = min(g - 1, int((py[i] - y0) / h))
+        count[cx[i] * g + cy[i] + 1] += 1
+    for c in range(g * g):
+        count[c + 1] += count[c]
+    fill = count[:-1].copy()
+    items = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        c = cx[i] * g + cy[i]
+        items[fill[c]] = i
+        fill[c] += 1
+    for i in range(n):
+        best = np.inf
+        r = 0
+        while True:
+            for gx in range(cx[i] - r, cx[i] + r + 1):
+                if gx < 0 or gx >= g:
+                    continue
+                ring_x = gx == cx[i] - r or gx == cx[i] + r
+                for gy in range(cy[i] - r, cy[i] + r + 1):
+                    if gy < 0 or gy >= g or not (ring_x or gy == cy[i] - r or gy == cy[i] + r):
+                        continue
+                    c = gx * g + gy
+                    for m in range(count[c], count[c + 1]):
+                        j = items[m]
+                        if j != i:
+                            dx = px[i] - px[j]
+                            dy = py[i] - py[j]
+                            d = dx * dx + dy * dy
+                            if d < best:
+                                best = d
+            # points in rings beyond r are at least r cells away
+            if (best <= (r * h) * (r * h)) or r >= g:
+                break
+            r += 1
+        out[i] = math.sqrt(best)
+    return out
+
+
+@_njit
+def _safety_rows(idx: npt.NDArray[np.int64], px: FloatArray, py: FloatArray, seg: npt.NDArray[np.int64],
+                 nb: npt.NDArray[np.int64], segments: FloatArray, clearance: FloatArray,
+                 on_land: npt.NDArray[np.bool_], alpha_land: float, half_alpha_col: float, d_safe: float,
+                 hy: npt.NDArray[np.uint64]) -> tuple[FloatArray, FloatArray]:
+    """barrier.SafetyFilter.rows(p, clearance, on_land, idx=idx), element for element: the same operations in
+    the same order (its 2-term einsums are plain a0 b0 + a1 b1; np.hypot is numpy's own loop `hy`, over all
+    the rows at once), without ~30 small numpy calls. (M, K, 2) and (M, K); unused rows A = 0, b = +inf."""
+    m = idx.shape[0]
+    kl = seg.shape[1]
+    k = kl + nb.shape[1]
+    A = np.zeros((m, k, 2))
+    b = np.full((m, k), np.inf)
+    dx = np.zeros(m * k)
+    dy = np.zeros(m * k)
+    dist = np.zeros(m * k)
+    for r in range(m):
+        i = idx[r]
+        for kk in range(kl):
+            sg = seg[i, kk]
+            if sg < 0:
+                continue
+            dx[r * k + kk], dy[r * k + kk] = _segment_offset(px[i], py[i], segments, sg)
+        for kk in range(nb.shape[1]):
+            j = nb[i, kk]
+            if j >= 0:
+                dx[r * k + kl + kk] = px[i] - px[j]
+                dy[r * k + kl + kk] = py[i] - py[j]
+    if m * k > 0:
+        if hy[0] != 0:
+            _binary_loop(hy, dx, dy, dist, np.empty(7, dtype=np.int64))
+        else:
+            for q in range(m * k):
+                dist[q] = math.hypot(dx[q], dy[q])
+    for r in range(m):
+        i = idx[r]
+        sign = -1.0 if on_land[i] else 1.0
+        for kk in range(k):
+            used = seg[i, kk] >= 0 if kk < kl else nb[i, kk - kl] >= 0
+            if not used:
+                continue
+            q = r * k + kk
+            mm = _nmax(dist[q], 1e-12)
+            if kk < kl:
+                A[r, kk, 0] = -(sign * dx[q] / mm)
+                A[r, kk, 1] = -(sign * dy[q] / mm)
+                b[r, kk] = alpha_land * (sign * dist[q] - clearance[i])
+            else:
+                A[r, kk, 0] = -(dx[q] / mm)
+                A[r, kk, 1] = -(dy[q] / mm)
+                b[r, kk] = half_alpha_col * (dist[q] - d_safe)
+    return A, b
+
+
+def safety_rows(sim: Simulation, idx: npt.NDArray[np.intp]) -> tuple[FloatArray, FloatArray]:
+    """`sim.safety.rows(p, sim._keep_clear, sim._on_land, idx=idx)` at the current positions, compiled."""
+    saf = sim.safety
+    segs = saf.segments if saf.segments.shape[0] else _NO_SEGMENTS
+    z = sim._z
+    return _safety_rows(np.ascontiguousarray(idx, dtype=np.int64), z[0], z[1], saf._seg, saf._nb,
+                        np.ascontiguousarray(segs, dtype=float), np.ascontiguousarray(sim._keep_clear, dtype=float),
+                        np.ascontiguousarray(sim._on_land), saf.alpha_land, 0.5 * saf.alpha_col, saf.d_safe,
+                        _HYPOT_LOOP)
+
+
+def available() -> bool:
+    """numba is importable (it is a dependency; without it every run uses the numpy path)."""
+    return numba is not None
+
+
+_ready = threading.Event()
+_warm_lock = threading.Lock()
+_warm_thread: threading.Thread | None = None
+
+
+def is_ready() -> bool:
+    """The kernel (and the run log's JSON writers, jsonfmt and jsonscene) are compiled or loaded from the cache
+    in this process: calling them costs no compilation."""
+    return _ready.is_set()
+
+
+def warm_up() -> float:
+    """Compile the kernel (or load it from the on-disk cache) by running a tiny simulation; returns seconds."""
+    import time
+
+    if numba is None:  # pragma: no cover
+        return 0.0
+    t0 = time.perf_counter()
+    with _warm_lock:
+        if not _ready.is_set():
+            from rsv_engine.mission.presets import random_fleet
+            from rsv_engine.sim.simulation import Simulation
+
+            sc = random_fleet(2, seed=0, size_m=50.0)
+            sim = Simulation(sc.model_copy(update={"duration_s": 0.05, "engine": "numpy"}))
+            stepper = CompiledStep(sim)
+            stepper.call(sim, k_max=1, pre=sim._discrete_phase())
+            nearest_distances(np.zeros(2), np.ones(2))
+            safety_rows(sim, np.zeros(0, dtype=np.intp))
+            from rsv_engine.log import (
+                jsonfmt,
+                jsonscene,  # the run log's JSON writers (McapRecorder)
+            )
+
+            jsonfmt.warm_up()
+            jsonscene.warm_up()
+            _ready.set()
+    return time.perf_counter() - t0
+
+
+def start_background_warm_up() -> threading.Thread | None:
+    """`warm_up()` in a daemon thread (a server start); runs before it is ready use the numpy path."""
+    global _warm_thread
+    if numba is None or _ready.is_set():
+        return None
+    if _warm_thread is None or not _warm_thread.is_alive():
+        _warm_thread = threading.Thread(target=warm_up, name="rsv-compile", daemon=True)
+        _warm_thread.start()
+    return _warm_thread
+
+
+def warming_in_background() -> bool:
+    """A `start_background_warm_up` thread is still compiling."""
+    return _warm_thread is not None and _warm_thread.is_alive()
+
+
+def cache_dir() -> str:
+    """Where numba keeps the compiled kernel: under NUMBA_CACHE_DIR if set, else `__pycache__` beside this
+    module (or numba's per-user cache if that is not writable)."""
+    try:
+        return str(advance._cache._cache_path)
+    except AttributeError:  # pragma: no cover - numba internals moved
+        return os.environ.get("NUMBA_CACHE_DIR") or os.path.join(os.path.dirname(__file__), "__pycache__")
+
+
+def cached() -> bool:
+    """The on-disk cache holds an index for the kernel (so `warm_up()` loads it in about a second)."""
+    try:
+        return os.path.exists(advance._cache._cache_file._index_path)
+    except AttributeError:  # pragma: no cover - numba internals moved: assume it is there
+        return True
+
+
+def ensure_ready() -> bool:
+    """True if the kernel can be called without compiling now: loads it from the cache if it is there (about
+    a second); if not, starts compiling it in the background (runs meanwhile use the numpy step)."""
+    if numba is None:  # pragma: no cover
+        return False
+    if _ready.is_set():
+        return True
+    if warming_in_background():
+        return False
+    if cached():
+        warm_up()
+        return True
+    start_background_warm_up()
+    return False
+
+
+class CompiledStep:
+    """The kernel's packed parameters for one Simulation; rebuilt after every live edit (`Simulation._configure`)."""
+
+    def __init__(self, sim: Simulation) -> None:
+        sc = sim.scenario
+        g, bg, b = sc.gains.guidance, sc.gains.barrier, sc.battery
+        vp = sim.vessel
+        k = sim._k
+        dt = sim.dt_s
+        prm = np.zeros(N_PRM)
+        prm[P_DT] = dt
+        prm[P_KQ] = g.k_q_m_per_s
+        prm[P_DQ] = g.delta_q_m
+        prm[P_RATE_MAX] = g.centroid_rate_max_m_per_s
+        prm[P_MAX_SPEED] = g.max_speed_m_per_s
+        prm[P_HOLD] = g.heading_hold_speed_m_per_s
+        prm[P_KR] = g.k_r_rad_per_s
+        prm[P_DR] = g.delta_r_rad
+        prm[P_RMAX] = g.r_max_rad_per_s
+        prm[P_ALPHA] = bg.alpha_per_s
+        prm[P_TRIG] = bg.trigger_mv
+        prm[P_FULL] = sim._full_mv
+        prm[P_EMIN] = b.e_min_mv
+        prm[P_EMAX] = b.e_max_mv
+        prm[P_RES] = b.reserve_mv
+        prm[P_SLOPE] = b.discharge_mv_per_s / b.return_speed_m_per_s
+        prm[P_KDIS] = b.discharge_mv_per_s
+        prm[P_KCHG] = b.charge_mv_per_s
+        # The filters' time constants as the numpy path reads them (DirtyDerivative.tau_s) and their exact
+        # discretisation factors computed here with numpy, so both paths multiply by the same double.
+        prm[P_TAU_PC] = sim._pc_filter.tau_s
+        prm[P_TAU_D] = sim._psic_filter.tau_s
+        prm[P_FAC_PC] = 1.0 - np.exp(-dt / sim._pc_filter.tau_s)
+        prm[P_FAC_D] = 1.0 - np.exp(-dt / sim._psic_filter.tau_s)
+        from rsv_engine.sim.simulation import COVERAGE_LOST_MARGIN, ESO_SETTLE_S, MONITOR_EVERY_STEPS
+
+        prm[P_COV_TOL] = sc.coverage_tolerance_m
+        prm[P_COV_TOL_LOST] = sc.coverage_tolerance_m * (1.0 + COVERAGE_LOST_MARGIN)
+
+        prm[P_ESO_SETTLE] = ESO_SETTLE_S
+        self.monitor_every = MONITOR_EVERY_STEPS
+        prm[P_M_U], prm[P_M_R] = vp.m_u, vp.m_r
+        saf = sim.safety  # rebuilt with the stepper by every edit (Simulation._configure)
+        prm[P_ALPHA_LAND], prm[P_ALPHA_COL], prm[P_D_SAFE] = saf.alpha_land, saf.alpha_col, saf.d_safe
+        limit = k["limit"]
+        prm[P_HAS_LIMIT] = 0.0 if limit is None else 1.0
+        self.prm = prm
+        self.limit = np.full(2, np.inf) if limit is None else np.ascontiguousarray(limit[:, 0], dtype=float)
+        laws = sim._laws  # (10, 22): its nonzero entries per row, in column order
+        nz = [np.flatnonzero(row) for row in laws]
+        width = max(1, max(len(c) for c in nz))
+        self.law_nnz = np.array([len(c) for c in nz], dtype=np.int64)
+        self.law_col = np.zeros((10, width), dtype=np.int64)
+        self.law_val = np.zeros((10, width))
+        for r, cols in enumerate(nz):
+            self.law_col[r, : len(cols)] = cols
+            self.law_val[r, : len(cols)] = laws[r, cols]
+        self.exps = np.ascontiguousarray(sim._exps[:, 0, 0])
+        self.inv_mass2 = np.ascontiguousarray(sim._inv_mass2[:, 0])
+        self.inv_mass3 = np.ascontiguousarray(sim._inv_mass3[:, 0])
+        self.vessel = np.concatenate([vp.coriolis[:, 0], vp.linear[:, 0], vp.quadratic[:, 0], vp.cubic[:, 0]])
+        d = sim.disturbance
+        self.d_const = np.ascontiguousarray(d.constant[:, 0])
+        self.d_amp = np.ascontiguousarray(d.amplitude[:, 0])
+        self.d_omega = np.ascontiguousarray(d.omega[:, 0])
+        self.d_phase = np.ascontiguousarray(d.phase)
+        # terms whose phase is one double for all boats (no per-vehicle phase): one sine per time
+        self.d_uniform = np.ascontiguousarray(np.all(d.phase == d.phase[:, :1], axis=1)) if d.phase.size else (
+            np.zeros(d.phase.shape[0], dtype=bool))
+        self.d_chan = np.ascontiguousarray(np.argmax(d.select, axis=0).astype(np.int64)) if d.select.size else (
+            np.zeros(0, dtype=np.int64))
+        self.work = np.empty((6, 15, sim.n))
+        self.out = np.zeros((6, sim.n))
+        self.q0 = np.zeros((sim.n, 2))
+        # The keep-in / keep-apart hand-over (NEED_QP): q0 / q* (N, 2), q_c (N, 2), flagged boats (N,), the
+        # step's E', h_en, h, b_cap, beta, psi, U (7, N) and grad eps (N, 2).
+        self.qs = np.zeros((sim.n, 2))
+        self.qc = np.zeros((sim.n, 2))
+        self.cand = np.zeros(sim.n, dtype=bool)
+        self.hold = np.zeros((7, sim.n))
+        self.hold_n = np.zeros((sim.n, 2))
+        self.tw_end = np.zeros((3, sim.n))  # the disturbance at the last step's t + dt, and that t
+        self.tw_t = np.full(1, np.nan)
+        self.zeros = np.zeros(sim.n)
+        self.stats = np.zeros(N_STATS)
+        # Fleet samples taken inside the kernel (Simulation._plan_samples): their steps, columns and count.
+        self.smp_steps = np.zeros(0, dtype=np.int64)
+        self.smp_buf = np.zeros((0, 24, sim.n))
+        self.smp_n = np.zeros(1, dtype=np.int64)
+        self.smp_rows = np.ascontiguousarray(sim._FLEET_Z_ROWS, dtype=np.int64)
+
+    def plan_samples(self, steps: list[int]) -> None:
+        """The steps after which the kernel records the fleet's columns in this _advance (its calls share them)."""
+        m = len(steps)
+        if self.smp_buf.shape[0] < m:
+            self.smp_buf = np.empty((max(m, 8), 24, self.smp_buf.shape[2]))
+        self.smp_steps = np.array(steps, dtype=np.int64)
+        self.smp_n[0] = 0
+
+    def call(self, sim: Simulation, *, k_max: int, pre: Any = None, rows_on: bool = False,
+             qstar_given: bool = False) -> tuple[int, int]:
+        """Run the kernel on `sim`'s state (read and written in place); returns (steps done, code).
+
+        `pre` is the first step's discrete part as Python ran it (`Simulation._Pre`), or None; `rows_on`: the
+        SafetyFilter's planned rows apply; `qstar_given`: continue the step NEED_QP stopped in, with q* in `qs`
+        (pre is then ignored: that step's discrete part is in `hold`).
+        """
+        c = np.ascontiguousarray
+        pc, bf, pf = sim._pc_filter, sim._beta_filter, sim._psic_filter
+        pc.xi, pc.rate, bf.xi, pf.xi = c(pc.xi), c(pc.rate), c(bf.xi), c(pf.xi)
+        sim._psi_c = c(sim._psi_c)
+        inv = sim._inv
+        st = self.stats  # in S_* order
+        eso_sq, eso_max = sim._eso_sq, sim._eso_max
+        st[:] = (inv["min_energy_mv"], inv["max_energy_mv"], inv["min_h_mv"], inv["min_h_en_mv"], eso_sq[0],
+                 eso_sq[1], eso_max[0], eso_max[1], sim._eso_count)
+        saf = sim.safety
+        segs = saf.segments if saf.segments.shape[0] else _NO_SEGMENTS
+        segs = c(segs, dtype=float)
+        if qstar_given:
+            e_dot, h_en, h, n_grad = self.hold[0], self.hold[1], self.hold[2], self.hold_n
+        elif pre is None:
+            e_dot = h_en = h = self.zeros
+            n_grad = self.q0
+        else:
+            e_dot, h_en, h, n_grad = c(pre.e_dot, dtype=float), c(pre.h_en), c(pre.h), c(pre.n_grad, dtype=float)
+        done, code = advance(
+            sim.step_index, k_max, pre is not None or qstar_given, sim._cvt_every, self.monitor_every, sim._covered,
+            self.prm, sim._z,
+            self.work, sim.modes, sim.active, c(sim._direct), c(sim.docks.may_charge()), sim._alerted,
+            c(sim._targets), c(sim._goal), self.q0,
+            c(sim._eps_anchor),
+            c(sim._eps_offset_m, dtype=float), sim._station, sim._radius, pc.xi, pc.rate, bf.xi, pf.xi,
+            sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan,
+            self.law_nnz, self.law_col, self.law_val,
+            self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,
+            rows_on, qstar_given, saf._seg, saf._nb, segs, c(sim._keep_clear, dtype=float), c(sim._on_land), self.qs,
+            self.qc, self.cand, self.hold, self.hold_n, _POWER_LOOP, self.tw_end, self.tw_t,
+            _ATAN2_LOOP, self.d_uniform, self.smp_steps, self.smp_buf, self.smp_n, self.smp_rows,
+            c(sim._target_now, dtype=float),
+        )
+        e_lo, e_hi, h_lo, h_en_lo, sq_u, sq_r, mx_u, mx_r, count = st.tolist()
+        inv["min_energy_mv"], inv["max_energy_mv"], inv["min_h_mv"], inv["min_h_en_mv"] = e_lo, e_hi, h_lo, h_en_lo
+        eso_sq[0], eso_sq[1], eso_max[0], eso_max[1] = sq_u, sq_r, mx_u, mx_r
+        sim._eso_count = int(count)
+        return done, code
+
+
+def main() -> None:
+    """`python -m rsv_engine.sim.compiled`: fill the cache (run by `make install`) and say where it is."""
+    if numba is None:  # pragma: no cover
+        print("numba is not installed: runs use the numpy step")
+        return
+    seconds = warm_up()
+    print(f"compiled control step ready in {seconds:.1f} s (numba cache: {cache_dir()})")
+    from rsv_engine.coverage import (
+        cvt as coverage,  # its partition kernels (cells, clipping, the tabulated mixture pass) too
+    )
+
+    print(f"compiled partition kernels ready in {coverage.warm_up():.1f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Many runs: parameter sweeps, their plots, the Dask cluster, dock planning."""

@@ -1,0 +1,1 @@
+"""Where the boats are: water and its paths, docks and their queues, density functions."""
