@@ -28,7 +28,7 @@ from harbours import Harbour, battery, check_log  # noqa: E402
 
 
 def plan_check(h: Harbour) -> tuple[bool, list[str]]:
-    from rsv_engine.scenario import Scenario
+    from rsv_engine.mission.scenario import Scenario
     from rsv_engine.sim.feasibility import check
 
     report = check(Scenario.model_validate(h.scenario))
@@ -37,8 +37,8 @@ def plan_check(h: Harbour) -> tuple[bool, list[str]]:
 
 def run_one(h: Harbour, out_dir: str) -> dict[str, Any]:
     """Run one case (compiled engine, recorder on) and check its log; a row of the table."""
-    from rsv_engine.cli import run_scenario
-    from rsv_engine.scenario import Scenario
+    from rsv_engine.cli.main import run_scenario
+    from rsv_engine.mission.scenario import Scenario
 
     scenario = Scenario.model_validate({**h.scenario, "engine": "compiled"})
     out = Path(out_dir) / h.name

@@ -27,8 +27,8 @@ import shapely
 from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.ops import polylabel
 
-from rsv_engine.scenario import Scenario
-from rsv_engine.water import Water
+from rsv_engine.mission.scenario import Scenario
+from rsv_engine.world.water import Water
 
 __all__ = [
     "DockBudget",

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from rsv_engine.presets import get_preset, preset_names
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.presets import get_preset, preset_names
+from rsv_engine.mission.scenario import Scenario
 from rsv_engine.sim.feasibility import check
 
 SQUARE = [[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]]
