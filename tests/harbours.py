@@ -396,10 +396,10 @@ INFEASIBLE = {
 def battery(seed: int = 0, *, per_class: int = 4, duration_s: float = 1200.0, infeasible: int = 2) -> list[Harbour]:
     """per_class cases of each class (40 by default) and `infeasible` of each infeasible kind, seeded."""
     out = []
-    for c, (name, make) in enumerate(CLASSES.items()):
+    for c, make in enumerate(CLASSES.values()):
         for k in range(per_class):
             out.append(make(np.random.default_rng([seed, c, k]), k, duration_s))
-    for c, (name, make) in enumerate(INFEASIBLE.items()):
+    for c, make in enumerate(INFEASIBLE.values()):
         for k in range(infeasible):
             out.append(make(np.random.default_rng([seed, 100 + c, k]), k, duration_s))
     return out

@@ -507,6 +507,9 @@ class Scenario(_Model):
             bad("region", f"{n_vertices} vertices, at most {MAX_POLYGON_VERTICES}")
             return None
         where = "region.exterior" if isinstance(self.region, RegionSpec) else "region"
+        if len(ext) < 3:
+            bad(where, "draw the water area: at least 3 points")
+            return None
         if not LinearRing(ext).is_simple:
             bad(where, "the water's outline crosses itself")
             return None
@@ -582,7 +585,8 @@ def _human(err: dict[str, Any]) -> dict[str, Any]:
     """`err` with a planner's message when it is a common mistake (the loc may carry a prefix: body.scenario)."""
     names = tuple(p for p in err["loc"] if isinstance(p, str))
     for (tail, type_), msg in _HUMAN.items():
-        if err.get("type") == type_ and names[-len(tail):] == tail and (len(names) == len(tail) or names[-len(tail) - 1] == "scenario"):
+        head = names[: len(names) - len(tail)]
+        if err.get("type") == type_ and names[len(head):] == tail and (not head or head[-1] == "scenario"):
             return {**err, "msg": msg}
     return err
 

@@ -38,7 +38,8 @@ def test_check_exit_codes_and_output(tmp_path):
     low = write(tmp_path, "low.json", [{"id": "b1", "position": [95.0, 95.0], "energy_mv": 3540.0, "station": "d1"}])
     proc = rsv("check", low)
     assert proc.returncode == 2
-    assert "infeasible" in proc.stdout and "start_below_reserve" in proc.stdout and "vehicles.0.energy_mv" in proc.stdout
+    assert "infeasible" in proc.stdout and "start_below_reserve" in proc.stdout
+    assert "vehicles.0.energy_mv" in proc.stdout
     assert proc.stderr.strip().splitlines()[-1].startswith("rsv check: error: 1 infeasible finding(s)")
     report = json.loads(rsv("check", low, "--json").stdout)
     assert report["feasible"] is False and report["findings"][0]["subject"] == "b1"
