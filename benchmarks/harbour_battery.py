@@ -43,14 +43,14 @@ def run_one(h: Harbour, out_dir: str) -> dict[str, Any]:
     scenario = Scenario.model_validate({**h.scenario, "engine": "compiled"})
     out = Path(out_dir) / h.name
     out.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     error = None
     try:
         _, summary = run_scenario(scenario, out, log=True, label=h.name)
     except Exception as exc:  # a failed run is a row, not the end of the battery
         error, summary = f"{type(exc).__name__}: {exc}", {}
-    wall = time.perf_counter() - t0
-    row: dict[str, Any] = {"name": h.name, "wall_s": round(wall, 1), "error": error}
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    row: dict[str, Any] = {"name": h.name, "wall_s": round(wall, 1), "cpu_s": round(cpu, 1), "error": error}
     log = out / "run.mcap"
     if log.is_file():
         c = check_log(str(log))
@@ -70,14 +70,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--infeasible", type=int, default=2, help="cases of each infeasible kind (4 kinds)")
     ap.add_argument("--duration", type=float, default=1200.0, help="simulated seconds of each case")
     ap.add_argument("--jobs", type=int, default=2, help="parallel runs")
-    ap.add_argument("--only", help="run only the cases whose name contains this")
+    ap.add_argument("--only", help="run only the cases whose name contains one of these (comma-separated)")
     ap.add_argument("--out", help="directory for the logs (default: a temporary one)")
     ap.add_argument("--json", help="write the rows to this JSON file too")
     args = ap.parse_args(argv)
 
     cases = battery(args.seed, per_class=args.per_class, duration_s=args.duration, infeasible=args.infeasible)
     if args.only:
-        cases = [h for h in cases if args.only in h.name]
+        keys = args.only.split(",")
+        cases = [h for h in cases if any(k in h.name for k in keys)]
     rows: dict[str, dict[str, Any]] = {}
     missed: list[str] = []
     for h in cases:
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         return format(x, fmt) if isinstance(x, (int, float)) and x == x and abs(x) != float("inf") else "-"
 
     print(f"{'scenario':22s} {'class':22s} {'feasible?':9s} {'min sep m':>9s} {'land m':>7s} {'min h_en':>9s} "
-          f"{'viol':>6s} {'wall s':>7s}  findings / first violations")
+          f"{'viol':>6s} {'wall s':>7s} {'cpu s':>7s}  findings / first violations")
     n_bad = 0
     for h in cases:
         r = rows[h.name]
@@ -121,7 +122,8 @@ def main(argv: list[str] | None = None) -> int:
             extra += " | " + r["error"]
         print(f"{h.name:22s} {h.cls:22s} {feas:9s} {f(r.get('min_sep_m'), '9.2f'):>9s} "
               f"{f(r.get('max_land_m'), '7.2f'):>7s} {f(r.get('min_h_en_mv'), '9.1f'):>9s} "
-              f"{f(viol, 'd') if viol is not None else '-':>6s} {f(r.get('wall_s'), '7.1f'):>7s}  {extra}")
+              f"{f(viol, 'd') if viol is not None else '-':>6s} {f(r.get('wall_s'), '7.1f'):>7s} "
+              f"{f(r.get('cpu_s'), '7.1f'):>7s}  {extra}")
     print(f"\n{len(to_run)} runs in {wall:.0f} s wall; {n_bad} with violations; infeasible missed by the check: "
           f"{len(missed)}" + (f" ({', '.join(missed)})" if missed else ""))
     if args.json:

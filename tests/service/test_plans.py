@@ -46,8 +46,13 @@ def test_plan_crud_and_run_from_plan(client: TestClient) -> None:
     assert r.json()["detail"][0]["loc"] == ["body", "scenario", "vehicles", 0, "energy_mv"]
     assert client.get(f"/api/scenarios/{plan['id']}").json()["name"] == "harbour B"
 
-    # Run it as batch: the run is named after the plan and says where it came from.
+    # Run it as batch: refused while a boat starts below its reserve (the finding at its field), run when
+    # allowed; the run is named after the plan and says where it came from.
     r = client.post("/api/runs", json={"plan": plan["id"], "mode": "batch", "duration_s": 2.0})
+    assert r.status_code == 422, r.text
+    assert r.json()["detail"][0]["loc"] == ["body", "scenario", "vehicles", 2, "energy_mv"]
+    r = client.post("/api/runs", json={"plan": plan["id"], "mode": "batch", "duration_s": 2.0,
+                                       "allow_infeasible": True})
     assert r.status_code == 201, r.text
     run = r.json()
     assert run["name"] == "harbour B" and run["source"] == f"plan:{plan['id']}" and run["source_name"] == "harbour B"
