@@ -416,17 +416,26 @@ def sample(seed: int = 0, *, n: int = 8, duration_s: float = 300.0) -> list[Harb
 
 
 def _fleet_messages(path: str) -> tuple[dict[str, Any] | None, list[dict[str, Any]]]:
-    from mcap.reader import make_reader
+    """The /scenario and every /fleet message, read record by record (a log cut short by a killed run is read
+    up to its last whole record)."""
+    from mcap.exceptions import McapError
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
 
-    scenario, fleet = None, []
+    scenario, fleet, topics = None, [], {}
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(topics=["/scenario", "/fleet"]):
-            doc = json.loads(message.data)
-            if channel.topic == "/scenario":
-                scenario = doc
-            else:
-                fleet.append(doc)
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel):
+                    topics[record.id] = record.topic
+                elif isinstance(record, Message):
+                    topic = topics.get(record.channel_id)
+                    if topic == "/scenario":
+                        scenario = json.loads(record.data)
+                    elif topic == "/fleet":
+                        fleet.append(json.loads(record.data))
+        except (McapError, EOFError, ValueError):
+            pass  # a truncated tail: what was read stands
     return scenario, fleet
 
 

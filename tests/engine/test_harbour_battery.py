@@ -79,6 +79,7 @@ def _run_and_check(h, tmp_path):
     return c
 
 
+@pytest.mark.timeout(1200)
 @pytest.mark.parametrize("case", sample(0, n=8, duration_s=300.0), ids=lambda h: h.name)
 def test_sample_keeps_the_hard_constraints(case, tmp_path):
     c = _run_and_check(case, tmp_path)
@@ -88,6 +89,7 @@ def test_sample_keeps_the_hard_constraints(case, tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(3600)
 @pytest.mark.parametrize("case", [h for h in battery(0) if h.feasible], ids=lambda h: h.name)
 def test_whole_battery_keeps_the_hard_constraints(case, tmp_path):
     c = _run_and_check(case, tmp_path)
