@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test bench lint clean
+.PHONY: install run test test-fast test-timing bench lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,14 +18,24 @@ install: $(STAMP)
 run: install
 	$(BIN)/rsv serve
 
+# Everything CI gates on: all tiers but `timing` (wall-clock bounds are reported, not gated).
 test: install
-	$(BIN)/python -m pytest -q --durations=15
+	$(BIN)/python -m pytest -q --durations=15 -m "not timing"
+
+# The edit loop: no browser, no fault injection, no long runs.
+test-fast: install
+	$(BIN)/python -m pytest -q -m "not slow and not web and not reliability and not timing"
+
+# Tests asserting wall-clock bounds: meaningful on a quiet machine only.
+test-timing: install
+	$(BIN)/python -m pytest -q -m timing
 
 bench: install
 	$(BIN)/python benchmarks/engine_bench.py
 
 lint: install
 	$(BIN)/ruff check .
+	$(BIN)/python -m mypy
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

@@ -115,7 +115,7 @@ def main() -> None:
     print()
     print("control step: the numpy reference vs the compiled step (x RT: simulated s per wall s)")
     print_engine_table(engine_table(args.quick))
-    from water_bench import print_table, water_table  # real waters (issue #8): own module, own section
+    from water_bench import print_table, water_table  # real waters: own module, own section
 
     print()
     print_table(water_table(args.quick))

@@ -1,5 +1,5 @@
 """Cost of the MCAP run log: the paper preset with and without `McapRecorder`, and the log's size per simulated
-minute for the paper preset and for 200 boats (issue #11: <= 0.6 MB and <= 20 MB).
+minute for the paper preset and for 200 boats (targets: <= 0.6 MB and <= 20 MB).
 
 The same rounds also run two partial recorders, to show what any recorder of these topics at these rates
 pays before it encodes a byte: `samples only` takes the fleet samples out of the simulation on the
@@ -35,8 +35,8 @@ from rsv_engine.sim.simulation import Simulation
 
 __all__ = ["main", "measure"]
 
-TARGET_RATIO = 1.05  # issue #11: the recorder adds under 5% to the run time
-TARGET_MB_PER_MIN = {"paper": 0.6, "200 boats": 20.0}  # issue #11
+TARGET_RATIO = 1.05  # the recorder adds under 5% to the run time
+TARGET_MB_PER_MIN = {"paper": 0.6, "200 boats": 20.0}
 HOOKS = ("on_start", "on_step", "on_coverage", "on_event", "on_edit", "on_finish")
 
 

@@ -1,9 +1,25 @@
-"""Fixtures shared across the suite."""
+"""Fixtures shared across the suite, and its tiers."""
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
+
+_FOLDER_MARKS = {"web": pytest.mark.web, "reliability": pytest.mark.reliability}
+
+
+def pytest_collection_modifyitems(config, items):
+    """A test's folder gives its tier (tests/web: `web`, tests/reliability: `reliability`)."""
+    root = Path(__file__).resolve().parent
+    for item in items:
+        try:
+            folder = Path(item.fspath).resolve().relative_to(root).parts[0]
+        except ValueError:
+            continue
+        mark = _FOLDER_MARKS.get(folder)
+        if mark is not None:
+            item.add_marker(mark)
 
 
 @pytest.fixture(scope="session")

@@ -318,7 +318,8 @@ class SceneBuilder:
         self._bar_min = 0.02 * L
         self._label_z = self.bar_height_m + 0.5 * L
         self._sphere = {"x": 0.3 * L, "y": 0.3 * L, "z": 0.3 * L}
-        # The arrow's sizes, m, to 1 mm (0.18 * 2.5 is 0.44999999999999996 in float64: 15 bytes more a boat and scene).
+        # The arrow's sizes, m, rounded to 1 mm: a product such as 0.18 * 2.5 is not exact in float64 and would be
+        # written with 17 digits in every scene.
         self._arrow_sizes = tuple(round(f * L, 3) for f in (0.65, 0.18, 0.35, 0.40))
         self._arrow_json = (b'"shaft_length":%r,"shaft_diameter":%r,"head_length":%r,"head_diameter":%r,'
                             % self._arrow_sizes)  # in vehicle_entities_json

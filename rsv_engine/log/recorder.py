@@ -69,11 +69,9 @@ _FLEET, _SCENE, _COVERAGE, _JSON = "fleet", "scene", "coverage", "json"
 _MODE_NAMES = tuple(m.name for m in Mode)
 # decimals per row of Simulation.fleet_columns (FLEET_SCALARS, then the target's x and y), for jsonfmt.
 _FLEET_DECIMALS = np.array([FLEET_DECIMALS[name] for name in (*FLEET_SCALARS, "target", "target")])
-# zstd level of the chunks (mcap's Writer compresses at zstandard's default, 3). Measured on whole-minute logs
-# (per simulated minute: log rate, compression CPU): paper preset, level 1 0.62 MB in 8 ms, 3 0.66 MB in 12 ms,
-# 5 0.62 MB in 25 ms; 200 boats 21.9 MB in 236 ms, 20.4 MB in 352 ms, 19.1 MB in 765 ms. Level 1 is as small as
-# 5 for a small fleet at a third of the CPU (~6% of a compiled paper run saved); a large fleet needs level 5
-# for issue #11's 20 MB per simulated minute at 200 boats. FAST_UP_TO_VEHICLES sets the line.
+# zstd level of the chunks (mcap's Writer compresses at zstandard's default, 3). Level 1 is as small as 5 for a
+# small fleet at a third of the CPU; a large fleet needs level 5 to keep its log within the size budget
+# (docs/PERFORMANCE.md has the measurements). FAST_UP_TO_VEHICLES sets the line.
 ZSTD_LEVEL = 5
 ZSTD_LEVEL_FAST = 1
 FAST_UP_TO_VEHICLES = 50

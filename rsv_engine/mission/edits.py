@@ -22,8 +22,8 @@ from rsv_engine.mission.scenario import (
 )
 
 MAX_SPEED_FACTOR = 1e6  # pacing: x real time
-GainValue = bounded(ge=-MAX_GAIN, le=MAX_GAIN)
-SpeedFactor = bounded(ge=0, le=MAX_SPEED_FACTOR)
+GainValue = Annotated[float, bounded(ge=-MAX_GAIN, le=MAX_GAIN)]
+SpeedFactor = Annotated[float, bounded(ge=0, le=MAX_SPEED_FACTOR)]
 
 __all__ = ["EditError", "GainsPatch", "ParamEdit", "StationEdit", "apply_edit"]
 

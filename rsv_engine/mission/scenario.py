@@ -60,41 +60,42 @@ MAX_EXPONENT = 10.0  # the fixed-time exponents b > 1
 
 def bounded(*, ge: float | None = None, gt: float | None = None, le: float | None = None,
             lt: float | None = None) -> Any:
-    """A strict, finite float with the given range (the building block of every numeric field)."""
-    return Annotated[float, Field(strict=True, allow_inf_nan=False, ge=ge, gt=gt, le=le, lt=lt)]
+    """The constraint of a strict, finite float with the given range: `Annotated[float, bounded(...)]` is the
+    building block of every numeric field (written out so that type checkers see a float)."""
+    return Field(strict=True, allow_inf_nan=False, ge=ge, gt=gt, le=le, lt=lt)
 
 
 # Numbers refuse booleans and strings ("lax" pydantic would take `false` as 0.0) and non-finite values.
-Real = bounded(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)
-PosReal = bounded(gt=0, le=MAX_MAGNITUDE)
-NonNegReal = bounded(ge=0, le=MAX_MAGNITUDE)
-Coord = bounded(ge=-MAX_COORD_M, le=MAX_COORD_M)
-Angle = bounded(ge=-MAX_ANGLE_RAD, le=MAX_ANGLE_RAD)
-Gain = bounded(gt=0, le=MAX_GAIN)
-Speed = bounded(gt=0, le=MAX_SPEED_M_PER_S)
-NonNegSpeed = bounded(ge=0, le=MAX_SPEED_M_PER_S)
-TimeConstant = bounded(gt=0, le=MAX_TIME_CONSTANT_S)
-Energy = bounded(gt=0, le=MAX_ENERGY_MV)
-NonNegEnergy = bounded(ge=0, le=MAX_ENERGY_MV)
-Distance = bounded(gt=0, le=MAX_COORD_M)
-Mass = bounded(gt=0, le=1e7)  # kg, or kg m^2 for the yaw inertia
-Damping = bounded(ge=0, le=1e7)  # hydrodynamic coefficients
-Force = bounded(ge=-MAX_FORCE_N, le=MAX_FORCE_N)
-DensityValue = bounded(gt=0, le=1e6)  # density units
-RadiusM = bounded(gt=0, le=1e4)  # radii and tolerances, m
-ChargeRate = bounded(gt=0, le=1e4)  # mV/s
-PerSecond = bounded(gt=0, le=1e3)  # rates and class-K gains, 1/s or mV/s
-AngularGain = bounded(gt=0, le=100)  # yaw guidance gains, rad or rad/s
-TdExponent = bounded(gt=2, le=MAX_EXPONENT)  # k3 of the tracking differentiator
-NonNegGain = bounded(ge=0, le=MAX_GAIN)
-EsoExponent = bounded(gt=0.5, lt=1)  # a of the ESO (2a - 1 > 0)
-FractionalExponent = bounded(gt=0, lt=1)
-SuperExponent = bounded(gt=1, le=MAX_EXPONENT)
-ForceLimit = bounded(gt=0, le=MAX_FORCE_N)
-Omega = bounded(ge=0, le=MAX_OMEGA_RAD_PER_S)
-StepS = bounded(ge=1e-4, le=0.1)  # the control step dt
-RateHz = bounded(gt=0, le=1000)
-DurationS = bounded(gt=0, le=MAX_DURATION_S)
+Real = Annotated[float, bounded(ge=-MAX_MAGNITUDE, le=MAX_MAGNITUDE)]
+PosReal = Annotated[float, bounded(gt=0, le=MAX_MAGNITUDE)]
+NonNegReal = Annotated[float, bounded(ge=0, le=MAX_MAGNITUDE)]
+Coord = Annotated[float, bounded(ge=-MAX_COORD_M, le=MAX_COORD_M)]
+Angle = Annotated[float, bounded(ge=-MAX_ANGLE_RAD, le=MAX_ANGLE_RAD)]
+Gain = Annotated[float, bounded(gt=0, le=MAX_GAIN)]
+Speed = Annotated[float, bounded(gt=0, le=MAX_SPEED_M_PER_S)]
+NonNegSpeed = Annotated[float, bounded(ge=0, le=MAX_SPEED_M_PER_S)]
+TimeConstant = Annotated[float, bounded(gt=0, le=MAX_TIME_CONSTANT_S)]
+Energy = Annotated[float, bounded(gt=0, le=MAX_ENERGY_MV)]
+NonNegEnergy = Annotated[float, bounded(ge=0, le=MAX_ENERGY_MV)]
+Distance = Annotated[float, bounded(gt=0, le=MAX_COORD_M)]
+Mass = Annotated[float, bounded(gt=0, le=1e7)]  # kg, or kg m^2 for the yaw inertia
+Damping = Annotated[float, bounded(ge=0, le=1e7)]  # hydrodynamic coefficients
+Force = Annotated[float, bounded(ge=-MAX_FORCE_N, le=MAX_FORCE_N)]
+DensityValue = Annotated[float, bounded(gt=0, le=1e6)]  # density units
+RadiusM = Annotated[float, bounded(gt=0, le=1e4)]  # radii and tolerances, m
+ChargeRate = Annotated[float, bounded(gt=0, le=1e4)]  # mV/s
+PerSecond = Annotated[float, bounded(gt=0, le=1e3)]  # rates and class-K gains, 1/s or mV/s
+AngularGain = Annotated[float, bounded(gt=0, le=100)]  # yaw guidance gains, rad or rad/s
+TdExponent = Annotated[float, bounded(gt=2, le=MAX_EXPONENT)]  # k3 of the tracking differentiator
+NonNegGain = Annotated[float, bounded(ge=0, le=MAX_GAIN)]
+EsoExponent = Annotated[float, bounded(gt=0.5, lt=1)]  # a of the ESO (2a - 1 > 0)
+FractionalExponent = Annotated[float, bounded(gt=0, lt=1)]
+SuperExponent = Annotated[float, bounded(gt=1, le=MAX_EXPONENT)]
+ForceLimit = Annotated[float, bounded(gt=0, le=MAX_FORCE_N)]
+Omega = Annotated[float, bounded(ge=0, le=MAX_OMEGA_RAD_PER_S)]
+StepS = Annotated[float, bounded(ge=1e-4, le=0.1)]  # the control step dt
+RateHz = Annotated[float, bounded(gt=0, le=1000)]
+DurationS = Annotated[float, bounded(gt=0, le=MAX_DURATION_S)]
 Point2 = tuple[Coord, Coord]
 Ident = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_.-]{1,32}$")]
 

@@ -12,10 +12,8 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 __all__ = ["LOG_MB_PER_VEHICLE_MINUTE", "Settings", "default_static_dir"]
 
 # Log size of a run, MB per simulated minute per vehicle (the one place to change when the recorder changes).
-# Measured with rsv_engine.log.recorder.McapRecorder after the columnar /fleet of issue #11, 15 Dec 2026, 60 s runs,
-# file size / vehicles / simulated minutes: paper (6 boats) 0.117, archipelago (12 boats, islands, paths) 0.117,
-# harbour 0.107; the rate a longer run adds is lower (paper 0.085, 200 boats 0.092; benchmarks/recorder_bench.py).
-# 0.13 keeps a margin. (Before: 0.171-0.176 with per-vehicle records, 0.39-0.41 with full doubles.)
+# It is an upper bound of what benchmarks/recorder_bench.py measures for the presets (docs/PERFORMANCE.md), with
+# a margin: a run's log is refused up front rather than cut at the cap.
 # The estimate adds LOG_MB_BASE for the static scene and the summary.
 LOG_MB_PER_VEHICLE_MINUTE = 0.13
 LOG_MB_BASE = 0.05

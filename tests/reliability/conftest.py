@@ -2,17 +2,12 @@
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # rsv_fault_testing, whatever the import mode
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # rsv_testing
-
-from rsv_testing import ServerProcess  # noqa: E402
+from rsv_testing import ServerProcess
 
 
 @pytest.fixture

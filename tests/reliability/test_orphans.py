@@ -12,7 +12,7 @@ from rsv_testing import wait_for
 
 from rsv_engine.log.logfile import load_log
 
-EXIT_WITHIN_S = 5.0  # issue #9 item 6
+EXIT_WITHIN_S = 5.0  # every descendant gone within this after the kill
 SEED = 6  # the kill comes at a seeded random moment of the long run
 
 

@@ -1,5 +1,5 @@
 """A corrupt, empty, truncated or unreadable registry: one line and exit 2; --rebuild-registry from the logs;
-one bad row is skipped from the list (issue #9 item 7)."""
+one bad row is skipped from the list."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """SIGKILL at 20 seeded random moments of live and batch runs: after the restart, every run is `interrupted`
 with a finished, readable log that reaches to within the flush interval (1 s of wall time) of the kill, the
 registry agrees with the logs (also for kills during the start-up), and nothing of the killed process is left
-running (issue #9 item 14).
+running.
 
 Data loss is measured, not assumed: the killed process reported, every 20 ms, the simulated time each run had
 reached; the loss is the wall time between the kill and the last report at which the run had not yet gone

@@ -2,20 +2,16 @@
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
+from rsv_server_testing import ServerProcess, make_settings
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # rsv_server_testing, whatever the import mode
-
-from rsv_server_testing import ServerProcess, make_settings  # noqa: E402
-
-from server.core.config import Settings  # noqa: E402
-from server.main import create_app  # noqa: E402
+from server.core.config import Settings
+from server.main import create_app
 
 
 @pytest.fixture

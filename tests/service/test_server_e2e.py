@@ -92,6 +92,7 @@ def _stuck_client(url_host: str, port: int, path: str) -> socket.socket:
     return sock
 
 
+@pytest.mark.timing  # frame rate and real-time factor over 2 s of wall time
 def test_stuck_clients_do_not_slow_the_run_or_others(live_server: ServerProcess) -> None:
     with live_server.client() as c:
         rid = start_run(c, speed=1.0, duration_s=600.0)["id"]

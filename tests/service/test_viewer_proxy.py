@@ -1,4 +1,4 @@
-"""The 3D view behind the API's door (issue #9 item 2): /viser/ proxies viser's page and websocket with the
+"""The 3D view behind the API's door: /viser/ proxies viser's page and websocket with the
 stream's key and Origin checks; viser itself listens on loopback and refuses anything not from the proxy.
 
 The websocket tests speak viser's own protocol (msgpack + zstd, as its browser client does) through a real

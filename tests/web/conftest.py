@@ -9,15 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # rsv_web_testing, whatever the import mode
-# The repo root too (as `python -m pytest` has it): with only tests/ on sys.path (`.venv/bin/pytest`, prepend mode),
-# the test folder tests/rsv_engine would make `rsv_engine` a namespace package, and importlib.resources (the
-# recorder's schemas, used by in-process live runs) fails on it. A regular package anywhere on the path wins.
-if str(Path(__file__).resolve().parents[2]) not in sys.path:
-    sys.path.append(str(Path(__file__).resolve().parents[2]))
-
-from rsv_web_testing import CHROMIUM_ARGS, OUTPUT, Server, manager_settings, start_manager  # noqa: E402
+from rsv_web_testing import CHROMIUM_ARGS, OUTPUT, Server, manager_settings, start_manager
 
 
 @pytest.fixture(scope="session")

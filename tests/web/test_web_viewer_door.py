@@ -1,5 +1,5 @@
 """The dashboard's 3D view goes through the API's door: with a key, the iframe loads /viser/ on the page's own
-origin and viser's client connects through the proxy; the key is needed for both (issue #9 item 2)."""
+origin and viser's client connects through the proxy; the key is needed for both."""
 
 from __future__ import annotations
 

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pytest
 from rsv_web_testing import free_port, wait_for
 
 from rsv_engine.mission.presets import random_fleet
@@ -16,6 +17,7 @@ FRAME_BUDGET_MS = 50.0  # 20 Hz
 N = 200  # the service's default RSV_MAX_VEHICLES
 
 
+@pytest.mark.timing  # a CPU-time budget per tick: meaningful on a quiet machine only
 def test_200_vehicles_update_within_the_20hz_budget(
     browser: Any, output_dir: Path, make_manager: Callable[..., Any]
 ) -> None:

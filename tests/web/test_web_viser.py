@@ -168,3 +168,8 @@ def test_the_dashboard_embeds_the_view_of_the_selected_run(
     page.wait_for_function("window.rsvDashboard.hist && window.rsvDashboard.hist.t.length > 30", timeout=20_000)
     page.wait_for_timeout(1500)  # trails and charts fill in
     page.screenshot(path=str(output_dir / "dashboard.png"), full_page=True)
+    box = page.locator("#viser").bounding_box()
+    assert box is not None and box["width"] > 300 and box["height"] > 200, box  # the view is shown, not collapsed
+    assert page.locator(".vehicle").count() == 6
+    png = (output_dir / "dashboard.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000  # a picture with content, not a blank page
