@@ -69,6 +69,15 @@ class LimitsPublic(BaseModel):
     max_speed: float
 
 
+class DisplayPublic(BaseModel):
+    """How every view shows the modes and the energy margin (one definition: rsv_engine.control.modes)."""
+
+    modes: list[str] = Field(description="mode names in code order (a log's mode codes index this list)")
+    mode_colors: dict[str, str] = Field(description="#rrggbb per mode")
+    margin_warn_mv: float = Field(description="a battery whose margin h_en is below this is a warning (amber), mV")
+    margin_danger_mv: float = Field(description="below this the boat is using its reserve (red), mV")
+
+
 class ConfigPublic(BaseModel):
     """What the dashboard needs to know to talk to this server."""
 
@@ -79,6 +88,7 @@ class ConfigPublic(BaseModel):
     auth_required: bool = Field(description="True when X-API-Key (or ?api_key= on WebSockets) is needed")
     limits: LimitsPublic
     frame_rate_hz: float
+    display: DisplayPublic
 
 
 class PresetInfo(BaseModel):

@@ -23,6 +23,7 @@ import viser
 from shapely import contains_xy
 from shapely.geometry import Point, Polygon
 
+from rsv_engine.control.modes import MARGIN_DANGER_MV, MARGIN_WARN_MV
 from rsv_engine.mission.edits import EditError, GainsPatch, ParamEdit, StationEdit
 from rsv_engine.mission.scenario import DensitySpec, GaussianSpec
 
@@ -55,8 +56,8 @@ LABELS_DEFAULT_MAX_N = 40  # labels start hidden for larger fleets
 
 # Energy margin h_en thresholds for the battery bar colour (mV): red at or below the return trigger region,
 # amber while the margin is thin.
-H_EN_AMBER_MV = 60.0
-H_EN_RED_MV = 10.0
+H_EN_AMBER_MV = MARGIN_WARN_MV
+H_EN_RED_MV = MARGIN_DANGER_MV
 GREEN = (46, 204, 113)
 AMBER = (255, 179, 0)
 RED = (231, 76, 60)

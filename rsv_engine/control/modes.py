@@ -7,7 +7,7 @@ from enum import IntEnum
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Mode", "next_modes"]
+__all__ = ["MARGIN_DANGER_MV", "MARGIN_WARN_MV", "MODE_COLORS", "MODE_NAMES", "Mode", "mode_hex", "next_modes"]
 
 IntArray = npt.NDArray[np.int8]
 FloatArray = npt.NDArray[np.float64]
@@ -19,6 +19,26 @@ class Mode(IntEnum):
     RETURN = 1
     CHARGE = 2
     LEAVE = 3
+
+
+# The one definition of the modes as every reader shows them: their names in code order, their colours (RGB in
+# 0..1: the log's scene, the 3D view and the page, which reads them from GET /api/config) and the thresholds of
+# the energy margin h_en that colour a battery: amber below MARGIN_WARN_MV (the margin is thin), red below
+# MARGIN_DANGER_MV (the boat is using its reserve).
+MODE_NAMES: tuple[str, ...] = tuple(m.name for m in Mode)
+MODE_COLORS: dict[str, tuple[float, float, float]] = {
+    "COVER": (0.20, 0.55, 0.95),
+    "RETURN": (1.00, 0.55, 0.10),
+    "CHARGE": (0.95, 0.85, 0.15),
+    "LEAVE": (0.30, 0.85, 0.85),
+}
+MARGIN_WARN_MV = 60.0
+MARGIN_DANGER_MV = 0.0
+
+
+def mode_hex(name: str) -> str:
+    """A mode's colour as #rrggbb."""
+    return "#" + "".join(f"{round(255 * c):02x}" for c in MODE_COLORS[name])
 
 
 def next_modes(

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rsv_engine.control.modes import Mode
+from rsv_engine.control.modes import MARGIN_WARN_MV, MODE_COLORS, Mode
 from rsv_engine.coverage.cvt import flat_rings
 
 if TYPE_CHECKING:
@@ -43,14 +43,9 @@ LINE_LOOP = 1
 LINE_LIST = 2
 
 # Battery bars are green above this margin h_en, amber down to the return trigger h_trig, red below it.
-AMBER_MARGIN_MV = 100.0
+AMBER_MARGIN_MV = MARGIN_WARN_MV
 
-_MODE_COLORS: dict[str, tuple[float, float, float]] = {
-    "COVER": (0.20, 0.55, 0.95),
-    "RETURN": (1.00, 0.55, 0.10),
-    "CHARGE": (0.95, 0.85, 0.15),
-    "LEAVE": (0.30, 0.85, 0.85),
-}
+_MODE_COLORS = MODE_COLORS
 _GREEN = {"r": 0.15, "g": 0.80, "b": 0.25, "a": 0.95}
 _AMBER = {"r": 1.00, "g": 0.70, "b": 0.00, "a": 0.95}
 _RED = {"r": 0.90, "g": 0.10, "b": 0.10, "a": 0.95}

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import numpy.typing as npt  # noqa: E402
 
+from rsv_engine.control.modes import MODE_NAMES  # noqa: E402
 from rsv_engine.sim.simulation import SimObserverBase, Simulation  # noqa: E402
 
 __all__ = ["History", "figure_coverage", "figure_energy", "timeline_table"]
@@ -93,7 +94,7 @@ def figure_energy(sim: Simulation, history: History, path: Path) -> None:
     t, _, e, modes = history.arrays()
     b = sim.scenario.battery
     fig, ax = plt.subplots(figsize=(9, 4.8), dpi=130)
-    names = ["COVER", "RETURN", "CHARGE", "LEAVE"]
+    names = list(MODE_NAMES)
     shaded: set[str] = set()
     for i, vid in enumerate(sim.ids):
         col = vehicle_colour(i)

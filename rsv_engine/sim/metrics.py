@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rsv_engine.control.modes import MODE_NAMES
+
 if TYPE_CHECKING:
     from rsv_engine.sim.simulation import Simulation
 
@@ -142,7 +144,7 @@ class PersistenceMetrics:
             "h0": _r(self.h0),
             "availability": _r(sum(time_in.get(m, 0.0) for m in COVERING_MODES) / boat_time) if boat_time else None,
             "mode_fractions": {m: _r(time_in.get(m, 0.0) / boat_time) if boat_time else None
-                               for m in ("COVER", "RETURN", "CHARGE", "LEAVE")},
+                               for m in MODE_NAMES},
             "charge_cycles": dict(zip(sim.ids, cycles, strict=True)),
             "charge_cycles_per_boat": _r(sum(cycles) / n) if n else None,
             "min_energy_mv": _r(min_energy),

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rsv_engine.control.modes import MODE_NAMES
 from rsv_engine.sim.simulation import SimObserverBase
 
 if TYPE_CHECKING:
@@ -110,7 +111,7 @@ def frame_metrics(frame: dict[str, Any]) -> dict[str, float | int | None]:
         "min_separation_m": (frame.get("invariants") or {}).get("min_separation_m"),
         "max_outside_m": (frame.get("invariants") or {}).get("max_outside_m"),
     }
-    for mode in ("COVER", "RETURN", "CHARGE", "LEAVE"):
+    for mode in MODE_NAMES:
         metrics[f"n_{mode.lower()}"] = sum(1 for v in vehicles if v["mode"] == mode)
     return metrics
 

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, get_args
 
+from rsv_engine.control.modes import MODE_NAMES
 from rsv_engine.mission.edits import EditError, ParamEdit
 from rsv_engine.mission.scenario import Scenario
 from server.core.config import Settings
@@ -98,7 +99,7 @@ def _metrics_from_summary(summary: dict[str, Any] | None, h: float | None = None
         "n_vehicles": summary.get("n_vehicles", len(energies)),
         "real_time_factor": summary.get("real_time_factor"),
     }
-    for mode in ("COVER", "RETURN", "CHARGE", "LEAVE"):
+    for mode in MODE_NAMES:
         metrics[f"n_{mode.lower()}"] = sum(1 for m in modes if m == mode)
     return {k: v for k, v in metrics.items() if v is None or isinstance(v, int | float)}
 

@@ -20,6 +20,8 @@ import numpy as np
 import numpy.typing as npt
 from mcap.reader import make_reader
 
+from rsv_engine.control.modes import MODE_NAMES
+
 __all__ = [
     "MAX_INDEX_SAMPLES",
     "MODES",
@@ -32,7 +34,7 @@ __all__ = [
 ]
 
 MAX_INDEX_SAMPLES = 6000  # samples kept per vehicle in the index (1 h -> one every 0.6 s)
-MODES = ("COVER", "RETURN", "CHARGE", "LEAVE")
+MODES = MODE_NAMES
 INDEX_VERSION = 2
 COVERAGE_LOOKBACK_S = 5.0  # a frame's cells: the latest /coverage at most this long before t (CVT rate >= 0.2 Hz)
 _H_RE = re.compile(rb'"H":\s*(-?[0-9][0-9.eE+-]*|null)')

@@ -19,6 +19,7 @@ from jsonschema.validators import validator_for
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.stream_reader import StreamReader
 
+from rsv_engine.control.modes import MARGIN_WARN_MV
 from rsv_engine.log.recorder import FLEET_SCALARS, TOPICS, McapRecorder, t_ns
 from rsv_engine.mission.presets import get_preset
 from rsv_engine.sim.simulation import Simulation
@@ -251,7 +252,8 @@ def test_scene_update_draws_boats_cells_stations_and_battery_bars(paper_run):
             (bar,) = ent["cubes"]
             frac = (v["E"] - 3000.0) / 1200.0
             assert bar["size"]["z"] == pytest.approx(max(frac, 0.01) * 2 * 2.5, abs=1e-3)
-            expected = (0.15, 0.80, 0.25) if v["h_en"] > 100 else (1.0, 0.7, 0.0) if v["h_en"] > 1 else (0.9, 0.1, 0.1)
+            green, amber, red = (0.15, 0.80, 0.25), (1.0, 0.7, 0.0), (0.9, 0.1, 0.1)
+            expected = green if v["h_en"] > MARGIN_WARN_MV else amber if v["h_en"] > 1 else red
             assert (bar["color"]["r"], bar["color"]["g"], bar["color"]["b"]) == expected
             (label,) = ent["texts"]
             assert label["text"].startswith(f"{vid} {v['mode']}")

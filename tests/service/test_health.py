@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from fastapi.testclient import TestClient
 
+from rsv_engine.control.modes import MARGIN_DANGER_MV, MARGIN_WARN_MV, Mode, mode_hex
 from rsv_engine.mission.presets import preset_names
 
 
@@ -17,6 +18,15 @@ def test_config_names_limits_and_ports(client: TestClient) -> None:
     assert {"viser_port", "auth_required", "limits", "version"} <= set(body)
     assert body["auth_required"] is False
     assert {"max_vehicles", "max_duration_s", "max_concurrent_runs", "max_ws_clients"} <= set(body["limits"])
+
+
+def test_config_serves_the_one_definition_of_modes_colours_and_thresholds(client: TestClient) -> None:
+    display = client.get("/api/config").json()["display"]
+    assert display["modes"] == [m.name for m in Mode]  # a log's mode code indexes this list
+    assert set(display["mode_colors"]) == set(display["modes"])
+    assert display["mode_colors"]["COVER"] == mode_hex("COVER") and mode_hex("COVER").startswith("#")
+    assert len({*display["mode_colors"].values()}) == len(Mode)  # each mode its own colour
+    assert display["margin_warn_mv"] == MARGIN_WARN_MV > display["margin_danger_mv"] == MARGIN_DANGER_MV
 
 
 def test_presets_list_and_read(client: TestClient) -> None:
