@@ -1,16 +1,15 @@
-"""Navigable water: the region shrunk by the clearance, its visibility graph, shortest paths, geodesic distance.
+"""Navigable water: the region shrunk by the clearance, shortest paths in it, geodesic distance.
 
-Library choice: the visibility graph is built over shapely geometry (vectorised `covers` tests of candidate
-segments against the shrunk water) and its all-pairs shortest paths come from `scipy.sparse.csgraph`
-(Dijkstra), both dependencies we already keep. The all-pairs matrix turns every query into one numpy
-min-plus product over the nodes visible from the boat and from its goal, which is what the 10 Hz guidance
-needs for a whole fleet at once. extremitypathfinder was the alternative: its per-query visibility
-computation runs in Python for one start/goal pair at a time, and it wants its own polygon conventions
-(no touching rings), while a shrunk harbour can split into several pieces or merge an island with the coast.
-networkx would add a dependency for what csgraph already does on the same graph.
+Paths come from rsv_engine.world.navigation: a constrained Delaunay triangulation of the shrunk water
+(shapely / GEOS) searched by Polyanya, an exact any-angle A* over the mesh, in numba for the whole fleet at
+once (that module's docstring weighs it against visibility graphs and triangle-channel funnels). Set-up is
+the triangulation only, so a charted coast of thousands of vertices and hundreds of islands is ready in well
+under a second; the pairwise visibility graph it replaces grew as O(n^3).
 
-The graph's nodes are the reflex vertices of the shrunk water (the only places a shortest path bends); it
-is built once per geometry (construction or an edit of the region/clearance), never per step.
+A route's bends sit at reflex vertices of the shrunk water, pushed PATH_MARGIN_M further from land along the
+corner's bisector. Routes are cached per (start triangle, goal): the guidance re-plans every boat at 10 Hz
+while boats move a few cm between plans, so a cached route is re-checked (its first leg must still be free
+and the chain of corners still bend the same way) and kept, instead of searched anew.
 """
 
 from __future__ import annotations
@@ -20,10 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 import shapely
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import shortest_path
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.polygon import orient
+
+from rsv_engine.world.navigation import NavMesh
 
 __all__ = ["Route", "Water"]
 
@@ -31,12 +30,14 @@ FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 BoolArray = npt.NDArray[np.bool_]
 
+FIELD_AFTER = 2  # a goal asked for this many times (a dock, a holding point) gets its distance field
+CACHE_GOALS = 64  # distance fields kept (least recently used dropped)
 ARC_SEGMENTS = 4  # segments per quarter circle of the shrunk water's rounded corners (sagitta 2% of clearance)
 VISIBILITY_TOL_M = 1e-6  # a segment along the shrunk water's edge counts as inside
 CONVEX_TOL = 1e-9  # relative area difference to the convex hull under which the water counts as convex
-# The graph's nodes and edges lie this much further from land than the clearance: a boat following a path
-# then stays clear of its keep-in constraint (the arcs' chords cut 2 % of the radius), so it neither grinds
-# along the barrier nor meets an energy-vs-land conflict at a corner.
+# A path's bends lie this much further from land than the clearance (pushed along the corner's bisector):
+# a boat following a path then stays clear of its keep-in constraint (the arcs' chords cut 2 % of the
+# radius), so it neither grinds along the barrier nor meets an energy-vs-land conflict at a corner.
 PATH_MARGIN_M = 0.3
 LOOKAHEAD_M = 1.5  # a boat this close to its next vertex steers for the one after (no slowing at vertices)
 
@@ -48,7 +49,9 @@ class Route:
     `next_xy` (N, 2) the point to steer for now (the goal itself when the straight segment stays in the
     shrunk water); `anchor` (N, 2) and `offset_m` (N,) give the geodesic length as
     |p - anchor| + offset_m (anchor = first vertex of the path, offset = the rest of it); `length_m` (N,);
-    `direct` (N,) whether the straight segment is free; `paths` the vertex lists (start .. goal) per boat.
+    `direct` (N,) whether the straight segment is free; `paths` the vertex lists (start .. goal) per boat;
+    `reachable` (N,) False where the goal lies in another piece of the shrunk water (the route is then the
+    straight line and `direct` True: the keep-in barrier keeps the boat off the land).
     """
 
     next_xy: FloatArray
@@ -57,6 +60,7 @@ class Route:
     length_m: FloatArray
     direct: BoolArray
     paths: tuple[FloatArray, ...]
+    reachable: BoolArray | None = None
 
 
 class Water:
@@ -75,45 +79,36 @@ class Water:
         self.nav = nav  # the shrunk water (Polygon or MultiPolygon; may be empty for a tiny area)
         self._nav_test = nav.buffer(VISIBILITY_TOL_M, quad_segs=1) if not nav.is_empty else nav
         shapely.prepare(self._nav_test)
-        margin = PATH_MARGIN_M if self.clearance_m > 0 else 0.0
-        self._graph_water = self.region.buffer(-(self.clearance_m + margin), quad_segs=ARC_SEGMENTS) \
-            if margin > 0 else nav
-        if self._graph_water.is_empty:
-            self._graph_water = nav
         shapely.prepare(self.region)
-        self.nodes: FloatArray = np.zeros((0, 2))
-        self.dist: FloatArray = np.zeros((0, 0))  # (M, M) geodesic distance between nodes
-        self._pred: IntArray = np.zeros((0, 0), dtype=np.intp)
+        self.nodes: FloatArray = np.zeros((0, 2))  # the bends of every possible path (pushed reflex vertices)
+        self.mesh: NavMesh | None = None
+        self._bend = np.zeros((0, 2))
         if not self.convex and not nav.is_empty:
-            self._build_graph()
-        self._goal_cache: dict[tuple[float, float], tuple[FloatArray, IntArray]] = {}
+            self.mesh = NavMesh(nav)
+            self._bend = self._pushed_corners(PATH_MARGIN_M if self.clearance_m > 0 else 0.0)
+            self.nodes = self._bend[self.mesh.reflex]
+        self._fields: dict[tuple[float, float], tuple[FloatArray, npt.NDArray[np.int64]]] = {}
+        self._asked: dict[tuple[float, float], int] = {}
 
-    # ------------------------------------------------------------------------------------- the graph
+    def _pushed_corners(self, margin: float) -> FloatArray:
+        """(nv, 2) the mesh vertices, the reflex ones moved `margin` away from land along their bisector (less
+        where the water is too narrow for the full margin)."""
+        mesh = self.mesh
+        assert mesh is not None
+        out = mesh.V.copy()
+        idx = np.flatnonzero(mesh.reflex)
+        if margin <= 0 or not len(idx):
+            return out
+        for frac in (1.0, 0.5, 0.25):
+            q = mesh.V[idx] + frac * margin * mesh.bisector[idx]
+            ok = self.in_nav(q)  # in the shrunk water: at least the clearance from land
+            out[idx[ok]] = q[ok]
+            idx = idx[~ok]
+            if not len(idx):
+                break
+        return out
 
-    def _build_graph(self) -> None:
-        gw = self._graph_water
-        polys = list(gw.geoms) if isinstance(gw, MultiPolygon) else [gw]
-        nodes = []
-        for poly in polys:
-            poly = orient(poly, sign=1.0)  # water on the left of every ring
-            for ring in (poly.exterior, *poly.interiors):
-                c = np.asarray(ring.coords)[:-1, :2]
-                if len(c) < 3:
-                    continue
-                a, b = c - np.roll(c, 1, axis=0), np.roll(c, -1, axis=0) - c
-                cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-                nodes.append(c[cross < -1e-12])  # a right turn with water on the left: a reflex vertex
-        v = np.concatenate(nodes) if nodes else np.zeros((0, 2))
-        self.nodes = v
-        m = len(v)
-        if m == 0:
-            return
-        i, j = np.triu_indices(m, k=1)
-        free = self._visible(v[i], v[j])
-        w = np.hypot(*(v[i[free]] - v[j[free]]).T)
-        g = csr_matrix((np.concatenate([w, w]), (np.concatenate([i[free], j[free]]),
-                                                np.concatenate([j[free], i[free]]))), shape=(m, m))
-        self.dist, self._pred = shortest_path(g, method="D", directed=False, return_predecessors=True)
+    # ------------------------------------------------------------------------------------- the mesh
 
     def _visible(self, a: FloatArray, b: FloatArray) -> BoolArray:
         """(K,) whether each segment a[k] -> b[k] (K, 2) lies in the shrunk water."""
@@ -135,22 +130,25 @@ class Water:
             out[bad] = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 1]
         return out
 
-    def _to_goal(self, goal: FloatArray) -> tuple[FloatArray, IntArray]:
-        """For one goal (2,) in the shrunk water: (M,) geodesic node -> goal distance and the last node."""
-        key = (float(goal[0]), float(goal[1]))
-        hit = self._goal_cache.get(key)
+    def _field(self, tg: int, g: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int64]] | None:
+        """The distance field of goal g (located, nudged), once it has been asked for FIELD_AFTER times."""
+        key = (float(g[0]), float(g[1]))
+        hit = self._fields.get(key)
         if hit is not None:
+            self._fields[key] = self._fields.pop(key)  # most recently used last
             return hit
-        m = len(self.nodes)
-        vis = self._visible(self.nodes, np.broadcast_to(goal, (m, 2)))
-        leg = np.where(vis, np.hypot(*(self.nodes - goal).T), np.inf)  # (M,) node -> goal straight
-        tot = self.dist + leg[None, :]  # (M, M): via last node v
-        last = np.argmin(tot, axis=1)
-        out = (tot[np.arange(m), last], last)
-        if len(self._goal_cache) > 256:
-            self._goal_cache.clear()
-        self._goal_cache[key] = out
-        return out
+        n = self._asked.get(key, 0) + 1
+        if len(self._asked) > 4 * CACHE_GOALS:
+            self._asked.clear()
+        self._asked[key] = n
+        if n < FIELD_AFTER:
+            return None
+        assert self.mesh is not None
+        f = self.mesh.field(tg, g)
+        if len(self._fields) >= CACHE_GOALS:
+            self._fields.pop(next(iter(self._fields)))
+        self._fields[key] = f
+        return f
 
     # ------------------------------------------------------------------------------------- queries
 
@@ -159,7 +157,7 @@ class Water:
 
         A start outside the shrunk water (a boat in the clearance band, e.g. berthed) routes from its
         nearest point there; a goal outside it likewise. Unreachable goals (another piece of water) get the
-        straight line: the keep-in barrier still keeps the boat off the land.
+        straight line (`reachable` False): the keep-in barrier still keeps the boat off the land.
         """
         p = np.asarray(p, dtype=float)
         goal = np.asarray(goal, dtype=float)
@@ -168,41 +166,43 @@ class Water:
         anchor = goal.copy()
         offset = np.zeros(n)
         direct = np.ones(n, dtype=bool)
-        if not self.convex and len(self.nodes) and n:
+        reachable = np.ones(n, dtype=bool)
+        bends: list[FloatArray | None] = [None] * n
+        mesh = self.mesh
+        if mesh is not None and n:
             ps, gs = self._into_nav(p), self._into_nav(goal)
-            direct = self._visible(ps, gs)
-            for i in np.flatnonzero(~direct):
-                to_goal, _ = self._to_goal(gs[i])
-                m = len(self.nodes)
-                vis = self._visible(np.broadcast_to(ps[i], (m, 2)), self.nodes)
-                cost = np.where(vis, np.hypot(*(self.nodes - ps[i]).T), np.inf) + to_goal
-                u = int(np.argmin(cost))
-                if not np.isfinite(cost[u]):
-                    direct[i] = True  # unreachable in the shrunk water: straight line, the barrier guards
-                    continue
-                next_xy[i] = self.nodes[u]
-                anchor[i] = self.nodes[u]
-                offset[i] = to_goal[u] + np.hypot(*(gs[i] - goal[i]))
-                if np.hypot(*(ps[i] - self.nodes[u])) < LOOKAHEAD_M:
-                    path = self._path(ps[i], goal[i], False, self.nodes[u])
-                    next_xy[i] = path[2]  # the vertex after the nearby one (or the goal)
+            tp, pn = mesh.locate(ps)
+            tg, gn = mesh.locate(gs)
+            direct = mesh.segments_free(tp, pn, tg, gn)
+            lost = ~direct & ((tp < 0) | (tg < 0))  # not on the mesh (numerically at its edge): shapely decides
+            if lost.any():
+                direct[lost] = self._visible(ps[lost], gs[lost])
+            todo = np.flatnonzero(~direct & (tp >= 0) & (tg >= 0))
+            groups: dict[tuple[float, float], list[int]] = {}
+            for i in todo:
+                groups.setdefault((float(gn[i, 0]), float(gn[i, 1])), []).append(int(i))
+            for rows in groups.values():
+                ix = np.array(rows)
+                field = self._field(int(tg[ix[0]]), gn[ix[0]])
+                length, chains = mesh.shortest(tp[ix], pn[ix], tg[ix], gn[ix], field)
+                for j, i in enumerate(ix):
+                    if not np.isfinite(length[j]) or not len(chains[j]):
+                        direct[i] = True
+                        reachable[i] = np.isfinite(length[j])
+                        continue
+                    w = self._bend[chains[j]]
+                    bends[i] = w
+                    legs = np.hypot(*np.diff(np.vstack([w, gs[i]]), axis=0).T).sum()
+                    next_xy[i] = anchor[i] = w[0]
+                    offset[i] = legs + np.hypot(*(gs[i] - goal[i]))
+                    if np.hypot(*(ps[i] - w[0])) < LOOKAHEAD_M:
+                        next_xy[i] = w[1] if len(w) > 1 else goal[i]  # the vertex after the nearby one
         length = np.hypot(*(p - anchor).T) + offset
         paths: tuple[FloatArray, ...] = ()
         if with_paths:
-            paths = tuple(self._path(p[i], goal[i], direct[i], anchor[i]) for i in range(n))
-        return Route(next_xy, anchor, offset, length, direct, paths)
-
-    def _path(self, p: FloatArray, goal: FloatArray, direct: bool, first: FloatArray) -> FloatArray:
-        """(K, 2) vertices p, nodes..., goal of one route."""
-        if direct:
-            return np.stack([p, goal])
-        u = int(np.flatnonzero((self.nodes == first).all(axis=1))[0])
-        _, last = self._to_goal(self._into_nav(goal[None, :])[0])
-        v = int(last[u])
-        chain = [v]
-        while chain[-1] != u and len(chain) <= len(self.nodes):
-            chain.append(int(self._pred[u, chain[-1]]))
-        return np.vstack([p, self.nodes[chain[::-1]], goal])
+            paths = tuple(np.stack([p[i], goal[i]]) if bends[i] is None else np.vstack([p[i], bends[i], goal[i]])
+                          for i in range(n))
+        return Route(next_xy, anchor, offset, length, direct, paths, reachable)
 
     def geodesic_distance(self, p: FloatArray, goal: FloatArray) -> FloatArray:
         """(N,) length of the shortest route from p (N, 2) to goal (N, 2) in the shrunk water."""

@@ -1,0 +1,688 @@
+"""Shortest paths in the shrunk water at chart scale: a constrained Delaunay triangulation searched any-angle.
+
+Method. The shrunk water (a polygon with holes, or several) is triangulated once with shapely's constrained
+Delaunay triangulation (GEOS; no Steiner points, so every mesh vertex is a vertex of the water). A route is
+found on that mesh by Polyanya (Cui, Harabor & Grastien, IJCAI 2017): an A* over search nodes (root point,
+interval of a mesh edge, triangle behind it) whose successors are the parts of the next triangle's edges seen
+from the root (the root is kept) and the parts hidden behind a reflex corner at the interval's end (the root
+moves to that corner). Its heuristic (root -> interval -> target, the target reflected when on the root's side)
+never overestimates, so the first target popped is the exact Euclidean shortest path in the triangulated
+water: no visibility graph is built, and set-up is the triangulation, its adjacency and a point-location grid.
+
+Why this and not the others (measured on a 5 000-vertex, 200-island coast, benchmarks/water_bench.py):
+- the pairwise visibility graph (`covers` of every node pair) is O(n^3): 499 vertices took ~500 s / 1.7 GB;
+- a sweep-built (reduced) visibility graph is O(n^2 log n) to build and O(n^2) edges to hold in the worst
+  case, and still needs a per-query visibility computation from the boat and the goal;
+- a triangulation with A* over triangles and a funnel pass is fast but not exact: the channel the triangle
+  search picks can go round the wrong side of an island (errors of several % on archipelagos); Polyanya on
+  the same mesh is exact and costs about the same per query;
+- the `triangle` package (Shewchuk's Triangle) triangulates ~5x faster, but its licence forbids commercial
+  use without a separate licence, and shapely >= 2.1 (kept already) does the same constrained triangulation.
+The search kernels are numba (cache=True), one call per fleet: point location on a uniform grid, the
+straight-segment test as a walk through the triangles, and the search itself.
+
+Exactness is in the triangulated water: the shrunk water with its arcs as chords (`Water.nav`). Path
+vertices are then pushed `margin` further from land along each corner's bisector (see Water).
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+import numpy.typing as npt
+import shapely
+from shapely.geometry import MultiPolygon, Polygon
+from shapely.geometry.polygon import orient
+
+__all__ = ["NavMesh"]
+
+FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
+
+NUDGE = 1e-7  # a located point is moved this fraction of the way to its triangle's centroid (no degenerate rays)
+EPS = 1e-9
+
+
+def _njit(fn):  # type: ignore[no-untyped-def]
+    return numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+
+
+# ----------------------------------------------------------------------------------------- geometry kernels
+
+
+@_njit
+def _cross(ax, ay, bx, by):  # type: ignore[no-untyped-def]
+    return ax * by - ay * bx
+
+
+@_njit
+def _ray_hit(rx, ry, dx, dy, x0, y0, x1, y1):  # type: ignore[no-untyped-def]
+    """u in [0, 1] where the line r + s d meets segment (x0, y0) -> (x1, y1)."""
+    den = dx * (y1 - y0) - dy * (x1 - x0)
+    if den == 0.0:
+        return 0.0
+    u = (dx * (ry - y0) - dy * (rx - x0)) / den
+    return min(max(u, 0.0), 1.0)
+
+
+@_njit
+def _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, px, py):  # type: ignore[no-untyped-def]
+    """Index of the triangle containing (px, py) (the best within a small tolerance), or -1."""
+    ix = int((px - gx0) / gcell)
+    iy = int((py - gy0) / gcell)
+    if ix < 0 or iy < 0 or ix >= gnx or iy >= gny:
+        return -1
+    c = iy * gnx + ix
+    best, best_t = -1e300, -1
+    for q in range(gstart[c], gstart[c + 1]):
+        t = gtri[q]
+        worst = 1e300
+        for k in range(3):
+            a = T[t, k]
+            b = T[t, (k + 1) % 3]
+            ex, ey = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1]
+            ln = np.sqrt(ex * ex + ey * ey)
+            s = _cross(ex, ey, px - V[a, 0], py - V[a, 1]) / max(ln, 1e-300)  # signed distance, + inside
+            worst = min(worst, s)
+        if worst > best:
+            best, best_t = worst, t
+    if best < -1e-6:
+        return -1
+    return best_t
+
+
+@_njit
+def _locate_many(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, P):  # type: ignore[no-untyped-def]
+    """(N,) triangle of each point and (N, 2) the points nudged into their triangle's interior."""
+    n = P.shape[0]
+    tri = np.empty(n, dtype=np.int64)
+    Q = P.copy()
+    for i in range(n):
+        t = _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, P[i, 0], P[i, 1])
+        tri[i] = t
+        if t >= 0:
+            cx = (V[T[t, 0], 0] + V[T[t, 1], 0] + V[T[t, 2], 0]) / 3.0
+            cy = (V[T[t, 0], 1] + V[T[t, 1], 1] + V[T[t, 2], 1]) / 3.0
+            Q[i, 0] += NUDGE * (cx - P[i, 0])
+            Q[i, 1] += NUDGE * (cy - P[i, 1])
+    return tri, Q
+
+
+@_njit
+def _segment_free(V, T, NB, tp, px, py, tg, gx, gy):  # type: ignore[no-untyped-def]
+    """Whether p -> g stays in the mesh: walk the triangles the segment crosses from p's to g's."""
+    if tp < 0 or tg < 0:
+        return False
+    dx, dy = gx - px, gy - py
+    t, came = tp, -1
+    for _ in range(T.shape[0] + 1):
+        if t == tg:
+            return True
+        nxt = -1
+        for k in range(3):
+            a = T[t, k]
+            b = T[t, (k + 1) % 3]
+            ca = _cross(dx, dy, V[a, 0] - px, V[a, 1] - py)
+            cb = _cross(dx, dy, V[b, 0] - px, V[b, 1] - py)
+            if ca <= 0.0 and cb > 0.0:  # the line leaves the CCW triangle through edge a -> b
+                n = NB[t, k]
+                if n != came or came < 0:
+                    nxt = n
+                    if n < 0:
+                        # g may lie before this edge only if it is in t: it is not (t != tg), so land
+                        return False
+                    break
+        if nxt < 0:
+            return False
+        came, t = t, nxt
+    return False
+
+
+@_njit
+def _segments_free(V, T, NB, tp, P, tg, G):  # type: ignore[no-untyped-def]
+    n = P.shape[0]
+    out = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        out[i] = _segment_free(V, T, NB, tp[i], P[i, 0], P[i, 1], tg[i], G[i, 0], G[i, 1])
+    return out
+
+
+# ----------------------------------------------------------------------------------------- Polyanya
+
+
+@_njit
+def _heap_push(hf, hi, size, f, i):  # type: ignore[no-untyped-def]
+    j = size
+    hf[j] = f
+    hi[j] = i
+    while j > 0:
+        p = (j - 1) >> 1
+        if hf[p] <= hf[j]:
+            break
+        hf[p], hf[j] = hf[j], hf[p]
+        hi[p], hi[j] = hi[j], hi[p]
+        j = p
+    return size + 1
+
+
+@_njit
+def _heap_pop(hf, hi, size):  # type: ignore[no-untyped-def]
+    f, i = hf[0], hi[0]
+    size -= 1
+    hf[0], hi[0] = hf[size], hi[size]
+    j = 0
+    while True:
+        left = 2 * j + 1
+        if left >= size:
+            break
+        c = left
+        if left + 1 < size and hf[left + 1] < hf[left]:
+            c = left + 1
+        if hf[j] <= hf[c]:
+            break
+        hf[c], hf[j] = hf[j], hf[c]
+        hi[c], hi[j] = hi[j], hi[c]
+        j = c
+    return f, i, size
+
+
+@_njit
+def _h(rx, ry, x1, y1, x2, y2, tx, ty, degenerate):  # type: ignore[no-untyped-def]
+    """Lower bound of root -> interval [x1, x2] -> target."""
+    if degenerate:
+        return np.hypot(tx - rx, ty - ry)
+    ex, ey = x2 - x1, y2 - y1
+    sr = _cross(ex, ey, rx - x1, ry - y1)
+    st = _cross(ex, ey, tx - x1, ty - y1)
+    if sr * st > 0.0:  # the target on the root's side: reflect it over the interval's line
+        ll = ex * ex + ey * ey
+        if ll > 0.0:
+            s = 2.0 * st / ll
+            tx, ty = tx + s * ey, ty - s * ex
+    ca = _cross(x1 - rx, y1 - ry, tx - rx, ty - ry)
+    cb = _cross(x2 - rx, y2 - ry, tx - rx, ty - ry)
+    if ca <= 0.0 and cb >= 0.0:
+        return np.hypot(tx - rx, ty - ry)
+    d1 = np.hypot(x1 - rx, y1 - ry) + np.hypot(tx - x1, ty - y1)
+    d2 = np.hypot(x2 - rx, y2 - ry) + np.hypot(tx - x2, ty - y2)
+    return min(d1, d2)
+
+
+@_njit
+def _search(V, T, NB, NBJ, corner, sx, sy, st, tx, ty, tt,  # type: ignore[no-untyped-def]
+            nf, ni, rf, ri, hf, hi, best_g, touched, gstar, pred):
+    """Polyanya from s (in triangle st) to t (in tt). Returns (length, last root index, roots used, status):
+    status 0 found, 1 unreachable, 2 out of node/root capacity. rf (R, 3) x, y, g; ri (R, 2) vertex, parent.
+
+    Two more modes share the code. tt < 0: the whole water from s (Dijkstra, no target; best_g is left
+    holding every corner's geodesic distance and pred its previous corner). gstar of length nv: the exact
+    corner -> target distances are known (a field from the target), so a root that reaches corner v ends the
+    search there with the final cost g + gstar[v]: only the start's own view is searched."""
+    field = tt < 0
+    known = gstar.shape[0] > 0
+    cap = nf.shape[0]
+    rcap = rf.shape[0]
+    n_nodes = 0
+    n_roots = 1
+    n_touched = 0
+    size = 0
+    rf[0, 0], rf[0, 1], rf[0, 2] = sx, sy, 0.0
+    ri[0, 0], ri[0, 1] = -1, -1
+    if st == tt:
+        return np.hypot(tx - sx, ty - sy), 0, 1, 0, 0
+    if field:
+        tx, ty = sx, sy  # h = |root - s| - ... is not used: h is 0 in a field
+    # the start: every edge of its triangle, root s
+    for e in range(3):
+        n = NB[st, e]
+        if n < 0:
+            continue
+        lv, rv = T[st, (e + 1) % 3], T[st, e]
+        x1, y1, x2, y2 = V[lv, 0], V[lv, 1], V[rv, 0], V[rv, 1]
+        nf[n_nodes, 0], nf[n_nodes, 1], nf[n_nodes, 2], nf[n_nodes, 3] = x1, y1, x2, y2
+        ni[n_nodes, 0], ni[n_nodes, 1], ni[n_nodes, 2], ni[n_nodes, 3], ni[n_nodes, 4] = 0, n, NBJ[st, e], lv, rv
+        size = _heap_push(hf, hi, size, 0.0 if field else _h(sx, sy, x1, y1, x2, y2, tx, ty, False), n_nodes)
+        n_nodes += 1
+    status = 1
+    found_len, found_root = np.inf, -1
+    s_root = np.empty(6, dtype=np.int64)
+    s_edge = np.empty(6, dtype=np.int64)
+    s_pt = np.empty((6, 4))
+    s_v = np.empty((6, 2), dtype=np.int64)
+    while size > 0:
+        f, nid, size = _heap_pop(hf, hi, size)
+        root = ni[nid, 0]
+        t = ni[nid, 1]
+        rx, ry, g = rf[root, 0], rf[root, 1], rf[root, 2]
+        rvx = ri[root, 0]
+        if rvx >= 0 and g > best_g[rvx] + EPS:
+            continue  # a shorter way to this corner was found after this node was pushed
+        if t < 0:  # a final node: the first popped is the shortest
+            found_len, found_root, status = f, root, 0
+            break
+        if n_nodes + 8 > cap or size + 8 > cap or n_roots + 2 > rcap:
+            status = 2
+            break
+        k = ni[nid, 2]
+        av, bv = ni[nid, 3], ni[nid, 4]
+        ax, ay, bx, by = nf[nid, 0], nf[nid, 1], nf[nid, 2], nf[nid, 3]
+        A = T[t, k]
+        B = T[t, (k + 1) % 3]
+        C = T[t, (k + 2) % 3]
+        Ax, Ay, Bx, By, Cx, Cy = V[A, 0], V[A, 1], V[B, 0], V[B, 1], V[C, 0], V[C, 1]
+        degenerate = rvx == A or rvx == B
+        # successors as (root, edge of t, left point, right point, left vertex, right vertex)
+        m = 0
+        if t == tt:  # the target's triangle: a final node if the target is seen from the root or a corner
+            fin_root, fin_cost = -1, np.inf
+            if degenerate:
+                fin_root, fin_cost = root, g + np.hypot(tx - rx, ty - ry)
+            else:
+                ca = _cross(ax - rx, ay - ry, tx - rx, ty - ry)
+                cb = _cross(bx - rx, by - ry, tx - rx, ty - ry)
+                if ca <= 0.0 and cb >= 0.0:
+                    fin_root, fin_cost = root, g + np.hypot(tx - rx, ty - ry)
+                elif ca > 0.0 and av == A and corner[A]:
+                    g2 = g + np.hypot(Ax - rx, Ay - ry)
+                    if g2 <= best_g[A] + EPS:
+                        if best_g[A] == np.inf:
+                            touched[n_touched] = A
+                            n_touched += 1
+                        best_g[A] = min(best_g[A], g2)
+                        rf[n_roots, 0], rf[n_roots, 1], rf[n_roots, 2] = Ax, Ay, g2
+                        ri[n_roots, 0], ri[n_roots, 1] = A, root
+                        fin_root, fin_cost = n_roots, g2 + np.hypot(tx - Ax, ty - Ay)
+                        n_roots += 1
+                elif cb < 0.0 and bv == B and corner[B]:
+                    g2 = g + np.hypot(Bx - rx, By - ry)
+                    if g2 <= best_g[B] + EPS:
+                        if best_g[B] == np.inf:
+                            touched[n_touched] = B
+                            n_touched += 1
+                        best_g[B] = min(best_g[B], g2)
+                        rf[n_roots, 0], rf[n_roots, 1], rf[n_roots, 2] = Bx, By, g2
+                        ri[n_roots, 0], ri[n_roots, 1] = B, root
+                        fin_root, fin_cost = n_roots, g2 + np.hypot(tx - Bx, ty - By)
+                        n_roots += 1
+            if fin_root >= 0:
+                ni[n_nodes, 0], ni[n_nodes, 1] = fin_root, -1
+                size = _heap_push(hf, hi, size, fin_cost, n_nodes)
+                n_nodes += 1
+        if degenerate:
+            # the root is a vertex of t: all of t is seen from it; go on through the edge(s) not at the root
+            e_far = (k + 1) % 3 if rvx == A else (k + 2) % 3
+            e_fan = (k + 2) % 3 if rvx == A else (k + 1) % 3
+            for e in (e_far, e_fan):
+                lv, rv = T[t, (e + 1) % 3], T[t, e]
+                s_root[m], s_edge[m] = root, e
+                s_pt[m, 0], s_pt[m, 1], s_pt[m, 2], s_pt[m, 3] = V[lv, 0], V[lv, 1], V[rv, 0], V[rv, 1]
+                s_v[m, 0], s_v[m, 1] = lv, rv
+                m += 1
+        else:
+            sa = _cross(ax - rx, ay - ry, Cx - rx, Cy - ry)
+            sb = _cross(bx - rx, by - ry, Cx - rx, Cy - ry)
+            # where the rays root -> a and root -> b meet the far edges (left edge A -> C, right edge C -> B)
+            a_left = sa < 0.0
+            if a_left:
+                u = _ray_hit(rx, ry, ax - rx, ay - ry, Ax, Ay, Cx, Cy)
+                apx, apy = Ax + u * (Cx - Ax), Ay + u * (Cy - Ay)
+                apv = A if u <= 1e-12 else (C if u >= 1.0 - 1e-12 else -1)
+            else:
+                u = _ray_hit(rx, ry, ax - rx, ay - ry, Cx, Cy, Bx, By)
+                apx, apy = Cx + u * (Bx - Cx), Cy + u * (By - Cy)
+                apv = C if u <= 1e-12 else (B if u >= 1.0 - 1e-12 else -1)
+            b_left = sb <= 0.0
+            if b_left:
+                u = _ray_hit(rx, ry, bx - rx, by - ry, Ax, Ay, Cx, Cy)
+                bpx, bpy = Ax + u * (Cx - Ax), Ay + u * (Cy - Ay)
+                bpv = A if u <= 1e-12 else (C if u >= 1.0 - 1e-12 else -1)
+            else:
+                u = _ray_hit(rx, ry, bx - rx, by - ry, Cx, Cy, Bx, By)
+                bpx, bpy = Cx + u * (Bx - Cx), Cy + u * (By - Cy)
+                bpv = C if u <= 1e-12 else (B if u >= 1.0 - 1e-12 else -1)
+            eL, eR = (k + 2) % 3, (k + 1) % 3
+            # observable: same root
+            if a_left and not b_left:
+                s_root[m], s_edge[m] = root, eL
+                s_pt[m, 0], s_pt[m, 1], s_pt[m, 2], s_pt[m, 3] = apx, apy, Cx, Cy
+                s_v[m, 0], s_v[m, 1] = apv, C
+                m += 1
+                s_root[m], s_edge[m] = root, eR
+                s_pt[m, 0], s_pt[m, 1], s_pt[m, 2], s_pt[m, 3] = Cx, Cy, bpx, bpy
+                s_v[m, 0], s_v[m, 1] = C, bpv
+                m += 1
+            elif a_left == b_left:
+                s_root[m], s_edge[m] = root, (eL if a_left else eR)
+                s_pt[m, 0], s_pt[m, 1], s_pt[m, 2], s_pt[m, 3] = apx, apy, bpx, bpy
+                s_v[m, 0], s_v[m, 1] = apv, bpv
+                m += 1
+            # hidden behind the corner at a: the root moves to A
+            if av == A and corner[A] and not a_left:
+                g2 = g + np.hypot(Ax - rx, Ay - ry)
+                if g2 <= best_g[A] + EPS:
+                    if best_g[A] == np.inf:
+                        touched[n_touched] = A
+                        n_touched += 1
+                    if g2 < best_g[A]:
+                        pred[A] = rvx
+                    best_g[A] = min(best_g[A], g2)
+                    rf[n_roots, 0], rf[n_roots, 1], rf[n_roots, 2] = Ax, Ay, g2
+                    ri[n_roots, 0], ri[n_roots, 1] = A, root
+                    if known:  # the rest of the way from this corner is known: a final node
+                        if gstar[A] < np.inf:
+                            ni[n_nodes, 0], ni[n_nodes, 1] = n_roots, -1
+                            size = _heap_push(hf, hi, size, g2 + gstar[A], n_nodes)
+                            n_nodes += 1
+                        n_roots += 1
+                    else:
+                        s_root[m], s_edge[m] = n_roots, eL
+                        s_pt[m, 0], s_pt[m, 1], s_pt[m, 2], s_pt[m, 3] = Ax, Ay, Cx, Cy
+                        s_v[m, 0], s_v[m, 1] = A, C
+                        m += 1
+                        s_root[m], s_edge[m] = n_roots, eR
+                        s_pt[m, 0], s_pt[m, 1], s_pt[m, 2], s_pt[m, 3] = Cx, Cy, apx, apy
+                        s_v[m, 0], s_v[m, 1] = C, apv
+                        m += 1
+                        n_roots += 1
+            # hidden behind the corner at b: the root moves to B
+            if bv == B and corner[B] and b_left:
+                g2 = g + np.hypot(Bx - rx, By - ry)
+                if g2 <= best_g[B] + EPS:
+                    if best_g[B] == np.inf:
+                        touched[n_touched] = B
+                        n_touched += 1
+                    if g2 < best_g[B]:
+                        pred[B] = rvx
+                    best_g[B] = min(best_g[B], g2)
+                    rf[n_roots, 0], rf[n_roots, 1], rf[n_roots, 2] = Bx, By, g2
+                    ri[n_roots, 0], ri[n_roots, 1] = B, root
+                    if known:  # the rest of the way from this corner is known: a final node
+                        if gstar[B] < np.inf:
+                            ni[n_nodes, 0], ni[n_nodes, 1] = n_roots, -1
+                            size = _heap_push(hf, hi, size, g2 + gstar[B], n_nodes)
+                            n_nodes += 1
+                        n_roots += 1
+                    else:
+                        s_root[m], s_edge[m] = n_roots, eR
+                        s_pt[m, 0], s_pt[m, 1], s_pt[m, 2], s_pt[m, 3] = Cx, Cy, Bx, By
+                        s_v[m, 0], s_v[m, 1] = C, B
+                        m += 1
+                        s_root[m], s_edge[m] = n_roots, eL
+                        s_pt[m, 0], s_pt[m, 1], s_pt[m, 2], s_pt[m, 3] = bpx, bpy, Cx, Cy
+                        s_v[m, 0], s_v[m, 1] = bpv, C
+                        m += 1
+                        n_roots += 1
+        for j in range(m):
+            e = s_edge[j]
+            n = NB[t, e]
+            if n < 0:
+                continue
+            x1, y1, x2, y2 = s_pt[j, 0], s_pt[j, 1], s_pt[j, 2], s_pt[j, 3]
+            if abs(x2 - x1) + abs(y2 - y1) <= 1e-12:
+                continue
+            sr = s_root[j]
+            qx, qy, qg = rf[sr, 0], rf[sr, 1], rf[sr, 2]
+            deg = ri[sr, 0] >= 0 and (ri[sr, 0] == s_v[j, 0] or ri[sr, 0] == s_v[j, 1])
+            nf[n_nodes, 0], nf[n_nodes, 1], nf[n_nodes, 2], nf[n_nodes, 3] = x1, y1, x2, y2
+            ni[n_nodes, 0], ni[n_nodes, 1], ni[n_nodes, 2] = sr, n, NBJ[t, e]
+            ni[n_nodes, 3], ni[n_nodes, 4] = s_v[j, 0], s_v[j, 1]
+            size = _heap_push(hf, hi, size, qg + (0.0 if field else _h(qx, qy, x1, y1, x2, y2, tx, ty, deg)),
+                              n_nodes)
+            n_nodes += 1
+    if field:
+        return 0.0, -1, n_roots, (2 if status == 2 else 0), n_touched
+    for q in range(n_touched):
+        best_g[touched[q]] = np.inf
+    return found_len, found_root, n_roots, status, 0
+
+
+@_njit
+def _route_many(V, T, NB, NBJ, corner, S, st, G, gt, cap, rcap, gstar, gpred):  # type: ignore[no-untyped-def]
+    """Shortest paths for N (start, goal) pairs. Returns lengths (N,), status (N,), the path vertices (mesh
+    vertex indices, start side first, start and goal excluded) flattened with offsets (N + 1,)."""
+    n = S.shape[0]
+    nv = V.shape[0]
+    nf = np.empty((cap, 4))
+    ni = np.empty((cap, 5), dtype=np.int64)
+    rf = np.empty((rcap, 3))
+    ri = np.empty((rcap, 2), dtype=np.int64)
+    hf = np.empty(cap)
+    hi = np.empty(cap, dtype=np.int64)
+    best_g = np.full(nv, np.inf)
+    touched = np.empty(rcap, dtype=np.int64)
+    pred = np.full(nv, -1, dtype=np.int64)
+    length = np.full(n, np.inf)
+    status = np.ones(n, dtype=np.int64)
+    verts = np.empty(0, dtype=np.int64)
+    chains = []
+    for i in range(n):
+        if st[i] < 0 or gt[i] < 0:
+            chains.append(np.empty(0, dtype=np.int64))
+            continue
+        ln, last, _, stt, _ = _search(V, T, NB, NBJ, corner, S[i, 0], S[i, 1], st[i], G[i, 0], G[i, 1], gt[i],
+                                      nf, ni, rf, ri, hf, hi, best_g, touched, gstar, pred)
+        status[i] = stt
+        chain = np.empty(0, dtype=np.int64)
+        if stt == 0:
+            length[i] = ln
+            c = 0
+            r = last
+            while r > 0:
+                c += 1
+                r = ri[r, 1]
+            tail = 0
+            if gstar.shape[0] > 0 and last > 0:  # the corners from the last root to the goal, from the field
+                v = gpred[ri[last, 0]]
+                while v >= 0 and tail < nv:
+                    tail += 1
+                    v = gpred[v]
+            chain = np.empty(c + tail, dtype=np.int64)
+            r = last
+            while r > 0:
+                c -= 1
+                chain[c] = ri[r, 0]
+                r = ri[r, 1]
+            if tail:
+                j = c + (chain.shape[0] - tail)
+                v = gpred[ri[last, 0]]
+                while v >= 0 and j < chain.shape[0]:
+                    chain[j] = v
+                    j += 1
+                    v = gpred[v]
+        chains.append(chain)
+    off = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        off[i + 1] = off[i] + chains[i].shape[0]
+    verts = np.empty(off[n], dtype=np.int64)
+    for i in range(n):
+        verts[off[i]:off[i + 1]] = chains[i]
+    return length, status, verts, off
+
+
+@_njit
+def _field(V, T, NB, NBJ, corner, gx, gy, gtri, cap, rcap):  # type: ignore[no-untyped-def]
+    """Geodesic distance from g to every corner (inf where unreached) and each corner's previous corner
+    (-1: seen from g itself); status 2 when the capacity ran out."""
+    nv = V.shape[0]
+    nf = np.empty((cap, 4))
+    ni = np.empty((cap, 5), dtype=np.int64)
+    rf = np.empty((rcap, 3))
+    ri = np.empty((rcap, 2), dtype=np.int64)
+    hf = np.empty(cap)
+    hi = np.empty(cap, dtype=np.int64)
+    best_g = np.full(nv, np.inf)
+    touched = np.empty(rcap, dtype=np.int64)
+    pred = np.full(nv, -1, dtype=np.int64)
+    _, _, _, status, _ = _search(V, T, NB, NBJ, corner, gx, gy, gtri, gx, gy, -1, nf, ni, rf, ri, hf, hi, best_g,
+                                 touched, np.empty(0), pred)
+    return best_g, pred, status
+
+
+# ----------------------------------------------------------------------------------------- the mesh
+
+
+def _polys(geom: Polygon | MultiPolygon) -> list[Polygon]:
+    if geom.is_empty:
+        return []
+    if isinstance(geom, Polygon):
+        return [geom]
+    return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon) and not g.is_empty]
+
+
+class NavMesh:
+    """The constrained Delaunay triangulation of a (multi)polygon with its adjacency and a point-location grid.
+
+    `V` (nv, 2) vertices, `T` (nt, 3) CCW triangles, `NB` (nt, 3) the triangle across edge k (T[k] -> T[k+1])
+    or -1 on the boundary, `NBJ` the index of that edge in the neighbour, `reflex` (nv,) vertices where the
+    water turns more than 180 degrees (the only places a shortest path bends), `bisector` (nv, 2) unit vectors
+    from each reflex vertex away from land.
+    """
+
+    def __init__(self, water: Polygon | MultiPolygon) -> None:
+        polys = [orient(p, sign=1.0) for p in _polys(water)]
+        self.V = np.zeros((0, 2))
+        self.T = np.zeros((0, 3), dtype=np.int64)
+        self.NB = np.zeros((0, 3), dtype=np.int64)
+        self.NBJ = np.zeros((0, 3), dtype=np.int64)
+        self.reflex = np.zeros(0, dtype=bool)
+        self.bisector = np.zeros((0, 2))
+        if not polys:
+            self._grid(np.zeros((0, 3, 2)))
+            return
+        # Vertices: the rings' coordinates; reflex flags and bisectors from each ring (water on the left).
+        ring_xy, reflex, bis = [], [], []
+        for poly in polys:
+            for ring in (poly.exterior, *poly.interiors):
+                c = np.asarray(ring.coords)[:-1, :2]
+                if len(c) < 3:
+                    continue
+                a, b = c - np.roll(c, 1, axis=0), np.roll(c, -1, axis=0) - c
+                cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+                ring_xy.append(c)
+                reflex.append(cross < -1e-12)  # a right turn with water on the left
+                na = np.column_stack([-a[:, 1], a[:, 0]]) / np.maximum(np.hypot(*a.T), 1e-300)[:, None]
+                nb = np.column_stack([-b[:, 1], b[:, 0]]) / np.maximum(np.hypot(*b.T), 1e-300)[:, None]
+                s = na + nb  # both normals point into the water
+                bis.append(s / np.maximum(np.hypot(*s.T), 1e-300)[:, None])
+        xy = np.concatenate(ring_xy)
+        uniq, first, inv = np.unique(xy, axis=0, return_index=True, return_inverse=True)
+        self.V = uniq
+        self.reflex = np.zeros(len(uniq), dtype=bool)
+        self.reflex[inv.ravel()] = np.concatenate(reflex)
+        self.bisector = np.concatenate(bis)[first]
+        tris = shapely.get_parts(shapely.constrained_delaunay_triangles(shapely.MultiPolygon(polys)
+                                                                        if len(polys) > 1 else polys[0]))
+        tc = shapely.get_coordinates(tris).reshape(-1, 4, 2)[:, :3]
+        # Map triangle corners to vertex indices (GEOS keeps the input coordinates exactly).
+        flat = tc.reshape(-1, 2)
+        # uniq is sorted by x then y: search x, then resolve the few vertices that share an x exactly
+        lo = np.searchsorted(uniq[:, 0], flat[:, 0], side="left")
+        hi = np.searchsorted(uniq[:, 0], flat[:, 0], side="right")
+        for j in np.flatnonzero(hi - lo != 1):
+            cand = np.arange(lo[j], hi[j])
+            hit = cand[uniq[cand, 1] == flat[j, 1]]
+            lo[j] = hit[0] if len(hit) else -1
+        T = lo.astype(np.int64).reshape(-1, 3)
+        if (T < 0).any() or not np.allclose(self.V[T], tc):
+            raise RuntimeError("triangulation vertices do not match the water's vertices")
+        # CCW
+        p0, p1, p2 = self.V[T[:, 0]], self.V[T[:, 1]], self.V[T[:, 2]]
+        area = (p1[:, 0] - p0[:, 0]) * (p2[:, 1] - p0[:, 1]) - (p1[:, 1] - p0[:, 1]) * (p2[:, 0] - p0[:, 0])
+        keep = area != 0.0
+        T = T[keep]
+        cw = area[keep] < 0
+        T[cw] = T[cw][:, [0, 2, 1]]
+        self.T = T
+        # Adjacency: match each directed edge (a, b) with its twin (b, a).
+        nt = len(T)
+        a = T.ravel()
+        b = T[:, [1, 2, 0]].ravel()
+        nv = len(self.V)
+        key = a * nv + b
+        twin = b * nv + a
+        order = np.argsort(key)
+        pos = np.searchsorted(key[order], twin)
+        pos = np.minimum(pos, len(key) - 1)
+        found = key[order][pos] == twin
+        other = np.where(found, order[pos], -1)
+        self.NB = np.where(other >= 0, other // 3, -1).reshape(nt, 3).astype(np.int64)
+        self.NBJ = np.where(other >= 0, other % 3, -1).reshape(nt, 3).astype(np.int64)
+        self._grid(self.V[T])
+
+    def _grid(self, tri_xy: FloatArray) -> None:
+        nt = len(tri_xy)
+        if nt == 0:
+            self.g0 = (0.0, 0.0)
+            self.gcell, self.gnx, self.gny = 1.0, 1, 1
+            self.gstart, self.gtri = np.zeros(2, dtype=np.int64), np.zeros(0, dtype=np.int64)
+            return
+        lo, hi = tri_xy.min(axis=(0, 1)), tri_xy.max(axis=(0, 1))
+        span = np.maximum(hi - lo, 1e-9)
+        cell = float(np.sqrt(span[0] * span[1] / max(nt, 1))) * 1.5
+        lo = lo - 1e-6 * span.max() - 1e-9
+        nx, ny = int(span[0] / cell) + 2, int(span[1] / cell) + 2
+        tlo, thi = tri_xy.min(axis=1), tri_xy.max(axis=1)
+        i0 = np.floor((tlo - lo) / cell).astype(np.int64)
+        i1 = np.floor((thi - lo) / cell).astype(np.int64)
+        i0 = np.clip(i0 - 0, 0, [nx - 1, ny - 1])
+        i1 = np.clip(i1, 0, [nx - 1, ny - 1])
+        cx = i1[:, 0] - i0[:, 0] + 1
+        cy = i1[:, 1] - i0[:, 1] + 1
+        cnt = cx * cy
+        tid = np.repeat(np.arange(nt), cnt)
+        start = np.repeat(np.cumsum(cnt) - cnt, cnt)
+        local = np.arange(int(cnt.sum())) - start
+        gx = i0[tid, 0] + local % cx[tid]
+        gy = i0[tid, 1] + local // cx[tid]
+        cellid = gy * nx + gx
+        order = np.argsort(cellid, kind="stable")
+        self.gtri = tid[order].astype(np.int64)
+        counts = np.bincount(cellid, minlength=nx * ny)
+        self.gstart = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.g0 = (float(lo[0]), float(lo[1]))
+        self.gcell, self.gnx, self.gny = cell, nx, ny
+
+    # ------------------------------------------------------------------------------------- queries
+
+    def locate(self, p: FloatArray) -> tuple[IntArray, FloatArray]:
+        """(N,) triangle of each point (-1 outside) and the points nudged into their triangles."""
+        p = np.ascontiguousarray(p, dtype=float).reshape(-1, 2)
+        return _locate_many(self.V, self.T, self.g0[0], self.g0[1], self.gcell, self.gnx, self.gny,
+                            self.gstart, self.gtri, p)
+
+    def segments_free(self, tp: IntArray, p: FloatArray, tg: IntArray, g: FloatArray) -> npt.NDArray[np.bool_]:
+        """(N,) whether each segment p -> g (located and nudged points) stays in the mesh."""
+        return _segments_free(self.V, self.T, self.NB, tp, p, tg, g)
+
+    def field(self, tg: int, g: FloatArray) -> tuple[FloatArray, IntArray]:
+        """Geodesic distance from the located goal g (2,) to every vertex (inf where unreachable) and each
+        vertex's next corner towards g (-1: g in sight): what `shortest(..., field=...)` finishes a route with."""
+        cap = max(4096, 16 * len(self.T))
+        rcap = max(1024, 4 * len(self.V))
+        for _ in range(6):
+            dist, pred, status = _field(self.V, self.T, self.NB, self.NBJ, self.reflex, float(g[0]), float(g[1]),
+                                        int(tg), cap, rcap)
+            if status != 2:
+                break
+            cap, rcap = cap * 4, rcap * 4
+        return dist, pred
+
+    def shortest(self, tp: IntArray, p: FloatArray, tg: IntArray, g: FloatArray,
+                 field: tuple[FloatArray, IntArray] | None = None) -> tuple[FloatArray, list[IntArray]]:
+        """Exact shortest paths in the mesh: lengths (N,) (inf: unreachable) and the vertex indices each
+        path bends at (start and goal excluded). With `field` (of the one goal all rows share), each search
+        covers only what the start sees and ends at the first corner it reaches."""
+        n = len(p)
+        if n == 0:
+            return np.zeros(0), []
+        cap = max(4096, 8 * len(self.T))
+        rcap = max(1024, 2 * len(self.V))
+        gstar, gpred = field if field is not None else (np.empty(0), np.empty(0, dtype=np.int64))
+        for _ in range(4):
+            length, status, verts, off = _route_many(self.V, self.T, self.NB, self.NBJ, self.reflex,
+                                                     np.ascontiguousarray(p), tp, np.ascontiguousarray(g), tg,
+                                                     cap, rcap, gstar, gpred)
+            if not (status == 2).any():
+                break
+            cap, rcap = cap * 4, rcap * 4
+        return length, [verts[off[i]:off[i + 1]] for i in range(n)]
