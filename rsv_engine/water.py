@@ -22,7 +22,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.polygon import orient
 
-from rsv_engine.world.navigation import NavMesh
+from rsv_engine.world.navigation import NavMesh, field_chains, field_offsets
 
 __all__ = ["Route", "Water"]
 
@@ -39,6 +39,9 @@ CONVEX_TOL = 1e-9  # relative area difference to the convex hull under which the
 # a boat following a path then stays clear of its keep-in constraint (the arcs' chords cut 2 % of the
 # radius), so it neither grinds along the barrier nor meets an energy-vs-land conflict at a corner.
 PATH_MARGIN_M = 0.3
+# A cached first corner is kept while the route it gives stays within this fraction of the shortest (the
+# bound 2 |p - p_searched| / length; see navigation._route_field): at 10 Hz a boat re-searches every few metres.
+REUSE_TOL = 2e-3
 LOOKAHEAD_M = 1.5  # a boat this close to its next vertex steers for the one after (no slowing at vertices)
 
 
@@ -61,6 +64,18 @@ class Route:
     direct: BoolArray
     paths: tuple[FloatArray, ...]
     reachable: BoolArray | None = None
+
+
+@dataclass
+class _Field:
+    """A goal's distance field: geodesic distance and next corner of every mesh vertex, the pushed-bend
+    length from each corner to the goal, and the per-triangle cache of first corners."""
+
+    dist: FloatArray
+    pred: npt.NDArray[np.int64]
+    offset: FloatArray
+    cache_v: npt.NDArray[np.int64]
+    cache_p: FloatArray
 
 
 class Water:
@@ -87,7 +102,7 @@ class Water:
             self.mesh = NavMesh(nav)
             self._bend = self._pushed_corners(PATH_MARGIN_M if self.clearance_m > 0 else 0.0)
             self.nodes = self._bend[self.mesh.reflex]
-        self._fields: dict[tuple[float, float], tuple[FloatArray, npt.NDArray[np.int64]]] = {}
+        self._fields: dict[tuple[float, float], _Field] = {}
         self._asked: dict[tuple[float, float], int] = {}
 
     def _pushed_corners(self, margin: float) -> FloatArray:
@@ -130,7 +145,7 @@ class Water:
             out[bad] = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 1]
         return out
 
-    def _field(self, tg: int, g: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int64]] | None:
+    def _field(self, tg: int, g: FloatArray) -> _Field | None:
         """The distance field of goal g (located, nudged), once it has been asked for FIELD_AFTER times."""
         key = (float(g[0]), float(g[1]))
         hit = self._fields.get(key)
@@ -143,12 +158,28 @@ class Water:
         self._asked[key] = n
         if n < FIELD_AFTER:
             return None
-        assert self.mesh is not None
-        f = self.mesh.field(tg, g)
+        mesh = self.mesh
+        assert mesh is not None
+        gstar, gpred = mesh.field(tg, g)
+        f = _Field(gstar, gpred, field_offsets(self._bend, gstar, gpred, float(g[0]), float(g[1])),
+                   np.full(len(mesh.T), -1, dtype=np.int64), np.zeros((len(mesh.T), 2)))
         if len(self._fields) >= CACHE_GOALS:
             self._fields.pop(next(iter(self._fields)))
         self._fields[key] = f
         return f
+
+    def _locate(self, p: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray]:
+        """p moved into the shrunk water where outside it, its triangle and the nudged point."""
+        mesh = self.mesh
+        assert mesh is not None
+        t, q = mesh.locate(p)
+        out = p
+        bad = t < 0
+        if bad.any():
+            out = p.copy()
+            out[bad] = self._into_nav(p[bad])
+            t[bad], q[bad] = mesh.locate(out[bad])
+        return out, t, q
 
     # ------------------------------------------------------------------------------------- queries
 
@@ -170,25 +201,46 @@ class Water:
         bends: list[FloatArray | None] = [None] * n
         mesh = self.mesh
         if mesh is not None and n:
-            ps, gs = self._into_nav(p), self._into_nav(goal)
-            tp, pn = mesh.locate(ps)
-            tg, gn = mesh.locate(gs)
+            ps, tp, pn = self._locate(p)
+            gs, tg, gn = self._locate(goal)
             direct = mesh.segments_free(tp, pn, tg, gn)
             lost = ~direct & ((tp < 0) | (tg < 0))  # not on the mesh (numerically at its edge): shapely decides
             if lost.any():
                 direct[lost] = self._visible(ps[lost], gs[lost])
             todo = np.flatnonzero(~direct & (tp >= 0) & (tg >= 0))
-            groups: dict[tuple[float, float], list[int]] = {}
-            for i in todo:
-                groups.setdefault((float(gn[i, 0]), float(gn[i, 1])), []).append(int(i))
-            for rows in groups.values():
-                ix = np.array(rows)
+            _, which = np.unique(gn[todo], axis=0, return_inverse=True)  # the rows of each goal together
+            which = which.ravel()
+            for k in range(int(which.max()) + 1 if len(todo) else 0):
+                ix = todo[which == k]
                 field = self._field(int(tg[ix[0]]), gn[ix[0]])
-                length, chains = mesh.shortest(tp[ix], pn[ix], tg[ix], gn[ix], field)
+                if field is not None:
+                    first = mesh.first_corners(tp[ix], pn[ix], int(tg[ix[0]]), gn[ix[0]], (field.dist, field.pred),
+                                               (field.cache_v, field.cache_p), REUSE_TOL)
+                    ok = first >= 0
+                    if ok.any():
+                        r, v = ix[ok], first[ok]
+                        next_xy[r] = anchor[r] = self._bend[v]
+                        offset[r] = field.offset[v] + np.hypot(*(gs[r] - goal[r]).T)
+                        near = np.hypot(*(ps[r] - self._bend[v]).T) < LOOKAHEAD_M
+                        if near.any():  # steer for the corner after the nearby one (or the goal)
+                            u = field.pred[v[near]]
+                            next_xy[r[near]] = np.where((u >= 0)[:, None], self._bend[np.maximum(u, 0)], goal[r[near]])
+                        if with_paths:
+                            verts, off = field_chains(field.pred, v)
+                            pts = self._bend[verts]
+                            for j, i in enumerate(r):
+                                bends[i] = pts[off[j]:off[j + 1]]
+                    direct[ix[first == -1]] = True
+                    reachable[ix[first == -1]] = False
+                    direct[ix[first == -3]] = True
+                    ix = ix[first == -2]  # out of search capacity: the point-to-point search below retries
+                    if not len(ix):
+                        continue
+                length, chains = mesh.shortest(tp[ix], pn[ix], tg[ix], gn[ix])
                 for j, i in enumerate(ix):
                     if not np.isfinite(length[j]) or not len(chains[j]):
                         direct[i] = True
-                        reachable[i] = np.isfinite(length[j])
+                        reachable[i] = not np.isinf(length[j])
                         continue
                     w = self._bend[chains[j]]
                     bends[i] = w
@@ -200,8 +252,9 @@ class Water:
         length = np.hypot(*(p - anchor).T) + offset
         paths: tuple[FloatArray, ...] = ()
         if with_paths:
-            paths = tuple(np.stack([p[i], goal[i]]) if bends[i] is None else np.vstack([p[i], bends[i], goal[i]])
-                          for i in range(n))
+            pairs = np.stack([p, goal], axis=1)
+            paths = tuple(pairs[i] if b is None else np.concatenate([pairs[i, :1], b, pairs[i, 1:]])
+                          for i, b in enumerate(bends))
         return Route(next_xy, anchor, offset, length, direct, paths, reachable)
 
     def geodesic_distance(self, p: FloatArray, goal: FloatArray) -> FloatArray:

@@ -34,7 +34,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.polygon import orient
 
-__all__ = ["NavMesh"]
+__all__ = ["NavMesh", "field_chains", "field_offsets"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -518,6 +518,107 @@ def _field(V, T, NB, NBJ, corner, gx, gy, gtri, cap, rcap):  # type: ignore[no-u
     return best_g, pred, status
 
 
+@_njit
+def field_offsets(bend, gstar, gpred, gx, gy):  # type: ignore[no-untyped-def]
+    """(nv,) length of the pushed-bend polyline from each corner to the goal along the field's chain."""
+    nv = gstar.shape[0]
+    off = np.full(nv, np.inf)
+    order = np.argsort(gstar)  # a corner's next corner is nearer the goal: done before it
+    for q in range(nv):
+        v = order[q]
+        if gstar[v] == np.inf:
+            break
+        u = gpred[v]
+        if u < 0:
+            off[v] = np.hypot(bend[v, 0] - gx, bend[v, 1] - gy)
+        else:
+            off[v] = np.hypot(bend[v, 0] - bend[u, 0], bend[v, 1] - bend[u, 1]) + off[u]
+    return off
+
+
+@_njit
+def _route_field(V, T, NB, NBJ, corner, gx0, gy0, gcell, gnx, gny, gstart, gtri,  # type: ignore[no-untyped-def]
+                 bisector, P, tp, gx, gy, tg, gstar, gpred, cache_v, cache_p, reuse, cap, rcap):
+    """First corner (N,) of the shortest route of each start P (located, nudged) to the field's goal, -1 where
+    unreachable. A triangle's cached corner (found by a search from cache_p) is kept for a start that still
+    sees it while twice its distance from cache_p stays under `reuse` x the route's length (the route is then
+    within that fraction of the shortest); otherwise the start's own view is searched and the cache updated."""
+    n = P.shape[0]
+    nv = V.shape[0]
+    first = np.full(n, -1, dtype=np.int64)
+    # the search's work arrays, allocated at the first cache miss only
+    nf = np.empty((1, 4))
+    ni = np.empty((1, 5), dtype=np.int64)
+    rf = np.empty((1, 3))
+    ri = np.empty((1, 2), dtype=np.int64)
+    hf = np.empty(1)
+    hi = np.empty(1, dtype=np.int64)
+    best_g = np.empty(1)
+    touched = np.empty(1, dtype=np.int64)
+    pred = np.empty(1, dtype=np.int64)
+    for i in range(n):
+        t = tp[i]
+        if t < 0:
+            continue
+        px, py = P[i, 0], P[i, 1]
+        v = cache_v[t]
+        if v >= 0:
+            moved = np.hypot(px - cache_p[t, 0], py - cache_p[t, 1])
+            vx, vy = V[v, 0], V[v, 1]
+            total = np.hypot(vx - px, vy - py) + gstar[v]
+            if 2.0 * moved <= reuse * total:
+                qx, qy = vx + 1e-6 * bisector[v, 0], vy + 1e-6 * bisector[v, 1]
+                tq = _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, qx, qy)
+                if tq >= 0 and _segment_free(V, T, NB, t, px, py, tq, qx, qy):
+                    first[i] = v
+                    continue
+        if nf.shape[0] == 1:
+            nf = np.empty((cap, 4))
+            ni = np.empty((cap, 5), dtype=np.int64)
+            rf = np.empty((rcap, 3))
+            ri = np.empty((rcap, 2), dtype=np.int64)
+            hf = np.empty(cap)
+            hi = np.empty(cap, dtype=np.int64)
+            best_g = np.full(nv, np.inf)
+            touched = np.empty(rcap, dtype=np.int64)
+            pred = np.full(nv, -1, dtype=np.int64)
+        ln, last, _, stt, _ = _search(V, T, NB, NBJ, corner, px, py, t, gx, gy, tg, nf, ni, rf, ri, hf, hi,
+                                      best_g, touched, gstar, pred)
+        if stt != 0 or last <= 0:
+            # -1 unreachable, -2 out of capacity (the caller searches again), -3 the goal in sight after all
+            first[i] = -1 if stt == 1 else (-2 if stt == 2 else -3)
+            continue
+        r = last
+        while ri[r, 1] > 0:
+            r = ri[r, 1]
+        first[i] = ri[r, 0]
+        cache_v[t] = ri[r, 0]
+        cache_p[t, 0], cache_p[t, 1] = px, py
+    return first
+
+
+@_njit
+def field_chains(gpred, first):  # type: ignore[no-untyped-def]
+    """The corners from each first corner to the goal along a field's chain, flattened, with offsets."""
+    n = first.shape[0]
+    nv = gpred.shape[0]
+    off = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        c, v = 0, first[i]
+        while v >= 0 and c <= nv:
+            c += 1
+            v = gpred[v]
+        off[i + 1] = off[i] + c
+    out = np.empty(off[n], dtype=np.int64)
+    for i in range(n):
+        j, v = off[i], first[i]
+        while v >= 0 and j < off[i + 1]:
+            out[j] = v
+            j += 1
+            v = gpred[v]
+    return out, off
+
+
 # ----------------------------------------------------------------------------------------- the mesh
 
 
@@ -666,6 +767,18 @@ class NavMesh:
                 break
             cap, rcap = cap * 4, rcap * 4
         return dist, pred
+
+    def first_corners(self, tp: IntArray, p: FloatArray, tg: int, g: FloatArray, field: tuple[FloatArray, IntArray],
+                      cache: tuple[IntArray, FloatArray], reuse: float) -> IntArray:
+        """(N,) the first corner of each start's shortest route to the field's goal (-1 unreachable, -2 out of
+        search capacity, -3 the goal in sight); see _route_field for the cache (per triangle, updated in place)."""
+        gstar, gpred = field
+        cap = max(4096, 8 * len(self.T))
+        rcap = max(1024, 2 * len(self.V))
+        return _route_field(self.V, self.T, self.NB, self.NBJ, self.reflex, self.g0[0], self.g0[1], self.gcell,
+                            self.gnx, self.gny, self.gstart, self.gtri, self.bisector, np.ascontiguousarray(p),
+                            tp, float(g[0]), float(g[1]), int(tg), gstar, gpred, cache[0], cache[1], reuse, cap,
+                            rcap)
 
     def shortest(self, tp: IntArray, p: FloatArray, tg: IntArray, g: FloatArray,
                  field: tuple[FloatArray, IntArray] | None = None) -> tuple[FloatArray, list[IntArray]]:
