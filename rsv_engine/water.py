@@ -22,7 +22,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.polygon import orient
 
-from rsv_engine.world.navigation import NavMesh, field_chains, field_offsets
+from rsv_engine.world.navigation import NavMesh, field_chains
 
 __all__ = ["Route", "Water"]
 
@@ -68,12 +68,11 @@ class Route:
 
 @dataclass
 class _Field:
-    """A goal's distance field: geodesic distance and next corner of every mesh vertex, the pushed-bend
-    length from each corner to the goal, and the per-triangle cache of first corners."""
+    """A goal's distance field: geodesic distance and next corner of every mesh vertex, and the per-triangle
+    cache of first corners."""
 
     dist: FloatArray
     pred: npt.NDArray[np.int64]
-    offset: FloatArray
     cache_v: npt.NDArray[np.int64]
     cache_p: FloatArray
 
@@ -161,8 +160,7 @@ class Water:
         mesh = self.mesh
         assert mesh is not None
         gstar, gpred = mesh.field(tg, g)
-        f = _Field(gstar, gpred, field_offsets(self._bend, gstar, gpred, float(g[0]), float(g[1])),
-                   np.full(len(mesh.T), -1, dtype=np.int64), np.zeros((len(mesh.T), 2)))
+        f = _Field(gstar, gpred, np.full(len(mesh.T), -1, dtype=np.int64), np.zeros((len(mesh.T), 2)))
         if len(self._fields) >= CACHE_GOALS:
             self._fields.pop(next(iter(self._fields)))
         self._fields[key] = f
@@ -210,6 +208,9 @@ class Water:
             todo = np.flatnonzero(~direct & (tp >= 0) & (tg >= 0))
             _, which = np.unique(gn[todo], axis=0, return_inverse=True)  # the rows of each goal together
             which = which.ravel()
+            chain_rows: list[npt.NDArray[np.intp]] = []
+            chain_verts: list[npt.NDArray[np.int64]] = []
+            chain_off: list[npt.NDArray[np.int64]] = []
             for k in range(int(which.max()) + 1 if len(todo) else 0):
                 ix = todo[which == k]
                 field = self._field(int(tg[ix[0]]), gn[ix[0]])
@@ -218,18 +219,10 @@ class Water:
                                                (field.cache_v, field.cache_p), REUSE_TOL)
                     ok = first >= 0
                     if ok.any():
-                        r, v = ix[ok], first[ok]
-                        next_xy[r] = anchor[r] = self._bend[v]
-                        offset[r] = field.offset[v] + np.hypot(*(gs[r] - goal[r]).T)
-                        near = np.hypot(*(ps[r] - self._bend[v]).T) < LOOKAHEAD_M
-                        if near.any():  # steer for the corner after the nearby one (or the goal)
-                            u = field.pred[v[near]]
-                            next_xy[r[near]] = np.where((u >= 0)[:, None], self._bend[np.maximum(u, 0)], goal[r[near]])
-                        if with_paths:
-                            verts, off = field_chains(field.pred, v)
-                            pts = self._bend[verts]
-                            for j, i in enumerate(r):
-                                bends[i] = pts[off[j]:off[j + 1]]
+                        verts, off = field_chains(field.pred, first[ok])
+                        chain_rows.append(ix[ok])
+                        chain_verts.append(verts)
+                        chain_off.append(off)
                     direct[ix[first == -1]] = True
                     reachable[ix[first == -1]] = False
                     direct[ix[first == -3]] = True
@@ -237,18 +230,23 @@ class Water:
                     if not len(ix):
                         continue
                 length, chains = mesh.shortest(tp[ix], pn[ix], tg[ix], gn[ix])
-                for j, i in enumerate(ix):
-                    if not np.isfinite(length[j]) or not len(chains[j]):
-                        direct[i] = True
-                        reachable[i] = not np.isinf(length[j])
-                        continue
-                    w = self._bend[chains[j]]
-                    bends[i] = w
-                    legs = np.hypot(*np.diff(np.vstack([w, gs[i]]), axis=0).T).sum()
-                    next_xy[i] = anchor[i] = w[0]
-                    offset[i] = legs + np.hypot(*(gs[i] - goal[i]))
-                    if np.hypot(*(ps[i] - w[0])) < LOOKAHEAD_M:
-                        next_xy[i] = w[1] if len(w) > 1 else goal[i]  # the vertex after the nearby one
+                found = np.array([np.isfinite(ln) and len(c) > 0 for ln, c in zip(length, chains, strict=True)])
+                direct[ix[~found]] = True
+                reachable[ix[~found]] = ~np.isinf(length[~found])
+                if found.any():
+                    cs = [c for c, f in zip(chains, found, strict=True) if f]
+                    chain_rows.append(ix[found])
+                    chain_verts.append(np.concatenate(cs))
+                    chain_off.append(np.concatenate([[0], np.cumsum([len(c) for c in cs])]))
+            if chain_rows:
+                rows = np.concatenate(chain_rows)
+                cnt = np.concatenate([np.diff(o) for o in chain_off])
+                poly, start, anchor[rows], offset[rows], next_xy[rows] = self._polylines(
+                    rows, np.concatenate(chain_verts), cnt, ps, gs, goal)
+                offset[rows] += np.hypot(*(gs[rows] - goal[rows]).T)
+                if with_paths:
+                    for j, i in enumerate(rows):
+                        bends[i] = poly[start[j] + 1:start[j] + 1 + cnt[j]]
         length = np.hypot(*(p - anchor).T) + offset
         paths: tuple[FloatArray, ...] = ()
         if with_paths:
@@ -256,6 +254,56 @@ class Water:
             paths = tuple(pairs[i] if b is None else np.concatenate([pairs[i, :1], b, pairs[i, 1:]])
                           for i, b in enumerate(bends))
         return Route(next_xy, anchor, offset, length, direct, paths, reachable)
+
+    def _polylines(self, rows: npt.NDArray[np.intp], verts: npt.NDArray[np.int64], cnt: npt.NDArray[np.int64],
+                   ps: FloatArray, gs: FloatArray, goal: FloatArray
+                   ) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray, FloatArray, FloatArray]:
+        """The routes ps -> bends -> gs of `rows` (their corners `verts`, `cnt` per row, concatenated), all
+        rows in one flat polyline: (points, each row's start index, anchor, offset to gs, next point).
+
+        Bends are the pushed corners; a leg that a push moved onto land (it grazed a further corner in line
+        with the pushed one) has its ends put back on the corners, which the exact path's legs join freely."""
+        mesh = self.mesh
+        assert mesh is not None
+        n_rows = len(rows)
+        start = np.cumsum(cnt + 2) - (cnt + 2)
+        end = start + cnt + 1
+        row_of = np.repeat(np.arange(n_rows), cnt)
+        first_bend = np.cumsum(cnt) - cnt
+        at = start[row_of] + 1 + np.arange(len(verts)) - first_bend[row_of]  # each bend's place in the polyline
+        poly = np.empty((int(end[-1]) + 1, 2))
+        poly[start] = ps[rows]
+        poly[end] = gs[rows]
+        poly[at] = self._bend[verts]
+        leg = np.ones(len(poly) - 1, dtype=bool)
+        leg[end[:-1]] = False  # no leg from one row's goal to the next row's start
+        pushed = np.zeros(len(poly), dtype=bool)
+        pushed[at] = self._bend[verts, 0] != mesh.V[verts, 0]
+        src = np.full(len(poly), -1, dtype=np.int64)
+        src[at] = verts
+        for _ in range(3):
+            if not pushed.any():
+                break
+            t, q = mesh.locate(poly)
+            j = np.flatnonzero(leg)
+            bad = j[~mesh.segments_free(t[j], q[j], t[j + 1], q[j + 1])]
+            ends = np.concatenate([bad, bad + 1])
+            ends = ends[pushed[ends]]
+            if not len(ends):
+                break
+            poly[ends] = mesh.V[src[ends]]
+            pushed[ends] = False
+        lens = np.hypot(*np.diff(poly, axis=0).T)
+        lens[~leg] = 0.0
+        cum = np.concatenate([[0.0], np.cumsum(lens)])
+        offset = cum[end] - cum[start + 1]
+        first = poly[start + 1]
+        nxt = first.copy()
+        near = np.hypot(*(ps[rows] - first).T) < LOOKAHEAD_M
+        if near.any():  # steer for the corner after the nearby one (or the goal)
+            later = np.where((cnt > 1)[:, None], poly[np.minimum(start + 2, len(poly) - 1)], goal[rows])
+            nxt[near] = later[near]
+        return poly, start, first, offset, nxt
 
     def geodesic_distance(self, p: FloatArray, goal: FloatArray) -> FloatArray:
         """(N,) length of the shortest route from p (N, 2) to goal (N, 2) in the shrunk water."""

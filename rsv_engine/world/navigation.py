@@ -34,7 +34,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.polygon import orient
 
-__all__ = ["NavMesh", "field_chains", "field_offsets"]
+__all__ = ["NavMesh", "field_chains"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -516,24 +516,6 @@ def _field(V, T, NB, NBJ, corner, gx, gy, gtri, cap, rcap):  # type: ignore[no-u
     _, _, _, status, _ = _search(V, T, NB, NBJ, corner, gx, gy, gtri, gx, gy, -1, nf, ni, rf, ri, hf, hi, best_g,
                                  touched, np.empty(0), pred)
     return best_g, pred, status
-
-
-@_njit
-def field_offsets(bend, gstar, gpred, gx, gy):  # type: ignore[no-untyped-def]
-    """(nv,) length of the pushed-bend polyline from each corner to the goal along the field's chain."""
-    nv = gstar.shape[0]
-    off = np.full(nv, np.inf)
-    order = np.argsort(gstar)  # a corner's next corner is nearer the goal: done before it
-    for q in range(nv):
-        v = order[q]
-        if gstar[v] == np.inf:
-            break
-        u = gpred[v]
-        if u < 0:
-            off[v] = np.hypot(bend[v, 0] - gx, bend[v, 1] - gy)
-        else:
-            off[v] = np.hypot(bend[v, 0] - bend[u, 0], bend[v, 1] - bend[u, 1]) + off[u]
-    return off
 
 
 @_njit
