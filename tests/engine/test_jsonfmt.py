@@ -164,7 +164,7 @@ def test_without_numba_installed_the_module_still_gives_the_same_bytes(tmp_path:
     t_s, cols, modes, ids = random_fleet(np.random.default_rng(13), 3, 4)
     code = (
         "import sys; sys.modules['numba'] = None\n"  # `import numba` raises ImportError
-        "import numpy as np; from rsv_engine import jsonfmt; assert jsonfmt._kernel is None\n"
+        "import numpy as np; from rsv_engine.log import jsonfmt; assert jsonfmt._kernel is None\n"
         "from rsv_engine.log.logfile import FLEET_DECIMALS, FLEET_SCALARS; from rsv_engine.control.modes import Mode\n"
         "d = np.array([FLEET_DECIMALS[s] for s in (*FLEET_SCALARS, 'target', 'target')])\n"
         "a = np.load(sys.argv[1]); out = jsonfmt.fleet_messages(a['t'].tolist(), a['cols'], a['modes'],"
