@@ -23,7 +23,7 @@ COPY pyproject.toml README.md* ./
 COPY rsv_engine ./rsv_engine
 COPY server ./server
 RUN pip install --no-compile . \
-    && python -m rsv_engine.compiled  # fills numba's cache beside the installed modules (readable by the rsv user)
+    && python -m rsv_engine.warmup  # fills numba's cache beside the installed modules (readable by the rsv user)
 COPY web_static ./web_static
 
 RUN useradd --system --uid 10001 --home-dir /app --shell /usr/sbin/nologin rsv \

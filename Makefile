@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
-	$(BIN)/python -m rsv_engine.compiled  # compiles the control step once into numba's on-disk cache
+	$(BIN)/python -m rsv_engine.warmup  # every kernel group into numba's on-disk cache, two at a time, with progress
 	touch $(STAMP)
 
 install: $(STAMP)

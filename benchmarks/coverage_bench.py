@@ -146,7 +146,75 @@ def coverage_table(sizes: tuple[int, ...] = SIZES, seed: int = 0) -> list[dict[s
     return rows
 
 
+FLOOR_TABLE_SIZES = (6, 128, 1000)
+FLOORS = (0.0, 1e-15, 0.1)  # x the highest peak
+SIGMAS = (10, 30)  # side / sigma
+
+
+def floor_table(sizes: tuple[int, ...] = FLOOR_TABLE_SIZES, seed: int = 0,
+                budget_s: float = 1.0) -> list[dict[str, float | int | str]]:
+    """One row per (N, sigma) on the square: K = 32 bumps (peaks 1..4) over floors of 0, 1e-15 and 0.1 x the
+    highest peak, the partition's CPU time over the uniform's, the largest distance between the centroids and
+    those of the closed form (over the side), and the share of cells that took the closed form (those whose
+    mass is too small for the table's absolute error; with floor 0 the cells far from every bump). The
+    closed form is the only exact option there; `closed/unif` bounds that route: every cell in closed form."""
+    coverage.warm_up()
+    region = _water(False)
+    rows: list[dict[str, float | int | str]] = []
+    for n in sizes:
+        rng = np.random.default_rng(seed + n)
+        pts = rng.uniform(0.0, SIZE_M, size=(n, 2))
+        for sig in SIGMAS:
+            base = _mixture(np.random.default_rng(seed + sig), 32, sigma_m=SIZE_M / sig)
+            peak = float(base.weights.max())
+            dens = {f: GaussianMixtureDensity(floor=f * peak, means=base.means, sigmas=base.sigmas,
+                                              weights=base.weights) for f in FLOORS}
+            fns: dict[str, Callable[[], object]] = {"uniform": functools.partial(_part, pts, region,
+                                                                                 UniformDensity(floor=1.0))}
+            for f, d in dens.items():
+                fns[f"{f:g}"] = functools.partial(_part, pts, region, d)
+            fns["closed"] = _closed_form(functools.partial(_part, pts, region, dens[0.0]))
+            t = _interleaved_ms(fns, budget_s=budget_s)
+            row: dict[str, float | int | str] = {"N": n, "sigma": f"L/{sig}", "uniform": t["uniform"]}
+            err = 0.0
+            for f, d in dens.items():
+                row[f"f={f:g}"] = t[f"{f:g}"] / t["uniform"]
+                before = list(coverage.table_cell_counts)
+                tab = _part(pts, region, d)
+                cells, closed = (a - b for a, b in zip(coverage.table_cell_counts, before, strict=True))
+                row[f"cf%{f:g}"] = 100.0 * closed / max(cells, 1)
+                exact = _closed_form(functools.partial(_part, pts, region, d))()
+                err = max(err, float(np.abs(tab.centroids - exact.centroids).max()) / SIZE_M)  # type: ignore[attr-defined]
+            row["closed/unif"] = t["closed"] / t["uniform"]
+            row["c_err/L"] = err
+            rows.append(row)
+    return rows
+
+
+def _print(rows: list[dict[str, float | int | str]]) -> None:
+    keys = list(rows[0])
+    print("  ".join(f"{k:>11s}" for k in keys))
+    for r in rows:
+        cells = []
+        for k, v in r.items():
+            if k == "c_err/L":
+                cells.append(f"{v:>11.1e}")
+            else:
+                cells.append(f"{v:>11.3f}" if isinstance(v, float) else f"{v:>11}")
+        print("  ".join(cells))
+
+
 def main() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--floors-only", action="store_true", help="only the floor / sigma table")
+    args = parser.parse_args()
+    print("K = 32 bumps over floors of 0, 1e-15 and 0.1 x the peak: partition CPU over the uniform's (median), "
+          f"{SIZE_M:.0f} m square; cf% = cells in closed form; closed/unif = all in closed form (floor 0)")
+    _print(floor_table())
+    if args.floors_only:
+        return
     print(f"partition CPU ms (median), {SIZE_M:.0f} m square, islands: 3 (tabulated mixtures, clearance 2 m)")
     rows = coverage_table()
     keys = list(rows[0])

@@ -30,12 +30,13 @@ from __future__ import annotations
 
 import ctypes
 import math
-import os
 import threading
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+
+from rsv_engine import _jit
 
 if TYPE_CHECKING:
     from rsv_engine.simulation import Simulation
@@ -133,7 +134,7 @@ _HYPOT_LOOP, _HYPOT_LOOP_OWNER = _ufunc_loop(np.hypot)  # the keep-in / keep-apa
 def _njit(fn: Any) -> Any:
     if numba is None:  # pragma: no cover
         return fn
-    return numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+    return _jit.njit(fn)
 
 
 @_njit
@@ -952,74 +953,70 @@ def available() -> bool:
     return numba is not None
 
 
-_ready = threading.Event()
-_warm_lock = threading.Lock()
-_warm_thread: threading.Thread | None = None
+def _warm_control() -> None:
+    """The group "control": the kernel (and the keep-in / keep-apart rows, the nearest distances) on a tiny
+    simulation."""
+    from rsv_engine.presets import random_fleet
+    from rsv_engine.simulation import Simulation
+
+    sc = random_fleet(2, seed=0, size_m=50.0)
+    sim = Simulation(sc.model_copy(update={"duration_s": 0.05, "engine": "numpy"}))
+    stepper = CompiledStep(sim)
+    stepper.call(sim, k_max=1, pre=sim._discrete_phase())
+    nearest_distances(np.zeros(2), np.ones(2))
+    safety_rows(sim, np.zeros(0, dtype=np.intp))
+
+
+GROUP = _jit.group("control", _warm_control, "the control step (guidance, barriers, observers, plant)",
+                   kernels=lambda: [advance] if numba is not None else [])
+
+
+def _log_group() -> Any:
+    from rsv_engine import jsonscene  # the run log's JSON writers (McapRecorder), loaded with the kernel
+
+    return jsonscene.GROUP
 
 
 def is_ready() -> bool:
     """The kernel (and the run log's JSON writers, jsonfmt and jsonscene) are compiled or loaded from the cache
     in this process: calling them costs no compilation."""
-    return _ready.is_set()
+    return numba is not None and GROUP.ready() and _log_group().ready()
 
 
 def warm_up() -> float:
-    """Compile the kernel (or load it from the on-disk cache) by running a tiny simulation; returns seconds."""
+    """Compile the kernel and the log's writers (or load them from the on-disk cache); returns seconds."""
     import time
 
     if numba is None:  # pragma: no cover
         return 0.0
     t0 = time.perf_counter()
-    with _warm_lock:
-        if not _ready.is_set():
-            from rsv_engine.presets import random_fleet
-            from rsv_engine.simulation import Simulation
-
-            sc = random_fleet(2, seed=0, size_m=50.0)
-            sim = Simulation(sc.model_copy(update={"duration_s": 0.05, "engine": "numpy"}))
-            stepper = CompiledStep(sim)
-            stepper.call(sim, k_max=1, pre=sim._discrete_phase())
-            nearest_distances(np.zeros(2), np.ones(2))
-            safety_rows(sim, np.zeros(0, dtype=np.intp))
-            from rsv_engine import jsonfmt, jsonscene  # the run log's JSON writers (McapRecorder)
-
-            jsonfmt.warm_up()
-            jsonscene.warm_up()
-            _ready.set()
+    GROUP.warm()
+    _log_group().warm()
     return time.perf_counter() - t0
 
 
 def start_background_warm_up() -> threading.Thread | None:
     """`warm_up()` in a daemon thread (a server start); runs before it is ready use the numpy path."""
-    global _warm_thread
-    if numba is None or _ready.is_set():
+    if numba is None or is_ready():
         return None
-    if _warm_thread is None or not _warm_thread.is_alive():
-        _warm_thread = threading.Thread(target=warm_up, name="rsv-compile", daemon=True)
-        _warm_thread.start()
-    return _warm_thread
+    _log_group()
+    return _jit.start_background("control", "log")
 
 
 def warming_in_background() -> bool:
     """A `start_background_warm_up` thread is still compiling."""
-    return _warm_thread is not None and _warm_thread.is_alive()
+    return _jit.warming("control") or _jit.warming("log")
 
 
 def cache_dir() -> str:
     """Where numba keeps the compiled kernel: under NUMBA_CACHE_DIR if set, else `__pycache__` beside this
     module (or numba's per-user cache if that is not writable)."""
-    try:
-        return str(advance._cache._cache_path)
-    except AttributeError:  # pragma: no cover - numba internals moved
-        return os.environ.get("NUMBA_CACHE_DIR") or os.path.join(os.path.dirname(__file__), "__pycache__")
+    return _jit.cache_dir(advance if numba is not None else None)
 
 
 def cached() -> bool:
     """The on-disk cache holds an index for the kernel (so `warm_up()` loads it in about a second)."""
-    try:
-        return os.path.exists(advance._cache._cache_file._index_path)
-    except AttributeError:  # pragma: no cover - numba internals moved: assume it is there
-        return True
+    return GROUP.cached() and _log_group().cached()
 
 
 def ensure_ready() -> bool:
@@ -1027,7 +1024,7 @@ def ensure_ready() -> bool:
     a second); if not, starts compiling it in the background (runs meanwhile use the numpy step)."""
     if numba is None:  # pragma: no cover
         return False
-    if _ready.is_set():
+    if is_ready():
         return True
     if warming_in_background():
         return False
@@ -1187,15 +1184,10 @@ class CompiledStep:
 
 
 def main() -> None:
-    """`python -m rsv_engine.compiled`: fill the cache (run by `make install`) and say where it is."""
-    if numba is None:  # pragma: no cover
-        print("numba is not installed: runs use the numpy step")
-        return
-    seconds = warm_up()
-    print(f"compiled control step ready in {seconds:.1f} s (numba cache: {cache_dir()})")
-    from rsv_engine import coverage  # its partition kernels (cells, clipping, the tabulated mixture pass) too
+    """`python -m rsv_engine.compiled`: `python -m rsv_engine.warmup` (every kernel group)."""
+    from rsv_engine import warmup
 
-    print(f"compiled partition kernels ready in {coverage.warm_up():.1f} s")
+    warmup.main([])
 
 
 if __name__ == "__main__":

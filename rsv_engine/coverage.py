@@ -19,6 +19,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, QhullError
 from scipy.special import erfc
 
+from rsv_engine import _jit
 from rsv_engine.density import (
     TABLE_DEGREE,
     TABLE_STRIDE,
@@ -173,42 +174,55 @@ class _LazyRings(Partition):
 
 # --- compiled kernels ---------------------------------------------------------------------------------------
 # The hot loops (cell assembly and clipping, polygon moments, the tabulated Gaussian pass) also exist as
-# numba kernels, compiled on first use and cached on disk (next to this module, or under NUMBA_CACHE_DIR).
-# The numpy code stays the reference (tests compare both; `_USE_COMPILED = False` selects it) and runs
-# where numba is missing. Compiling blocks the first call rather than falling back to numpy meanwhile: a
-# run's numbers must not depend on when a compiler thread finished.
+# numba kernels (rsv_engine._jit: its flags and cache; the group "partition"), compiled on first use and
+# cached on disk. The numpy code stays the reference (tests compare both; `_USE_COMPILED = False` selects
+# it) and runs where numba is missing. Compiling blocks the first call rather than falling back to numpy
+# meanwhile: a run's numbers must not depend on when a compiler thread finished.
 _USE_COMPILED = True
 _kernel_lock = threading.Lock()
 _kernels: dict[str, Any] = {}
+
+
+def _dispatcher(fn: Any) -> Any:
+    """The numba dispatcher of kernel `fn` (made once, not compiled yet), or False without numba."""
+    name_of = getattr(fn, "py_func", fn).__name__
+    k = _kernels.get(name_of)
+    if k is None:
+        with _kernel_lock:
+            k = _kernels.get(name_of)
+            if k is None:
+                if not _jit.available():  # pragma: no cover - a dependency; without it: the numpy code
+                    k = False
+                else:
+                    dispatcher = _jit.numba.core.registry.CPUDispatcher
+                    for name in _KERNEL_HELPERS:
+                        if not isinstance(globals()[name], dispatcher):
+                            globals()[name] = _jit.njit(inline="always")(globals()[name])
+                    for name in _KERNEL_CALLEES:
+                        if not isinstance(globals()[name], dispatcher):
+                            globals()[name] = _jit.njit(globals()[name])
+                    g = globals()[name_of]
+                    k = g if isinstance(g, dispatcher) else _jit.njit(
+                        fastmath=_KERNEL_FASTMATH.get(name_of, False))(getattr(fn, "py_func", fn))
+                _kernels[name_of] = k
+    return k
 
 
 def _compiled(fn: Any) -> Any:
     """The numba-compiled `fn` (compiled at its first call), or None (numpy reference selected / no numba)."""
     if not _USE_COMPILED:
         return None
-    k = _kernels.get(fn.__name__)
-    if k is None:
+    k = _dispatcher(fn)
+    if k and not k.signatures:
         with _kernel_lock:
-            k = _kernels.get(fn.__name__)
-            if k is None:
-                try:
-                    import numba
-                except ImportError:  # pragma: no cover - a dependency; without it: the numpy code
-                    k = False
-                else:
-                    for name in _KERNEL_HELPERS:
-                        if not isinstance(globals()[name], numba.core.registry.CPUDispatcher):
-                            globals()[name] = numba.njit(cache=True, nogil=True, error_model="numpy",
-                                                         boundscheck=False, inline="always")(globals()[name])
-                    k = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False,
-                                   fastmath=_KERNEL_FASTMATH.get(fn.__name__, False))(fn)
-                    try:  # compile now, on a tiny input of the real argument types
-                        k(*_KERNEL_EXAMPLES[fn.__name__]())
-                    except Exception as exc:  # pragma: no cover - a numba that cannot compile it
-                        warnings.warn(f"coverage: {fn.__name__} not compiled, numpy runs instead ({exc})",
-                                      RuntimeWarning, stacklevel=2)
-                        k = False
-                _kernels[fn.__name__] = k
+            if not k.signatures:
+                name_of = getattr(fn, "py_func", fn).__name__
+                try:  # compile now, on a tiny input of the real argument types
+                    k(*_KERNEL_EXAMPLES[name_of]())
+                except Exception as exc:  # pragma: no cover - a numba that cannot compile it
+                    warnings.warn(f"coverage: {name_of} not compiled, numpy runs instead ({exc})",
+                                  RuntimeWarning, stacklevel=2)
+                    k = _kernels[name_of] = False
     return k or None
 
 
@@ -403,8 +417,12 @@ def _flip(tri: IntArray, nbr: IntArray, t: int, u: int, k: int, j: int, p: int, 
 
 # Plain functions the kernels call: compiled (inlined) with the first kernel (_compiled).
 _KERNEL_HELPERS = ("_incircle", "_flip", "_chebyshev", "_tile_values", "_add_edge", "_add_ring_moments")
+# Kernels that `_cells_py` calls, also called one by one (a large fleet: the per-site part on several threads).
+_KERNEL_CALLEES = ("_cells_prep_py", "_cells_sites_py", "_cells_join_py")
+# From this many sites the per-site and per-edge passes are split between `_jit.parallel_threads()` threads.
+PARALLEL_MIN_SITES = 256
 # Kernels compiled with fast-math flags (FMA contraction, reassociation: the tile sums run in SIMD lanes).
-_KERNEL_FASTMATH = {"_table_pass_py": {"contract", "reassoc"}}
+_KERNEL_FASTMATH = {"_table_edges_py": {"contract", "reassoc"}, "_table_pass_py": {"contract", "reassoc"}}
 
 
 def _delaunay_py(
@@ -892,14 +910,10 @@ def _cells_geos(verts: FloatArray, vsite: IntArray, n: int, reg: _Region, *, hol
     return _Cells(np.concatenate([wv, cv]), ring_start, ring_len, ring_site, ring_exterior, geoms)
 
 
-def _cells_py(
-    sites: FloatArray, simplices: IntArray, neighbors: IntArray, cc: FloatArray, edges: FloatArray, tol: float
-) -> tuple[FloatArray, IntArray, IntArray, IntArray, IntArray, IntArray]:  # pragma: no cover - runs compiled
-    """`_raw_cells`, then (if `edges` (E, 4) = (qx, qy, ex, ey) of a convex CCW region is not empty)
-    `_cells_convex`'s clipping, as one loop over the sites: vertices (M, 2), their sites (M,), for each
-    vertex the vertex of the neighbouring cell that starts the same Voronoi edge reversed (M,), -1 if none
-    (edges made by clipping, rings that lost a vertex to the tolerance), and the rings (one per site with
-    a cell): their starts, lengths and sites (R,)."""
+def _cells_prep_py(
+    sites: FloatArray, simplices: IntArray, edges: FloatArray
+) -> tuple[IntArray, IntArray, int]:  # pragma: no cover - runs compiled
+    """For `_cells_py`: each site's triangles (tris[deg[i]:deg[i + 1]]) and the room a cell's ring needs."""
     n = sites.shape[0]
     deg = np.zeros(n + 1, np.intp)
     for t in range(simplices.shape[0]):
@@ -921,9 +935,19 @@ def _cells_py(
     for i in range(n):
         cap = max(cap, deg[i + 1] - deg[i])
     cap = 2 * (cap + n_edges + 2)
-    out_v = np.empty((deg[n] + n * (n_edges + 1), 2))
-    out_s = np.empty(deg[n] + n * (n_edges + 1), np.intp)
-    out_t = np.empty(deg[n] + n * (n_edges + 1), np.intp)  # triangle of each vertex, -1 if made by clipping
+    return deg, tris, cap
+
+
+def _cells_sites_py(
+    lo: int, hi: int, sites: FloatArray, deg: IntArray, tris: IntArray, cc: FloatArray, edges: FloatArray,
+    tol: float, slab_v: FloatArray, slab_t: IntArray, count: IntArray,
+) -> None:  # pragma: no cover - runs compiled
+    """For `_cells_py`: the ring of each site lo .. hi - 1 into slab_v[i, :count[i]] (its vertices), slab_t (the
+    triangle of each, -1 if made by clipping or all -1 if the ring lost a vertex to the tolerance) and count
+    (0: no cell). A site's ring depends on that site alone: sites split between threads (`_jit.chunked`)
+    give the same rings."""
+    n_edges = edges.shape[0]
+    cap = slab_v.shape[1]
     poly = np.empty((cap, 2))
     work = np.empty((cap, 2))
     pid = np.empty(cap, np.intp)
@@ -933,8 +957,7 @@ def _cells_py(
     dist = np.empty(cap)
     keep = np.empty(cap, np.bool_)
     tol2 = tol * tol
-    m = 0
-    for i in range(n):
+    for i in range(lo, hi):
         d = deg[i + 1] - deg[i]
         px, py = sites[i, 0], sites[i, 1]
         for k in range(d):  # circumcentres by angle about the site (insertion sort: d ~ 6)
@@ -1016,15 +1039,31 @@ def _cells_py(
                         j += 1
                 lost = lost or j < n_p
                 n_p = j
-        if n_p >= 3:
-            if m + n_p > out_s.size:
-                raise ValueError("partition: clipping overflow")
-            for k in range(n_p):
-                out_v[m, 0] = poly[k, 0]
-                out_v[m, 1] = poly[k, 1]
-                out_s[m] = i
-                out_t[m] = -1 if lost else pid[k]
-                m += 1
+        count[i] = n_p if n_p >= 3 else 0
+        for k in range(count[i]):
+            slab_v[i, k, 0] = poly[k, 0]
+            slab_v[i, k, 1] = poly[k, 1]
+            slab_t[i, k] = -1 if lost else pid[k]
+
+def _cells_join_py(
+    simplices: IntArray, neighbors: IntArray, slab_v: FloatArray, slab_t: IntArray, count: IntArray
+) -> tuple[FloatArray, IntArray, IntArray, IntArray, IntArray, IntArray]:  # pragma: no cover - runs compiled
+    """For `_cells_py`: the rings end to end, their edges paired, and the ring arrays."""
+    n = count.size
+    m = 0
+    for i in range(n):
+        m += count[i]
+    out_v = np.empty((m, 2))
+    out_s = np.empty(m, np.intp)
+    out_t = np.empty(m, np.intp)  # triangle of each vertex, -1 if made by clipping
+    j = 0
+    for i in range(n):
+        for k in range(count[i]):
+            out_v[j, 0] = slab_v[i, k, 0]
+            out_v[j, 1] = slab_v[i, k, 1]
+            out_s[j] = i
+            out_t[j] = slab_t[i, k]
+            j += 1
     # Pair the edges: the edge from the circumcentre of triangle a to that of b (both unclipped) is the
     # Voronoi edge of the Delaunay edge shared by a and b, run the other way in the other site's cell.
     partner = np.full(m, -1, np.intp)
@@ -1066,7 +1105,27 @@ def _cells_py(
             ring_start[r] = k
             ring_site[r] = out_s[k]
         ring_len[r] += 1
-    return out_v[:m].copy(), out_s[:m].copy(), partner, ring_start, ring_len, ring_site
+    return out_v, out_s, partner, ring_start, ring_len, ring_site
+
+
+
+def _cells_slabs(n: int, cap: int) -> tuple[FloatArray, IntArray, IntArray]:
+    return np.empty((n, cap, 2)), np.empty((n, cap), np.intp), np.empty(n, np.intp)
+
+
+def _cells_py(
+    sites: FloatArray, simplices: IntArray, neighbors: IntArray, cc: FloatArray, edges: FloatArray, tol: float
+) -> tuple[FloatArray, IntArray, IntArray, IntArray, IntArray, IntArray]:  # pragma: no cover - runs compiled
+    """`_raw_cells`, then (if `edges` (E, 4) = (qx, qy, ex, ey) of a convex CCW region is not empty)
+    `_cells_convex`'s clipping, as one loop over the sites: vertices (M, 2), their sites (M,), for each
+    vertex the vertex of the neighbouring cell that starts the same Voronoi edge reversed (M,), -1 if none
+    (edges made by clipping, rings that lost a vertex to the tolerance), and the rings (one per site with
+    a cell): their starts, lengths and sites (R,)."""
+    deg, tris, cap = _cells_prep_py(sites, simplices, edges)
+    n = sites.shape[0]
+    slab_v, slab_t, count = np.empty((n, cap, 2)), np.empty((n, cap), np.intp), np.empty(n, np.intp)
+    _cells_sites_py(0, n, sites, deg, tris, cc, edges, tol, slab_v, slab_t, count)
+    return _cells_join_py(simplices, neighbors, slab_v, slab_t, count)
 
 
 def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_tol: float) -> _Cells:
@@ -1082,10 +1141,19 @@ def _voronoi_cells(sites: FloatArray, tr: _Triangulation, reg: _Region, vertex_t
     # only the cells near an island.
     edges = reg.edge_array if reg.convex else reg.exterior_edges
     simp = tr.tri.simplices.astype(np.intp, copy=False)
+    nbr = tr.tri.neighbors.astype(np.intp, copy=False)
     try:
-        verts, vsite, partner, ring_start, ring_len, ring_site = kernel(
-            sites, simp, tr.tri.neighbors.astype(np.intp, copy=False), _circumcentres(tr), edges, vertex_tol
-        )
+        if n >= PARALLEL_MIN_SITES and _jit.parallel_threads() > 1:  # the per-site part on both cores
+            deg, tris, cap = _compiled(_cells_prep_py)(sites, simp, edges)
+            slab_v, slab_t, count = _cells_slabs(n, cap)
+            _jit.chunked(_compiled(_cells_sites_py), n, sites, deg, tris, _circumcentres(tr), edges, vertex_tol,
+                         slab_v, slab_t, count, min_per_thread=PARALLEL_MIN_SITES // 2)
+            verts, vsite, partner, ring_start, ring_len, ring_site = _compiled(_cells_join_py)(
+                simp, nbr, slab_v, slab_t, count)
+        else:
+            verts, vsite, partner, ring_start, ring_len, ring_site = kernel(
+                sites, simp, nbr, _circumcentres(tr), edges, vertex_tol
+            )
     except ValueError:  # pragma: no cover - a ring far from convex: the numpy reference copes
         verts, vsite = _raw_cells(sites, tr, vertex_tol)
         if reg.convex:
@@ -1376,9 +1444,14 @@ def _windowed_pass(
 # evaluates its G and H at every Gauss point from a Chebyshev tile, whatever the number of bumps. The
 # closed form (`_gaussian_moments`) stays the reference and integrates the bumps too narrow to tabulate.
 _TABULATE = True
-# The table's error is absolute (~1e-14 of a bump's row integral), so it is used only where the floor keeps
-# every cell's mass far above it: floor >= TABLE_MIN_FLOOR_RATIO x the highest peak (the bench: 0.1 vs 4).
-TABLE_MIN_FLOOR_RATIO = 1e-6
+# The table's error is absolute: at most TABLE_ERROR x the largest |G| (|H|) on the box per metre of |dy|
+# (|dx|) along a ring (measured: the interpolant 1.6e-13 of its peak, the quadrature ~1e-12 of the integrand's
+# scale per unit length; margin on both). A cell whose mass is too small for that error to stay under
+# TABLE_CENTROID_TOL_REL of the region's size in its centroid takes the closed form instead (`_table_weak`):
+# with a pure mixture (floor 0 or tiny) the cells far from every bump, where the closed form's near-side
+# anchors keep full relative precision and few (ring, bump) pairs are active.
+TABLE_ERROR = 2e-12
+TABLE_CENTROID_TOL_REL = 1e-10
 _TABLE_D1 = TABLE_DEGREE + 1
 _TAUS = np.zeros((len(_RULES), max(_RULE_POINTS)))
 _WTS = np.zeros_like(_TAUS)
@@ -1427,42 +1500,37 @@ def _add_edge(
                             - dx * (ea * ea * r0 + 2.0 * ea * dx * r1 + dx * dx * r2))
 
 
-def _table_pass_py(
+def _table_edges_py(
+    lo: int,
+    hi: int,
     verts: FloatArray,
     ring_start: IntArray,
     ring_len: IntArray,
-    ring_site: IntArray,
     partner: IntArray,
-    sites: FloatArray,
     sigma: FloatArray,
     origin: FloatArray,
     tile: FloatArray,
     coefs: FloatArray,
-    floor: float,
-    out: FloatArray,
+    sums: FloatArray,
 ) -> None:  # pragma: no cover - runs compiled (its numpy counterpart: AntiderivativeTable.evaluate)
-    """Add the integrals over every cell to out (8, n): rows 0-3 those of 1 (`_ring_moments_py`, in the same
-    pass), rows 4-7 those of phi = floor + phi_b, int phi, int u phi, int v phi and int (u^2 + v^2) phi, the
-    bumps' as the boundary integrals of `AntiderivativeTable` (coefs, origin, tile (2,)).
+    """The Gauss-point sums of the edges of rings lo .. hi - 1 into sums (M, 7): S_0, S_1, S_2, R_0, R_1, R_2
+    and 1 in column 6 (0 there for an edge left to its partner or of zero length), for `_table_pass_py`.
 
     Each edge in pieces of at most PIECE_SIGMA (sigma (2,): the narrowest tabulated bump), Gauss-Legendre
     rule by piece length (`_rule_of`). On the edge x = xm + tau dx, y = ym + tau dy (xm, ym its middle,
     tau in [-1/2, 1/2]), so its integrals for a site p are quadratics in (xm - p) of the sums
-    S_k = sum w tau^k G, R_k = sum w tau^k H (k = 0, 1, 2) over its Gauss points: an edge with a partner
-    (the same edge reversed in the neighbouring cell, `partner` (M,)) is evaluated once for both cells."""
+    S_k = sum w tau^k G, R_k = sum w tau^k H (k = 0, 1, 2) over its Gauss points, G and H those of
+    `AntiderivativeTable` (coefs, origin, tile (2,)): an edge with a partner (the same edge reversed in the
+    neighbouring cell, `partner` (M,)) is evaluated once for both cells. Each edge's sums depend on that edge
+    alone: rings split between threads (`_jit.chunked`) give the same numbers."""
     ny, nx = coefs.shape[0], coefs.shape[1]
     isx, isy = 1.0 / sigma[0], 1.0 / sigma[1]
     ihx, ihy = 1.0 / tile[0], 1.0 / tile[1]
     tx, ty = np.empty(_TABLE_D1), np.zeros(TABLE_STRIDE)
-    site_of = np.empty(verts.shape[0], np.intp)
-    for r in range(ring_start.size):
-        for k in range(ring_start[r], ring_start[r] + ring_len[r]):
-            site_of[k] = ring_site[r]
-    for r in range(ring_start.size):
+    for r in range(lo, hi):
         k0, nr = ring_start[r], ring_len[r]
-        s = ring_site[r]
-        _add_ring_moments(out, verts, k0, nr, s, sites)
         for k in range(k0, k0 + nr):
+            sums[k, 6] = 0.0
             p = partner[k]
             if p >= 0 and p < k:
                 continue  # done with its partner
@@ -1505,7 +1573,47 @@ def _table_pass_py(
                     r0 += wh
                     r1 += tau * wh
                     r2 += tau * tau * wh
+            sums[k, 0], sums[k, 1], sums[k, 2] = s0, s1, s2
+            sums[k, 3], sums[k, 4], sums[k, 5] = r0, r1, r2
+            sums[k, 6] = 1.0
+
+
+def _table_pass_py(
+    verts: FloatArray,
+    ring_start: IntArray,
+    ring_len: IntArray,
+    ring_site: IntArray,
+    partner: IntArray,
+    sites: FloatArray,
+    sums: FloatArray,
+    floor: float,
+    out: FloatArray,
+) -> None:  # pragma: no cover - runs compiled
+    """Add the integrals over every cell to out (10, n): rows 0-3 those of 1 (`_ring_moments_py`, in the same
+    pass), rows 4-7 those of phi = floor + phi_b, int phi, int u phi, int v phi and int (u^2 + v^2) phi, the
+    bumps' from the edges' sums (`_table_edges_py`, sums (M, 7)), to the cell of the edge and to its
+    partner's; row 8 the sum of |dx| + |dy| over the cell's edges, row 9 the largest squared distance of a
+    vertex from the site (`_table_weak`)."""
+    site_of = np.empty(verts.shape[0], np.intp)
+    for r in range(ring_start.size):
+        for k in range(ring_start[r], ring_start[r] + ring_len[r]):
+            site_of[k] = ring_site[r]
+    for r in range(ring_start.size):
+        k0, nr = ring_start[r], ring_len[r]
+        s = ring_site[r]
+        _add_ring_moments(out, verts, k0, nr, s, sites)
+        for k in range(k0, k0 + nr):
+            k1 = k + 1 if k + 1 < k0 + nr else k0
+            dx, dy = verts[k1, 0] - verts[k, 0], verts[k1, 1] - verts[k, 1]
+            out[8, s] += abs(dx) + abs(dy)
+            rx, ry = verts[k, 0] - sites[s, 0], verts[k, 1] - sites[s, 1]
+            out[9, s] = max(out[9, s], rx * rx + ry * ry)
+            if sums[k, 6] == 0.0:
+                continue  # left to its partner, or of zero length
+            s0, s1, s2, r0, r1, r2 = sums[k, 0], sums[k, 1], sums[k, 2], sums[k, 3], sums[k, 4], sums[k, 5]
+            xm, ym = verts[k, 0] + 0.5 * dx, verts[k, 1] + 0.5 * dy
             _add_edge(out, s, xm - sites[s, 0], ym - sites[s, 1], dx, dy, 1.0, s0, s1, s2, r0, r1, r2)
+            p = partner[k]
             if p >= 0:
                 sp = site_of[p]
                 _add_edge(out, sp, xm - sites[sp, 0], ym - sites[sp, 1], dx, dy, -1.0, s0, s1, s2, r0, r1, r2)
@@ -1528,37 +1636,74 @@ _KERNEL_EXAMPLES: dict[str, Callable[[], tuple[Any, ...]]] = {
         np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], np.intp),
         np.full((1, 3), -1, np.intp), np.array([[0.5, 0.5]]), np.zeros((0, 4)), 0.0,
     ),
+    "_cells_prep_py": lambda: (
+        np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]), np.array([[0, 1, 2]], np.intp), np.zeros((0, 4)),
+    ),
+    "_cells_sites_py": lambda: (
+        0, 1, np.array([[0.0, 0.0]]), np.array([0, 1], np.intp), np.zeros(1, np.intp), np.array([[0.5, 0.5]]),
+        np.zeros((0, 4)), 0.0, *_cells_slabs(1, 6),
+    ),
+    "_cells_join_py": lambda: (
+        np.array([[0, 1, 2]], np.intp), np.full((1, 3), -1, np.intp), *_cells_slabs(1, 6)[:2],
+        np.zeros(1, np.intp),
+    ),
     "_ring_moments_py": _example_ring,
+    "_table_edges_py": lambda: (
+        0, 1, *_example_ring()[:3], np.full(3, -1, np.intp), np.ones(2), np.zeros(2), np.ones(2),
+        np.zeros((1, 1, _TABLE_D1, 2 * TABLE_STRIDE)), np.zeros((3, 7)),
+    ),
     "_table_pass_py": lambda: (
-        *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), np.ones(2), np.zeros(2), np.ones(2),
-        np.zeros((1, 1, _TABLE_D1, 2 * TABLE_STRIDE)), 1.0, np.zeros((8, 1)),
+        *_example_ring()[:4], np.full(3, -1, np.intp), np.zeros((1, 2)), np.zeros((3, 7)), 1.0, np.zeros((10, 1)),
     ),
 }
 
 
-def warm_up() -> float:
-    """Compile the kernels now (`make install`, a server start) by partitioning a tiny problem with a
-    uniform density and with a mixture; returns the seconds it took."""
-    t0 = time.perf_counter()
+_KERNELS = ("_delaunay_py", "_cells_py", "_cells_prep_py", "_cells_sites_py", "_cells_join_py", "_ring_moments_py",
+            "_table_edges_py", "_table_pass_py")
+
+
+def _warm_kernels() -> None:
+    """Compile every kernel (whatever `_USE_COMPILED` says) and partition a tiny problem with a uniform
+    density and with a mixture (the table's Python side too)."""
+    global _USE_COMPILED
+    was, _USE_COMPILED = _USE_COMPILED, True
+    try:
+        for name in _KERNELS:
+            _compiled(globals()[name])
+    finally:
+        _USE_COMPILED = was
     region = shapely.box(0.0, 0.0, 10.0, 10.0)
     sites = np.array([[2.0, 3.0], [7.0, 6.0], [4.0, 8.0]])
     bump = GaussianMixtureDensity(floor=1.0, means=[[5.0, 5.0]], sigmas=[[2.0, 2.0]], weights=[1.0])
     for dens in (UniformDensity(floor=1.0), bump):
         partition(sites, region, dens)
+
+
+GROUP = _jit.group("partition", _warm_kernels, "Voronoi cells, clipping, moments, the tabulated mixture pass",
+                   kernels=lambda: [k for k in (_dispatcher(globals()[n]) for n in _KERNELS) if k])
+
+
+def warm_up() -> float:
+    """Compile the kernels now (`python -m rsv_engine.warmup`, a server start); returns the seconds it took."""
+    t0 = time.perf_counter()
+    if _jit.available():
+        GROUP.warm()
+    else:  # pragma: no cover
+        _warm_kernels()
     return time.perf_counter() - t0
 
 
 def tabulation_ready() -> bool:
     """The compiled tabulated pass is loaded in this process (a mixture partition will not compile)."""
-    k = _kernels.get(_table_pass_py.__name__)
-    return bool(k) and bool(k.signatures)
+    ks = [_kernels.get(fn.__name__) for fn in (_table_edges_py, _table_pass_py)]
+    return all(bool(k) and bool(k.signatures) for k in ks)
 
 
 def _table_for(density: GaussianMixtureDensity, reg: _Region) -> AntiderivativeTable | None:
     """The density's table on the region's box, or None where the closed form runs instead."""
-    if not _TABULATE or density.floor < TABLE_MIN_FLOOR_RATIO * float(density.weights.max()):
+    if not _TABULATE:
         return None
-    if _compiled(_table_pass_py) is None:
+    if _compiled(_table_pass_py) is None or _compiled(_table_edges_py) is None:
         return None
     return density.antiderivative_table(reg.bounds_key)
 
@@ -1569,15 +1714,47 @@ def _tabulated_moments(
     """`_ring_moments_py` and, in the same pass, the integrals of floor + the tabulated bumps (these as
     `_gaussian_moments`: Gauss-Legendre points on all edges, pieces sized by the narrowest tabulated bump,
     each point one Chebyshev tile evaluation). Rows: area, int u, int v, int u^2 + v^2, then int phi,
-    int u phi, int v phi, int (u^2 + v^2) phi; shape (8, n)."""
-    out = np.zeros((8, sites.shape[0]))
+    int u phi, int v phi, int (u^2 + v^2) phi, then the perimeter (sum of |dx| + |dy|) and the squared reach
+    from the site of each cell (`_table_weak`); shape (10, n)."""
+    out = np.zeros((10, sites.shape[0]))
     if cells.ring_start.size:
         partner = cells.partner if cells.partner is not None else np.full(cells.verts.shape[0], -1, np.intp)
-        _compiled(_table_pass_py)(
-            cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites, table.sigma_min,
-            table.origin, table.tile, table.coefs, floor, out,
-        )
+        sums = np.empty((cells.verts.shape[0], 7))
+        # the Gauss points (most of the cost) on both cores for a large fleet; the sums in one ordered pass
+        _jit.chunked(_compiled(_table_edges_py), cells.ring_start.size, cells.verts, cells.ring_start,
+                     cells.ring_len, partner, table.sigma_min, table.origin, table.tile, table.coefs, sums)
+        _compiled(_table_pass_py)(cells.verts, cells.ring_start, cells.ring_len, cells.ring_site, partner, sites,
+                                  sums, floor, out)
     return out
+
+
+def _table_weak(out: FloatArray, table: AntiderivativeTable, reg: _Region) -> BoolArray:
+    """The cells (n,) whose tabulated centroid may be off by more than TABLE_CENTROID_TOL_REL x the region's
+    size (out: `_tabulated_moments`). With eps the table's error per metre, the errors of the mass and of the
+    first moments are at most eps P and eps P R (P the perimeter in |dx| + |dy|, R the reach from the site),
+    so the centroid's at most (eps P R + |c - p| eps P) / M <= 2 eps P R / M."""
+    eps = TABLE_ERROR * table.scale
+    return 2.0 * eps * out[8] * np.sqrt(out[9]) >= TABLE_CENTROID_TOL_REL * reg.size * out[4]
+
+
+def _ring_subset(cells: _Cells, rings: IntArray) -> _Cells:
+    """The rings `rings` of `cells` (their vertices gathered end to end)."""
+    lens = cells.ring_len[rings]
+    starts = cells.ring_start[rings]
+    off = np.cumsum(lens) - lens
+    idx = np.repeat(starts - off, lens) + np.arange(int(lens.sum()))
+    return _Cells(cells.verts[idx], off, lens, cells.ring_site[rings], cells.ring_exterior[rings], None)
+
+
+def _ring_edges(cells: _Cells) -> tuple[FloatArray, FloatArray]:
+    """Start and end of every ring edge, (M, 2) each."""
+    nxt = np.arange(1, cells.verts.shape[0] + 1)
+    nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
+    return cells.verts, cells.verts[nxt]
+
+
+# Cells partitioned with a table, and of them those that took the closed form (`_table_weak`): for the bench.
+table_cell_counts = [0, 0]
 
 
 def _add_ring_moments(
@@ -1616,19 +1793,24 @@ def _ring_moments_py(
 
 def _moments(cells: _Cells, sites: FloatArray, density: Density, reg: _Region) -> _Moments:
     n = sites.shape[0]
-    m = cells.verts.shape[0]
     kernel = _compiled(_ring_moments_py)
 
-    def edges() -> tuple[FloatArray, FloatArray]:  # start and end of every ring edge, (M, 2) each
-        nxt = np.arange(1, m + 1)
-        nxt[cells.ring_start + cells.ring_len - 1] = cells.ring_start
-        return cells.verts, cells.verts[nxt]
+    def edges() -> tuple[FloatArray, FloatArray]:
+        return _ring_edges(cells)
 
     floor = float(density.floor)
     mixture = isinstance(density, GaussianMixtureDensity) and not density.is_uniform
     table = _table_for(density, reg) if mixture else None  # type: ignore[arg-type]
     if table is not None:
         out = _tabulated_moments(cells, sites, table, floor)
+        weak = _table_weak(out, table, reg)
+        table_cell_counts[0] += n
+        if weak.any():  # the tabulated bumps of these cells in closed form (the floor's part stays)
+            table_cell_counts[1] += int(weak.sum())
+            sub = _ring_subset(cells, np.flatnonzero(weak[cells.ring_site]))
+            gm, gx, gy, gj = _gaussian_moments(sub, *_ring_edges(sub), sites, table.tabulated)
+            for row, geo, bump in ((4, 0, gm), (5, 1, gx), (6, 2, gy), (7, 3, gj)):
+                out[row, weak] = floor * out[geo, weak] + bump[weak]
         area, area_first, mass, first, second = out[0], out[1:3].T, out[4], out[5:7].T, out[7]
     else:
         if kernel is not None:

@@ -106,10 +106,12 @@ class GaussianMixtureDensity:
     kind: Literal["gaussian_mixture"] = field(default="gaussian_mixture", init=False)
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.floor) and self.floor > 0):
-            raise ValueError("floor must be finite and > 0")
         means = _frozen(self.means, (None, 2), "means")
         k = means.shape[0]
+        # A pure mixture (floor 0) is a density too (as coverage libraries define one): cells far from every
+        # bump then have no mass, and take their geometric centroid.
+        if not (np.isfinite(self.floor) and (self.floor > 0 or (self.floor == 0 and k > 0))):
+            raise ValueError("floor must be finite and > 0 (or 0 with at least one bump)")
         sigmas = _frozen(self.sigmas, (k, 2), "sigmas")
         weights = _frozen(self.weights, (k,), "weights")
         if np.any(sigmas <= 0) or np.any(weights <= 0):
@@ -196,6 +198,11 @@ class AntiderivativeTable:
     """Smallest (sx, sy) of the tabulated bumps, in m: the scale the quadrature along edges must resolve."""
     rest: GaussianMixtureDensity | None
     """The bumps left out (too narrow to tabulate), to integrate in closed form; None if there are none."""
+    tabulated: GaussianMixtureDensity
+    """The tabulated bumps (over the mixture's floor), for the cells where the table is not precise enough."""
+    scale: float
+    """An upper bound of |G| and |H| on the box: sum_k w_k sqrt(2 pi) max(sx_k, sy_k) over the tabulated bumps
+    (the scale of the table's absolute error)."""
 
     def evaluate(self, x: npt.ArrayLike, y: npt.ArrayLike) -> FloatArray:
         """G, H at points (x, y) of shape (M,) by the interpolant; shape (2, M)."""
@@ -277,6 +284,8 @@ def _build_table(
         components=comps,
         sigma_min=sigma_min,
         rest=rest,
+        tabulated=GaussianMixtureDensity(floor=density.floor, means=means, sigmas=sigmas, weights=weights),
+        scale=float(math.sqrt(2.0 * math.pi) * (weights @ sigmas.max(axis=1))),
     )
 
 Density = UniformDensity | GaussianMixtureDensity

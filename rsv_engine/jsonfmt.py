@@ -37,10 +37,7 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a dependency; the reference path still works without it
-    numba = None
+from rsv_engine import _jit
 
 __all__ = ["fleet_messages", "warm_up"]
 
@@ -301,12 +298,11 @@ def _put(buf, pos, src, a, b):  # pragma: no cover - compiled
     return pos
 
 
-if numba is not None:
-    _jit = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-    _inline = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False, inline="always")
-    _put, _lead, _full, _number = _jit(_put), _inline(_lead), _inline(_full), _inline(_number)
-    _message = _jit(_message)
-    _kernel: Any = _jit(_fleet_kernel)
+if _jit.available():
+    _inline = _jit.njit(inline="always")
+    _put, _lead, _full, _number = _jit.njit(_put), _inline(_lead), _inline(_full), _inline(_number)
+    _message = _jit.njit(_message)
+    _kernel: Any = _jit.njit(_fleet_kernel)
 else:  # pragma: no cover
     _kernel = None
 

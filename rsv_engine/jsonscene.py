@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
-from rsv_engine import jsonfmt
+from rsv_engine import _jit, jsonfmt
 
 if TYPE_CHECKING:
     from rsv_engine.foxglove import SceneBuilder
@@ -355,28 +355,22 @@ def _pair(buf, pos, x, y, s, b, d):  # pragma: no cover - compiled
     return pos + 1
 
 
-if jsonfmt.numba is not None:
-    _jit = jsonfmt.numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-    _integer = jsonfmt.numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False,
-                                  inline="always")(_integer)
-    _pair = _jit(_pair)
-    _list_item = _jit(_list_item)
-    _point = _jit(_point)
-    _vehicles_one = _jit(_vehicles_one)
-    _vehicles: Any = _jit(_vehicles_kernel)
-    _coverage: Any = _jit(_coverage_kernel)
-    _voronoi: Any = _jit(_voronoi_kernel)
+if _jit.available():
+    _integer = _jit.njit(inline="always")(_integer)
+    _pair = _jit.njit(_pair)
+    _list_item = _jit.njit(_list_item)
+    _point = _jit.njit(_point)
+    _vehicles_one = _jit.njit(_vehicles_one)
+    _vehicles: Any = _jit.njit(_vehicles_kernel)
+    _coverage: Any = _jit.njit(_coverage_kernel)
+    _voronoi: Any = _jit.njit(_voronoi_kernel)
 else:  # pragma: no cover
     _vehicles = _coverage = _voronoi = None
 
 
 def available() -> bool:
-    """The kernels can be called without compiling now (loaded with the control step's: compiled.warm_up)."""
-    if _vehicles is None:
-        return False
-    from rsv_engine import compiled
-
-    return compiled.is_ready()
+    """The kernels (and jsonfmt's) can be called without compiling now (the group "log" is ready)."""
+    return _vehicles is not None and GROUP.ready()
 
 
 @functools.lru_cache(maxsize=64)
@@ -493,8 +487,14 @@ def _split(buf: npt.NDArray[np.uint8], offsets: IntArray) -> list[bytes] | None:
 
 
 def warm_up() -> None:
-    """Compile the kernels (or load them from numba's cache) on a tiny scene and coverage message."""
-    if _coverage is None:
+    """Compile the kernels (jsonfmt's too) or load them from numba's cache: the group "log"."""
+    GROUP.warm()
+
+
+def _warm_writers() -> None:
+    """jsonfmt's kernel, then these on a tiny scene and coverage message."""
+    jsonfmt.warm_up()
+    if _coverage is None:  # pragma: no cover
         return
     from rsv_engine import foxglove
 
@@ -507,3 +507,7 @@ def warm_up() -> None:
     program = VehicleProgram(builder, ("A",))
     vehicles_json(program, [b"{}"], [b"a"], np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1), dtype=np.int64),
                   np.zeros((1, 1, 13)))
+
+
+GROUP = _jit.group("log", _warm_writers, "the run log's JSON writers (fleet, scene, coverage)",
+                   kernels=lambda: [k for k in (jsonfmt._kernel, _vehicles, _coverage, _voronoi) if k is not None])

@@ -825,7 +825,7 @@ def test_tabulated_pass_matches_its_numpy_counterpart(n: int, region: str) -> No
                                                          cells.ring_site, pts)
     np.testing.assert_allclose(got[:4], ring, rtol=1e-13, atol=1e-13 * np.abs(ring).max())
     ref = _table_pass_reference(cells, pts, table) + dens.floor * ring
-    for a, b in zip(got[4:], ref, strict=True):  # mass, first moments, second moment
+    for a, b in zip(got[4:8], ref, strict=True):  # mass, first moments, second moment
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max())
 
 
