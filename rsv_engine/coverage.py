@@ -1444,14 +1444,17 @@ def _windowed_pass(
 # evaluates its G and H at every Gauss point from a Chebyshev tile, whatever the number of bumps. The
 # closed form (`_gaussian_moments`) stays the reference and integrates the bumps too narrow to tabulate.
 _TABULATE = True
-# The table's error is absolute: at most TABLE_ERROR x the largest |G| (|H|) on the box per metre of |dy|
-# (|dx|) along a ring (measured: the interpolant 1.6e-13 of its peak, the quadrature ~1e-12 of the integrand's
-# scale per unit length; margin on both). A cell whose mass is too small for that error to stay under
-# TABLE_CENTROID_TOL_REL of the region's size in its centroid takes the closed form instead (`_table_weak`):
-# with a pure mixture (floor 0 or tiny) the cells far from every bump, where the closed form's near-side
-# anchors keep full relative precision and few (ring, bump) pairs are active.
-TABLE_ERROR = 2e-12
-TABLE_CENTROID_TOL_REL = 1e-10
+# The table's error is absolute, so where a cell's mass is small against it the closed form runs instead
+# (`_table_weak`): with a pure mixture (floor 0 or tiny) the cells far from every bump, where the closed
+# form's near-side anchors keep full relative precision and few (ring, bump) pairs are active. Against the
+# closed form, over 27 mixtures (K = 32, sigma side/3 .. side/30, floor 0) and 6 .. 1000 sites, the table's
+# errors were at most 1.9e-14 x S x P in a cell's mass and 1.3e-13 x S x P x R in its first moments (S the
+# table's `scale`, P the cell's perimeter in |dx| + |dy|, R its reach from the site); the bounds below hold
+# them with a margin of 7-10.
+TABLE_ERROR_MASS = 2e-13
+TABLE_ERROR_FIRST = 1e-12
+# The centroid error allowed to the table, over the region's diagonal (the target: 1e-9 of its side).
+TABLE_CENTROID_TOL_REL = 5e-10
 _TABLE_D1 = TABLE_DEGREE + 1
 _TAUS = np.zeros((len(_RULES), max(_RULE_POINTS)))
 _WTS = np.zeros_like(_TAUS)
@@ -1730,11 +1733,11 @@ def _tabulated_moments(
 
 def _table_weak(out: FloatArray, table: AntiderivativeTable, reg: _Region) -> BoolArray:
     """The cells (n,) whose tabulated centroid may be off by more than TABLE_CENTROID_TOL_REL x the region's
-    size (out: `_tabulated_moments`). With eps the table's error per metre, the errors of the mass and of the
-    first moments are at most eps P and eps P R (P the perimeter in |dx| + |dy|, R the reach from the site),
-    so the centroid's at most (eps P R + |c - p| eps P) / M <= 2 eps P R / M."""
-    eps = TABLE_ERROR * table.scale
-    return 2.0 * eps * out[8] * np.sqrt(out[9]) >= TABLE_CENTROID_TOL_REL * reg.size * out[4]
+    size (out: `_tabulated_moments`). With the errors of the mass and of the first moments at most
+    e_m S P and e_f S P R (TABLE_ERROR_MASS, TABLE_ERROR_FIRST), the centroid's is at most
+    (e_f S P R + |c - p| e_m S P) / M <= (e_f + e_m) S P R / M."""
+    eps = (TABLE_ERROR_FIRST + TABLE_ERROR_MASS) * table.scale
+    return eps * out[8] * np.sqrt(out[9]) >= TABLE_CENTROID_TOL_REL * reg.size * out[4]
 
 
 def _ring_subset(cells: _Cells, rings: IntArray) -> _Cells:
