@@ -20,9 +20,9 @@ __all__ = ["GROUP_MODULES", "main", "warm"]
 # The module that registers each group, in the order a first run needs them (a partition at the start, the
 # log's writers with the first sample, the control step); imported only when its group is warmed.
 GROUP_MODULES = {
-    "partition": "rsv_engine.coverage",
-    "log": "rsv_engine.jsonscene",
-    "control": "rsv_engine.compiled",
+    "partition": "rsv_engine.coverage.cvt",
+    "log": "rsv_engine.log.jsonscene",
+    "control": "rsv_engine.sim.compiled",
 }
 
 
@@ -31,7 +31,8 @@ def warm(name: str, *, others_elsewhere: bool = False) -> float:
     groups are being compiled by other processes at the same time, so this one does not compile them on the
     way (the control group's tiny simulation would otherwise compile the partition kernels too)."""
     module = importlib.import_module(GROUP_MODULES[name])
-    from rsv_engine import _jit, coverage
+    from rsv_engine import _jit
+    from rsv_engine.coverage import cvt as coverage
 
     if name == "control" and others_elsewhere:
         was, coverage._USE_COMPILED = coverage._USE_COMPILED, False
@@ -102,7 +103,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 
 def _cache_dir() -> str:
-    from rsv_engine import _jit, compiled
+    from rsv_engine import _jit
+    from rsv_engine.sim import compiled
 
     return _jit.cache_dir(compiled.advance if compiled.numba is not None else None)
 
