@@ -191,6 +191,43 @@ def floor_table(sizes: tuple[int, ...] = FLOOR_TABLE_SIZES, seed: int = 0,
     return rows
 
 
+def thread_table(sizes: tuple[int, ...] = (1000, 4000), seed: int = 0,
+                 rounds: int = 15) -> list[dict[str, float | int | str]]:
+    """Wall ms of `partition` on one and on two threads (numba.set_num_threads; the per-site cell pass and
+    the tabulated Gauss points are split between them, rsv_engine._jit.chunked), in turns, and their ratio:
+    uniform, K = 32 (sigma side/10, floor 0.1) and the pure mixture (floor 0, sigma side/30)."""
+    import numba
+
+    coverage.warm_up()
+    region = _water(False)
+    base = _mixture(np.random.default_rng(seed), 32)
+    narrow = _mixture(np.random.default_rng(seed + 1), 32, sigma_m=SIZE_M / 30)
+    pure = GaussianMixtureDensity(floor=0.0, means=narrow.means, sigmas=narrow.sigmas, weights=narrow.weights)
+    rows: list[dict[str, float | int | str]] = []
+    before = numba.get_num_threads()
+    try:
+        for n in sizes:
+            pts = np.random.default_rng(seed + n).uniform(0.0, SIZE_M, size=(n, 2))
+            for name, dens in (("uniform", UniformDensity(floor=1.0)), ("K=32", base), ("pure K=32", pure)):
+                times: dict[int, list[float]] = {1: [], 2: []}
+                for threads in (1, 2):
+                    numba.set_num_threads(threads)
+                    _part(pts, region, dens)
+                for _ in range(rounds):
+                    for threads in (1, 2):
+                        numba.set_num_threads(threads)
+                        for i in range(BLOCK):
+                            t0 = time.perf_counter()
+                            _part(pts, region, dens)
+                            if i:
+                                times[threads].append(time.perf_counter() - t0)
+                one, two = (1e3 * float(np.median(times[k])) for k in (1, 2))
+                rows.append({"N": n, "density": name, "1 thread": one, "2 threads": two, "speed-up": one / two})
+    finally:
+        numba.set_num_threads(before)
+    return rows
+
+
 def _print(rows: list[dict[str, float | int | str]]) -> None:
     keys = list(rows[0])
     print("  ".join(f"{k:>11s}" for k in keys))
@@ -209,7 +246,12 @@ def main() -> None:
 
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--floors-only", action="store_true", help="only the floor / sigma table")
+    parser.add_argument("--threads-only", action="store_true", help="only the one / two threads table")
     args = parser.parse_args()
+    if args.threads_only:
+        print("partition wall ms (median) on one and two threads, 1000 m square, clearance 2 m")
+        _print(thread_table())
+        return
     print("K = 32 bumps over floors of 0, 1e-15 and 0.1 x the peak: partition CPU over the uniform's (median), "
           f"{SIZE_M:.0f} m square; cf% = cells in closed form; closed/unif = all in closed form (floor 0)")
     _print(floor_table())

@@ -36,6 +36,8 @@ from rsv_engine.sim.simulation import Simulation
 __all__ = ["main", "measure"]
 
 TARGET_RATIO = 1.05  # issue #11: the recorder adds under 5% to the run time
+BUDGET_MS_PER_SIM_S = 0.6  # CPU of the recorder per simulated second, compiled paper preset
+TARGET_WALL_RATIO = 1.10  # a run's wall time with the recorder (encoding and zstd on the writer thread)
 TARGET_MB_PER_MIN = {"paper": 0.6, "200 boats": 20.0}  # issue #11
 HOOKS = ("on_start", "on_step", "on_coverage", "on_event", "on_edit", "on_finish")
 
@@ -50,9 +52,9 @@ class _TimedRecorder(McapRecorder):
             hook = getattr(self, name)
 
             def timed(*args: Any, _hook: Any = hook) -> None:
-                t0 = time.process_time()
+                t0 = time.thread_time()  # the simulation thread's (the writer thread's CPU is not in it)
                 _hook(*args)
-                self.cpu_s += time.process_time() - t0
+                self.cpu_s += time.thread_time() - t0
 
             setattr(self, name, timed)
 
@@ -161,6 +163,8 @@ def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: s
         timed = [_run(duration_s, log, engine, timed=True) for _ in range(max(1, pairs // 2))]
     off, on = runs["off"], runs["on"]
     ratios = sorted(b[1] / a[1] for a, b in zip(off, on, strict=True))
+    wall_ratios = sorted(b[0] / a[0] for a, b in zip(off, on, strict=True))
+    added_ms = sorted(1e3 * (b[1] - a[1]) / duration_s for a, b in zip(off, on, strict=True))
     floors = {kind: round(statistics.median(b[1] / a[1] for a, b in zip(off, runs[kind], strict=True)), 4)
               for kind in ("samples", "capture")}
     q = statistics.quantiles(ratios, n=4) if len(ratios) >= 2 else [ratios[0]] * 3
@@ -173,6 +177,8 @@ def measure(duration_s: float = 120.0, pairs: int = 10, seed: int = 0, engine: s
         "cpu_s_on": [round(r[1], 3) for r in on],
         "recorder_cpu_s": [round(r[2], 3) for r in timed],
         "ratio": round(statistics.median(ratios), 4),
+        "wall_ratio": round(statistics.median(wall_ratios), 4),
+        "added_cpu_ms_per_sim_s": round(statistics.median(added_ms), 4),
         "ratio_quartiles": [round(q[0], 4), round(q[2], 4)],
         "ratio_in_run": round(statistics.median(c / (c - rec) for _, c, rec in timed), 4),
         "ratio_samples_only": floors["samples"],
@@ -243,8 +249,11 @@ def main() -> None:
         print(f"  the target's budget: {100 * (TARGET_RATIO - 1):.0f} % of a run is {r['budget_cpu_s'] * 1e3:.1f} ms; "
               f"zstd takes {r['zstd_cpu_s'] * 1e3:.1f} ms of it, {rest} {r['raw_bytes'] / 1e6:.2f} MB of messages "
               f"(copying them once: {r['copy_cpu_s'] * 1e3:.2f} ms)")
-        print(f"  per simulated second: {per_s:.2f} ms of CPU in the recorder's hooks, {extra:.2f} ms added in all "
-              f"(the samples' plumbing and cache effects besides)")
+        print(f"  per simulated second: {per_s:.2f} ms of CPU in the recorder's hooks on the simulation's thread, "
+              f"{extra:.2f} ms added in all threads (medians of the runs; the median of the pairs' differences "
+              f"{r['added_cpu_ms_per_sim_s']:.2f} ms; budget <= {BUDGET_MS_PER_SIM_S} ms)")
+        print(f"  wall time of a run, with / without recorder: x{r['wall_ratio']:.3f} (median of the pairs; "
+              f"target <= {TARGET_WALL_RATIO})")
         print(f"  log of one run: {r['log_bytes'] / 1e6:.2f} MB ({r['mb_per_sim_minute']:.3f} MB per simulated "
               f"minute)")
     for z in sizes:

@@ -67,8 +67,10 @@ def main(argv: Sequence[str] | None = None) -> None:
             prefix = "" if args.sibling else f"[{i}/{len(todo)}] "
             if not args.sibling:
                 print(f"{prefix}{name}: compiling ...", flush=True)
+            cpu0 = time.process_time()
             seconds = warm(name, others_elsewhere=args.sibling)
-            print(f"{prefix}{name}: ready in {seconds:.1f} s ({_jit.get(name).description})", flush=True)
+            print(f"{prefix}{name}: ready in {seconds:.1f} s, {time.process_time() - cpu0:.1f} s CPU "
+                  f"({_jit.get(name).description})", flush=True)
         if not args.sibling:
             print(f"kernels ready in {time.perf_counter() - t0:.1f} s (numba cache: {_cache_dir()})", flush=True)
         return

@@ -75,6 +75,8 @@ _FLEET_DECIMALS = np.array([FLEET_DECIMALS[name] for name in (*FLEET_SCALARS, "t
 # 5 for a small fleet at a third of the CPU (~6% of a compiled paper run saved); a large fleet needs level 5
 # for issue #11's 20 MB per simulated minute at 200 boats. FAST_UP_TO_VEHICLES sets the line.
 ZSTD_LEVEL = 5
+# The queue the writer thread may fall behind by, in batches, before the simulation's thread drains it itself.
+_MAX_PENDING_BATCHES = 8
 ZSTD_LEVEL_FAST = 1
 FAST_UP_TO_VEHICLES = 50
 _zstd_level = threading.local()  # the level of the recorder calling the writer on this thread (see _drain)
@@ -329,6 +331,8 @@ class McapRecorder(SimObserverBase):
     the stream flushed) at least every `flush_interval_s` of wall time, so a process killed at any moment
     leaves a file readable up to its last flush (`rsv log recover` finishes it). `on_finish` finishes the
     file; `close()` (or using the recorder as a context manager) finishes it for a run that stopped early.
+    The hooks only queue snapshots; a writer thread encodes, compresses and writes them (`background=False`:
+    the simulation's thread, in its steps).
     """
 
     def __init__(
@@ -341,6 +345,7 @@ class McapRecorder(SimObserverBase):
         chunk_size: int = DEFAULT_CHUNK_SIZE_BYTES,
         batch_messages: int = 256,
         zstd_level: int | None = None,
+        background: bool = True,
     ) -> None:
         for name, value in (
             ("fleet_rate_hz", fleet_rate_hz),
@@ -358,6 +363,8 @@ class McapRecorder(SimObserverBase):
         self.flush_interval_s = float(flush_interval_s)
         self.chunk_size = int(chunk_size)
         self.batch_messages = max(1, int(batch_messages))  # queued messages encoded together (see _drain)
+        # encode, compress and write on the writer thread (else on the simulation's, in on_step)
+        self.background = bool(background)
         self.message_counts: dict[str, int] = {topic: 0 for topic in TOPICS}
         self.n_flushes = 0
         self._stream: IO[bytes] | None = None
@@ -376,8 +383,9 @@ class McapRecorder(SimObserverBase):
         self._dirty = False
         self._pending: deque[Any] = deque()  # snapshots not encoded yet (see _drain)
         self._rings_cache: tuple[Any, Any] | None = None
-        self._lock = threading.Lock()  # the writer is shared with the idle flusher thread
+        self._lock = threading.Lock()  # the writer is shared with the writer thread
         self._stop = threading.Event()
+        self._wake = threading.Event()  # on_step -> the writer thread: a batch is queued or a flush is due
         self._flusher: threading.Thread | None = None
 
     # --- observer hooks -------------------------------------------------------------------------------
@@ -418,10 +426,16 @@ class McapRecorder(SimObserverBase):
             if self._finished:
                 return
             self._open(sim)
+        if not (len(self._pending) >= self.batch_messages or time.monotonic() >= self._next_flush):
+            return
+        if self.background and len(self._pending) < _MAX_PENDING_BATCHES * self.batch_messages:
+            self._wake.set()  # the writer thread encodes, compresses and writes (see _write_loop)
+            return
+        # Without the writer thread, or it falls behind (a slow disk, a starved core): here, as the queue grows.
         now = time.monotonic()
         if now >= self._next_flush:
             self.flush(now)
-        elif len(self._pending) >= self.batch_messages:
+        else:
             with self._lock:
                 self._drain()
 
@@ -482,6 +496,7 @@ class McapRecorder(SimObserverBase):
     def close(self) -> None:
         """Finish the MCAP (summary, indexes, footer) and close the file. Idempotent."""
         self._stop.set()
+        self._wake.set()
         with self._lock:
             if self._finished:
                 return
@@ -496,12 +511,22 @@ class McapRecorder(SimObserverBase):
         if self._flusher is not None and self._flusher is not threading.current_thread():
             self._flusher.join(timeout=5.0)
 
-    def _flush_while_idle(self) -> None:
-        # The simulation thread flushes after its steps; this covers the time it does not step (a paused
-        # run, a step slower than the interval) so the crash-loss bound holds whatever the simulation does.
-        while not self._stop.wait(self.flush_interval_s / 4):
+    def _write_loop(self) -> None:
+        # The writer thread: woken by on_step when a batch is queued or a flush is due, and by itself a few
+        # times a flush interval, so the crash-loss bound holds whatever the simulation does (a paused run,
+        # a step slower than the interval). Encoding (numba kernels and zstd release the GIL) and compression
+        # then run beside the simulation, not in its thread.
+        while not self._stop.is_set():
+            self._wake.wait(self.flush_interval_s / 4)
+            self._wake.clear()
+            if self._stop.is_set():
+                break
             if time.monotonic() >= self._next_flush:
                 self.flush()
+            elif len(self._pending) >= self.batch_messages:
+                with self._lock:
+                    if not self._finished:
+                        self._drain()
 
     @property
     def finished(self) -> bool:
@@ -561,7 +586,7 @@ class McapRecorder(SimObserverBase):
         self._pending.append((_SCENE, t0, cols, modes, scenario, sim.partition, tuple(getattr(sim, "paths", ()))))
         self._next_scene = math.floor(t0 * self.scene_rate_hz + 1e-6) + 1
         self.flush()
-        self._flusher = threading.Thread(target=self._flush_while_idle, name="mcap-flush", daemon=True)
+        self._flusher = threading.Thread(target=self._write_loop, name="mcap-writer", daemon=True)
         self._flusher.start()
 
     def _write(self, topic: str, t_s: float, message: Any) -> None:

@@ -839,3 +839,70 @@ def test_partition_pickles_and_copies_with_its_rings() -> None:
         np.testing.assert_array_equal(q.targets, p.targets)
         for a, b in zip(q.cells + q.holes, p.cells + p.holes, strict=True):
             assert len(a) == len(b) and all(np.array_equal(r, s) for r, s in zip(a, b, strict=True))
+
+
+# --- several threads: the same partition -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize("density", ["uniform", "mixture", "pure"])
+def test_partition_is_the_same_on_one_and_two_threads(density: str) -> None:
+    numba = pytest.importorskip("numba")
+    if numba.config.NUMBA_NUM_THREADS < 2:
+        pytest.skip("numba has one thread here")
+    size = 1000.0
+    n = 3 * coverage.PARALLEL_MIN_SITES  # above the threshold: cells and Gauss points split between threads
+    rng = np.random.default_rng(5)
+    pts = rng.uniform(0, size, size=(n, 2))
+    dens = {"uniform": UNIFORM, "mixture": _random_mixture(32, size, seed=3)}.get(density)
+    if dens is None:  # floor 0: some cells in closed form
+        mix = _random_mixture(32, size, seed=3, sigma_rel=1 / 30)
+        dens = GaussianMixtureDensity(floor=0.0, means=mix.means, sigmas=mix.sigmas, weights=mix.weights)
+    water = shapely.box(0, 0, size, size)
+    coverage.warm_up()
+    before = numba.get_num_threads()
+    try:
+        out = []
+        for threads in (1, 2, 1):
+            numba.set_num_threads(threads)
+            out.append(partition(pts, water, dens, clearance_m=2.0))
+    finally:
+        numba.set_num_threads(before)
+    for p in out[1:]:
+        for name in ("centroids", "targets", "masses", "costs"):
+            assert np.array_equal(getattr(p, name), getattr(out[0], name)), name
+        assert p.H == out[0].H
+        for a, b in zip(p.flat_cells(), out[0].flat_cells(), strict=True):
+            assert np.array_equal(a, b)
+
+
+def test_pure_mixture_centroids_match_the_closed_form(monkeypatch: pytest.MonkeyPatch) -> None:
+    # floor 0 and 1e-15 x the peak: the cells far from every bump take the closed form (`_table_weak`), the
+    # others the table; all within 1e-9 of the side of the closed form everywhere.
+    size = 1000.0
+    water = shapely.box(0, 0, size, size)
+    coverage.warm_up()
+    for sigma_rel, floor_rel in ((0.1, 0.0), (1 / 30, 1e-15), (1 / 30, 0.0)):
+        mix = _random_mixture(32, size, seed=7, sigma_rel=sigma_rel)
+        dens = GaussianMixtureDensity(floor=floor_rel * float(mix.weights.max()), means=mix.means,
+                                      sigmas=mix.sigmas, weights=mix.weights)
+        for n in (6, 128, 700):
+            pts = np.random.default_rng(n).uniform(0, size, size=(n, 2))
+            monkeypatch.setattr(coverage, "_TABULATE", True)
+            before = list(coverage.table_cell_counts)
+            tab = partition(pts, water, dens)
+            assert coverage.table_cell_counts[0] > before[0], "the table was used"
+            monkeypatch.setattr(coverage, "_TABULATE", False)
+            exact = partition(pts, water, dens)
+            np.testing.assert_allclose(tab.centroids, exact.centroids, rtol=0, atol=1e-9 * size)
+            good = exact.masses > 1e-300
+            np.testing.assert_allclose(tab.masses[good], exact.masses[good], rtol=1e-6)
+
+
+def test_a_pure_mixture_is_a_density() -> None:
+    dens = GaussianMixtureDensity(floor=0.0, means=[[50.0, 50.0]], sigmas=[[1.0, 1.0]], weights=[1.0])
+    far = np.array([[5.0, 5.0], [95.0, 95.0], [50.0, 52.0]])  # two cells with no mass at all
+    p = partition(far, SQUARE, dens)
+    assert np.all(np.isfinite(p.centroids))
+    assert p.masses.sum() == pytest.approx(2 * np.pi, rel=1e-9)
+    with pytest.raises(ValueError, match="floor"):
+        GaussianMixtureDensity(floor=0.0, means=np.zeros((0, 2)), sigmas=np.zeros((0, 2)), weights=np.zeros(0))
