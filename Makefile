@@ -9,6 +9,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	@echo 'installing the package and its test dependencies into $(VENV)...'
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	$(BIN)/python -m rsv_engine.compiled  # compiles the control step once into numba's on-disk cache
 	touch $(STAMP)

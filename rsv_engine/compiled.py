@@ -1191,10 +1191,12 @@ def main() -> None:
     if numba is None:  # pragma: no cover
         print("numba is not installed: runs use the numpy step")
         return
+    print(f"[1/2] compiling the control step with numba ({'from the cache' if cached() else 'first time: minutes on a busy machine'})...", flush=True)
     seconds = warm_up()
     print(f"compiled control step ready in {seconds:.1f} s (numba cache: {cache_dir()})")
     from rsv_engine import coverage  # its partition kernels (cells, clipping, the tabulated mixture pass) too
 
+    print("[2/2] compiling the partition kernels (cells, clipping, the density mixture)...", flush=True)
     print(f"compiled partition kernels ready in {coverage.warm_up():.1f} s")
 
 

@@ -23,6 +23,7 @@ from rsv_engine.scenario import Scenario
 __all__ = ["Executor", "ProcessExecutor", "RunFuture", "ThreadExecutor", "run_batch", "worker_init"]
 
 CHECK_PERIOD_S = 0.25  # how often a worker looks for a stop request and writes its progress
+FRAME_PERIOD_S = 1.0  # how often a worker writes a progress frame (what the dashboard shows of a batch run)
 BATCH_CHUNK_STEPS = 50  # most steps per Simulation.advance call (the compiled kernel stops earlier, at CVT steps)
 PARENT_POLL_S = 0.5  # how often a pool worker's watchdog looks for its server (getppid fallback)
 ORPHAN_GRACE_S = 3.0  # an orphaned worker's run gets this long to finish its log, then the worker exits
@@ -101,6 +102,7 @@ class Executor(Protocol):
     def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> RunFuture: ...
     def request_stop(self, run_id: str) -> None: ...
     def progress(self, run_id: str) -> float | None: ...
+    def latest_frame(self, run_id: str) -> dict[str, Any] | None: ...
     def shutdown(self, *, wait: bool = True) -> None: ...
 
 
@@ -110,6 +112,16 @@ def _stop_file(control_dir: Path, run_id: str) -> Path:
 
 def _progress_file(control_dir: Path, run_id: str) -> Path:
     return control_dir / f"{run_id}.progress"
+
+
+def _frame_file(control_dir: Path, run_id: str) -> Path:
+    return control_dir / f"{run_id}.frame"
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def run_batch(
@@ -122,13 +134,15 @@ def run_batch(
     parent = os.getppid()
     _Orphan.idle.clear()
     try:
-        return _simulate(scenario, log_path, stop_path, progress_path, watch_parent, parent)
+        return _simulate(scenario, log_path, stop_path, progress_path, watch_parent, parent,
+                         frame_path=_frame_file(control, run_id), run_id=run_id)
     finally:
         _Orphan.idle.set()
 
 
 def _simulate(
-    scenario: Scenario, log_path: str, stop_path: Path, progress_path: Path, watch_parent: bool, parent: int
+    scenario: Scenario, log_path: str, stop_path: Path, progress_path: Path, watch_parent: bool, parent: int,
+    *, frame_path: Path | None = None, run_id: str = "",
 ) -> dict[str, Any]:
     from rsv_engine.recorder import McapRecorder
     from rsv_engine.simulation import Simulation
@@ -136,8 +150,9 @@ def _simulate(
 
     recorder = McapRecorder(Path(log_path))
     sim = Simulation(scenario, observers=[recorder, *LogCap.from_file(stop_path.with_suffix(".cap"), log_path)])
+    frames = _ProgressFrames(run_id) if frame_path is not None else None
     stopped = False
-    next_check = 0.0
+    next_check = next_frame = 0.0
     try:
         while not sim.done:
             sim.advance(BATCH_CHUNK_STEPS)  # several compiled steps per call (one with the numpy engine)
@@ -148,15 +163,16 @@ def _simulate(
                 if stop_path.exists() or (watch_parent and (_Orphan.dead.is_set() or os.getppid() != parent)):
                     stopped = True
                     break
-                tmp = progress_path.with_suffix(".tmp")
-                tmp.write_text(json.dumps({"t_s": sim.t_s}))
-                os.replace(tmp, progress_path)
+                _write_atomic(progress_path, json.dumps({"t_s": sim.t_s}))
+                if frames is not None and frame_path is not None and now >= next_frame:
+                    next_frame = now + FRAME_PERIOD_S
+                    _write_atomic(frame_path, frames.text(sim))
     finally:
         try:
             summary = sim.finish()
         finally:
             recorder.close()  # idempotent: a finished file even when finish() raised
-            for p in (stop_path, progress_path):
+            for p in (stop_path, progress_path, *([frame_path] if frame_path is not None else [])):
                 p.unlink(missing_ok=True)
     return {
         "stopped": stopped,
@@ -166,6 +182,27 @@ def _simulate(
         "n_edits": len(sim.edits),
         "H": None if sim.partition is None else float(sim.partition.H),
     }
+
+
+class _ProgressFrames:
+    """Stream frames of a batch run at a low rate, built in the worker (the server only reads them)."""
+
+    def __init__(self, run_id: str) -> None:
+        from server.runs.frames import FRAME_EVENTS, _PartitionCache
+
+        self.run_id = run_id
+        self.cache = _PartitionCache()
+        self.n_events = FRAME_EVENTS
+
+    def text(self, sim: Any) -> str:
+        from collections import deque
+
+        from server.runs.frames import build_frame
+
+        events = deque(e.to_dict() for e in sim.events[-self.n_events:])
+        frame = build_frame(sim, run_id=self.run_id, status="running", cache=self.cache, events=events,
+                            n_events=len(sim.events), edits=deque(), n_edits=len(sim.edits))
+        return json.dumps(frame, separators=(",", ":"))
 
 
 class _FileControlled:
@@ -185,6 +222,14 @@ class _FileControlled:
             return float(json.loads(_progress_file(self.control_dir, run_id).read_text())["t_s"])
         except (OSError, ValueError, KeyError):
             return None
+
+    def latest_frame(self, run_id: str) -> dict[str, Any] | None:
+        """The last progress frame the worker of `run_id` wrote (None before its first, or after its end)."""
+        try:
+            frame: dict[str, Any] = json.loads(_frame_file(self.control_dir, run_id).read_text())
+        except (OSError, ValueError):
+            return None
+        return frame
 
     def _args(self, run_id: str, scenario: Scenario, log_path: Path) -> tuple[str, str, str, str]:
         _stop_file(self.control_dir, run_id).unlink(missing_ok=True)

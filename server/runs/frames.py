@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from rsv_engine.simulation import SimObserverBase
+from server.runs.estimates import as_json as eta_json
+from server.runs.estimates import estimates
 
 if TYPE_CHECKING:
     from rsv_engine.simulation import Event, Simulation
@@ -171,6 +173,9 @@ def build_frame(
         }
         for i, vid in enumerate(st.ids)
     ]
+    eta = estimates(sim, st)
+    for i, v in enumerate(vehicles):
+        v["eta"] = eta_json(eta, i)
     # Real waters: each boat's planned path when it bends (else None), the invariants shown on the dashboard.
     paths = getattr(sim, "paths", ())
     for i, v in enumerate(vehicles):

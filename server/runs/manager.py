@@ -18,7 +18,7 @@ from server.core.config import Settings
 from server.core.limits import limit_error, scenario_limit_errors
 from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunMode, RunPublic, RunStatus
 from server.runs.executor import DaskExecutor, Executor, ProcessExecutor, RunFuture, ThreadExecutor
-from server.runs.frames import KEPT_EVENTS
+from server.runs.frames import KEPT_EVENTS, FrameHub
 from server.runs.live import LiveRun
 from server.runs.logcap import cap_file, write_cap_file
 from server.runs.plans import PlanStore
@@ -39,6 +39,55 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 RUN_ID_RE = re.compile(r"^[0-9a-f]{32}$")
+
+
+BATCH_FRAME_POLL_S = 0.5  # how often the server looks for a watched batch run's new progress frame
+
+
+class _BatchFrames:
+    """Hubs of the batch runs someone watches, fed by one thread with the progress frames their workers write."""
+
+    def __init__(self, latest: Callable[[str], dict[str, Any] | None]) -> None:
+        self._latest = latest
+        self._lock = threading.Lock()
+        self._hubs: dict[str, FrameHub] = {}
+        self._thread: threading.Thread | None = None
+
+    def hub(self, run_id: str) -> FrameHub:
+        """The hub of `run_id` (made, and the polling thread started, on first use)."""
+        with self._lock:
+            hub = self._hubs.get(run_id)
+            if hub is None:
+                hub = self._hubs[run_id] = FrameHub()
+                hub.latest = self._latest(run_id)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._poll, name="rsv-batch-frames", daemon=True)
+                self._thread.start()
+            return hub
+
+    def end(self, run_id: str, status: str) -> None:
+        """The run ended with `status`: its watchers are told, its hub forgotten."""
+        with self._lock:
+            hub = self._hubs.pop(run_id, None)
+        if hub is not None:
+            hub.end(status)
+
+    def _poll(self) -> None:
+        while True:
+            with self._lock:
+                hubs = list(self._hubs.items())
+                if not hubs:
+                    self._thread = None
+                    return
+            for run_id, hub in hubs:
+                try:
+                    frame = self._latest(run_id)
+                except Exception:  # a half-written or vanished file: the next poll reads it
+                    continue
+                last = hub.latest
+                if frame is not None and (last is None or frame.get("t_s") != last.get("t_s")):
+                    hub.publish(frame)
+            time.sleep(BATCH_FRAME_POLL_S)
 
 
 class RunError(Exception):
@@ -126,6 +175,7 @@ class RunManager:
         self._live: dict[str, LiveRun] = {}
         self._batch: dict[str, RunFuture] = {}
         self._deleting: set[str] = set()
+        self._batch_frames = _BatchFrames(self._batch_frame)
         self._closing = False
         self._shutdown_cause = ""
 
@@ -378,6 +428,7 @@ class RunManager:
                 self._live.pop(run_id, None)
                 self._batch.pop(run_id, None)
                 self._deleting.discard(run_id)
+            self._batch_frames.end(run_id, str(fields.get("status", "failed")))
 
     # --- reading ----------------------------------------------------------------------------------------
 
@@ -548,11 +599,22 @@ class RunManager:
         return summary or None
 
     def latest_frame(self, run_id: str) -> dict[str, Any] | None:
-        """The last frame of a live run (None if not live or none yet)."""
+        """The last frame of an active run (live: its stream's; batch: its worker's progress frame), else None."""
         self._record(run_id)
         with self._lock:
             live = self._live.get(run_id)
-        return None if live is None else live.hub.latest
+            batch = run_id in self._batch
+        if live is not None:
+            return live.hub.latest
+        return self._batch_frame(run_id) if batch else None
+
+    def _batch_frame(self, run_id: str) -> dict[str, Any] | None:
+        with self._lock:
+            if run_id not in self._batch:
+                return None
+            executor = self._executor
+        latest = getattr(executor, "latest_frame", None)
+        return None if latest is None else latest(run_id)
 
     def subscribe(
         self,
@@ -562,12 +624,19 @@ class RunManager:
         text: bool = False,
         on_end: Callable[[str], None] | None = None,
     ) -> Callable[[], None]:
-        """Call `callback(frame)` (or its JSON text) on the sim thread at the frame rate; returns unsubscribe."""
-        # A run that is not live calls `on_end(status)` at once and nothing else.
+        """Call `callback(frame)` (or its JSON text) on the sim thread at the frame rate; returns unsubscribe.
+
+        A batch run's frames are its worker's progress frames (about one a second, FRAME_PERIOD_S), then its end.
+        """
+        # A run that is not active calls `on_end(status)` at once (with its final status) and nothing else.
         rec = self._record(run_id)
         with self._lock:
             live = self._live.get(run_id)
+            batch_hub = self._batch_frames.hub(run_id) if run_id in self._batch else None
+        if batch_hub is not None:
+            return batch_hub.subscribe(callback, text=text, on_end=on_end)
         if live is None:
+            rec = self._record(run_id)  # read again: a run that ended meanwhile has its final status now
             if on_end is not None:
                 on_end(rec.status)
             return lambda: None

@@ -16,6 +16,7 @@ from rsv_engine.scenario import Scenario
 from server.api.deps import NOT_FOUND, ManagerDep, RunIdDep
 from server.models import Message
 from server.runs.manager import RunConflict, RunManager
+from server.runs.estimates import frame_estimates
 from server.runs.review import ReviewCache, ReviewIndex, build_index, frame_at, series
 
 __all__ = ["router"]
@@ -157,6 +158,8 @@ async def read_frame(
         for v in frame["vehicles"]:
             st = stations.get(station_of.get(v["id"], ""))
             v["station"] = list(st.position) if st is not None else None
+        for v, eta in zip(frame["vehicles"], frame_estimates(frame["vehicles"], sc), strict=True):
+            v["eta"] = eta
         frame["run_id"] = run_id
         frame["stations"] = [{"id": s.id, "position": list(s.position), "radius_m": s.radius_m} for s in sc.stations]
         frame["density"] = sc.density.model_dump(mode="json")
