@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	@echo 'installing the package and its test dependencies into $(VENV)...'
 	$(BIN)/python -m pip install --quiet -e '.[test]'
-	$(BIN)/python -m rsv_engine.compiled  # compiles the control step once into numba's on-disk cache
+	$(BIN)/python -m rsv_engine.sim.compiled  # compiles the control step once into numba's on-disk cache
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -24,8 +24,8 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:
-    from rsv_engine.scenario import Scenario
-    from rsv_engine.simulation import FleetState, Simulation
+    from rsv_engine.mission.scenario import Scenario
+    from rsv_engine.sim.simulation import FleetState, Simulation
 
 __all__ = ["Estimates", "as_json", "estimates", "fleet_estimates"]
 

@@ -12,12 +12,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from rsv_engine.simulation import SimObserverBase
+from rsv_engine.sim.simulation import SimObserverBase
 from server.runs.estimates import as_json as eta_json
 from server.runs.estimates import estimates
 
 if TYPE_CHECKING:
-    from rsv_engine.simulation import Event, Simulation
+    from rsv_engine.sim.simulation import Event, Simulation
 
 __all__ = ["FrameHub", "FrameObserver", "build_frame", "frame_metrics"]
 
