@@ -79,6 +79,8 @@ class ConfigPublic(BaseModel):
     auth_required: bool = Field(description="True when X-API-Key (or ?api_key= on WebSockets) is needed")
     limits: LimitsPublic
     frame_rate_hz: float
+    basemap_url: str | None = Field(None, description="XYZ tile URL template (RSV_BASEMAP_URL); None: no basemap")
+    basemap_attribution: str = Field("", description="its attribution (RSV_BASEMAP_ATTRIBUTION)")
 
 
 class PresetInfo(BaseModel):

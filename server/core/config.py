@@ -56,6 +56,14 @@ class Settings(BaseSettings):
         "domain), besides the bind host, localhost, 127.0.0.1 and [::1] (DNS-rebinding guard, HTTP and WebSocket).",
     )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
+    basemap_url: str = Field(
+        "https://tile.openstreetmap.org/{z}/{x}/{y}.png",
+        description="XYZ tile URL template of the map under a plan with a geographic origin (web mercator; the "
+        "default is OpenStreetMap's standard tiles, see its tile usage policy); 'none' turns the basemap off",
+    )
+    basemap_attribution: str = Field(
+        "© OpenStreetMap contributors", description="attribution shown on the map for basemap_url's tiles"
+    )
 
     # Limits (documented, configurable).
     max_vehicles: int = Field(200, ge=1, le=2000, description="vehicles per scenario")

@@ -174,8 +174,10 @@ def build_frame(
         for i, vid in enumerate(st.ids)
     ]
     eta = estimates(sim, st)
+    queued = getattr(getattr(sim, "docks", None), "queued", None)
     for i, v in enumerate(vehicles):
         v["eta"] = eta_json(eta, i)
+        v["queued"] = bool(queued[i]) if queued is not None else False  # waiting at a holding point
     # Real waters: each boat's planned path when it bends (else None), the invariants shown on the dashboard.
     paths = getattr(sim, "paths", ())
     for i, v in enumerate(vehicles):

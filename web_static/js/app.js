@@ -5,7 +5,7 @@
 // frames), fleet.js (cards, stats, map layer), charts.js, review.js (log review, events, edits), params.js.
 
 import { $, hooks, api, errorText, toast } from "./common.js";
-import { vehicleColor } from "./map2d.js";
+import { basemapDefaults, vehicleColor } from "./map2d.js";
 import { openPlanPage, loadPresets, presetScenario, refreshPlans, refreshRuns, rename, runAction, runAgain, saveAsPlan,
   selectRun, setSource, setView, showPage, showPresetDesc, submitNewRun, downloadLog } from "./runs.js";
 import { planState } from "./plan.js";
@@ -40,6 +40,8 @@ async function loadConfig() {
     state.config = { viser_port: null, auth_required: false };
     return;
   }
+  basemapDefaults.url = state.config.basemap_url || null;
+  basemapDefaults.attribution = state.config.basemap_attribution || "";
   $("#version").textContent = state.config.version ? `v${state.config.version}` : "";
   if (state.config.auth_required) {
     $("#apikey-box").hidden = false;

@@ -3,12 +3,14 @@
 // origin), an optional basemap tile URL, and a fleet layer drawing frames (live or review).
 
 /* global L */
+import { api as fetchJson } from "./common.js";
 
 export const ll = (p) => L.latLng(p[1], p[0]);
 export const xy = (latlng) => [round2(latlng.lng), round2(latlng.lat)];
 export const round2 = (v) => Math.round(v * 100) / 100;
 
 const EARTH_RADIUS_M = 6371008.8;
+const MODE_NAME = { COVER: "covering", RETURN: "returning", CHARGE: "charging", LEAVE: "leaving" };
 const MODE_STROKE = { COVER: "#e5eef8", RETURN: "#ffb300", CHARGE: "#2ecc71", LEAVE: "#26c6da" };
 const PALETTE = [
   [255, 112, 67], [41, 182, 246], [255, 213, 79], [171, 71, 188], [102, 187, 106], [236, 64, 122],
@@ -28,14 +30,56 @@ export function regionRings(region) {
   return [];
 }
 
-/** lon/lat of local metres around a geographic origin: the azimuthal equidistant projection near its centre
- * (spherical Earth; [reading] within a few km it differs from pyproj's ellipsoidal one by well under 0.5 %). */
-export function toLonLat(geo, x, y) {
-  const lat0 = (geo.lat_deg * Math.PI) / 180;
-  const lat = geo.lat_deg + (y / EARTH_RADIUS_M) * (180 / Math.PI);
-  const lon = geo.lon_deg + (x / (EARTH_RADIUS_M * Math.cos(lat0))) * (180 / Math.PI);
-  return [lon, lat];
+// --- the real map: the plan's metric frame on web-mercator tiles ------------------------------------------
+// The page never projects. For a plan with a geographic origin the server (pyproj) sends a chart of the plan's
+// frame in web-mercator metres (GET /api/geo/chart: cubic polynomials each way, error measured, well under a
+// millimetre over a harbour); the map's CRS draws local metres through it, so Leaflet's "latlng" stays
+// (y, x) in metres as in the metric map, geometry is sent as it is drawn, and XYZ tiles line up.
+
+/** Server defaults of the basemap (GET /api/config): an XYZ URL template (null: none) and its attribution. */
+export const basemapDefaults = { url: null, attribution: "" };
+const BASEMAP_KEY = "rsv.basemap"; // the page's choice: "" the server's, "none" off, else a URL template
+const TILE_ERRORS_BEFORE_OFF = 6; // failed tiles (and none loaded) before the basemap is given up (offline)
+
+const chartTerms = (u, v) => [1, u, v, u * u, u * v, v * v, u * u * u, u * u * v, u * v * v, v * v * v];
+const dot = (a, t) => { let s = 0; for (let i = 0; i < a.length; i++) s += a[i] * t[i]; return s; };
+
+/** A Leaflet CRS whose latlng is local metres (lat = y, lng = x), laid on web-mercator pixels by `c`. */
+export function chartCrs(c) {
+  const [cx, cy] = c.local_center, [mx, my] = c.merc_center, ls = c.local_scale_m, ms = c.merc_scale_m;
+  const projection = {
+    project(latlng) {
+      const t = chartTerms((latlng.lng - cx) / ls, (latlng.lat - cy) / ls);
+      return L.point(mx + ms * dot(c.forward[0], t), my + ms * dot(c.forward[1], t));
+    },
+    unproject(p) {
+      const t = chartTerms((p.x - mx) / ms, (p.y - my) / ms);
+      return L.latLng(cy + ls * dot(c.inverse[1], t), cx + ls * dot(c.inverse[0], t));
+    },
+    bounds: L.CRS.EPSG3857.projection.bounds,
+  };
+  return L.extend({}, L.CRS, {
+    code: "rsv:local-on-3857", projection, transformation: L.CRS.EPSG3857.transformation, infinite: true,
+    distance: L.CRS.Simple.distance, rsvChart: c,
+  });
 }
+
+/** lon/lat (degrees) of local metres on a charted map: web mercator's own inverse of the charted point. */
+export function chartLonLat(crs, x, y) {
+  const ll = L.CRS.EPSG3857.projection.unproject(crs.projection.project(L.latLng(y, x)));
+  return [ll.lng, ll.lat];
+}
+
+// Circles keep their radius in local metres on a charted map (Leaflet would take it in web-mercator metres).
+const circleProject = L.Circle.prototype._project;
+L.Circle.prototype._project = function project() {
+  if (!this._map.options.crs.rsvChart) { circleProject.call(this); return; }
+  const far = L.latLng(this._latlng.lat, this._latlng.lng - this._mRadius);
+  this._point = this._map.latLngToLayerPoint(this._latlng);
+  this._radius = this._point.x - this._map.latLngToLayerPoint(far).x;
+  this._radiusY = this._radius;
+  this._updateBounds();
+};
 
 function niceStep(span) {
   const raw = span / 8;
@@ -44,7 +88,7 @@ function niceStep(span) {
   return 10 * p;
 }
 
-/** A metric Leaflet map in `container`: {map, setGeo, setBasemap, fitRings}. */
+/** A Leaflet map in `container` (metric, or charted on web mercator with setGeo): {map, setGeo, setBasemap, fitRings}. */
 export function createMap(container, { basemapUrl = "" } = {}) {
   const map = L.map(container, {
     crs: L.CRS.Simple, minZoom: -6, maxZoom: 8, zoomSnap: 0.25, zoomDelta: 0.5,
@@ -69,8 +113,7 @@ export function createMap(container, { basemapUrl = "" } = {}) {
   };
   map.on("moveend zoomend resize", drawGrid);
 
-  // Cursor coordinates (m, and lon/lat when the scenario is geographic).
-  let geo = null;
+  // Cursor coordinates (m, and lon/lat on a charted map).
   const Cursor = L.Control.extend({
     onAdd() {
       const d = L.DomUtil.create("div", "map-cursor mono");
@@ -83,22 +126,82 @@ export function createMap(container, { basemapUrl = "" } = {}) {
   map.on("mousemove", (e) => {
     const [x, y] = xy(e.latlng);
     let text = `x ${x.toFixed(1)} m, y ${y.toFixed(1)} m`;
-    if (geo) {
-      const [lon, lat] = toLonLat(geo, x, y);
+    if (map.options.crs.rsvChart) {
+      const [lon, lat] = chartLonLat(map.options.crs, x, y);
       text += ` · ${lat.toFixed(6)}°, ${lon.toFixed(6)}°`;
     }
     cursor.getContainer().textContent = text;
   });
+  const attribution = L.control.attribution({ prefix: false });
+  const note = L.DomUtil.create("div", "map-note small");
+  note.hidden = true;
+  container.append(note);
 
   let basemap = null;
+  let geoKey = "";
+  let chart = null;
+  const setCrs = (crs) => {
+    if (map.options.crs === crs) return;
+    const centre = map.getCenter();
+    map.options.crs = crs;
+    const geo = !!crs.rsvChart;
+    map.setMinZoom(geo ? 1 : -6);
+    map.setMaxZoom(geo ? 23 : 8);
+    map._resetView(centre, geo ? 17 : 1, true); // Leaflet has no public CRS switch; layers re-project on viewreset
+  };
+  const chosenUrl = () => {
+    const own = (localStorage.getItem(BASEMAP_KEY) || "").trim();
+    if (own.toLowerCase() === "none") return null;
+    return own || null;
+  };
   const api = {
     map,
-    setGeo(g) { geo = g || null; },
-    /** An optional tile layer (off by default). Tiles must be in the map's metric frame, e.g. made by
-     * gdal2tiles --profile=raster from an orthophoto of the area; a web-mercator URL would not line up. */
+    get chart() { return chart; },
+    /** The plan's geographic origin (or none) and the area it covers: a charted map with its basemap, or the
+     * metric one. Resolves once the map is in its new frame. */
+    async setGeo(g, rings = []) {
+      const pts = rings.flat();
+      const key = g && pts.length ? JSON.stringify([g, pts.length ? [Math.min(...pts.map((p) => p[0])), Math.min(...pts.map((p) => p[1])), Math.max(...pts.map((p) => p[0])), Math.max(...pts.map((p) => p[1]))] : []]) : "";
+      if (key === geoKey) return;
+      geoKey = key;
+      if (!key) { chart = null; setCrs(L.CRS.Simple); api.setBasemap(chosenUrl()); return; }
+      const box = JSON.parse(key)[1].map((v) => v.toFixed(1)).join(",");
+      try {
+        chart = await fetchJson(`/api/geo/chart?lon_deg=${g.lon_deg}&lat_deg=${g.lat_deg}&projection=${g.projection || "aeqd"}&bbox=${box}`);
+      } catch { chart = null; }
+      if (key !== geoKey) return; // another area was asked for meanwhile
+      setCrs(chart ? chartCrs(chart) : L.CRS.Simple);
+      api.setBasemap(chosenUrl());
+    },
+    /** The basemap: `url` (an XYZ template), else the server's default on a charted map; "none" or "" off on a
+     * metric map unless given (tiles in the plan's metric frame, e.g. gdal2tiles --profile=raster). */
     setBasemap(url) {
       if (basemap) { map.removeLayer(basemap); basemap = null; }
-      if (url) basemap = L.tileLayer(url, { noWrap: true, opacity: 0.75 }).addTo(map).bringToBack();
+      map.removeControl(attribution);
+      note.hidden = true;
+      const charted = !!map.options.crs.rsvChart;
+      const off = (localStorage.getItem(BASEMAP_KEY) || "").trim().toLowerCase() === "none";
+      const template = off ? null : url || (charted ? basemapDefaults.url : null);
+      if (!template) return;
+      const own = !!url;
+      basemap = L.tileLayer(template, charted
+        ? { maxNativeZoom: 19, maxZoom: 23, attribution: own ? "" : basemapDefaults.attribution, crossOrigin: false }
+        : { noWrap: true, opacity: 0.75 });
+      let loaded = 0, failed = 0;
+      const layer = basemap;
+      basemap.on("tileload", () => { loaded += 1; });
+      basemap.on("tileerror", () => {
+        failed += 1;
+        if (loaded === 0 && failed >= TILE_ERRORS_BEFORE_OFF && basemap === layer) { // offline: grid only
+          map.removeLayer(layer);
+          basemap = null;
+          note.textContent = "basemap unreachable: grid only";
+          note.hidden = false;
+        }
+      });
+      basemap.addTo(map).bringToBack();
+      if (charted) attribution.addTo(map); // shows the layer's attribution
+
     },
     fitRings(rings) {
       const pts = rings.flat();
@@ -108,7 +211,7 @@ export function createMap(container, { basemapUrl = "" } = {}) {
     },
     redraw: drawGrid,
   };
-  if (basemapUrl) api.setBasemap(basemapUrl);
+  api.setBasemap(basemapUrl || chosenUrl());
   setTimeout(() => { map.invalidateSize(); drawGrid(); }, 0);
   return api;
 }
@@ -124,11 +227,61 @@ export function createFleetLayer(m) {
   const map = m.map;
   const groups = {
     region: L.layerGroup().addTo(map),
+    clearance: L.layerGroup().addTo(map),
+    density: L.layerGroup().addTo(map),
     cells: L.layerGroup().addTo(map),
+    centroids: L.layerGroup().addTo(map),
+    routes: L.layerGroup().addTo(map),
     stations: L.layerGroup().addTo(map),
     trails: L.layerGroup().addTo(map),
     boats: L.layerGroup().addTo(map),
   };
+  // What the 3D view shows, in 2D: clearance band, planned routes, hotspots, centroids, labels, a legend.
+  let labels = localStorage.getItem("rsv.labels") !== "off";
+  let clearanceM = 0;
+  let coast = [];
+  const routes = new Map();
+  let densityKey = "";
+  let centroidsKey = null;
+  const legend = L.control({ position: "topright" });
+  legend.onAdd = () => {
+    const box = L.DomUtil.create("div", "map-legend small");
+    L.DomEvent.disableClickPropagation(box);
+    const row = (swatch, text) => `<div><span class="sw" style="${swatch}"></span>${text}</div>`;
+    box.innerHTML = Object.entries(MODE_STROKE).map(([m, c]) => row(`border:2px solid ${c}`, MODE_NAME[m])).join("")
+      + row("background:#2ecc71;border-radius:50%", "dock (charging disk)")
+      + row("border:1px dashed #ffb300;border-radius:50%", "density hotspot (1 σ)")
+      + row("border-top:2px dashed #c9d6e3;height:0", "planned route")
+      + row("background:rgba(255,179,0,.35)", "clearance from land")
+      + row("border:2px solid #e74c3c", "below the energy reserve")
+      + `<label><input type="checkbox" class="lbl-toggle" ${labels ? "checked" : ""}> labels</label>`;
+    box.querySelector(".lbl-toggle").addEventListener("change", (e) => {
+      labels = e.target.checked;
+      localStorage.setItem("rsv.labels", labels ? "on" : "off");
+      applyLabels();
+    });
+    return box;
+  };
+  legend.addTo(map);
+  const applyLabels = () => {
+    for (const g of [groups.boats, groups.stations]) {
+      g.eachLayer((l) => { if (l.getTooltip()) { if (labels) l.openTooltip(); else l.closeTooltip(); } });
+    }
+  };
+  const clearanceWeight = () => {
+    // A stroke 2 x clearance wide centred on the coast: its water half is the band boats keep out of.
+    const z = map.getZoom();
+    const c = map.getCenter();
+    const a = map.project(c, z), b = map.project(L.latLng(c.lat, c.lng + 1), z);
+    return Math.max(1, 2 * clearanceM * Math.abs(b.x - a.x));
+  };
+  const drawClearance = () => {
+    groups.clearance.clearLayers();
+    if (!clearanceM || !coast.length) return;
+    const w = clearanceWeight();
+    for (const ring of coast) groups.clearance.addLayer(L.polygon(ring.map(ll), { color: "#ffb300", opacity: 0.28, weight: w, fill: false, interactive: false }));
+  };
+  map.on("zoomend", drawClearance);
   let regionKey = "";
   let size = 1.5;
   const boats = new Map();
@@ -152,8 +305,11 @@ export function createFleetLayer(m) {
     for (const hole of rings.slice(1)) {
       groups.region.addLayer(L.polygon(hole.map(ll), { color: "#8d6e4a", weight: 1.5, fillColor: "#5b4630", fillOpacity: 0.8, interactive: false }));
     }
-    m.setGeo(scenario.geo);
+    coast = rings;
+    clearanceM = scenario.clearance_m ?? 0;
+    drawClearance();
     m.fitRings(rings);
+    m.setGeo(scenario.geo, rings).then(() => { m.fitRings(rings); drawClearance(); });
   }
 
   function update(frame, scenario) {
@@ -179,19 +335,51 @@ export function createFleetLayer(m) {
       for (const s of stations) {
         const p = s.position;
         groups.stations.addLayer(L.circle(ll(p), { radius: Math.max(s.radius_m || 1, 0.2), color: "#2ecc71", weight: 2, fillOpacity: 0.15 })
-          .bindTooltip(`dock ${s.id}`, { direction: "top" }));
+          .bindTooltip(`dock ${s.id}${s.capacity ? ` (${s.capacity})` : ""}`, { direction: "top", permanent: true, className: "map-label" }));
+      }
+    }
+    // Density hotspots (centre and 1-sigma ellipse), when the density changed.
+    const density = frame.density || (scenario && scenario.density) || null;
+    const dkey = JSON.stringify(density);
+    if (dkey !== densityKey) {
+      densityKey = dkey;
+      groups.density.clearLayers();
+      for (const g of (density && density.components) || []) {
+        const pts = [];
+        for (let k = 0; k < 48; k++) { const a = (2 * Math.PI * k) / 48; pts.push(ll([g.mean[0] + g.sigma[0] * Math.cos(a), g.mean[1] + g.sigma[1] * Math.sin(a)])); }
+        groups.density.addLayer(L.polygon(pts, { color: "#ffb300", weight: 1, dashArray: "3 3", fillColor: "#ffb300", fillOpacity: 0.06 + 0.1 * Math.min(1, g.weight ?? 1), interactive: false }));
+        groups.density.addLayer(L.circleMarker(ll(g.mean), { radius: 4, color: "#ffb300", weight: 2, fillOpacity: 0.9 })
+          .bindTooltip(`hotspot · weight ${fmt1(g.weight ?? 1)} · σ ${fmt1(g.sigma[0])} × ${fmt1(g.sigma[1])} m`, { direction: "top" }));
+      }
+    }
+    // Cell centroids (the CVT's targets), with the cells.
+    const cents = frame.centroids || [];
+    if (cents !== centroidsKey) {
+      centroidsKey = cents;
+      groups.centroids.clearLayers();
+      for (const c of cents) {
+        if (!c.p) continue;
+        const color = vehicleColor(index.get(c.id) ?? 0);
+        groups.centroids.addLayer(L.circleMarker(ll(c.p), { radius: 3, color, weight: 1.5, fill: false, interactive: false, className: "centroid" }));
       }
     }
     frame.vehicles.forEach((v, i) => {
       if (v.x === null || v.y === null) return;
+      // The planned route round the coast (when it bends), dashed in the boat's colour.
+      let r = routes.get(v.id);
+      if (v.path && v.path.length > 1) {
+        if (!r) { r = L.polyline([], { color: vehicleColor(i), weight: 1.5, dashArray: "5 4", opacity: 0.85, interactive: false, className: "route" }); groups.routes.addLayer(r); routes.set(v.id, r); }
+        r.setLatLngs(v.path.map(ll));
+      } else if (r) { groups.routes.removeLayer(r); routes.delete(v.id); }
       const color = vehicleColor(i);
       const shape = boatShape(v.x, v.y, v.psi_b ?? v.psi ?? 0, size);
       let b = boats.get(v.id);
       const alert = v.h_en < 0 ? "danger" : v.h_en < 60 ? "warn" : "";
       const style = { color: alert === "danger" ? "#e74c3c" : MODE_STROKE[v.mode] || "#fff", weight: alert ? 3 : 1.5, fillColor: color, fillOpacity: 0.95 };
-      const tip = `${v.id} · ${v.mode} · E ${fmt0(v.E)} mV · h_en ${fmt1(v.h_en)} mV`;
+      const tip = `${v.id}${v.queued ? " · queued" : ""} · ${MODE_NAME[v.mode] || v.mode} · h_en ${fmt1(v.h_en)} mV`;
+      if (v.queued) style.dashArray = "3 2";
       if (!b) {
-        b = L.polygon(shape, style).bindTooltip(tip, { direction: "top" });
+        b = L.polygon(shape, style).bindTooltip(tip, { direction: "top", permanent: true, className: "map-label" });
         b.getElement?.();
         groups.boats.addLayer(b);
         boats.set(v.id, b);
@@ -208,11 +396,12 @@ export function createFleetLayer(m) {
       }
     });
     for (const [id, b] of boats) if (!index.has(id)) { groups.boats.removeLayer(b); boats.delete(id); }
+    if (!labels) applyLabels();
   }
 
   function clear() {
     for (const g of Object.values(groups)) g.clearLayers();
-    boats.clear(); trails.clear(); regionKey = ""; cellsKey = null; stationsKey = "";
+    boats.clear(); trails.clear(); routes.clear(); regionKey = ""; cellsKey = null; stationsKey = ""; densityKey = ""; centroidsKey = null;
   }
   return { update, clear, get size() { return size; } };
 }

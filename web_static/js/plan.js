@@ -211,11 +211,12 @@ export function loadScenario(scenario, { id = null, name = "" } = {}) {
   for (const s of P.sc.stations || []) addDock(s);
   for (const v of P.sc.vehicles || []) addBoat(v);
   for (const g of (P.sc.density && P.sc.density.components) || []) addHotspot(g);
-  P.m.setGeo(P.sc.geo);
+  const geoReady = P.m.setGeo(P.sc.geo, rings);
   $("#plan-geo").textContent = P.sc.geo ? `geographic origin ${P.sc.geo.lat_deg.toFixed(5)}°, ${P.sc.geo.lon_deg.toFixed(5)}° (${P.sc.geo.projection})` : "local metres (no geographic origin)";
   renderForm();
   renderLists();
   P.m.fitRings(rings);
+  geoReady.then(() => P.m.fitRings(rings));
   P.dirty = false;
   scheduleCheck();
 }

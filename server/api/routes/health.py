@@ -31,4 +31,6 @@ async def config(settings: SettingsDep, request: Request) -> ConfigPublic:
         auth_required=settings.api_key is not None,
         limits=limits,
         frame_rate_hz=settings.frame_rate_hz,
+        basemap_url=None if settings.basemap_url.strip().lower() in ("", "none") else settings.basemap_url,
+        basemap_attribution=settings.basemap_attribution,
     )

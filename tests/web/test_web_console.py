@@ -1,0 +1,181 @@
+"""The operator's console in a real browser: the plan on a real (web-mercator) map with tiles from a local
+tile server, the same map offline, and a batch run watched while it runs."""
+
+from __future__ import annotations
+
+import http.server
+import math
+import re
+import threading
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+from rsv_web_testing import Server, free_port, wait_for
+
+from rsv_engine.mission.geo import GeoFrame
+
+pytestmark = pytest.mark.web
+
+
+
+def _png() -> bytes:
+    """A 1x1 PNG (Leaflet stretches it to the tile; what the test checks is which tiles were asked for)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
+
+    ihdr = struct.pack(">IIBBBBB", 1, 1, 8, 6, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\x00\x20\x40\x60\xff")) + chunk(b"IEND", b"")
+
+
+PNG = _png()
+
+
+class _Tiles(http.server.BaseHTTPRequestHandler):
+    seen: list[str] = []
+
+    def do_GET(self) -> None:  # noqa: N802 (http.server's name)
+        type(self).seen.append(self.path)
+        self.send_response(200)
+        self.send_header("Content-Type", "image/png")
+        self.send_header("Content-Length", str(len(PNG)))
+        self.end_headers()
+        self.wfile.write(PNG)
+
+    def log_message(self, *args: Any) -> None:
+        pass
+
+
+@pytest.fixture
+def tile_server() -> Iterator[tuple[str, list[str]]]:
+    """A local XYZ tile server: its URL template and the paths it was asked for."""
+    seen: list[str] = []
+    handler = type("Tiles", (_Tiles,), {"seen": seen})
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    thread = threading.Thread(target=httpd.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{httpd.server_address[1]}/{{z}}/{{x}}/{{y}}.png", seen
+    httpd.shutdown()
+    httpd.server_close()
+
+
+LON0, LAT0, D = 10.0, 59.9, 0.001  # a ~56 m x 111 m basin
+
+
+def _geo_plan(server: Server) -> tuple[str, dict[str, Any]]:
+    ring = [[LON0, LAT0], [LON0 + D, LAT0], [LON0 + D, LAT0 + D], [LON0, LAT0 + D], [LON0, LAT0]]
+    doc = {"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {}, "geometry": {"type": "Polygon", "coordinates": [ring]}},
+        {"type": "Feature", "properties": {"kind": "dock", "id": "quay"},
+         "geometry": {"type": "Point", "coordinates": [LON0 + 0.1 * D, LAT0 + 0.1 * D]}},
+        {"type": "Feature", "properties": {"kind": "boat", "id": "b1", "station": "quay"},
+         "geometry": {"type": "Point", "coordinates": [LON0 + 0.5 * D, LAT0 + 0.5 * D]}},
+    ]}  # fmt: skip
+    r = server.api("POST", "/api/scenarios/geojson", json={"geojson": doc, "name": "basin"})
+    assert r.status_code == 200, r.text
+    sc = r.json()["scenario"]
+    plan = server.api("POST", "/api/scenarios", json={"name": "basin", "scenario": sc})
+    assert plan.status_code in (200, 201), plan.text
+    return plan.json()["id"], sc
+
+
+def _tile_of(lon: float, lat: float, z: int) -> tuple[int, int]:
+    n = 2**z
+    x = (lon + 180.0) / 360.0 * n
+    y = (1.0 - math.asinh(math.tan(math.radians(lat))) / math.pi) / 2.0 * n
+    return int(x), int(y)
+
+
+def test_plan_on_real_map_tiles_line_up(server: Server, context: Any, tile_server: tuple[str, list[str]]) -> None:
+    """A plan with a geographic origin is drawn on web mercator: the tiles asked for are the ones under the
+    basin, and a dock drawn at its local metres sits on the pixel of its lon/lat (pyproj) to well under a pixel."""
+    url, seen = tile_server
+    plan_id, sc = _geo_plan(server)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.add_init_script(f"localStorage.setItem('rsv.basemap', {url!r})")
+    page.goto(f"{server.url}/?viewer=off#plan={plan_id}")
+    page.wait_for_function("window.rsvPlan.m && window.rsvPlan.m.chart && window.rsvPlan.docks.length === 1",
+                           timeout=20_000)
+    page.wait_for_function("document.querySelectorAll('#plan-map .leaflet-tile-loaded').length > 0", timeout=15_000)
+    z = page.evaluate("Math.round(window.rsvPlan.m.map.getZoom())")
+    assert z >= 15  # a 100 m basin fills the map
+    frame = GeoFrame.from_dict(sc["geo"])
+    # The tile under the basin's centre was asked for (at the zoom shown, or its native cap 19).
+    lon_c, lat_c = LON0 + D / 2, LAT0 + D / 2
+    zt = min(z, 19)
+    tx, ty = _tile_of(lon_c, lat_c, zt)
+    assert f"/{zt}/{tx}/{ty}.png" in seen, seen[:10]
+    # The dock's marker: its local metres through the page's chart vs its lon/lat (pyproj) on web mercator.
+    dock_xy = sc["stations"][0]["position"]
+    lon, lat = frame.to_lonlat([dock_xy])[0]
+    px = page.evaluate(
+        """([x, y, lon, lat]) => { const m = window.rsvPlan.m.map, z = m.getZoom();
+           const a = m.options.crs.latLngToPoint(L.latLng(y, x), z), b = L.CRS.EPSG3857.latLngToPoint(L.latLng(lat, lon), z);
+           return [a.x - b.x, a.y - b.y, z]; }""",
+        [dock_xy[0], dock_xy[1], float(lon), float(lat)],
+    )
+    assert math.hypot(px[0], px[1]) < 0.05, px  # pixels at zoom >= 15
+    # The cursor reads lon/lat; the attribution of the chosen tiles is shown (none for an own URL: no error).
+    assert not errors
+    page.close()
+
+
+def test_plan_on_real_map_offline(server: Server, context: Any) -> None:
+    """Tiles that cannot load (no internet): the basemap is given up after a few, the grid stays, the page says
+    so once, and nothing throws."""
+    plan_id, _ = _geo_plan(server)
+    dead = free_port()
+    page = context.new_page()
+    errors: list[str] = []
+    failed: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.on("requestfailed", lambda r: failed.append(r.url) if f":{dead}/" in r.url else None)
+    page.add_init_script(f"localStorage.setItem('rsv.basemap', 'http://127.0.0.1:{dead}/{{z}}/{{x}}/{{y}}.png')")
+    page.goto(f"{server.url}/?viewer=off#plan={plan_id}")
+    page.wait_for_function("window.rsvPlan.m && window.rsvPlan.m.chart", timeout=20_000)
+    page.wait_for_selector("#plan-map .map-note:not([hidden])", timeout=15_000)
+    assert "unreachable" in page.inner_text("#plan-map .map-note")
+    n = len(failed)
+    page.mouse.move(700, 400)
+    page.mouse.wheel(0, -300)  # zooming asks for no more tiles once the basemap is off
+    page.wait_for_timeout(1500)
+    assert len(failed) - n <= 2 and len(failed) < 40, len(failed)
+    assert page.locator("#plan-map .leaflet-overlay-pane path").count() > 0  # the grid and the basin are drawn
+    assert not errors
+    page.close()
+
+
+def test_batch_run_is_watchable_and_ends_true(server: Server, context: Any) -> None:
+    """A batch run shows its boats, cards and charts while it runs (progress frames), and its pills say how
+    it ended."""
+    from rsv_engine.mission.presets import get_preset
+
+    sc = get_preset("paper").model_dump(mode="json")
+    sc["duration_s"] = 4000.0  # long enough to be watched for a few frames at 1 Hz
+    page = context.new_page()
+    page.goto(f"{server.url}/?viewer=off")
+    page.wait_for_selector("#preset option[value=paper]", state="attached")
+    r = server.api("POST", "/api/runs", json={"scenario": sc, "mode": "batch", "name": "watched batch"})
+    assert r.status_code == 201, r.text
+    run_id = r.json()["id"]
+    page.goto(f"{server.url}/?viewer=off#run={run_id}")
+    page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=60_000)
+    assert page.evaluate("window.rsvDashboard.rv.mode") == "live"
+    assert "batch progress" in page.inner_text("#stream-pill")
+    t1 = page.evaluate("window.rsvDashboard.last.t_s")
+    page.wait_for_function(f"window.rsvDashboard.last && window.rsvDashboard.last.t_s > {t1}", timeout=30_000)
+    assert page.locator("#run-map path.leaflet-interactive, #run-map .leaflet-overlay-pane path").count() > 6
+    # The cards' estimates come from the server (never a day for a margin of minutes).
+    texts = page.locator(".vehicle .tte").all_inner_texts()
+    assert not any(re.search(r"\dh ", t) and "charging" not in t for t in texts), texts
+    server.api("POST", f"/api/runs/{run_id}/stop")
+    wait_for(lambda: server.api("GET", f"/api/runs/{run_id}").json()["status"] == "stopped", timeout=30, what="stopped")
+    page.wait_for_function("document.querySelector('#stream-pill').textContent.includes('ended (stopped)')",
+                           timeout=15_000)
+    page.wait_for_function("document.querySelector('#run-status').textContent === 'stopped'", timeout=10_000)
+    page.close()
