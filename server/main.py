@@ -9,7 +9,8 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI
-from fastapi.responses import JSONResponse
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.concurrency import run_in_threadpool
 from starlette.routing import BaseRoute, Match
@@ -133,6 +134,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         description=DESCRIPTION,
         lifespan=lifespan,
+        docs_url=None,  # served below from the vendored Swagger UI (FastAPI's default loads it from a CDN)
+        redoc_url=None,
         openapi_tags=[
             {"name": "health", "description": "liveness and configuration (no key needed)"},
             {"name": "presets", "description": "built-in scenarios"},
@@ -154,6 +157,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(
             module.router, dependencies=[ApiKeyDep] if keyed else [], responses=AUTH_RESPONSES if keyed else {}
         )
+    @app.get("/docs", include_in_schema=False)
+    async def docs() -> HTMLResponse:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json", title=f"{app.title} API",
+            swagger_js_url="/vendor/swagger-ui/swagger-ui-bundle.js", swagger_css_url="/vendor/swagger-ui/swagger-ui.css",
+            swagger_favicon_url="/favicon.svg",
+        )
+
     app.include_router(stream.router)  # checks the key itself (header or ?api_key=)
     app.include_router(viewer.router)  # /viser/: the 3D viewer, same key and Origin checks as the stream
     if settings.static_dir.is_dir():
