@@ -15,7 +15,14 @@ export function destroyPlots() {
 
 const axisStyle = { stroke: "#8ea4bd", grid: { stroke: "rgba(142,164,189,.12)", width: 1 }, ticks: { stroke: "rgba(142,164,189,.25)", width: 1 } };
 
-/** A uPlot plugin: horizontal reference lines [{y, color, label}] and the review cursor at state.rv.t. */
+/** Times to mark on every chart: applied edits and the operator's pause/resume. */
+function marks() {
+  const out = state.edits.map((r) => ({ t: r.t_s, label: "edit", color: "#b39ddb" }));
+  for (const e of state.events.values()) if (e.kind === "control") out.push({ t: e.t_s, label: e.action, color: "#90a4ae" });
+  return out;
+}
+
+/** A uPlot plugin: horizontal reference lines [{y, color, label}], marks of edits and pauses, the review cursor. */
 function guides(lines) {
   return {
     hooks: {
@@ -31,7 +38,19 @@ function guides(lines) {
           ctx.fillStyle = g.color;
           ctx.setLineDash([6 * devicePixelRatio, 4 * devicePixelRatio]);
           ctx.beginPath(); ctx.moveTo(u.bbox.left, y); ctx.lineTo(u.bbox.left + u.bbox.width, y); ctx.stroke();
-          ctx.fillText(g.label, u.bbox.left + 4 * devicePixelRatio, y - 3 * devicePixelRatio);
+          ctx.textAlign = "right"; // at the right end: the left one was cut by the axis ("ning 60 mV")
+          ctx.fillText(g.label, u.bbox.left + u.bbox.width - 4 * devicePixelRatio, y - 3 * devicePixelRatio);
+        }
+        // Edits and the operator's pause/resume, as dotted vertical marks (also listed in the events).
+        ctx.setLineDash([2 * devicePixelRatio, 3 * devicePixelRatio]);
+        ctx.textAlign = "left";
+        for (const mk of marks()) {
+          const x = u.valToPos(mk.t, "x", true);
+          if (!Number.isFinite(x) || x < u.bbox.left || x > u.bbox.left + u.bbox.width) continue;
+          ctx.strokeStyle = mk.color;
+          ctx.fillStyle = mk.color;
+          ctx.beginPath(); ctx.moveTo(x, u.bbox.top); ctx.lineTo(x, u.bbox.top + u.bbox.height); ctx.stroke();
+          ctx.fillText(mk.label, x + 3 * devicePixelRatio, u.bbox.top + 11 * devicePixelRatio);
         }
         if (state.rv.mode === "review") {
           const x = u.valToPos(state.rv.t, "x", true);
@@ -57,19 +76,19 @@ function makePlots() {
   const clickSeek = (u) => { u.over.addEventListener("click", () => { const t = u.posToVal(u.cursor.left, "x"); if (Number.isFinite(t)) seek(t); }); };
   const bp = () => runParams();
   state.plots.battery = new uPlot({
-    width: width("#chart-battery"), height: 220, legend: { show: h.n <= 12 }, scales: { x: { time: false } },
+    width: width("#chart-battery"), height: 220, legend: { show: h.n <= 12, live: true }, scales: { x: { time: false } },
     axes: [tAxis, { ...axisStyle, size: 52 }], series: seriesOf(),
     plugins: [guides(() => [{ y: bp().eMin + bp().reserve, color: "#ffb300", label: "E_min + reserve" }, { y: bp().eMin, color: "#e74c3c", label: "E_min" }])],
     hooks: { ready: [clickSeek] },
   }, [h.t, ...h.E], $("#chart-battery"));
   state.plots.margin = new uPlot({
-    width: width("#chart-margin"), height: 220, legend: { show: false }, scales: { x: { time: false } },
+    width: width("#chart-margin"), height: 220, legend: { show: h.n <= 12, live: true }, scales: { x: { time: false } },
     axes: [tAxis, { ...axisStyle, size: 52 }], series: seriesOf(),
     plugins: [guides(() => [{ y: H_EN_WARN_MV, color: "#ffb300", label: `warning ${H_EN_WARN_MV} mV` }, { y: 0, color: "#e74c3c", label: "reserve (h_en = 0)" }])],
     hooks: { ready: [clickSeek] },
   }, [h.t, ...h.h_en], $("#chart-margin"));
   state.plots.cost = new uPlot({
-    width: width("#chart-cost"), height: 220, legend: { show: false }, scales: { x: { time: false } },
+    width: width("#chart-cost"), height: 220, legend: { show: true, live: true }, scales: { x: { time: false } },
     axes: [tAxis, { ...axisStyle, size: 52, values: (u, vals) => vals.map((v) => (v === null ? "" : `${+v.toPrecision(4)} %`)) }],
     series: [{ label: "t (s)" }, { label: "H (%)", stroke: "#26c6da", width: 2, fill: "rgba(38,198,218,.10)", points: { show: false } }],
     plugins: [guides(() => [])],

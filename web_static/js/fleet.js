@@ -101,9 +101,9 @@ function renderVehicles(f) {
   let lowest = -1;
   const danger = [], warn = [];
   f.vehicles.forEach((v, i) => { if (lowest < 0 || v.E < f.vehicles[lowest].E) lowest = i; });
-  const cards = box.children;
+  const cards = new Map([...box.children].map((c) => [c.dataset.vehicle, c]));
   f.vehicles.forEach((v, i) => {
-    const card = cards[i];
+    const card = cards.get(v.id);
     if (!card) return;
     const pct = Math.max(0, Math.min(100, (100 * (v.E - bat.e_min_mv)) / span));
     card.classList.toggle("lowest", i === lowest);
@@ -136,6 +136,11 @@ function renderVehicles(f) {
     else tts = `≈ ${fmtDur(eta.dock_s)}`;
     card.querySelector(".tts").textContent = tts;
   });
+  // Most urgent first (lowest margin h_en; charging boats last), so the boat to watch is always in view.
+  const urgency = (v) => (v.mode === "CHARGE" ? 1e9 + v.h_en : v.h_en);
+  const order = f.vehicles.slice().sort((a, b) => urgency(a) - urgency(b)).map((v) => v.id);
+  const now = [...box.children].map((c) => c.dataset.vehicle);
+  if (order.join("|") !== now.join("|")) for (const id of order) { const c = cards.get(id); if (c) box.append(c); }
   renderAlerts(danger, warn);
 }
 

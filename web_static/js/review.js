@@ -126,9 +126,10 @@ function eventText(e) {
 }
 
 export function renderEvents() {
-  if (state.events.size === renderedEvents) return;
-  renderedEvents = state.events.size;
-  const list = [...state.events.values()].sort((a, b) => b.t_s - a.t_s).slice(0, 500);
+  if (state.events.size + state.edits.length === renderedEvents) return;
+  renderedEvents = state.events.size + state.edits.length;
+  const edits = editChanges().map(({ r, lines }) => ({ t_s: r.t_s, kind: "edit", message: `edit: ${lines.map((c) => `${c.path} ${c.old} → ${c.now}`).join(", ")}` }));
+  const list = [...state.events.values(), ...edits].sort((a, b) => b.t_s - a.t_s).slice(0, 500);
   $("#events-count").textContent = `${state.last && state.last.n_events ? state.last.n_events : list.length} total · click to jump there`;
   $("#events").replaceChildren(
     ...list.map((e) => el("li", { class: `ev-${e.kind}` },
@@ -145,14 +146,39 @@ export function mergeEdits(recent) {
 }
 
 let renderedEdits = "";
+/** Each applied edit as "path old → new" lines, walked from the scenario as submitted (the run's detail). */
+export function editChanges() {
+  const base = state.selectedRun && state.selectedRun.scenario ? structuredClone(state.selectedRun.scenario) : null;
+  const short = (v) => (v === undefined ? "?" : typeof v === "object" && v !== null ? compactJson(v) : String(typeof v === "number" ? +v.toPrecision(6) : v));
+  return state.edits.map((r) => {
+    const lines = [];
+    const walk = (edit, cur, path) => {
+      for (const [k, v] of Object.entries(edit || {})) {
+        const here = path ? `${path}.${k}` : k;
+        if (v !== null && typeof v === "object" && !Array.isArray(v) && cur && typeof cur[k] === "object" && !Array.isArray(cur[k])) {
+          walk(v, cur[k], here);
+        } else {
+          const old = cur ? cur[k] : undefined;
+          lines.push({ path: here, old: short(old), now: short(v) });
+          if (cur) cur[k] = structuredClone(v);
+        }
+      }
+    };
+    walk(r.edit, base, "");
+    return { r, lines };
+  });
+}
+
 export function renderEditList() {
-  const key = `${state.selected}|${state.edits.length}`;
+  const key = `${state.selected}|${state.edits.length}|${state.selectedRun ? 1 : 0}`;
   if (key === renderedEdits) return;
   renderedEdits = key;
   $("#edits").replaceChildren(
-    ...state.edits.slice().reverse().map((r) =>
+    ...editChanges().reverse().map(({ r, lines }) =>
       el("li", {}, el("button", { type: "button", class: "ev-jump", "data-t": String(r.t_s), onclick: () => seek(r.t_s) },
-        el("span", { class: "t mono muted", text: `t = ${fmt(r.t_s, 2)} s  ` }), el("code", { text: compactJson(r.edit) })))),
+        el("span", { class: "t mono muted", text: `t = ${fmt(r.t_s, 2)} s  ` }),
+        ...lines.map((c) => el("code", { class: "edit-change", text: `${c.path} ${c.old} → ${c.now}` }))))),
   );
   if (!state.edits.length) $("#edits").append(el("li", { class: "muted", text: "No edits applied yet." }));
+  renderedEvents = -1; // the event list shows the edits too
 }

@@ -366,6 +366,11 @@ export async function runAction(action) {
   if (!id) return;
   try {
     const run = await api(`/api/runs/${id}/${action}`, { method: "POST" });
+    if (action === "pause" || action === "resume") { // on the charts and in the events, at the simulated time
+      const t = state.last ? state.last.t_s : run.sim_time_s;
+      addEvent({ t_s: t, kind: "control", action: action === "pause" ? "paused" : "resumed", message: `${action === "pause" ? "paused" : "resumed"} by the operator` });
+      renderEvents();
+    }
     renderRunHead(run);
     toast(`Run ${run.status}`, `${run.name} · ${shortId(run.id)}`, "ok");
     refreshRuns();
