@@ -408,10 +408,14 @@ def expand(spec: SweepSpec, base: Scenario, *, check: Callable[[Scenario], None]
     """Every run of `spec` over `base`, validated (SweepError naming the axis); `check` adds limits."""
     base_data = base.model_dump(mode="json")
     fixed = [(f"set.{p}", p, v) for p, v in spec.set.items()]
+    seed_axes = [i for i, a in enumerate(spec.axes) if a.path == "seed"]
     points: list[SweepPoint] = []
     for k, combo in enumerate(_combos(spec)):
         axes = [(f"axes.{i}", a.path, v) for i, (a, v) in enumerate(zip(spec.axes, combo, strict=True))]
         sc = _build(base_data, fixed, axes)
+        if seed_axes and not sc.disturbance.random_phase:  # as `rsv run --seed` refuses it
+            raise SweepError(f"axes.{seed_axes[0]}.path", "seed changes nothing: this scenario has nothing random "
+                             "(set disturbance.random_phase to true, the only random element of a run)")
         if check is not None:
             try:
                 check(sc)

@@ -66,13 +66,14 @@ def test_fleet_size_keeps_the_first_boats_and_places_the_others_in_the_water():
 def test_latin_hypercube_hits_every_stratum_once_and_is_seeded():
     axes = [{"path": "gains.barrier.alpha_per_s", "low": 0.1, "high": 1.1},
             {"path": "seed", "low": 0, "high": 1000, "integer": True}]
-    pts = expand(_spec(axes, mode="lhs", samples=10, seed=3), get_preset("paper"))
+    phases = {"set": {"duration_s": 5.0, "disturbance.random_phase": True}}  # else a seed axis changes nothing
+    pts = expand(_spec(axes, mode="lhs", samples=10, seed=3, **phases), get_preset("paper"))
     alpha = np.array([p.values["gains.barrier.alpha_per_s"] for p in pts])
     assert sorted(np.floor((alpha - 0.1) / 0.1).astype(int)) == list(range(10))
     assert all(isinstance(p.scenario.seed, int) for p in pts)
-    again = expand(_spec(axes, mode="lhs", samples=10, seed=3), get_preset("paper"))
+    again = expand(_spec(axes, mode="lhs", samples=10, seed=3, **phases), get_preset("paper"))
     assert [p.key for p in again] == [p.key for p in pts]
-    other = expand(_spec(axes, mode="random", samples=10, seed=4), get_preset("paper"))
+    other = expand(_spec(axes, mode="random", samples=10, seed=4, **phases), get_preset("paper"))
     assert [p.key for p in other] != [p.key for p in pts]
 
 
@@ -161,3 +162,14 @@ def test_base_from_a_file_relative_to_the_sweep_and_inline(tmp_path):
     with pytest.raises(SweepError) as err:
         parse_sweep({"base": {"preset": "paper", "file": "x.json"}, "axes": [{"path": "seed", "values": [0]}]})
     assert "exactly one" in str(err.value)
+
+
+def test_a_seed_axis_that_changes_nothing_is_refused():
+    """Without random disturbance phases every seed gives the same run: refused, naming the axis (as
+    `rsv run --seed` refuses it); with them, accepted."""
+    axes = [{"path": "seed", "values": [0, 1]}]
+    with pytest.raises(SweepError) as err:
+        expand(_spec(axes), get_preset("paper"))
+    assert err.value.field == "axes.0.path" and "random_phase" in err.value.message
+    pts = expand(_spec(axes, set={"duration_s": 5.0, "disturbance.random_phase": True}), get_preset("paper"))
+    assert len({p.key for p in pts}) == 2

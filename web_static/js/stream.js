@@ -118,6 +118,7 @@ function onFrame(f) {
   if (f.status === "paused") setStreamPill("paused", "pill-warn");
   else if (f.status === "running") setStreamPill(batch ? "batch progress (1 Hz)" : "live", "pill-ok");
   record(f);
+  reachedSpeed(f);
   for (const e of f.events || []) addEvent(e);
   if (f.edits && f.n_edits > state.edits.length) mergeEdits(f.edits);
   state.rv.tEnd = Math.max(state.rv.tEnd, f.t_s);
@@ -171,4 +172,25 @@ function record(f) {
     h.H = h.H.filter(keep);
     h.stride *= 2;
   }
+}
+
+/** The speed the run really reaches (simulated s per wall s over the last ~5 s of frames), shown when it is
+ * clearly below the pacing asked for (a machine too slow for 10x shows the 5-7x it reaches). */
+const paceSamples = [];
+let paceRun = null;
+function reachedSpeed(f) {
+  const now = performance.now() / 1000;
+  if (paceRun !== state.selected || (paceSamples.length && f.t_s < paceSamples[paceSamples.length - 1][1])) paceSamples.length = 0;
+  paceRun = state.selected;
+  paceSamples.push([now, f.t_s]);
+  while (paceSamples.length > 2 && now - paceSamples[0][0] > 5) paceSamples.shift();
+  const box = $("#speed-reached");
+  const run = state.runs.find((r) => r.id === state.selected) || state.selectedRun;
+  const asked = run ? run.speed : 0;
+  const [w0, t0] = paceSamples[0];
+  const live = f.status === "running" && run && run.mode === "live";
+  if (!live || !asked || now - w0 < 3) { box.hidden = true; return; }
+  const reached = (f.t_s - t0) / (now - w0);
+  box.hidden = reached >= 0.9 * asked;
+  box.textContent = `reaching ${reached.toFixed(1)}× of the ${asked}× asked (the machine is the limit)`;
 }
