@@ -18,7 +18,7 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 
 from server.api.deps import AUTH_RESPONSES, ApiKeyDep
 from server.api.errors import install_error_handlers
-from server.api.routes import geo, health, plan_docks, presets, review, runs, scenarios, stream, sweeps, viewer
+from server.api.routes import coast, geo, health, plan_docks, presets, review, runs, scenarios, stream, sweeps, viewer
 from server.core.config import Settings
 from server.core.limits import BodySizeLimitMiddleware
 from server.core.security import RequestGuardMiddleware, redact_server_logs
@@ -153,7 +153,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(health.router)
     # Security is declared (OpenAPI, 401) only when a key is configured, so the schema tells the truth.
     keyed = settings.api_key is not None
-    for module in (presets, runs, scenarios, review, sweeps, plan_docks, geo):
+    for module in (presets, runs, scenarios, review, sweeps, plan_docks, geo, coast):
         app.include_router(
             module.router, dependencies=[ApiKeyDep] if keyed else [], responses=AUTH_RESPONSES if keyed else {}
         )

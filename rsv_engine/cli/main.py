@@ -192,6 +192,45 @@ def _cmd_export_geojson(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_import_coast(args: argparse.Namespace) -> int:
+    from rsv_engine.mission.scenario import Scenario
+    from rsv_engine.world.coast import CoastError, import_coast
+
+    try:
+        bbox = [float(v) for v in args.bbox.split(",")]
+        if len(bbox) != 4:
+            raise ValueError
+    except ValueError:
+        raise CliError(f"--bbox {args.bbox}: expected LON0,LAT0,LON1,LAT1 in degrees") from None
+    try:
+        res = import_coast(args.file, bbox, kind=args.kind, layer=args.layer, min_area_m2=args.min_area_m2,
+                           max_vertices=args.max_vertices)
+    except CoastError as exc:
+        raise CliError(str(exc)) from None
+    doc: dict[str, Any] = {"region": res.region, "geo": res.geo}
+    if args.base is not None:
+        on_disk = Path(args.base).exists() or args.base.endswith(".json")
+        base = (load_scenario(args.base, None) if on_disk else load_scenario(None, args.base)).model_dump(mode="json")
+        base.update(region=res.region, geo=res.geo)
+        try:
+            doc = Scenario.model_validate(base).model_dump(mode="json")
+        except ValidationError as exc:
+            raise CliError(f"--base {args.base} on the new water: {format_validation_error(exc)}") from None
+    for note in res.notes:
+        print(f"rsv import-coast: {note}", file=sys.stderr)
+    print(f"rsv import-coast: {res.n_vertices} vertices, {len(res.region['holes'])} islands, water {res.kept_m2:.0f} m2 "
+          f"({res.lost_m2:.0f} m2 given up to simplify inside the real coast)", file=sys.stderr)
+    text = json.dumps(doc, indent=1)
+    if args.out is None or args.out == "-":
+        print(text)
+    else:
+        try:
+            Path(args.out).write_text(text + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise CliError(f"--out {args.out}: cannot write ({exc.strerror})") from None
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rsv", description="Long-duration energy-aware coverage control of robotic surface vehicles."
@@ -228,6 +267,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--origin", help="LON,LAT of the local frame's origin, for a scenario drawn in metres")
     p.add_argument("--projection", choices=["aeqd", "tmerc"], default="aeqd", help="with --origin (default aeqd)")
     p.set_defaults(func=_cmd_export_geojson)
+
+    p = sub.add_parser("import-coast", help="a water region from land or water polygons in a GIS file (GeoJSON, "
+                       "GeoPackage, zipped Shapefile, KML, ...)")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--bbox", required=True, help="LON0,LAT0,LON1,LAT1: the area (water = the area minus the land)")
+    p.add_argument("--kind", choices=["land", "water"], default="land", help="what the file's polygons are")
+    p.add_argument("--layer", help="the layer to read (default: all)")
+    p.add_argument("--min-area-m2", type=float, default=100.0, help="islands and water pieces below are dropped")
+    p.add_argument("--max-vertices", type=int, default=500, help="vertex limit (simplified inside the real water)")
+    p.add_argument("--base", help="a scenario file (or preset name) whose region and geo are replaced")
+    p.add_argument("--out", help="output file (default: stdout)")
+    p.set_defaults(func=_cmd_import_coast)
 
     from rsv_engine.cli import log as logcli
 

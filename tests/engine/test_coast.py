@@ -129,3 +129,24 @@ def test_errors_say_what_is_wrong(tmp_path: Path) -> None:
         water_region(_wiggly_land(), (1.0, 1.0, 0.0, 2.0))
     with pytest.raises(CoastError, match="no water"):
         water_region([shapely.box(LON0 - 1, LAT0 - 1, LON0 + 1, LAT0 + 1)], BBOX)
+
+
+def test_cli_import_coast(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """`rsv import-coast FILE --bbox ... --base PRESET`: a scenario on the new water; bad input: one line, exit 2."""
+    import json
+
+    from rsv_engine.cli.main import main
+
+    out = tmp_path / "water.json"
+    assert main(["import-coast", str(NATURAL_EARTH), "--bbox", "9,54.5,13,57", "--min-area-m2", "1e6",
+                 "--max-vertices", "60", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc) == {"region", "geo"} and doc["region"]["holes"]
+    assert "vertices" in capsys.readouterr().err
+    assert main(["import-coast", str(NATURAL_EARTH), "--bbox", "9,54.5,13"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--bbox" in err[0]
+    assert main(["import-coast", str(tmp_path / "none.gpkg"), "--bbox", "9,54.5,13,57"]) == 2
+    # A base whose docks are not in the new water is refused, naming why.
+    assert main(["import-coast", str(NATURAL_EARTH), "--bbox", "9,54.5,13,57", "--base", "paper"]) == 2
+    assert "--base" in capsys.readouterr().err
