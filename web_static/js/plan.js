@@ -4,7 +4,7 @@
 
 /* global L */
 import { $, el, api, ApiError, errorNode, errorText, fieldOf, toast, download, shortId } from "./common.js";
-import { createMap, ll, xy, regionRings, round2 } from "./map2d.js";
+import { chartLonLat, createMap, ll, xy, regionRings, round2 } from "./map2d.js";
 
 const CHECK_DEBOUNCE_MS = 350;
 export const BLANK = "__blank__"; // "New from preset": an empty map with the paper preset's parameters
@@ -62,6 +62,7 @@ export async function initPlan({ onRun, onSaved }) {
   $("#plan-dl-json").addEventListener("click", () => download(`${fileName()}.json`, JSON.stringify(buildScenario(), null, 2)));
   $("#plan-dl-geojson").addEventListener("click", downloadGeojson);
   $("#plan-upload").addEventListener("change", upload);
+  $("#plan-coast").addEventListener("change", importCoast);
   $("#plan-run-live").addEventListener("click", () => runPlan("live"));
   $("#plan-run-batch").addEventListener("click", () => runPlan("batch"));
   $("#plan-basemap").value = localStorage.getItem("rsv.basemap") || "";
@@ -630,6 +631,48 @@ async function downloadGeojson() {
     scenario: sc,
   };
   download(`${fileName()}.geojson`, JSON.stringify(gj, null, 2), "application/geo+json");
+}
+
+/** The area of a coastline import: typed lon0,lat0,lon1,lat1, else the map's view on a charted map. */
+function coastBbox() {
+  const typed = $("#plan-coast-bbox").value.trim();
+  if (typed) {
+    const v = typed.split(",").map(Number);
+    return v.length === 4 && v.every(Number.isFinite) ? v : null;
+  }
+  const crs = P.m.map.options.crs;
+  if (!crs.rsvChart) return null;
+  const b = P.m.map.getBounds();
+  const [lon0, lat0] = chartLonLat(crs, b.getWest(), b.getSouth());
+  const [lon1, lat1] = chartLonLat(crs, b.getEast(), b.getNorth());
+  return [lon0, lat0, lon1, lat1].map((x) => +x.toFixed(6));
+}
+
+async function importCoast(ev) {
+  const file = ev.target.files[0];
+  ev.target.value = "";
+  if (!file) return;
+  const bbox = coastBbox();
+  if (!bbox) { toast("Where is the coast?", "Give the area as lon0,lat0,lon1,lat1 (or open a plan with a geographic origin: the map view is used).", "err"); $("#plan-coast-bbox").focus(); return; }
+  const bytes = new Uint8Array(await file.arrayBuffer());
+  let bin = "";
+  for (let i = 0; i < bytes.length; i += 0x8000) bin += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+  let res;
+  try {
+    res = await api("/api/coast/import", { method: "POST", body: { filename: file.name, data_base64: btoa(bin), bbox, kind: $("#plan-coast-kind").value, max_vertices: 500 } });
+  } catch (err) { toast("Coastline refused", errorText(err), "err"); return; }
+  const sc = buildScenario();
+  sc.region = res.region;
+  sc.geo = res.geo;
+  toast("Coastline imported", `${res.n_vertices} vertices, ${res.region.holes.length} islands${res.notes.length ? ` · ${res.notes.join(" · ")}` : ""}`, "ok");
+  try {
+    const checked = await api("/api/scenarios/check", { method: "POST", body: { scenario: sc } });
+    loadScenario(checked.scenario, { id: P.id, name: P.name });
+  } catch (err) {
+    loadScenario(sc, { id: P.id, name: P.name });
+    showErrors(err, $("#plan-errors"));
+  }
+  P.dirty = true;
 }
 
 async function upload(ev) {
