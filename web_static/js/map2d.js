@@ -138,6 +138,7 @@ export function createMap(container, { basemapUrl = "" } = {}) {
   container.append(note);
 
   let basemap = null;
+  let basemapAsk = 0;
   let geoKey = "";
   let chart = null;
   const setCrs = (crs) => {
@@ -173,35 +174,41 @@ export function createMap(container, { basemapUrl = "" } = {}) {
       setCrs(chart ? chartCrs(chart) : L.CRS.Simple);
       api.setBasemap(chosenUrl());
     },
-    /** The basemap: `url` (an XYZ template), else the server's default on a charted map; "none" or "" off on a
-     * metric map unless given (tiles in the plan's metric frame, e.g. gdal2tiles --profile=raster). */
+    /** The basemap of a charted map: `url` (an XYZ template), else the server's default; "none" turns it off.
+     * A plan without a geographic origin has none (its metres are not on the Earth). */
     setBasemap(url) {
       if (basemap) { map.removeLayer(basemap); basemap = null; }
       map.removeControl(attribution);
       note.hidden = true;
-      const charted = !!map.options.crs.rsvChart;
       const off = (localStorage.getItem(BASEMAP_KEY) || "").trim().toLowerCase() === "none";
-      const template = off ? null : url || (charted ? basemapDefaults.url : null);
+      const template = off || !map.options.crs.rsvChart ? null : (url && url.toLowerCase() !== "none" ? url : basemapDefaults.url);
       if (!template) return;
-      const own = !!url;
-      basemap = L.tileLayer(template, charted
-        ? { maxNativeZoom: 19, maxZoom: 23, attribution: own ? "" : basemapDefaults.attribution, crossOrigin: false }
-        : { noWrap: true, opacity: 0.75 });
-      let loaded = 0, failed = 0;
-      const layer = basemap;
-      basemap.on("tileload", () => { loaded += 1; });
-      basemap.on("tileerror", () => {
-        failed += 1;
-        if (loaded === 0 && failed >= TILE_ERRORS_BEFORE_OFF && basemap === layer) { // offline: grid only
-          map.removeLayer(layer);
-          basemap = null;
-          note.textContent = "basemap unreachable: grid only";
-          note.hidden = false;
-        }
-      });
-      basemap.addTo(map).bringToBack();
-      if (charted) attribution.addTo(map); // shows the layer's attribution
-
+      const own = template !== basemapDefaults.url;
+      const wanted = ++basemapAsk;
+      // One tile first: offline (or a wrong URL) that is one failed request and a note, not a screenful of them.
+      const z = Math.min(Math.round(map.getZoom()), 19);
+      const pt = map.options.crs.latLngToPoint(map.getCenter(), z);
+      const probe = new Image();
+      const fail = () => {
+        if (wanted !== basemapAsk) return;
+        note.textContent = "basemap unreachable: grid only";
+        note.hidden = false;
+      };
+      probe.onerror = fail;
+      probe.onload = () => {
+        if (wanted !== basemapAsk) return;
+        basemap = L.tileLayer(template, { maxNativeZoom: 19, maxZoom: 23, attribution: own ? "" : basemapDefaults.attribution });
+        let loaded = 0, failed = 0;
+        const layer = basemap;
+        basemap.on("tileload", () => { loaded += 1; });
+        basemap.on("tileerror", () => { // gone offline since: give it up after a few
+          failed += 1;
+          if (failed >= TILE_ERRORS_BEFORE_OFF && failed > loaded && basemap === layer) { map.removeLayer(layer); basemap = null; fail(); }
+        });
+        basemap.addTo(map).bringToBack();
+        attribution.addTo(map); // shows the layer's attribution
+      };
+      probe.src = L.Util.template(template, { x: Math.floor(pt.x / 256), y: Math.floor(pt.y / 256), z, s: "a", r: "" });
     },
     fitRings(rings) {
       const pts = rings.flat();
