@@ -89,6 +89,8 @@ class ConfigPublic(BaseModel):
     limits: LimitsPublic
     frame_rate_hz: float
     display: DisplayPublic
+    basemap_url: str | None = Field(None, description="XYZ tile URL template (RSV_BASEMAP_URL); None: no basemap")
+    basemap_attribution: str = Field("", description="its attribution (RSV_BASEMAP_ATTRIBUTION)")
 
 
 class PresetInfo(BaseModel):

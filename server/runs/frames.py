@@ -14,6 +14,8 @@ import numpy as np
 
 from rsv_engine.control.modes import MODE_NAMES
 from rsv_engine.sim.simulation import SimObserverBase
+from server.runs.estimates import as_json as eta_json
+from server.runs.estimates import estimates
 
 if TYPE_CHECKING:
     from rsv_engine.sim.simulation import Event, Simulation
@@ -172,6 +174,11 @@ def build_frame(
         }
         for i, vid in enumerate(st.ids)
     ]
+    eta = estimates(sim, st)
+    queued = getattr(getattr(sim, "docks", None), "queued", None)
+    for i, v in enumerate(vehicles):
+        v["eta"] = eta_json(eta, i)
+        v["queued"] = bool(queued[i]) if queued is not None else False  # waiting at a holding point
     # Real waters: each boat's planned path when it bends (else None), the invariants shown on the dashboard.
     paths = getattr(sim, "paths", ())
     for i, v in enumerate(vehicles):

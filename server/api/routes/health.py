@@ -34,4 +34,6 @@ async def config(settings: SettingsDep, request: Request) -> ConfigPublic:
         frame_rate_hz=settings.frame_rate_hz,
         display=DisplayPublic(modes=list(MODE_NAMES), mode_colors={m: mode_hex(m) for m in MODE_NAMES},
                               margin_warn_mv=MARGIN_WARN_MV, margin_danger_mv=MARGIN_DANGER_MV),
+        basemap_url=None if settings.basemap_url.strip().lower() in ("", "none") else settings.basemap_url,
+        basemap_attribution=settings.basemap_attribution,
     )
