@@ -25,7 +25,7 @@ from scipy.sparse.csgraph import shortest_path
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.polygon import orient
 
-__all__ = ["Route", "Water"]
+__all__ = ["Route", "Water", "graph_size"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -57,6 +57,39 @@ class Route:
     length_m: FloatArray
     direct: BoolArray
     paths: tuple[FloatArray, ...]
+
+
+def _reflex_vertices(gw: Polygon | MultiPolygon) -> FloatArray:
+    """(M, 2) the reflex vertices of `gw` (the only places a shortest path bends): the visibility graph's nodes."""
+    polys = list(gw.geoms) if isinstance(gw, MultiPolygon) else [gw]
+    nodes = []
+    for poly in polys:
+        poly = orient(poly, sign=1.0)  # water on the left of every ring
+        for ring in (poly.exterior, *poly.interiors):
+            c = np.asarray(ring.coords)[:-1, :2]
+            if len(c) < 3:
+                continue
+            a, b = c - np.roll(c, 1, axis=0), np.roll(c, -1, axis=0) - c
+            cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+            nodes.append(c[cross < -1e-12])  # a right turn with water on the left: a reflex vertex
+    return np.concatenate(nodes) if nodes else np.zeros((0, 2))
+
+
+def graph_size(region: Polygon, *, clearance_m: float) -> tuple[int, int]:
+    """(nodes, boundary vertices) of the visibility graph `Water(region, clearance_m)` would build, without
+    building it: two buffers and a pass over their rings (milliseconds). Building costs about nodes^2 / 2
+    segment tests, each against the shrunk water's boundary, so time ~ nodes^2 x boundary and memory ~ nodes^2."""
+    region = orient(region, sign=1.0)
+    hull = region.convex_hull.area
+    if not region.interiors and (hull - region.area) <= CONVEX_TOL * hull:
+        return 0, 0
+    nav = region.buffer(-clearance_m, quad_segs=ARC_SEGMENTS) if clearance_m > 0 else region
+    if nav.is_empty:
+        return 0, 0
+    gw = region.buffer(-(clearance_m + PATH_MARGIN_M), quad_segs=ARC_SEGMENTS) if clearance_m > 0 else nav
+    if gw.is_empty:
+        gw = nav
+    return len(_reflex_vertices(gw)), int(shapely.get_num_coordinates(nav))
 
 
 class Water:
@@ -91,19 +124,7 @@ class Water:
     # ------------------------------------------------------------------------------------- the graph
 
     def _build_graph(self) -> None:
-        gw = self._graph_water
-        polys = list(gw.geoms) if isinstance(gw, MultiPolygon) else [gw]
-        nodes = []
-        for poly in polys:
-            poly = orient(poly, sign=1.0)  # water on the left of every ring
-            for ring in (poly.exterior, *poly.interiors):
-                c = np.asarray(ring.coords)[:-1, :2]
-                if len(c) < 3:
-                    continue
-                a, b = c - np.roll(c, 1, axis=0), np.roll(c, -1, axis=0) - c
-                cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-                nodes.append(c[cross < -1e-12])  # a right turn with water on the left: a reflex vertex
-        v = np.concatenate(nodes) if nodes else np.zeros((0, 2))
+        v = _reflex_vertices(self._graph_water)
         self.nodes = v
         m = len(v)
         if m == 0:

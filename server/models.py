@@ -63,6 +63,7 @@ class LimitsPublic(BaseModel):
     max_duration_s: float
     max_density_components: int
     max_polygon_vertices: int
+    max_path_nodes: int = Field(description="nodes of the water's path graph (RSV_MAX_PATH_NODES)")
     max_body_bytes: int
     max_concurrent_runs: int
     max_ws_clients: int

@@ -62,6 +62,9 @@ class Settings(BaseSettings):
     max_duration_s: float = Field(86_400.0, gt=0, le=86_400.0, description="simulated duration per run (s)")
     max_density_components: int = Field(64, ge=0, le=256, description="Gaussian components of the density")
     max_polygon_vertices: int = Field(500, ge=3, le=2000, description="vertices of the region polygon")
+    max_path_nodes: int = Field(
+        400, ge=0, le=5000, description="nodes of the water's path graph (reflex corners after the clearance): "
+        "the run's set-up costs ~nodes^3 (RSV_MAX_PATH_NODES; 422 naming region above it)")
     max_body_bytes: int = Field(1_048_576, ge=1024, description="request body size (413 above)")
     max_concurrent_runs: int = Field(8, ge=1, description="queued + running + paused runs (429 above)")
     max_ws_clients: int = Field(64, ge=1, description="WebSocket stream clients per run")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 from typing import Any
 
@@ -11,7 +12,14 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from rsv_engine.scenario import Scenario
 from server.core.config import LOG_MB_BASE, Settings
 
-__all__ = ["BodySizeLimitMiddleware", "estimated_log_mb", "limit_error", "scenario_limit_errors"]
+__all__ = [
+    "BodySizeLimitMiddleware",
+    "estimated_log_mb",
+    "limit_error",
+    "path_graph_nodes",
+    "scenario_limit_errors",
+    "scenario_size_errors",
+]
 
 
 def estimated_log_mb(scenario: Scenario, settings: Settings) -> float:
@@ -25,23 +33,13 @@ def limit_error(loc: list[str | int], msg: str, *, type_: str = "limit_exceeded"
     return {"loc": loc, "msg": msg, "type": type_}
 
 
-def scenario_limit_errors(scenario: Scenario, settings: Settings, *, loc: list[str | int]) -> list[dict[str, Any]]:
-    """The limits `scenario` exceeds, as validation errors located under `loc`."""
+def scenario_size_errors(scenario: Scenario, settings: Settings, *, loc: list[str | int]) -> list[dict[str, Any]]:
+    """The size limits `scenario` exceeds (vehicles, stations, density components, region vertices)."""
     errors: list[dict[str, Any]] = []
     if len(scenario.vehicles) > settings.max_vehicles:
         errors.append(limit_error([*loc, "vehicles"], f"at most {settings.max_vehicles} vehicles (RSV_MAX_VEHICLES)"))
     if len(scenario.stations) > settings.max_vehicles:
         errors.append(limit_error([*loc, "stations"], f"at most {settings.max_vehicles} stations (RSV_MAX_VEHICLES)"))
-    if scenario.duration_s > settings.max_duration_s:
-        errors.append(limit_error([*loc, "duration_s"], f"at most {settings.max_duration_s} s (RSV_MAX_DURATION_S)"))
-    elif (mb := estimated_log_mb(scenario, settings)) > settings.max_log_mb:
-        errors.append(
-            limit_error(
-                [*loc, "duration_s"],
-                f"the log would reach ~{mb:.0f} MB ({len(scenario.vehicles)} vehicles x {scenario.duration_s:g} s), "
-                f"above {settings.max_log_mb:g} MB (RSV_MAX_LOG_MB): shorten duration_s or use fewer vehicles",
-            )
-        )
     if len(scenario.density.components) > settings.max_density_components:
         errors.append(
             limit_error(
@@ -53,6 +51,46 @@ def scenario_limit_errors(scenario: Scenario, settings: Settings, *, loc: list[s
         errors.append(
             limit_error(
                 [*loc, "region"], f"at most {settings.max_polygon_vertices} vertices (RSV_MAX_POLYGON_VERTICES)"
+            )
+        )
+    elif (nodes := path_graph_nodes(scenario)) > settings.max_path_nodes:
+        errors.append(
+            limit_error(
+                [*loc, "region"],
+                f"the water's path graph would have {nodes} nodes (reflex corners of the water shrunk by "
+                f"clearance_m), at most {settings.max_path_nodes} (RSV_MAX_PATH_NODES): its set-up grows with "
+                "the cube of that; simplify the coast and islands (fewer, straighter edges) or merge islands",
+            )
+        )
+    return errors
+
+
+def path_graph_nodes(scenario: Scenario) -> int:
+    """Nodes of the visibility graph the run's set-up builds for `scenario` (cached per geometry)."""
+    rings = (tuple(scenario.exterior()), *(tuple(h) for h in scenario.holes()))
+    return _graph_nodes(rings, float(scenario.clearance_m))
+
+
+@functools.lru_cache(maxsize=256)
+def _graph_nodes(rings: tuple[tuple[tuple[float, float], ...], ...], clearance_m: float) -> int:
+    from shapely.geometry import Polygon
+
+    from rsv_engine.water import graph_size
+
+    return graph_size(Polygon(rings[0], list(rings[1:])), clearance_m=clearance_m)[0]
+
+
+def scenario_limit_errors(scenario: Scenario, settings: Settings, *, loc: list[str | int]) -> list[dict[str, Any]]:
+    """The limits `scenario` exceeds, as validation errors located under `loc`."""
+    errors = scenario_size_errors(scenario, settings, loc=loc)
+    if scenario.duration_s > settings.max_duration_s:
+        errors.append(limit_error([*loc, "duration_s"], f"at most {settings.max_duration_s} s (RSV_MAX_DURATION_S)"))
+    elif (mb := estimated_log_mb(scenario, settings)) > settings.max_log_mb:
+        errors.append(
+            limit_error(
+                [*loc, "duration_s"],
+                f"the log would reach ~{mb:.0f} MB ({len(scenario.vehicles)} vehicles x {scenario.duration_s:g} s), "
+                f"above {settings.max_log_mb:g} MB (RSV_MAX_LOG_MB): shorten duration_s or use fewer vehicles",
             )
         )
     return errors

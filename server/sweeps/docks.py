@@ -14,10 +14,11 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rsv_engine.plan_docks import dask_map, plan_docks, plot_convergence
 from rsv_engine.scenario import Scenario
-from rsv_engine.sweep import BaseSpec, SweepError, SweepSpec, resolve_base
+from rsv_engine.sweep import SweepError
 from server.core.limits import limit_error, scenario_limit_errors
 from server.runs.manager import RunConflict, RunLimitError, RunNotFound
 from server.runs.registry import utcnow
+from server.sweeps.spec import ServiceBaseSpec, ServiceSweepSpec
 
 __all__ = ["DockPlanCreate", "DockPlanJobs"]
 
@@ -29,7 +30,7 @@ class DockPlanCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    base: BaseSpec
+    base: ServiceBaseSpec
     docks: Annotated[int, Field(ge=1, le=50)]
     objective: Literal["availability", "coverage_fraction", "energy_margin_mv", "h_mean_rel", "h_p95_rel"] = (
         "availability")
@@ -71,21 +72,21 @@ class DockPlanJobs:
 
     def create(self, body: DockPlanCreate) -> dict[str, Any]:
         settings = self.manager.settings
+        # The numbers of the request first (the budget of simulations, the fleet range): nothing is built.
+        if body.budget > settings.max_sweep_runs:
+            raise RunLimitError([limit_error(["body", "maxiter"], f"{body.budget} simulations, at most "
+                                             f"{settings.max_sweep_runs} (RSV_MAX_SWEEP_RUNS)")])
+        if body.fleet is not None and body.fleet[1] > settings.max_vehicles:
+            raise RunLimitError([limit_error(["body", "fleet"], f"at most {settings.max_vehicles} vehicles")])
         try:
-            base = resolve_base(SweepSpec(base=body.base, axes=[{"path": "seed", "values": [0]}]),
-                                plan_loader=self.manager._plan)
+            base = self.manager.resolve(ServiceSweepSpec(base=body.base, axes=[{"path": "seed", "values": [0]}]))
         except SweepError as exc:
             loc = ["body", *exc.field.split(".")]
             raise RunLimitError([limit_error(loc, exc.message, type_="value_error")]) from None
         probe = base if body.duration_s is None else base.model_copy(update={"duration_s": body.duration_s})
-        if body.fleet is not None and body.fleet[1] > settings.max_vehicles:
-            raise RunLimitError([limit_error(["body", "fleet"], f"at most {settings.max_vehicles} vehicles")])
         errors = scenario_limit_errors(probe, settings, loc=["body", "base"])
         if errors:
             raise RunLimitError(errors)
-        if body.budget > settings.max_sweep_runs:
-            raise RunLimitError([limit_error(["body", "maxiter"], f"{body.budget} simulations, at most "
-                                             f"{settings.max_sweep_runs} (RSV_MAX_SWEEP_RUNS)")])
         job_id = uuid.uuid4().hex
         (self.root / job_id).mkdir()
         state = {"id": job_id, "status": "running", "created": utcnow().isoformat(), "request": body.model_dump(),

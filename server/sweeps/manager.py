@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing
+import re
 import shutil
 import threading
 import uuid
@@ -27,9 +28,10 @@ from rsv_engine.sweep import (
     write_table,
 )
 from server.core.config import Settings
-from server.core.limits import limit_error, scenario_limit_errors
+from server.core.limits import limit_error, scenario_limit_errors, scenario_size_errors
 from server.runs.manager import RunConflict, RunLimitError, RunManager, RunNotFound
 from server.runs.registry import utcnow
+from server.sweeps.spec import sweep_size_errors
 from server.sweeps.store import SweepRecord, SweepStore
 
 __all__ = ["ACTIVE", "SweepManager"]
@@ -37,6 +39,7 @@ __all__ = ["ACTIVE", "SweepManager"]
 log = logging.getLogger(__name__)
 
 ACTIVE = ("queued", "running")
+_KEY_RE = re.compile(r"[0-9a-f]{8,64}")
 FORMATS = {"csv": "text/csv", "parquet": "application/vnd.apache.parquet", "json": "application/json"}
 
 
@@ -139,12 +142,25 @@ class SweepManager:
                                              f"{self.settings.max_sweep_runs} (RSV_MAX_SWEEP_RUNS)")])
         return points
 
-    def create(self, spec: SweepSpec, *, logs: str = "failed") -> SweepRecord:
-        """Validate (RunLimitError naming the field), record and start a sweep."""
+    def resolve(self, spec: SweepSpec) -> Scenario:
+        """The base scenario of `spec` after the checks that cost nothing (RunLimitError naming the field):
+        the sizes the sweep multiplies first, then the base's own sizes, before a single run is built."""
+        errors = sweep_size_errors(spec, self.settings)
+        if errors:
+            raise RunLimitError(errors)
         try:
             base = resolve_base(spec, plan_loader=self._plan)
         except SweepError as exc:
             raise RunLimitError([limit_error(["body", *_loc(exc.field)], exc.message, type_="value_error")]) from None
+        where = next(k for k in ("preset", "plan", "scenario") if getattr(spec.base, k, None) is not None)
+        errors = scenario_size_errors(base, self.settings, loc=["body", "base", where])
+        if errors:
+            raise RunLimitError(errors)
+        return base
+
+    def create(self, spec: SweepSpec, *, logs: str = "failed") -> SweepRecord:
+        """Validate (RunLimitError naming the field), record and start a sweep."""
+        base = self.resolve(spec)
         points = self._expand(spec, base)
         with self._lock:
             if self._closing:
@@ -169,9 +185,15 @@ class SweepManager:
         rec = self.get(sweep_id)
         if rec.status in ACTIVE:
             raise RunConflict(f"the sweep is {rec.status}")
-        saved = json.loads((self.dir(sweep_id) / "sweep.json").read_text(encoding="utf-8"))
-        spec = SweepSpec.model_validate(saved["spec"])
-        points = self._expand(spec, Scenario.model_validate(saved["base"]))
+        try:
+            saved = json.loads((self.dir(sweep_id) / "sweep.json").read_text(encoding="utf-8"))
+            spec = SweepSpec.model_validate(saved["spec"])
+            base = Scenario.model_validate(saved["base"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:  # ValidationError and JSON errors included
+            log.warning("sweep %s cannot resume: sweep.json unreadable (%s)", sweep_id, exc)
+            raise RunConflict("the sweep's sweep.json is missing or unreadable: it cannot be resumed "
+                              "(start it again)") from None
+        points = self._expand(spec, base)
         self.store.update(sweep_id, status="queued", error=None)
         self._start(sweep_id, points)
         return self.get(sweep_id)
@@ -283,12 +305,20 @@ class SweepManager:
         path = self.dir(sweep_id) / "runs" / row["key"] / "summary.json"
         if not path.exists():
             raise RunConflict(f"the run is {row['status']}: no summary")
-        return json.loads(path.read_text(encoding="utf-8"))
+        try:
+            return json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            log.warning("sweep %s: summary of row %d unreadable (%s)", sweep_id, index, exc)
+            raise RunConflict("the run's summary.json is unreadable") from None
 
     def _row(self, sweep_id: str, index: int) -> dict[str, Any]:
         self.get(sweep_id)
         row = self.store.row(sweep_id, index)
         if row is None:
+            raise RunNotFound("unknown run index")
+        # The key names a directory: only a run key (hex) is one, whatever a damaged row holds.
+        if not isinstance(row.get("key"), str) or not _KEY_RE.fullmatch(row["key"]) or "status" not in row:
+            log.warning("sweep %s: row %d is invalid (no run key), skipped", sweep_id, index)
             raise RunNotFound("unknown run index")
         return row
 
@@ -300,7 +330,11 @@ class SweepManager:
         path = self.dir(sweep_id) / "runs" / row["key"] / "scenario.json"
         if not path.exists():
             raise RunConflict(f"the run is {row['status']}: open it once it has finished")
-        scenario = Scenario.model_validate_json(path.read_bytes())
+        try:
+            scenario = Scenario.model_validate_json(path.read_bytes())
+        except (OSError, ValueError) as exc:  # ValidationError included
+            log.warning("sweep %s: scenario of row %d unreadable (%s)", sweep_id, index, exc)
+            raise RunConflict("the run's scenario.json is unreadable: it cannot be opened") from None
         return self.runs.create(scenario, mode="batch")
 
     def cancel(self, sweep_id: str, *, wait_s: float = 10.0) -> SweepRecord:

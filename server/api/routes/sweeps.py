@@ -11,10 +11,10 @@ from pydantic import BaseModel
 from starlette.background import BackgroundTask
 from starlette.concurrency import run_in_threadpool
 
-from rsv_engine.sweep import SweepSpec
 from server.api.deps import OffsetQuery, PageLimitQuery
 from server.models import Message, RunPublic
 from server.sweeps.manager import ACTIVE, FORMATS, SweepManager
+from server.sweeps.spec import ServiceSweepSpec
 from server.sweeps.store import SweepRecord
 
 __all__ = ["router"]
@@ -70,7 +70,7 @@ def _sweeps(request: Request) -> SweepManager:
 @router.post("", response_model=SweepPublic, status_code=status.HTTP_201_CREATED, responses=BAD_BODY,
              summary="Start a sweep")
 def create_sweep(
-    body: SweepSpec, request: Request, response: Response,
+    body: ServiceSweepSpec, request: Request, response: Response,
     logs: Annotated[Literal["none", "failed", "all"], Query(description="keep MCAP logs of these runs")] = "failed",
 ) -> SweepPublic:
     """Validate every generated scenario (422 naming the axis), then run them on the service's pool."""
