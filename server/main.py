@@ -19,6 +19,7 @@ from server.api.deps import AUTH_RESPONSES, ApiKeyDep
 from server.api.errors import install_error_handlers
 from server.api.routes import health, plan_docks, presets, review, runs, scenarios, stream, sweeps, viewer
 from server.core.config import Settings
+from server.core.bodies import JsonBodyGuardMiddleware
 from server.core.limits import BodySizeLimitMiddleware
 from server.core.security import RequestGuardMiddleware, redact_server_logs
 from server.runs.broadcast import StreamHub
@@ -144,6 +145,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.viewer = None
     install_error_handlers(app)
+    # Inside the size limit (the body it reads whole is bounded): UTF-8 only, no lone surrogate or NUL anywhere.
+    app.add_middleware(JsonBodyGuardMiddleware)
     app.add_middleware(BodySizeLimitMiddleware, max_bytes=settings.max_body_bytes)
     # Outermost: Host allow-list, Origin and JSON content type for every route, also routers added below.
     app.add_middleware(RequestGuardMiddleware, settings=settings)

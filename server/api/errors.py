@@ -6,10 +6,12 @@ Every error body is valid JSON (no NaN/Infinity: pydantic's `input` and `ctx` ma
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import math
 import re
+import sqlite3
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -26,6 +28,7 @@ __all__ = [
     "EXCERPT_CHARS",
     "InternalErrorMiddleware",
     "clean_errors",
+    "disk_full",
     "excerpt",
     "install_error_handlers",
     "validation_response",
@@ -126,6 +129,31 @@ async def _run_error(request: Request, exc: Exception) -> JSONResponse:
     return JSONResponse(status_code=exc.status_code, content={"detail": exc.detail}, headers=headers)
 
 
+_DISK_FULL_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG}
+
+
+def disk_full(exc: BaseException) -> bool:
+    """Whether `exc` (or what caused it) says the disk or a quota is full: SQLite's SQLITE_FULL or ENOSPC."""
+    seen = 0
+    e: BaseException | None = exc
+    while e is not None and seen < 5:
+        if isinstance(e, OSError) and e.errno in _DISK_FULL_ERRNOS:
+            return True
+        if isinstance(e, sqlite3.Error) and ("full" in str(e).lower() or getattr(e, "sqlite_errorcode", 0) == 13):
+            return True
+        e, seen = e.__cause__ or e.__context__, seen + 1
+    return False
+
+
+async def _storage_error(request: Request, exc: Exception) -> JSONResponse:
+    # A full disk is the operator's to fix, not a bug: 507 with the cause; anything else is an internal error.
+    if disk_full(exc):
+        log.error("disk full on %s %s: %s", request.method, request.url.path, exc)
+        return JSONResponse(status_code=507, content={"detail": "the data dir's disk is full: nothing was written "
+                                                      "(free space or delete runs)"})
+    return await _internal_error(request, exc)
+
+
 async def _internal_error(request: Request, exc: Exception) -> JSONResponse:
     log.error("internal error on %s %s", request.method, request.url.path, exc_info=exc)
     return JSONResponse(status_code=500, content={"detail": "internal error"})
@@ -169,5 +197,7 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _request_validation_error)  # type: ignore[arg-type]
     app.add_exception_handler(ValidationError, _pydantic_validation_error)
     app.add_exception_handler(RunError, _run_error)
+    app.add_exception_handler(OSError, _storage_error)
+    app.add_exception_handler(sqlite3.Error, _storage_error)
     app.add_exception_handler(Exception, _internal_error)
     app.add_middleware(InternalErrorMiddleware)  # innermost of the middleware: added first

@@ -112,12 +112,21 @@ def json_content_type(value: str | None) -> bool:
     return media == "application/json" or (media.startswith("application/") and media.endswith("+json"))
 
 
-def _headers(scope: Scope) -> dict[str, str]:
-    # Repeated headers: the first wins (a second Host header is refused by the HTTP parser already).
+# Headers that must not be repeated: two Host (or Origin) headers are a request smuggling / cache-poisoning probe
+# (a proxy and this server may each believe a different one); neither h11 nor httptools refuses them.
+SINGLE_HEADERS = ("host", "origin", "content-type", "content-length")
+
+
+def _headers(scope: Scope) -> tuple[dict[str, str], str | None]:
+    """The headers (the first of each name) and the name of a header that must appear once but is repeated."""
     out: dict[str, str] = {}
+    repeated: str | None = None
     for name, value in scope.get("headers", []):
-        out.setdefault(name.decode("latin-1").lower(), value.decode("latin-1"))
-    return out
+        key = name.decode("latin-1").lower()
+        if key in out and key in SINGLE_HEADERS and repeated is None:
+            repeated = key
+        out.setdefault(key, value.decode("latin-1"))
+    return out, repeated
 
 
 class RequestGuardMiddleware:
@@ -131,10 +140,12 @@ class RequestGuardMiddleware:
         if scope["type"] not in ("http", "websocket"):
             await self.app(scope, receive, send)
             return
-        headers = _headers(scope)
+        headers, repeated = _headers(scope)
         host = headers.get("host")
         refusal: tuple[int, str] | None = None
-        if not host_allowed(self.settings, host):
+        if repeated is not None:
+            refusal = (400, f"the {repeated.title()} header is repeated")
+        elif not host_allowed(self.settings, host):
             refusal = (400, "host not allowed (RSV_ALLOWED_HOSTS)")
         elif scope["type"] == "websocket" or scope.get("method") in MUTATING_METHODS:
             if not origin_allowed(self.settings, headers.get("origin"), host):

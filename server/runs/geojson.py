@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -70,6 +71,30 @@ class GeoJSONError(ValueError):
     """A GeoJSON document that cannot become a scenario; the message starts with the offending path."""
 
 
+MAX_FEATURES = 10_000  # features read from one document (the body-size limit bounds them too)
+
+
+def _lonlat(c: Any, where: str) -> tuple[float, float]:
+    """A [lon, lat] position: two finite numbers in degrees (lon in [-180, 180], lat in [-90, 90])."""
+    if not isinstance(c, list | tuple) or len(c) < 2:
+        raise GeoJSONError(f"{where}: a position is [lon, lat]")
+    if any(isinstance(v, bool) or not isinstance(v, int | float) for v in c[:2]):
+        raise GeoJSONError(f"{where}: [lon, lat] numbers are needed")
+    lon, lat = float(c[0]), float(c[1])
+    if not (math.isfinite(lon) and math.isfinite(lat)):
+        raise GeoJSONError(f"{where}: ({c[0]}, {c[1]}) is not finite")
+    if not (-180.0 <= lon <= 180.0 and -90.0 <= lat <= 90.0):
+        raise GeoJSONError(f"{where}: ({lon:g}, {lat:g}) is outside lon [-180, 180], lat [-90, 90] degrees")
+    return lon, lat
+
+
+def _number(props: dict[str, Any], key: str, default: float, where: str) -> float:
+    v = props.get(key, default)
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(float(v)):
+        raise GeoJSONError(f"{where}.properties.{key}: a finite number is needed")
+    return float(v)
+
+
 def geojson_to_scenario(doc: dict[str, Any], base: Scenario, *, name: str | None = None) -> dict[str, Any]:
     """A scenario (JSON, not yet validated) from GeoJSON in lon/lat: the first Polygon is the water (its holes
     the islands); Points with `properties.kind` "dock" / "boat" are docks and boats; the rest comes from `base`.
@@ -89,25 +114,33 @@ def geojson_to_scenario(doc: dict[str, Any], base: Scenario, *, name: str | None
         raise GeoJSONError("geojson.features: a list is needed")
     polygon: list[list[tuple[float, float]]] | None = None
     points: list[tuple[str, dict[str, Any], tuple[float, float]]] = []
+    if len(features) > MAX_FEATURES:
+        raise GeoJSONError(f"geojson.features: at most {MAX_FEATURES} features")
     for k, f in enumerate(features):
         geom = f.get("geometry") if isinstance(f, dict) and f.get("type") == "Feature" else f
-        props = (f.get("properties") or {}) if isinstance(f, dict) else {}
+        props = f.get("properties") if isinstance(f, dict) else None
+        props = props if isinstance(props, dict) else {}
         if not isinstance(geom, dict):
             continue
         coords = geom.get("coordinates")
-        try:
-            if geom.get("type") == "Polygon" and polygon is None:
-                polygon = [[(float(c[0]), float(c[1])) for c in ring] for ring in coords]
-            elif geom.get("type") == "Point":
-                points.append((str(props.get("kind", "")), props, (float(coords[0]), float(coords[1]))))
-        except (TypeError, ValueError, IndexError):
-            raise GeoJSONError(f"geojson.features.{k}.geometry.coordinates: [lon, lat] numbers are needed") from None
+        where = f"geojson.features.{k}.geometry.coordinates"
+        if geom.get("type") == "Polygon" and polygon is None:
+            if not isinstance(coords, list) or not all(isinstance(r, list) for r in coords):
+                raise GeoJSONError(f"{where}: a Polygon is a list of rings of [lon, lat] positions")
+            polygon = [[_lonlat(c, f"{where}.{i}.{j}") for j, c in enumerate(ring)] for i, ring in enumerate(coords)]
+        elif geom.get("type") == "Point":
+            points.append((str(props.get("kind", "")), {**props, "_where": f"geojson.features.{k}"},
+                           _lonlat(coords, where)))
     if polygon is None or not polygon or len(polygon[0]) < 3:
         raise GeoJSONError("geojson: no Polygon (the water) found")
+    if any(len(r) < 3 for r in polygon):
+        raise GeoJSONError("geojson: every ring of the water needs at least 3 positions")
     rings = [r[:-1] if len(r) > 1 and r[0] == r[-1] else r for r in polygon]
     frame = GeoFrame.around(rings[0])
     xy_rings = [[(round(x, 3), round(y, 3)) for x, y in frame.to_xy(r).tolist()] for r in rings]
     water = Polygon(xy_rings[0], xy_rings[1:])
+    if not water.is_valid or water.is_empty:
+        raise GeoJSONError(f"geojson: the water polygon is invalid ({shapely.is_valid_reason(water)})")
     sc = base.model_dump(mode="json")
     sc["name"] = (name or sc["name"])[:64]
     sc["region"] = {"exterior": xy_rings[0], "holes": xy_rings[1:]} if len(xy_rings) > 1 else xy_rings[0]
@@ -123,13 +156,14 @@ def geojson_to_scenario(doc: dict[str, Any], base: Scenario, *, name: str | None
         inside = shapely.get_coordinates(water.representative_point())[0]
         docks = [({}, [round(float(inside[0]), 3), round(float(inside[1]), 3)])]
     sc["stations"] = [
-        {"id": str(props.get("id") or f"dock{k + 1}"), "position": p, "radius_m": float(props.get("radius_m", 1.0))}
+        {"id": str(props.get("id") or f"dock{k + 1}"), "position": p,
+         "radius_m": _number(props, "radius_m", 1.0, str(props.get("_where", "geojson")))}
         for k, (props, p) in enumerate(docks)
     ]
     e_max = float(sc["battery"]["e_max_mv"])
     if boats:
         sc["vehicles"] = [{"id": str(props.get("id") or f"rsv{k + 1}"), "position": p,
-                           "energy_mv": float(props.get("energy_mv", e_max)),
+                           "energy_mv": _number(props, "energy_mv", e_max, str(props["_where"])),
                            "station": str(props.get("station") or sc["stations"][0]["id"])}
                           for k, (props, p) in enumerate(boats)]  # fmt: skip
     else:

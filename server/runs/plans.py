@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 import sqlite3
 import uuid
@@ -15,6 +16,8 @@ from server.core.db import LockedSqlite
 from server.runs.registry import utcnow
 
 __all__ = ["PLAN_ID_RE", "PlanRecord", "PlanStore", "plan_warnings"]
+
+log = logging.getLogger(__name__)
 
 PLAN_ID_RE = r"^[0-9a-f]{32}$"
 
@@ -53,14 +56,31 @@ class PlanStore(LockedSqlite):
     @staticmethod
     def _from_row(row: sqlite3.Row) -> PlanRecord:
         d = dict(row)
+        scenario = json.loads(d["scenario"])
+        if not isinstance(scenario, dict) or not all(isinstance(d[k], str) for k in ("id", "name", "description")):
+            raise TypeError("the row's fields have the wrong types")
         return PlanRecord(
             id=d["id"],
             name=d["name"],
             description=d["description"],
             created=datetime.fromisoformat(d["created"]),
             updated=datetime.fromisoformat(d["updated"]),
-            scenario=json.loads(d["scenario"]),
+            scenario=scenario,
         )
+
+    @classmethod
+    def _decode(cls, row: sqlite3.Row, *, full: bool = False) -> PlanRecord | None:
+        """`_from_row`, or None with a warning for a row that does not decode (`full`: nor validates as a
+        scenario); one bad row is an unknown plan on its own and is skipped from the list."""
+        try:
+            rec = cls._from_row(row)
+            if full:
+                Scenario.model_validate(rec.scenario)
+            return rec
+        except (ValueError, TypeError, KeyError, RecursionError) as exc:  # ValidationError, JSON, dates
+            log.warning("plan %s skipped: its row in the scenarios table is invalid (%s: %s)",
+                        str(dict(row).get("id"))[:40], type(exc).__name__, str(exc)[:200])
+            return None
 
     def create(self, name: str, scenario: Scenario, description: str = "") -> PlanRecord:
         now = utcnow().isoformat()
@@ -78,7 +98,7 @@ class PlanStore(LockedSqlite):
     def get(self, plan_id: str) -> PlanRecord | None:
         with self._lock:
             row = self._db.execute("SELECT * FROM scenarios WHERE id = ?", (plan_id,)).fetchone()
-        return None if row is None else self._from_row(row)
+        return None if row is None else self._decode(row, full=True)
 
     def update(
         self, plan_id: str, *, name: str | None = None, scenario: Scenario | None = None, description: str | None = None
@@ -110,7 +130,7 @@ class PlanStore(LockedSqlite):
                 f"SELECT * FROM scenarios{where} ORDER BY updated DESC, id LIMIT ? OFFSET ?", [*args, limit, offset]
             ).fetchall()
             total = int(self._db.execute(f"SELECT COUNT(*) FROM scenarios{where}", args).fetchone()[0])
-        return [self._from_row(r) for r in rows], total
+        return [rec for r in rows if (rec := self._decode(r)) is not None], total
 
 
 def _like_escape(text: str) -> str:

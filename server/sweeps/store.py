@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import sqlite3
 from dataclasses import dataclass, field, replace
 from datetime import datetime
@@ -12,6 +13,10 @@ from server.core.db import LockedSqlite
 from server.runs.registry import utcnow
 
 __all__ = ["SweepRecord", "SweepStore"]
+
+log = logging.getLogger(__name__)
+
+STATUSES = ("queued", "running", "finished", "cancelled", "interrupted", "failed")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS sweeps (
@@ -66,13 +71,41 @@ class SweepStore(LockedSqlite):
     SCHEMA = _SCHEMA
 
     @staticmethod
-    def _decode(row: sqlite3.Row) -> SweepRecord:
+    def _from_row(row: sqlite3.Row) -> SweepRecord:
         d = dict(row)
         d["created"] = datetime.fromisoformat(d["created"])
         d["updated"] = datetime.fromisoformat(d["updated"])
         d["spec"] = json.loads(d["spec"])
         d["columns"] = json.loads(d["columns"])
+        ok = (d["status"] in STATUSES and isinstance(d["spec"], dict) and isinstance(d["columns"], list)
+              and all(isinstance(c, str) for c in d["columns"]) and isinstance(d["name"], str)
+              and isinstance(d["logs"], str) and all(type(d[k]) is int for k in ("total", "done", "failed"))
+              and (d["eta_s"] is None or isinstance(d["eta_s"], int | float))
+              and (d["error"] is None or isinstance(d["error"], str)))
+        if not ok:
+            raise TypeError("a field has the wrong type or value")
         return SweepRecord(**d)
+
+    @classmethod
+    def _decode(cls, row: sqlite3.Row) -> SweepRecord | None:
+        """`_from_row`, or None with a warning: a bad row is an unknown sweep and is skipped from the list."""
+        try:
+            return cls._from_row(row)
+        except (ValueError, TypeError, KeyError, RecursionError) as exc:
+            log.warning("sweep %s skipped: its row does not decode (%s: %s)", str(dict(row).get("id"))[:40],
+                        type(exc).__name__, str(exc)[:200])
+            return None
+
+    @staticmethod
+    def _row_or_skip(text: Any, sweep_id: str) -> dict[str, Any] | None:
+        try:
+            row = json.loads(text)
+            if isinstance(row, dict):
+                return row
+        except (ValueError, TypeError, RecursionError):
+            pass
+        log.warning("sweep %s: a row of its table does not decode, skipped", sweep_id)
+        return None
 
     def create(self, rec: SweepRecord, rows: list[dict[str, Any]]) -> None:
         """Insert a sweep and its pending rows (one transaction)."""
@@ -106,7 +139,7 @@ class SweepStore(LockedSqlite):
             rows = self._db.execute("SELECT * FROM sweeps ORDER BY created DESC LIMIT ? OFFSET ?",
                                     (limit, offset)).fetchall()
             total = self._db.execute("SELECT COUNT(*) FROM sweeps").fetchone()[0]
-        return [self._decode(r) for r in rows], int(total)
+        return [rec for r in rows if (rec := self._decode(r)) is not None], int(total)
 
     def update(self, sweep_id: str, **changes: Any) -> SweepRecord | None:
         """Change fields of a sweep (sets `updated`)."""
@@ -132,13 +165,13 @@ class SweepStore(LockedSqlite):
         with self._lock:
             got = self._db.execute("SELECT row FROM sweep_runs WHERE sweep_id = ? ORDER BY idx",
                                    (sweep_id,)).fetchall()
-        return [json.loads(r[0]) for r in got]
+        return [row for r in got if (row := self._row_or_skip(r[0], sweep_id)) is not None]
 
     def row(self, sweep_id: str, index: int) -> dict[str, Any] | None:
         with self._lock:
             got = self._db.execute("SELECT row FROM sweep_runs WHERE sweep_id = ? AND idx = ?",
                                    (sweep_id, index)).fetchone()
-        return None if got is None else json.loads(got[0])
+        return None if got is None else self._row_or_skip(got[0], sweep_id)
 
     def delete(self, sweep_id: str) -> bool:
         with self._lock:
@@ -150,4 +183,4 @@ class SweepStore(LockedSqlite):
         """Sweeps recorded as queued or running (left so by a server that stopped)."""
         with self._lock:
             rows = self._db.execute("SELECT * FROM sweeps WHERE status IN ('queued', 'running')").fetchall()
-        return [self._decode(r) for r in rows]
+        return [rec for r in rows if (rec := self._decode(r)) is not None]

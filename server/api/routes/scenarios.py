@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Path, Query, Response, status
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 from starlette.convertors import Convertor, register_url_convertor
 
 from rsv_engine.presets import get_preset
@@ -42,6 +42,8 @@ PLAN_NOT_FOUND = {404: {"model": Message, "description": "unknown plan"}}
 
 class PlanCheck(BaseModel):
     """A scenario to check without saving it."""
+
+    model_config = ConfigDict(extra="forbid")  # an unknown field is a 422, as on every other route
 
     scenario: Scenario
 
@@ -99,6 +101,8 @@ def check_scenario(body: PlanCheck, manager: ManagerDep) -> PlanCheckResult:
 class GeoJSONImport(BaseModel):
     """GeoJSON in lon/lat to turn into a scenario (water polygon, docks and boats as Points)."""
 
+    model_config = ConfigDict(extra="forbid")
+
     geojson: dict[str, Any]
     name: str | None = Field(None, max_length=64)
 
@@ -122,7 +126,8 @@ def import_geojson(body: GeoJSONImport, manager: ManagerDep) -> PlanCheckResult:
         scenario = Scenario.model_validate(data)
     except GeoJSONError as exc:
         path, _, msg = str(exc).partition(": ")
-        raise RunLimitError([limit_error(["body", *path.split(".")], msg, type_="value_error")]) from None
+        loc = [int(p) if p.isdigit() else p for p in path.split(".")]
+        raise RunLimitError([limit_error(["body", *loc], msg, type_="value_error")]) from None
     except ValidationError as exc:
         errors = [limit_error(["body", "geojson", *e["loc"]], e["msg"], type_="value_error") for e in exc.errors()]
         raise RunLimitError(errors) from None
