@@ -138,6 +138,8 @@ def _simulate(
     sim = Simulation(scenario, observers=[recorder, *LogCap.from_file(stop_path.with_suffix(".cap"), log_path)])
     stopped = False
     next_check = 0.0
+    error: str | None = None
+    summary: dict[str, Any] | None = None
     try:
         while not sim.done:
             sim.advance(BATCH_CHUNK_STEPS)  # several compiled steps per call (one with the numpy engine)
@@ -151,14 +153,22 @@ def _simulate(
                 tmp = progress_path.with_suffix(".tmp")
                 tmp.write_text(json.dumps({"t_s": sim.t_s}))
                 os.replace(tmp, progress_path)
+    except Exception as exc:  # the engine, the log cap or the disk (ENOSPC): the run fails at the time it reached
+        error = f"{type(exc).__name__}: {exc}"
     finally:
         try:
             summary = sim.finish()
+        except Exception as exc:
+            error = error or f"{type(exc).__name__}: {exc}"
         finally:
-            recorder.close()  # idempotent: a finished file even when finish() raised
+            try:
+                recorder.close()  # idempotent: a finished file even when finish() raised
+            except Exception as exc:  # a full disk: the log is recoverable up to its last flush
+                error = error or f"{type(exc).__name__}: {exc} (closing the log)"
             for p in (stop_path, progress_path):
                 p.unlink(missing_ok=True)
     return {
+        "error": error,
         "stopped": stopped,
         "sim_time_s": sim.t_s,
         "summary": summary,

@@ -43,16 +43,24 @@ class LiveRun:
         max_log_mb: float | None = None,
     ) -> None:
         from rsv_engine.recorder import McapRecorder
-        from rsv_engine.simulation import Simulation
 
         self.run_id = run_id
         self.speed = speed
         self.status = "running"
         self.hub = FrameHub()
         self.frames = FrameObserver(run_id, hub=self.hub, status=lambda: self.status, rate_hz=frame_rate_hz)
+        self.scenario = scenario
         self.recorder = McapRecorder(log_path)
-        cap = [] if max_log_mb is None else [LogCap(log_path, max_log_mb)]  # RSV_MAX_LOG_MB: fails the run
-        self.sim = Simulation(scenario, observers=[self.recorder, self.frames, *cap])
+        self._observers = [self.recorder, self.frames]
+        if max_log_mb is not None:
+            self._observers.append(LogCap(log_path, max_log_mb))  # RSV_MAX_LOG_MB: fails the run
+        # Built on the run's thread (water, path graph, first partition: up to seconds for a large geometry),
+        # never on the request's: None until then.
+        self.sim: Simulation | None = None
+        self.ready = threading.Event()  # set once the simulation exists (or its set-up failed)
+        self._setup_lock = threading.Lock()
+        self._early_edits: list[ParamEdit] = []  # edits submitted during the set-up
+        self._head = scenario  # the scenario after them
         self._on_end = on_end
         self._stop = threading.Event()
         self._resume = threading.Event()
@@ -104,7 +112,19 @@ class LiveRun:
         """Validate (`check` sees the result) and queue an edit for the next step; speed re-paces at once."""
         # Built on (and checked against) the scenario after every edit submitted so far, applied or not,
         # atomically with the step thread's draining of the queue (Simulation.submit_edit).
-        new = self.sim.submit_edit(edit, check=check)
+        with self._setup_lock:
+            if self.sim is None:
+                # Still setting up: checked the same way against the scenario so far, handed to the
+                # simulation (in order) as soon as it exists.
+                from rsv_engine.edits import apply_edit
+
+                new = apply_edit(self._head, edit)
+                if check is not None:
+                    check(new)
+                self._early_edits.append(edit)
+                self._head = new
+            else:
+                new = self.sim.submit_edit(edit, check=check)
         if edit.speed is not None:
             self.speed = edit.speed
             self._repace = True
@@ -113,13 +133,53 @@ class LiveRun:
 
     @property
     def sim_time_s(self) -> float:
-        """Simulated time reached."""
-        return self.sim.t_s
+        """Simulated time reached (0 while setting up)."""
+        return self.sim.t_s if self.sim is not None else 0.0
+
+    @property
+    def edits(self) -> list[dict[str, Any]]:
+        """The edits applied so far."""
+        return list(self.sim.edits) if self.sim is not None else []
+
+    @property
+    def current_scenario(self) -> Scenario:
+        """The scenario with the edits applied so far."""
+        return self.sim.scenario if self.sim is not None else self._head
 
     # --- the run's thread -------------------------------------------------------------------------------
 
+    def _setup(self) -> Simulation | None:
+        from rsv_engine.simulation import Simulation
+
+        try:
+            sim = Simulation(self.scenario, observers=self._observers)
+            with self._setup_lock:
+                for edit in self._early_edits:
+                    sim.submit_edit(edit)  # checked when submitted, on the same chain of scenarios
+                self._early_edits.clear()
+                self.sim = sim
+            return sim
+        except Exception as exc:  # a scenario the engine cannot set up: the run fails, the service stays up
+            log.exception("live run %s: set-up failed", self.run_id)
+            self.status = "failed"
+            self._setup_error = f"set-up failed: {type(exc).__name__}: {exc}"
+            return None
+        finally:
+            self.ready.set()
+
+    _setup_error: str | None = None
+
     def _main(self) -> None:
-        sim = self.sim
+        sim = self._setup()
+        if sim is None:
+            self._held.set()
+            try:
+                self.recorder.close()
+            except Exception:
+                log.exception("live run %s: closing the log failed", self.run_id)
+            self.hub.end("failed")
+            self._on_end(self, "failed", None, self._setup_error)
+            return
         summary: dict[str, Any] | None = None
         error: str | None = None
         final = "finished"
@@ -160,7 +220,12 @@ class LiveRun:
             final, error = "failed", error or f"{type(exc).__name__}: {exc}"
             self.status = final
         finally:
-            self.recorder.close()  # idempotent: a finished file even when finish() raised
+            try:
+                self.recorder.close()  # idempotent: a finished file even when finish() raised
+            except Exception as exc:  # a full disk: the log stays recoverable up to its last flush
+                log.error("live run %s: closing the log failed: %s", self.run_id, exc)
+                final, error = "failed", error or f"{type(exc).__name__}: {exc} (closing the log)"
+                self.status = final
         try:
             if sim.step_index > 0 or sim.partition is not None:
                 self.frames.publish_now(sim, status=final)
@@ -180,6 +245,7 @@ class LiveRun:
         return max(1, min(1000, int(CALL_WALL_S / self._step_wall_s))) if self._step_wall_s > 0 else 1
 
     def _paused_loop(self) -> None:
+        assert self.sim is not None
         self._held.set()
         try:
             self.frames.publish_now(self.sim)

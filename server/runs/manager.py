@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import re
 import shutil
@@ -39,6 +40,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 RUN_ID_RE = re.compile(r"^[0-9a-f]{32}$")
+_RECORD_FIELDS = frozenset(f.name for f in dataclasses.fields(RunRecord))
 
 
 class RunError(Exception):
@@ -128,6 +130,7 @@ class RunManager:
         self._deleting: set[str] = set()
         self._closing = False
         self._shutdown_cause = ""
+        self._unrecorded: dict[str, dict[str, Any]] = {}  # ends the registry could not take yet (disk full)
 
     # --- lifecycle --------------------------------------------------------------------------------------
 
@@ -198,6 +201,7 @@ class RunManager:
                 log.error("live run %s did not stop within %.1f s", run.run_id, timeout)
         if executor is not None:
             executor.shutdown(wait=True)
+        self._record_pending_ends()
         self.registry.close()
         self.plans.close()
 
@@ -242,6 +246,8 @@ class RunManager:
         `name` defaults to the scenario's; `source` says where it came from ("preset:paper", "plan:<id>", ...).
         """
         self.validate_scenario(scenario, loc=["body", "scenario"])
+        if self._unrecorded:
+            self._record_pending_ends()
         if speed > self.settings.max_speed:
             raise RunLimitError([limit_error(["body", "speed"], f"at most {self.settings.max_speed} (RSV_MAX_SPEED)")])
         self._check_free_space()
@@ -316,13 +322,13 @@ class RunManager:
             run.run_id,
             status=status,
             error=error,
-            sim_time_s=run.sim.t_s,
+            sim_time_s=run.sim_time_s,
             summary=summary,
             metrics=metrics,
             events=list(frames.events),
             n_events=frames.n_events,
             n_edits=frames.n_edits,
-            edits=list(run.sim.edits),
+            edits=run.edits,
         )
 
     def _batch_ended(self, run_id: str, fut: RunFuture) -> None:
@@ -340,13 +346,17 @@ class RunManager:
             self._finalise(run_id, status="failed", error=f"{type(exc).__name__}: {exc}")
             return
         events = out.get("events") or []
-        status = "finished"
-        if out.get("stopped"):
+        status, error = "finished", None
+        if out.get("error"):  # the engine, the log cap or the disk: failed at the time it reached
+            status, error = "failed", str(out["error"])
+            log.error("batch run %s failed at t = %.1f s: %s", run_id, float(out.get("sim_time_s", 0.0)), error)
+        elif out.get("stopped"):
             status = "interrupted" if closing else "stopped"
+            error = self._interrupted_note() if status == "interrupted" else None
         self._finalise(
             run_id,
             status=status,
-            error=self._interrupted_note() if status == "interrupted" else None,
+            error=error,
             sim_time_s=float(out.get("sim_time_s", 0.0)),
             summary=out.get("summary"),
             metrics=_metrics_from_summary(out.get("summary"), out.get("H")),
@@ -354,6 +364,19 @@ class RunManager:
             n_events=len(events),
             n_edits=int(out.get("n_edits", 0)),
         )
+
+    def _record_pending_ends(self) -> None:
+        """Write the ends the registry refused before (a full disk); those that fail again stay pending."""
+        with self._lock:
+            pending = list(self._unrecorded.items())
+        for run_id, fields in pending:
+            try:
+                with self._lock:
+                    self.registry.update(run_id, **fields)
+                    self._unrecorded.pop(run_id, None)
+            except Exception as exc:
+                log.warning("run %s: its end is still not recorded (%s)", run_id, exc)
+                return
 
     def _interrupted_note(self) -> str:
         with self._lock:
@@ -372,7 +395,12 @@ class RunManager:
                 with self._lock:  # ordered after _public's queued -> running write (never over the end)
                     self.registry.update(run_id, **fields)
         except Exception:
-            log.exception("run %s: could not record its end", run_id)
+            # A full disk refuses the registry's write too: the end is kept in memory (and served) and
+            # written at the next chance, so the row never stays `running` for a run that has ended.
+            log.exception("run %s: could not record its end (kept in memory, retried later)", run_id)
+            if not deleting:
+                with self._lock:
+                    self._unrecorded[run_id] = fields
         finally:
             with self._lock:
                 self._live.pop(run_id, None)
@@ -382,6 +410,10 @@ class RunManager:
     # --- reading ----------------------------------------------------------------------------------------
 
     def _public(self, rec: RunRecord) -> RunPublic:
+        with self._lock:
+            pending = self._unrecorded.get(rec.id)
+        if pending is not None:
+            rec = rec.with_(**{k: v for k, v in pending.items() if k in _RECORD_FIELDS})
         status, sim_time, speed = rec.status, rec.sim_time_s, rec.speed
         with self._lock:
             live = self._live.get(rec.id)
@@ -472,7 +504,7 @@ class RunManager:
             frames = live.frames
             metrics, events = dict(frames.metrics), list(frames.events)
             n_events, n_edits = frames.n_events, frames.n_edits
-            edits = list(live.sim.edits)
+            edits = live.edits
         else:
             edits = self._ended_edits(rec)
             metrics, events, n_events, n_edits = rec.metrics or {}, rec.events, rec.n_events, rec.n_edits
@@ -509,7 +541,7 @@ class RunManager:
         with self._lock:
             live = self._live.get(run_id)
         if live is not None:
-            return live.sim.scenario
+            return live.current_scenario
         from rsv_engine.edits import apply_edit
 
         scenario = Scenario.model_validate(rec.scenario)
