@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from importlib.metadata import entry_points
@@ -225,9 +226,11 @@ def _cmd_export_geojson(args: argparse.Namespace) -> int:
     if args.origin is not None:
         try:
             lon, lat = (float(x) for x in args.origin.split(","))
-            frame = GeoFrame(lon, lat, args.projection)
         except ValueError:
             raise CliError(f"--origin {args.origin}: expected LON,LAT in degrees") from None
+        if not (math.isfinite(lon) and math.isfinite(lat) and -180 <= lon <= 180 and -90 <= lat <= 90):
+            raise CliError(f"--origin {args.origin}: LON in [-180, 180] and LAT in [-90, 90] degrees (finite)")
+        frame = GeoFrame(lon, lat, args.projection)
     elif scenario.geo is None:
         raise CliError(f"{args.source}: the scenario has no geographic origin (geo); give --origin LON,LAT")
     doc = export_geojson(scenario, frame=frame, tracks=tracks)

@@ -137,6 +137,11 @@ def _cmd_recover(args: argparse.Namespace) -> int:
         info = log_info(args.output)
     except LogError as exc:
         raise _log_error(exc) from None
+    if n == 0:
+        # Nothing before the cut (a stub, a file cut inside its first chunk): an empty "recovered" log helps nobody.
+        if Path(args.output).resolve() != Path(args.input).resolve():
+            Path(args.output).unlink(missing_ok=True)
+        raise CliError(f"{args.input}: nothing to recover (no message readable before the cut); no output written")
     note = " (the input was already finished)" if was_finished else ""
     print(
         f"kept {n} messages on {len(info['topics'])} channels, up to t = {info['t_end_s']:.3f} s{note}; "

@@ -113,6 +113,12 @@ def _cmd_plan_docks(args: argparse.Namespace) -> int:
         raise CliError(f"--objective: one of {', '.join(OBJECTIVES)}")
     if args.duration is not None and not 0 < args.duration <= 86_400:
         raise CliError("--duration: in (0, 86400] s")
+    if not 0 <= args.maxiter <= 1000:
+        raise CliError(f"--maxiter {args.maxiter}: DE generations in [0, 1000]")
+    if not 1 <= args.popsize <= 1000:
+        raise CliError(f"--popsize {args.popsize}: DE population per parameter in [1, 1000]")
+    if not 0 <= args.seed < 2**32:
+        raise CliError(f"--seed {args.seed}: in [0, 2**32)")
     fleet = _fleet(args.fleet)
     out = _out_dir(args.out)
 

@@ -87,7 +87,7 @@ def serve(args: argparse.Namespace) -> int:
         settings = Settings(**overrides)
     except ValidationError as exc:
         for err in exc.errors():
-            print(f"rsv serve: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}")
+            print(f"rsv serve: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}", file=sys.stderr)
         return 2
     if settings.api_key is None and not is_loopback(settings.host) and not args.insecure:
         print(
