@@ -9,7 +9,7 @@ from typing import Any
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.scenario import Scenario
 from server.core.config import LOG_MB_BASE, Settings
 
 __all__ = [
@@ -75,7 +75,7 @@ def path_graph_nodes(scenario: Scenario) -> int:
 def _graph_nodes(rings: tuple[tuple[tuple[float, float], ...], ...], clearance_m: float) -> int:
     from shapely.geometry import Polygon
 
-    from rsv_engine.water import graph_size
+    from rsv_engine.world.water import graph_size
 
     return graph_size(Polygon(rings[0], list(rings[1:])), clearance_m=clearance_m)[0]
 

@@ -9,13 +9,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from rsv_engine.edits import ParamEdit
-from rsv_engine.scenario import Scenario
+from rsv_engine.mission.edits import ParamEdit
+from rsv_engine.mission.scenario import Scenario
 from server.runs.frames import FrameHub, FrameObserver
 from server.runs.logcap import LogCap
 
 if TYPE_CHECKING:
-    from rsv_engine.simulation import Simulation
+    from rsv_engine.sim.simulation import Simulation
 
 __all__ = ["LiveRun"]
 
@@ -42,7 +42,7 @@ class LiveRun:
         on_end: EndCallback,
         max_log_mb: float | None = None,
     ) -> None:
-        from rsv_engine.recorder import McapRecorder
+        from rsv_engine.log.recorder import McapRecorder
 
         self.run_id = run_id
         self.speed = speed
@@ -116,7 +116,7 @@ class LiveRun:
             if self.sim is None:
                 # Still setting up: checked the same way against the scenario so far, handed to the
                 # simulation (in order) as soon as it exists.
-                from rsv_engine.edits import apply_edit
+                from rsv_engine.mission.edits import apply_edit
 
                 new = apply_edit(self._head, edit)
                 if check is not None:
@@ -149,7 +149,7 @@ class LiveRun:
     # --- the run's thread -------------------------------------------------------------------------------
 
     def _setup(self) -> Simulation | None:
-        from rsv_engine.simulation import Simulation
+        from rsv_engine.sim.simulation import Simulation
 
         try:
             sim = Simulation(self.scenario, observers=self._observers)

@@ -16,7 +16,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from rsv_engine.sweep import COUNT_PATH, SweepSpec
+from rsv_engine.sweep.run import COUNT_PATH, SweepSpec
 from server.core.config import Settings
 from server.core.limits import limit_error
 
