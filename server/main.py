@@ -18,8 +18,8 @@ from starlette.types import ASGIApp, Receive, Scope, Send
 from server.api.deps import AUTH_RESPONSES, ApiKeyDep
 from server.api.errors import install_error_handlers
 from server.api.routes import health, plan_docks, presets, review, runs, scenarios, stream, sweeps, viewer
-from server.core.config import Settings
 from server.core.bodies import JsonBodyGuardMiddleware
+from server.core.config import Settings
 from server.core.limits import BodySizeLimitMiddleware
 from server.core.security import RequestGuardMiddleware, redact_server_logs
 from server.runs.broadcast import StreamHub

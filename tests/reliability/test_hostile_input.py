@@ -40,7 +40,7 @@ def test_no_file_named_by_a_client_is_opened(srv: ServerProcess, tmp_path: Path)
     with sparse.open("wb") as f:
         f.truncate(1 << 30)  # 1 GiB, no block written
     scenario_elsewhere = tmp_path / "scenario.json"
-    from rsv_engine.presets import get_preset
+    from rsv_engine.mission.presets import get_preset
 
     scenario_elsewhere.write_text(get_preset("paper").model_dump_json())
     names = ["/etc/passwd", "/proc/self/environ", str(fifo), str(sparse), str(scenario_elsewhere),
@@ -69,7 +69,7 @@ def _post_raw(c: Any, path: str, text: str, **headers: str) -> httpx.Response:
 
 
 def test_sizes_are_refused_from_the_numbers_before_any_run_is_built(srv: ServerProcess) -> None:
-    from rsv_engine.presets import random_fleet
+    from rsv_engine.mission.presets import random_fleet
 
     count = lambda n: [{"path": "vehicles.count", "values": [n]}]  # noqa: E731
     probes = {
@@ -103,7 +103,7 @@ def test_sizes_are_refused_from_the_numbers_before_any_run_is_built(srv: ServerP
 
 
 def test_unicode_of_every_kind_is_refused_naming_the_field_or_stored_as_given(srv: ServerProcess) -> None:
-    from rsv_engine.presets import get_preset
+    from rsv_engine.mission.presets import get_preset
 
     paper = get_preset("paper").model_dump(mode="json")
     plan = json.dumps({"name": "P", "scenario": paper})
@@ -169,7 +169,7 @@ def test_geojson_outside_lon_lat_or_not_finite_is_422(srv: ServerProcess) -> Non
 
 
 def test_smaller_doors(srv: ServerProcess) -> None:
-    from rsv_engine.presets import get_preset
+    from rsv_engine.mission.presets import get_preset
 
     with srv.client() as c:
         before = c.get("/api/runs").json()["total"]
