@@ -67,6 +67,7 @@ def serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from server.core.config import Settings
+    from server.core.http_transport import guarded_http_protocol
     from server.core.security import is_loopback
     from server.core.ws_transport import PING_INTERVAL_S, PING_TIMEOUT_S, StreamWebSocketProtocol
 
@@ -114,6 +115,9 @@ def serve(args: argparse.Namespace) -> int:
         ws=StreamWebSocketProtocol,
         ws_ping_interval=PING_INTERVAL_S,
         ws_ping_timeout=PING_TIMEOUT_S,
+        # Request headers within RSV_HEADER_TIMEOUT_S, at most RSV_MAX_CONNECTIONS open (server/core/http_transport.py).
+        http=guarded_http_protocol(header_timeout_s=settings.header_timeout_s,
+                                   max_connections=settings.max_connections),
     )
     _signal_noting_server()(config).run()
     return 0

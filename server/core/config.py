@@ -67,6 +67,11 @@ class Settings(BaseSettings):
         "the run's set-up costs ~nodes^3 (RSV_MAX_PATH_NODES; 422 naming region above it)")
     max_body_bytes: int = Field(1_048_576, ge=1024, description="request body size (413 above)")
     max_concurrent_runs: int = Field(8, ge=1, description="queued + running + paused runs (429 above)")
+    max_connections: int = Field(1000, ge=1, description="open HTTP connections (`rsv serve`; 503 beyond)")
+    header_timeout_s: float = Field(10.0, gt=0, description="time a new connection has to send its request "
+                                    "headers before it is closed (`rsv serve`)")
+    max_active_sweeps: int = Field(2, ge=1, description="queued + running sweeps (429 beyond)")
+    max_active_dock_plans: int = Field(1, ge=1, description="running dock searches (429 beyond)")
     max_ws_clients: int = Field(64, ge=1, description="WebSocket stream clients per run")
     max_speed: float = Field(1000.0, gt=0, description="largest pacing factor (x real time)")
     max_log_mb: float = Field(

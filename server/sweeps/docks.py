@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import threading
 import uuid
 from pathlib import Path
@@ -16,7 +17,7 @@ from rsv_engine.mission.scenario import Scenario
 from rsv_engine.sweep.plan_docks import dask_map, plan_docks, plot_convergence
 from rsv_engine.sweep.run import SweepError
 from server.core.limits import limit_error, scenario_limit_errors
-from server.runs.manager import RunConflict, RunLimitError, RunNotFound
+from server.runs.manager import RunConflict, RunLimitError, RunNotFound, TooManyRuns
 from server.runs.registry import utcnow
 from server.sweeps.spec import ServiceBaseSpec, ServiceSweepSpec
 
@@ -87,6 +88,11 @@ class DockPlanJobs:
         errors = scenario_limit_errors(probe, settings, loc=["body", "base"])
         if errors:
             raise RunLimitError(errors)
+        with self._lock:
+            if len(self._stops) >= settings.max_active_dock_plans:
+                raise TooManyRuns(f"{len(self._stops)} dock plans are running (RSV_MAX_ACTIVE_DOCK_PLANS): wait "
+                                  "for one or cancel it")
+        self.manager.runs._check_free_space()  # 507 below RSV_MIN_FREE_MB
         job_id = uuid.uuid4().hex
         (self.root / job_id).mkdir()
         state = {"id": job_id, "status": "running", "created": utcnow().isoformat(), "request": body.model_dump(),
@@ -127,9 +133,15 @@ class DockPlanJobs:
 
     def get(self, job_id: str) -> dict[str, Any]:
         path = self.root / job_id / "job.json"
-        if len(job_id) != 32 or not path.exists():
+        if len(job_id) != 32 or any(c not in "0123456789abcdef" for c in job_id) or not path.exists():
             raise RunNotFound("unknown dock plan")
-        state = json.loads(path.read_text(encoding="utf-8"))
+        try:
+            state = json.loads(path.read_text(encoding="utf-8"))
+            if not isinstance(state, dict) or not isinstance(state.get("status"), str):
+                raise ValueError("not a job state")
+        except (OSError, ValueError) as exc:
+            log.warning("dock plan %s skipped: job.json unreadable (%s)", job_id, exc)
+            raise RunNotFound("unknown dock plan") from None
         with self._lock:
             if state["status"] == "running" and job_id not in self._stops:
                 state["status"] = "interrupted"  # the server stopped during the search
@@ -160,6 +172,14 @@ class DockPlanJobs:
             raise RunConflict(f"the dock plan has ended ({state['status']})")
         stop.set()
         return state
+
+    def delete(self, job_id: str) -> None:
+        """Remove an ended dock plan and its files."""
+        state = self.get(job_id)
+        with self._lock:
+            if job_id in self._stops:
+                raise RunConflict(f"the dock plan is {state['status']}: cancel it first")
+        shutil.rmtree(self.root / job_id, ignore_errors=True)
 
     def shutdown(self) -> None:
         with self._lock:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import logging
 import multiprocessing
+import os
 import re
 import shutil
 import threading
@@ -29,7 +30,8 @@ from rsv_engine.sweep.run import (
 )
 from server.core.config import Settings
 from server.core.limits import limit_error, scenario_limit_errors, scenario_size_errors
-from server.runs.manager import RunConflict, RunLimitError, RunManager, RunNotFound
+from server.runs.executor import worker_init
+from server.runs.manager import RunConflict, RunLimitError, RunManager, RunNotFound, TooManyRuns
 from server.runs.registry import utcnow
 from server.sweeps.spec import sweep_size_errors
 from server.sweeps.store import SweepRecord, SweepStore
@@ -109,8 +111,10 @@ class SweepManager:
                 if self.settings.batch_executor == "thread":
                     self._own_pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="rsv-sweep")
                 else:
-                    self._own_pool = ProcessPoolExecutor(max_workers=n,
-                                                         mp_context=multiprocessing.get_context("spawn"))
+                    # The run workers' initializer: each watches the server and exits within seconds of its
+                    # death (SIGKILL included), so no sweep worker outlives it.
+                    self._own_pool = ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
+                                                         initializer=worker_init, initargs=(os.getpid(),))
             return self._own_pool
 
     def dir(self, sweep_id: str) -> Path:
@@ -161,10 +165,9 @@ class SweepManager:
     def create(self, spec: SweepSpec, *, logs: str = "failed") -> SweepRecord:
         """Validate (RunLimitError naming the field), record and start a sweep."""
         base = self.resolve(spec)
+        self._check_capacity()
         points = self._expand(spec, base)
-        with self._lock:
-            if self._closing:
-                raise RunConflict("the server is shutting down")
+        self._check_capacity()
         sweep_id = uuid.uuid4().hex
         out = self.dir(sweep_id)
         out.mkdir(parents=True)
@@ -180,6 +183,17 @@ class SweepManager:
         self._start(sweep_id, points)
         return self.get(sweep_id)
 
+    def _check_capacity(self) -> None:
+        """RunConflict while shutting down; TooManyRuns (429) at RSV_MAX_ACTIVE_SWEEPS active sweeps; 507 below
+        RSV_MIN_FREE_MB (every run of a sweep writes its summary and, per `logs`, its log)."""
+        with self._lock:
+            if self._closing:
+                raise RunConflict("the server is shutting down")
+            if len(self._jobs) >= self.settings.max_active_sweeps:
+                raise TooManyRuns(f"{len(self._jobs)} sweeps are active (RSV_MAX_ACTIVE_SWEEPS): wait for one "
+                                  "or cancel it")
+        self.runs._check_free_space()
+
     def resume(self, sweep_id: str) -> SweepRecord:
         """Continue an interrupted or cancelled sweep: only the runs not finished are run."""
         rec = self.get(sweep_id)
@@ -193,6 +207,7 @@ class SweepManager:
             log.warning("sweep %s cannot resume: sweep.json unreadable (%s)", sweep_id, exc)
             raise RunConflict("the sweep's sweep.json is missing or unreadable: it cannot be resumed "
                               "(start it again)") from None
+        self._check_capacity()
         points = self._expand(spec, base)
         self.store.update(sweep_id, status="queued", error=None)
         self._start(sweep_id, points)

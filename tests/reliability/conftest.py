@@ -22,7 +22,7 @@ def server_factory(tmp_path: Path) -> Iterator[Callable[..., ServerProcess]]:
 
     def start(data_dir: Path | None = None, **kw: Any) -> ServerProcess:
         kw.setdefault("clean_env", True)
-        srv = ServerProcess(data_dir or tmp_path / "data", **kw).start()
+        srv = ServerProcess(data_dir or tmp_path / "data", **kw).start(timeout=90)  # a loaded CI machine
         started.append(srv)
         return srv
 

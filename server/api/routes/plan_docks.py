@@ -8,6 +8,7 @@ from fastapi import APIRouter, Path, Request, Response, status
 from fastapi.responses import FileResponse
 
 from server.models import Message
+from server.runs.manager import RunConflict
 from server.sweeps.docks import DockPlanCreate, DockPlanJobs
 
 __all__ = ["router"]
@@ -20,6 +21,8 @@ CONFLICT = {409: {"model": Message, "description": "no result yet, or the plan h
 BAD_BODY = {
     400: {"model": Message, "description": "the body could not be read (not UTF-8 JSON)"},
     413: {"model": Message, "description": "request body above RSV_MAX_BODY_BYTES"},
+    429: {"model": Message, "description": "RSV_MAX_ACTIVE_DOCK_PLANS searches are running"},
+    507: {"model": Message, "description": "the data dir's free space is below RSV_MIN_FREE_MB"},
 }
 
 
@@ -56,6 +59,13 @@ def read_convergence(job_id: JobIdDep, request: Request) -> FileResponse:
     return FileResponse(_jobs(request).file(job_id, "convergence.png"), media_type="image/png")
 
 
-@router.delete("/{job_id}", responses={**NOT_FOUND, **CONFLICT}, summary="Stop after the current generation")
-def cancel_plan(job_id: JobIdDep, request: Request) -> dict[str, Any]:
-    return _jobs(request).cancel(job_id)
+@router.delete("/{job_id}", responses={**NOT_FOUND, **CONFLICT, 200: {"description": "the running plan, "
+               "stopping"}, 204: {"description": "the ended plan was removed"}},
+               summary="Stop a running search after its current generation (200), or remove an ended one (204)")
+def cancel_plan(job_id: JobIdDep, request: Request) -> Any:
+    jobs = _jobs(request)
+    try:
+        return jobs.cancel(job_id)
+    except RunConflict:  # it has ended: remove it with its files
+        jobs.delete(job_id)
+        return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -28,6 +28,8 @@ BAD_BODY = {
     400: {"model": Message, "description": "the body could not be read (not UTF-8 JSON)"},
     413: {"model": Message, "description": "request body above RSV_MAX_BODY_BYTES"},
     409: {"model": Message, "description": "the server is shutting down"},
+    429: {"model": Message, "description": "RSV_MAX_ACTIVE_SWEEPS sweeps are active"},
+    507: {"model": Message, "description": "the data dir's free space is below RSV_MIN_FREE_MB"},
 }
 CONFLICT = {409: {"model": Message, "description": "not possible in the sweep's current state"}}
 
@@ -133,7 +135,8 @@ def open_run(sweep_id: SweepIdDep, index: IndexDep, request: Request) -> RunPubl
     return _sweeps(request).open_run(sweep_id, index)
 
 
-@router.post("/{sweep_id}/resume", response_model=SweepPublic, responses={**NOT_FOUND, **CONFLICT},
+@router.post("/{sweep_id}/resume", response_model=SweepPublic, responses={**NOT_FOUND, **CONFLICT, 429: BAD_BODY[429],
+                                                                            507: BAD_BODY[507]},
              summary="Continue a cancelled or interrupted sweep (finished runs are kept)")
 def resume_sweep(sweep_id: SweepIdDep, request: Request) -> SweepPublic:
     return _pub(_sweeps(request).resume(sweep_id))

@@ -1,0 +1,69 @@
+"""uvicorn's HTTP protocol with a header-read timeout and a connection cap (`rsv serve` uses it).
+
+uvicorn has neither: a connection that never finishes its request headers stays open for good (its keep-alive
+timeout starts only after a response), so a thousand of them hold a thousand descriptors, and with the process's
+descriptor limit reached every new client is reset. Here:
+
+- a connection whose first request's headers are not complete within RSV_HEADER_TIMEOUT_S is closed (a slow or
+  silent client, a slowloris); later requests on a kept-alive connection are uvicorn's keep-alive timeout's;
+- beyond RSV_MAX_CONNECTIONS open connections, a new one gets `503` with `Retry-After` and is closed at once,
+  before it costs more than its accept.
+
+(uvicorn's `limit_concurrency` answers 503 only once a request has been read, so it does nothing against
+connections that send nothing.)
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+
+__all__ = ["guarded_http_protocol"]
+
+
+def _busy_response() -> bytes:
+    body = json.dumps({"detail": "too many open connections (RSV_MAX_CONNECTIONS): retry shortly"}).encode()
+    head = (b"HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\nretry-after: 2\r\n"
+            b"connection: close\r\ncontent-length: " + str(len(body)).encode() + b"\r\n\r\n")
+    return head + body
+
+
+def guarded_http_protocol(*, header_timeout_s: float, max_connections: int) -> type:
+    """The uvicorn HTTP protocol class (httptools when installed, else h11) with both guards."""
+    try:
+        from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol as Base
+    except ImportError:  # httptools is optional
+        from uvicorn.protocols.http.h11_impl import H11Protocol as Base  # type: ignore[assignment]
+
+    class GuardedHttpProtocol(Base):  # type: ignore[misc, valid-type]
+        def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
+            if len(self.connections) >= max_connections:
+                transport.write(_busy_response())
+                transport.close()
+                return
+            self._admitted = True
+            super().connection_made(transport)
+            self._header_timer: asyncio.TimerHandle | None = self.loop.call_later(
+                header_timeout_s, self._header_timeout)
+
+        def _header_timeout(self) -> None:
+            self._header_timer = None
+            # No request has started on this connection (its headers never came whole): close it.
+            if self.cycle is None and not self.transport.is_closing():
+                self.transport.close()
+
+        def connection_lost(self, exc: Exception | None) -> None:
+            timer = getattr(self, "_header_timer", None)
+            if timer is not None:
+                timer.cancel()
+                self._header_timer = None
+            if getattr(self, "_admitted", False):
+                super().connection_lost(exc)
+
+        def data_received(self, data: bytes) -> None:
+            if not getattr(self, "_admitted", False):  # refused in connection_made
+                return
+            super().data_received(data)
+
+    GuardedHttpProtocol.__name__ = f"Guarded{Base.__name__}"
+    return GuardedHttpProtocol
