@@ -13,7 +13,7 @@ from typing import Any
 
 import httpx
 import pytest
-from rsv_testing import ServerProcess
+from rsv_testing import ServerProcess, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -191,3 +191,29 @@ def test_smaller_doors(srv: ServerProcess) -> None:
             s.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nHost: " + second + b"\r\n\r\n")
             head = s.recv(4096).split(b"\r\n", 1)[0]
         assert head.startswith(b"HTTP/1.1 400"), head
+
+
+def test_a_runs_set_up_is_not_on_the_requests_path(srv: ServerProcess) -> None:
+    """A geometry near RSV_MAX_PATH_NODES takes seconds to set up (its path graph): the POST answers before the
+    set-up is done, and health and the run list are answered meanwhile (ordering, not timing)."""
+    import math
+
+    from rsv_engine.mission.presets import get_preset
+
+    n = 100  # a star-shaped coast: ~350 path nodes (benchmarks/path_graph_bench.py: seconds to build)
+    star = [[round((500.0 if k % 2 == 0 else 420.0) * math.cos(2 * math.pi * k / n), 3),
+             round((500.0 if k % 2 == 0 else 420.0) * math.sin(2 * math.pi * k / n), 3)] for k in range(n)]
+    paper = get_preset("paper").model_dump(mode="json")
+    scenario = {**paper, "region": star, "density": {"kind": "uniform"},
+                "stations": [{"id": "d1", "position": [0.0, 0.0], "radius_m": 1.0}],
+                "vehicles": [{"id": "b1", "position": [10.0, 0.0], "energy_mv": 3900.0, "station": "d1"}]}
+    with srv.client() as c:
+        r = c.post("/api/runs", json={"scenario": scenario, "mode": "live", "speed": 0, "duration_s": 2.0})
+        assert r.status_code == 201, r.text
+        rid = r.json()["id"]
+        setting_up = c.get(f"/api/runs/{rid}").json()
+        assert setting_up["status"] == "running" and setting_up["sim_time_s"] == 0.0
+        assert c.get("/api/health").status_code == 200 and c.get("/api/runs").status_code == 200
+        # Still in its set-up after both answers: nothing was simulated yet.
+        assert c.get(f"/api/runs/{rid}").json()["sim_time_s"] == 0.0
+        wait_for(lambda: c.get(f"/api/runs/{rid}").json()["status"] == "finished", 300, period=0.5, what="run")
