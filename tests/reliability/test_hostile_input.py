@@ -217,3 +217,25 @@ def test_a_runs_set_up_is_not_on_the_requests_path(srv: ServerProcess) -> None:
         # Still in its set-up after both answers: nothing was simulated yet.
         assert c.get(f"/api/runs/{rid}").json()["sim_time_s"] == 0.0
         wait_for(lambda: c.get(f"/api/runs/{rid}").json()["status"] == "finished", 300, period=0.5, what="run")
+
+
+def test_an_empty_or_cut_log_is_a_409_with_the_recover_hint_on_review_routes(srv: ServerProcess) -> None:
+    with srv.client() as c:
+        ids = []
+        for _ in range(2):
+            r = c.post("/api/runs", json={"preset": "paper", "mode": "batch", "duration_s": 3.0})
+            assert r.status_code == 201, r.text
+            ids.append(r.json()["id"])
+        for rid in ids:
+            wait_for(lambda rid=rid: c.get(f"/api/runs/{rid}").json()["status"] == "finished", 120, what="run")
+        empty, cut = (srv.data_dir / "logs" / f"{rid}.mcap" for rid in ids)
+        empty.write_bytes(b"")
+        data = cut.read_bytes()
+        cut.write_bytes(data[: len(data) // 2])
+        for rid in ids:
+            for route in (f"/api/runs/{rid}/series", f"/api/runs/{rid}/frame?t=1.0"):
+                r = c.get(route)
+                assert r.status_code == 409, (route, r.text)
+                assert "rsv log recover" in r.json()["detail"], r.text
+        assert "empty" in c.get(f"/api/runs/{ids[0]}/series").json()["detail"]
+        assert c.get("/api/health").status_code == 200

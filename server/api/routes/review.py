@@ -2,21 +2,25 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
 import msgspec
-from fastapi import APIRouter, Query, Response
+from fastapi import APIRouter, HTTPException, Query, Response
 from starlette.concurrency import run_in_threadpool
 
 from rsv_engine.mission.edits import ParamEdit, apply_edit
 from rsv_engine.mission.scenario import Scenario
 from server.api.deps import NOT_FOUND, ManagerDep, RunIdDep
 from server.models import Message
-from server.runs.manager import RunConflict, RunManager
+from server.runs.manager import RunConflict, RunError, RunManager
 from server.runs.review import ReviewCache, ReviewIndex, build_index, frame_at, series
+
+log = logging.getLogger(__name__)
 
 __all__ = ["router"]
 
@@ -83,6 +87,22 @@ def _index(manager: RunManager, run_id: str) -> ReviewIndex:
         raise RunConflict(f"the log is not readable: {exc}") from None
 
 
+def _from_log(manager: RunManager, run_id: str, work: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    """`work()`, with any failure to read the run's log (empty, cut, damaged) a 409 that says why and how to
+    recover it, never a 500."""
+    try:
+        return work()
+    except (RunError, HTTPException):
+        raise
+    except Exception as exc:
+        log.warning("run %s: its log is not readable for the review", run_id, exc_info=exc)
+        path = manager.log_path(run_id)
+        size = path.stat().st_size if path.exists() else 0
+        why = "it is empty" if size == 0 else f"{type(exc).__name__}: {str(exc)[:200]}"
+        raise RunConflict(f"the run's log is not readable ({why}); `rsv log recover {path.name} fixed.mcap` "
+                          "rewrites what is readable of it") from None
+
+
 def _scenario_timeline(index: ReviewIndex, submitted: dict[str, Any]) -> list[tuple[float, Scenario]]:
     """(t_s, scenario) after each applied edit, the submitted scenario at t = 0 first (cached on the index)."""
     cached = getattr(index, "_timeline", None)
@@ -125,7 +145,7 @@ async def read_series(
         out["edits"] = idx.edits
         return out
 
-    return _json(await run_in_threadpool(work))
+    return _json(await run_in_threadpool(_from_log, manager, run_id, work))
 
 
 @router.get(
@@ -164,4 +184,4 @@ async def read_frame(
         frame["t_end_s"] = idx.t_end_s
         return frame
 
-    return _json(await run_in_threadpool(work))
+    return _json(await run_in_threadpool(_from_log, manager, run_id, work))
