@@ -24,7 +24,7 @@ from shapely.geometry.polygon import orient
 
 from rsv_engine.world.navigation import NavMesh, field_chains
 
-__all__ = ["Route", "Water"]
+__all__ = ["Route", "Water", "graph_size"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
@@ -75,6 +75,39 @@ class _Field:
     pred: npt.NDArray[np.int64]
     cache_v: npt.NDArray[np.int64]
     cache_p: FloatArray
+
+
+def _reflex_vertices(gw: Polygon | MultiPolygon) -> FloatArray:
+    """(M, 2) the reflex vertices of `gw` (the only places a shortest path bends): the visibility graph's nodes."""
+    polys = list(gw.geoms) if isinstance(gw, MultiPolygon) else [gw]
+    nodes = []
+    for poly in polys:
+        poly = orient(poly, sign=1.0)  # water on the left of every ring
+        for ring in (poly.exterior, *poly.interiors):
+            c = np.asarray(ring.coords)[:-1, :2]
+            if len(c) < 3:
+                continue
+            a, b = c - np.roll(c, 1, axis=0), np.roll(c, -1, axis=0) - c
+            cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+            nodes.append(c[cross < -1e-12])  # a right turn with water on the left: a reflex vertex
+    return np.concatenate(nodes) if nodes else np.zeros((0, 2))
+
+
+def graph_size(region: Polygon, *, clearance_m: float) -> tuple[int, int]:
+    """(reflex corners, boundary vertices) of the shrunk water `Water(region, clearance_m)` would route in,
+    without building it: two buffers and a pass over their rings (milliseconds). The service's geometry budget:
+    the navigation mesh's set-up grows with the boundary, its fields with the corners."""
+    region = orient(region, sign=1.0)
+    hull = region.convex_hull.area
+    if not region.interiors and (hull - region.area) <= CONVEX_TOL * hull:
+        return 0, 0
+    nav = region.buffer(-clearance_m, quad_segs=ARC_SEGMENTS) if clearance_m > 0 else region
+    if nav.is_empty:
+        return 0, 0
+    gw = region.buffer(-(clearance_m + PATH_MARGIN_M), quad_segs=ARC_SEGMENTS) if clearance_m > 0 else nav
+    if gw.is_empty:
+        gw = nav
+    return len(_reflex_vertices(gw)), int(shapely.get_num_coordinates(nav))
 
 
 class Water:

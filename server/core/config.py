@@ -68,8 +68,16 @@ class Settings(BaseSettings):
     max_duration_s: float = Field(86_400.0, gt=0, le=86_400.0, description="simulated duration per run (s)")
     max_density_components: int = Field(64, ge=0, le=256, description="Gaussian components of the density")
     max_polygon_vertices: int = Field(500, ge=3, le=2000, description="vertices of the region polygon")
+    max_path_nodes: int = Field(
+        5000, ge=0, le=20_000, description="reflex corners of the water after the clearance, where paths bend: "
+        "the navigation set-up and its per-goal fields grow with them (RSV_MAX_PATH_NODES; 422 naming region above it)")
     max_body_bytes: int = Field(1_048_576, ge=1024, description="request body size (413 above)")
     max_concurrent_runs: int = Field(8, ge=1, description="queued + running + paused runs (429 above)")
+    max_connections: int = Field(1000, ge=1, description="open HTTP connections (`rsv serve`; 503 beyond)")
+    header_timeout_s: float = Field(10.0, gt=0, description="time a new connection has to send its request "
+                                    "headers before it is closed (`rsv serve`)")
+    max_active_sweeps: int = Field(2, ge=1, description="queued + running sweeps (429 beyond)")
+    max_active_dock_plans: int = Field(1, ge=1, description="running dock searches (429 beyond)")
     max_ws_clients: int = Field(64, ge=1, description="WebSocket stream clients per run")
     max_speed: float = Field(1000.0, gt=0, description="largest pacing factor (x real time)")
     max_log_mb: float = Field(

@@ -153,6 +153,8 @@ def _simulate(
     frames = _ProgressFrames(run_id) if frame_path is not None else None
     stopped = False
     next_check = next_frame = 0.0
+    error: str | None = None
+    summary: dict[str, Any] | None = None
     try:
         while not sim.done:
             sim.advance(BATCH_CHUNK_STEPS)  # several compiled steps per call (one with the numpy engine)
@@ -167,14 +169,22 @@ def _simulate(
                 if frames is not None and frame_path is not None and now >= next_frame:
                     next_frame = now + FRAME_PERIOD_S
                     _write_atomic(frame_path, frames.text(sim))
+    except Exception as exc:  # the engine, the log cap or the disk (ENOSPC): the run fails at the time it reached
+        error = f"{type(exc).__name__}: {exc}"
     finally:
         try:
             summary = sim.finish()
+        except Exception as exc:
+            error = error or f"{type(exc).__name__}: {exc}"
         finally:
-            recorder.close()  # idempotent: a finished file even when finish() raised
+            try:
+                recorder.close()  # idempotent: a finished file even when finish() raised
+            except Exception as exc:  # a full disk: the log is recoverable up to its last flush
+                error = error or f"{type(exc).__name__}: {exc} (closing the log)"
             for p in (stop_path, progress_path, *([frame_path] if frame_path is not None else [])):
                 p.unlink(missing_ok=True)
     return {
+        "error": error,
         "stopped": stopped,
         "sim_time_s": sim.t_s,
         "summary": summary,
