@@ -42,7 +42,7 @@ __all__ = [
 # Documented limits of a scenario (the service may configure lower ones).
 MAX_VEHICLES = 2000
 MAX_DURATION_S = 86_400.0  # one day of simulated time
-MAX_POLYGON_VERTICES = 2000
+MAX_POLYGON_VERTICES = 20_000  # a charted coast with its islands (the navigation mesh scales to it)
 MAX_DENSITY_COMPONENTS = 256
 
 # Physical ranges. Every numeric field has one, so NaN, +-inf, 1e308 (which overflow GEOS and the integrator)

@@ -67,7 +67,7 @@ class Settings(BaseSettings):
     max_vehicles: int = Field(200, ge=1, le=2000, description="vehicles per scenario")
     max_duration_s: float = Field(86_400.0, gt=0, le=86_400.0, description="simulated duration per run (s)")
     max_density_components: int = Field(64, ge=0, le=256, description="Gaussian components of the density")
-    max_polygon_vertices: int = Field(500, ge=3, le=2000, description="vertices of the region polygon")
+    max_polygon_vertices: int = Field(6000, ge=3, le=20_000, description="vertices of the region polygon")
     max_path_nodes: int = Field(
         5000, ge=0, le=20_000, description="reflex corners of the water after the clearance, where paths bend: "
         "the navigation set-up and its per-goal fields grow with them (RSV_MAX_PATH_NODES; 422 naming region above it)")

@@ -28,7 +28,7 @@ class CoastImport(BaseModel):
     bbox: Annotated[list[Deg], Field(min_length=4, max_length=4, description="lon0, lat0, lon1, lat1 of the area")]
     kind: Literal["land", "water"] = "land"
     min_area_m2: Annotated[float, Field(ge=0, le=1e12, allow_inf_nan=False)] = 100.0
-    max_vertices: Annotated[int, Field(ge=8, le=2000)] = 500
+    max_vertices: Annotated[int, Field(ge=8, le=20_000)] = 500
 
 
 def _unprocessable(field: str, msg: str) -> HTTPException:
