@@ -66,10 +66,20 @@ class LimitsPublic(BaseModel):
     max_duration_s: float
     max_density_components: int
     max_polygon_vertices: int
+    max_path_nodes: int = Field(description="nodes of the water's path graph (RSV_MAX_PATH_NODES)")
     max_body_bytes: int
     max_concurrent_runs: int
     max_ws_clients: int
     max_speed: float
+
+
+class DisplayPublic(BaseModel):
+    """How every view shows the modes and the energy margin (one definition: rsv_engine.control.modes)."""
+
+    modes: list[str] = Field(description="mode names in code order (a log's mode codes index this list)")
+    mode_colors: dict[str, str] = Field(description="#rrggbb per mode")
+    margin_warn_mv: float = Field(description="a battery whose margin h_en is below this is a warning (amber), mV")
+    margin_danger_mv: float = Field(description="below this the boat is using its reserve (red), mV")
 
 
 class ConfigPublic(BaseModel):
@@ -82,6 +92,9 @@ class ConfigPublic(BaseModel):
     auth_required: bool = Field(description="True when X-API-Key (or ?api_key= on WebSockets) is needed")
     limits: LimitsPublic
     frame_rate_hz: float
+    display: DisplayPublic
+    basemap_url: str | None = Field(None, description="XYZ tile URL template (RSV_BASEMAP_URL); None: no basemap")
+    basemap_attribution: str = Field("", description="its attribution (RSV_BASEMAP_ATTRIBUTION)")
 
 
 class PresetInfo(BaseModel):

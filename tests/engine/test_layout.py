@@ -16,11 +16,6 @@ LAYERS = ("mission", "plant", "world", "control", "coverage", "sim", "log", "swe
 # Edges that break the rule today, each with the change that removes it. The tests fail on any edge not listed
 # here, and on a listed edge that is gone (so the list only shrinks).
 KNOWN = {
-    # compiled.warm_up also loads the log's JSON writers and jsonscene asks compiled whether they are loaded:
-    # readiness belongs in one numba module below both.
-    ("rsv_engine.sim.compiled", "rsv_engine.log.jsonfmt"),
-    ("rsv_engine.sim.compiled", "rsv_engine.log.jsonscene"),
-    ("rsv_engine.log.jsonscene", "rsv_engine.sim.compiled"),
     # compiled reads Simulation's constants and builds one for its warm-up; simulation creates the stepper.
     ("rsv_engine.sim.compiled", "rsv_engine.sim.simulation"),
     # jsonscene's vehicle program reads foxglove's template; foxglove calls jsonscene's kernels.
