@@ -14,9 +14,16 @@ from rsv_engine.cli.main import run_scenario
 from rsv_engine.mission.scenario import Scenario
 from rsv_engine.sim.feasibility import check
 
-# The engine's fixes for crowded docks, narrow water and queues land separately: until then these runs show
-# the violations the battery was built to find.
-NEEDS_SAFETY = "hard constraints in crowds, channels and queues are the engine's safety work"
+# Cases measured to break a hard constraint on this engine (benchmarks/harbour_battery.py, 1200 s each): the
+# engine's work on crowds, narrow water and queues is to flip them.
+MEASURED_FAILING = {
+    "zigzag-0": "two boats 1.82 m apart (d_safe 2 m) at t = 1137 s in the zig-zag inlet",
+}
+
+
+def _marked(cases):
+    return [pytest.param(h, id=h.name, marks=pytest.mark.xfail(strict=False, reason=MEASURED_FAILING[h.name]))
+            if h.name in MEASURED_FAILING else pytest.param(h, id=h.name) for h in cases]
 
 
 def test_battery_has_every_class_and_the_check_catches_every_infeasible_case():
@@ -82,17 +89,15 @@ def _run_and_check(h, tmp_path):
 @pytest.mark.timeout(1200)
 @pytest.mark.parametrize("case", sample(0, n=8, duration_s=300.0), ids=lambda h: h.name)
 def test_sample_keeps_the_hard_constraints(case, tmp_path):
+    """The first 300 s of one case of each of 8 classes (the boats disperse through channels, inlets, crowds
+    and gusts; the first returns to a dock come after ~380 s, which the slow tier covers)."""
     c = _run_and_check(case, tmp_path)
-    if c.violations:
-        pytest.xfail(f"{NEEDS_SAFETY}: {c.violations} violations ({'; '.join(c.first[:3])})")
-    assert c.violations == 0
+    assert c.violations == 0, c.first
 
 
 @pytest.mark.slow
 @pytest.mark.timeout(3600)
-@pytest.mark.parametrize("case", [h for h in battery(0) if h.feasible], ids=lambda h: h.name)
+@pytest.mark.parametrize("case", _marked([h for h in battery(0) if h.feasible]))
 def test_whole_battery_keeps_the_hard_constraints(case, tmp_path):
     c = _run_and_check(case, tmp_path)
-    if c.violations:
-        pytest.xfail(f"{NEEDS_SAFETY}: {c.violations} violations ({'; '.join(c.first[:3])})")
-    assert c.violations == 0
+    assert c.violations == 0, c.first
