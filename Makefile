@@ -11,6 +11,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	$(BIN)/python -m rsv_engine.sim.compiled  # compiles the control step once into numba's on-disk cache
+	$(BIN)/python -m rsv_engine.world.navigation  # and the path search kernels
 	touch $(STAMP)
 
 install: $(STAMP)

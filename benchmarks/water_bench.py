@@ -1,4 +1,5 @@
-"""Real waters: the cost of paths + keep-in/keep-apart barriers, the archipelago's real-time factor, QP solves.
+"""Real waters: the cost of paths + keep-in/keep-apart barriers, the archipelago's real-time factor, QP solves;
+and navigation at chart scale (`--nav`: set-up, memory, fleet queries and path accuracy on seeded coasts).
 
 Run alone (`.venv/bin/python benchmarks/water_bench.py [--quick]`) or as the last section of engine_bench.py.
 The overhead is the wall time spent in the water-specific parts of the step (guidance refresh: paths,
@@ -17,8 +18,17 @@ from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import resource  # noqa: E402
+import tracemalloc  # noqa: E402
+
+import numpy as np  # noqa: E402
+import shapely  # noqa: E402
+
 from rsv_engine.mission.presets import get_preset  # noqa: E402
 from rsv_engine.sim.simulation import Simulation  # noqa: E402
+from rsv_engine.world.navigation import warm_up  # noqa: E402
+from rsv_engine.world.synthetic import coast_water, reference_lengths  # noqa: E402
+from rsv_engine.world.water import Water  # noqa: E402
 
 
 def _timed(obj: Any, name: str, acc: list[float]) -> None:
@@ -63,7 +73,103 @@ def print_table(rows: list[dict[str, float | str]]) -> None:
               f"{r['qp_per_step']:15.3f}")
 
 
+def _inside(w: Water, rng: np.random.Generator, k: int) -> np.ndarray:
+    lo, hi = np.array(w.nav.bounds[:2]), np.array(w.nav.bounds[2:])
+    out = np.zeros((0, 2))
+    while len(out) < k:
+        q = rng.uniform(lo, hi, (8 * k, 2))
+        out = np.vstack([out, q[w.in_nav(q)]])
+    return out[:k]
+
+
+def nav_setup_row(n_vertices: int, n_islands: int, size_m: float, n_boats: int = 50, seed: int = 0
+                  ) -> dict[str, float | str]:
+    """Set-up of a Water on a seeded coast (wall, CPU, tracemalloc peak) and fleet route queries: the first
+    (point-to-point searches), the second (each dock's distance field built), then hot queries with the
+    boats moved 5 cm per call (a 10 Hz re-plan at 0.5 m/s), boats homing on 3 docks."""
+    region = coast_water(seed, n_islands=n_islands, n_vertices=n_vertices, size_m=size_m)
+    tracemalloc.start()
+    t0, c0 = time.perf_counter(), time.process_time()
+    w = Water(region, clearance_m=2.0)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    rng = np.random.default_rng(seed + 1)
+    p = _inside(w, rng, n_boats)
+    docks = _inside(w, rng, 3)
+    home = docks[np.arange(n_boats) % 3]
+    t0 = time.perf_counter()
+    r = w.route(p, home, with_paths=True)
+    cold = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    w.route(p, home, with_paths=True)
+    fields = time.perf_counter() - t0
+    hot = []
+    step = rng.normal(size=(n_boats, 2))
+    step *= 0.05 / np.hypot(*step.T)[:, None]
+    for k in range(1, 61):
+        q = p + k * step
+        t0 = time.perf_counter()
+        w.route(q, home, with_paths=True)
+        hot.append(time.perf_counter() - t0)
+    return {"case": f"{shapely.get_num_coordinates(region)} v / {len(region.interiors)} isl", "setup_s": wall,
+            "setup_cpu_s": cpu, "peak_mb": peak / 1e6, "tri": len(w.mesh.T) if w.mesh else 0,
+            "cold_ms": 1e3 * cold, "fields_ms": 1e3 * fields, "hot_ms": 1e3 * float(np.median(hot)),
+            "hot_p90_ms": 1e3 * float(np.percentile(hot, 90)), "bent": int((~r.direct).sum())}
+
+
+def nav_accuracy_row(seed: int, n_vertices: int = 150, n_islands: int = 8, pairs: int = 40
+                     ) -> dict[str, float | str]:
+    """Route lengths against the exact shortest (the O(n^3) pairwise visibility graph in the same shrunk
+    water): the mesh search alone, and the routes with their bends pushed PATH_MARGIN_M off the corners."""
+    region = coast_water(seed, n_islands=n_islands, n_vertices=n_vertices, size_m=300.0, min_gap_m=8.0)
+    w = Water(region, clearance_m=2.0)
+    rng = np.random.default_rng(seed)
+    p, g = _inside(w, rng, pairs), _inside(w, rng, pairs)
+    t0 = time.perf_counter()
+    exact = reference_lengths(w.nav, p, g)
+    ref_s = time.perf_counter() - t0
+    assert w.mesh is not None
+    tp, pn = w.mesh.locate(p)
+    tg, gn = w.mesh.locate(g)
+    seen = w.mesh.segments_free(tp, pn, tg, gn)
+    mesh_len = np.where(seen, np.hypot(*(p - g).T), w.mesh.shortest(tp, pn, tg, gn)[0])
+    route_len = w.route(p, g).length_m
+    fin = np.isfinite(exact) & (exact > 0)
+    return {"case": f"seed {seed}: {shapely.get_num_coordinates(w.nav)} shrunk v", "ref_s": ref_s,
+            "mesh_max": float((mesh_len[fin] / exact[fin]).max()), "mesh_min": float((mesh_len[fin] / exact[fin]).min()),
+            "route_max": float((route_len[fin] / exact[fin]).max()),
+            "route_mean": float((route_len[fin] / exact[fin]).mean()), "bent": int((~seen[fin]).sum())}
+
+
+def print_nav(setup: list[dict[str, float | str]], acc: list[dict[str, float | str]]) -> None:
+    print("navigation at chart scale (N = 50 boats homing on 3 docks; clearance 2 m):")
+    print(f"{'coast':18s} {'tri':>6s} {'set-up s':>9s} {'cpu s':>6s} {'peak MB':>8s} {'1st ms':>8s} "
+          f"{'2nd ms':>8s} {'hot ms':>7s} {'p90 ms':>7s} {'bent':>5s}")
+    for r in setup:
+        print(f"{r['case']!s:18s} {r['tri']:6d} {r['setup_s']:9.3f} {r['setup_cpu_s']:6.3f} {r['peak_mb']:8.1f} "
+              f"{r['cold_ms']:8.1f} {r['fields_ms']:8.1f} {r['hot_ms']:7.3f} {r['hot_p90_ms']:7.3f} {r['bent']:5d}")
+    print(f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3:.0f} MB")
+    print("path length / exact shortest (pairwise visibility graph, same shrunk water):")
+    print(f"{'water':26s} {'ref s':>6s} {'mesh min':>9s} {'mesh max':>9s} {'route mean':>11s} {'route max':>10s} "
+          f"{'bent':>5s}")
+    for r in acc:
+        print(f"{r['case']!s:26s} {r['ref_s']:6.1f} {r['mesh_min']:9.6f} {r['mesh_max']:9.6f} {r['route_mean']:11.5f} "
+              f"{r['route_max']:10.5f} {r['bent']:5d}")
+
+
+def nav_table(quick: bool = False) -> tuple[list[dict[str, float | str]], list[dict[str, float | str]]]:
+    warm_up()
+    sizes = [(1000, 40, 900.0), (5000, 200, 2000.0)] if quick else [(1000, 40, 900.0), (5000, 200, 2000.0),
+                                                                   (10000, 400, 2800.0)]
+    return ([nav_setup_row(*s) for s in sizes], [nav_accuracy_row(seed) for seed in range(2 if quick else 4)])
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true")
-    print_table(water_table(ap.parse_args().quick))
+    ap.add_argument("--nav", action="store_true", help="only the chart-scale navigation tables")
+    args = ap.parse_args()
+    if not args.nav:
+        print_table(water_table(args.quick))
+    print_nav(*nav_table(args.quick))

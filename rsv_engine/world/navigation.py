@@ -9,15 +9,19 @@ moves to that corner). Its heuristic (root -> interval -> target, the target ref
 never overestimates, so the first target popped is the exact Euclidean shortest path in the triangulated
 water: no visibility graph is built, and set-up is the triangulation, its adjacency and a point-location grid.
 
-Why this and not the others (measured on a 5 000-vertex, 200-island coast, benchmarks/water_bench.py):
+Why this and not the others (the coast of benchmarks/water_bench.py --nav: 5 000 vertices, 200 islands, a
+shrunk water of ~13 000 vertices of which ~11 000 are reflex, the rounded corners' arcs):
 - the pairwise visibility graph (`covers` of every node pair) is O(n^3): 499 vertices took ~500 s / 1.7 GB;
-- a sweep-built (reduced) visibility graph is O(n^2 log n) to build and O(n^2) edges to hold in the worst
-  case, and still needs a per-query visibility computation from the boat and the goal;
-- a triangulation with A* over triangles and a funnel pass is fast but not exact: the channel the triangle
-  search picks can go round the wrong side of an island (errors of several % on archipelagos); Polyanya on
-  the same mesh is exact and costs about the same per query;
-- the `triangle` package (Shewchuk's Triangle) triangulates ~5x faster, but its licence forbids commercial
-  use without a separate licence, and shapely >= 2.1 (kept already) does the same constrained triangulation.
+- a sweep-built (reduced) visibility graph is O(n^2 log n) to build and holds up to O(n^2) edges: with
+  ~11 000 reflex nodes, tens of millions of candidate pairs, far beyond a 2 s set-up; and each query still
+  needs a visibility computation from the boat and the goal;
+- a triangulation with A* over triangles and a funnel pass is as fast per query but not exact: the channel
+  the triangle search picks can go round the wrong side of an island, with no bound on the error. Polyanya
+  runs on the same mesh and returns the exact shortest path (checked against the visibility graph in
+  tests/engine/test_navigation.py);
+- the `triangle` package (Shewchuk's Triangle) triangulates about 6x faster (0.02 s against 0.12 s of CPU
+  on that coast), but its licence forbids commercial use without a separate licence, and shapely >= 2.1,
+  kept already, does the same constrained triangulation.
 The search kernels are numba (cache=True), one call per fleet: point location on a uniform grid, the
 straight-segment test as a walk through the triangles, and the search itself.
 
@@ -781,3 +785,22 @@ class NavMesh:
                 break
             cap, rcap = cap * 4, rcap * 4
         return length, [verts[off[i]:off[i + 1]] for i in range(n)]
+
+
+def warm_up() -> None:
+    """Compile every kernel into numba's on-disk cache on a small water with an island (make install)."""
+    water = Polygon([(0, 0), (60, 0), (60, 40), (0, 40)], [[(25, 10), (35, 10), (35, 30), (25, 30)]])
+    mesh = NavMesh(water.buffer(-2.0, quad_segs=4))
+    p, g = np.array([[10.0, 20.0], [12.0, 5.0]]), np.array([[50.0, 20.0], [50.0, 20.0]])
+    tp, pn = mesh.locate(p)
+    tg, gn = mesh.locate(g)
+    mesh.segments_free(tp, pn, tg, gn)
+    mesh.shortest(tp, pn, tg, gn)
+    field = mesh.field(int(tg[0]), gn[0])
+    cache = (np.full(len(mesh.T), -1, dtype=np.int64), np.zeros((len(mesh.T), 2)))
+    first = mesh.first_corners(tp, pn, int(tg[0]), gn[0], field, cache, 1e-3)
+    field_chains(field[1], np.maximum(first, 0))
+
+
+if __name__ == "__main__":
+    warm_up()

@@ -3,13 +3,20 @@
 Paths come from rsv_engine.world.navigation: a constrained Delaunay triangulation of the shrunk water
 (shapely / GEOS) searched by Polyanya, an exact any-angle A* over the mesh, in numba for the whole fleet at
 once (that module's docstring weighs it against visibility graphs and triangle-channel funnels). Set-up is
-the triangulation only, so a charted coast of thousands of vertices and hundreds of islands is ready in well
-under a second; the pairwise visibility graph it replaces grew as O(n^3).
+the triangulation, so a charted coast of 5 000 vertices and 200 islands is ready in under a second of CPU;
+the pairwise visibility graph it replaces grew as O(n^3) (499 vertices: ~500 s, 1.7 GB).
 
 A route's bends sit at reflex vertices of the shrunk water, pushed PATH_MARGIN_M further from land along the
-corner's bisector. Routes are cached per (start triangle, goal): the guidance re-plans every boat at 10 Hz
-while boats move a few cm between plans, so a cached route is re-checked (its first leg must still be free
-and the chain of corners still bend the same way) and kept, instead of searched anew.
+corner's bisector (back onto the corner where a push would swing a leg onto land).
+
+Caching, because the guidance re-plans every boat at 10 Hz while boats move a few cm between plans:
+- a goal asked for FIELD_AFTER times (a dock, a holding point; moving CVT targets never repeat exactly) gets
+  a distance field: the geodesic distance and next corner of every mesh vertex, from one search over the
+  whole water. A boat's search then covers only what it sees and ends at the first corner it reaches;
+- per field, each triangle keeps the first corner found by the last search started in it. A start in that
+  triangle that still sees the corner reuses it while 2 |p - p_searched| <= REUSE_TOL x the route's length:
+  the route is then within REUSE_TOL of the shortest (|p - v| + d(v) <= |p - p0| + d*(p0) <= 2 |p - p0| +
+  d*(p)). A fleet query is then one located point, one walk and one lookup per boat.
 """
 
 from __future__ import annotations
@@ -115,7 +122,7 @@ class Water:
             return out
         for frac in (1.0, 0.5, 0.25):
             q = mesh.V[idx] + frac * margin * mesh.bisector[idx]
-            ok = self.in_nav(q)  # in the shrunk water: at least the clearance from land
+            ok = mesh.locate(q)[0] >= 0  # in the shrunk water: at least the clearance from land
             out[idx[ok]] = q[ok]
             idx = idx[~ok]
             if not len(idx):
