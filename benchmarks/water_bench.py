@@ -91,6 +91,7 @@ def nav_setup_row(n_vertices: int, n_islands: int, size_m: float, n_boats: int =
     tracemalloc.start()
     t0, c0 = time.perf_counter(), time.process_time()
     w = Water(region, clearance_m=2.0)
+    assert w.mesh is not None  # built at first use: part of the set-up here
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
@@ -136,10 +137,10 @@ def nav_accuracy_row(seed: int, n_vertices: int = 150, n_islands: int = 8, pairs
     mesh_len = np.where(seen, np.hypot(*(p - g).T), w.mesh.shortest(tp, pn, tg, gn)[0])
     route_len = w.route(p, g).length_m
     fin = np.isfinite(exact) & (exact > 0)
+    mesh_r, route_r = mesh_len[fin] / exact[fin], route_len[fin] / exact[fin]
     return {"case": f"seed {seed}: {shapely.get_num_coordinates(w.nav)} shrunk v", "ref_s": ref_s,
-            "mesh_max": float((mesh_len[fin] / exact[fin]).max()), "mesh_min": float((mesh_len[fin] / exact[fin]).min()),
-            "route_max": float((route_len[fin] / exact[fin]).max()),
-            "route_mean": float((route_len[fin] / exact[fin]).mean()), "bent": int((~seen[fin]).sum())}
+            "mesh_max": float(mesh_r.max()), "mesh_min": float(mesh_r.min()), "route_max": float(route_r.max()),
+            "route_mean": float(route_r.mean()), "bent": int((~seen[fin]).sum())}
 
 
 def print_nav(setup: list[dict[str, float | str]], acc: list[dict[str, float | str]]) -> None:

@@ -101,20 +101,32 @@ class Water:
         self._nav_test = nav.buffer(VISIBILITY_TOL_M, quad_segs=1) if not nav.is_empty else nav
         shapely.prepare(self._nav_test)
         shapely.prepare(self.region)
-        self.nodes: FloatArray = np.zeros((0, 2))  # the bends of every possible path (pushed reflex vertices)
-        self.mesh: NavMesh | None = None
+        self._mesh: NavMesh | None = None
+        self._meshed = self.convex or nav.is_empty  # convex water routes straight: no mesh ever
         self._bend = np.zeros((0, 2))
-        if not self.convex and not nav.is_empty:
-            self.mesh = NavMesh(nav)
-            self._bend = self._pushed_corners(PATH_MARGIN_M if self.clearance_m > 0 else 0.0)
-            self.nodes = self._bend[self.mesh.reflex]
         self._fields: dict[tuple[float, float], _Field] = {}
         self._asked: dict[tuple[float, float], int] = {}
+
+    @property
+    def mesh(self) -> NavMesh | None:
+        """The triangulated shrunk water, built at the first route (the views and docks never need it);
+        None in convex water."""
+        if not self._meshed:
+            self._mesh = NavMesh(self.nav)
+            self._bend = self._pushed_corners(PATH_MARGIN_M if self.clearance_m > 0 else 0.0)
+            self._meshed = True
+        return self._mesh
+
+    @property
+    def nodes(self) -> FloatArray:
+        """(M, 2) the bends of every possible path: the reflex corners of the shrunk water, pushed."""
+        mesh = self.mesh
+        return np.zeros((0, 2)) if mesh is None else self._bend[mesh.reflex]
 
     def _pushed_corners(self, margin: float) -> FloatArray:
         """(nv, 2) the mesh vertices, the reflex ones moved `margin` away from land along their bisector (less
         where the water is too narrow for the full margin)."""
-        mesh = self.mesh
+        mesh = self._mesh
         assert mesh is not None
         out = mesh.V.copy()
         idx = np.flatnonzero(mesh.reflex)

@@ -8,9 +8,9 @@ import pytest
 import shapely
 from shapely.geometry import LineString, Polygon
 
-from rsv_engine.world.water import PATH_MARGIN_M, REUSE_TOL, Water
 from rsv_engine.world.navigation import NavMesh
 from rsv_engine.world.synthetic import coast_water, reference_lengths
+from rsv_engine.world.water import PATH_MARGIN_M, REUSE_TOL, Water
 
 
 def _star(rng, cx, cy, r_min, r_max, n):
