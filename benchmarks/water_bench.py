@@ -86,7 +86,8 @@ def nav_setup_row(n_vertices: int, n_islands: int, size_m: float, n_boats: int =
                   ) -> dict[str, float | str]:
     """Set-up of a Water on a seeded coast (wall, CPU, tracemalloc peak) and fleet route queries: the first
     (point-to-point searches), the second (each dock's distance field built), then hot queries with the
-    boats moved 5 cm per call (a 10 Hz re-plan at 0.5 m/s), boats homing on 3 docks."""
+    boats moved 5 cm per call (a 10 Hz re-plan at 0.5 m/s), boats homing on 3 docks. Query times are CPU
+    time of this process (time.process_time): on a shared machine wall time mostly measures the queue."""
     region = coast_water(seed, n_islands=n_islands, n_vertices=n_vertices, size_m=size_m)
     tracemalloc.start()
     t0, c0 = time.perf_counter(), time.process_time()
@@ -99,20 +100,20 @@ def nav_setup_row(n_vertices: int, n_islands: int, size_m: float, n_boats: int =
     p = _inside(w, rng, n_boats)
     docks = _inside(w, rng, 3)
     home = docks[np.arange(n_boats) % 3]
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     r = w.route(p, home, with_paths=True)
-    cold = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    cold = time.process_time() - t0
+    t0 = time.process_time()
     w.route(p, home, with_paths=True)
-    fields = time.perf_counter() - t0
+    fields = time.process_time() - t0
     hot = []
     step = rng.normal(size=(n_boats, 2))
     step *= 0.05 / np.hypot(*step.T)[:, None]
     for k in range(1, 61):
         q = p + k * step
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         w.route(q, home, with_paths=True)
-        hot.append(time.perf_counter() - t0)
+        hot.append(time.process_time() - t0)
     return {"case": f"{shapely.get_num_coordinates(region)} v / {len(region.interiors)} isl", "setup_s": wall,
             "setup_cpu_s": cpu, "peak_mb": peak / 1e6, "tri": len(w.mesh.T) if w.mesh else 0,
             "cold_ms": 1e3 * cold, "fields_ms": 1e3 * fields, "hot_ms": 1e3 * float(np.median(hot)),
@@ -144,7 +145,8 @@ def nav_accuracy_row(seed: int, n_vertices: int = 150, n_islands: int = 8, pairs
 
 
 def print_nav(setup: list[dict[str, float | str]], acc: list[dict[str, float | str]]) -> None:
-    print("navigation at chart scale (N = 50 boats homing on 3 docks; clearance 2 m):")
+    print("navigation at chart scale (N = 50 boats homing on 3 docks; clearance 2 m; set-up wall and CPU s, "
+          "queries CPU ms):")
     print(f"{'coast':18s} {'tri':>6s} {'set-up s':>9s} {'cpu s':>6s} {'peak MB':>8s} {'1st ms':>8s} "
           f"{'2nd ms':>8s} {'hot ms':>7s} {'p90 ms':>7s} {'bent':>5s}")
     for r in setup:

@@ -22,6 +22,7 @@ Caching, because the guidance re-plans every boat at 10 Hz while boats move a fe
 from __future__ import annotations
 
 from dataclasses import dataclass
+from dataclasses import field as dc_field
 
 import numpy as np
 import numpy.typing as npt
@@ -39,6 +40,7 @@ BoolArray = npt.NDArray[np.bool_]
 
 FIELD_AFTER = 2  # a goal asked for this many times (a dock, a holding point) gets its distance field
 CACHE_GOALS = 64  # distance fields kept (least recently used dropped)
+TAILS_PER_FIELD = 4096  # checked tails kept per field (all dropped when full)
 ARC_SEGMENTS = 4  # segments per quarter circle of the shrunk water's rounded corners (sagitta 2% of clearance)
 VISIBILITY_TOL_M = 1e-6  # a segment along the shrunk water's edge counts as inside
 CONVEX_TOL = 1e-9  # relative area difference to the convex hull under which the water counts as convex
@@ -75,13 +77,14 @@ class Route:
 
 @dataclass
 class _Field:
-    """A goal's distance field: geodesic distance and next corner of every mesh vertex, and the per-triangle
-    cache of first corners."""
+    """A goal's distance field: geodesic distance and next corner of every mesh vertex, the per-triangle
+    cache of first corners, and each first corner's checked tail (pushed bends, length to the goal)."""
 
     dist: FloatArray
     pred: npt.NDArray[np.int64]
     cache_v: npt.NDArray[np.int64]
     cache_p: FloatArray
+    tails: dict[int, tuple[FloatArray, float]] = dc_field(default_factory=dict)
 
 
 class Water:
@@ -230,6 +233,7 @@ class Water:
             chain_rows: list[npt.NDArray[np.intp]] = []
             chain_verts: list[npt.NDArray[np.int64]] = []
             chain_off: list[npt.NDArray[np.int64]] = []
+            learn: list[tuple[_Field, npt.NDArray[np.intp], npt.NDArray[np.int64]]] = []
             for k in range(int(which.max()) + 1 if len(todo) else 0):
                 ix = todo[which == k]
                 field = self._field(int(tg[ix[0]]), gn[ix[0]])
@@ -237,11 +241,33 @@ class Water:
                     first = mesh.first_corners(tp[ix], pn[ix], int(tg[ix[0]]), gn[ix[0]], (field.dist, field.pred),
                                                (field.cache_v, field.cache_p), REUSE_TOL)
                     ok = first >= 0
-                    if ok.any():
-                        verts, off = field_chains(field.pred, first[ok])
-                        chain_rows.append(ix[ok])
-                        chain_verts.append(verts)
-                        chain_off.append(off)
+                    rows_f, vs = ix[ok], first[ok]
+                    if len(rows_f):
+                        # A first corner seen before: its checked tail (bends, length to the goal) is kept in
+                        # the field; only the boat's own first leg is walked.
+                        tails = [field.tails.get(int(v)) for v in vs]
+                        hit = np.array([tl is not None for tl in tails])
+                        if hit.any():
+                            hr = rows_f[hit]
+                            b0 = np.array([tl[0][0] for tl in tails if tl is not None])
+                            t0, q0 = mesh.locate(b0)
+                            free = mesh.segments_free(tp[hr], pn[hr], t0, q0)
+                            for i, tl, f in zip(hr, [tl for tl in tails if tl is not None], free, strict=True):
+                                if not f:
+                                    continue
+                                pts, rest = tl
+                                anchor[i] = next_xy[i] = pts[0]
+                                offset[i] = rest + np.hypot(*(gs[i] - goal[i]))
+                                if np.hypot(*(ps[i] - pts[0])) < LOOKAHEAD_M:
+                                    next_xy[i] = pts[1] if len(pts) > 1 else goal[i]
+                                bends[i] = pts
+                            hit[np.flatnonzero(hit)[~free]] = False
+                        if (~hit).any():
+                            verts, off = field_chains(field.pred, vs[~hit])
+                            chain_rows.append(rows_f[~hit])
+                            chain_verts.append(verts)
+                            chain_off.append(off)
+                            learn.append((field, rows_f[~hit], vs[~hit]))
                     direct[ix[first == -1]] = True
                     reachable[ix[first == -1]] = False
                     direct[ix[first == -3]] = True
@@ -262,10 +288,16 @@ class Water:
                 cnt = np.concatenate([np.diff(o) for o in chain_off])
                 poly, start, anchor[rows], offset[rows], next_xy[rows] = self._polylines(
                     rows, np.concatenate(chain_verts), cnt, ps, gs, goal)
+                place = {int(i): j for j, i in enumerate(rows)}
+                for field, lr, lv in learn:
+                    for i, v in zip(lr, lv, strict=True):
+                        j = place[int(i)]
+                        if len(field.tails) >= TAILS_PER_FIELD:
+                            field.tails.clear()
+                        field.tails[int(v)] = (poly[start[j] + 1:start[j] + 1 + cnt[j]].copy(), float(offset[i]))
                 offset[rows] += np.hypot(*(gs[rows] - goal[rows]).T)
-                if with_paths:
-                    for j, i in enumerate(rows):
-                        bends[i] = poly[start[j] + 1:start[j] + 1 + cnt[j]]
+                for j, i in enumerate(rows):
+                    bends[i] = poly[start[j] + 1:start[j] + 1 + cnt[j]]
         length = np.hypot(*(p - anchor).T) + offset
         paths: tuple[FloatArray, ...] = ()
         if with_paths:
