@@ -4,7 +4,7 @@
 
 /* global L */
 import { $, el, api, ApiError, errorNode, errorText, fieldOf, toast, download, shortId } from "./common.js";
-import { createMap, ll, xy, regionRings, round2 } from "./map2d.js";
+import { chartLonLat, createMap, ll, xy, regionRings, round2 } from "./map2d.js";
 
 const CHECK_DEBOUNCE_MS = 350;
 export const BLANK = "__blank__"; // "New from preset": an empty map with the paper preset's parameters
@@ -62,6 +62,7 @@ export async function initPlan({ onRun, onSaved }) {
   $("#plan-dl-json").addEventListener("click", () => download(`${fileName()}.json`, JSON.stringify(buildScenario(), null, 2)));
   $("#plan-dl-geojson").addEventListener("click", downloadGeojson);
   $("#plan-upload").addEventListener("change", upload);
+  $("#plan-coast").addEventListener("change", importCoast);
   $("#plan-run-live").addEventListener("click", () => runPlan("live"));
   $("#plan-run-batch").addEventListener("click", () => runPlan("batch"));
   $("#plan-basemap").value = localStorage.getItem("rsv.basemap") || "";
@@ -211,11 +212,12 @@ export function loadScenario(scenario, { id = null, name = "" } = {}) {
   for (const s of P.sc.stations || []) addDock(s);
   for (const v of P.sc.vehicles || []) addBoat(v);
   for (const g of (P.sc.density && P.sc.density.components) || []) addHotspot(g);
-  P.m.setGeo(P.sc.geo);
+  const geoReady = P.m.setGeo(P.sc.geo, rings);
   $("#plan-geo").textContent = P.sc.geo ? `geographic origin ${P.sc.geo.lat_deg.toFixed(5)}°, ${P.sc.geo.lon_deg.toFixed(5)}° (${P.sc.geo.projection})` : "local metres (no geographic origin)";
   renderForm();
   renderLists();
   P.m.fitRings(rings);
+  geoReady.then(() => P.m.fitRings(rings));
   P.dirty = false;
   scheduleCheck();
 }
@@ -540,7 +542,13 @@ async function check() {
     clearMarks();
     box.hidden = true;
     P.warnings = res.warnings;
-    showWarnings(res.warnings);
+    // Feasibility findings next to the warnings: infeasible ones in red (a run is refused), doubtful in amber.
+    const findings = (res.findings || []).map((f) => ({ loc: f.loc, msg: f.msg, at: f.location, level: f.severity === "infeasible" ? "danger" : "warning" }));
+    showWarnings([...res.warnings, ...findings]);
+    for (const s of res.one_way || []) {
+      P.marks.addLayer(L.polyline(s.path.map(ll), { color: "#ffb300", weight: 5, opacity: 0.8, dashArray: "8 6", className: "one-way" })
+        .bindTooltip(`one-way: ${s.width_m} m wide, two-way needs ${s.needed_m} m`, { sticky: true }));
+    }
   } catch (err) {
     if (seq !== P.checkSeq) return;
     clearMarks();
@@ -569,7 +577,12 @@ function showWarnings(warnings) {
   const ul = $("#plan-warnings");
   ul.replaceChildren(...warnings.map((w) => el("li", { class: `w-${w.level}` }, el("b", { text: w.level === "danger" ? "Danger: " : "Warning: " }), w.msg)));
   ul.hidden = !warnings.length;
-  for (const w of warnings) mark(w.loc, w.msg, w.level === "danger" ? "danger" : "warning");
+  for (const w of warnings) {
+    const level = w.level === "danger" ? "danger" : "warning";
+    // A finding about the water or the fleet is marked where it is, not at the region's first vertex.
+    if (w.at && (w.loc[0] === "region" || w.loc.length < 2)) markAt(w.at, w.msg, level);
+    else mark(w.loc, w.msg, level);
+  }
 }
 
 // --- saving, files, running -----------------------------------------------------------------------------------
@@ -629,6 +642,48 @@ async function downloadGeojson() {
     scenario: sc,
   };
   download(`${fileName()}.geojson`, JSON.stringify(gj, null, 2), "application/geo+json");
+}
+
+/** The area of a coastline import: typed lon0,lat0,lon1,lat1, else the map's view on a charted map. */
+function coastBbox() {
+  const typed = $("#plan-coast-bbox").value.trim();
+  if (typed) {
+    const v = typed.split(",").map(Number);
+    return v.length === 4 && v.every(Number.isFinite) ? v : null;
+  }
+  const crs = P.m.map.options.crs;
+  if (!crs.rsvChart) return null;
+  const b = P.m.map.getBounds();
+  const [lon0, lat0] = chartLonLat(crs, b.getWest(), b.getSouth());
+  const [lon1, lat1] = chartLonLat(crs, b.getEast(), b.getNorth());
+  return [lon0, lat0, lon1, lat1].map((x) => +x.toFixed(6));
+}
+
+async function importCoast(ev) {
+  const file = ev.target.files[0];
+  ev.target.value = "";
+  if (!file) return;
+  const bbox = coastBbox();
+  if (!bbox) { toast("Where is the coast?", "Give the area as lon0,lat0,lon1,lat1 (or open a plan with a geographic origin: the map view is used).", "err"); $("#plan-coast-bbox").focus(); return; }
+  const bytes = new Uint8Array(await file.arrayBuffer());
+  let bin = "";
+  for (let i = 0; i < bytes.length; i += 0x8000) bin += String.fromCharCode(...bytes.subarray(i, i + 0x8000));
+  let res;
+  try {
+    res = await api("/api/coast/import", { method: "POST", body: { filename: file.name, data_base64: btoa(bin), bbox, kind: $("#plan-coast-kind").value, max_vertices: 500 } });
+  } catch (err) { toast("Coastline refused", errorText(err), "err"); return; }
+  const sc = buildScenario();
+  sc.region = res.region;
+  sc.geo = res.geo;
+  toast("Coastline imported", `${res.n_vertices} vertices, ${res.region.holes.length} islands${res.notes.length ? ` · ${res.notes.join(" · ")}` : ""}`, "ok");
+  try {
+    const checked = await api("/api/scenarios/check", { method: "POST", body: { scenario: sc } });
+    loadScenario(checked.scenario, { id: P.id, name: P.name });
+  } catch (err) {
+    loadScenario(sc, { id: P.id, name: P.name });
+    showErrors(err, $("#plan-errors"));
+  }
+  P.dirty = true;
 }
 
 async function upload(ev) {
