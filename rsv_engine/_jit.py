@@ -62,8 +62,16 @@ def njit(fn: Callable[..., Any] | None = None, **extra: Any) -> Any:
 
 
 def parallel_threads() -> int:
-    """The threads numba's parallel loops use now (`numba.set_num_threads`); 1 without numba."""
-    return 1 if numba is None else int(numba.get_num_threads())
+    """The threads to split a large kernel between: what `numba.set_num_threads` set (on this thread), else
+    NUMBA_NUM_THREADS (the cores); 1 without numba. numba's own thread pool is not started for it (an OpenMP
+    pool in the process would make a later fork unsafe)."""
+    if numba is None:  # pragma: no cover
+        return 1
+    from numba.np.ufunc import parallel
+
+    if getattr(parallel, "_is_initialized", True):
+        return int(numba.get_num_threads())
+    return int(numba.config.NUMBA_NUM_THREADS)
 
 
 _pool: Any = None

@@ -17,12 +17,12 @@ from collections.abc import Sequence
 
 __all__ = ["GROUP_MODULES", "main", "warm"]
 
-# The module that registers each group, in the order a first run needs them (a partition at the start, the
-# log's writers with the first sample, the control step); imported only when its group is warmed.
+# The module that registers each group, imported only when its group is warmed; the longest first (measured
+# CPU: control ~1.2x partition ~ log), so two processes end together.
 GROUP_MODULES = {
+    "control": "rsv_engine.sim.compiled",
     "partition": "rsv_engine.coverage.cvt",
     "log": "rsv_engine.log.jsonscene",
-    "control": "rsv_engine.sim.compiled",
 }
 
 
