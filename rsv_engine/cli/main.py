@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from importlib.metadata import entry_points
@@ -90,11 +91,62 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             scenario = Scenario.model_validate({**scenario.model_dump(), **update})
         except ValidationError as exc:
             raise CliError(f"invalid option: {format_validation_error(exc)}") from None
+    _refuse_infeasible(scenario, allow=args.allow_infeasible)
     out = _out_dir(args.out)
     _, summary = run_scenario(scenario, out, log=not args.no_log)
     print(f"{summary['scenario']}: {summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.2f} s "
           f"({summary['real_time_factor']}x real time); wrote {out / 'summary.json'}"
           + ("" if args.no_log else f" and {out / 'run.mcap'}"))
+    return 0
+
+
+def _finding_line(f: Any) -> str:
+    loc = ".".join(str(p) for p in f.loc)
+    return f"{f.severity:10s} {f.code:20s} {loc:24s} {f.message}"
+
+
+def _refuse_infeasible(scenario: Any, *, allow: bool) -> None:
+    """The plan-time check before a run: doubtful findings are warnings (stderr); infeasible ones refuse the
+    run (exit 2) unless `allow`."""
+    from rsv_engine.sim.feasibility import check
+
+    report = check(scenario)
+    for f in report.doubtful:
+        print(f"rsv: warning: {f.message}", file=sys.stderr)
+    bad = report.infeasible
+    if bad and allow:
+        for f in bad:
+            print(f"rsv: warning: infeasible, run anyway (--allow-infeasible): {f.message}", file=sys.stderr)
+    elif bad:
+        more = f" (and {len(bad) - 1} more; `rsv check` lists them)" if len(bad) > 1 else ""
+        raise CliError(f"infeasible plan: {bad[0].message}{more}; --allow-infeasible runs it anyway")
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    from rsv_engine.sim.feasibility import check
+
+    scenario = load_scenario(args.scenario, args.preset, all_errors=True)
+    report = check(scenario)
+    if args.json:
+        print(json.dumps(report.to_dict(), indent=2))
+    else:
+        for f in report.infeasible:
+            print(_finding_line(f))
+        for d in report.docks:
+            print(f"dock {d.id}: {d.assigned} boats on {d.capacity} berth(s), sustains {d.sustainable}; berths busy "
+                  f"{100 * d.utilisation:.0f}% in the long run; longest wait {d.max_wait_s:.0f} s of "
+                  f"{d.wait_budget_s:.0f} s" + (f"; stranded: {', '.join(d.stranded)}" if d.stranded else ""))
+        for s in report.one_way:
+            a, b = s.path[0], s.path[-1]
+            print(f"one-way: ({a[0]:.1f}, {a[1]:.1f}) -> ({b[0]:.1f}, {b[1]:.1f}), {s.width_m:.1f} m wide "
+                  f"(two-way needs {s.needed_m:g} m)")
+        print(f"availability: {100 * report.availability:.0f}% of the fleet covering on average over "
+              f"{scenario.duration_s:g} s")
+    for f in report.doubtful:
+        print(f"rsv check: warning: {_finding_line(f)}", file=sys.stderr)
+    if report.infeasible:
+        raise CliError(f"{len(report.infeasible)} infeasible finding(s): the plan cannot keep its guarantees "
+                       "(rsv simulate refuses it without --allow-infeasible)")
     return 0
 
 
@@ -175,13 +227,54 @@ def _cmd_export_geojson(args: argparse.Namespace) -> int:
     if args.origin is not None:
         try:
             lon, lat = (float(x) for x in args.origin.split(","))
-            frame = GeoFrame(lon, lat, args.projection)
         except ValueError:
             raise CliError(f"--origin {args.origin}: expected LON,LAT in degrees") from None
+        if not (math.isfinite(lon) and math.isfinite(lat) and -180 <= lon <= 180 and -90 <= lat <= 90):
+            raise CliError(f"--origin {args.origin}: LON in [-180, 180] and LAT in [-90, 90] degrees (finite)")
+        frame = GeoFrame(lon, lat, args.projection)
     elif scenario.geo is None:
         raise CliError(f"{args.source}: the scenario has no geographic origin (geo); give --origin LON,LAT")
     doc = export_geojson(scenario, frame=frame, tracks=tracks)
     text = json.dumps(doc, separators=(",", ":"))
+    if args.out is None or args.out == "-":
+        print(text)
+    else:
+        try:
+            Path(args.out).write_text(text + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise CliError(f"--out {args.out}: cannot write ({exc.strerror})") from None
+    return 0
+
+
+def _cmd_import_coast(args: argparse.Namespace) -> int:
+    from rsv_engine.mission.scenario import Scenario
+    from rsv_engine.world.coast import CoastError, import_coast
+
+    try:
+        bbox = [float(v) for v in args.bbox.split(",")]
+        if len(bbox) != 4:
+            raise ValueError
+    except ValueError:
+        raise CliError(f"--bbox {args.bbox}: expected LON0,LAT0,LON1,LAT1 in degrees") from None
+    try:
+        res = import_coast(args.file, bbox, kind=args.kind, layer=args.layer, min_area_m2=args.min_area_m2,
+                           max_vertices=args.max_vertices)
+    except CoastError as exc:
+        raise CliError(str(exc)) from None
+    doc: dict[str, Any] = {"region": res.region, "geo": res.geo}
+    if args.base is not None:
+        on_disk = Path(args.base).exists() or args.base.endswith(".json")
+        base = (load_scenario(args.base, None) if on_disk else load_scenario(None, args.base)).model_dump(mode="json")
+        base.update(region=res.region, geo=res.geo)
+        try:
+            doc = Scenario.model_validate(base).model_dump(mode="json")
+        except ValidationError as exc:
+            raise CliError(f"--base {args.base} on the new water: {format_validation_error(exc)}") from None
+    for note in res.notes:
+        print(f"rsv import-coast: {note}", file=sys.stderr)
+    print(f"rsv import-coast: {res.n_vertices} vertices, {len(res.region['holes'])} islands, water {res.kept_m2:.0f} m2 "
+          f"({res.lost_m2:.0f} m2 given up to simplify inside the real coast)", file=sys.stderr)
+    text = json.dumps(doc, indent=1)
     if args.out is None or args.out == "-":
         print(text)
     else:
@@ -207,7 +300,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="seed of the random per-vehicle disturbance phases (overrides the "
                    "scenario's; needs disturbance.random_phase, the only random element of a run)")
     p.add_argument("--no-log", action="store_true", help="do not write the MCAP log")
+    p.add_argument("--allow-infeasible", action="store_true",
+                   help="run even when the plan-time check finds the plan infeasible (see `rsv check`)")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("check", help="plan-time feasibility: energy, reachability, one-way channels, dock load; "
+                       "exit 2 if infeasible")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("scenario", nargs="?", help="scenario JSON file")
+    src.add_argument("--preset", help="a built-in scenario (see `rsv presets`)")
+    p.add_argument("--json", action="store_true", help="the whole report as JSON on stdout")
+    p.set_defaults(func=_cmd_check)
 
     p = sub.add_parser("reproduce", help="the paper's simulation (Fig. 1) with a paper-vs-this-run table")
     p.add_argument("--out", required=True, help="output directory")
@@ -228,6 +331,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--origin", help="LON,LAT of the local frame's origin, for a scenario drawn in metres")
     p.add_argument("--projection", choices=["aeqd", "tmerc"], default="aeqd", help="with --origin (default aeqd)")
     p.set_defaults(func=_cmd_export_geojson)
+
+    p = sub.add_parser("import-coast", help="a water region from land or water polygons in a GIS file (GeoJSON, "
+                       "GeoPackage, zipped Shapefile, KML, ...)")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--bbox", required=True, help="LON0,LAT0,LON1,LAT1: the area (water = the area minus the land)")
+    p.add_argument("--kind", choices=["land", "water"], default="land", help="what the file's polygons are")
+    p.add_argument("--layer", help="the layer to read (default: all)")
+    p.add_argument("--min-area-m2", type=float, default=100.0, help="islands and water pieces below are dropped")
+    p.add_argument("--max-vertices", type=int, default=500, help="vertex limit (simplified inside the real water)")
+    p.add_argument("--base", help="a scenario file (or preset name) whose region and geo are replaced")
+    p.add_argument("--out", help="output file (default: stdout)")
+    p.set_defaults(func=_cmd_import_coast)
 
     from rsv_engine.cli import log as logcli
 

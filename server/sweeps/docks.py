@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import threading
 import uuid
 from pathlib import Path
@@ -14,10 +15,11 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rsv_engine.mission.scenario import Scenario
 from rsv_engine.sweep.plan_docks import dask_map, plan_docks, plot_convergence
-from rsv_engine.sweep.run import BaseSpec, SweepError, SweepSpec, resolve_base
+from rsv_engine.sweep.run import SweepError
 from server.core.limits import limit_error, scenario_limit_errors
-from server.runs.manager import RunConflict, RunLimitError, RunNotFound
+from server.runs.manager import RunConflict, RunLimitError, RunNotFound, TooManyRuns
 from server.runs.registry import utcnow
+from server.sweeps.spec import ServiceBaseSpec, ServiceSweepSpec
 
 __all__ = ["DockPlanCreate", "DockPlanJobs"]
 
@@ -29,7 +31,7 @@ class DockPlanCreate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    base: BaseSpec
+    base: ServiceBaseSpec
     docks: Annotated[int, Field(ge=1, le=50)]
     objective: Literal["availability", "coverage_fraction", "energy_margin_mv", "h_mean_rel", "h_p95_rel"] = (
         "availability")
@@ -71,21 +73,26 @@ class DockPlanJobs:
 
     def create(self, body: DockPlanCreate) -> dict[str, Any]:
         settings = self.manager.settings
+        # The numbers of the request first (the budget of simulations, the fleet range): nothing is built.
+        if body.budget > settings.max_sweep_runs:
+            raise RunLimitError([limit_error(["body", "maxiter"], f"{body.budget} simulations, at most "
+                                             f"{settings.max_sweep_runs} (RSV_MAX_SWEEP_RUNS)")])
+        if body.fleet is not None and body.fleet[1] > settings.max_vehicles:
+            raise RunLimitError([limit_error(["body", "fleet"], f"at most {settings.max_vehicles} vehicles")])
         try:
-            base = resolve_base(SweepSpec(base=body.base, axes=[{"path": "seed", "values": [0]}]),
-                                plan_loader=self.manager._plan)
+            base = self.manager.resolve(ServiceSweepSpec(base=body.base, axes=[{"path": "seed", "values": [0]}]))
         except SweepError as exc:
             loc = ["body", *exc.field.split(".")]
             raise RunLimitError([limit_error(loc, exc.message, type_="value_error")]) from None
         probe = base if body.duration_s is None else base.model_copy(update={"duration_s": body.duration_s})
-        if body.fleet is not None and body.fleet[1] > settings.max_vehicles:
-            raise RunLimitError([limit_error(["body", "fleet"], f"at most {settings.max_vehicles} vehicles")])
         errors = scenario_limit_errors(probe, settings, loc=["body", "base"])
         if errors:
             raise RunLimitError(errors)
-        if body.budget > settings.max_sweep_runs:
-            raise RunLimitError([limit_error(["body", "maxiter"], f"{body.budget} simulations, at most "
-                                             f"{settings.max_sweep_runs} (RSV_MAX_SWEEP_RUNS)")])
+        with self._lock:
+            if len(self._stops) >= settings.max_active_dock_plans:
+                raise TooManyRuns(f"{len(self._stops)} dock plans are running (RSV_MAX_ACTIVE_DOCK_PLANS): wait "
+                                  "for one or cancel it")
+        self.manager.runs._check_free_space()  # 507 below RSV_MIN_FREE_MB
         job_id = uuid.uuid4().hex
         (self.root / job_id).mkdir()
         state = {"id": job_id, "status": "running", "created": utcnow().isoformat(), "request": body.model_dump(),
@@ -126,9 +133,15 @@ class DockPlanJobs:
 
     def get(self, job_id: str) -> dict[str, Any]:
         path = self.root / job_id / "job.json"
-        if len(job_id) != 32 or not path.exists():
+        if len(job_id) != 32 or any(c not in "0123456789abcdef" for c in job_id) or not path.exists():
             raise RunNotFound("unknown dock plan")
-        state = json.loads(path.read_text(encoding="utf-8"))
+        try:
+            state = json.loads(path.read_text(encoding="utf-8"))
+            if not isinstance(state, dict) or not isinstance(state.get("status"), str):
+                raise ValueError("not a job state")
+        except (OSError, ValueError) as exc:
+            log.warning("dock plan %s skipped: job.json unreadable (%s)", job_id, exc)
+            raise RunNotFound("unknown dock plan") from None
         with self._lock:
             if state["status"] == "running" and job_id not in self._stops:
                 state["status"] = "interrupted"  # the server stopped during the search
@@ -159,6 +172,14 @@ class DockPlanJobs:
             raise RunConflict(f"the dock plan has ended ({state['status']})")
         stop.set()
         return state
+
+    def delete(self, job_id: str) -> None:
+        """Remove an ended dock plan and its files."""
+        state = self.get(job_id)
+        with self._lock:
+            if job_id in self._stops:
+                raise RunConflict(f"the dock plan is {state['status']}: cancel it first")
+        shutil.rmtree(self.root / job_id, ignore_errors=True)
 
     def shutdown(self) -> None:
         with self._lock:
