@@ -78,6 +78,16 @@ _pool: Any = None
 _pool_lock = threading.Lock()
 
 
+def _forget_pool() -> None:
+    # A forked child has none of the parent's threads: its first `chunked` starts a pool of its own.
+    global _pool, _pool_lock
+    _pool, _pool_lock = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
 def chunked(kernel: Callable[..., object], n: int, *args: Any, min_per_thread: int = 128) -> None:
     """kernel(lo, hi, *args) over [0, n) in `parallel_threads()` contiguous chunks (fewer when n is small:
     at least `min_per_thread` items each), the first on this thread, the others on a shared pool. The kernel

@@ -51,3 +51,28 @@ def test_warmup_entry_prints_each_group_as_it_starts_and_ends() -> None:
     bad = subprocess.run([sys.executable, "-m", "rsv_engine.warmup", "--only", "nothing"], capture_output=True,
                          text=True, timeout=600)
     assert bad.returncode == 2 and "invalid choice" in bad.stderr
+
+
+def test_chunked_works_in_a_forked_child() -> None:
+    import multiprocessing
+
+    import numpy as np
+
+    @_jit.njit
+    def mark(lo, hi, out):  # noqa: ANN001, ANN202 - a numba kernel
+        for i in range(lo, hi):
+            out[i] = 1
+
+    _jit.chunked(mark, 1000, np.zeros(1000, dtype=np.int64), min_per_thread=1)  # the parent's pool exists
+
+    def child(q):  # noqa: ANN001, ANN202
+        out = np.zeros(1000, dtype=np.int64)
+        _jit.chunked(mark, 1000, out, min_per_thread=1)
+        q.put(int(out.sum()))
+
+    ctx = multiprocessing.get_context("fork")
+    q = ctx.Queue()
+    proc = ctx.Process(target=child, args=(q,))
+    proc.start()
+    proc.join(120)
+    assert proc.exitcode == 0 and q.get(timeout=5) == 1000
