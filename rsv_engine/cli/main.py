@@ -218,7 +218,8 @@ def _cmd_import_coast(args: argparse.Namespace) -> int:
             raise CliError(f"--base {args.base} on the new water: {format_validation_error(exc)}") from None
     for note in res.notes:
         print(f"rsv import-coast: {note}", file=sys.stderr)
-    print(f"rsv import-coast: {res.n_vertices} vertices, {len(res.region['holes'])} islands, water {res.kept_m2:.0f} m2 "
+    n_holes = len(res.region["holes"])
+    print(f"rsv import-coast: {res.n_vertices} vertices, {n_holes} islands, water {res.kept_m2:.0f} m2 "
           f"({res.lost_m2:.0f} m2 given up to simplify inside the real coast)", file=sys.stderr)
     text = json.dumps(doc, indent=1)
     if args.out is None or args.out == "-":

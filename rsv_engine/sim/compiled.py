@@ -1194,7 +1194,8 @@ def main() -> None:
     if numba is None:  # pragma: no cover
         print("numba is not installed: runs use the numpy step")
         return
-    print(f"[1/2] compiling the control step with numba ({'from the cache' if cached() else 'first time: minutes on a busy machine'})...", flush=True)
+    how = "from the cache" if cached() else "first time: minutes on a busy machine"
+    print(f"[1/2] compiling the control step with numba ({how})...", flush=True)
     seconds = warm_up()
     print(f"compiled control step ready in {seconds:.1f} s (numba cache: {cache_dir()})")
     from rsv_engine.coverage import (

@@ -66,7 +66,9 @@ def _gdal_path(path: Path) -> str:
     return f"/vsizip/{path}" if path.suffix.lower() == ".zip" else str(path)
 
 
-def read_polygons(path: str | Path, *, bbox: Sequence[float] | None = None, layer: str | int | None = None) -> list[BaseGeometry]:
+def read_polygons(
+    path: str | Path, *, bbox: Sequence[float] | None = None, layer: str | int | None = None
+) -> list[BaseGeometry]:
     """The polygons of `path` (every layer's, or `layer`'s), in lon/lat (EPSG:4326). `bbox` (lon0, lat0, lon1,
     lat1) keeps those that reach it (read through the file's spatial index where it has one)."""
     import pyogrio
@@ -88,7 +90,8 @@ def read_polygons(path: str | Path, *, bbox: Sequence[float] | None = None, laye
             to_ll = None if crs.equals(CRS.from_epsg(4326)) else Transformer.from_crs(crs, 4326, always_xy=True)
             query = None
             if bbox is not None:
-                query = tuple(bbox) if to_ll is None else Transformer.from_crs(4326, crs, always_xy=True).transform_bounds(*bbox)
+                query = tuple(bbox) if to_ll is None else (
+                    Transformer.from_crs(4326, crs, always_xy=True).transform_bounds(*bbox))
             _, _, wkb, _ = pyogrio.raw.read(src, layer=name, bbox=query, read_geometry=True, columns=[])
         except Exception as exc:
             raise CoastError(f"{p.name}: cannot read layer {name!r} ({exc})") from None

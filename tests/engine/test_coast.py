@@ -65,7 +65,8 @@ def test_conservative_simplification_stays_in_the_real_water() -> None:
     assert 0 < r.lost_m2 < 0.05 * r.water_m2
     # The region plans and runs (a short run: boats on both sides of the island, one dock).
     inner = simplified.buffer(-20.0)
-    pts = [inner.exterior.interpolate(f, normalized=True) for f in (0.1, 0.4, 0.7)] if inner.geom_type == "Polygon" else []
+    ring = inner.exterior if inner.geom_type == "Polygon" else None
+    pts = [ring.interpolate(f, normalized=True) for f in (0.1, 0.4, 0.7)] if ring is not None else []
     pts = [list(p.coords[0]) for p in (pts or [simplified.representative_point()] * 3)]
     sc = Scenario.model_validate({
         "region": r.region, "geo": r.geo, "duration_s": 3.0,

@@ -59,7 +59,8 @@ def dask_cluster(tmp_path_factory):
 
 def _sweep_file(tmp_path: Path, axes: list[dict]) -> Path:
     path = tmp_path / "sweep.json"
-    path.write_text(json.dumps({"name": "resume", "base": {"preset": "paper"}, "set": {"duration_s": 6.0, "disturbance.random_phase": True},
+    path.write_text(json.dumps({"name": "resume", "base": {"preset": "paper"},
+                                "set": {"duration_s": 6.0, "disturbance.random_phase": True},
                                 "axes": axes}))
     return path
 

@@ -28,7 +28,8 @@ def _png() -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF)
 
     ihdr = struct.pack(">IIBBBBB", 1, 1, 8, 6, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\x00\x20\x40\x60\xff")) + chunk(b"IEND", b"")
+    pixel = zlib.compress(b"\x00\x20\x40\x60\xff")
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", pixel) + chunk(b"IEND", b"")
 
 
 PNG = _png()
@@ -115,7 +116,8 @@ def test_plan_on_real_map_tiles_line_up(server: Server, context: Any, tile_serve
     lon, lat = frame.to_lonlat([dock_xy])[0]
     px = page.evaluate(
         """([x, y, lon, lat]) => { const m = window.rsvPlan.m.map, z = m.getZoom();
-           const a = m.options.crs.latLngToPoint(L.latLng(y, x), z), b = L.CRS.EPSG3857.latLngToPoint(L.latLng(lat, lon), z);
+           const a = m.options.crs.latLngToPoint(L.latLng(y, x), z);
+           const b = L.CRS.EPSG3857.latLngToPoint(L.latLng(lat, lon), z);
            return [a.x - b.x, a.y - b.y, z]; }""",
         [dock_xy[0], dock_xy[1], float(lon), float(lat)],
     )
