@@ -7,7 +7,7 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
-__all__ = ["CliError", "RunFailed", "format_validation_error", "load_scenario"]
+__all__ = ["CliError", "RunFailed", "format_validation_error", "load_scenario", "validation_lines"]
 
 
 class CliError(Exception):
@@ -30,8 +30,21 @@ def format_validation_error(exc: ValidationError) -> str:
     return f"{loc}: {msg}{more}" if loc else f"{msg}{more}"
 
 
-def load_scenario(path: str | None, preset: str | None):  # -> Scenario
-    """A scenario from a JSON file or a preset name, with one-line errors for the CLI."""
+def validation_lines(exc: ValidationError) -> list[str]:
+    """Every invalid field of `exc`, one line each: `loc: reason`."""
+    from rsv_engine.mission.scenario import field_errors
+
+    out = []
+    for e in field_errors(exc):
+        loc = ".".join(str(p) for p in e["loc"])
+        msg = e["msg"].removeprefix("Value error, ")
+        out.append(f"{loc}: {msg}" if loc else msg)
+    return out
+
+
+def load_scenario(path: str | None, preset: str | None, *, all_errors: bool = False):  # -> Scenario
+    """A scenario from a JSON file or a preset name, with one-line errors for the CLI (`all_errors`: each
+    invalid field printed on its own line to stdout first)."""
     from rsv_engine.mission.presets import get_preset
     from rsv_engine.mission.scenario import Scenario
 
@@ -57,6 +70,9 @@ def load_scenario(path: str | None, preset: str | None):  # -> Scenario
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
+        if all_errors:
+            for line in validation_lines(exc):
+                print(f"invalid  {line}")
         raise CliError(f"{path}: invalid scenario: {format_validation_error(exc)}") from None
     except RecursionError:
         raise CliError(f"{path}: invalid scenario: nested too deeply") from None
