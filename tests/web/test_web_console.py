@@ -12,6 +12,7 @@ from typing import Any
 
 import pytest
 from rsv_web_testing import Server, free_port, wait_for
+from test_web_plan_review import axe_violations
 
 from rsv_engine.mission.geo import GeoFrame
 
@@ -122,7 +123,10 @@ def test_plan_on_real_map_tiles_line_up(server: Server, context: Any, tile_serve
         [dock_xy[0], dock_xy[1], float(lon), float(lat)],
     )
     assert math.hypot(px[0], px[1]) < 0.05, px  # pixels at zoom >= 15
-    # The cursor reads lon/lat; the attribution of the chosen tiles is shown (none for an own URL: no error).
+    # The 2D map's legend and labels; the page stays accessible with the basemap, legend and labels.
+    assert page.locator("#plan-map .leaflet-tile-loaded").count() > 0
+    violations = axe_violations(page)
+    assert violations == [], violations
     assert not errors
     page.close()
 
@@ -175,9 +179,72 @@ def test_batch_run_is_watchable_and_ends_true(server: Server, context: Any) -> N
     # The cards' estimates come from the server (never a day for a margin of minutes).
     texts = page.locator(".vehicle .tte").all_inner_texts()
     assert not any(re.search(r"\dh ", t) and "charging" not in t for t in texts), texts
+    # The map shows what the 3D view shows: centroids, the legend of modes, labels that can be hidden.
+    assert page.locator("#run-map .centroid").count() == 6
+    assert "returning" in page.inner_text("#run-map .map-legend")
+    n_labels = page.locator("#run-map .map-label").count()
+    assert n_labels >= 7  # six boats and the dock
+    page.locator("#run-map .lbl-toggle").uncheck()
+    page.wait_for_function("document.querySelectorAll('#run-map .map-label').length === 0", timeout=5_000)
+    violations = axe_violations(page)
+    assert violations == [], violations
     server.api("POST", f"/api/runs/{run_id}/stop")
     wait_for(lambda: server.api("GET", f"/api/runs/{run_id}").json()["status"] == "stopped", timeout=30, what="stopped")
     page.wait_for_function("document.querySelector('#stream-pill').textContent.includes('ended (stopped)')",
                            timeout=15_000)
     page.wait_for_function("document.querySelector('#run-status').textContent === 'stopped'", timeout=10_000)
     page.close()
+
+
+def test_plan_page_on_a_phone_with_touch(server: Server, browser: Any) -> None:
+    """390x844 with touch: the map comes first, full width, the tools reachable; a tap on Place boat then on
+    the map places a boat."""
+    ctx = browser.new_context(viewport={"width": 390, "height": 844}, has_touch=True, is_mobile=True,
+                              device_scale_factor=2)
+    try:
+        page = ctx.new_page()
+        page.goto(f"{server.url}/?viewer=off#plan")
+        page.wait_for_function("window.rsvPlan.sc && window.rsvPlan.boats.length > 0", timeout=30_000)
+        box = page.locator("#plan-map").bounding_box()
+        assert box is not None and box["width"] >= 340 and box["height"] >= 300
+        tools = page.locator("#plan-tools [data-tool=boat]").bounding_box()
+        assert tools is not None and tools["y"] < box["y"] and tools["x"] + tools["width"] <= 390
+        n = page.evaluate("window.rsvPlan.boats.length")
+        page.locator("#plan-tools [data-tool=boat]").tap()
+        page.wait_for_selector("#plan-tools [data-tool=boat][aria-pressed=true]")
+        centre = page.evaluate(
+            "(() => { const m = window.rsvPlan.m.map, c = m.latLngToContainerPoint(m.getCenter());"
+            " const r = m.getContainer().getBoundingClientRect(); return [r.left + c.x, r.top + c.y]; })()")
+        page.touchscreen.tap(centre[0] + 10, centre[1] + 10)
+        page.wait_for_function(f"window.rsvPlan.boats.length === {n + 1}", timeout=10_000)
+        assert page.evaluate("document.documentElement.scrollWidth") <= 392  # nothing wider than the phone
+    finally:
+        ctx.close()
+
+
+def test_plan_page_at_1440x900_map_above_the_fold_and_no_shift(server: Server, browser: Any) -> None:
+    """The whole map above the fold; an error appearing and going (a boat placed on land, then moved back)
+    shifts nothing (layout-shift entries measured by the browser)."""
+    ctx = browser.new_context(viewport={"width": 1440, "height": 900})
+    try:
+        page = ctx.new_page()
+        page.goto(f"{server.url}/?viewer=off#plan")
+        page.wait_for_function("window.rsvPlan.sc && window.rsvPlan.boats.length > 0", timeout=30_000)
+        box = page.locator("#plan-map").bounding_box()
+        assert box is not None and box["y"] + box["height"] <= 900 and box["height"] >= 360
+        page.evaluate("""window.__shift = 0; new PerformanceObserver((l) => { for (const e of l.getEntries())
+                         if (!e.hadRecentInput) window.__shift += e.value; })
+                         .observe({type: 'layout-shift', buffered: false});""")
+        before = page.locator("#plan-map").bounding_box()
+        # A boat dragged out of the water (an error), then back.
+        page.evaluate("""(() => { const b = window.rsvPlan.boats[0], p = b.mk.getLatLng();
+            window.__home = p; b.mk.setLatLng([p.lat + 1e4, p.lng]); b.mk.fire('dragend'); })()""")
+        page.wait_for_selector("#plan-errors:not([hidden])", timeout=10_000)
+        page.evaluate("(() => { const b = window.rsvPlan.boats[0]; b.mk.setLatLng(window.__home);"
+                      " b.mk.fire('dragend'); })()")
+        page.wait_for_selector("#plan-errors", state="hidden", timeout=10_000)
+        after = page.locator("#plan-map").bounding_box()
+        assert before == after
+        assert page.evaluate("window.__shift") < 0.01
+    finally:
+        ctx.close()
