@@ -120,6 +120,7 @@ def test_draw_save_reload_run_batch_review_and_scrub(server: Server, context: An
 
     # GeoJSON out and back in: the same water, docks and boats.
     with page.expect_download() as info:
+        page.click(".plan-files > summary")  # the file actions' menu
         page.click("#plan-dl-geojson")
     gj_path = output_dir / "plan.geojson"
     info.value.save_as(gj_path)
