@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
@@ -102,6 +103,9 @@ def serve(args: argparse.Namespace) -> int:
         return 2
     from server.main import create_app  # after the checks: a refusal does not wait for the app's imports
 
+    # The key lives in the settings from here on: no process we start (pool and Dask workers, which run
+    # engine code on request) inherits it in its environment.
+    os.environ.pop("RSV_API_KEY", None)
     app = create_app(settings)
     config = uvicorn.Config(
         app,

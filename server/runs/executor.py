@@ -289,6 +289,7 @@ class DaskExecutor(_FileControlled):
         self._lock = threading.Lock()
         self._client: Any = None
         self._cluster: Any = None
+        self.security: Any = None  # the embedded cluster's TLS credentials
 
     @property
     def client(self) -> Any:
@@ -304,13 +305,17 @@ class DaskExecutor(_FileControlled):
                     self._client = Client(address, timeout="20s")
                 else:
                     import dask
+                    from distributed.security import Security
 
+                    # Mutual TLS with a certificate made for this process alone: a local process that finds the
+                    # scheduler's port cannot connect (a Dask client runs arbitrary code on the workers).
+                    self.security = Security.temporary()
                     with dask.config.set({"distributed.worker.profile.enabled": False}):  # see cluster.py
                         self._cluster = LocalCluster(
                             n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            scheduler_port=0, dashboard_address=LOOPBACK_ANY_PORT,
-                            worker_dashboard_address=LOOPBACK_ANY_PORT)
-                    self._client = Client(self._cluster)
+                            scheduler_port=0, protocol="tls://", security=self.security,
+                            dashboard_address=LOOPBACK_ANY_PORT, worker_dashboard_address=LOOPBACK_ANY_PORT)
+                    self._client = Client(self._cluster, security=self.security)
             return self._client
 
     def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> _DaskRunFuture:
