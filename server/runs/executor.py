@@ -16,9 +16,11 @@ import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-from rsv_engine.mission.scenario import Scenario
+if TYPE_CHECKING:  # imported where used: a spawned worker unpickles worker_init from this module, and must
+    # install its parent-death watch at once, not after seconds of importing the engine on a loaded machine
+    from rsv_engine.mission.scenario import Scenario
 
 __all__ = ["Executor", "ProcessExecutor", "RunFuture", "ThreadExecutor", "run_batch", "worker_init"]
 
@@ -116,6 +118,8 @@ def run_batch(
     run_id: str, scenario_json: str, log_path: str, control_dir: str, watch_parent: bool = False
 ) -> dict[str, Any]:
     """Worker entry point: simulate to the end (or a stop request), write the log; returns the outcome."""
+    from rsv_engine.mission.scenario import Scenario
+
     scenario = Scenario.model_validate_json(scenario_json)
     control = Path(control_dir)
     stop_path, progress_path = _stop_file(control, run_id), _progress_file(control, run_id)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import random
 import time
 from pathlib import Path
@@ -42,3 +43,56 @@ def test_sigkill_leaves_no_worker_and_the_busy_worker_finishes_its_log(server_fa
     with srv2.client() as c:
         run = c.get(f"/api/runs/{long}").json()
         assert run["status"] == "interrupted" and run["sim_time_s"] >= log.t[-1] - 1.0
+
+
+def _sweep_running(c: Any) -> str:
+    body = {"name": "orphans", "base": {"preset": "paper"}, "set": {"duration_s": 600.0},
+            "axes": [{"path": "seed", "values": [0, 1, 2, 3]}]}
+    r = c.post("/api/sweeps", json=body)
+    assert r.status_code == 201, r.text
+    return str(r.json()["id"])
+
+
+def _workers(pid: int) -> list[Any]:
+    return [p for p in descendants(pid) if "multiprocessing" in p.cmdline and "resource_tracker" not in p.cmdline]
+
+
+def test_sigkill_during_a_sweep_and_a_live_run_leaves_no_process(server_factory: Any) -> None:
+    srv = server_factory(env={"RSV_BATCH_EXECUTOR": "process", "RSV_BATCH_WORKERS": "2"})
+    assert srv.proc is not None
+    with srv.client() as c:
+        live = c.post("/api/runs", json={"preset": "paper", "mode": "live", "speed": 1.0, "duration_s": 600.0})
+        assert live.status_code == 201, live.text
+        _sweep_running(c)
+        wait_for(lambda: len(_workers(srv.proc.pid)) >= 2, 120, period=0.2, what="the sweep's workers")
+    procs = descendants(srv.proc.pid)  # listed by pid (and start time) before the kill
+    srv.kill()
+    waited, left = wait_gone(procs, timeout=EXIT_WITHIN_S + 5)
+    assert not left and waited <= EXIT_WITHIN_S, (waited, left)
+
+
+def test_an_early_sigterm_after_a_sweep_leaves_no_process(server_factory: Any) -> None:
+    srv = server_factory(env={"RSV_BATCH_EXECUTOR": "process", "RSV_BATCH_WORKERS": "2"})
+    assert srv.proc is not None
+    with srv.client() as c:
+        _sweep_running(c)
+    time.sleep(0.5)  # within a second of the submission: the pool may still be spawning its workers
+    procs = descendants(srv.proc.pid)
+    srv.proc.send_signal(15)
+    srv.proc.wait(60)
+    # Workers spawned after the listing are children of the server too: list again from what is left.
+    waited, left = wait_gone(procs, timeout=EXIT_WITHIN_S + 5)
+    assert not left and waited <= EXIT_WITHIN_S, (waited, left)
+    strays = [p for p in (Path(f"/proc/{e}") for e in os.listdir("/proc") if e.isdigit())
+              if _is_stray(p, str(srv.data_dir))]
+    assert not strays, strays
+
+
+def _is_stray(proc_dir: Path, data_dir: str) -> bool:
+    """A process still running that was started for this server's data dir (its environment names it)."""
+    try:
+        env = (proc_dir / "environ").read_bytes()
+        cmd = (proc_dir / "cmdline").read_bytes()
+    except OSError:
+        return False
+    return b"multiprocessing" in cmd and data_dir.encode() in env
