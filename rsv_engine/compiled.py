@@ -411,7 +411,8 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     active: npt.NDArray[np.bool_], direct: npt.NDArray[np.bool_], may_charge: npt.NDArray[np.bool_],
     alerted: npt.NDArray[np.bool_],
     targets: FloatArray, goal: FloatArray, q0: FloatArray,
-    anchor: FloatArray, offset: FloatArray, station: FloatArray, radius: FloatArray, pc_xi: FloatArray,
+    anchor: FloatArray, offset: FloatArray, station: FloatArray, radius: FloatArray, wait_mv: FloatArray,
+    row_mv: FloatArray, pc_xi: FloatArray,
     pc_rate: FloatArray, beta_xi: FloatArray, psic_xi: FloatArray, psi_c: FloatArray, out: FloatArray,
     d_const: FloatArray, d_amp: FloatArray, d_omega: FloatArray, d_phase: FloatArray,
     d_chan: npt.NDArray[np.int64], law_nnz: npt.NDArray[np.int64], law_col: npt.NDArray[np.int64],
@@ -532,14 +533,15 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             else:
                 n0[i] = 0.0
                 n1[i] = 0.0
-            he = energy - prm[P_EMIN] - eps
+            he = (energy - prm[P_EMIN] - eps) - wait_mv[i]  # the queue-aware reserve (Simulation._wait_mv)
             h_en[i] = he
             h[i] = _nmin(he, prm[P_EMAX] - energy)
         if k > 0 or not pre_done:
             for i in range(n):
                 m_i = modes[i]
                 if ((m_i == 0 and h_en[i] <= prm[P_TRIG]) or (m_i == 1 and inside[i])
-                        or (m_i == 2 and z[6, i] >= prm[P_FULL]) or (m_i == 3 and not inside[i])):
+                        or (m_i == 2 and (z[6, i] >= prm[P_FULL] or not inside[i]))
+                        or (m_i == 3 and not inside[i])):
                     return k, NEED_PRE
                 if h[i] < -1.0 and not alerted[i]:
                     return k, NEED_PRE
@@ -586,7 +588,7 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                 qc[i, 1] = qy
                 # project_single_constraint
                 nn = n0[i] * n0[i] + n1[i] * n1[i]
-                b_en = e_dot[i] + prm[P_ALPHA] * h_en[i]
+                b_en = e_dot[i] + prm[P_ALPHA] * (h_en[i] + row_mv[i])  # the trip's row (Simulation._row_mv)
                 viol = (n0[i] * qx + n1[i] * qy) - b_en
                 lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
                 q0[i, 0] = qx - lam * n0[i]
@@ -1170,7 +1172,8 @@ class CompiledStep:
             self.work, sim.modes, sim.active, c(sim._direct), c(sim.docks.may_charge()), sim._alerted,
             c(sim._targets), c(sim._goal), self.q0,
             c(sim._eps_anchor),
-            c(sim._eps_offset_m, dtype=float), sim._station, sim._radius, pc.xi, pc.rate, bf.xi, pf.xi,
+            c(sim._eps_offset_m, dtype=float), sim._station, sim._radius, c(sim._wait_mv, dtype=float),
+            c(sim._row_mv, dtype=float), pc.xi, pc.rate, bf.xi, pf.xi,
             sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan,
             self.law_nnz, self.law_col, self.law_val,
             self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,

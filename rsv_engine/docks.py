@@ -1,83 +1,147 @@
-"""Shared charging docks: capacity, holding points outside the dock radius, a queue ordered by energy margin."""
+"""Shared charging docks: berths, holding places outside the dock radius, a queue ordered by energy margin,
+and the wait a boat may have at its dock (the queue-aware part of the energy reserve)."""
 
 from __future__ import annotations
 
+import heapq
 import math
 
 import numpy as np
 import numpy.typing as npt
+import shapely
+from shapely.ops import polylabel
 
 from rsv_engine.water import Water
 
-__all__ = ["Docks"]
+__all__ = ["BERTH_EDGE_M", "HOLD_GAP_M", "Docks"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.intp]
 BoolArray = npt.NDArray[np.bool_]
 
 HOLD_GAP_M = 1.0  # extra distance between holding points, and between the dock disk and the first ring
-N_HOLD_CANDIDATES = 24  # candidate holding points per ring
+N_HOLD_CANDIDATES = 24  # candidate holding points per ring (more on the outer rings: their circumference)
+MAX_HOLD_RINGS = 60  # rings searched for holding places (a pocket of water may hold fewer than asked)
+BERTH_EDGE_M = 0.3  # a berth lies at least this far inside its dock's disk (a boat on it is in the disk)
+# Spacing the berths keep (on top of d_safe): the keep-apart barrier's own margin (barrier.SEPARATION_MARGIN_M)
+# plus 0.1 m, so two boats on neighbouring berths do not hold each other's keep-apart row active.
+BERTH_GAP_M = 0.4
 
 
 class Docks:
-    """Which boats may charge at each dock, and where the others wait.
+    """Which boats may charge at each dock, where each charges (its berth) and where the others wait.
 
-    A boat that turns for home (COVER -> RETURN) is admitted if its dock has a free place, else it queues
-    and steers for a holding point outside the dock's charging disk (so it neither charges nor crowds the
-    boat that does). A place frees when its boat has left the disk again (LEAVE -> COVER); the queued boat
-    with the smallest energy margin h_en is admitted next. Holding points lie on rings around the dock,
-    at least d_safe + HOLD_GAP_M apart and outside the disk, in the water at least the clearance from land,
-    nearest to the open water first.
+    A dock of capacity k has k berths: points in its charging disk at least d_safe + BERTH_GAP_M apart (the
+    centre for k = 1, the paper's station; for k > 1 a ring across the approach, so the near berth does not
+    stand in the way of the far one). A boat that turns for home (COVER -> RETURN) is admitted if its dock
+    has a free place (it books that berth and steers for it), else it queues and steers for a holding place
+    of its own outside the dock's charging disk (so it neither charges nor crowds the boats that do). A place
+    frees when its boat has left the disk again (LEAVE -> COVER); the queued boat with the smallest energy
+    margin is admitted next. Holding places lie on rings around the dock, at least d_safe + HOLD_GAP_M apart
+    and outside the disk, in the water at least the clearance from land, off the approach corridor (the
+    water path from the dock to the open water, which admitted boats need), nearest to the dock first; there
+    are as many as the dock's boats can queue.
 
-    [reading] A queued boat is home: the reserve E_res is what it waits on. Its energy barrier therefore
-    measures h_en = E - E_min - K_dis/v_ret * (distance to the dock - d_ch), without E_res, so waiting
-    does not push it into the busy disk; the reserve (524 mV by default, ~2600 s of drain) bounds the wait.
+    [reading] The reserve counts the wait: `wait_s` bounds the time each boat would wait for a place at its
+    dock (a c-server schedule of the boats holding or queued for places, smallest margin first); the energy
+    barrier adds K_dis times it to E_res (simulation.py), so a boat turns home early enough to wait as well.
     """
 
     def __init__(self, station_xy: FloatArray, radius_m: FloatArray, capacity: IntArray, home: IntArray, *,
-                 water: Water, d_safe_m: float) -> None:
+                 water: Water, d_safe_m: float, avoid: object = None) -> None:
         self.station_xy = np.asarray(station_xy, dtype=float)  # (S, 2)
         self.radius = np.asarray(radius_m, dtype=float)  # (S,)
         self.capacity = np.asarray(capacity, dtype=int)  # (S,)
         self.home = np.asarray(home, dtype=np.intp)  # (N,) station index of each boat
         n = len(self.home)
-        self.admitted: list[set[int]] = [set() for _ in range(len(self.station_xy))]
-        self.queue: list[list[int]] = [[] for _ in range(len(self.station_xy))]
+        s = len(self.station_xy)
+        self.admitted: list[set[int]] = [set() for _ in range(s)]
+        self.queue: list[list[int]] = [[] for _ in range(s)]
         self.queued = np.zeros(n, dtype=bool)
         self.holds = np.zeros(n, dtype=bool)  # holds a place at its dock (admitted)
-        self._n_admitted = np.zeros(len(self.station_xy), dtype=np.intp)
+        self._n_admitted = np.zeros(s, dtype=np.intp)
         self._free = self.capacity > 0  # (S,) a place free and nobody waiting, kept up to date
-        self._slot = np.full(n, -1, dtype=np.intp)
-        self.hold_points = [self._holding_points(k, water, d_safe_m) for k in range(len(self.station_xy))]
+        self._slot = np.full(n, -1, dtype=np.intp)  # holding place of a queued boat
+        self.berth = np.full(n, -1, dtype=np.intp)  # berth of an admitted boat
+        self._n_homed = np.bincount(self.home, minlength=s)
+        self.d_safe_m = float(d_safe_m)
+        self._avoid = avoid  # water no holding place may take (the one-way narrows' keep-out zones)
+        self.berths = [self._berth_points(k, water) for k in range(s)]
+        self.hold_points = [self._holding_points(k, water) for k in range(s)]
 
-    def _holding_points(self, k: int, water: Water, d_safe_m: float) -> FloatArray:
-        """(H, 2) holding points of dock k, best first."""
-        c, r = self.station_xy[k], self.radius[k]
-        spacing = d_safe_m + HOLD_GAP_M
-        # Seaward direction: away from the nearest land.
-        cp, dist, _ = water.nearest_land(c[None, :], k=1)
+    # ------------------------------------------------------------------------------------- geometry
+
+    def _seaward(self, k: int, water: Water) -> float:
+        """Direction (rad) from dock k away from its nearest land."""
+        c = self.station_xy[k]
+        cp, _, _ = water.nearest_land(c[None, :], k=1)
         away = c - cp[0, 0]
-        base = math.atan2(away[1], away[0]) if np.hypot(*away) > 1e-9 else 0.0
-        pts = []
-        for ring in range(1, 6):
+        return math.atan2(away[1], away[0]) if np.hypot(*away) > 1e-9 else 0.0
+
+    def _berth_points(self, k: int, water: Water) -> FloatArray:
+        """(capacity, 2) berths of dock k: the centre for one, else a ring across the seaward direction.
+
+        [reading] The disk must fit them: a ring of radius r - BERTH_EDGE_M holds k berths
+        2 (r - BERTH_EDGE_M) sin(pi / k) apart; where that is less than d_safe + BERTH_GAP_M they are as far
+        apart as the disk allows (`berth_spacing_m` says how far; the plan check reports such a dock)."""
+        c, r, cap = self.station_xy[k], float(self.radius[k]), int(self.capacity[k])
+        if cap <= 1:
+            return c[None, :].copy()
+        need = (self.d_safe_m + BERTH_GAP_M) / (2.0 * math.sin(math.pi / cap))
+        rho = max(0.0, min(need, r - BERTH_EDGE_M))
+        base = self._seaward(k, water) + math.pi / 2  # the first berth beside the approach, not in it
+        ang = base + np.arange(cap) * (2.0 * math.pi / cap)
+        return c + rho * np.column_stack([np.cos(ang), np.sin(ang)])
+
+    def berth_spacing_m(self, k: int) -> float:
+        """Smallest distance between two berths of dock k (inf for one berth)."""
+        b = self.berths[k]
+        if len(b) < 2:
+            return math.inf
+        d = np.hypot(*(b[:, None, :] - b[None, :, :]).transpose(2, 0, 1))
+        return float(d[np.triu_indices(len(b), k=1)].min())
+
+    def _corridor(self, k: int, water: Water) -> object:
+        """The approach corridor of dock k: its water path to the open water (the point of the shrunk water
+        farthest from land), d_safe + HOLD_GAP_M either side."""
+        c = self.station_xy[k]
+        nav = water.nav
+        half = self.d_safe_m + HOLD_GAP_M
+        if nav.is_empty:
+            return shapely.Point(c).buffer(half)
+        far = np.asarray(polylabel(max(getattr(nav, "geoms", [nav]), key=lambda g: g.area), tolerance=1.0).coords)[0]
+        path = water.route(c[None, :], far[None, :], with_paths=True).paths
+        line = shapely.linestrings(path[0]) if path and len(path[0]) >= 2 else shapely.linestrings([c, far])
+        return shapely.buffer(line, half)
+
+    def _holding_points(self, k: int, water: Water) -> FloatArray:
+        """(H, 2) holding places of dock k, best first: as many as its boats can queue (when the water has
+        room for them)."""
+        c, r = self.station_xy[k], self.radius[k]
+        spacing = self.d_safe_m + HOLD_GAP_M
+        want = max(1, int(self._n_homed[k]) - int(self.capacity[k]))
+        base = self._seaward(k, water)
+        corridor = self._corridor(k, water)
+        kept: list[FloatArray] = []
+        for ring in range(1, MAX_HOLD_RINGS + 1):
             rad = r + ring * spacing
-            n_ring = max(1, min(N_HOLD_CANDIDATES, int(2 * math.pi * rad / spacing)))
+            n_ring = max(1, min(max(N_HOLD_CANDIDATES, ring * 8), int(2 * math.pi * rad / spacing)))
             offs = np.arange(n_ring) * (2 * math.pi / n_ring)
             offs = np.where(offs > math.pi, offs - 2 * math.pi, offs)
             ang = base + offs[np.argsort(np.abs(offs), kind="stable")]
             cand = c + rad * np.column_stack([np.cos(ang), np.sin(ang)])
             ok = water.in_nav(cand) & (water.land_distance(cand) >= water.clearance_m)
-            pts.extend(cand[ok])
-            if len(pts) >= 8:
+            ok &= ~np.asarray(shapely.intersects_xy(corridor, cand[:, 0], cand[:, 1]), dtype=bool)
+            if self._avoid is not None:
+                ok &= ~np.asarray(shapely.intersects_xy(self._avoid, cand[:, 0], cand[:, 1]), dtype=bool)
+            for q in cand[ok]:
+                if all(np.hypot(*(q - o)) >= spacing - 1e-9 for o in kept):
+                    kept.append(q)
+            if len(kept) >= want:
                 break
-        # Keep points at least `spacing` apart.
-        kept: list[FloatArray] = []
-        for q in pts:
-            if all(np.hypot(*(q - o)) >= spacing - 1e-9 for o in kept):
-                kept.append(q)
         if not kept:  # a dock in a tiny pocket of water: wait just outside the disk, seaward
             kept = [c + (r + spacing) * np.array([math.cos(base), math.sin(base)])]
-        return np.array(kept)
+        return np.array(kept[:max(want, 1)])
 
     # ------------------------------------------------------------------------------------- transitions
 
@@ -101,6 +165,7 @@ class Docks:
         k = int(self.home[i])
         self.admitted[k].discard(i)
         self.holds[i] = False
+        self.berth[i] = -1
         self._n_admitted[k] = len(self.admitted[k])
         out = []
         while self.queue[k] and len(self.admitted[k]) < self.capacity[k]:
@@ -114,8 +179,10 @@ class Docks:
         return out
 
     def _admit(self, k: int, i: int) -> None:
+        used = {int(self.berth[j]) for j in self.admitted[k]}
         self.admitted[k].add(i)
         self.holds[i] = True
+        self.berth[i] = next(b for b in range(int(self.capacity[k])) if b not in used)
         self._n_admitted[k] = len(self.admitted[k])
         self._free[k] = len(self.admitted[k]) < self.capacity[k] and not self.queue[k]
 
@@ -128,17 +195,65 @@ class Docks:
         """A live edit moved or resized dock k."""
         self.station_xy[k] = xy
         self.radius[k] = radius_m
-        self.hold_points[k] = self._holding_points(k, water, d_safe_m)
+        self.d_safe_m = float(d_safe_m)
+        self.berths[k] = self._berth_points(k, water)
+        self.hold_points[k] = self._holding_points(k, water)
 
     # ------------------------------------------------------------------------------------- goals
 
     def goals(self) -> FloatArray:
-        """(N, 2) where each boat heads when going home: its dock, or its holding point while queued."""
+        """(N, 2) where each boat heads when going home: its berth, or its holding place while queued."""
         g = self.station_xy[self.home].copy()
+        for i in np.flatnonzero(self.holds):
+            g[i] = self.berths[int(self.home[i])][int(self.berth[i])]
         for i in np.flatnonzero(self.queued):
             pts = self.hold_points[int(self.home[i])]
             g[i] = pts[min(int(self._slot[i]), len(pts) - 1)]
         return g
 
+    # ------------------------------------------------------------------------------------- waiting
+
+    def wait_s(self, margin_mv: FloatArray, travel_s: FloatArray, energy_mv: FloatArray, charging: BoolArray,
+               leaving: BoolArray, *, full_mv: float, charge_mv_per_s: float, discharge_mv_per_s: float,
+               ) -> FloatArray:
+        """(N,) a bound on how long each boat would wait at its dock for a place, were it to arrive now.
+
+        Per dock of capacity c, a c-server schedule: each place frees when its boat has reached it
+        (`travel_s`, at v_ret), charged to `full_mv` (`charging` ones are charging now) and left the disk
+        (LEAVE ones: about to); the queued boats, smallest `margin_mv` (h_en without the wait) first, each
+        take the next place to free for their trip and charge. A queued boat waits until its place frees;
+        a boat that would turn home now waits for the first place free after the queue, less its trip (0
+        with a free place). The bound falls by a second per second as the schedule runs, so h_en holds while
+        a boat waits; it steps up when another boat joins the queue ahead. Zero for a dock with room for all
+        its boats (the paper: one boat per dock).
+        """
+        n = len(self.home)
+        wait = np.zeros(n)
+        kd, kc = discharge_mv_per_s, charge_mv_per_s
+        for k in range(len(self.station_xy)):
+            cap = int(self.capacity[k])
+            if self._n_homed[k] <= cap:
+                continue
+            exit_s = 2.0 * float(self.radius[k]) + 2.0  # from the berth out of the disk at ~1 m/s, with margin
+            free_at: list[float] = []
+            for j in self.admitted[k]:
+                if leaving[j]:
+                    free_at.append(exit_s)
+                    continue
+                e_arr = energy_mv[j] if charging[j] else energy_mv[j] - kd * travel_s[j]
+                free_at.append(travel_s[j] + max(full_mv - e_arr, 0.0) / kc + exit_s)
+            free_at.extend([0.0] * (cap - len(free_at)))
+            heapq.heapify(free_at)
+            for b in sorted(self.queue[k], key=lambda b: (float(margin_mv[b]), b)):
+                f = heapq.heappop(free_at)
+                wait[b] = f
+                e_arr = energy_mv[b] - kd * (f + travel_s[b])
+                heapq.heappush(free_at, f + travel_s[b] + max(full_mv - e_arr, 0.0) / kc + exit_s)
+            # a boat that would turn home now: behind the queue, for the first place to free after it
+            others = np.flatnonzero((self.home == k) & ~self.queued & ~self.holds)
+            wait[others] = np.maximum(0.0, free_at[0] - travel_s[others])
+        return wait
+
     def occupancy(self) -> list[dict[str, object]]:
-        return [{"admitted": sorted(a), "queue": list(q)} for a, q in zip(self.admitted, self.queue, strict=True)]
+        return [{"admitted": sorted(a), "queue": list(q), "berths": {int(b): int(self.berth[b]) for b in a}}
+                for a, q in zip(self.admitted, self.queue, strict=True)]

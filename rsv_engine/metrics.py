@@ -153,7 +153,18 @@ class PersistenceMetrics:
             "failed_by": reasons,
             "min_separation_m": _r(None if min_sep is None else float(min_sep)),
             "max_outside_m": _r(outside),
+            # Per boat: seconds queued at its dock, blocked outside a one-way narrow, yielding one (backing out);
+            # and the share of boat-time spent so.
+            **_waiting(sim, boat_time),
         }
+
+
+def _waiting(sim: Simulation, boat_time: float) -> dict[str, Any]:
+    per = sim._traffic_summary()["per_vehicle"]
+    out: dict[str, Any] = {k: {vid: v[k] for vid, v in per.items()} for k in ("queued_s", "blocked_s", "yielding_s")}
+    total = sum(v["queued_s"] + v["blocked_s"] + v["yielding_s"] for v in per.values())
+    out["waiting_fraction"] = _r(total / boat_time) if boat_time else None
+    return out
 
 
 def _r(x: float | None, nd: int = 6) -> float | None:

@@ -28,13 +28,17 @@ def next_modes(
     """One step of the latched mode logic, (N,) int8.
 
     COVER -> RETURN when h_en <= h_trig; RETURN -> CHARGE on entering the disk; CHARGE -> LEAVE when
-    E >= E_max - K_chg / alpha (`full_mv`); LEAVE -> COVER on leaving the disk. Without the latches the pure
+    E >= E_max - K_chg / alpha (`full_mv`), CHARGE -> RETURN on leaving the disk before; LEAVE -> COVER on
+    leaving the disk. Without the latches the pure
     CBF made a vehicle chatter on the disk edge and never charge.
     """
     new = modes.copy()
     new[(modes == _COVER) & (h_en <= trigger_mv)] = _RETURN
     new[(modes == _RETURN) & inside] = _CHARGE
     new[(modes == _CHARGE) & (energy_mv >= full_mv)] = _LEAVE
+    # [reading] A boat pushed out of its disk while charging (by a disturbance, or making way for another) goes
+    # back to RETURN and steers for its berth again: it never sits in CHARGE draining outside the disk.
+    new[(modes == _CHARGE) & ~inside & (energy_mv < full_mv)] = _RETURN
     new[(modes == _LEAVE) & ~inside] = _COVER
     return new
 

@@ -31,6 +31,7 @@ from rsv_engine.observer import eso_exponents, eso_rates
 from rsv_engine.scenario import Scenario
 from rsv_engine.vessel import VesselParams, course, hidden_forces
 from rsv_engine.water import Water
+from rsv_engine.world.traffic import Traffic
 from rsv_engine.yaw import course_command, yaw_rate_command
 
 __all__ = ["Event", "FleetState", "SimObserver", "SimObserverBase", "Simulation", "SimulationError"]
@@ -95,7 +96,8 @@ class Event:
     """A mode transition, a coverage change or an alert."""
 
     t_s: float
-    kind: Literal["mode", "coverage_achieved", "coverage_lost", "alert", "queued", "dequeued"]
+    kind: Literal["mode", "coverage_achieved", "coverage_lost", "alert", "queued", "dequeued", "blocked", "yield",
+                  "clear"]
     vehicle: str | None = None
     from_mode: str | None = None
     to_mode: str | None = None
@@ -264,7 +266,7 @@ class Simulation:
         self._eps_anchor = self._station.copy()
         self._eps_offset_m = np.zeros(n)
         self._extra_constraints_near = False
-        self._dock_fallback = False  # a dock queue / full dock within reach: the compiled engine takes numpy steps
+        self._dock_fallback = False  # a dock queue / full dock within reach: rows stay planned
         self._clear_until = -np.inf  # sim time before which the constraint plan needs no refresh
         self._q0 = np.zeros((n, 2))
         self._keep_clear = np.full(n, scenario.clearance_m)
@@ -275,9 +277,22 @@ class Simulation:
         if not self.water.convex:
             home = self.water.route(p0, self._station)
             self._eps_anchor, self._eps_offset_m = home.anchor, home.offset_m
+        # [reading] The queue-aware reserve: h_en = E - E_min - eps(p) - K_dis W, W the wait a boat may have at
+        # its dock and in narrows (docks.wait_s, traffic.crossing_wait_s; 0 where a dock has room for all its
+        # boats: the paper). `_wait_mv` = K_dis W. The energy CBF row keeps h_en + `_row_mv`: the wait is
+        # spent by time, not by where the boat goes (dW/dt = -1 cancels the drain), so the row is the trip's
+        # (row_mv = wait_mv), and a boat queued at its dock also waits on E_res (row_mv + E_res) so the row
+        # never pushes it into the busy disk. Both refreshed with the guidance interval.
+        self._wait_mv = np.zeros(n)
+        self._row_mv = np.zeros(n)
+        self._wait_s = np.zeros(n)
+        self._queued_s = np.zeros(n)
+        self._t_accounted = 0.0
+        self._update_reserve(p0)
         # The barrier at the initial state, so the first sample (on_start) carries the computed h.
-        self._h_en, _, self._h = self.barrier.evaluate(p0, z[ENERGY], self._eps_anchor, self._radius,
-                                                       self._eps_offset_m)
+        h_trip, _, _ = self.barrier.evaluate(p0, z[ENERGY], self._eps_anchor, self._radius, self._eps_offset_m)
+        self._h_en = h_trip - self._wait_mv
+        self._h = np.minimum(self._h_en, self.battery.e_max_mv - z[ENERGY])
         # Invariant monitors.
         self._inv = {
             "min_energy_mv": float(z[ENERGY].min()), "max_energy_mv": float(z[ENERGY].max()),
@@ -303,12 +318,13 @@ class Simulation:
         if geometry != self._geometry:  # the visibility graph is built once per geometry
             self._geometry = geometry
             self.water = Water(self._region, clearance_m=sc.clearance_m)
+            self.traffic = Traffic(self.water, sc.d_safe_m, len(sc.vehicles))
         home = np.array([idx[v.station] for v in sc.vehicles], dtype=np.intp)
         st_xy = np.array([s.position for s in sc.stations], dtype=float)
         st_r = np.array([s.radius_m for s in sc.stations], dtype=float)
         if not hasattr(self, "docks"):
             self.docks = Docks(st_xy, st_r, np.array([s.capacity for s in sc.stations]), home, water=self.water,
-                               d_safe_m=sc.d_safe_m)
+                               d_safe_m=sc.d_safe_m, avoid=self.traffic.keep_out)
         else:
             for k in np.flatnonzero((st_xy != self.docks.station_xy).any(axis=1) | (st_r != self.docks.radius)):
                 self.docks.move_station(int(k), st_xy[k], float(st_r[k]), self.water, sc.d_safe_m)
@@ -580,11 +596,9 @@ class Simulation:
             charge_mv_per_s=self.battery.charge_mv_per_s,
         )
         # [reading] Geodesic eps: the distance home is |p - anchor| + offset (water.py, barrier.py).
-        h_en, n_grad, h = self.barrier.evaluate(
-            p, energy, self._eps_anchor, self._radius, self._eps_offset_m,
-            reserve_mv=np.where(self.docks.queued, 0.0, self.battery.reserve_mv) if self.docks.queued.any()
-            else None,
-        )
+        h_trip, n_grad, _ = self.barrier.evaluate(p, energy, self._eps_anchor, self._radius, self._eps_offset_m)
+        h_en = h_trip - self._wait_mv  # (h_trip itself where no boat waits: x - 0.0 is x)
+        h = np.minimum(h_en, self.battery.e_max_mv - energy)
         self._h_en, self._h = h_en, h
 
         # Modes (SPEC 6) and the active set of the partition (SPEC 3).
@@ -630,7 +644,7 @@ class Simulation:
         ff = saturate_norm(self._pc_filter.update(self._targets, dt), g.centroid_rate_max_m_per_s)
         q_c = nominal_velocity(p, self._goal, ff, active & self._direct, k_q=g.k_q_m_per_s, delta_q=g.delta_q_m)
         # Energy CBF QP (5): n . q* <= E' + alpha h_en.
-        b_en = e_dot + bg.alpha_per_s * h_en
+        b_en = e_dot + bg.alpha_per_s * (h_en + self._row_mv)  # the trip's row (see _row_mv)
         q_star = self.qp.solve(q_c, n_grad, b_en)
         self._q0 = q_star
         if self._extra_constraints_near:
@@ -739,12 +753,6 @@ class Simulation:
             elif self._need_cvt:
                 pre = self._cvt_phase(stepper)
                 self._need_cvt = False
-            if self._dock_fallback:
-                # Still numpy: a boat queued at a dock or near a full one (zero reserve while queued, charging
-                # masked), for the whole guidance interval.
-                self._continuous_phase(pre if pre is not None else self._discrete_phase())
-                self._need_pre = True
-                return 1
             if pre is not None and np.any((pre.h < -1.0) & ~self._alerted):
                 k_max = 1  # the alert is raised after exactly this step, as in the numpy path
             done, code = stepper.call(self, k_max=k_max, pre=pre, rows_on=self._extra_constraints_near)
@@ -795,7 +803,7 @@ class Simulation:
         self._check_coverage(p)
         if self.step_index % MONITOR_EVERY_STEPS == 0:
             self._monitor_invariants(z)
-        # beta and psi as _discrete_phase computes them, for a numpy step (_dock_fallback) that may follow
+        # beta and psi as _discrete_phase computes them (the _Pre of this step)
         beta, _ = course(z[SURGE], z[SWAY])
         return _Pre(p, z[ENERGY], beta, z[PSI_B] + beta, hold[0].copy(), h_en, stepper.hold_n.copy(), h)
 
@@ -923,7 +931,10 @@ class Simulation:
             return
         part = partition(p[idx], self._region, self.density, clearance_m=self.scenario.clearance_m)
         self._targets = p.copy()
-        self._targets[idx] = part.targets
+        # [reading] A centroid in a one-way narrow (or at its mouth) is moved out of it: a covering boat never
+        # parks where others must pass (world/traffic.py).
+        self._targets[idx] = self.traffic.out_of_narrows(self.water, part.targets, p[idx]) if self.traffic.active \
+            else part.targets
         self.partition = part
         self.partition_ids = tuple(self.ids[i] for i in idx)
         self._metrics.on_partition(self.t_s, float(part.H))
@@ -937,8 +948,11 @@ class Simulation:
     def _dock_transitions(self, old: npt.NDArray[np.int8], new: npt.NDArray[np.int8], h_en: FloatArray,
                           energy: FloatArray) -> None:
         """Dock places: released on leaving (LEAVE -> COVER), requested on turning home (COVER -> RETURN)."""
+        # Priority by the margin without the wait (what each boat would have on arrival were it let in now);
+        # it falls at the same K_dis for every waiting boat, so their order holds while they wait.
+        margin = h_en + self._wait_mv
         for i in np.flatnonzero((old == Mode.LEAVE) & (new == Mode.COVER)):
-            for j in self.docks.release(int(i), h_en):
+            for j in self.docks.release(int(i), margin):
                 self._emit(Event(self.t_s, "dequeued", self.ids[j], energy_mv=float(energy[j]),
                                  message=f"{self.ids[j]}: dock {self.scenario.vehicles[j].station} free, "
                                  f"heading in (h_en = {h_en[j]:.1f} mV)"))
@@ -956,6 +970,7 @@ class Simulation:
         of the shortest path in the shrunk water when the straight segment leaves it; anchor and offset give
         eps's distance home. In convex water: goal = target, anchor = station, offset = 0 (the paper).
         """
+        self._account_time()
         home_goal = self.docks.goals()
         target = np.where(self.active[:, None], self._targets, home_goal)
         self._target_now = target
@@ -965,9 +980,59 @@ class Simulation:
         else:
             r = self.water.route(p, target, with_paths=True)
             self._goal, self._direct, self.paths = r.next_xy, r.direct, r.paths
+            if self.traffic.active:
+                self._reserve_narrows(p, r.paths)
             home = self.water.route(p, self._station)
             self._eps_anchor, self._eps_offset_m = home.anchor, home.offset_m
+        self._update_reserve(p)
         self._plan_constraints(p)
+
+    def _reserve_narrows(self, p: FloatArray, paths: tuple[FloatArray, ...]) -> None:
+        """One-way narrows (world/traffic.py): a boat blocked by traffic the other way steers for its waiting
+        place instead (without the centroid's feed-forward); `blocked`, `yield` and `clear` events."""
+        self._account_time()
+        margin = self._h_en + self._wait_mv
+        waits, events = self.traffic.update(self.t_s, p, paths, margin)
+        if waits:
+            idx = np.array(sorted(waits), dtype=np.intp)
+            r = self.water.route(p[idx], np.array([waits[int(i)] for i in idx]))
+            self._goal = self._goal.copy()
+            self._direct = self._direct.copy()
+            self._goal[idx] = r.next_xy
+            self._direct[idx] = False
+        for ev in events:
+            vid = self.ids[ev.vehicle]
+            self._emit(Event(self.t_s, ev.kind, vid, energy_mv=float(self._z[ENERGY, ev.vehicle]),  # type: ignore[arg-type]
+                             message=f"{vid}: {ev.message}"))
+
+    def _account_time(self) -> None:
+        """Per-boat time queued at a dock, accumulated between guidance intervals (the state is held)."""
+        t = self.t_s
+        if t > self._t_accounted:
+            self._queued_s += (t - self._t_accounted) * self.docks.queued
+        self._t_accounted = t
+
+    def _update_reserve(self, p: FloatArray) -> None:
+        """The queue-aware reserve: K_dis x (docks.wait_s + traffic.crossing_wait_s), the wait at the dock were
+        a boat to arrive now and in the narrows on its way [reading]. Zero for docks with room for all their
+        boats in water without narrows (the paper's eps)."""
+        b = self.battery
+        if not ((self.docks._n_homed > self.docks.capacity).any() or self.traffic.active):
+            return
+        dist = rownorm(p - self._eps_anchor) + self._eps_offset_m
+        over = np.maximum(dist - self._radius, 0.0)
+        travel = over / b.return_speed_m_per_s
+        energy = self._z[ENERGY]
+        margin = energy - b.e_min_mv - b.reserve_mv - b.discharge_mv_per_s * travel
+        inside = inside_station(p, self._station, self._radius)
+        wait = self.docks.wait_s(margin, travel, energy, (self.modes == Mode.CHARGE) & inside,
+                                 self.modes == Mode.LEAVE, full_mv=self._full_mv,
+                                 charge_mv_per_s=b.charge_mv_per_s, discharge_mv_per_s=b.discharge_mv_per_s)
+        if self.traffic.active:
+            wait = wait + self.traffic.crossing_wait_s(self.water, p, self._station, b.return_speed_m_per_s)
+        self._wait_s = wait
+        self._wait_mv = b.discharge_mv_per_s * wait
+        self._row_mv = np.where(self.docks.queued, self._wait_mv + b.reserve_mv, self._wait_mv)
 
     def _plan_constraints(self, p: FloatArray) -> None:
         """Set `_extra_constraints_near`: may any land or collision row become active this interval?
@@ -977,9 +1042,9 @@ class Simulation:
         velocity). True also while a boat is queued at a dock (boats gather there). Open water far from
         land and other boats gives False: the step is then exactly the paper's single-constraint step.
 
-        Also sets `_dock_fallback` (a boat queued at a dock, or one that may reach a full dock): the one case
-        in which the compiled engine still takes the numpy step, for the whole interval (zero reserve while
-        queued, charging masked by docks.may_charge). Rows alone run in the kernel (NEED_QP, _compiled_qp).
+        Also sets `_dock_fallback` (a boat queued at a dock, or one that may reach a full dock): the rows stay
+        planned then. The kernel takes those steps too: the wait reserve (`_wait_mv`, `_row_mv`) and the
+        charging mask (docks.may_charge) are arrays it reads, changed only by a mode change (Python's step).
         """
         sc = self.scenario
         if self.t_s < self._clear_until:
@@ -1009,8 +1074,7 @@ class Simulation:
             # Which side of the coast each boat is on, held over the interval (it moves < reach).
             self._on_land[cand] = ~shapely.intersects_xy(self._region, p[cand, 0], p[cand, 1])
         near = self.safety.plan(p, (dist, idx), self._keep_clear, speed, reach, land_segments=self.water.segments)
-        # A boat that may reach the disk of its dock while the dock is full (it would not charge there): the
-        # numpy step, which masks the charging with docks.may_charge().
+        # A boat that may reach the disk of its dock while the dock is full (it would not charge there).
         at_full_dock = ~self.docks.may_charge() & (rownorm(p - self._station) < self._radius + reach + 0.5)
         self._dock_fallback = bool(self.docks.queued.any() or at_full_dock.any())
         self._extra_constraints_near = bool(near or self._dock_fallback)
@@ -1170,6 +1234,8 @@ class Simulation:
             "events": [e.to_dict() for e in self.events if e.kind == "mode"],
             "alerts": [e.to_dict() for e in self.events if e.kind == "alert"],
             "dock_events": [e.to_dict() for e in self.events if e.kind in ("queued", "dequeued")],
+            "traffic_events": [e.to_dict() for e in self.events if e.kind in ("blocked", "yield", "clear")],
+            "traffic": self._traffic_summary(),
             "n_edits": len(self.edits),
             "invariants": inv,
             "metrics": self._metrics.summary(self),
@@ -1181,6 +1247,20 @@ class Simulation:
                 "modes": [Mode(m).name for m in self.modes],
                 "H": None if self.partition is None else float(self.partition.H),
             },
+        }
+
+    def _traffic_summary(self) -> dict[str, Any]:
+        """Per boat: seconds queued at its dock, blocked at a narrow and yielding one (up to now); the narrows."""
+        span = max(0.0, self.t_s - self._t_accounted)
+        queued = self._queued_s + span * self.docks.queued
+        tr = self.traffic
+        span_t = max(0.0, self.t_s - tr._t_last) if tr._t_last is not None else 0.0
+        blocked = tr.blocked_s + span_t * ((tr.blocked >= 0) & ~tr.yielding)
+        yielding = tr.yielding_s + span_t * tr.yielding
+        return {
+            "per_vehicle": {vid: {"queued_s": round(float(queued[i]), 3), "blocked_s": round(float(blocked[i]), 3),
+                                  "yielding_s": round(float(yielding[i]), 3)} for i, vid in enumerate(self.ids)},
+            "narrows": tr.summary(),
         }
 
     def finish(self) -> dict[str, Any]:

@@ -9,8 +9,8 @@ Each case runs in a subprocess with numpy's SIMD dispatch off (NPY_DISABLE_CPU_F
 Spans: 60 s for N = 1, 6 (the paper preset), 50 and a crowded fleet of 40 in an 80 m square (keep-apart and
 keep-in rows planned most of the time, boats' QPs and their alerts, the kernel stopping inside steps for them);
 20 s for N = 200 and 30 s for the harbour preset (coasts and islands); 60 s of the harbour with every boat near
-its reserve (QPs at the docks, a dock queue: intervals with a queue are the numpy step's) to keep the suite's
-time modest.
+its reserve (QPs at the docks, a dock queue, the queue-aware reserve) and 60 s of a channel too narrow for two
+boats (one-way reservations, waits in the reserve) to keep the suite's time modest.
 """
 
 from __future__ import annotations
@@ -37,11 +37,15 @@ def _scenario(case: str):
         sc = get_preset(kind)  # islands, coasts and shared docks: keep-in rows, the boats' QPs near them
         if "queue" in opts:
             # every boat near its reserve: returns, QPs at the docks, a boat queued at a busy dock at 50.8 s
-            # (intervals with a queue or a full dock within reach are the numpy step's, in both engines)
+            # (the kernel steps the queue too: its reserve and charging mask are arrays it reads)
             veh = [v.model_copy(update={"energy_mv": 3580.0}) for v in sc.vehicles]
             sc = sc.model_copy(update={"vehicles": veh,
                                        "battery": sc.battery.model_copy(update={"charge_mv_per_s": 50.0})})
             sc = sc.model_validate(sc.model_dump())
+    elif kind == "channel":
+        from rsv_engine.mission.harbours import channel
+
+        sc = channel(7.0)  # one-way narrow, ten boats on a capacity-2 dock: waits in the reserve
     elif kind == "paper":
         sc = get_preset("paper")
         # rsv1 starts next to its station just above its reserve: RETURN, CHARGE, LEAVE, COVER within 60 s.
@@ -138,6 +142,7 @@ CASES = [
     ("n200:sat", 20.0),
     ("harbour:", 30.0),
     ("harbour:queue", 60.0),
+    ("channel:", 60.0),
 ]
 
 

@@ -30,10 +30,13 @@ def test_leave_covers_again_on_leaving_the_disk():
 
 
 def test_latches_take_one_transition_per_step_and_ignore_other_modes_conditions():
-    # A RETURN vehicle with h_en far below the trigger stays RETURN; a CHARGE vehicle that drifts out of the
-    # disk keeps charging (latched); a LEAVE vehicle with a low barrier does not jump to RETURN this step.
+    # A RETURN vehicle with h_en far below the trigger stays RETURN; a CHARGE vehicle pushed out of the disk
+    # before it is full goes back to RETURN (it would drain outside, not charge); a LEAVE vehicle with a low
+    # barrier does not jump to RETURN this step.
     out = step([R, CH, L], [-100.0, -100.0, -100.0], [3100.0, 3500.0, 3500.0], [False, False, False])
-    assert out.tolist() == [R, CH, C]
+    assert out.tolist() == [R, R, C]
+    # full and outside at once: LEAVE (then COVER on the next step), not RETURN
+    assert step([CH], [100.0], [4190.0], [False]).tolist() == [L]
     # COVER with h_en <= trigger while inside the disk: RETURN now, CHARGE only at the next step.
     first = step([C], [0.0], [3500.0], [True])
     assert first.tolist() == [R]

@@ -1,0 +1,221 @@
+"""Run-time guarantees in hard harbours: berths, holding places, the queue-aware reserve, one-way narrows.
+
+The short tests check each mechanism on its own (each would fail without it); the `slow` ones run whole
+harbours (rsv_engine/mission/harbours.py) for 900 s and check separation, depth on land and the energy
+margin both from the engine's monitors and, independently, from every /fleet sample of the run log.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+import shapely
+from scipy.spatial import cKDTree
+from shapely.geometry import Polygon
+
+from rsv_engine.docks import Docks
+from rsv_engine.mission.harbours import HARBOURS, channel
+from rsv_engine.modes import Mode, next_modes
+from rsv_engine.presets import get_preset
+from rsv_engine.scenario import Scenario, StationSpec, VehicleSpec
+from rsv_engine.simulation import Simulation
+from rsv_engine.water import Water
+from rsv_engine.world.traffic import Traffic, find_narrows
+
+SQUARE = [(0.0, 0.0), (160.0, 0.0), (160.0, 160.0), (0.0, 160.0)]
+
+
+def _docks(n: int, capacity: int, *, radius: float = 1.5) -> tuple[Docks, Water]:
+    w = Water(Polygon(SQUARE), clearance_m=2.0)
+    return Docks(np.array([[6.0, 80.0]]), np.array([radius]), np.array([capacity]), np.zeros(n, dtype=np.intp),
+                 water=w, d_safe_m=2.0), w
+
+
+def test_two_boats_admitted_to_a_capacity_two_dock_get_distinct_berths_in_the_disk():
+    docks, _ = _docks(4, 2)
+    assert docks.request(0) and docks.request(1) and not docks.request(2)
+    g = docks.goals()[:2]
+    assert np.hypot(*(g[0] - g[1])) >= 2.0 + 0.3  # apart by more than the keep-apart barrier's d_safe
+    assert (np.hypot(*(g - [6.0, 80.0]).T) <= 1.5 - 0.25).all()  # inside the charging disk
+    # the berth freed by a leaving boat goes to the next one
+    berth0 = docks.goals()[0].copy()
+    assert docks.release(0, np.zeros(4)) == [2]
+    assert np.array_equal(docks.goals()[2], berth0)
+
+
+def test_a_capacity_one_dock_keeps_its_centre_as_the_berth():
+    docks, _ = _docks(3, 1)
+    assert docks.request(0)
+    assert np.array_equal(docks.goals()[0], [6.0, 80.0])  # the paper's station
+
+
+def test_a_queue_beyond_fourteen_boats_gets_distinct_holding_places_off_the_approach():
+    docks, w = _docks(36, 2)
+    for i in range(36):
+        docks.request(i)
+    held = docks.goals()[np.flatnonzero(docks.queued)]
+    assert len(held) == 34
+    d = np.hypot(*(held[:, None] - held[None]).transpose(2, 0, 1))[np.triu_indices(34, k=1)]
+    assert d.min() >= 2.0 + 1.0 - 1e-9  # every queued boat its own place, d_safe + 1 m apart
+    assert (np.hypot(*(held - [6.0, 80.0]).T) > 1.5).all()
+    assert (w.land_distance(held) >= 2.0).all()
+    # none in the approach corridor (towards the open water, east of the dock)
+    lateral = np.abs(held[:, 1] - 80.0)
+    assert not ((held[:, 0] > 6.0) & (lateral < 3.0 - 1e-9)).any()
+
+
+def test_a_boat_pushed_out_of_its_disk_while_charging_goes_back_to_return():
+    modes = np.array([Mode.CHARGE, Mode.CHARGE], dtype=np.int8)
+    new = next_modes(modes, np.zeros(2), np.array([3800.0, 3800.0]), np.array([True, False]), trigger_mv=1.0,
+                     full_mv=4195.0)
+    assert new.tolist() == [Mode.CHARGE, Mode.RETURN]
+
+
+def _wait_of_last(queue_len: int) -> float:
+    """The reserve's wait of a covering boat with `queue_len` boats queued ahead at a capacity-1 dock."""
+    n = queue_len + 2
+    docks, _ = _docks(n, 1)
+    for i in range(queue_len + 1):
+        docks.request(i)
+    travel = np.full(n, 10.0)
+    energy = np.full(n, 3600.0)
+    wait = docks.wait_s(np.full(n, 50.0), travel, energy, np.zeros(n, bool), np.zeros(n, bool), full_mv=4195.8,
+                        charge_mv_per_s=2.1, discharge_mv_per_s=0.2)
+    return float(wait[-1])
+
+
+def test_the_reserve_grows_with_the_queue():
+    waits = [_wait_of_last(k) for k in range(4)]
+    assert waits[0] > 0.0  # the dock is held: a newcomer waits for one charge
+    assert all(b > a + 200.0 for a, b in itertools.pairwise(waits))  # each boat ahead adds about a charge
+
+
+def test_the_reserve_is_the_papers_where_docks_have_room():
+    sim = Simulation(get_preset("paper"))
+    assert not sim._wait_mv.any() and not sim.traffic.active
+
+
+def test_reserve_counts_the_wait_in_a_simulation():
+    sc = channel(7.0)
+    sim = Simulation(sc.model_copy(update={"duration_s": 0.1, "engine": "numpy"}))
+    assert (sim._wait_mv > 0).sum() >= 5  # ten boats on one capacity-2 dock
+    # h_en counts it, the energy row does not
+    assert np.allclose(sim._h_en + sim._wait_mv, sim.barrier.evaluate(
+        sim.positions, sim._z[6], sim._eps_anchor, sim._radius, sim._eps_offset_m)[0])
+
+
+def test_narrows_are_found_where_two_boats_cannot_pass_and_nowhere_else():
+    # two-way needs 2 x 2 m clearance + 2 m d_safe + 2 m margin = 8 m
+    for width, expect in ((6.0, 1), (7.0, 1), (10.0, 0)):
+        sc = channel(width)
+        nar = find_narrows(Water(sc.polygon(), clearance_m=sc.clearance_m), sc.d_safe_m)
+        assert len(nar) == expect, width
+        if expect:
+            assert len(nar[0].mouths) == 2 and 35.0 < nar[0].length_m < 45.0
+    for preset in ("harbour", "archipelago"):
+        sc = get_preset(preset)
+        assert find_narrows(Water(sc.polygon(), clearance_m=sc.clearance_m), sc.d_safe_m) == []
+
+
+def test_a_one_way_narrow_is_held_one_direction_at_a_time():
+    sc = channel(6.0)
+    w = Water(sc.polygon(), clearance_m=2.0)
+    tr = Traffic(w, 2.0, 3)
+    (nar,) = tr.narrows
+    # a and b come from the west, c from the east; all three routes run through the channel
+    p = np.array([[50.0, 30.0], [45.0, 34.0], [110.0, 30.0]])
+    goals = np.array([[130.0, 30.0], [130.0, 30.0], [20.0, 30.0]])
+    paths = w.route(p, goals, with_paths=True).paths
+    waits, events = tr.update(0.0, p, paths, np.array([10.0, 20.0, 30.0]))
+    assert nar.holders == {0, 1}  # the same way: b follows a
+    assert set(waits) == {2} and tr.blocked.tolist() == [-1, -1, 0]
+    assert [(e.kind, e.vehicle) for e in events] == [("blocked", 2)]
+    place = waits[2]
+    assert not nar.keep_out.intersects(shapely.Point(place))  # waits outside
+    assert place[0] > 100.0  # at its own (east) mouth
+    # lower margin does not jump a holder; once the westbound holders are through, c goes
+    p2 = np.array([[140.0, 30.0], [135.0, 40.0], place])
+    paths2 = w.route(p2, np.array([[130.0, 30.0], [130.0, 30.0], [20.0, 30.0]]), with_paths=True).paths
+    waits, events = tr.update(30.0, p2, paths2, np.array([10.0, 20.0, 30.0]))
+    assert nar.holders == {2} and not waits
+    assert [(e.kind, e.vehicle) for e in events] == [("clear", 2)]
+    assert tr.blocked_s[2] == pytest.approx(30.0)
+
+
+def test_covering_targets_are_moved_out_of_a_narrow():
+    sc = channel(6.0)
+    w = Water(sc.polygon(), clearance_m=2.0)
+    tr = Traffic(w, 2.0, 1)
+    moved = tr.out_of_narrows(w, np.array([[80.0, 30.0], [30.0, 30.0]]))
+    assert not tr.keep_out.intersects(shapely.Point(moved[0]))
+    assert np.array_equal(moved[1], [30.0, 30.0])
+
+
+# --------------------------------------------------------------------------------------------- long runs
+
+
+def _log_invariants(path) -> tuple[float, float]:
+    from rsv_engine.logfile import load_log
+
+    log = load_log(path)
+    reg = log.scenario["region"]
+    poly = Polygon(reg["exterior"], reg.get("holes") or []) if isinstance(reg, dict) else Polygon(reg)
+    pos = log.positions()
+    sep = min(float(cKDTree(f).query(f, k=2)[0][:, 1].min()) for f in pos)
+    depth = shapely.distance(shapely.points(pos.reshape(-1, 2)), poly)
+    return sep, float(depth.max())
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(3600)
+@pytest.mark.parametrize("name", ["channel7", "island_dock", "crowd24"])
+def test_hard_harbours_keep_separation_and_stay_off_land(name, tmp_path):
+    from rsv_engine.recorder import McapRecorder
+
+    sc = HARBOURS[name]()
+    sim = Simulation(sc, observers=[McapRecorder(tmp_path / "run.mcap")])
+    s = sim.run()
+    inv = s["invariants"]
+    assert inv["min_separation_m"] >= sc.d_safe_m - 0.1
+    assert inv["max_outside_m"] <= 0.1
+    sep, depth = _log_invariants(tmp_path / "run.mcap")
+    assert sep >= sc.d_safe_m - 0.1 and depth <= 0.1
+    assert set(s["traffic"]["per_vehicle"]) == set(sim.ids)
+
+
+def _crossing(engine: str) -> Scenario:
+    """Two boats homed across a 6 m channel from each other, both just above their reserve: they meet at it."""
+    base = channel(6.0, n_left=1, n_right=1)
+    w = Water(base.polygon(), clearance_m=2.0)
+    docks = [StationSpec(id="west", position=(6.0, 30.0), radius_m=1.5),
+             StationSpec(id="east", position=(154.0, 30.0), radius_m=1.5)]
+    starts = {"a": ((130.0, 30.0), "west"), "b": ((30.0, 31.0), "east")}
+    vs = []
+    for vid, (pos, home) in starts.items():
+        st = next(d.position for d in docks if d.id == home)
+        d = float(w.geodesic_distance(np.array([pos]), np.array([st]))[0])
+        # reserve + trip + one crossing of the narrow (its length + 2 x (d_safe + 1 m), at v_ret) + 3 mV
+        e = 3000.0 + 524.0 + 0.4 * (d - 1.5) + 0.2 * (40.0 + 6.0) / 0.5 + 3.0
+        vs.append(VehicleSpec(id=vid, position=pos, heading_rad=0.0 if vid == "b" else 3.14, energy_mv=e,
+                              station=home))
+    return base.model_copy(update={"stations": docks, "vehicles": vs, "duration_s": 300.0, "engine": engine})
+
+
+@pytest.mark.parametrize("engine", ["compiled"])
+def test_two_boats_meeting_at_a_one_way_channel_take_turns(engine):
+    sc = _crossing(engine)
+    sc = Scenario.model_validate(sc.model_dump())
+    sim = Simulation(sc)
+    assert sim.traffic.active and (sim._wait_mv > 0).all()
+    s = sim.run()
+    inv = s["invariants"]
+    kinds = [(e["kind"], e["vehicle"]) for e in s["traffic_events"]]
+    assert ("blocked", "a") in kinds or ("blocked", "b") in kinds
+    charged = {e["vehicle"] for e in s["events"] if e["to"] == "CHARGE"}
+    assert charged == {"a", "b"}  # both got through
+    assert inv["min_separation_m"] >= sc.d_safe_m - 0.1 and inv["max_outside_m"] <= 0.1
+    assert inv["min_h_en_mv"] >= -1.0
+    per = s["traffic"]["per_vehicle"]
+    assert max(per["a"]["blocked_s"], per["b"]["blocked_s"]) > 1.0
