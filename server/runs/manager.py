@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import re
 import shutil
@@ -12,13 +13,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, get_args
 
-from rsv_engine.edits import EditError, ParamEdit
-from rsv_engine.scenario import Scenario
+from rsv_engine.control.modes import MODE_NAMES
+from rsv_engine.mission.edits import EditError, ParamEdit
+from rsv_engine.mission.scenario import Scenario
 from server.core.config import Settings
 from server.core.limits import limit_error, scenario_limit_errors
 from server.models import ACTIVE_STATUSES, EventPublic, RunDetail, RunMode, RunPublic, RunStatus
 from server.runs.executor import DaskExecutor, Executor, ProcessExecutor, RunFuture, ThreadExecutor
-from server.runs.frames import KEPT_EVENTS
+from server.runs.frames import KEPT_EVENTS, FrameHub
 from server.runs.live import LiveRun
 from server.runs.logcap import cap_file, write_cap_file
 from server.runs.plans import PlanStore
@@ -39,6 +41,56 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 RUN_ID_RE = re.compile(r"^[0-9a-f]{32}$")
+_RECORD_FIELDS = frozenset(f.name for f in dataclasses.fields(RunRecord))
+
+
+BATCH_FRAME_POLL_S = 0.5  # how often the server looks for a watched batch run's new progress frame
+
+
+class _BatchFrames:
+    """Hubs of the batch runs someone watches, fed by one thread with the progress frames their workers write."""
+
+    def __init__(self, latest: Callable[[str], dict[str, Any] | None]) -> None:
+        self._latest = latest
+        self._lock = threading.Lock()
+        self._hubs: dict[str, FrameHub] = {}
+        self._thread: threading.Thread | None = None
+
+    def hub(self, run_id: str) -> FrameHub:
+        """The hub of `run_id` (made, and the polling thread started, on first use)."""
+        with self._lock:
+            hub = self._hubs.get(run_id)
+            if hub is None:
+                hub = self._hubs[run_id] = FrameHub()
+                hub.latest = self._latest(run_id)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._poll, name="rsv-batch-frames", daemon=True)
+                self._thread.start()
+            return hub
+
+    def end(self, run_id: str, status: str) -> None:
+        """The run ended with `status`: its watchers are told, its hub forgotten."""
+        with self._lock:
+            hub = self._hubs.pop(run_id, None)
+        if hub is not None:
+            hub.end(status)
+
+    def _poll(self) -> None:
+        while True:
+            with self._lock:
+                hubs = list(self._hubs.items())
+                if not hubs:
+                    self._thread = None
+                    return
+            for run_id, hub in hubs:
+                try:
+                    frame = self._latest(run_id)
+                except Exception:  # a half-written or vanished file: the next poll reads it
+                    continue
+                last = hub.latest
+                if frame is not None and (last is None or frame.get("t_s") != last.get("t_s")):
+                    hub.publish(frame)
+            time.sleep(BATCH_FRAME_POLL_S)
 
 
 class RunError(Exception):
@@ -98,7 +150,7 @@ def _metrics_from_summary(summary: dict[str, Any] | None, h: float | None = None
         "n_vehicles": summary.get("n_vehicles", len(energies)),
         "real_time_factor": summary.get("real_time_factor"),
     }
-    for mode in ("COVER", "RETURN", "CHARGE", "LEAVE"):
+    for mode in MODE_NAMES:
         metrics[f"n_{mode.lower()}"] = sum(1 for m in modes if m == mode)
     return {k: v for k, v in metrics.items() if v is None or isinstance(v, int | float)}
 
@@ -126,8 +178,10 @@ class RunManager:
         self._live: dict[str, LiveRun] = {}
         self._batch: dict[str, RunFuture] = {}
         self._deleting: set[str] = set()
+        self._batch_frames = _BatchFrames(self._batch_frame)
         self._closing = False
         self._shutdown_cause = ""
+        self._unrecorded: dict[str, dict[str, Any]] = {}  # ends the registry could not take yet (disk full)
 
     # --- lifecycle --------------------------------------------------------------------------------------
 
@@ -166,7 +220,7 @@ class RunManager:
 
     def _recover_in_place(self, path: Path) -> dict[str, Any]:
         """Finish a cut log where it lies; returns what the registry learns from it (time reached, edits)."""
-        from rsv_engine.logfile import log_info, recover
+        from rsv_engine.log.logfile import log_info, recover
 
         if path.stat().st_size == 0:
             raise ValueError("empty log")
@@ -198,6 +252,7 @@ class RunManager:
                 log.error("live run %s did not stop within %.1f s", run.run_id, timeout)
         if executor is not None:
             executor.shutdown(wait=True)
+        self._record_pending_ends()
         self.registry.close()
         self.plans.close()
 
@@ -242,6 +297,8 @@ class RunManager:
         `name` defaults to the scenario's; `source` says where it came from ("preset:paper", "plan:<id>", ...).
         """
         self.validate_scenario(scenario, loc=["body", "scenario"])
+        if self._unrecorded:
+            self._record_pending_ends()
         if speed > self.settings.max_speed:
             raise RunLimitError([limit_error(["body", "speed"], f"at most {self.settings.max_speed} (RSV_MAX_SPEED)")])
         self._check_free_space()
@@ -316,13 +373,13 @@ class RunManager:
             run.run_id,
             status=status,
             error=error,
-            sim_time_s=run.sim.t_s,
+            sim_time_s=run.sim_time_s,
             summary=summary,
             metrics=metrics,
             events=list(frames.events),
             n_events=frames.n_events,
             n_edits=frames.n_edits,
-            edits=list(run.sim.edits),
+            edits=run.edits,
         )
 
     def _batch_ended(self, run_id: str, fut: RunFuture) -> None:
@@ -340,13 +397,17 @@ class RunManager:
             self._finalise(run_id, status="failed", error=f"{type(exc).__name__}: {exc}")
             return
         events = out.get("events") or []
-        status = "finished"
-        if out.get("stopped"):
+        status, error = "finished", None
+        if out.get("error"):  # the engine, the log cap or the disk: failed at the time it reached
+            status, error = "failed", str(out["error"])
+            log.error("batch run %s failed at t = %.1f s: %s", run_id, float(out.get("sim_time_s", 0.0)), error)
+        elif out.get("stopped"):
             status = "interrupted" if closing else "stopped"
+            error = self._interrupted_note() if status == "interrupted" else None
         self._finalise(
             run_id,
             status=status,
-            error=self._interrupted_note() if status == "interrupted" else None,
+            error=error,
             sim_time_s=float(out.get("sim_time_s", 0.0)),
             summary=out.get("summary"),
             metrics=_metrics_from_summary(out.get("summary"), out.get("H")),
@@ -354,6 +415,19 @@ class RunManager:
             n_events=len(events),
             n_edits=int(out.get("n_edits", 0)),
         )
+
+    def _record_pending_ends(self) -> None:
+        """Write the ends the registry refused before (a full disk); those that fail again stay pending."""
+        with self._lock:
+            pending = list(self._unrecorded.items())
+        for run_id, fields in pending:
+            try:
+                with self._lock:
+                    self.registry.update(run_id, **fields)
+                    self._unrecorded.pop(run_id, None)
+            except Exception as exc:
+                log.warning("run %s: its end is still not recorded (%s)", run_id, exc)
+                return
 
     def _interrupted_note(self) -> str:
         with self._lock:
@@ -372,16 +446,26 @@ class RunManager:
                 with self._lock:  # ordered after _public's queued -> running write (never over the end)
                     self.registry.update(run_id, **fields)
         except Exception:
-            log.exception("run %s: could not record its end", run_id)
+            # A full disk refuses the registry's write too: the end is kept in memory (and served) and
+            # written at the next chance, so the row never stays `running` for a run that has ended.
+            log.exception("run %s: could not record its end (kept in memory, retried later)", run_id)
+            if not deleting:
+                with self._lock:
+                    self._unrecorded[run_id] = fields
         finally:
             with self._lock:
                 self._live.pop(run_id, None)
                 self._batch.pop(run_id, None)
                 self._deleting.discard(run_id)
+            self._batch_frames.end(run_id, str(fields.get("status", "failed")))
 
     # --- reading ----------------------------------------------------------------------------------------
 
     def _public(self, rec: RunRecord) -> RunPublic:
+        with self._lock:
+            pending = self._unrecorded.get(rec.id)
+        if pending is not None:
+            rec = rec.with_(**{k: v for k, v in pending.items() if k in _RECORD_FIELDS})
         status, sim_time, speed = rec.status, rec.sim_time_s, rec.speed
         with self._lock:
             live = self._live.get(rec.id)
@@ -472,7 +556,7 @@ class RunManager:
             frames = live.frames
             metrics, events = dict(frames.metrics), list(frames.events)
             n_events, n_edits = frames.n_events, frames.n_edits
-            edits = list(live.sim.edits)
+            edits = live.edits
         else:
             edits = self._ended_edits(rec)
             metrics, events, n_events, n_edits = rec.metrics or {}, rec.events, rec.n_events, rec.n_edits
@@ -509,8 +593,8 @@ class RunManager:
         with self._lock:
             live = self._live.get(run_id)
         if live is not None:
-            return live.sim.scenario
-        from rsv_engine.edits import apply_edit
+            return live.current_scenario
+        from rsv_engine.mission.edits import apply_edit
 
         scenario = Scenario.model_validate(rec.scenario)
         for record in self._ended_edits(rec):
@@ -535,7 +619,7 @@ class RunManager:
 
     def _summary_from_log(self, run_id: str) -> dict[str, Any] | None:
         """The /summary message of an ended run's log (then kept in the registry), None if it has none."""
-        from rsv_engine.logfile import log_info
+        from rsv_engine.log.logfile import log_info
 
         path = self.log_path(run_id)
         try:
@@ -548,11 +632,22 @@ class RunManager:
         return summary or None
 
     def latest_frame(self, run_id: str) -> dict[str, Any] | None:
-        """The last frame of a live run (None if not live or none yet)."""
+        """The last frame of an active run (live: its stream's; batch: its worker's progress frame), else None."""
         self._record(run_id)
         with self._lock:
             live = self._live.get(run_id)
-        return None if live is None else live.hub.latest
+            batch = run_id in self._batch
+        if live is not None:
+            return live.hub.latest
+        return self._batch_frame(run_id) if batch else None
+
+    def _batch_frame(self, run_id: str) -> dict[str, Any] | None:
+        with self._lock:
+            if run_id not in self._batch:
+                return None
+            executor = self._executor
+        latest = getattr(executor, "latest_frame", None)
+        return None if latest is None else latest(run_id)
 
     def subscribe(
         self,
@@ -562,12 +657,19 @@ class RunManager:
         text: bool = False,
         on_end: Callable[[str], None] | None = None,
     ) -> Callable[[], None]:
-        """Call `callback(frame)` (or its JSON text) on the sim thread at the frame rate; returns unsubscribe."""
-        # A run that is not live calls `on_end(status)` at once and nothing else.
+        """Call `callback(frame)` (or its JSON text) on the sim thread at the frame rate; returns unsubscribe.
+
+        A batch run's frames are its worker's progress frames (about one a second, FRAME_PERIOD_S), then its end.
+        """
+        # A run that is not active calls `on_end(status)` at once (with its final status) and nothing else.
         rec = self._record(run_id)
         with self._lock:
             live = self._live.get(run_id)
+            batch_hub = self._batch_frames.hub(run_id) if run_id in self._batch else None
+        if batch_hub is not None:
+            return batch_hub.subscribe(callback, text=text, on_end=on_end)
         if live is None:
+            rec = self._record(run_id)  # read again: a run that ended meanwhile has its final status now
             if on_end is not None:
                 on_end(rec.status)
             return lambda: None
@@ -682,7 +784,7 @@ class RunManager:
             raise RunNotFound("this run has no log")
         if not active:
             return path, False
-        from rsv_engine.logfile import recover
+        from rsv_engine.log.logfile import recover
 
         self.scratch_dir.mkdir(parents=True, exist_ok=True)
         copy = self.scratch_dir / f"{rec.id}-{uuid.uuid4().hex[:8]}.mcap"
