@@ -12,7 +12,7 @@ from collections.abc import Callable
 import numpy as np
 from shapely.geometry import Point, Polygon
 
-from rsv_engine.scenario import RegionSpec, Scenario, StationSpec, VehicleSpec
+from rsv_engine.mission.scenario import RegionSpec, Scenario, StationSpec, VehicleSpec
 
 __all__ = ["HARBOURS", "channel", "crowd", "island_dock"]
 

@@ -26,7 +26,7 @@ import shapely
 from shapely.geometry import Polygon
 from shapely.ops import unary_union
 
-from rsv_engine.water import Water
+from rsv_engine.world.water import Water
 
 __all__ = ["LOOKAHEAD_M", "TWO_WAY_MARGIN_M", "Narrow", "Traffic", "TrafficEvent", "find_narrows"]
 
