@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+numba: Any
 try:
     import numba
 except ImportError:  # pragma: no cover - numba is a dependency; the reference paths still work without it
@@ -71,7 +72,7 @@ def parallel_threads() -> int:
 
     if getattr(parallel, "_is_initialized", True):
         return int(numba.get_num_threads())
-    return int(numba.config.NUMBA_NUM_THREADS)
+    return int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]  # set at import, not in stubs
 
 
 _pool: Any = None

@@ -363,9 +363,9 @@ def _route_path(water: Water, ends: tuple[np.ndarray, np.ndarray]) -> list[tuple
     a, b = ends
     try:
         r = water.route(a[None, :], b[None, :], with_paths=True)
-        path = [tuple(map(float, q)) for q in r.paths[0]]
+        path = [(float(q[0]), float(q[1])) for q in r.paths[0]]
     except Exception:  # the route is a drawing aid: a straight segment if the router cannot give one
-        path = [tuple(map(float, a)), tuple(map(float, b))]
+        path = [(float(a[0]), float(a[1])), (float(b[0]), float(b[1]))]
     return path
 
 

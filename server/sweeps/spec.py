@@ -94,7 +94,7 @@ def sweep_size_errors(spec: SweepSpec, settings: Settings) -> list[dict[str, Any
     errors: list[dict[str, Any]] = []
     n = sweep_runs(spec)
     if n > settings.max_sweep_runs:
-        where = ["body", "samples"] if spec.mode != "grid" else ["body", "axes"]
+        where: list[str | int] = ["body", "samples"] if spec.mode != "grid" else ["body", "axes"]
         errors.append(limit_error(where, f"{n} runs, at most {settings.max_sweep_runs} (RSV_MAX_SWEEP_RUNS)"))
     for loc, count in _count_values(spec):
         if not math.isfinite(count) or count > settings.max_vehicles:
