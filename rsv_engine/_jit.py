@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+numba: Any
 try:
     import numba
 except ImportError:  # pragma: no cover - numba is a dependency; the reference paths still work without it
@@ -62,12 +63,30 @@ def njit(fn: Callable[..., Any] | None = None, **extra: Any) -> Any:
 
 
 def parallel_threads() -> int:
-    """The threads numba's parallel loops use now (`numba.set_num_threads`); 1 without numba."""
-    return 1 if numba is None else int(numba.get_num_threads())
+    """The threads to split a large kernel between: what `numba.set_num_threads` set (on this thread), else
+    NUMBA_NUM_THREADS (the cores); 1 without numba. numba's own thread pool is not started for it (an OpenMP
+    pool in the process would make a later fork unsafe)."""
+    if numba is None:  # pragma: no cover
+        return 1
+    from numba.np.ufunc import parallel
+
+    if getattr(parallel, "_is_initialized", True):
+        return int(numba.get_num_threads())
+    return int(numba.config.NUMBA_NUM_THREADS)  # type: ignore[attr-defined]  # set at import, not in stubs
 
 
 _pool: Any = None
 _pool_lock = threading.Lock()
+
+
+def _forget_pool() -> None:
+    # A forked child has none of the parent's threads: its first `chunked` starts a pool of its own.
+    global _pool, _pool_lock
+    _pool, _pool_lock = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
 
 
 def chunked(kernel: Callable[..., object], n: int, *args: Any, min_per_thread: int = 128) -> None:
