@@ -7,6 +7,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import httpx
 import pytest
 from rsv_server_testing import ServerProcess
 
@@ -38,7 +39,8 @@ def server(tmp_path: Path) -> Iterator[ServerProcess]:
 
 
 def test_check_returns_every_error_and_every_finding(server: ServerProcess) -> None:
-    with server.client(timeout=120.0) as c:  # a loaded machine: the check builds the navigation mesh
+    with server.client() as c:
+        c.timeout = httpx.Timeout(120.0)  # a loaded machine: the check builds the navigation mesh
         # One boat on the island, one outside the area, a dock too near the coast: three errors at once.
         bad = lake([boat("rsv1", [20.0, 20.0]), boat("rsv3", [50.0, 50.0]), boat("rsv4", [150.0, 50.0])],
                    stations=[{"id": "dock_a", "position": [1.42, 10.0]}])
