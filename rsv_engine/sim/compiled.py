@@ -30,12 +30,13 @@ from __future__ import annotations
 
 import ctypes
 import math
-import os
 import threading
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
+
+from rsv_engine import _jit
 
 if TYPE_CHECKING:
     from rsv_engine.sim.simulation import Simulation
@@ -133,7 +134,7 @@ _HYPOT_LOOP, _HYPOT_LOOP_OWNER = _ufunc_loop(np.hypot)  # the keep-in / keep-apa
 def _njit(fn: Any) -> Any:
     if numba is None:  # pragma: no cover
         return fn
-    return numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+    return _jit.njit(fn)
 
 
 @_njit
@@ -952,77 +953,72 @@ def available() -> bool:
     return numba is not None
 
 
-_ready = threading.Event()
-_warm_lock = threading.Lock()
-_warm_thread: threading.Thread | None = None
+def _warm_control() -> None:
+    """The group "control": the kernel (and the keep-in / keep-apart rows, the nearest distances) on a tiny
+    simulation."""
+    from rsv_engine.mission.presets import random_fleet
+    from rsv_engine.sim.simulation import Simulation
+
+    sc = random_fleet(2, seed=0, size_m=50.0)
+    sim = Simulation(sc.model_copy(update={"duration_s": 0.05, "engine": "numpy"}))
+    stepper = CompiledStep(sim)
+    stepper.call(sim, k_max=1, pre=sim._discrete_phase())
+    nearest_distances(np.zeros(2), np.ones(2))
+    safety_rows(sim, np.zeros(0, dtype=np.intp))
+
+
+GROUP = _jit.group("control", _warm_control, "the control step (guidance, barriers, observers, plant)",
+                   kernels=lambda: [advance] if numba is not None else [])
+
+
+# The groups a compiled run needs: the kernel, and the run log's JSON writers (jsonfmt, jsonscene) once their
+# module is imported (the recorder imports it), which then load with the kernel.
+_RUN_GROUPS = ("control", "log")
+
+
+def _run_groups() -> list[_jit.KernelGroup]:
+    return [g for name in _RUN_GROUPS if (g := _jit.groups().get(name)) is not None]
 
 
 def is_ready() -> bool:
-    """The kernel (and the run log's JSON writers, jsonfmt and jsonscene) are compiled or loaded from the cache
-    in this process: calling them costs no compilation."""
-    return _ready.is_set()
+    """The kernel (and the run log's JSON writers, where imported) are compiled or loaded from the cache in
+    this process: calling them costs no compilation."""
+    return numba is not None and GROUP.ready() and all(g.ready() for g in _run_groups())
 
 
 def warm_up() -> float:
-    """Compile the kernel (or load it from the on-disk cache) by running a tiny simulation; returns seconds."""
+    """Compile the kernel and the log's writers (or load them from the on-disk cache); returns seconds."""
     import time
 
     if numba is None:  # pragma: no cover
         return 0.0
     t0 = time.perf_counter()
-    with _warm_lock:
-        if not _ready.is_set():
-            from rsv_engine.mission.presets import random_fleet
-            from rsv_engine.sim.simulation import Simulation
-
-            sc = random_fleet(2, seed=0, size_m=50.0)
-            sim = Simulation(sc.model_copy(update={"duration_s": 0.05, "engine": "numpy"}))
-            stepper = CompiledStep(sim)
-            stepper.call(sim, k_max=1, pre=sim._discrete_phase())
-            nearest_distances(np.zeros(2), np.ones(2))
-            safety_rows(sim, np.zeros(0, dtype=np.intp))
-            from rsv_engine.log import (
-                jsonfmt,
-                jsonscene,  # the run log's JSON writers (McapRecorder)
-            )
-
-            jsonfmt.warm_up()
-            jsonscene.warm_up()
-            _ready.set()
+    for g in _run_groups():
+        g.warm()
     return time.perf_counter() - t0
 
 
 def start_background_warm_up() -> threading.Thread | None:
     """`warm_up()` in a daemon thread (a server start); runs before it is ready use the numpy path."""
-    global _warm_thread
-    if numba is None or _ready.is_set():
+    if numba is None or is_ready():
         return None
-    if _warm_thread is None or not _warm_thread.is_alive():
-        _warm_thread = threading.Thread(target=warm_up, name="rsv-compile", daemon=True)
-        _warm_thread.start()
-    return _warm_thread
+    return _jit.start_background(*(g.name for g in _run_groups()))
 
 
 def warming_in_background() -> bool:
     """A `start_background_warm_up` thread is still compiling."""
-    return _warm_thread is not None and _warm_thread.is_alive()
+    return any(_jit.warming(name) for name in _RUN_GROUPS)
 
 
 def cache_dir() -> str:
     """Where numba keeps the compiled kernel: under NUMBA_CACHE_DIR if set, else `__pycache__` beside this
     module (or numba's per-user cache if that is not writable)."""
-    try:
-        return str(advance._cache._cache_path)
-    except AttributeError:  # pragma: no cover - numba internals moved
-        return os.environ.get("NUMBA_CACHE_DIR") or os.path.join(os.path.dirname(__file__), "__pycache__")
+    return _jit.cache_dir(advance if numba is not None else None)
 
 
 def cached() -> bool:
     """The on-disk cache holds an index for the kernel (so `warm_up()` loads it in about a second)."""
-    try:
-        return os.path.exists(advance._cache._cache_file._index_path)
-    except AttributeError:  # pragma: no cover - numba internals moved: assume it is there
-        return True
+    return all(g.cached() for g in _run_groups())
 
 
 def ensure_ready() -> bool:
@@ -1030,7 +1026,7 @@ def ensure_ready() -> bool:
     a second); if not, starts compiling it in the background (runs meanwhile use the numpy step)."""
     if numba is None:  # pragma: no cover
         return False
-    if _ready.is_set():
+    if is_ready():
         return True
     if warming_in_background():
         return False
@@ -1190,17 +1186,12 @@ class CompiledStep:
 
 
 def main() -> None:
-    """`python -m rsv_engine.sim.compiled`: fill the cache (run by `make install`) and say where it is."""
+    """`python -m rsv_engine.sim.compiled`: compile the control step (`python -m rsv_engine.warmup`: all groups)."""
     if numba is None:  # pragma: no cover
         print("numba is not installed: runs use the numpy step")
         return
-    seconds = warm_up()
-    print(f"compiled control step ready in {seconds:.1f} s (numba cache: {cache_dir()})")
-    from rsv_engine.coverage import (
-        cvt as coverage,  # its partition kernels (cells, clipping, the tabulated mixture pass) too
-    )
-
-    print(f"compiled partition kernels ready in {coverage.warm_up():.1f} s")
+    print(f"compiled control step ready in {GROUP.warm():.1f} s (numba cache: {cache_dir()}); "
+          "python -m rsv_engine.warmup compiles every kernel group")
 
 
 if __name__ == "__main__":

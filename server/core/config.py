@@ -12,10 +12,8 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 __all__ = ["LOG_MB_PER_VEHICLE_MINUTE", "Settings", "default_static_dir"]
 
 # Log size of a run, MB per simulated minute per vehicle (the one place to change when the recorder changes).
-# Measured with rsv_engine.log.recorder.McapRecorder after the columnar /fleet of issue #11, 15 Dec 2026, 60 s runs,
-# file size / vehicles / simulated minutes: paper (6 boats) 0.117, archipelago (12 boats, islands, paths) 0.117,
-# harbour 0.107; the rate a longer run adds is lower (paper 0.085, 200 boats 0.092; benchmarks/recorder_bench.py).
-# 0.13 keeps a margin. (Before: 0.171-0.176 with per-vehicle records, 0.39-0.41 with full doubles.)
+# It is an upper bound of what benchmarks/recorder_bench.py measures for the presets (docs/PERFORMANCE.md), with
+# a margin: a run's log is refused up front rather than cut at the cap.
 # The estimate adds LOG_MB_BASE for the static scene and the summary.
 LOG_MB_PER_VEHICLE_MINUTE = 0.13
 LOG_MB_BASE = 0.05
@@ -56,15 +54,23 @@ class Settings(BaseSettings):
         "domain), besides the bind host, localhost, 127.0.0.1 and [::1] (DNS-rebinding guard, HTTP and WebSocket).",
     )
     log_level: Literal["critical", "error", "warning", "info", "debug"] = "info"
+    basemap_url: str = Field(
+        "https://tile.openstreetmap.org/{z}/{x}/{y}.png",
+        description="XYZ tile URL template of the map under a plan with a geographic origin (web mercator; the "
+        "default is OpenStreetMap's standard tiles, see its tile usage policy); 'none' turns the basemap off",
+    )
+    basemap_attribution: str = Field(
+        "© OpenStreetMap contributors", description="attribution shown on the map for basemap_url's tiles"
+    )
 
     # Limits (documented, configurable).
     max_vehicles: int = Field(200, ge=1, le=2000, description="vehicles per scenario")
     max_duration_s: float = Field(86_400.0, gt=0, le=86_400.0, description="simulated duration per run (s)")
     max_density_components: int = Field(64, ge=0, le=256, description="Gaussian components of the density")
-    max_polygon_vertices: int = Field(500, ge=3, le=2000, description="vertices of the region polygon")
+    max_polygon_vertices: int = Field(6000, ge=3, le=20_000, description="vertices of the region polygon")
     max_path_nodes: int = Field(
-        400, ge=0, le=5000, description="nodes of the water's path graph (reflex corners after the clearance): "
-        "the run's set-up costs ~nodes^3 (RSV_MAX_PATH_NODES; 422 naming region above it)")
+        5000, ge=0, le=20_000, description="reflex corners of the water after the clearance, where paths bend: "
+        "the navigation set-up and its per-goal fields grow with them (RSV_MAX_PATH_NODES; 422 naming region above it)")
     max_body_bytes: int = Field(1_048_576, ge=1024, description="request body size (413 above)")
     max_concurrent_runs: int = Field(8, ge=1, description="queued + running + paused runs (429 above)")
     max_connections: int = Field(1000, ge=1, description="open HTTP connections (`rsv serve`; 503 beyond)")

@@ -57,9 +57,9 @@ def scenario_size_errors(scenario: Scenario, settings: Settings, *, loc: list[st
         errors.append(
             limit_error(
                 [*loc, "region"],
-                f"the water's path graph would have {nodes} nodes (reflex corners of the water shrunk by "
-                f"clearance_m), at most {settings.max_path_nodes} (RSV_MAX_PATH_NODES): its set-up grows with "
-                "the cube of that; simplify the coast and islands (fewer, straighter edges) or merge islands",
+                f"the water has {nodes} reflex corners after the clearance (where paths bend), at most "
+                f"{settings.max_path_nodes} (RSV_MAX_PATH_NODES); simplify the coast and islands (fewer, "
+                "straighter edges) or merge islands",
             )
         )
     return errors

@@ -12,7 +12,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rsv_engine.control.modes import MODE_NAMES
 from rsv_engine.sim.simulation import SimObserverBase
+from server.runs.estimates import as_json as eta_json
+from server.runs.estimates import estimates
 
 if TYPE_CHECKING:
     from rsv_engine.sim.simulation import Event, Simulation
@@ -110,7 +113,7 @@ def frame_metrics(frame: dict[str, Any]) -> dict[str, float | int | None]:
         "min_separation_m": (frame.get("invariants") or {}).get("min_separation_m"),
         "max_outside_m": (frame.get("invariants") or {}).get("max_outside_m"),
     }
-    for mode in ("COVER", "RETURN", "CHARGE", "LEAVE"):
+    for mode in MODE_NAMES:
         metrics[f"n_{mode.lower()}"] = sum(1 for v in vehicles if v["mode"] == mode)
     return metrics
 
@@ -171,6 +174,11 @@ def build_frame(
         }
         for i, vid in enumerate(st.ids)
     ]
+    eta = estimates(sim, st)
+    queued = getattr(getattr(sim, "docks", None), "queued", None)
+    for i, v in enumerate(vehicles):
+        v["eta"] = eta_json(eta, i)
+        v["queued"] = bool(queued[i]) if queued is not None else False  # waiting at a holding point
     # Real waters: each boat's planned path when it bends (else None), the invariants shown on the dashboard.
     paths = getattr(sim, "paths", ())
     for i, v in enumerate(vehicles):
