@@ -86,6 +86,7 @@ def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunC
             errors = [limit_error(["body", "duration_s"], e["msg"], type_=e["type"]) for e in exc.errors()]
             raise RunLimitError(errors) from None
     manager.validate_scenario(scenario, loc=["body", "scenario"])  # the limits first: the check costs more
+    manager.validate_scenario(scenario, loc=["body", "scenario"])  # the limits (cheap) before the check's water
     report = feasibility.check(scenario)
     if report.infeasible and not body.allow_infeasible:
         # At the scenario's field whatever the source (a plan or preset too): the plan page marks it there.
