@@ -17,8 +17,8 @@ from rsv_engine.mission.edits import ParamEdit, apply_edit
 from rsv_engine.mission.scenario import Scenario
 from server.api.deps import NOT_FOUND, ManagerDep, RunIdDep
 from server.models import Message
-from server.runs.manager import RunConflict, RunError, RunManager
 from server.runs.estimates import frame_estimates
+from server.runs.manager import RunConflict, RunError, RunManager
 from server.runs.review import ReviewCache, ReviewIndex, build_index, frame_at, series
 
 log = logging.getLogger(__name__)
