@@ -3,18 +3,26 @@
 Paths come from rsv_engine.world.navigation: a constrained Delaunay triangulation of the shrunk water
 (shapely / GEOS) searched by Polyanya, an exact any-angle A* over the mesh, in numba for the whole fleet at
 once (that module's docstring weighs it against visibility graphs and triangle-channel funnels). Set-up is
-the triangulation only, so a charted coast of thousands of vertices and hundreds of islands is ready in well
-under a second; the pairwise visibility graph it replaces grew as O(n^3).
+the triangulation, so a charted coast of 5 000 vertices and 200 islands is ready in under a second of CPU;
+the pairwise visibility graph it replaces grew as O(n^3) (499 vertices: ~500 s, 1.7 GB).
 
 A route's bends sit at reflex vertices of the shrunk water, pushed PATH_MARGIN_M further from land along the
-corner's bisector. Routes are cached per (start triangle, goal): the guidance re-plans every boat at 10 Hz
-while boats move a few cm between plans, so a cached route is re-checked (its first leg must still be free
-and the chain of corners still bend the same way) and kept, instead of searched anew.
+corner's bisector (back onto the corner where a push would swing a leg onto land).
+
+Caching, because the guidance re-plans every boat at 10 Hz while boats move a few cm between plans:
+- a goal asked for FIELD_AFTER times (a dock, a holding point; moving CVT targets never repeat exactly) gets
+  a distance field: the geodesic distance and next corner of every mesh vertex, from one search over the
+  whole water. A boat's search then covers only what it sees and ends at the first corner it reaches;
+- per field, each triangle keeps the first corner found by the last search started in it. A start in that
+  triangle that still sees the corner reuses it while 2 |p - p_searched| <= REUSE_TOL x the route's length:
+  the route is then within REUSE_TOL of the shortest (|p - v| + d(v) <= |p - p0| + d*(p0) <= 2 |p - p0| +
+  d*(p)). A fleet query is then one located point, one walk and one lookup per boat.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from dataclasses import field as dc_field
 
 import numpy as np
 import numpy.typing as npt
@@ -32,6 +40,7 @@ BoolArray = npt.NDArray[np.bool_]
 
 FIELD_AFTER = 2  # a goal asked for this many times (a dock, a holding point) gets its distance field
 CACHE_GOALS = 64  # distance fields kept (least recently used dropped)
+TAILS_PER_FIELD = 4096  # checked tails kept per field (all dropped when full)
 ARC_SEGMENTS = 4  # segments per quarter circle of the shrunk water's rounded corners (sagitta 2% of clearance)
 VISIBILITY_TOL_M = 1e-6  # a segment along the shrunk water's edge counts as inside
 CONVEX_TOL = 1e-9  # relative area difference to the convex hull under which the water counts as convex
@@ -68,13 +77,14 @@ class Route:
 
 @dataclass
 class _Field:
-    """A goal's distance field: geodesic distance and next corner of every mesh vertex, and the per-triangle
-    cache of first corners."""
+    """A goal's distance field: geodesic distance and next corner of every mesh vertex, the per-triangle
+    cache of first corners, and each first corner's checked tail (pushed bends, length to the goal)."""
 
     dist: FloatArray
     pred: npt.NDArray[np.int64]
     cache_v: npt.NDArray[np.int64]
     cache_p: FloatArray
+    tails: dict[int, tuple[FloatArray, float]] = dc_field(default_factory=dict)
 
 
 def _reflex_vertices(gw: Polygon | MultiPolygon) -> FloatArray:
@@ -127,20 +137,32 @@ class Water:
         self._nav_test = nav.buffer(VISIBILITY_TOL_M, quad_segs=1) if not nav.is_empty else nav
         shapely.prepare(self._nav_test)
         shapely.prepare(self.region)
-        self.nodes: FloatArray = np.zeros((0, 2))  # the bends of every possible path (pushed reflex vertices)
-        self.mesh: NavMesh | None = None
+        self._mesh: NavMesh | None = None
+        self._meshed = self.convex or nav.is_empty  # convex water routes straight: no mesh ever
         self._bend = np.zeros((0, 2))
-        if not self.convex and not nav.is_empty:
-            self.mesh = NavMesh(nav)
-            self._bend = self._pushed_corners(PATH_MARGIN_M if self.clearance_m > 0 else 0.0)
-            self.nodes = self._bend[self.mesh.reflex]
         self._fields: dict[tuple[float, float], _Field] = {}
         self._asked: dict[tuple[float, float], int] = {}
+
+    @property
+    def mesh(self) -> NavMesh | None:
+        """The triangulated shrunk water, built at the first route (the views and docks never need it);
+        None in convex water."""
+        if not self._meshed:
+            self._mesh = NavMesh(self.nav)
+            self._bend = self._pushed_corners(PATH_MARGIN_M if self.clearance_m > 0 else 0.0)
+            self._meshed = True
+        return self._mesh
+
+    @property
+    def nodes(self) -> FloatArray:
+        """(M, 2) the bends of every possible path: the reflex corners of the shrunk water, pushed."""
+        mesh = self.mesh
+        return np.zeros((0, 2)) if mesh is None else self._bend[mesh.reflex]
 
     def _pushed_corners(self, margin: float) -> FloatArray:
         """(nv, 2) the mesh vertices, the reflex ones moved `margin` away from land along their bisector (less
         where the water is too narrow for the full margin)."""
-        mesh = self.mesh
+        mesh = self._mesh
         assert mesh is not None
         out = mesh.V.copy()
         idx = np.flatnonzero(mesh.reflex)
@@ -148,7 +170,7 @@ class Water:
             return out
         for frac in (1.0, 0.5, 0.25):
             q = mesh.V[idx] + frac * margin * mesh.bisector[idx]
-            ok = self.in_nav(q)  # in the shrunk water: at least the clearance from land
+            ok = mesh.locate(q)[0] >= 0  # in the shrunk water: at least the clearance from land
             out[idx[ok]] = q[ok]
             idx = idx[~ok]
             if not len(idx):
@@ -244,6 +266,7 @@ class Water:
             chain_rows: list[npt.NDArray[np.intp]] = []
             chain_verts: list[npt.NDArray[np.int64]] = []
             chain_off: list[npt.NDArray[np.int64]] = []
+            learn: list[tuple[_Field, npt.NDArray[np.intp], npt.NDArray[np.int64]]] = []
             for k in range(int(which.max()) + 1 if len(todo) else 0):
                 ix = todo[which == k]
                 field = self._field(int(tg[ix[0]]), gn[ix[0]])
@@ -251,11 +274,33 @@ class Water:
                     first = mesh.first_corners(tp[ix], pn[ix], int(tg[ix[0]]), gn[ix[0]], (field.dist, field.pred),
                                                (field.cache_v, field.cache_p), REUSE_TOL)
                     ok = first >= 0
-                    if ok.any():
-                        verts, off = field_chains(field.pred, first[ok])
-                        chain_rows.append(ix[ok])
-                        chain_verts.append(verts)
-                        chain_off.append(off)
+                    rows_f, vs = ix[ok], first[ok]
+                    if len(rows_f):
+                        # A first corner seen before: its checked tail (bends, length to the goal) is kept in
+                        # the field; only the boat's own first leg is walked.
+                        tails = [field.tails.get(int(v)) for v in vs]
+                        hit = np.array([tl is not None for tl in tails])
+                        if hit.any():
+                            hr = rows_f[hit]
+                            b0 = np.array([tl[0][0] for tl in tails if tl is not None])
+                            t0, q0 = mesh.locate(b0)
+                            free = mesh.segments_free(tp[hr], pn[hr], t0, q0)
+                            for i, tl, f in zip(hr, [tl for tl in tails if tl is not None], free, strict=True):
+                                if not f:
+                                    continue
+                                pts, rest = tl
+                                anchor[i] = next_xy[i] = pts[0]
+                                offset[i] = rest + np.hypot(*(gs[i] - goal[i]))
+                                if np.hypot(*(ps[i] - pts[0])) < LOOKAHEAD_M:
+                                    next_xy[i] = pts[1] if len(pts) > 1 else goal[i]
+                                bends[i] = pts
+                            hit[np.flatnonzero(hit)[~free]] = False
+                        if (~hit).any():
+                            verts, off = field_chains(field.pred, vs[~hit])
+                            chain_rows.append(rows_f[~hit])
+                            chain_verts.append(verts)
+                            chain_off.append(off)
+                            learn.append((field, rows_f[~hit], vs[~hit]))
                     direct[ix[first == -1]] = True
                     reachable[ix[first == -1]] = False
                     direct[ix[first == -3]] = True
@@ -276,10 +321,16 @@ class Water:
                 cnt = np.concatenate([np.diff(o) for o in chain_off])
                 poly, start, anchor[rows], offset[rows], next_xy[rows] = self._polylines(
                     rows, np.concatenate(chain_verts), cnt, ps, gs, goal)
+                place = {int(i): j for j, i in enumerate(rows)}
+                for field, lr, lv in learn:
+                    for i, v in zip(lr, lv, strict=True):
+                        j = place[int(i)]
+                        if len(field.tails) >= TAILS_PER_FIELD:
+                            field.tails.clear()
+                        field.tails[int(v)] = (poly[start[j] + 1:start[j] + 1 + cnt[j]].copy(), float(offset[i]))
                 offset[rows] += np.hypot(*(gs[rows] - goal[rows]).T)
-                if with_paths:
-                    for j, i in enumerate(rows):
-                        bends[i] = poly[start[j] + 1:start[j] + 1 + cnt[j]]
+                for j, i in enumerate(rows):
+                    bends[i] = poly[start[j] + 1:start[j] + 1 + cnt[j]]
         length = np.hypot(*(p - anchor).T) + offset
         paths: tuple[FloatArray, ...] = ()
         if with_paths:
