@@ -27,7 +27,7 @@ def log_invariants(path: Path) -> dict[str, float]:
     from scipy.spatial import cKDTree
     from shapely.geometry import Polygon
 
-    from rsv_engine.logfile import load_log
+    from rsv_engine.log.logfile import load_log
 
     log = load_log(path)
     sc = log.scenario or {}
@@ -50,8 +50,8 @@ def main() -> None:
     ap.add_argument("--out", default="/tmp/harbour_safety")
     ap.add_argument("--engine", default="compiled", choices=["compiled", "numpy"])
     args = ap.parse_args()
-    from rsv_engine.recorder import McapRecorder
-    from rsv_engine.simulation import Simulation
+    from rsv_engine.log.recorder import McapRecorder
+    from rsv_engine.sim.simulation import Simulation
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -12,7 +12,7 @@ from collections.abc import Callable
 import numpy as np
 from shapely.geometry import Point, Polygon
 
-from rsv_engine.scenario import RegionSpec, Scenario, StationSpec, VehicleSpec
+from rsv_engine.mission.scenario import RegionSpec, Scenario, StationSpec, VehicleSpec
 
 __all__ = ["HARBOURS", "channel", "crowd", "island_dock"]
 
@@ -77,6 +77,7 @@ def island_dock(n: int = 12, *, seed: int = 3) -> Scenario:
 HARBOURS: dict[str, Callable[[], Scenario]] = {
     "crowd36": crowd,
     "crowd24": lambda: crowd(24, 2, seed=4),
+    "channel6": lambda: channel(6.0),
     "channel7": channel,
     "channel10": lambda: channel(10.0, seed=5),
     "island_dock": island_dock,

@@ -12,8 +12,8 @@ the hidden plant with its disturbances, the battery, RK4) and returns where Pyth
 - NEED_QP, *inside* a step in which some boat's closed-form velocity may violate one of its planned keep-in
   or keep-apart rows (barrier.SafetyFilter): Python solves exactly those boats' QPs as the numpy step does
   (`Simulation._compiled_qp`) and the kernel finishes the step from their q*.
-It is then called again with `pre_done=True` (and `qstar_given` after NEED_QP). Intervals with a boat queued
-at a dock or near a full one still take the numpy step (`Simulation._dock_fallback`).
+It is then called again with `pre_done=True` (and `qstar_given` after NEED_QP). Dock queues run in the kernel
+too: the queue-aware reserve (`wait_mv`, `row_mv`) and the charging mask (`may_charge`) are its inputs.
 
 The numpy path in `simulation.py` is the reference: the kernel mirrors its arithmetic operation by operation
 (tests/rsv_engine/test_compiled.py holds them within 1e-9 m). The sig() powers (most of the kernel's cost)

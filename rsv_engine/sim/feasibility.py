@@ -43,7 +43,10 @@ __all__ = [
 
 Severity = Literal["infeasible", "doubtful"]
 
-TWO_WAY_MARGIN_M = 1.0  # beyond 2 x clearance + d_safe: room for two boats' tracking errors when passing
+# beyond 2 x clearance + d_safe: room for two boats' tracking errors when passing; the engine's one-way rule
+# (world/traffic.py) uses the same, so the segments the check marks are the ones the boats take turns in
+from rsv_engine.world.traffic import TWO_WAY_MARGIN_M  # noqa: E402
+
 # A boat that starts just above its reserve, facing away from home, drains while it stops and turns: this
 # many seconds of K_dis, on top of the reserve, mark its start as doubtful.
 START_MARGIN_S = 10.0

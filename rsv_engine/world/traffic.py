@@ -26,16 +26,16 @@ import shapely
 from shapely.geometry import Polygon
 from shapely.ops import unary_union
 
-from rsv_engine.water import Water
+from rsv_engine.world.water import Water
 
 __all__ = ["LOOKAHEAD_M", "TWO_WAY_MARGIN_M", "Narrow", "Traffic", "TrafficEvent", "find_narrows"]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-# Lateral room two passing boats need beyond d_safe: the keep-apart barrier's 0.3 m margin, both boats' tracking
-# error and a little water between them and the clearance line.
-TWO_WAY_MARGIN_M = 2.0
+# Lateral room two passing boats need beyond d_safe: the keep-apart barrier's 0.3 m margin and both boats'
+# tracking error (sim/feasibility.py marks the same segments on the plan).
+TWO_WAY_MARGIN_M = 1.0
 KEEP_OUT_GAP_M = 1.0  # a waiting boat stays d_safe + this from the narrow
 LOOKAHEAD_M = 15.0  # a boat needs a narrow its route enters within this distance
 WAIT_GAP_M = 1.0  # waiting places are d_safe + this apart
@@ -262,7 +262,10 @@ class Traffic:
                     continue
                 along = np.array([ln.project(shapely.Point(q)) for q in pts])
                 first, last = pts[int(np.argmin(along))], pts[int(np.argmax(along))]
-                if inside[k, i] or float(along.min()) <= LOOKAHEAD_M:
+                # (a boat already waiting for it keeps needing it over twice the distance: no blocked / clear
+                # chatter as its route wobbles at the edge of the look-ahead)
+                ahead = LOOKAHEAD_M * (2.0 if self.blocked[i] == k else 1.0)
+                if inside[k, i] or float(along.min()) <= ahead:
                     need[k, i] = True
                     entry[k, i] = int(np.argmin(np.hypot(*(nar.mouths - first).T)))
                     goal_inside = shapely.intersects_xy(nar.keep_out, paths[i][-1, 0], paths[i][-1, 1])

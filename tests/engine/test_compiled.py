@@ -45,7 +45,7 @@ def _scenario(case: str):
     elif kind == "channel":
         from rsv_engine.mission.harbours import channel
 
-        sc = channel(7.0)  # one-way narrow, ten boats on a capacity-2 dock: waits in the reserve
+        sc = channel(6.0)  # one-way narrow, ten boats on a capacity-2 dock: waits in the reserve
     elif kind == "paper":
         sc = get_preset("paper")
         # rsv1 starts next to its station just above its reserve: RETURN, CHARGE, LEAVE, COVER within 60 s.

@@ -15,14 +15,14 @@ import shapely
 from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
-from rsv_engine.docks import Docks
+from rsv_engine.control.modes import Mode, next_modes
 from rsv_engine.mission.harbours import HARBOURS, channel
-from rsv_engine.modes import Mode, next_modes
-from rsv_engine.presets import get_preset
-from rsv_engine.scenario import Scenario, StationSpec, VehicleSpec
-from rsv_engine.simulation import Simulation
-from rsv_engine.water import Water
+from rsv_engine.mission.presets import get_preset
+from rsv_engine.mission.scenario import Scenario, StationSpec, VehicleSpec
+from rsv_engine.sim.simulation import Simulation
+from rsv_engine.world.docks import Docks
 from rsv_engine.world.traffic import Traffic, find_narrows
+from rsv_engine.world.water import Water
 
 SQUARE = [(0.0, 0.0), (160.0, 0.0), (160.0, 160.0), (0.0, 160.0)]
 
@@ -107,8 +107,8 @@ def test_reserve_counts_the_wait_in_a_simulation():
 
 
 def test_narrows_are_found_where_two_boats_cannot_pass_and_nowhere_else():
-    # two-way needs 2 x 2 m clearance + 2 m d_safe + 2 m margin = 8 m
-    for width, expect in ((6.0, 1), (7.0, 1), (10.0, 0)):
+    # two-way needs 2 x 2 m clearance + 2 m d_safe + 1 m margin = 7 m
+    for width, expect in ((5.0, 1), (6.5, 1), (7.5, 0), (10.0, 0)):
         sc = channel(width)
         nar = find_narrows(Water(sc.polygon(), clearance_m=sc.clearance_m), sc.d_safe_m)
         assert len(nar) == expect, width
@@ -157,7 +157,7 @@ def test_covering_targets_are_moved_out_of_a_narrow():
 
 
 def _log_invariants(path) -> tuple[float, float]:
-    from rsv_engine.logfile import load_log
+    from rsv_engine.log.logfile import load_log
 
     log = load_log(path)
     reg = log.scenario["region"]
@@ -172,7 +172,7 @@ def _log_invariants(path) -> tuple[float, float]:
 @pytest.mark.timeout(3600)
 @pytest.mark.parametrize("name", ["channel7", "island_dock", "crowd24"])
 def test_hard_harbours_keep_separation_and_stay_off_land(name, tmp_path):
-    from rsv_engine.recorder import McapRecorder
+    from rsv_engine.log.recorder import McapRecorder
 
     sc = HARBOURS[name]()
     sim = Simulation(sc, observers=[McapRecorder(tmp_path / "run.mcap")])
