@@ -16,9 +16,11 @@ import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
-from rsv_engine.mission.scenario import Scenario
+if TYPE_CHECKING:  # imported where used: a spawned worker unpickles worker_init from this module, and must
+    # install its parent-death watch at once, not after seconds of importing the engine on a loaded machine
+    from rsv_engine.mission.scenario import Scenario
 
 __all__ = ["Executor", "ProcessExecutor", "RunFuture", "ThreadExecutor", "run_batch", "worker_init"]
 
@@ -128,6 +130,8 @@ def run_batch(
     run_id: str, scenario_json: str, log_path: str, control_dir: str, watch_parent: bool = False
 ) -> dict[str, Any]:
     """Worker entry point: simulate to the end (or a stop request), write the log; returns the outcome."""
+    from rsv_engine.mission.scenario import Scenario
+
     scenario = Scenario.model_validate_json(scenario_json)
     control = Path(control_dir)
     stop_path, progress_path = _stop_file(control, run_id), _progress_file(control, run_id)
@@ -334,6 +338,7 @@ class DaskExecutor(_FileControlled):
         self._lock = threading.Lock()
         self._client: Any = None
         self._cluster: Any = None
+        self.security: Any = None  # the embedded cluster's TLS credentials
 
     @property
     def client(self) -> Any:
@@ -349,13 +354,17 @@ class DaskExecutor(_FileControlled):
                     self._client = Client(address, timeout="20s")
                 else:
                     import dask
+                    from distributed.security import Security
 
+                    # Mutual TLS with a certificate made for this process alone: a local process that finds the
+                    # scheduler's port cannot connect (a Dask client runs arbitrary code on the workers).
+                    self.security = Security.temporary()
                     with dask.config.set({"distributed.worker.profile.enabled": False}):  # see cluster.py
                         self._cluster = LocalCluster(
                             n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                            scheduler_port=0, dashboard_address=LOOPBACK_ANY_PORT,
-                            worker_dashboard_address=LOOPBACK_ANY_PORT)
-                    self._client = Client(self._cluster)
+                            scheduler_port=0, protocol="tls://", security=self.security,
+                            dashboard_address=LOOPBACK_ANY_PORT, worker_dashboard_address=LOOPBACK_ANY_PORT)
+                    self._client = Client(self._cluster, security=self.security)
             return self._client
 
     def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> _DaskRunFuture:
