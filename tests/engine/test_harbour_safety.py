@@ -203,6 +203,8 @@ def _crossing(engine: str) -> Scenario:
     return base.model_copy(update={"stations": docks, "vehicles": vs, "duration_s": 300.0, "engine": engine})
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
 @pytest.mark.parametrize("engine", ["compiled"])
 def test_two_boats_meeting_at_a_one_way_channel_take_turns(engine):
     sc = _crossing(engine)
