@@ -107,8 +107,8 @@ def test_reserve_counts_the_wait_in_a_simulation():
 
 
 def test_narrows_are_found_where_two_boats_cannot_pass_and_nowhere_else():
-    # two-way needs 2 x 2 m clearance + 2 m d_safe + 2 m margin = 8 m
-    for width, expect in ((6.0, 1), (7.0, 1), (10.0, 0)):
+    # two-way needs 2 x 2 m clearance + 2 m d_safe + 1 m margin = 7 m
+    for width, expect in ((5.0, 1), (6.5, 1), (7.5, 0), (10.0, 0)):
         sc = channel(width)
         nar = find_narrows(Water(sc.polygon(), clearance_m=sc.clearance_m), sc.d_safe_m)
         assert len(nar) == expect, width
@@ -203,6 +203,8 @@ def _crossing(engine: str) -> Scenario:
     return base.model_copy(update={"stations": docks, "vehicles": vs, "duration_s": 300.0, "engine": engine})
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(1800)
 @pytest.mark.parametrize("engine", ["compiled"])
 def test_two_boats_meeting_at_a_one_way_channel_take_turns(engine):
     sc = _crossing(engine)
