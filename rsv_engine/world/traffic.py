@@ -339,8 +339,8 @@ class Traffic:
             if self.blocked[i] < 0 and not self.yielding[i]:
                 self._slot.pop(i, None)
         for i in np.flatnonzero(self.yielding & ~was_yielding):
-            nar = self.narrows[int(self.blocked[i])] if self.blocked[i] >= 0 else None
-            name = nar.id if nar else "a narrow"
+            held = self.narrows[int(self.blocked[i])] if self.blocked[i] >= 0 else None
+            name = held.id if held else "a narrow"
             events.append(TrafficEvent("yield", int(i), name, f"yields {name} (larger energy margin), backing out"))
         for i in np.flatnonzero((self.blocked >= 0) & ~self.yielding & (was_blocked < 0)):
             nar = self.narrows[int(self.blocked[i])]
