@@ -172,7 +172,7 @@ def test_batch_run_is_watchable_and_ends_true(server: Server, context: Any) -> N
     page.goto(f"{server.url}/?viewer=off#run={run_id}")
     page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=60_000)
     assert page.evaluate("window.rsvDashboard.rv.mode") == "live"
-    assert "batch progress" in page.inner_text("#stream-pill")
+    assert "batch, 1 Hz" in page.inner_text("#stream-pill")
     t1 = page.evaluate("window.rsvDashboard.last.t_s")
     page.wait_for_function(f"window.rsvDashboard.last && window.rsvDashboard.last.t_s > {t1}", timeout=30_000)
     assert page.locator("#run-map path.leaflet-interactive, #run-map .leaflet-overlay-pane path").count() > 6

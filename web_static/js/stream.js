@@ -116,7 +116,7 @@ function onFrame(f) {
   state.frames += 1;
   const batch = state.selectedRun && state.selectedRun.mode === "batch";
   if (f.status === "paused") setStreamPill("paused", "pill-warn");
-  else if (f.status === "running") setStreamPill(batch ? "batch progress (1 Hz)" : "live", "pill-ok");
+  else if (f.status === "running") setStreamPill(batch ? "batch, 1 Hz" : "live", "pill-ok");
   record(f);
   reachedSpeed(f);
   for (const e of f.events || []) addEvent(e);
