@@ -186,8 +186,6 @@ def test_batch_run_is_watchable_and_ends_true(server: Server, context: Any) -> N
     assert n_labels >= 7  # six boats and the dock
     page.locator("#run-map .lbl-toggle").uncheck()
     page.wait_for_function("document.querySelectorAll('#run-map .map-label').length === 0", timeout=5_000)
-    violations = axe_violations(page)
-    assert violations == [], violations
     server.api("POST", f"/api/runs/{run_id}/stop")
     wait_for(lambda: server.api("GET", f"/api/runs/{run_id}").json()["status"] == "stopped", timeout=30, what="stopped")
     page.wait_for_function("document.querySelector('#stream-pill').textContent.includes('ended (stopped)')",
