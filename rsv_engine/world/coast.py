@@ -90,8 +90,8 @@ def read_polygons(
             to_ll = None if crs.equals(CRS.from_epsg(4326)) else Transformer.from_crs(crs, 4326, always_xy=True)
             query = None
             if bbox is not None:
-                query = tuple(bbox) if to_ll is None else (
-                    Transformer.from_crs(4326, crs, always_xy=True).transform_bounds(bbox[0], bbox[1], bbox[2], bbox[3]))
+                to_src = Transformer.from_crs(4326, crs, always_xy=True)
+                query = tuple(bbox) if to_ll is None else to_src.transform_bounds(bbox[0], bbox[1], bbox[2], bbox[3])
             _, _, wkb, _ = pyogrio.raw.read(src, layer=name, bbox=query, read_geometry=True, columns=[])
         except Exception as exc:
             raise CoastError(f"{p.name}: cannot read layer {name!r} ({exc})") from None
