@@ -145,7 +145,8 @@ def test_draw_save_reload_run_batch_review_and_scrub(server: Server, context: An
     assert run["source"] == f"plan:{plan_id}" and run["name"] == "harbour with an island"
 
     # The review: the final state, charts from the log, and the return of the low boat among the events.
-    assert abs(page.evaluate("window.rsvDashboard.shown.t_s") - 30.0) < 0.06
+    # (the last progress frame of the batch may be on screen for a moment before the log's final state)
+    page.wait_for_function("Math.abs(window.rsvDashboard.shown.t_s - 30.0) < 0.06", timeout=15_000)
     assert page.locator("#chart-margin canvas").count() == 1
     page.wait_for_function(
         f"[...document.querySelectorAll('#events .ev-jump')].some(b => b.textContent.includes('{bid}'))"

@@ -306,7 +306,9 @@ export function renderRunHead(run) {
   // A run that ended while we watched: review it from its log.
   if (state.selectedRun && ACTIVE.has(state.selectedRun.status) && !ACTIVE.has(run.status) && run.id === state.selected) {
     state.selectedRun = { ...state.selectedRun, status: run.status };
-    loadReview(run.id, { startAt: "keep" });
+    // Watching it live (or a batch run's 1 Hz frames, which may end seconds before the log does): its end;
+    // scrubbing it: where the operator is.
+    loadReview(run.id, { startAt: state.rv.mode === "live" ? "end" : "keep" });
   }
 }
 
