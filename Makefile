@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install run test test-fast test-timing bench lint clean
+.PHONY: install run test test-fast test-slow test-timing bench lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -20,13 +20,17 @@ install: $(STAMP)
 run: install
 	$(BIN)/rsv serve
 
-# Everything CI gates on: all tiers but `timing` (wall-clock bounds are reported, not gated).
+# What CI gates on: every tier but `slow` (runs of many simulated minutes: `make test-slow`) and `timing`.
 test: install
-	$(BIN)/python -m pytest -q --durations=15 -m "not timing"
+	$(BIN)/python -m pytest -q --durations=15 -m "not slow and not timing"
 
 # The edit loop: no browser, no fault injection, no long runs.
 test-fast: install
 	$(BIN)/python -m pytest -q -m "not slow and not web and not reliability and not timing"
+
+# The long tier: the whole battery of hard harbours, long harbour runs, the big coast.
+test-slow: install
+	$(BIN)/python -m pytest -q --durations=15 -m slow
 
 # Tests asserting wall-clock bounds: meaningful on a quiet machine only.
 test-timing: install
