@@ -193,9 +193,9 @@ def test_smaller_doors(srv: ServerProcess) -> None:
         assert head.startswith(b"HTTP/1.1 400"), head
 
 
-@pytest.mark.xfail(strict=True, raises=httpx.ReadTimeout, reason="POST /api/runs runs the plan-time feasibility "
-                   "check (rsv_engine.sim.feasibility), which builds the water's path graph on the request's thread "
-                   "before the run exists; the run's own set-up is on its thread")
+# Whether the run is still in its set-up when health answers depends on how long the set-up takes (the navigation
+# mesh made it fast) and on the machine: an ordering observed in wall time, so the timing tier.
+@pytest.mark.timing
 def test_a_runs_set_up_is_not_on_the_requests_path(srv: ServerProcess) -> None:
     """A geometry near RSV_MAX_PATH_NODES takes seconds to set up (its path graph): the POST answers before the
     set-up is done, and health and the run list are answered meanwhile (ordering, not timing)."""

@@ -46,7 +46,8 @@ def test_sigkill_leaves_no_worker_and_the_busy_worker_finishes_its_log(server_fa
 
 
 def _sweep_running(c: Any) -> str:
-    body = {"name": "orphans", "base": {"preset": "paper"}, "set": {"duration_s": 600.0},
+    body = {"name": "orphans", "base": {"preset": "paper"},
+            "set": {"duration_s": 600.0, "disturbance.random_phase": True},
             "axes": [{"path": "seed", "values": [0, 1, 2, 3]}]}
     r = c.post("/api/sweeps", json=body)
     assert r.status_code == 201, r.text

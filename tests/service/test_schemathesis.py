@@ -122,6 +122,8 @@ def test_schema_documents_every_route() -> None:
         "/api/plan-docks/{job_id}",
         "/api/plan-docks/{job_id}/scenario",
         "/api/plan-docks/{job_id}/convergence.png",
+        "/api/geo/chart",
+        "/api/coast/import",
     }
     for path, ops in paths.items():
         for method, op in ops.items():

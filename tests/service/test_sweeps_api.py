@@ -22,7 +22,9 @@ def dask_server(tmp_path_factory):
 
 
 def _sweep(axes, duration_s=5.0, **kw):
-    return {"name": "api", "base": {"preset": "paper"}, "set": {"duration_s": duration_s}, "axes": axes, **kw}
+    # random phases on: a seed axis is refused where it cannot change a result
+    return {"name": "api", "base": {"preset": "paper"},
+            "set": {"duration_s": duration_s, "disturbance.random_phase": True}, "axes": axes, **kw}
 
 
 def _ended(c, sid, timeout=120):

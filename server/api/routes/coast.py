@@ -13,6 +13,7 @@ from pydantic import BaseModel, Field
 from starlette.concurrency import run_in_threadpool
 
 from rsv_engine.world.coast import CoastError, import_coast
+from server.models import Message
 
 __all__ = ["router"]
 
@@ -36,7 +37,8 @@ def _unprocessable(field: str, msg: str) -> HTTPException:
 
 
 @router.post("/import", summary="A water region from an uploaded coastline file (GeoJSON, GeoPackage, zipped "
-             "Shapefile, KML)")
+             "Shapefile, KML)",
+             responses={400: {"model": Message, "description": "the body could not be read (not UTF-8 JSON)"}})
 async def import_file(body: CoastImport) -> dict[str, Any]:
     """Water = the box minus the land (or within the water polygons); islands as holes; small ones dropped; the
     rings simplified inside the real water to `max_vertices`. Returns the region in local metres, its geographic
