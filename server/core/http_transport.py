@@ -48,6 +48,9 @@ def guarded_http_protocol(*, header_timeout_s: float, max_connections: int) -> t
 
         def _header_timeout(self) -> None:
             self._header_timer = None
+            # A websocket upgrade hands the transport to another protocol (and leaves no HTTP cycle): not ours.
+            if self.transport.get_protocol() is not self:
+                return
             # No request has started on this connection (its headers never came whole): close it.
             if self.cycle is None and not self.transport.is_closing():
                 self.transport.close()

@@ -39,7 +39,7 @@ def digest(scenario: Scenario) -> str:
 
 
 def test_duration_that_is_not_whole_steps_is_refused_naming_duration_s():
-    with pytest.raises(ValidationError, match=r"duration_s: 0.344 s is not a whole number .* \(use 0.34 or 0.35 s\)"):
+    with pytest.raises(ValidationError, match=r"duration_s\s+0.344 s is not a whole number .* \(use 0.34 or 0.35 s\)"):
         small(duration_s=0.344)
     assert small(duration_s=0.34, dt_s=0.01).duration_s == 0.34
 

@@ -66,8 +66,11 @@ def random_water_scenario(seed: int) -> Scenario:
     return Scenario.model_validate({
         "name": f"random{seed}", "seed": seed, "region": {"exterior": exterior, "holes": holes},
         "clearance_m": clearance, "d_safe_m": d_safe, "dt_s": 0.05, "duration_s": SIM_S,
+        # Every dock has a berth for each of its boats: the energies above are a few mV over the trip-home reserve,
+        # which is the whole reserve only where no boat can have to wait for a berth (the queue-aware reserve adds
+        # the wait otherwise; queues are the harbour tests' subject).
         "stations": [{"id": f"d{k}", "position": [float(p[0]), float(p[1])], "radius_m": 1.0,
-                      "capacity": int(rng.integers(1, 3))} for k, p in enumerate(docks)],
+                      "capacity": max(int(rng.integers(1, 3)), int(np.sum(home == k)))} for k, p in enumerate(docks)],
         "vehicles": [{"id": f"b{i}", "position": [float(p[0]), float(p[1])],
                       "heading_rad": float(rng.uniform(-math.pi, math.pi)), "energy_mv": float(energy[i]),
                       "station": f"d{home[i]}"} for i, p in enumerate(boats)],

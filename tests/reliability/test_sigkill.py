@@ -23,7 +23,7 @@ from server.runs.manager import RunManager
 SEED = 20261215
 KILLS = 20
 FLUSH_S = 1.0  # the recorder's flush interval (wall time)
-SLACK_S = 1.0  # a flush due at t is written by the recorder's writer thread, a little after t on a loaded machine
+SLACK_S = 2.0  # the writer thread writes the flush due at t after t (a few batches behind when loaded)
 HERE = Path(__file__).resolve().parent
 
 

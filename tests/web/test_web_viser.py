@@ -142,7 +142,8 @@ def test_two_tabs_watch_two_runs(server: Server, paper_tab: ViserTab, browser: A
     context = browser.new_context()
     try:
         second = _open_viser(context, server, other["id"], size=(480, 320))  # small: software WebGL
-        assert second.page.get_by_text(f"run {other['id'][:8]}").count() >= 1
+        # its status line, once the run's first frames reach the tab (a second run starts its partition first)
+        second.page.get_by_text(f"run {other['id'][:8]} · t =").first.wait_for(state="attached", timeout=90_000)
         assert second.page.get_by_text(f"run {paper_tab.run['id'][:8]}").count() == 0
         first = paper_tab.page
         first.get_by_text(f"run {paper_tab.run['id'][:8]}").first.wait_for(state="attached", timeout=10_000)
