@@ -59,7 +59,8 @@ def test_half_open_connections_are_closed_and_capped_while_clients_are_served(se
 def test_active_sweeps_and_dock_plans_are_capped_and_ended_plans_deletable(server_factory: Any) -> None:
     srv = server_factory(env={"RSV_BATCH_EXECUTOR": "thread", "RSV_BATCH_WORKERS": "1",
                               "RSV_MAX_ACTIVE_SWEEPS": "1", "RSV_MAX_ACTIVE_DOCK_PLANS": "1"})
-    long_sweep = {"name": "long", "base": {"preset": "paper"}, "set": {"duration_s": 10.0},
+    long_sweep = {"name": "long", "base": {"preset": "paper"},
+                  "set": {"duration_s": 10.0, "disturbance.random_phase": True},
                   "axes": [{"path": "seed", "values": list(range(20))}]}
     plan = {"base": {"preset": "paper"}, "docks": 1, "maxiter": 50, "popsize": 1, "duration_s": 3.0}
     with srv.client() as c:
@@ -69,7 +70,8 @@ def test_active_sweeps_and_dock_plans_are_capped_and_ended_plans_deletable(serve
         assert r.status_code == 429 and "RSV_MAX_ACTIVE_SWEEPS" in r.json()["detail"], r.text
         assert c.delete(f"/api/sweeps/{first.json()['id']}").status_code == 200
         wait_for(lambda: c.post("/api/sweeps", json={**long_sweep, "axes": [{"path": "seed", "values": [0]}],
-                                                     "set": {"duration_s": 0.5}}).status_code == 201,
+                                                     "set": {"duration_s": 0.5, "disturbance.random_phase": True}}
+                                ).status_code == 201,
                  60, period=0.5, what="a slot after the cancel")
         job = c.post("/api/plan-docks", json=plan)
         assert job.status_code == 201, job.text
