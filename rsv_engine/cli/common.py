@@ -76,3 +76,13 @@ def load_scenario(path: str | None, preset: str | None, *, all_errors: bool = Fa
         raise CliError(f"{path}: invalid scenario: {format_validation_error(exc)}") from None
     except RecursionError:
         raise CliError(f"{path}: invalid scenario: nested too deeply") from None
+
+
+def out_dir(path: str) -> Path:
+    """`--out`'s directory, created if needed (a CliError naming the option if it cannot be)."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CliError(f"--out {path}: cannot create the directory ({exc.strerror})") from None
+    return out

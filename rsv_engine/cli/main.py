@@ -13,18 +13,9 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from rsv_engine.cli.common import CliError, RunFailed, format_validation_error, load_scenario
+from rsv_engine.cli.common import CliError, RunFailed, format_validation_error, load_scenario, out_dir
 
 __all__ = ["CliError", "RunFailed", "build_parser", "load_scenario", "main"]
-
-
-def _out_dir(path: str) -> Path:
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CliError(f"--out {path}: cannot create the directory ({exc.strerror})") from None
-    return out
 
 
 def _progress(total_s: float, label: str):  # -> callable
@@ -92,7 +83,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         except ValidationError as exc:
             raise CliError(f"invalid option: {format_validation_error(exc)}") from None
     _refuse_infeasible(scenario, allow=args.allow_infeasible)
-    out = _out_dir(args.out)
+    out = out_dir(args.out)
     _, summary = run_scenario(scenario, out, log=not args.no_log)
     print(f"{summary['scenario']}: {summary['sim_time_s']:.1f} s simulated in {summary['wall_time_s']:.2f} s "
           f"({summary['real_time_factor']}x real time); wrote {out / 'summary.json'}"
@@ -162,7 +153,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             scenario = Scenario.model_validate({**scenario.model_dump(), "duration_s": float(args.duration)})
         except ValidationError as exc:
             raise CliError(f"invalid option: {format_validation_error(exc)}") from None
-    out = _out_dir(args.out)
+    out = out_dir(args.out)
     history = report.History()
     sim, summary = run_scenario(scenario, out, log=not args.no_log, extra_observers=[history], label="reproduce")
     report.figure_coverage(sim, history, out / "fig1a_coverage.png")

@@ -10,7 +10,7 @@ import urllib.request
 from pathlib import Path
 from typing import Any
 
-from rsv_engine.cli.common import CliError
+from rsv_engine.cli.common import CliError, out_dir
 
 __all__ = ["register"]
 
@@ -30,15 +30,6 @@ def _plan_loader(server: str | None):  # -> Callable[[str], dict] | None
         return body.get("scenario", body) if isinstance(body, dict) else body
 
     return load
-
-
-def _out_dir(path: str) -> Path:
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CliError(f"--out {path}: cannot create the directory ({exc.strerror})") from None
-    return out
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -63,7 +54,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         points = expand(spec, base)
     except SweepError as exc:
         raise CliError(f"{args.sweep}: invalid sweep: {exc}") from None
-    out = _out_dir(args.out)
+    out = out_dir(args.out)
     (out / "sweep.json").write_text(json.dumps({
         "spec": spec.model_dump(mode="json"), "base": base.model_dump(mode="json"),
         "engine_version": engine_version(), "n_runs": len(points),
@@ -120,7 +111,7 @@ def _cmd_plan_docks(args: argparse.Namespace) -> int:
     if not 0 <= args.seed < 2**32:
         raise CliError(f"--seed {args.seed}: in [0, 2**32)")
     fleet = _fleet(args.fleet)
-    out = _out_dir(args.out)
+    out = out_dir(args.out)
 
     def progress(entry: dict[str, Any]) -> None:
         print(f"generation {entry['generation']}: best {args.objective} "
