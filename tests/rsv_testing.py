@@ -66,7 +66,7 @@ class ServerProcess:
     def ws_url(self) -> str:
         return f"ws://127.0.0.1:{self.port}"
 
-    def start(self, timeout: float = 30.0) -> ServerProcess:
+    def start(self, timeout: float = 90.0) -> ServerProcess:
         """Start the process and wait for /api/health."""
         base = {k: v for k, v in os.environ.items() if not (self.clean_env and k.startswith("RSV_"))}
         env = {**base, "RSV_LOG_LEVEL": "warning", "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1", **self.extra_env}
@@ -89,11 +89,16 @@ class ServerProcess:
             if self.proc.poll() is not None:
                 raise AssertionError(f"server exited: {self.log_path.read_text()[-3000:]}")
             try:
-                return httpx.get(f"{self.base_url}/api/health", timeout=1.0).status_code == 200
+                # (a loaded machine may take seconds to answer while the server loads its kernels)
+                return httpx.get(f"{self.base_url}/api/health", timeout=5.0).status_code == 200
             except httpx.HTTPError:
                 return False
 
-        wait_for(healthy, timeout, period=0.1, what="server health")
+        try:
+            wait_for(healthy, timeout, period=0.1, what="server health")
+        except BaseException:
+            self.stop()  # a server that never came up is not left running after the test
+            raise
         return self
 
     def client(self, **kw: Any) -> httpx.Client:

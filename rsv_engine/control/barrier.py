@@ -14,7 +14,7 @@ from scipy.spatial import cKDTree
 
 from rsv_engine._math import rowdot, rownorm
 
-__all__ = ["EnergyBarrier", "EnergyQP", "SafetyAlert", "SafetyFilter", "project_single_constraint"]
+__all__ = ["EnergyBarrier", "EnergyQP", "SafetyAlert", "SafetyFilter", "project_single_constraint", "surge_cap"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArrayT = npt.NDArray[np.intp]
@@ -176,6 +176,29 @@ class SafetyAlert:
     vehicle: int
     kinds: tuple[str, ...]
     fallback: Literal["safe_least_norm", "stop"]
+
+
+# A row's coefficient on the surge along the heading below this counts as none (a heading along the row's
+# boundary neither approaches nor leaves it; the compiled step flags boats at half of it).
+SURGE_ROW_MIN = 1e-9
+
+
+def surge_cap(cpsi: FloatArray, spsi: FloatArray, A: FloatArray, b: FloatArray) -> FloatArray:
+    """(N,) the largest surge command U_c >= 0 each boat may take along its heading (cos, sin (N,)) so that
+    the velocity it will really have, U_c (cos psi, sin psi), meets its keep-in and keep-apart rows A . v <= b
+    (A (N, K, 2), b (N, K), `SafetyFilter.rows`); +inf where no row limits it.
+
+    [deviation] The paper's guidance turns q* into U_c = q* . heading: a boat still turning towards q*
+    moves along its heading, not along q*, so a row that q* meets can be broken by the motion itself (a
+    boat turning away from another while it drives on). This cap applies every planned row to the motion
+    along the heading, each control step: a boat heading into a row's half-plane slows (to a stop where the
+    row is already at its boundary) until it has turned. Slowing never breaks keep-in or keep-apart; only
+    the energy row can lose, and the safety QP's alert names such boats.
+    """
+    ah = A[..., 0] * cpsi[:, None] + A[..., 1] * spsi[:, None]
+    cap = np.full(ah.shape, np.inf)
+    np.divide(np.maximum(b, 0.0), ah, out=cap, where=ah > SURGE_ROW_MIN)
+    return cap.min(axis=1) if cap.shape[1] else np.full(len(cap), np.inf)
 
 
 class SafetyFilter:

@@ -37,6 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from rsv_engine import _jit
+from rsv_engine.control.barrier import SURGE_ROW_MIN
 
 if TYPE_CHECKING:
     from rsv_engine.sim.simulation import Simulation
@@ -75,6 +76,7 @@ NON_FINITE = 2  # the last attempted step produced a non-finite state (not commi
 NEED_CVT = 4  # stopped before a CVT / monitor step without mode changes: E', h_en, h, grad eps in hold, hold_n
 NEED_QP = 3  # stopped inside a step: boats flagged in `cand` may violate a keep-in / keep-apart row (Python's QPs)
 CAND_MARGIN = 1e-10  # the kernel flags a row violated by more than 1e-9 - this; Python then decides exactly
+SURGE_MARGIN = 1e-9  # ... and a boat whose surge cap may be within this of binding (m/s times a unit normal)
 
 # Indices into the scalar parameter vector `prm`.
 (P_DT, P_KQ, P_DQ, P_RATE_MAX, P_MAX_SPEED, P_HOLD, P_KR, P_DR, P_RMAX, P_ALPHA, P_TRIG, P_FULL, P_EMIN, P_EMAX,
@@ -442,7 +444,9 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     it; each boat's planned rows are evaluated at p and a boat whose q0 may violate one is flagged in cand (N,).
     If any is, the kernel returns NEED_QP *inside* that step (after the centroid filter's update, before
     anything q*-dependent), with q_c in qc (N, 2), q0 in qs (N, 2), b_cap in hold[3], the step's E', h_en,
-    h in hold[0:3], beta, psi, U in hold[4:7] and grad eps in hold_n (N, 2). Python solves those boats' QPs
+    h in hold[0:3], beta, psi, U in hold[4:7] and grad eps in hold_n (N, 2); a boat is flagged too when its
+    surge along the heading may break a row (barrier.surge_cap). Python solves those boats' QPs and puts
+    their surge caps in hold[7] (+inf for the others), which bound U_c. It solves the QPs
     exactly as the numpy step does (SafetyFilter.solve) and calls again with `qstar_given` (q* in qs): the
     step then continues from its q*. [deviation] The numpy step evaluates every boat's rows; here only
     planned ones, and only to flag candidates (Python re-evaluates the flagged boats' rows itself).
@@ -607,10 +611,15 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                 qs[i, 0] = qx
                 qs[i, 1] = qy
                 hold[3, i] = b_cap
+                hold[7, i] = math.inf  # no surge cap unless Python sets one (flagged boats)
                 c_i = False
                 px = z[0, i]
                 py = z[1, i]
                 sign = -1.0 if on_land[i] else 1.0
+                # barrier.surge_cap: may the motion along the heading break a row? (a superset, as below)
+                cps = math.cos(psi[i])
+                sps = math.sin(psi[i])
+                u_pred = _nmax(0.0, qx * cps + qy * sps)  # U_c before the saturation (which only lowers it)
                 for kk in range(seg.shape[1]):
                     sg = seg[i, kk]
                     if sg < 0:
@@ -619,7 +628,12 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                     dist = math.hypot(ddx, ddy)
                     m = _nmax(dist, 1e-12)
                     bb = prm[P_ALPHA_LAND] * (sign * dist - keep_clear[i])
-                    if (-(sign * ddx / m) * qx + -(sign * ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
+                    ax = -(sign * ddx / m)
+                    ay = -(sign * ddy / m)
+                    if ax * qx + ay * qy - bb > 1e-9 - CAND_MARGIN:
+                        c_i = True
+                    ah = ax * cps + ay * sps
+                    if ah > 0.5 * SURGE_ROW_MIN and ah * u_pred - _nmax(bb, 0.0) > -SURGE_MARGIN:
                         c_i = True
                 for kk in range(nb.shape[1]):
                     j = nb[i, kk]
@@ -630,7 +644,12 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                     dist = math.hypot(ddx, ddy)
                     m = _nmax(dist, 1e-12)
                     bb = 0.5 * prm[P_ALPHA_COL] * (dist - prm[P_D_SAFE])
-                    if (-(ddx / m) * qx + -(ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
+                    ax = -(ddx / m)
+                    ay = -(ddy / m)
+                    if ax * qx + ay * qy - bb > 1e-9 - CAND_MARGIN:
+                        c_i = True
+                    ah = ax * cps + ay * sps
+                    if ah > 0.5 * SURGE_ROW_MIN and ah * u_pred - _nmax(bb, 0.0) > -SURGE_MARGIN:
                         c_i = True
                 cand[i] = c_i
                 flagged = flagged or c_i
@@ -653,6 +672,8 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
             cpsi = math.cos(psi[i])
             spsi = math.sin(psi[i])
             u_c[i] = _nmax(0.0, qx * cpsi + qy * spsi)
+            if rows_on:
+                u_c[i] = _nmin(u_c[i], hold[7, i])  # barrier.surge_cap of the boats Python flagged
         # course_command's arctan2 of every boat's q* (numpy's loop), kept where |q*| >= the hold speed
         if at[0] != 0:
             _binary_loop(at, sat[1], sat[0], sat[2], callbuf)
@@ -1118,7 +1139,7 @@ class CompiledStep:
         self.qs = np.zeros((sim.n, 2))
         self.qc = np.zeros((sim.n, 2))
         self.cand = np.zeros(sim.n, dtype=bool)
-        self.hold = np.zeros((7, sim.n))
+        self.hold = np.zeros((8, sim.n))
         self.hold_n = np.zeros((sim.n, 2))
         self.tw_end = np.zeros((3, sim.n))  # the disturbance at the last step's t + dt, and that t
         self.tw_t = np.full(1, np.nan)

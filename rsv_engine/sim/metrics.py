@@ -162,7 +162,7 @@ class PersistenceMetrics:
 
 
 def _waiting(sim: Simulation, boat_time: float) -> dict[str, Any]:
-    per = sim._traffic_summary()["per_vehicle"]
+    per = sim.traffic_summary()["per_vehicle"]
     out: dict[str, Any] = {k: {vid: v[k] for vid, v in per.items()} for k in ("queued_s", "blocked_s", "yielding_s")}
     total = sum(v["queued_s"] + v["blocked_s"] + v["yielding_s"] for v in per.values())
     out["waiting_fraction"] = _r(total / boat_time) if boat_time else None

@@ -31,7 +31,7 @@ from rsv_engine.plant.vessel import VesselParams, course, hidden_forces
 from rsv_engine.sim.metrics import PersistenceMetrics
 from rsv_engine.world.density import build_density
 from rsv_engine.world.docks import Docks
-from rsv_engine.world.traffic import Traffic
+from rsv_engine.world.traffic import Traffic, clear_lanes
 from rsv_engine.world.water import Water
 
 __all__ = ["Event", "FleetState", "SimObserver", "SimObserverBase", "Simulation", "SimulationError"]
@@ -656,12 +656,14 @@ class Simulation:
             A, b_rows = self.safety.rows(p, self._keep_clear, self._on_land)
             q_star, alerts = self.safety.solve(q0, q_c, n_grad, b_cap, A, b_rows)
             self._safety_alerts(alerts)
+        cpsi, spsi = np.cos(psi), np.sin(psi)
         # Not in the paper: with h_en far below 0 (a vehicle started below its reserve) the QP asks for
         # (K_dis + alpha |h_en|) / |grad eps| m/s; bound it by what a boat can do. Inactive in the paper run.
         q_star = saturate_norm(q_star, g.max_speed_m_per_s)
-        cpsi, spsi = np.cos(psi), np.sin(psi)
         # [reading] U_c of (5) clamped at 0 (METHOD M5): a boat facing away from q* stops and turns, never reverses.
         U_c = np.maximum(0.0, q_star[:, 0] * cpsi + q_star[:, 1] * spsi)
+        if self._extra_constraints_near:
+            U_c = np.minimum(U_c, _barrier.surge_cap(cpsi, spsi, A, b_rows))  # the rows on the real motion
         # Yaw guidance (6).
         self._psi_c = course_command(q_star, self._psi_c, hold_speed_m_per_s=g.heading_hold_speed_m_per_s)
         psi_c_rate = self._psic_filter.update(self._psi_c, dt)
@@ -821,6 +823,9 @@ class Simulation:
         self._safety_alerts(alerts)
         if q_star is not stepper.qs:
             stepper.qs[:] = q_star
+        # the surge caps of those boats (their heading is the step's psi, hold[5]); the others' do not bind
+        psi = stepper.hold[5, idx]
+        stepper.hold[7, idx] = _barrier.surge_cap(np.cos(psi), np.sin(psi), A, b_rows)
 
     def _rates(
         self, z: FloatArray, tw: FloatArray, cmd: FloatArray, e_dot: FloatArray
@@ -978,8 +983,15 @@ class Simulation:
             self._goal, self._direct = target, np.ones(self.n, dtype=bool)
             self._eps_anchor, self._eps_offset_m = self._station, np.zeros(self.n)
         else:
+            # Covering boats keep out of the routes home (world/traffic.clear_lanes), planned last interval.
+            going = (self.modes == Mode.RETURN) & ~inside_station(p, self._station, self._radius)
+            moved = np.zeros(self.n, dtype=bool)
+            if going.any() and self.active.any() and len(self.paths) == self.n:
+                target, moved = clear_lanes(self.water, target, self.active & ~going,
+                                            [self.paths[i] for i in np.flatnonzero(going)], self.scenario.d_safe_m)
+                self._target_now = target
             r = self.water.route(p, target, with_paths=True)
-            self._goal, self._direct, self.paths = r.next_xy, r.direct, r.paths
+            self._goal, self._direct, self.paths = r.next_xy, r.direct & ~moved, r.paths
             if self.traffic.active:
                 self._reserve_narrows(p, r.paths)
             home = self.water.route(p, self._station)
@@ -1235,7 +1247,7 @@ class Simulation:
             "alerts": [e.to_dict() for e in self.events if e.kind == "alert"],
             "dock_events": [e.to_dict() for e in self.events if e.kind in ("queued", "dequeued")],
             "traffic_events": [e.to_dict() for e in self.events if e.kind in ("blocked", "yield", "clear")],
-            "traffic": self._traffic_summary(),
+            "traffic": self.traffic_summary(),
             "n_edits": len(self.edits),
             "invariants": inv,
             "metrics": self._metrics.summary(self),
@@ -1249,14 +1261,21 @@ class Simulation:
             },
         }
 
-    def _traffic_summary(self) -> dict[str, Any]:
-        """Per boat: seconds queued at its dock, blocked at a narrow and yielding one (up to now); the narrows."""
+    def waiting_times(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Per boat (N,) each: seconds queued at its dock, blocked outside a one-way narrow and yielding one
+        (backing out), up to now (the state between guidance updates is held, so the spans extrapolate)."""
         span = max(0.0, self.t_s - self._t_accounted)
         queued = self._queued_s + span * self.docks.queued
         tr = self.traffic
         span_t = max(0.0, self.t_s - tr._t_last) if tr._t_last is not None else 0.0
         blocked = tr.blocked_s + span_t * ((tr.blocked >= 0) & ~tr.yielding)
         yielding = tr.yielding_s + span_t * tr.yielding
+        return queued, blocked, yielding
+
+    def traffic_summary(self) -> dict[str, Any]:
+        """Per boat: seconds queued at its dock, blocked at a narrow and yielding one (up to now); the narrows."""
+        queued, blocked, yielding = self.waiting_times()
+        tr = self.traffic
         return {
             "per_vehicle": {vid: {"queued_s": round(float(queued[i]), 3), "blocked_s": round(float(blocked[i]), 3),
                                   "yielding_s": round(float(yielding[i]), 3)} for i, vid in enumerate(self.ids)},

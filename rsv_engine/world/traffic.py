@@ -28,7 +28,9 @@ from shapely.ops import unary_union
 
 from rsv_engine.world.water import Water
 
-__all__ = ["LOOKAHEAD_M", "TWO_WAY_MARGIN_M", "Narrow", "Traffic", "TrafficEvent", "find_narrows"]
+__all__ = [
+    "LANE_M", "LOOKAHEAD_M", "TWO_WAY_MARGIN_M", "Narrow", "Traffic", "TrafficEvent", "clear_lanes", "find_narrows",
+]
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -40,6 +42,56 @@ KEEP_OUT_GAP_M = 1.0  # a waiting boat stays d_safe + this from the narrow
 LOOKAHEAD_M = 15.0  # a boat needs a narrow its route enters within this distance
 WAIT_GAP_M = 1.0  # waiting places are d_safe + this apart
 MAX_WAIT_PLACES = 24  # per mouth
+
+
+# A covering boat keeps its target this far beyond d_safe from the route of a boat going home: the
+# keep-apart barrier's margin (0.3 m), both boats' tracking error and room for the passing boat to steer.
+LANE_M = 1.5
+
+
+def clear_lanes(water: Water, targets: FloatArray, movable: BoolArray, routes: list[FloatArray],
+                d_safe_m: float) -> tuple[FloatArray, BoolArray]:
+    """Targets (N, 2) of the `movable` (N,) boats moved off the routes of boats going home: a target closer
+    than d_safe + LANE_M to a route (each (P, 2), from the boat that follows it) goes that far from the route,
+    on its own side (else the other side) where that is in the shrunk water; returns the targets and which
+    moved.
+
+    [reading] The paper's boats park on their cell's centroid wherever it falls. In a harbour the centroid
+    can fall in the passage a returning boat must take (round an island's corner, a basin's mouth): that boat
+    then squeezes between the parked boat and the coast, or waits behind it on its reserve. A covering boat
+    gives way instead, for as long as the route is near (targets are re-planned at the guidance rate).
+    """
+    out = targets.copy()
+    moved = np.zeros(len(targets), dtype=bool)
+    lines = [shapely.linestrings(r) for r in routes if len(r) >= 2]
+    idx = np.flatnonzero(movable)
+    if not lines or not len(idx):
+        return out, moved
+    reach = d_safe_m + LANE_M
+    pts = shapely.points(targets[idx])
+    d = shapely.distance(pts[:, None], np.asarray(lines, dtype=object)[None, :])  # (M, L)
+    for m, i in enumerate(idx.tolist()):
+        for k in np.flatnonzero(d[m] < reach):
+            line = lines[int(k)]
+            on = shapely.line_interpolate_point(line, shapely.line_locate_point(line, shapely.points(out[i])))
+            c = np.asarray(shapely.get_coordinates(on))[0]
+            away = out[i] - c
+            norm = float(np.hypot(*away))
+            if norm >= reach:
+                continue  # an earlier route already moved it clear of this one
+            if norm < 1e-9:  # on the route: its left normal there
+                seg = np.asarray(shapely.get_coordinates(line))
+                j = int(np.argmin(np.hypot(*(seg[:-1] - c).T))) if len(seg) > 1 else 0
+                t = seg[min(j + 1, len(seg) - 1)] - seg[j]
+                away = np.array([-t[1], t[0]])
+                norm = float(np.hypot(*away)) or 1.0
+            for side in (1.0, -1.0):
+                q = c + side * away / norm * reach
+                if water.in_nav(q[None])[0]:
+                    out[i] = q
+                    moved[i] = True
+                    break
+    return out, moved
 
 
 @dataclass

@@ -179,6 +179,7 @@ def build_frame(
     for i, v in enumerate(vehicles):
         v["eta"] = eta_json(eta, i)
         v["queued"] = bool(queued[i]) if queued is not None else False  # waiting at a holding point
+    narrows = _traffic(sim, vehicles)
     # Real waters: each boat's planned path when it bends (else None), the invariants shown on the dashboard.
     paths = getattr(sim, "paths", ())
     for i, v in enumerate(vehicles):
@@ -201,6 +202,7 @@ def build_frame(
             "min_separation_m": None if sep is None or not np.isfinite(sep) else round(float(sep), 4),
             "max_outside_m": round(float(inv.get("max_outside_m", 0.0)), 4),
         },
+        "narrows": narrows,
         "density": sc.density.model_dump(mode="json"),
         "battery": {"e_min_mv": sc.battery.e_min_mv, "e_max_mv": sc.battery.e_max_mv},
         "n_events": n_events,
@@ -208,6 +210,23 @@ def build_frame(
         "n_edits": n_edits,
         "edits": list(edits)[-FRAME_EVENTS:],
     }
+
+
+def _traffic(sim: Simulation, vehicles: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each vehicle's `wait` (seconds queued at its dock, blocked outside a one-way narrow, yielding one; the
+    narrow it waits for now) and the narrows (id, outline, holders) for the maps."""
+    tr = getattr(sim, "traffic", None)
+    if tr is None or not hasattr(sim, "waiting_times"):
+        return []
+    queued, blocked, yielding = sim.waiting_times()
+    names = [nr.id for nr in tr.narrows]
+    for i, v in enumerate(vehicles):
+        k = int(tr.blocked[i])
+        v["wait"] = {"queued_s": round(float(queued[i]), 1), "blocked_s": round(float(blocked[i]), 1),
+                     "yielding_s": round(float(yielding[i]), 1), "narrow": names[k] if k >= 0 else None,
+                     "yielding": bool(tr.yielding[i])}
+    return [{"id": nr.id, "outline": _r(np.asarray(nr.poly.exterior.coords)),
+             "holders": [sim.ids[h] for h in sorted(nr.holders)]} for nr in tr.narrows]
 
 
 class FrameObserver(SimObserverBase):

@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from rsv_engine.control.barrier import K_LAND, EnergyBarrier, EnergyQP, SafetyFilter, project_single_constraint
+from rsv_engine.control.barrier import (
+    K_LAND,
+    EnergyBarrier,
+    EnergyQP,
+    SafetyFilter,
+    project_single_constraint,
+    surge_cap,
+)
 
 BARRIER = EnergyBarrier(e_min_mv=3000, e_max_mv=4200, reserve_mv=524, discharge_mv_per_s=0.2,
                         return_speed_m_per_s=0.5)
@@ -106,3 +113,34 @@ def test_rows_and_solve_of_a_subset_are_those_of_the_whole_fleet():
         assert np.array_equal(q_full, q_sub) and alerts_full == alerts_sub
         assert full.qp_solves == sub.qp_solves > 0
         q_c = q_c + 0.05
+
+
+def test_surge_cap_keeps_the_motion_along_the_heading_inside_every_row():
+    """The cap is the largest U >= 0 with A . U (cos psi, sin psi) <= b for every row: exact on a row the
+    heading points into, none along a row's boundary or away from it, zero where the row is already at or
+    past its boundary and the heading points into it."""
+    rng = np.random.default_rng(7)
+    n, k = 400, 5
+    A = rng.normal(size=(n, k, 2))
+    A /= np.hypot(A[..., 0], A[..., 1])[..., None]
+    b = rng.normal(0.3, 0.5, size=(n, k))
+    b[:, -1] = np.inf  # an unused row
+    A[:, -1] = 0.0
+    psi = rng.uniform(-np.pi, np.pi, n)
+    c, s = np.cos(psi), np.sin(psi)
+    cap = surge_cap(c, s, A, b)
+    ah = A[..., 0] * c[:, None] + A[..., 1] * s[:, None]
+    for U in (np.minimum(cap, 5.0), np.minimum(cap, 5.0) * rng.uniform(0, 1, n)):
+        v = U[:, None] * np.stack([c, s], axis=1)
+        lhs = np.einsum("nkd,nd->nk", A, v)
+        ok = (lhs <= np.maximum(b, 0.0) + 1e-12) | (ah <= 1e-9)
+        assert ok.all()  # every row that the heading points into is met (at its boundary where b <= 0)
+    finite = np.isfinite(cap)
+    assert finite.any() and (~finite).any()
+    # a finite cap is tight: a little more surge breaks one of the rows
+    v = (cap[finite] * 1.001 + 1e-9)[:, None] * np.stack([c[finite], s[finite]], axis=1)
+    over = np.einsum("nkd,nd->nk", A[finite], v) > np.maximum(b[finite], 0.0)
+    assert over.any(axis=1).all()
+    assert np.all(cap[(ah > 1e-9).any(axis=1) & (np.where(ah > 1e-9, b, 1.0) <= 0).any(axis=1)] == 0.0)
+    # no rows: no cap
+    assert np.isinf(surge_cap(c[:3], s[:3], np.zeros((3, 0, 2)), np.zeros((3, 0)))).all()

@@ -21,7 +21,7 @@ from rsv_engine.mission.presets import get_preset
 from rsv_engine.mission.scenario import Scenario, StationSpec, VehicleSpec
 from rsv_engine.sim.simulation import Simulation
 from rsv_engine.world.docks import Docks
-from rsv_engine.world.traffic import Traffic, find_narrows
+from rsv_engine.world.traffic import LANE_M, Traffic, clear_lanes, find_narrows
 from rsv_engine.world.water import Water
 
 SQUARE = [(0.0, 0.0), (160.0, 0.0), (160.0, 160.0), (0.0, 160.0)]
@@ -151,6 +151,26 @@ def test_covering_targets_are_moved_out_of_a_narrow():
     moved = tr.out_of_narrows(w, np.array([[80.0, 30.0], [30.0, 30.0]]))
     assert not tr.keep_out.intersects(shapely.Point(moved[0]))
     assert np.array_equal(moved[1], [30.0, 30.0])
+
+
+def test_covering_targets_give_way_to_a_route_home():
+    """A target on (or near) a returning boat's route moves d_safe + LANE_M from it, on its own side (the
+    other side where its own is land); targets far from every route, and boats that may not move, stay."""
+    w = Water(shapely.box(0, 0, 100, 40), clearance_m=2.0)
+    route = np.array([[90.0, 20.0], [50.0, 20.0], [10.0, 20.0]])
+    targets = np.array([[60.0, 21.0], [30.0, 20.0], [70.0, 35.0], [40.0, 19.5], [20.0, 20.5]])
+    movable = np.array([True, True, True, True, False])
+    out, moved = clear_lanes(w, targets, movable, [route], d_safe_m=2.0)
+    assert moved.tolist() == [True, True, False, True, False]
+    d = shapely.distance(shapely.points(out), shapely.LineString(route))
+    assert np.allclose(d[moved], 2.0 + LANE_M)
+    assert out[0, 1] > 20.0 and out[3, 1] < 20.0  # each on its own side
+    assert np.array_equal(out[~moved], targets[~moved])
+    assert w.in_nav(out).all()
+    # next to the coast, the target goes to the side of the route that is water
+    out, moved = clear_lanes(w, np.array([[50.0, 36.0]]), np.array([True]), [np.array([[90.0, 35.0], [10.0, 35.0]])],
+                             d_safe_m=2.0)
+    assert moved[0] and out[0, 1] == pytest.approx(35.0 - 2.0 - LANE_M)
 
 
 # --------------------------------------------------------------------------------------------- long runs

@@ -246,3 +246,38 @@ def test_plan_page_at_1440x900_map_above_the_fold_and_no_shift(server: Server, b
         assert page.evaluate("window.__shift") < 0.01
     finally:
         ctx.close()
+
+
+def test_run_map_draws_the_one_way_narrows_and_cards_show_time_waited(server: Server, context: Any) -> None:
+    """A harbour with a one-way channel: the run map outlines each narrow (who holds it in its tooltip) and
+    every boat's card says how long it waited (queued, blocked, yielding), live and after the run."""
+    import numpy as np
+    from harbours import narrow_channel
+
+    h = narrow_channel(np.random.default_rng(3), 0, 600.0)
+    page = context.new_page()
+    page.goto(f"{server.url}/?viewer=off")
+    page.wait_for_selector("#preset option[value=paper]", state="attached")
+    r = server.api("POST", "/api/runs", json={"scenario": h.scenario, "mode": "live", "speed": 0, "name": "channel",
+                                              "allow_infeasible": True})
+    assert r.status_code == 201, r.text
+    run_id = r.json()["id"]
+    n = len(h.scenario["vehicles"])
+    page.goto(f"{server.url}/?viewer=off#run={run_id}")
+    page.wait_for_function(f"document.querySelectorAll('.vehicle').length === {n}", timeout=60_000)
+    page.wait_for_function("(window.rsvDashboard.last?.narrows || []).length > 0", timeout=30_000)
+    n_narrows = page.evaluate("window.rsvDashboard.last.narrows.length")
+    page.wait_for_function(f"document.querySelectorAll('#run-map path.narrow').length === {n_narrows}",
+                           timeout=10_000)
+    assert "one-way narrow" in page.inner_text("#run-map .map-legend")
+    waited = page.locator(".vehicle .wait").all_inner_texts()
+    assert len(waited) == n and all(t and t != "—" for t in waited), waited
+    server.api("POST", f"/api/runs/{run_id}/stop")
+    wait_for(lambda: server.api("GET", f"/api/runs/{run_id}").json()["status"] == "stopped", timeout=30, what="stopped")
+    summary = server.api("GET", f"/api/runs/{run_id}/summary").json()
+    page.reload()  # review of the ended run: the waits come from its summary
+    page.wait_for_function("window.rsvDashboard.waits !== null", timeout=30_000)
+    page.wait_for_function(f"document.querySelectorAll('.vehicle .wait').length === {n}", timeout=30_000)
+    per = summary["traffic"]["per_vehicle"]
+    assert page.evaluate("Object.keys(window.rsvDashboard.waits).sort()") == sorted(per)
+    page.close()

@@ -92,7 +92,8 @@ function renderVehicles(f) {
             el("dt", { text: "E" }), el("dd", { class: "e" }),
             el("dt", { text: "margin h_en" }), el("dd", { class: "hen" }),
             el("dt", { text: "to forced return" }), el("dd", { class: "tte" }),
-            el("dt", { text: "to dock" }), el("dd", { class: "tts" })))),
+            el("dt", { text: "to dock" }), el("dd", { class: "tts" }),
+            el("dt", { text: "waited" }), el("dd", { class: "wait" })))),
     );
     $("#fleet-summary").textContent = `${n} vehicles`;
   }
@@ -135,6 +136,8 @@ function renderVehicles(f) {
     else if (eta.dock_s === null || eta.dock_s === undefined) tts = v.mode === "RETURN" ? "waiting for the dock" : "—";
     else tts = `≈ ${fmtDur(eta.dock_s)}`;
     card.querySelector(".tts").textContent = tts;
+    card.querySelector(".wait").textContent = waitText(v.wait ?? (state.waits && state.waits[v.id]));
+    card.classList.toggle("blocked", Boolean(v.wait && (v.wait.narrow || v.wait.yielding)));
   });
   // Most urgent first (lowest margin h_en; charging boats last), so the boat to watch is always in view.
   const urgency = (v) => (v.mode === "CHARGE" ? 1e9 + v.h_en : v.h_en);
@@ -142,6 +145,17 @@ function renderVehicles(f) {
   const now = [...box.children].map((c) => c.dataset.vehicle);
   if (order.join("|") !== now.join("|")) for (const id of order) { const c = cards.get(id); if (c) box.append(c); }
   renderAlerts(danger, warn);
+}
+
+/** Time queued at the dock, blocked outside a one-way narrow and yielding one; what the boat waits for now. */
+export function waitText(w) {
+  if (!w) return "—";
+  const parts = [];
+  if (w.queued_s > 0) parts.push(`queued ${fmtDur(w.queued_s)}`);
+  if (w.blocked_s > 0) parts.push(`blocked ${fmtDur(w.blocked_s)}`);
+  if (w.yielding_s > 0) parts.push(`yielded ${fmtDur(w.yielding_s)}`);
+  const now = w.yielding ? ` · yielding ${w.narrow || "a narrow"} now` : w.narrow ? ` · waiting for ${w.narrow} now` : "";
+  return (parts.join(" · ") || "never") + now;
 }
 
 function renderAlerts(danger, warn) {

@@ -239,6 +239,7 @@ export function createFleetLayer(m) {
     cells: L.layerGroup().addTo(map),
     centroids: L.layerGroup().addTo(map),
     routes: L.layerGroup().addTo(map),
+    narrows: L.layerGroup().addTo(map),
     stations: L.layerGroup().addTo(map),
     trails: L.layerGroup().addTo(map),
     boats: L.layerGroup().addTo(map),
@@ -260,6 +261,7 @@ export function createFleetLayer(m) {
       + row("border:1px dashed #ffb300;border-radius:50%", "density hotspot (1 σ)")
       + row("border-top:2px dashed #c9d6e3;height:0", "planned route")
       + row("background:rgba(255,179,0,.35)", "clearance from land")
+      + row("border:2px dashed #ff7043", "one-way narrow (one direction at a time)")
       + row("border:2px solid #e74c3c", "below the energy reserve")
       + `<label><input type="checkbox" class="lbl-toggle" ${labels ? "checked" : ""}> labels</label>`;
     box.querySelector(".lbl-toggle").addEventListener("change", (e) => {
@@ -295,6 +297,7 @@ export function createFleetLayer(m) {
   const trails = new Map();
   let cellsKey = null;
   let stationsKey = "";
+  let narrowsKey = "";
 
   function drawRegion(scenario) {
     const rings = regionRings(scenario && scenario.region);
@@ -359,6 +362,19 @@ export function createFleetLayer(m) {
           .bindTooltip(`hotspot · weight ${fmt1(g.weight ?? 1)} · σ ${fmt1(g.sigma[0])} × ${fmt1(g.sigma[1])} m`, { direction: "top" }));
       }
     }
+    // One-way narrows (world/traffic.py): outline, and who holds each now.
+    const narrows = frame.narrows || [];
+    const nkey = JSON.stringify(narrows);
+    if (nkey !== narrowsKey) {
+      narrowsKey = nkey;
+      groups.narrows.clearLayers();
+      for (const nr of narrows) {
+        if (!nr.outline || nr.outline.length < 3) continue;
+        const held = nr.holders && nr.holders.length ? `held by ${nr.holders.join(", ")}` : "free";
+        groups.narrows.addLayer(L.polygon(nr.outline.map(ll), { color: "#ff7043", weight: 2, dashArray: "6 4", fillOpacity: 0.08, className: "narrow" })
+          .bindTooltip(`one-way ${nr.id} · ${held}`, { sticky: true }));
+      }
+    }
     // Cell centroids (the CVT's targets), with the cells.
     const cents = frame.centroids || [];
     if (cents !== centroidsKey) {
@@ -383,7 +399,8 @@ export function createFleetLayer(m) {
       let b = boats.get(v.id);
       const alert = v.h_en < 0 ? "danger" : v.h_en < 60 ? "warn" : "";
       const style = { color: alert === "danger" ? "#e74c3c" : MODE_STROKE[v.mode] || "#fff", weight: alert ? 3 : 1.5, fillColor: color, fillOpacity: 0.95 };
-      const tip = `${v.id}${v.queued ? " · queued" : ""} · ${MODE_NAME[v.mode] || v.mode} · h_en ${fmt1(v.h_en)} mV`;
+      const waiting = v.wait && v.wait.narrow ? ` · ${v.wait.yielding ? "yielding" : "waiting for"} ${v.wait.narrow}` : "";
+      const tip = `${v.id}${v.queued ? " · queued" : ""}${waiting} · ${MODE_NAME[v.mode] || v.mode} · h_en ${fmt1(v.h_en)} mV`;
       if (v.queued) style.dashArray = "3 2";
       if (!b) {
         b = L.polygon(shape, style).bindTooltip(tip, { direction: "top", permanent: true, className: "map-label" });
@@ -408,7 +425,7 @@ export function createFleetLayer(m) {
 
   function clear() {
     for (const g of Object.values(groups)) g.clearLayers();
-    boats.clear(); trails.clear(); routes.clear(); regionKey = ""; cellsKey = null; stationsKey = ""; densityKey = ""; centroidsKey = null;
+    boats.clear(); trails.clear(); routes.clear(); regionKey = ""; cellsKey = null; stationsKey = ""; narrowsKey = ""; densityKey = ""; centroidsKey = null;
   }
   return { update, clear, get size() { return size; } };
 }

@@ -217,6 +217,7 @@ export function selectRun(id) {
   state.H0 = null;
   state.trails = new Map();
   state.invariants = null;
+  state.waits = null;
   state.rv = { ...state.rv, mode: "live", t: 0, tEnd: 0, playing: false, inflight: false, queued: null, loaded: false };
   destroyPlots();
   if (state.fleet) state.fleet.clear();
@@ -270,6 +271,9 @@ async function loadDetail(id) {
       try {
         const summary = await api(`/api/runs/${id}/summary`);
         state.invariants = summary.invariants || null;
+        // Time each boat waited over the run (review frames come from the log, which does not carry it).
+        const per = (summary.traffic && summary.traffic.per_vehicle) || null;
+        state.waits = per && Object.fromEntries(Object.entries(per).map(([vid, w]) => [vid, { ...w, narrow: null, yielding: false }]));
         renderInvariants(null);
       } catch { /* no summary (failed early) */ }
       if (d.has_log) loadReview(id, { startAt: "end" });

@@ -42,6 +42,7 @@ export const state = {
   nVehicles: -1,
   trails: new Map(),
   invariants: null,
+  waits: null, // per boat {queued_s, blocked_s, yielding_s} from a finished run's summary
   view: "2d",
   rv: { mode: "live", t: 0, tEnd: 0, playing: false, speed: 10, inflight: false, queued: null, raf: 0, lastTick: 0, loaded: false },
   map: null,
