@@ -8,6 +8,7 @@ from fastapi import APIRouter, Path, Query, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.convertors import Convertor, register_url_convertor
 
+from rsv_engine.mission.geojson import GeoJSONError, geojson_to_scenario, scenario_to_geojson
 from rsv_engine.mission.presets import get_preset
 from rsv_engine.mission.scenario import Scenario, scenario_json_schema
 from rsv_engine.sim import feasibility
@@ -24,7 +25,6 @@ from server.models import (
     PlanUpdate,
     PlanWarning,
 )
-from server.runs.geojson import GeoJSONError, geojson_to_scenario, scenario_to_geojson
 from server.runs.manager import RunLimitError, RunManager, RunNotFound
 from server.runs.plans import PLAN_ID_RE, PlanRecord, plan_warnings
 
