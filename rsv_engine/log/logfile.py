@@ -1,4 +1,9 @@
-"""The run-log format and its readers: per-vehicle arrays from an MCAP log (finished or cut), info, recovery."""
+"""The run-log format and its readers: the one place that parses our MCAP logs.
+
+Two ways in: a full pass in file order (`load_log`, `log_info`, `recover`), which reads a log cut by a crash
+up to its cut; and `IndexedLog`, which reads a finished log through its summary section (the chunk index),
+decompressing only the chunks that hold the topics and times asked for (the review of long logs).
+"""
 
 from __future__ import annotations
 
@@ -17,8 +22,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from mcap.exceptions import EndOfFile, McapError, RecordLengthLimitExceeded
+from mcap.reader import SeekingReader
 from mcap.records import Attachment, Channel, Footer, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
+from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 
 from rsv_engine.sim.fingerprint import engine_fingerprint
@@ -40,6 +47,8 @@ __all__ = [
     "DEFAULT_CHUNK_SIZE_BYTES",
     "FLEET_DECIMALS",
     "FLEET_SCALARS",
+    "IndexedLog",
+    "TruncatedLogError",
     "fleet_arrays",
     "MESSAGE_ENCODING",
     "SCHEMA_ENCODING",
@@ -121,6 +130,11 @@ class LogError(Exception):
 
     The message is one line, naming the file.
     """
+
+
+class TruncatedLogError(LogError):
+    """A log without its summary section (cut by a crash, or still being written): `rsv log recover` rewrites
+    what is readable of it as a finished log."""
 
 
 @dataclass(frozen=True)
@@ -564,6 +578,88 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:
         if tmp.exists():
             tmp.unlink()
     return n
+
+
+# --- reading a finished log through its index -------------------------------------------------------
+
+
+class IndexedLog:
+    """A finished log, read through its summary section: a topic's messages in log-time order (or reversed),
+    bounded in time, decompressing only the chunks that hold them (one chunk in memory at a time).
+
+    Raises `LogError` for a missing, empty or non-MCAP file and `TruncatedLogError` for one without a summary
+    (recover it first). `summary` is the one read by an earlier `IndexedLog` of the same unchanged file: reading
+    it again costs a seek and a parse of the whole chunk index (~0.1 s on a 1 GB log).
+    Use it as a context manager (it holds the file open).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, summary: Summary | None = None) -> None:
+        self.path = Path(path)
+        self._f = _open_checked(self.path)
+        self._reader = SeekingReader(self._f)
+        if summary is None:
+            try:
+                summary = self._reader.get_summary()
+            except (*_READ_ERRORS, OSError):  # OSError: shorter than a footer (the seek before its start)
+                summary = None
+            if summary is None or summary.statistics is None:
+                self._f.close()
+                raise TruncatedLogError(f"{self.path}: truncated MCAP log (no summary section: cut, or being written)")
+        self._reader._summary = summary  # mcap's SeekingReader keeps the summary there
+        self.summary: Summary = summary
+
+    def __enter__(self) -> IndexedLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._f.close()
+
+    @property
+    def t_end_s(self) -> float:
+        """The last message's log time, s."""
+        assert self.summary.statistics is not None  # checked on opening
+        return float(self.summary.statistics.message_end_time) * 1e-9
+
+    def counts(self) -> dict[str, int]:
+        """Messages per topic (topics with messages, as `LogData.counts`)."""
+        assert self.summary.statistics is not None
+        n = self.summary.statistics.channel_message_counts
+        out: dict[str, int] = {}
+        for cid, ch in self.summary.channels.items():
+            if n.get(cid, 0):
+                out[ch.topic] = out.get(ch.topic, 0) + int(n[cid])
+        return out
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """The metadata records by name (the last of a name wins)."""
+        try:
+            return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
+        except _READ_ERRORS as exc:
+            raise LogError(f"{self.path}: damaged metadata ({type(exc).__name__}: {exc})") from None
+
+    def messages(
+        self, topics: list[str], *, start_s: float | None = None, end_s: float | None = None, reverse: bool = False,
+    ) -> Iterator[tuple[str, int, bytes]]:
+        """(topic, log time in ns, the JSON bytes) of every message on `topics` with start_s <= t <= end_s."""
+        try:
+            for _, channel, msg in self._reader.iter_messages(
+                topics=topics, starting_at=None if start_s is None else t_ns(start_s),
+                ending_at=None if end_s is None else t_ns(end_s), reverse=reverse,
+            ):  # fmt: skip
+                yield channel.topic, msg.log_time, msg.data
+        except _READ_ERRORS as exc:
+            raise LogError(f"{self.path}: damaged chunk ({type(exc).__name__}: {exc})") from None
+
+    def decoded(self, topic: str, **bounds: Any) -> Iterator[tuple[int, Any]]:
+        """(log time in ns, the decoded message) of every message on `topic` (bounds as in `messages`)."""
+        for _, t, data in self.messages([topic], **bounds):
+            try:
+                yield t, _decode(data)
+            except ValueError as exc:
+                raise LogError(f"{self.path}: malformed {topic} message at t = {t * 1e-9:.3f} s ({exc})") from None
 
 
 # --- export and replay ----------------------------------------------------------------------------------

@@ -2,7 +2,8 @@
 
 The index is built in one streaming pass over the log (one chunk in memory at a time), kept in memory (LRU)
 and saved next to the log (`<id>.mcap.review.npz`) so it is built once per log. A frame at time t is read
-from the log through mcap's chunk index (the summary section): only the chunks around t are decompressed.
+from the log through its chunk index (the summary section): only the chunks around t are decompressed. The
+log itself is read by the engine's reader (`rsv_engine.log.logfile.IndexedLog`).
 """
 
 from __future__ import annotations
@@ -18,9 +19,9 @@ from typing import Any
 import msgspec
 import numpy as np
 import numpy.typing as npt
-from mcap.reader import make_reader
 
 from rsv_engine.control.modes import MODE_NAMES
+from rsv_engine.log.logfile import IndexedLog, LogError
 
 __all__ = [
     "MAX_INDEX_SAMPLES",
@@ -114,84 +115,91 @@ def _float(v: float | None) -> float:
     return np.nan if v is None else v
 
 
+def _readable(path: Path, exc: LogError) -> LogError:
+    """The reader's error naming the log by its file name only (the data directory is the server's business)."""
+    return type(exc)(str(exc).replace(str(path), path.name))
+
+
 def build_index(path: Path, *, max_samples: int = MAX_INDEX_SAMPLES) -> ReviewIndex:
-    """One pass over a finished log (it needs the summary section: recover a cut log first)."""
+    """One pass over a finished log (it needs the summary section: recover a cut log first).
+
+    Raises LogError (naming the file) for a log that is empty, cut or damaged."""
     key = _key(path)
-    with path.open("rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        if summary is None or summary.statistics is None:
-            raise ValueError(f"{path.name}: no summary section (a cut log: recover it first)")
-        t_end = summary.statistics.message_end_time * 1e-9
-        counts = summary.statistics.channel_message_counts
-        by_topic = {ch.topic: cid for cid, ch in summary.channels.items()}
-        n_fleet = int(counts.get(by_topic.get("/fleet", -1), 0))
-        rate = None
-        for meta in reader.iter_metadata():
-            if meta.name == "rsv" and "fleet_rate_hz" in meta.metadata:
-                rate = float(meta.metadata["fleet_rate_hz"])
-        # Keep one /fleet sample every `step` s at most (all of them for short logs).
-        step = t_end / max_samples if n_fleet > max_samples else 0.0
-        # Arrays (K, N) filled in place: Python lists of 6000 x 200 floats would cost ~200 MB.
-        cap = min(n_fleet, max_samples + 2) if n_fleet else max_samples + 2
-        ts: list[float] = []
-        ids: list[str] = []
-        arrays: dict[str, Any] = {}
-        H_t: list[float] = []
-        H: list[float] = []
-        events: list[dict[str, Any]] = []
-        edits: list[dict[str, Any]] = []
-        scenario: dict[str, Any] | None = None
-        next_fleet = next_cov = -np.inf
-        code = {m: k for k, m in enumerate(MODES)}
-        for _, channel, msg in reader.iter_messages(topics=["/fleet", "/coverage", "/events", "/params", "/scenario"]):
-            topic = channel.topic
-            t = msg.log_time * 1e-9
-            if topic == "/fleet":
-                if t < next_fleet:
-                    continue
-                next_fleet = t + step
-                fleet = _fleet_decoder.decode(msg.data)
-                if fleet.vehicles is not None:  # per-vehicle records
-                    vs = fleet.vehicles
-                    cols = {"id": [v.id for v in vs], "mode": [v.mode for v in vs], "x": [v.x for v in vs],
-                            "y": [v.y for v in vs], "E": [v.E for v in vs], "h_en": [v.h_en for v in vs]}
-                else:
-                    cols = {"id": fleet.id or [], "mode": fleet.mode or [], "x": fleet.x or [], "y": fleet.y or [],
-                            "E": fleet.E or [], "h_en": fleet.h_en or []}
-                if not ids:
-                    ids = list(cols["id"])
-                    arrays = {k: np.full((cap, len(ids)), np.nan, dtype=np.float32) for k in ("x", "y", "E", "h_en")}
-                    arrays["mode"] = np.full((cap, len(ids)), -1, dtype=np.int8)
-                if any(len(cols[name]) != len(ids) for name in cols):
-                    continue  # a fleet of another size cannot share the arrays (never written by the engine)
-                k = len(ts)
-                if k == cap:  # more samples than planned (uneven message times): grow by half
-                    cap += cap // 2 + 1
-                    arrays = {name: np.resize(a, (cap, len(ids))) for name, a in arrays.items()}
-                ts.append(t)
-                for name in ("x", "y", "E", "h_en"):
-                    arrays[name][k] = [_float(v) for v in cols[name]]
-                arrays["mode"][k] = [code.get(m, -1) for m in cols["mode"]]
-            elif topic == "/coverage":
-                if t < next_cov:
-                    continue
-                next_cov = t + step
-                m = _H_RE.search(msg.data[:256])
-                if m is not None:
-                    H_t.append(t)
-                    H.append(np.nan if m.group(1) == b"null" else float(m.group(1)))
-            elif topic == "/events":
-                log = _decode(msg.data)
-                level = int(log.get("level", 2))
-                name = log.get("name") or None
-                events.append({"t_s": t, "level": "warning" if level >= 3 else "info",
-                               "vehicle": None if name == "fleet" else name,
-                               "message": log.get("message", "")})  # fmt: skip
-            elif topic == "/params":
-                edits.append(_decode(msg.data))
-            elif topic == "/scenario" and scenario is None:
-                scenario = _decode(msg.data)
+    try:
+        with IndexedLog(path) as log:
+            return _build(log, key, max_samples)
+    except LogError as exc:
+        raise _readable(path, exc) from None
+
+
+def _build(log: IndexedLog, key: tuple[int, int], max_samples: int) -> ReviewIndex:
+    path = log.path
+    t_end = log.t_end_s
+    n_fleet = log.counts().get("/fleet", 0)
+    rsv = log.metadata().get("rsv", {})
+    rate = float(rsv["fleet_rate_hz"]) if "fleet_rate_hz" in rsv else None
+    # Keep one /fleet sample every `step` s at most (all of them for short logs).
+    step = t_end / max_samples if n_fleet > max_samples else 0.0
+    # Arrays (K, N) filled in place: Python lists of 6000 x 200 floats would cost ~200 MB.
+    cap = min(n_fleet, max_samples + 2) if n_fleet else max_samples + 2
+    ts: list[float] = []
+    ids: list[str] = []
+    arrays: dict[str, Any] = {}
+    H_t: list[float] = []
+    H: list[float] = []
+    events: list[dict[str, Any]] = []
+    edits: list[dict[str, Any]] = []
+    scenario: dict[str, Any] | None = None
+    next_fleet = next_cov = -np.inf
+    code = {m: k for k, m in enumerate(MODES)}
+    for topic, t_ns, data in log.messages(["/fleet", "/coverage", "/events", "/params", "/scenario"]):
+        t = t_ns * 1e-9
+        if topic == "/fleet":
+            if t < next_fleet:
+                continue
+            next_fleet = t + step
+            fleet = _fleet_decoder.decode(data)
+            cols: dict[str, list[Any]]
+            if fleet.vehicles is not None:  # per-vehicle records
+                vs = fleet.vehicles
+                cols = {"id": [v.id for v in vs], "mode": [v.mode for v in vs], "x": [v.x for v in vs],
+                        "y": [v.y for v in vs], "E": [v.E for v in vs], "h_en": [v.h_en for v in vs]}
+            else:
+                cols = {"id": fleet.id or [], "mode": fleet.mode or [], "x": fleet.x or [], "y": fleet.y or [],
+                        "E": fleet.E or [], "h_en": fleet.h_en or []}
+            if not ids:
+                ids = list(cols["id"])
+                arrays = {k: np.full((cap, len(ids)), np.nan, dtype=np.float32) for k in ("x", "y", "E", "h_en")}
+                arrays["mode"] = np.full((cap, len(ids)), -1, dtype=np.int8)
+            if any(len(cols[name]) != len(ids) for name in cols):
+                continue  # a fleet of another size cannot share the arrays (never written by the engine)
+            k = len(ts)
+            if k == cap:  # more samples than planned (uneven message times): grow by half
+                cap += cap // 2 + 1
+                arrays = {name: np.resize(a, (cap, len(ids))) for name, a in arrays.items()}
+            ts.append(t)
+            for name in ("x", "y", "E", "h_en"):
+                arrays[name][k] = [_float(v) for v in cols[name]]
+            arrays["mode"][k] = [code.get(m, -1) for m in cols["mode"]]
+        elif topic == "/coverage":
+            if t < next_cov:
+                continue
+            next_cov = t + step
+            m = _H_RE.search(data[:256])
+            if m is not None:
+                H_t.append(t)
+                H.append(np.nan if m.group(1) == b"null" else float(m.group(1)))
+        elif topic == "/events":
+            rec = _decode(data)
+            level = int(rec.get("level", 2))
+            who = rec.get("name") or None
+            events.append({"t_s": t, "level": "warning" if level >= 3 else "info",
+                           "vehicle": None if who == "fleet" else who,
+                           "message": rec.get("message", "")})  # fmt: skip
+        elif topic == "/params":
+            edits.append(_decode(data))
+        elif topic == "/scenario" and scenario is None:
+            scenario = _decode(data)
     n = len(ids)
     K = len(ts)
 
@@ -326,19 +334,19 @@ def frame_at(index: ReviewIndex, t: float, *, trail_s: float = 30.0, trail_point
     end = int(round(t * 1e9))
     fleet: dict[str, Any] | None = None
     coverage: dict[str, Any] | None = None
-    with index.path.open("rb") as f:
-        reader = make_reader(f)
+    try:
         # The summary (chunk index) is read once per index: re-reading it costs ~0.1 s on a 1 GB log.
-        if index.summary is None:
-            index.summary = reader.get_summary()
-        reader._summary = index.summary  # mcap's SeekingReader caches it there
-        for _, channel, msg in reader.iter_messages(topics=["/fleet", "/coverage"], ending_at=end, reverse=True):
-            if channel.topic == "/fleet" and fleet is None:
-                fleet = _decode(msg.data)
-            elif channel.topic == "/coverage" and coverage is None:
-                coverage = _decode(msg.data)
-            if fleet is not None and (coverage is not None or msg.log_time < end - COVERAGE_LOOKBACK_S * 1e9):
-                break
+        with IndexedLog(index.path, summary=index.summary) as log:
+            index.summary = log.summary
+            for topic, t_ns, data in log.messages(["/fleet", "/coverage"], end_s=t, reverse=True):
+                if topic == "/fleet" and fleet is None:
+                    fleet = _decode(data)
+                elif topic == "/coverage" and coverage is None:
+                    coverage = _decode(data)
+                if fleet is not None and (coverage is not None or t_ns < end - COVERAGE_LOOKBACK_S * 1e9):
+                    break
+    except LogError as exc:
+        raise _readable(index.path, exc) from None
     vehicles = []
     if fleet is not None:
         keys = ("id", "mode", "x", "y", "psi_b", "psi", "U", "E", "h_en", "target")
@@ -373,5 +381,5 @@ def frame_at(index: ReviewIndex, t: float, *, trail_s: float = 30.0, trail_point
 
 def log_edits(path: Path) -> list[dict[str, Any]]:
     """The /params records of a finished log (through the chunk index: only chunks holding edits are read)."""
-    with path.open("rb") as f:
-        return [_decode(msg.data) for _, _, msg in make_reader(f).iter_messages(topics=["/params"])]
+    with IndexedLog(path) as log:
+        return [edit for _, edit in log.decoded("/params")]

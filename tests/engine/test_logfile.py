@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
 
-from rsv_engine.log.logfile import LogError, load_log, log_info, recover
+from rsv_engine.log.logfile import IndexedLog, LogError, TruncatedLogError, load_log, log_info, recover
 from rsv_engine.log.recorder import FLEET_DECIMALS, FLEET_SCALARS
 from rsv_engine.mission.presets import get_preset
 
@@ -177,6 +177,42 @@ def test_bad_files_get_one_line_errors_and_exit_code_2(run, tmp_path, kind):
         assert str(bad) in lines[0]
     with pytest.raises(LogError):
         load_log(bad)
+
+
+def test_indexed_reads_equal_the_full_pass(run, tmp_path):
+    """Through the chunk index: a topic's messages in time order, bounded (inclusive) and reversed, equal the
+    file-order pass; a cut log (no summary) is a TruncatedLogError, and a bad file the same LogError as load_log."""
+    path, _ = run
+    log = load_log(path)
+    with IndexedLog(path) as ix:
+        assert ix.t_end_s == log.t_end_s and ix.counts() == log.counts
+        assert ix.metadata()["rsv"] == log.metadata["rsv"]
+        fleet = [(t, m) for t, m in ix.decoded("/fleet")]
+        assert [m["t_s"] for _, m in fleet] == log.t.tolist()
+        assert [m for _, m in ix.decoded("/params")] == log.edits
+        t0, t1 = float(log.t[100]), float(log.t[200])
+        window = [t for _, t, _ in ix.messages(["/fleet"], start_s=t0, end_s=t1)]
+        assert window == [t for t, _ in fleet[100:201]]
+        back = list(ix.messages(["/fleet", "/coverage"], end_s=t1, reverse=True))
+        times = [t for _, t, _ in back]
+        assert times[0] <= round(t1 * 1e9) and times == sorted(times, reverse=True)
+        assert {topic for topic, _, _ in back} == {"/fleet", "/coverage"}
+        again = IndexedLog(path, summary=ix.summary)  # an earlier read's summary: nothing re-read
+        with again:
+            assert [t for _, t, _ in again.messages(["/fleet"], end_s=0.0)] == [0]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(TruncatedLogError, match=f"{cut}: truncated"):
+        IndexedLog(cut)
+    for kind, bad in bad_files(tmp_path, path).items():
+        with pytest.raises(LogError) as got:
+            IndexedLog(bad)
+        if kind == "cut-in-header":  # a valid magic, then nothing readable: no summary either
+            assert isinstance(got.value, TruncatedLogError)
+            continue
+        with pytest.raises(LogError) as full:
+            load_log(bad)
+        assert str(got.value) == str(full.value), kind
 
 
 def test_truncated_log_is_refused_with_a_hint_unless_partial(run, tmp_path):
