@@ -43,7 +43,7 @@ needs `X-API-Key` (WebSockets: the header or `?api_key=`).
 
 
 def _start_viewer(app: FastAPI, settings: Settings, manager: RunManager) -> Any:
-    """Start the viser viewer if server/viewer.py exists; the service runs without it otherwise."""
+    """Start the viser viewer if server.viewer imports (viser installed); the service runs without it otherwise."""
     if not settings.viser_enabled:
         return None
     try:

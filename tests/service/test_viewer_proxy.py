@@ -25,7 +25,7 @@ from websockets.sync.client import ClientConnection, connect
 KEY = "proxy-test-key-5f2c"
 FOREIGN = "http://evil.example"
 PROTOCOL = f"viser-v{viser.__version__}"
-SPEED_LABEL = "Speed (x real time)"  # server/viewer.py's slider
+SPEED_LABEL = "Speed (x real time)"  # server/viewer/panel.py's slider
 
 
 @pytest.fixture(scope="module")
