@@ -77,9 +77,12 @@ class DisplayPublic(BaseModel):
     """How every view shows the modes and the energy margin (one definition: rsv_engine.control.modes)."""
 
     modes: list[str] = Field(description="mode names in code order (a log's mode codes index this list)")
+    mode_labels: dict[str, str] = Field(description="the word shown for each mode")
     mode_colors: dict[str, str] = Field(description="#rrggbb per mode")
     margin_warn_mv: float = Field(description="a battery whose margin h_en is below this is a warning (amber), mV")
     margin_danger_mv: float = Field(description="below this the boat is using its reserve (red), mV")
+    margin_colors: dict[str, str] = Field(description="#rrggbb of a battery: ok, warn, danger")
+    vehicle_palette: list[str] = Field(description="#rrggbb of the first vehicles (then golden-angle hues)")
 
 
 class ConfigPublic(BaseModel):

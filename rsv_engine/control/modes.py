@@ -7,7 +7,17 @@ from enum import IntEnum
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["MARGIN_DANGER_MV", "MARGIN_WARN_MV", "MODE_COLORS", "MODE_NAMES", "Mode", "mode_hex", "next_modes"]
+__all__ = [
+    "MARGIN_COLORS",
+    "MARGIN_DANGER_MV",
+    "MARGIN_WARN_MV",
+    "MODE_COLORS",
+    "MODE_LABELS",
+    "MODE_NAMES",
+    "Mode",
+    "mode_hex",
+    "next_modes",
+]
 
 IntArray = npt.NDArray[np.int8]
 FloatArray = npt.NDArray[np.float64]
@@ -21,10 +31,11 @@ class Mode(IntEnum):
     LEAVE = 3
 
 
-# The one definition of the modes as every reader shows them: their names in code order, their colours (RGB in
-# 0..1: the log's scene, the 3D view and the page, which reads them from GET /api/config) and the thresholds of
-# the energy margin h_en that colour a battery: amber below MARGIN_WARN_MV (the margin is thin), red below
-# MARGIN_DANGER_MV (the boat is using its reserve).
+# The one definition of the modes as every reader shows them: their names in code order, the words the page
+# uses for them, their colours (RGB in 0..1: the log's scene, the 3D view and the page, which reads all of this
+# from GET /api/config) and the thresholds of the energy margin h_en that colour a battery in the 3D view and
+# the page (MARGIN_COLORS): amber below MARGIN_WARN_MV (the margin is thin), red below MARGIN_DANGER_MV (the
+# boat is using its reserve).
 MODE_NAMES: tuple[str, ...] = tuple(m.name for m in Mode)
 MODE_COLORS: dict[str, tuple[float, float, float]] = {
     "COVER": (0.20, 0.55, 0.95),
@@ -32,8 +43,10 @@ MODE_COLORS: dict[str, tuple[float, float, float]] = {
     "CHARGE": (0.95, 0.85, 0.15),
     "LEAVE": (0.30, 0.85, 0.85),
 }
+MODE_LABELS: dict[str, str] = {"COVER": "covering", "RETURN": "returning", "CHARGE": "charging", "LEAVE": "leaving"}
 MARGIN_WARN_MV = 60.0
 MARGIN_DANGER_MV = 0.0
+MARGIN_COLORS: dict[str, str] = {"ok": "#2ecc71", "warn": "#ffb300", "danger": "#e74c3c"}
 
 
 def mode_hex(name: str) -> str:

@@ -3,7 +3,6 @@ and `SceneFrame` (one frame's arrays, computed once per run and shared by every 
 
 from __future__ import annotations
 
-import colorsys
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -12,11 +11,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from rsv_engine.control.modes import MARGIN_DANGER_MV, MARGIN_WARN_MV
+from rsv_engine.control.modes import MARGIN_COLORS, MARGIN_DANGER_MV, MARGIN_WARN_MV
 from rsv_engine.mission.scenario import DensitySpec
+from server.display import vehicle_color
 
 __all__ = [
-    "PALETTE",
     "SceneFrame",
     "battery_colors",
     "box_mesh",
@@ -34,9 +33,13 @@ __all__ = [
 # amber while the margin is thin.
 H_EN_AMBER_MV = MARGIN_WARN_MV
 H_EN_RED_MV = MARGIN_DANGER_MV
-GREEN = (46, 204, 113)
-AMBER = (255, 179, 0)
-RED = (231, 76, 60)
+
+
+def _rgb(hex_color: str) -> tuple[int, int, int]:
+    return int(hex_color[1:3], 16), int(hex_color[3:5], 16), int(hex_color[5:7], 16)
+
+
+GREEN, AMBER, RED = _rgb(MARGIN_COLORS["ok"]), _rgb(MARGIN_COLORS["warn"]), _rgb(MARGIN_COLORS["danger"])
 
 BOAT_LENGTH_PER_EXTENT = 22.0  # drawn boat length = area extent / this (true size would be invisible)
 HEATMAP_PX = 192  # samples along the longer side of the density image
@@ -44,29 +47,6 @@ WATER_LOW = np.array([9, 30, 56], dtype=float)  # deep navy
 WATER_MID = np.array([18, 112, 140], dtype=float)  # teal
 WATER_HIGH = np.array([255, 196, 92], dtype=float)  # warm sand: hot spots
 LAND = np.array([5, 12, 22], dtype=float)  # outside the region
-
-PALETTE: tuple[tuple[int, int, int], ...] = (
-    (255, 112, 67),
-    (41, 182, 246),
-    (255, 213, 79),
-    (171, 71, 188),
-    (102, 187, 106),
-    (236, 64, 122),
-    (38, 198, 218),
-    (255, 167, 38),
-    (126, 87, 194),
-    (212, 225, 87),
-    (239, 83, 80),
-    (77, 208, 225),
-)
-
-def vehicle_color(i: int) -> tuple[int, int, int]:
-    """Colour of the i-th vehicle; the dashboard's `vehicleColor` in app.js gives the same one."""
-    if i < len(PALETTE):
-        return PALETTE[i]
-    r, g, b = colorsys.hls_to_rgb(((i * 137.508) % 360) / 360, 0.6, 0.65)
-    return (round(r * 255), round(g * 255), round(b * 255))
-
 
 def battery_colors(h_en: npt.NDArray[np.floating]) -> npt.NDArray[np.uint8]:
     """Bar colours (N, 3) from the energy margins h_en (N,) in mV: green, amber, red."""

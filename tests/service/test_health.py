@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import numpy as np
 from fastapi.testclient import TestClient
 
-from rsv_engine.control.modes import MARGIN_DANGER_MV, MARGIN_WARN_MV, Mode, mode_hex
+from rsv_engine.control.modes import MARGIN_COLORS, MARGIN_DANGER_MV, MARGIN_WARN_MV, MODE_LABELS, Mode, mode_hex
 from rsv_engine.mission.presets import preset_names
+from server.viewer import battery_colors, vehicle_color
 
 
 def test_health(client: TestClient) -> None:
@@ -27,6 +29,11 @@ def test_config_serves_the_one_definition_of_modes_colours_and_thresholds(client
     assert display["mode_colors"]["COVER"] == mode_hex("COVER") and mode_hex("COVER").startswith("#")
     assert len({*display["mode_colors"].values()}) == len(Mode)  # each mode its own colour
     assert display["margin_warn_mv"] == MARGIN_WARN_MV > display["margin_danger_mv"] == MARGIN_DANGER_MV
+    assert display["mode_labels"] == MODE_LABELS and set(MODE_LABELS) == set(display["modes"])
+    assert display["margin_colors"] == MARGIN_COLORS and set(MARGIN_COLORS) == {"ok", "warn", "danger"}
+    # The 3D view draws what the page is told: the same palette and battery colours.
+    assert display["vehicle_palette"] == ["#{:02x}{:02x}{:02x}".format(*vehicle_color(i)) for i in range(12)]
+    assert "#{:02x}{:02x}{:02x}".format(*battery_colors(np.array([-1.0]))[0]) == MARGIN_COLORS["danger"]
 
 
 def test_presets_list_and_read(client: TestClient) -> None:

@@ -9,7 +9,7 @@ import { basemapDefaults, vehicleColor } from "./map2d.js";
 import { openPlanPage, loadPresets, presetScenario, refreshPlans, refreshRuns, rename, runAction, runAgain, saveAsPlan,
   selectRun, setSource, setView, showPage, showPresetDesc, submitNewRun, downloadLog } from "./runs.js";
 import { planState } from "./plan.js";
-import { state, HEALTH_POLL_MS, RUNS_POLL_MS } from "./state.js";
+import { state, setDisplay, HEALTH_POLL_MS, RUNS_POLL_MS } from "./state.js";
 import { resizer } from "./charts.js";
 import { showGainValue, submitGain, submitSpeed } from "./params.js";
 import { seek, setReviewMode, stopPlay, togglePlay } from "./review.js";
@@ -40,6 +40,7 @@ async function loadConfig() {
     state.config = { viser_port: null, auth_required: false };
     return;
   }
+  if (state.config.display) setDisplay(state.config.display);
   basemapDefaults.url = state.config.basemap_url || null;
   basemapDefaults.attribution = state.config.basemap_attribution || "";
   $("#version").textContent = state.config.version ? `v${state.config.version}` : "";

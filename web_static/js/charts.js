@@ -4,7 +4,7 @@
 /* global uPlot */
 import { $ } from "./common.js";
 import { vehicleColor } from "./map2d.js";
-import { state, H_EN_WARN_MV, runParams } from "./state.js";
+import { state, display, runParams } from "./state.js";
 import { seek } from "./review.js";
 export function destroyPlots() {
   for (const k of Object.keys(state.plots)) {
@@ -78,13 +78,13 @@ function makePlots() {
   state.plots.battery = new uPlot({
     width: width("#chart-battery"), height: 220, legend: { show: h.n <= 12, live: true }, scales: { x: { time: false } },
     axes: [tAxis, { ...axisStyle, size: 52 }], series: seriesOf(),
-    plugins: [guides(() => [{ y: bp().eMin + bp().reserve, color: "#ffb300", label: "E_min + reserve" }, { y: bp().eMin, color: "#e74c3c", label: "E_min" }])],
+    plugins: [guides(() => [{ y: bp().eMin + bp().reserve, color: display.margin_colors.warn, label: "E_min + reserve" }, { y: bp().eMin, color: display.margin_colors.danger, label: "E_min" }])],
     hooks: { ready: [clickSeek] },
   }, [h.t, ...h.E], $("#chart-battery"));
   state.plots.margin = new uPlot({
     width: width("#chart-margin"), height: 220, legend: { show: h.n <= 12, live: true }, scales: { x: { time: false } },
     axes: [tAxis, { ...axisStyle, size: 52 }], series: seriesOf(),
-    plugins: [guides(() => [{ y: H_EN_WARN_MV, color: "#ffb300", label: `warning ${H_EN_WARN_MV} mV` }, { y: 0, color: "#e74c3c", label: "reserve (h_en = 0)" }])],
+    plugins: [guides(() => [{ y: display.margin_warn_mv, color: display.margin_colors.warn, label: `warning ${display.margin_warn_mv} mV` }, { y: display.margin_danger_mv, color: display.margin_colors.danger, label: `reserve (h_en = ${display.margin_danger_mv})` }])],
     hooks: { ready: [clickSeek] },
   }, [h.t, ...h.h_en], $("#chart-margin"));
   state.plots.cost = new uPlot({

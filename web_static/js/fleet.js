@@ -3,7 +3,7 @@
 
 import { $, el, fmt, fmtDur } from "./common.js";
 import { vehicleColor } from "./map2d.js";
-import { state, H_EN_WARN_MV, MODE_LABEL, H_UNIT, fmtRaw } from "./state.js";
+import { state, display, marginLevel, modeLabel, H_UNIT, fmtRaw } from "./state.js";
 import { renderPlots } from "./charts.js";
 import { renderEditList, renderEvents } from "./review.js";
 export function showH(H) {
@@ -37,7 +37,7 @@ export function renderFrame() {
   if (state.runDuration) $("#run-progress").style.width = `${Math.min(100, (100 * f.t_s) / state.runDuration)}%`;
   const counts = {};
   for (const v of f.vehicles) counts[v.mode] = (counts[v.mode] || 0) + 1;
-  $("#stat-modes").textContent = Object.entries(counts).map(([m, c]) => `${c} ${MODE_LABEL[m] || m}`).join(" · ") || "—";
+  $("#stat-modes").textContent = Object.entries(counts).map(([m, c]) => `${c} ${modeLabel(m)}`).join(" · ") || "—";
   if (f.status && state.rv.mode === "live") {
     const st = $("#run-status");
     if (st.textContent !== f.status) { st.textContent = f.status; st.className = `badge st-${f.status}`; }
@@ -107,7 +107,8 @@ function renderVehicles(f) {
     if (!card) return;
     const pct = Math.max(0, Math.min(100, (100 * (v.E - bat.e_min_mv)) / span));
     card.classList.toggle("lowest", i === lowest);
-    const isDanger = v.h_en < 0, isWarn = !isDanger && v.h_en < H_EN_WARN_MV && v.mode !== "CHARGE";
+    const level = marginLevel(v.h_en);
+    const isDanger = level === "danger", isWarn = level === "warn" && v.mode !== "CHARGE";
     if (isDanger) danger.push(v); else if (isWarn) warn.push(v);
     card.classList.toggle("alert-danger", isDanger);
     card.classList.toggle("alert-warn", isWarn);
@@ -118,7 +119,7 @@ function renderVehicles(f) {
     meter.classList.toggle("amber", isWarn);
     meter.firstChild.style.width = `${pct}%`;
     const badge = card.querySelector(".mode");
-    badge.textContent = MODE_LABEL[v.mode] || v.mode;
+    badge.textContent = modeLabel(v.mode);
     badge.className = `mode mode-${v.mode}`;
     card.querySelector(".e").textContent = `${v.E.toFixed(0)} mV`;
     card.querySelector(".hen").textContent = `${v.h_en.toFixed(1)} mV`;
@@ -149,7 +150,7 @@ function renderAlerts(danger, warn) {
   if (!danger.length && !warn.length) { box.hidden = true; box.textContent = ""; return; }
   const parts = [];
   if (danger.length) parts.push(`${danger.map((v) => v.id).join(", ")} below the energy reserve (h_en ${danger.map((v) => v.h_en.toFixed(1)).join(", ")} mV)`);
-  if (warn.length) parts.push(`${warn.map((v) => v.id).join(", ")} low energy margin (h_en < ${H_EN_WARN_MV} mV)`);
+  if (warn.length) parts.push(`${warn.map((v) => v.id).join(", ")} low energy margin (h_en < ${display.margin_warn_mv} mV)`);
   box.className = `alert-banner ${danger.length ? "danger" : "warn"}`;
   box.replaceChildren(el("b", { text: danger.length ? "Energy alert: " : "Energy warning: " }), el("span", { text: parts.join(" · ") }));
   box.hidden = false;

@@ -4,21 +4,17 @@
 
 /* global L */
 import { api as fetchJson } from "./common.js";
+import { display, marginLevel, modeLabel } from "./state.js";
 
 export const ll = (p) => L.latLng(p[1], p[0]);
 export const xy = (latlng) => [round2(latlng.lng), round2(latlng.lat)];
 export const round2 = (v) => Math.round(v * 100) / 100;
 
 const EARTH_RADIUS_M = 6371008.8;
-const MODE_NAME = { COVER: "covering", RETURN: "returning", CHARGE: "charging", LEAVE: "leaving" };
-const MODE_STROKE = { COVER: "#e5eef8", RETURN: "#ffb300", CHARGE: "#2ecc71", LEAVE: "#26c6da" };
-const PALETTE = [
-  [255, 112, 67], [41, 182, 246], [255, 213, 79], [171, 71, 188], [102, 187, 106], [236, 64, 122],
-  [38, 198, 218], [255, 167, 38], [126, 87, 194], [212, 225, 87], [239, 83, 80], [77, 208, 225],
-];
 
+/** Colour of the i-th vehicle: the served palette, then golden-angle hues (server/display.py's vehicle_color). */
 export function vehicleColor(i) {
-  if (i < PALETTE.length) return `rgb(${PALETTE[i].join(",")})`;
+  if (i < display.vehicle_palette.length) return display.vehicle_palette[i];
   return `hsl(${(i * 137.508) % 360}, 65%, 60%)`;
 }
 
@@ -255,12 +251,12 @@ export function createFleetLayer(m) {
     const box = L.DomUtil.create("div", "map-legend small");
     L.DomEvent.disableClickPropagation(box);
     const row = (swatch, text) => `<div><span class="sw" style="${swatch}"></span>${text}</div>`;
-    box.innerHTML = Object.entries(MODE_STROKE).map(([m, c]) => row(`border:2px solid ${c}`, MODE_NAME[m])).join("")
+    box.innerHTML = display.modes.map((m) => row(`border:2px solid ${display.mode_colors[m]}`, modeLabel(m))).join("")
       + row("background:#2ecc71;border-radius:50%", "dock (charging disk)")
       + row("border:1px dashed #ffb300;border-radius:50%", "density hotspot (1 σ)")
       + row("border-top:2px dashed #c9d6e3;height:0", "planned route")
       + row("background:rgba(255,179,0,.35)", "clearance from land")
-      + row("border:2px solid #e74c3c", "below the energy reserve")
+      + row(`border:2px solid ${display.margin_colors.danger}`, "below the energy reserve")
       + `<label><input type="checkbox" class="lbl-toggle" ${labels ? "checked" : ""}> labels</label>`;
     box.querySelector(".lbl-toggle").addEventListener("change", (e) => {
       labels = e.target.checked;
@@ -381,9 +377,9 @@ export function createFleetLayer(m) {
       const color = vehicleColor(i);
       const shape = boatShape(v.x, v.y, v.psi_b ?? v.psi ?? 0, size);
       let b = boats.get(v.id);
-      const alert = v.h_en < 0 ? "danger" : v.h_en < 60 ? "warn" : "";
-      const style = { color: alert === "danger" ? "#e74c3c" : MODE_STROKE[v.mode] || "#fff", weight: alert ? 3 : 1.5, fillColor: color, fillOpacity: 0.95 };
-      const tip = `${v.id}${v.queued ? " · queued" : ""} · ${MODE_NAME[v.mode] || v.mode} · h_en ${fmt1(v.h_en)} mV`;
+      const alert = marginLevel(v.h_en);
+      const style = { color: alert === "danger" ? display.margin_colors.danger : display.mode_colors[v.mode] || "#fff", weight: alert ? 3 : 1.5, fillColor: color, fillOpacity: 0.95 };
+      const tip = `${v.id}${v.queued ? " · queued" : ""} · ${modeLabel(v.mode)} · h_en ${fmt1(v.h_en)} mV`;
       if (v.queued) style.dashArray = "3 2";
       if (!b) {
         b = L.polygon(shape, style).bindTooltip(tip, { direction: "top", permanent: true, className: "map-label" });

@@ -2,7 +2,7 @@
 // run's timeline lists (events and applied edits; a click seeks there).
 
 import { $, el, api, ApiError, errorText, toast, fmt } from "./common.js";
-import { state, MODE_LABEL, SERIES_POINTS, TRAIL_S, compactJson } from "./state.js";
+import { state, modeLabel, SERIES_POINTS, TRAIL_S, compactJson } from "./state.js";
 import { destroyPlots, redrawCursor, renderPlots } from "./charts.js";
 import { renderFrame, scheduleRender } from "./fleet.js";
 import { withTrails } from "./stream.js";
@@ -119,7 +119,7 @@ let renderedEvents = -1;
 export function invalidateEvents() { renderedEvents = -1; }
 function eventText(e) {
   let text = e.message || "";
-  if (!text && e.kind === "mode") text = `${e.vehicle}: ${MODE_LABEL[e.from] || e.from} → ${MODE_LABEL[e.to] || e.to}`;
+  if (!text && e.kind === "mode") text = `${e.vehicle}: ${modeLabel(e.from)} → ${modeLabel(e.to)}`;
   if (!text) text = `${e.kind}${e.vehicle ? ` (${e.vehicle})` : ""}`;
   const extra = e.energy_mv !== null && e.energy_mv !== undefined ? ` · ${e.energy_mv.toFixed(0)} mV` : "";
   return text + extra;

@@ -1,7 +1,29 @@
 // The dashboard's shared state (one object, read and written by every role module) and its constants.
 
-export const H_EN_WARN_MV = 60; // a margin below this is a warning (amber); below 0 the reserve is being used (red)
-export const MODE_LABEL = { COVER: "covering", RETURN: "returning", CHARGE: "charging", LEAVE: "leaving" };
+// How modes, battery margins and vehicles are shown: GET /api/config's `display`, the one definition (the
+// server's rsv_engine.control.modes and server/display.py), loaded once at start (app.js calls setDisplay).
+// Until then (or without a server) nothing is a warning and modes show their names.
+export const display = {
+  modes: [], mode_labels: {}, mode_colors: {}, margin_warn_mv: -Infinity, margin_danger_mv: -Infinity,
+  margin_colors: {}, vehicle_palette: [],
+};
+export const modeLabel = (m) => display.mode_labels[m] || m;
+/** The margin level of an energy margin h_en (mV): "danger" below the reserve, "warn" while thin, else "". */
+export const marginLevel = (h) => (h < display.margin_danger_mv ? "danger" : h < display.margin_warn_mv ? "warn" : "");
+
+/** Take the served display definitions: the mode badges' and battery meters' colours become CSS variables. */
+export function setDisplay(served) {
+  Object.assign(display, served);
+  const root = document.documentElement.style;
+  for (const [level, color] of Object.entries(display.margin_colors)) root.setProperty(`--margin-${level}`, color);
+  let tag = document.getElementById("display-modes");
+  if (!tag) {
+    tag = document.createElement("style");
+    tag.id = "display-modes";
+    document.head.append(tag);
+  }
+  tag.textContent = display.modes.map((m) => `.mode-${m} { --mode: ${display.mode_colors[m]}; }`).join("\n");
+}
 export const ACTIVE = new Set(["queued", "running", "paused"]);
 export const MAX_POINTS = 4000; // chart samples kept per live run (older ones are thinned)
 export const SERIES_POINTS = 1500; // samples asked for when reviewing a run

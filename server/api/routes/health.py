@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-from rsv_engine.control.modes import MARGIN_DANGER_MV, MARGIN_WARN_MV, MODE_NAMES, mode_hex
 from server.api.deps import SettingsDep
+from server.display import display_config
 from server.models import ConfigPublic, DisplayPublic, Health, LimitsPublic
 from server.version import __version__
 
@@ -32,8 +32,7 @@ async def config(settings: SettingsDep, request: Request) -> ConfigPublic:
         auth_required=settings.api_key is not None,
         limits=limits,
         frame_rate_hz=settings.frame_rate_hz,
-        display=DisplayPublic(modes=list(MODE_NAMES), mode_colors={m: mode_hex(m) for m in MODE_NAMES},
-                              margin_warn_mv=MARGIN_WARN_MV, margin_danger_mv=MARGIN_DANGER_MV),
+        display=DisplayPublic(**display_config()),
         basemap_url=None if settings.basemap_url.strip().lower() in ("", "none") else settings.basemap_url,
         basemap_attribution=settings.basemap_attribution,
     )
