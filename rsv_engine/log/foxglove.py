@@ -26,6 +26,7 @@ __all__ = [
     "SceneBuilder",
     "draw_decimals",
     "rounded_rings",
+    "voronoi_entity",
     "event_log",
     "land_entities",
     "log_message",
@@ -181,7 +182,7 @@ def _color_json(c: dict[str, float]) -> bytes:
     return b'{"r":%r,"g":%r,"b":%r,"a":%r}' % (c["r"], c["g"], c["b"], c["a"])
 
 
-# The colours of the vehicle template (SceneBuilder.vehicle_entities_json), as JSON.
+# The colours of VEHICLE_TEMPLATE (jsonscene's vehicle kernel), as JSON.
 _MODE_COLOR_JSON = {mode: _color_json(c) for mode, c in _MODE_COLOR_DICTS.items()}
 _OTHER_COLOR_JSON = _color_json(_OTHER_COLOR)
 _BATTERY_JSON = tuple(_color_json(c) for c in (_GREEN, _AMBER, _RED))  # indexed by SceneBuilder._battery_level
@@ -195,6 +196,28 @@ def rounded_rings(cells: Sequence[Sequence[Any]], decimals: int) -> tuple[list[l
     return np.round(flat, decimals).tolist(), [lens[e - c:e] for c, e in zip(counts.tolist(), ends, strict=True)]
 
 
+def voronoi_entity(stamp: dict[str, int], flat: list[list[float]], lengths: list[list[int]]) -> dict[str, Any]:
+    """The scene's `voronoi` entity from `rounded_rings` output: one LINE_LIST of every ring (a closed ring
+    without its repeated last vertex, rings of under 2 vertices left out), what jsonscene's kernel writes."""
+    points: list[dict[str, float]] = []
+    indices: list[int] = []
+    k = 0
+    for cell in lengths:
+        for m in cell:
+            ring = flat[k : k + m]
+            k += m
+            if m > 1 and ring[0] == ring[-1]:
+                ring = ring[:-1]  # closed ring: the LINE_LIST closes it through the indices
+            n = len(ring)
+            if n < 2:
+                continue
+            k0 = len(points)
+            points.extend({"x": px, "y": py, "z": 0.0} for px, py, *_ in ring)
+            for i in range(n):
+                indices.extend((k0 + i, k0 + (i + 1) % n))
+    return _entity(stamp, "voronoi", lines=[_line(LINE_LIST, points, _EDGE_COLOR, indices=indices)])
+
+
 def draw_decimals(extent_m: float) -> int:
     """Decimals of drawn geometry (scene positions, cell vertices): 1e-4 of the area's extent, so 1 cm in a
     100 m area and 10 cm in a 1 km one, between 1 mm and 1 m. Finer digits are invisible and are most of what
@@ -202,7 +225,8 @@ def draw_decimals(extent_m: float) -> int:
     return int(min(3, max(0, round(4.0 - math.log10(max(extent_m, 1e-9))))))
 
 
-# One `vehicle/<id>` entity of SceneBuilder.vehicle_entities_json, its %-directives filled in this order:
+# One `vehicle/<id>` entity as `vehicle_entities` encodes it: the layout jsonscene's vehicle kernel fills (its
+# program, `jsonscene.VehicleProgram`, is read from it), the %-directives in this order:
 # stamp, id, mode, E (%.1f), h_en (%.1f), arrow x, y, z, qz, qw, the arrow's sizes, mode colour, bar x, y, z,
 # bar width twice, bar height, battery colour, label x, y, z, id, mode, E (%.0f) (see vehicle_template_slots).
 VEHICLE_TEMPLATE = (
@@ -382,23 +406,7 @@ class SceneBuilder:
             out.append(path_entity(stamp, paths))
         d = self.decimals
         if len(cells):
-            points: list[dict[str, float]] = []
-            indices: list[int] = []
-            for rings in cells:
-                for ring in rings:
-                    # Plain lists from here: numpy's per-call cost dominates for rings of a few vertices.
-                    pts = ring.tolist() if isinstance(ring, np.ndarray) else [list(p) for p in ring]
-                    if len(pts) > 1 and pts[0] == pts[-1]:
-                        pts.pop()  # closed ring: the LINE_LIST closes it through the indices
-                    m = len(pts)
-                    if m < 2:
-                        continue
-                    k0 = len(points)
-                    points.extend([{"x": round(px, d), "y": round(py, d), "z": 0.0} for px, py, *_ in pts])
-                    nxt = list(range(k0 + 1, k0 + m))
-                    nxt.append(k0)
-                    indices.extend(chain.from_iterable(zip(range(k0, k0 + m), nxt, strict=True)))
-            out.append(_entity(stamp, "voronoi", lines=[_line(LINE_LIST, points, _EDGE_COLOR, indices=indices)]))
+            out.append(voronoi_entity(stamp, *rounded_rings(cells, d)))
         if centroids is not None and len(centroids):
             size = self._sphere
             spheres = [
@@ -471,58 +479,16 @@ class SceneBuilder:
         x: Sequence[float], y: Sequence[float], psi_b: Sequence[float], energy_mv: Sequence[float],
         h_en_mv: Sequence[float],
     ) -> bytes:
-        """`vehicle_entities` as JSON (comma-separated entities), filled into a template instead of building and
-        encoding the dicts (the larger part of the recorder's time). Same JSON values; %r writes a float's
-        shortest repr, valid JSON for the finite values checked here (else the dict path)."""
+        """`vehicle_entities` as JSON (comma-separated entities): jsonscene's kernel where it is loaded and
+        accepts the values (finite, modes of Mode), else the dicts encoded (the same bytes)."""
         codes = [_MODE_CODE.get(m, -1) for m in modes]
-        if min(codes, default=0) >= 0:  # (else a mode outside Mode: the template loop)
+        if min(codes, default=0) >= 0:
             compiled = self.vehicles_json_batch([stamp_json], encode, ids=ids, modes=[codes], x=[x], y=[y],
                                                 psi_b=[psi_b], energy_mv=[energy_mv], h_en_mv=[h_en_mv])
             if compiled is not None and compiled[0] is not None:
                 return compiled[0]
-        numbers = self._vehicle_numbers(x, y, psi_b, energy_mv)
-        if not (np.isfinite(numbers).all() and np.isfinite(np.asarray(h_en_mv, dtype=float)).all()):
-            return encode(self.vehicle_entities(stamp, ids=ids, modes=modes, x=x, y=y, psi_b=psi_b,
-                                                energy_mv=energy_mv, h_en_mv=h_en_mv))[1:-1]
-        esc = escaped_ids(tuple(ids), encode)
-        rows = numbers.tolist()
-        parts = []
-        for vid, mode, e, h_en, (px, py, ax, ay, qz, qw, bx, by, bz, bh, lz) in zip(
-            esc, modes, energy_mv, h_en_mv, rows, strict=True
-        ):
-            color = _MODE_COLOR_JSON.get(mode, _OTHER_COLOR_JSON)
-            parts.append(VEHICLE_TEMPLATE
-                         % (stamp_json, vid, mode.encode(), e, h_en, ax, ay, self._arrow_z, qz, qw, self._arrow_json,
-                            color, bx, by, bz, self._bar_w, self._bar_w, bh, _BATTERY_JSON[self._battery_level(h_en)],
-                            px, py, lz, vid, mode.encode(), e))
-        return b",".join(parts)
-
-    def voronoi_json(
-        self, stamp_json: bytes, encode: Callable[[Any], bytes], flat: list[list[float]], lengths: list[list[int]]
-    ) -> bytes:
-        """The `voronoi` entity of `cell_entities` as JSON from `rounded_rings` output (vertices already
-        rounded to `decimals`): the same values, through a template made from the dict form."""
-        template = self._voronoi_parts(encode)
-        points: list[bytes] = []
-        indices: list[int] = []
-        k = 0
-        for cell in lengths:
-            for m in cell:
-                ring = flat[k:k + m]
-                k += m
-                if m > 1 and ring[0] == ring[-1]:
-                    ring = ring[:-1]  # closed ring: the LINE_LIST closes it through the indices
-                n = len(ring)
-                if n < 2:
-                    continue
-                k0 = len(points)
-                points.extend(b'{"x":%r,"y":%r,"z":0.0}' % (px, py) for px, py, *_ in ring)
-                for i in range(n):
-                    indices.extend((k0 + i, k0 + (i + 1) % n))
-        head, tail = template
-        tail = tail.replace(b'"points":[]', b'"points":[' + b",".join(points) + b"]", 1)
-        tail = tail.replace(b'"indices":[]', b'"indices":' + encode(indices), 1)
-        return head + stamp_json + tail
+        return encode(self.vehicle_entities(stamp, ids=ids, modes=modes, x=x, y=y, psi_b=psi_b,
+                                            energy_mv=energy_mv, h_en_mv=h_en_mv))[1:-1]
 
     def _voronoi_parts(self, encode: Callable[[Any], bytes]) -> list[bytes]:
         """The `voronoi` entity with no points, split at its timestamp (voronoi_json's template)."""
@@ -658,9 +624,9 @@ class SceneBuilder:
             vor = vor_text
             if vor is None and raw is not None:
                 vor = (self.voronoi_json_batch([ts], encode, [flat_rings(raw)]) or [None])[0]
-            if vor is None:
-                vor = self.voronoi_json(ts, encode, *(rounded if rounded is not None else
-                                                      rounded_rings(raw, self.decimals)))
+            if vor is None:  # the kernel not loaded (or declining): the dict form, the same bytes
+                vor = encode(voronoi_entity(stamp, *(rounded if rounded is not None else
+                                                     rounded_rings(raw, self.decimals))))
             parts.append(vor)
             dynamic.pop("cells", None)
         marks_text = dynamic.pop("marks_text", None)  # marks_json_batch's text of this message

@@ -1,11 +1,12 @@
-"""The scene's `vehicle/<id>` entities and the /coverage message as JSON bytes, written by compiled kernels.
+"""The scene's `vehicle/<id>` entities, its `voronoi` entity and the /coverage message as JSON bytes, written
+by compiled kernels: the fast encoders of those messages, each with one plain reference it is tested equal to.
 
-Same bytes as the Python templates they stand for (`foxglove.SceneBuilder.vehicle_entities_json`,
-`McapRecorder._coverage_bytes`), with the numbers written by `jsonfmt`'s exact decimal writer: every number
-there is a value already rounded to a known number of decimals, whose shortest text is its decimal digits
-(`jsonfmt`'s module docstring says why and in which range). A value outside that range, or a non-finite one,
-makes the kernel decline (an empty result) and the caller takes the Python template: the output is always the
-template's.
+Same bytes as the references (the dicts of `foxglove.SceneBuilder.vehicle_entities` and
+`foxglove.voronoi_entity` encoded, and `McapRecorder._coverage_bytes`), with the numbers written by
+`jsonfmt`'s exact decimal writer: every number there is a value already rounded to a known number of
+decimals, whose shortest text is its decimal digits (`jsonfmt`'s module docstring says why and in which
+range). A value outside that range, or a non-finite one, makes the kernel decline (an empty result) and the
+caller takes the reference: the output is always the reference's.
 
 Text slots ("%.1f", "%.0f" in the vehicle's metadata and label) are written from rint(v * 10**d), which is
 "%.*f"'s correctly rounded decimal except where v * 10**d lands within an ulp of a half (display text only;

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
 import mcap.writer
+import msgspec
 import numpy as np
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
@@ -37,11 +38,6 @@ from rsv_engine.mission.edits import ParamEdit
 from rsv_engine.mission.scenario import Scenario, scenario_json_schema
 from rsv_engine.sim import compiled
 from rsv_engine.sim.simulation import SimObserverBase, complete_fleet_columns
-
-try:  # msgspec (a dependency of viser) writes floats ~10x faster than json; same bytes semantics
-    import msgspec
-except ImportError:  # pragma: no cover - exercised only without viser installed
-    msgspec = None  # type: ignore[assignment]
 
 if TYPE_CHECKING:
     from rsv_engine.sim.simulation import Simulation
@@ -196,34 +192,13 @@ def _enc_hook(obj: Any) -> Any:
     raise NotImplementedError(f"cannot encode {type(obj).__name__} as JSON")
 
 
-def _json_default(obj: Any) -> Any:
-    try:
-        return _enc_hook(obj)
-    except NotImplementedError:
-        raise TypeError(f"cannot encode {type(obj).__name__} as JSON") from None
+_encoder = msgspec.json.Encoder(enc_hook=_enc_hook)
 
 
-if msgspec is not None:
-    _encoder = msgspec.json.Encoder(enc_hook=_enc_hook)
-
-    def encode_json(obj: Any) -> bytes:
-        """Compact JSON bytes (non-finite floats become null, numpy values become numbers and lists)."""
-        return _encoder.encode(obj)
-
-else:  # pragma: no cover
-
-    def encode_json(obj: Any) -> bytes:
-        """Compact JSON bytes (non-finite floats become null, numpy values become numbers and lists)."""
-        return json.dumps(_finite(obj), separators=(",", ":"), default=_json_default).encode()
-
-    def _finite(obj: Any) -> Any:
-        if isinstance(obj, float) and not math.isfinite(obj):
-            return None
-        if isinstance(obj, dict):
-            return {k: _finite(v) for k, v in obj.items()}
-        if isinstance(obj, list | tuple):
-            return [_finite(v) for v in obj]
-        return obj
+def encode_json(obj: Any) -> bytes:
+    """Compact JSON bytes (non-finite floats become null, numpy values become numbers and lists): the one
+    encoder of the messages without a compiled writer, and the references' of those with one."""
+    return _encoder.encode(obj)
 
 
 @cache

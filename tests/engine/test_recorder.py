@@ -373,12 +373,16 @@ def test_sigkill_at_random_moments_leaves_a_recoverable_log(tmp_path):
         assert [m.data for _s, _c, m in again] == [m.data for m in messages]
 
 
-def test_scene_json_templates_give_the_values_of_the_dict_messages():
-    """The recorder's fast /scene path (vehicles and Voronoi edges through JSON templates) decodes to the
-    same message as the readable dict builder, ids that need JSON escaping and non-finite values included."""
-    from rsv_engine.log import foxglove
+def test_scene_kernels_write_the_bytes_of_the_dict_messages(monkeypatch):
+    """The scene's two encoders: jsonscene's kernels (vehicles, Voronoi edges) give, byte for byte, the dict
+    builder's message encoded (the plain reference, which the recorder takes without the kernels or where they
+    decline: ids that need JSON escaping, non-finite values)."""
+    from rsv_engine.log import foxglove, jsonscene
     from rsv_engine.log.recorder import encode_json
+    from rsv_engine.sim import compiled
 
+    compiled.warm_up()  # (the writers load with the control step's kernel)
+    assert jsonscene.available()
     scenario = get_preset("paper").model_copy(update={"duration_s": 3.0})
     sim = Simulation(scenario)
     sim.run()
@@ -387,13 +391,20 @@ def test_scene_json_templates_give_the_values_of_the_dict_messages():
     ids = ['rsv"1', "rsv\\2", "rsv3 é", "rsv4", "rsv5", "rsv6"]
     for energy in (st.E.tolist(), [float("nan"), *st.E.tolist()[1:]]):
         kw = dict(ids=ids, modes=list(st.modes), x=st.x.tolist(), y=st.y.tolist(), psi_b=st.psi_b.tolist(),
-                  energy_mv=energy, h_en_mv=st.h_en.tolist(), cells=p.cells, centroids=p.centroids, H=float(p.H),
+                  energy_mv=energy, h_en_mv=st.h_en.tolist(), centroids=p.centroids, H=float(p.H),
                   paths=())  # fmt: skip
-        fast = builder.encode(3.0, encode_json, cells_rounded=foxglove.rounded_rings(p.cells, builder.decimals), **kw)
-        assert json.loads(fast) == json.loads(encode_json(builder.message(3.0, **kw)))
+        want = encode_json(builder.message(3.0, cells=p.cells, **kw))
+        rounded = foxglove.rounded_rings(p.cells, builder.decimals)
+        assert builder.encode(3.0, encode_json, cells_raw=p.cells, **kw) == want
+        assert builder.encode(3.0, encode_json, cells_rounded=rounded, **kw) == want
+        with monkeypatch.context() as m:
+            m.setattr(jsonscene, "available", lambda: False)
+            assert builder.encode(3.0, encode_json, cells_raw=p.cells, **kw) == want
+    stamps = [foxglove.stamp_json(3.0)]
+    edges = builder.voronoi_json_batch(stamps, encode_json, [p.flat_cells()])
+    assert edges == [encode_json(foxglove.voronoi_entity(foxglove.timestamp(3.0), *rounded))]
     assert builder.decimals == 2  # a 100 m area is drawn to 1 cm
     assert [foxglove.draw_decimals(e) for e in (5.0, 100.0, 1000.0, 5000.0, 1e5)] == [3, 2, 1, 0, 0]
-
 
 
 def test_marks_template_writes_the_bytes_of_the_dict_entities():
