@@ -49,7 +49,7 @@ def _signal_noting_server() -> Any:
         """uvicorn's server noting which signal stopped it (runs it interrupts say why)."""
 
         def handle_exit(self, sig: int, frame: Any) -> None:
-            app = self.config.app
+            app: Any = self.config.app  # the FastAPI app (uvicorn types it as any ASGI app)
             if getattr(app, "state", None) is not None and not getattr(app.state, "shutdown_signal", None):
                 try:
                     app.state.shutdown_signal = signal.Signals(sig).name

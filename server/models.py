@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
@@ -43,7 +43,10 @@ RunMode = Literal["live", "batch"]
 ACTIVE_STATUSES: frozenset[str] = frozenset({"queued", "running", "paused"})
 ENDED_STATUSES: frozenset[str] = frozenset({"finished", "stopped", "failed", "interrupted"})
 
-PresetName = Literal[tuple(preset_names())]  # type: ignore[valid-type]
+if TYPE_CHECKING:  # a Literal of the names known when the module loads: a str to the type checker
+    PresetName = str
+else:
+    PresetName = Literal[tuple(preset_names())]
 Speed = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
 Duration = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
 

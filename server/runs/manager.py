@@ -347,8 +347,8 @@ class RunManager:
                 log.exception("run %s could not start", run_id)
                 self._live.pop(run_id, None)
                 self._batch.pop(run_id, None)
-                rec = self.registry.update(run_id, status="failed", error=f"could not start: {type(exc).__name__}")
-                assert rec is not None
+                failed = self.registry.update(run_id, status="failed", error=f"could not start: {type(exc).__name__}")
+                assert failed is not None
         return self.get(run_id)
 
     def _check_free_space(self) -> None:

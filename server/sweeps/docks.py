@@ -82,7 +82,7 @@ class DockPlanJobs:
         try:
             base = self.manager.resolve(ServiceSweepSpec(base=body.base, axes=[{"path": "seed", "values": [0]}]))
         except SweepError as exc:
-            loc = ["body", *exc.field.split(".")]
+            loc: list[str | int] = ["body", *exc.field.split(".")]
             raise RunLimitError([limit_error(loc, exc.message, type_="value_error")]) from None
         probe = base if body.duration_s is None else base.model_copy(update={"duration_s": body.duration_s})
         errors = scenario_limit_errors(probe, settings, loc=["body", "base"])

@@ -3,6 +3,7 @@ the SQLite store, writes the results like `rsv sweep` (data_dir/sweeps/<id>/), c
 
 from __future__ import annotations
 
+import builtins
 import json
 import logging
 import multiprocessing
@@ -282,7 +283,7 @@ class SweepManager:
     def list(self, *, offset: int = 0, limit: int = 50) -> tuple[list[SweepRecord], int]:
         return self.store.list(offset=offset, limit=limit)
 
-    def rows(self, sweep_id: str) -> list[dict[str, Any]]:
+    def rows(self, sweep_id: str) -> builtins.list[dict[str, Any]]:
         self.get(sweep_id)
         return self.store.rows(sweep_id)
 
@@ -305,7 +306,7 @@ class SweepManager:
             return snapshot
         return path
 
-    def plots(self, sweep_id: str) -> list[str]:
+    def plots(self, sweep_id: str) -> builtins.list[str]:
         self.get(sweep_id)
         d = self.dir(sweep_id) / "plots"
         return sorted(p.name for p in d.glob("*.png")) if d.is_dir() else []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import builtins
 import json
 import logging
 import sqlite3
@@ -160,7 +161,7 @@ class SweepStore(LockedSqlite):
             self._db.execute("UPDATE sweep_runs SET status = ?, row = ? WHERE sweep_id = ? AND idx = ?",
                              (row["status"], json.dumps(row), sweep_id, row["index"]))
 
-    def rows(self, sweep_id: str) -> list[dict[str, Any]]:
+    def rows(self, sweep_id: str) -> builtins.list[dict[str, Any]]:
         """The table, in run order."""
         with self._lock:
             got = self._db.execute("SELECT row FROM sweep_runs WHERE sweep_id = ? ORDER BY idx",
@@ -179,7 +180,7 @@ class SweepStore(LockedSqlite):
             cur = self._db.execute("DELETE FROM sweeps WHERE id = ?", (sweep_id,))
         return cur.rowcount > 0
 
-    def active(self) -> list[SweepRecord]:
+    def active(self) -> builtins.list[SweepRecord]:
         """Sweeps recorded as queued or running (left so by a server that stopped)."""
         with self._lock:
             rows = self._db.execute("SELECT * FROM sweeps WHERE status IN ('queued', 'running')").fetchall()
