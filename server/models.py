@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, model_validator
 
@@ -43,7 +43,10 @@ RunMode = Literal["live", "batch"]
 ACTIVE_STATUSES: frozenset[str] = frozenset({"queued", "running", "paused"})
 ENDED_STATUSES: frozenset[str] = frozenset({"finished", "stopped", "failed", "interrupted"})
 
-PresetName = Literal[tuple(preset_names())]  # type: ignore[valid-type]
+if TYPE_CHECKING:  # a Literal of the names known when the module loads: a str to the type checker
+    PresetName = str
+else:
+    PresetName = Literal[tuple(preset_names())]
 Speed = Annotated[float, Field(strict=True, allow_inf_nan=False, ge=0)]
 Duration = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0)]
 
@@ -77,9 +80,12 @@ class DisplayPublic(BaseModel):
     """How every view shows the modes and the energy margin (one definition: rsv_engine.control.modes)."""
 
     modes: list[str] = Field(description="mode names in code order (a log's mode codes index this list)")
+    mode_labels: dict[str, str] = Field(description="the word shown for each mode")
     mode_colors: dict[str, str] = Field(description="#rrggbb per mode")
     margin_warn_mv: float = Field(description="a battery whose margin h_en is below this is a warning (amber), mV")
     margin_danger_mv: float = Field(description="below this the boat is using its reserve (red), mV")
+    margin_colors: dict[str, str] = Field(description="#rrggbb of a battery: ok, warn, danger")
+    vehicle_palette: list[str] = Field(description="#rrggbb of the first vehicles (then golden-angle hues)")
 
 
 class ConfigPublic(BaseModel):
