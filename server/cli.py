@@ -68,7 +68,7 @@ def serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from server.core.config import Settings
-    from server.core.http_transport import guarded_http_protocol
+    from server.core.http_transport import ensure_descriptors, guarded_http_protocol
     from server.core.security import is_loopback
     from server.core.ws_transport import PING_INTERVAL_S, PING_TIMEOUT_S, StreamWebSocketProtocol
 
@@ -106,6 +106,7 @@ def serve(args: argparse.Namespace) -> int:
     # The key lives in the settings from here on: no process we start (pool and Dask workers, which run
     # engine code on request) inherits it in its environment.
     os.environ.pop("RSV_API_KEY", None)
+    ensure_descriptors(settings.max_connections)  # before the app opens anything: the cap needs the room
     app = create_app(settings)
     config = uvicorn.Config(
         app,

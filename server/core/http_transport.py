@@ -11,14 +11,45 @@ descriptor limit reached every new client is reset. Here:
 
 (uvicorn's `limit_concurrency` answers 503 only once a request has been read, so it does nothing against
 connections that send nothing.)
+
+The cap only holds if the process may open that many descriptors: `ensure_descriptors` raises the soft
+RLIMIT_NOFILE (often 1024, or lower under a service manager) towards the hard one, with room for logs, the
+registry and the worker pipes on top of the connections.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import logging
+import resource
 
-__all__ = ["guarded_http_protocol"]
+__all__ = ["DESCRIPTOR_RESERVE", "ensure_descriptors", "guarded_http_protocol"]
+
+log = logging.getLogger(__name__)
+
+# Descriptors besides the HTTP connections: logs being written, SQLite, pool and Dask pipes, the viewer, imports.
+DESCRIPTOR_RESERVE = 256
+
+
+def ensure_descriptors(max_connections: int) -> tuple[int, int]:
+    """Raise the soft descriptor limit to what `max_connections` needs (at most the hard limit); (soft, needed).
+
+    Below what is needed (a hard limit too low) the cap cannot hold: a warning says so, naming both numbers."""
+    needed = max_connections + DESCRIPTOR_RESERVE
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if soft != resource.RLIM_INFINITY and soft < needed:
+        target = needed if hard == resource.RLIM_INFINITY else min(needed, hard)
+        try:
+            resource.setrlimit(resource.RLIMIT_NOFILE, (target, hard))
+            soft = target
+        except (ValueError, OSError) as exc:  # a sandbox may refuse even within the hard limit
+            log.warning("could not raise the descriptor limit from %d to %d: %s", soft, target, exc)
+    if soft != resource.RLIM_INFINITY and soft < needed:
+        log.warning("descriptor limit %d < RSV_MAX_CONNECTIONS %d + %d: beyond it new clients are reset instead "
+                    "of answered 503; raise the hard limit (ulimit -Hn) or lower RSV_MAX_CONNECTIONS",
+                    soft, max_connections, DESCRIPTOR_RESERVE)
+    return soft, needed
 
 
 def _busy_response() -> bytes:

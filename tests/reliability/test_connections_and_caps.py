@@ -1,13 +1,18 @@
-"""Doors around the work: half-open connections are closed after the header timeout and capped (503), active
+"""Doors around the work: 1000 half-open connections are closed after the header timeout and capped (503), active
 sweeps and dock plans are capped (429), free space gates them (507), ended dock plans can be deleted."""
 
 from __future__ import annotations
 
+import resource
 import socket
+import time
+from pathlib import Path
 from typing import Any
 
 import pytest
 from rsv_testing import wait_for
+
+from server.core.http_transport import DESCRIPTOR_RESERVE
 
 
 def _half_open(port: int, n: int) -> list[socket.socket]:
@@ -29,13 +34,46 @@ def _closed_by_server(s: socket.socket) -> bool:
         return True
 
 
+def _soft_nofile(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/limits").read_text().splitlines():
+        if line.startswith("Max open files"):
+            return int(line.split()[3])
+    raise AssertionError("no descriptor limit in /proc")
+
+
+FLOOD = 1000
+CAP = 1020
+
+
 def test_half_open_connections_are_closed_and_capped_while_clients_are_served(server_factory: Any) -> None:
-    srv = server_factory(env={"RSV_HEADER_TIMEOUT_S": "3", "RSV_MAX_CONNECTIONS": "300"})
-    flood = _half_open(srv.port, 250)
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    need = FLOOD + 300  # this process holds the flood, the refused ones and its own files
+    if hard != resource.RLIM_INFINITY and hard < need:
+        pytest.skip(f"the hard descriptor limit {hard} is below the {need} this test holds open")
+    # The server starts with a soft limit of 512 (a common service-manager default, below the flood): it must
+    # raise its own to hold RSV_MAX_CONNECTIONS. This process then takes the room it needs for the flood.
+    resource.setrlimit(resource.RLIMIT_NOFILE, (512, hard))
     try:
-        with srv.client() as c:  # a normal client is served during the flood
-            assert c.get("/api/health").status_code == 200
-            assert c.get("/api/runs").status_code == 200
+        srv = server_factory(env={"RSV_HEADER_TIMEOUT_S": "30", "RSV_MAX_CONNECTIONS": str(CAP)})
+    finally:
+        resource.setrlimit(resource.RLIMIT_NOFILE, (max(soft, need) if hard == resource.RLIM_INFINITY
+                                                    else min(max(soft, need), hard), hard))
+    assert srv.proc is not None
+    assert _soft_nofile(srv.proc.pid) >= CAP + DESCRIPTOR_RESERVE
+    t0 = time.monotonic()
+    flood = _half_open(srv.port, FLOOD)
+    t_flood = time.monotonic() - t0
+    more: list[socket.socket] = []
+    try:
+        served = []
+        for _ in range(3):  # a normal client is served during the flood, each time on a new connection
+            with srv.client() as c:
+                t1 = time.monotonic()
+                assert c.get("/api/health").status_code == 200
+                assert c.get("/api/runs").status_code == 200
+                served.append(time.monotonic() - t1)
+        # The whole flood is still open at that point (the header timeout has not come yet).
+        assert sum(_closed_by_server(s) for s in flood) == 0
         more = _half_open(srv.port, 60)  # beyond the cap: 503 at once, then closed
         refused = 0
         for s in more:
@@ -45,13 +83,15 @@ def test_half_open_connections_are_closed_and_capped_while_clients_are_served(se
             except TimeoutError:
                 head = b""
             refused += head.startswith(b"HTTP/1.1 503")
-        assert refused >= 10, refused
+        assert refused >= 60 - (CAP - FLOOD) - 1, refused
         # The header timeout closes the whole flood.
-        wait_for(lambda: all(_closed_by_server(s) for s in flood), 30, period=0.5, what="flood closed")
+        wait_for(lambda: all(_closed_by_server(s) for s in flood), 60, period=0.5, what="flood closed")
+        print(f"{FLOOD} half-open in {t_flood:.1f} s; client served in {max(served) * 1000:.0f} ms (worst of 3); "
+              f"{refused}/60 beyond the cap answered 503; flood closed {time.monotonic() - t0:.1f} s after its start")
         with srv.client() as c:
             assert c.get("/api/health").status_code == 200
     finally:
-        for s in flood:
+        for s in flood + more:
             s.close()
 
 
