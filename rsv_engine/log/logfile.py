@@ -52,6 +52,8 @@ __all__ = [
     "export_csv",
     "load_log",
     "log_info",
+    "FINISHING_TAIL",
+    "readable_prefix",
     "recover",
     "replay",
     "t_ns",
@@ -564,6 +566,37 @@ def recover(src: str | os.PathLike[str], dst: str | os.PathLike[str]) -> int:
         if tmp.exists():
             tmp.unlink()
     return n
+
+
+_OP_FOOTER, _OP_DATA_END = 0x02, 0x0F
+# What a finished MCAP without a summary section ends with: DataEnd (no CRC: 0), Footer (no summary: 0, 0, 0), magic.
+FINISHING_TAIL = (struct.pack("<BQI", _OP_DATA_END, 4, 0) + struct.pack("<BQQQI", _OP_FOOTER, 20, 0, 0, 0)
+                  + MCAP_MAGIC)
+
+
+def readable_prefix(f: Any) -> int | None:
+    """How many leading bytes of the open MCAP file `f` (being written: no footer yet) are whole records, up to
+    its last flush; None if not even the header is whole. Those bytes followed by FINISHING_TAIL are a finished
+    MCAP (no summary: readers read it front to back), so an active log can be served without a copy.
+
+    Reads 9 bytes per record (opcode and length) and seeks over the rest: milliseconds for a log of gigabytes.
+    A DataEnd or Footer met (the writer is finishing) ends the prefix before it, the tail replacing it."""
+    size = os.fstat(f.fileno()).st_size
+    f.seek(0)
+    if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+        return None
+    end, offset = None, len(MCAP_MAGIC)
+    while offset + 9 <= size:
+        f.seek(offset)
+        head = f.read(9)
+        if len(head) < 9:
+            break
+        opcode, length = struct.unpack("<BQ", head)
+        if opcode in (_OP_DATA_END, _OP_FOOTER) or offset + 9 + length > size or end is None and opcode != 0x01:
+            break
+        offset += 9 + length
+        end = offset
+    return end
 
 
 # --- export and replay ----------------------------------------------------------------------------------

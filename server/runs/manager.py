@@ -772,8 +772,22 @@ class RunManager:
             self.registry.update(run_id, speed=edit.speed)
         return new
 
+    def log_to_stream(self, run_id: str) -> tuple[Path, bool]:
+        """(path, is_active): the log and whether it is still being written (then served up to its last flush,
+        finished on the fly: `rsv_engine.log.logfile.readable_prefix`); no copy, whatever the clients."""
+        self._record(run_id)
+        path = self.log_path(run_id)
+        with self._lock:
+            active = run_id in self._live or run_id in self._batch
+        if not path.exists():
+            if active:
+                raise RunConflict("the run has not written its log yet")
+            raise RunNotFound("this run has no log")
+        return path, active
+
     def log_for_download(self, run_id: str) -> tuple[Path, bool]:
-        """(path, is_temporary): the finished log, or a recovered copy up to the last flush of an active run."""
+        """(path, is_temporary): the finished log, or a recovered copy up to the last flush of an active run (for
+        the review's index, which reads it whole; downloads stream instead: `log_to_stream`)."""
         rec = self._record(run_id)
         path = self.log_path(run_id)
         with self._lock:

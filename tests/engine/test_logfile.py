@@ -218,3 +218,29 @@ def test_log_times_of_a_batch_are_t_ns_of_each():
     got = t_ns_array(times)
     assert got.dtype == np.int64
     assert got.tolist() == [t_ns(t) for t in times.tolist()]
+
+
+@pytest.mark.parametrize("fraction", [0.0001, 0.13, 0.5, 0.77, 0.999, 1.0])
+def test_a_cut_logs_readable_prefix_and_the_tail_are_a_finished_mcap(run, tmp_path, fraction):
+    """What the server streams for an active run's log: the whole records before the cut, then DataEnd + Footer."""
+    from rsv_engine.log.logfile import FINISHING_TAIL, readable_prefix
+
+    path, _ = run
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * fraction)] if fraction > 0.001 else data[:20])
+    with open(cut, "rb") as f:
+        n = readable_prefix(f)
+    if fraction < 0.001:  # cut inside the header record: nothing to serve
+        assert n is None
+        return
+    assert n is not None and n <= len(data)
+    served = tmp_path / "served.mcap"
+    served.write_bytes(data[:n] + FINISHING_TAIL)
+    readable = prefix_messages(cut)
+    with open(served, "rb") as f:
+        got = [m for _s, _c, m in make_reader(f).iter_messages(log_time_order=False)]
+    # Every message before the cut (a finished file: all of them, its own summary replaced by the tail).
+    assert [(m.log_time, m.data) for m in got] == [(m.log_time, m.data) for m in readable]
+    log = load_log(served, require_finished=True)
+    assert log.finished and log.n_messages == len(readable)

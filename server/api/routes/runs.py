@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from collections.abc import Iterator
+from typing import Annotated, Any, BinaryIO
 
-from fastapi import APIRouter, BackgroundTasks, Body, Query, Response, status
-from fastapi.responses import FileResponse
+from fastapi import APIRouter, Body, Query, Response, status
+from fastapi.responses import FileResponse, StreamingResponse
 from pydantic import BaseModel, ValidationError
 from starlette.concurrency import run_in_threadpool
 
+from rsv_engine.log.logfile import FINISHING_TAIL, readable_prefix
 from rsv_engine.mission.edits import ParamEdit
 from rsv_engine.mission.presets import get_preset
 from rsv_engine.mission.scenario import Scenario
@@ -26,7 +28,7 @@ from server.models import (
     RunStatus,
     RunUpdate,
 )
-from server.runs.manager import RunLimitError
+from server.runs.manager import RunConflict, RunLimitError, RunNotFound
 
 __all__ = ["router"]
 
@@ -85,7 +87,6 @@ def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunC
         except ValidationError as exc:
             errors = [limit_error(["body", "duration_s"], e["msg"], type_=e["type"]) for e in exc.errors()]
             raise RunLimitError(errors) from None
-    manager.validate_scenario(scenario, loc=["body", "scenario"])  # the limits first: the check costs more
     manager.validate_scenario(scenario, loc=["body", "scenario"])  # the limits (cheap) before the check's water
     report = feasibility.check(scenario)
     if report.infeasible and not body.allow_infeasible:
@@ -202,7 +203,7 @@ def edit_run(run_id: RunIdDep, edit: Annotated[ParamEdit, Body()], manager: Mana
     response_class=FileResponse,
     responses={
         200: {
-            "description": "the MCAP log (for an active run: a valid copy up to the last flush)",
+            "description": "the MCAP log (for an active run: streamed up to its last flush, finished on the fly)",
             "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
         },
         **NOT_FOUND,
@@ -210,14 +211,42 @@ def edit_run(run_id: RunIdDep, edit: Annotated[ParamEdit, Body()], manager: Mana
     },
     summary="Download the log",
 )
-async def download_log(run_id: RunIdDep, manager: ManagerDep, background: BackgroundTasks) -> FileResponse:
-    """The run's MCAP log as a download."""
-    path, temporary = await run_in_threadpool(manager.log_for_download, run_id)
-    if temporary:
-        background.add_task(path.unlink, missing_ok=True)
-    return FileResponse(
-        path,
+async def download_log(run_id: RunIdDep, manager: ManagerDep) -> Response:
+    """The run's MCAP log as a download. An active run's is streamed from the file being written, up to its
+    last flush and finished on the fly (no summary section: readers read it front to back), so no client costs
+    a copy on disk."""
+    path, active = await run_in_threadpool(manager.log_to_stream, run_id)
+    if not active:
+        return FileResponse(path, media_type="application/octet-stream", filename=f"{run_id}.mcap")
+    try:
+        f = await run_in_threadpool(open, path, "rb")
+    except FileNotFoundError:  # deleted since
+        raise RunNotFound("this run has no log") from None
+    try:
+        length = await run_in_threadpool(readable_prefix, f)
+    except BaseException:
+        f.close()
+        raise
+    if length is None:
+        f.close()
+        raise RunConflict("the log has nothing readable yet (first flush pending)")
+    return StreamingResponse(
+        _prefix_then_tail(f, length),
         media_type="application/octet-stream",
-        filename=f"{run_id}.mcap",
-        background=background,
+        headers={"content-length": str(length + len(FINISHING_TAIL)),
+                 "content-disposition": f'attachment; filename="{run_id}.mcap"'},
     )
+
+
+def _prefix_then_tail(f: BinaryIO, length: int, piece: int = 1 << 20) -> Iterator[bytes]:
+    """The first `length` bytes of `f` (whole records), then the records that finish an MCAP; closes `f`."""
+    with f:
+        f.seek(0)
+        left = length
+        while left > 0:
+            data = f.read(min(piece, left))
+            if not data:  # cannot happen (the log only grows): end the body short rather than hang
+                return
+            left -= len(data)
+            yield data
+        yield FINISHING_TAIL
