@@ -363,14 +363,17 @@ class DaskExecutor(_FileControlled):
                         self._cluster = LocalCluster(
                             n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                             scheduler_port=0, protocol="tls://", security=self.security,
-                            dashboard_address=LOOPBACK_ANY_PORT, worker_dashboard_address=LOOPBACK_ANY_PORT)
+                            dashboard_address=LOOPBACK_ANY_PORT, worker_dashboard_address=LOOPBACK_ANY_PORT,
+                            # Each worker dies with the server, its parent (server/runs/dask_watch.py).
+                            preload=["server.runs.dask_watch"])
                     self._client = Client(self._cluster, security=self.security)
             return self._client
 
     def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> _DaskRunFuture:
         """Queue a batch run on the cluster."""
         args = self._args(run_id, scenario, log_path)
-        fut = self.client.submit(run_batch, *args, False, key=f"rsv-batch-{run_id}", pure=False)
+        # watch_parent: a worker whose parent (the server's nanny, or an external worker's own) dies stops the run.
+        fut = self.client.submit(run_batch, *args, True, key=f"rsv-batch-{run_id}", pure=False)
         return _DaskRunFuture(fut, _progress_file(self.control_dir, run_id), _stop_file(self.control_dir, run_id))
 
     def shutdown(self, *, wait: bool = True) -> None:

@@ -1,4 +1,5 @@
-"""No process of ours outlives a killed server: batch pool workers (busy or idle) and the resource tracker."""
+"""No process of ours outlives a killed server: batch pool workers (busy or idle), the resource tracker, and the
+embedded Dask cluster's workers (RSV_EXECUTOR=dask)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import pytest
 from rsv_fault_testing import descendants, wait_gone
 from rsv_testing import wait_for
 
@@ -58,8 +60,16 @@ def _workers(pid: int) -> list[Any]:
     return [p for p in descendants(pid) if "multiprocessing" in p.cmdline and "resource_tracker" not in p.cmdline]
 
 
-def test_sigkill_during_a_sweep_and_a_live_run_leaves_no_process(server_factory: Any) -> None:
-    srv = server_factory(env={"RSV_BATCH_EXECUTOR": "process", "RSV_BATCH_WORKERS": "2"})
+# Where the sweep's runs execute: the local process pool, or the embedded Dask cluster (worker processes spawned by
+# nannies inside the server process).
+EXECUTORS = [pytest.param({"RSV_BATCH_EXECUTOR": "process"}, id="process"),
+             pytest.param({"RSV_EXECUTOR": "dask"}, id="dask")]
+
+
+@pytest.mark.parametrize("executor", EXECUTORS)
+def test_sigkill_during_a_sweep_and_a_live_run_leaves_no_process(server_factory: Any, executor: dict[str, str]
+                                                                 ) -> None:
+    srv = server_factory(env={**executor, "RSV_BATCH_WORKERS": "2"})
     assert srv.proc is not None
     with srv.client() as c:
         live = c.post("/api/runs", json={"preset": "paper", "mode": "live", "speed": 1.0, "duration_s": 600.0})
@@ -70,10 +80,12 @@ def test_sigkill_during_a_sweep_and_a_live_run_leaves_no_process(server_factory:
     srv.kill()
     waited, left = wait_gone(procs, timeout=EXIT_WITHIN_S + 5)
     assert not left and waited <= EXIT_WITHIN_S, (waited, left)
+    print(f"{executor}: SIGKILL, {len(procs)} descendants gone in {waited:.2f} s")
 
 
-def test_an_early_sigterm_after_a_sweep_leaves_no_process(server_factory: Any) -> None:
-    srv = server_factory(env={"RSV_BATCH_EXECUTOR": "process", "RSV_BATCH_WORKERS": "2"})
+@pytest.mark.parametrize("executor", EXECUTORS)
+def test_an_early_sigterm_after_a_sweep_leaves_no_process(server_factory: Any, executor: dict[str, str]) -> None:
+    srv = server_factory(env={**executor, "RSV_BATCH_WORKERS": "2"})
     assert srv.proc is not None
     with srv.client() as c:
         _sweep_running(c)
@@ -84,6 +96,7 @@ def test_an_early_sigterm_after_a_sweep_leaves_no_process(server_factory: Any) -
     # Workers spawned after the listing are children of the server too: list again from what is left.
     waited, left = wait_gone(procs, timeout=EXIT_WITHIN_S + 5)
     assert not left and waited <= EXIT_WITHIN_S, (waited, left)
+    print(f"{executor}: early SIGTERM, {len(procs)} descendants listed, gone {waited:.2f} s after the server's exit")
     strays = [p for p in (Path(f"/proc/{e}") for e in os.listdir("/proc") if e.isdigit())
               if _is_stray(p, str(srv.data_dir))]
     assert not strays, strays
