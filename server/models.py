@@ -212,6 +212,10 @@ class RunCreated(RunPublic):
     """A started run, with the plan-time check's doubtful findings (and the infeasible ones it was allowed)."""
 
     warnings: list[FindingPublic] = Field(default_factory=list)
+    checking: bool = Field(
+        False, description="the plan-time check was too costly for the request (water above "
+        "RSV_SYNC_CHECK_MAX_PATH_NODES reflex corners): the run runs it first and fails with its findings if the "
+        "plan is infeasible; `warnings` is then empty")
 
 
 class RunDetail(RunPublic):

@@ -71,6 +71,10 @@ class Settings(BaseSettings):
     max_path_nodes: int = Field(
         5000, ge=0, le=20_000, description="reflex corners of the water after the clearance, where paths bend: "
         "the navigation set-up and its per-goal fields grow with them (RSV_MAX_PATH_NODES; 422 naming region above it)")
+    sync_check_max_path_nodes: int = Field(
+        200, ge=0, le=20_000, description="reflex corners of the water up to which POST /api/runs runs the plan-time "
+        "check on the request (422 if infeasible); above it the run is accepted and checks first, failing with the "
+        "findings (server/runs/precheck.py)")
     max_body_bytes: int = Field(1_048_576, ge=1024, description="request body size (413 above)")
     max_concurrent_runs: int = Field(8, ge=1, description="queued + running + paused runs (429 above)")
     max_connections: int = Field(1000, ge=1, description="open HTTP connections (`rsv serve`; 503 beyond)")

@@ -18,6 +18,8 @@ from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
+from server.runs.precheck import infeasible_note, precheck_file
+
 if TYPE_CHECKING:  # imported where used: a spawned worker unpickles worker_init from this module, and must
     # install its parent-death watch at once, not after seconds of importing the engine on a loaded machine
     from rsv_engine.mission.scenario import Scenario
@@ -138,6 +140,15 @@ def run_batch(
     parent = os.getppid()
     _Orphan.idle.clear()
     try:
+        check = precheck_file(control, run_id)
+        if check.exists():  # the plan-time check was too costly for the request: here, before any step
+            check.unlink(missing_ok=True)
+            note = infeasible_note(scenario)
+            if note is not None:
+                for p in (stop_path, progress_path):
+                    p.unlink(missing_ok=True)
+                return {"error": note, "stopped": False, "sim_time_s": 0.0, "summary": None, "events": [],
+                        "n_edits": 0, "H": None}
         return _simulate(scenario, log_path, stop_path, progress_path, watch_parent, parent,
                          frame_path=_frame_file(control, run_id), run_id=run_id)
     finally:

@@ -41,6 +41,7 @@ class LiveRun:
         frame_rate_hz: float,
         on_end: EndCallback,
         max_log_mb: float | None = None,
+        precheck: bool = False,
     ) -> None:
         from rsv_engine.log.recorder import McapRecorder
 
@@ -50,6 +51,7 @@ class LiveRun:
         self.hub = FrameHub()
         self.frames = FrameObserver(run_id, hub=self.hub, status=lambda: self.status, rate_hz=frame_rate_hz)
         self.scenario = scenario
+        self.precheck = precheck  # the plan-time check first, on this run's thread (server/runs/precheck.py)
         self.recorder = McapRecorder(log_path)
         self._observers = [self.recorder, self.frames]
         if max_log_mb is not None:
@@ -152,6 +154,14 @@ class LiveRun:
         from rsv_engine.sim.simulation import Simulation
 
         try:
+            if self.precheck:
+                from server.runs.precheck import infeasible_note
+
+                note = infeasible_note(self.scenario)
+                if note is not None:
+                    self.status = "failed"
+                    self._setup_error = note
+                    return None
             sim = Simulation(self.scenario, observers=self._observers)
             with self._setup_lock:
                 for edit in self._early_edits:

@@ -24,6 +24,7 @@ from server.runs.frames import KEPT_EVENTS, FrameHub
 from server.runs.live import LiveRun
 from server.runs.logcap import cap_file, write_cap_file
 from server.runs.plans import PlanStore
+from server.runs.precheck import precheck_file
 from server.runs.registry import Registry, RunRecord, utcnow
 from server.runs.review import ReviewCache
 
@@ -290,11 +291,13 @@ class RunManager:
 
     def create(
         self, scenario: Scenario, *, mode: str = "live", speed: float = 1.0, name: str | None = None,
-        source: str | None = None,
+        source: str | None = None, precheck: bool = False,
     ) -> RunPublic:
         """Start a run (live: paced thread; batch: executor). Raises TooManyRuns, RunLimitError.
 
         `name` defaults to the scenario's; `source` says where it came from ("preset:paper", "plan:<id>", ...).
+        `precheck`: the run's thread or worker runs the plan-time check before simulating and fails the run with
+        the findings if the plan is infeasible (server/runs/precheck.py).
         """
         self.validate_scenario(scenario, loc=["body", "scenario"])
         if self._unrecorded:
@@ -335,11 +338,14 @@ class RunManager:
                         frame_rate_hz=self.settings.frame_rate_hz,
                         on_end=self._live_ended,
                         max_log_mb=self.settings.max_log_mb,
+                        precheck=precheck,
                     )
                     self._live[run_id] = run
                     run.start()
                 else:
                     write_cap_file(self.settings.control_dir, run_id, self.settings.max_log_mb)
+                    if precheck:
+                        precheck_file(self.settings.control_dir, run_id).touch()
                     fut = self.executor.submit(run_id, scenario, path)
                     self._batch[run_id] = fut
                     fut.add_done_callback(lambda f, rid=run_id: self._batch_ended(rid, f))
@@ -438,6 +444,7 @@ class RunManager:
         with self._lock:
             deleting = run_id in self._deleting
         cap_file(self.settings.control_dir, run_id).unlink(missing_ok=True)
+        precheck_file(self.settings.control_dir, run_id).unlink(missing_ok=True)
         try:
             if deleting:
                 self.log_path(run_id).unlink(missing_ok=True)

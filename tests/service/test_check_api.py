@@ -95,3 +95,54 @@ def test_check_returns_every_error_and_every_finding(server: ServerProcess) -> N
         r = c.post("/api/runs", json={"preset": "paper", "mode": "batch", "duration_s": 5.0})
         assert r.status_code == 201 and r.json()["warnings"] == []
         assert get_preset("paper").name == "paper"
+
+
+def _star(n: int) -> list[list[float]]:
+    """A star-shaped coast of `n` vertices: 3.5 n reflex corners after the clearance (n = 100: ~350)."""
+    import math
+
+    return [[round((500.0 if k % 2 == 0 else 420.0) * math.cos(2 * math.pi * k / n), 3),
+             round((500.0 if k % 2 == 0 else 420.0) * math.sin(2 * math.pi * k / n), 3)] for k in range(n)]
+
+
+def test_a_costly_check_is_the_runs_first_step_not_the_requests(server: ServerProcess) -> None:
+    """Water above RSV_SYNC_CHECK_MAX_PATH_NODES (200) reflex corners: the check would hold the request for
+    seconds, so the run is accepted (`checking`) and runs the check before any step; infeasible, it ends
+    `failed` with the findings, at t = 0. Cheap geometry keeps the 422 (the test above)."""
+    from rsv_engine.mission.scenario import Scenario
+    from server.core.limits import path_graph_nodes
+
+    star = {"region": _star(100), "stations": [{"id": "dock_a", "position": [0.0, 0.0]}],
+            "vehicles": [boat("rsv1", [10.0, 0.0]), boat("low", [400.0, 0.0], 3540.0)], "duration_s": 5.0}
+    assert path_graph_nodes(Scenario.model_validate(star)) > 200
+    with server.client() as c:
+        c.timeout = httpx.Timeout(120.0)
+        ids = {}
+        for mode in ("live", "batch"):
+            r = c.post("/api/runs", json={"scenario": star, "mode": mode, "speed": 0.0})
+            assert r.status_code == 201, r.text
+            assert r.json()["checking"] is True and r.json()["warnings"] == []
+            ids[mode] = r.json()["id"]
+        for mode, rid in ids.items():
+            run = wait_ended(c, rid)
+            assert run["status"] == "failed", (mode, run)
+            assert "infeasible (start_below_reserve)" in run["error"], run["error"]
+            assert "scenario.vehicles.1.energy_mv" in run["error"]
+            assert "allow_infeasible" in run["error"] and run["sim_time_s"] == 0.0
+        # Allowed: no check at all, the run simulates.
+        r = c.post("/api/runs", json={"scenario": star, "mode": "batch", "allow_infeasible": True})
+        assert r.status_code == 201 and r.json()["checking"] is False, r.text
+        run = wait_ended(c, r.json()["id"])
+        assert run["status"] == "finished" and run["sim_time_s"] == pytest.approx(5.0), run
+        # Feasible costly water: checked first, then run to its end.
+        fine = {**star, "vehicles": [boat("rsv1", [10.0, 0.0])]}
+        r = c.post("/api/runs", json={"scenario": fine, "mode": "batch"})
+        assert r.status_code == 201 and r.json()["checking"] is True, r.text
+        assert wait_ended(c, r.json()["id"])["status"] == "finished"
+
+
+def wait_ended(c: httpx.Client, rid: str) -> dict[str, Any]:
+    from rsv_server_testing import wait_for
+
+    return wait_for(lambda: (run := c.get(f"/api/runs/{rid}").json())["status"] not in ("queued", "running", "paused")
+                    and run, 300, period=0.5, what=f"run {rid} ended")

@@ -16,7 +16,7 @@ from rsv_engine.mission.presets import get_preset
 from rsv_engine.mission.scenario import Scenario
 from rsv_engine.sim import feasibility
 from server.api.deps import NOT_FOUND, ManagerDep, OffsetQuery, PageLimitQuery, RunIdDep
-from server.core.limits import limit_error
+from server.core.limits import limit_error, path_graph_nodes
 from server.models import (
     FindingPublic,
     Message,
@@ -69,7 +69,9 @@ def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunC
     """Start a live (paced, streamed, editable) or batch (as fast as possible, on the pool) run.
 
     The plan-time check runs first: an infeasible plan is a 422 naming each finding unless `allow_infeasible`;
-    doubtful findings come back as `warnings`."""
+    doubtful findings come back as `warnings`. For water above RSV_SYNC_CHECK_MAX_PATH_NODES reflex corners the
+    check would cost the request seconds: the run is accepted with `checking` and runs the check first, ending
+    `failed` with the findings as its error if the plan is infeasible."""
     name, source = body.name, body.source
     if body.plan is not None:
         plan = manager.plans.get(body.plan)
@@ -88,6 +90,12 @@ def create_run(body: RunCreate, manager: ManagerDep, response: Response) -> RunC
             errors = [limit_error(["body", "duration_s"], e["msg"], type_=e["type"]) for e in exc.errors()]
             raise RunLimitError(errors) from None
     manager.validate_scenario(scenario, loc=["body", "scenario"])  # the limits (cheap) before the check's water
+    if path_graph_nodes(scenario) > manager.settings.sync_check_max_path_nodes:
+        # Too costly for the request (server/runs/precheck.py): the run checks first and fails if infeasible.
+        run = manager.create(scenario, mode=body.mode, speed=body.speed, name=name, source=source,
+                             precheck=not body.allow_infeasible)
+        response.headers["Location"] = f"/api/runs/{run.id}"
+        return RunCreated(**run.model_dump(), checking=not body.allow_infeasible)
     report = feasibility.check(scenario)
     if report.infeasible and not body.allow_infeasible:
         # At the scenario's field whatever the source (a plan or preset too): the plan page marks it there.
