@@ -1,10 +1,9 @@
 """Preloaded into every worker of the server's embedded Dask cluster: the worker dies with the server.
 
-The embedded cluster's nannies live in the server process, so a worker's parent is the server. Dask's own parent
-watch is a Python thread, which a compiled kernel holding the GIL keeps waiting: after a SIGKILL of the server,
-workers busy with a sweep were measured leaving 3-5.6 s later. Here the kernel's parent-death signal (Linux) kills
-the worker at once, GIL or not. It fires when the *thread* that started the worker exits; in Dask that is the
-thread owning the worker's process (it lives as long as the worker does), so a live server never triggers it.
+The workers are forked from a forkserver the server starts (executor.py), which exits as soon as the server is
+gone. Dask's own parent watch is a Python thread, which a compiled kernel holding the GIL keeps waiting (workers
+busy with a sweep were measured leaving 3-5.6 s after a SIGKILL of the server); here the kernel's parent-death
+signal (Linux) kills the worker at once, GIL or not, when its parent (the forkserver's main thread) is gone.
 Elsewhere the pool workers' watchdog thread (executor.py) is the fallback. A batch run cut this way leaves its log
 readable up to its last flush (the restart marks the run `interrupted`).
 """

@@ -370,6 +370,10 @@ class DaskExecutor(_FileControlled):
                     # Mutual TLS with a certificate made for this process alone: a local process that finds the
                     # scheduler's port cannot connect (a Dask client runs arbitrary code on the workers).
                     self.security = Security.temporary()
+                    # Workers forked from a forkserver that imported Dask once: a new worker watches its parent
+                    # at once, where a spawned one imports Dask for seconds first, outliving a killed server.
+                    # (Set for good: a restarted worker starts the same way.)
+                    dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})
                     with dask.config.set({"distributed.worker.profile.enabled": False}):  # see cluster.py
                         self._cluster = LocalCluster(
                             n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",

@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import random
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -85,28 +86,43 @@ def test_sigkill_during_a_sweep_and_a_live_run_leaves_no_process(server_factory:
 
 @pytest.mark.parametrize("executor", EXECUTORS)
 def test_an_early_sigterm_after_a_sweep_leaves_no_process(server_factory: Any, executor: dict[str, str]) -> None:
-    srv = server_factory(env={**executor, "RSV_BATCH_WORKERS": "2"})
+    # Every process started for this server inherits this mark in its environment: found after the server is gone
+    # (orphans are re-parented, so no longer its descendants), whoever started them (pool, forkserver, nanny).
+    mark = f"rsv-orphan-test-{uuid.uuid4().hex}"
+    srv = server_factory(env={**executor, "RSV_BATCH_WORKERS": "2", "ORPHAN_TEST_MARK": mark})
     assert srv.proc is not None
     with srv.client() as c:
         _sweep_running(c)
     time.sleep(0.5)  # within a second of the submission: the pool may still be spawning its workers
     procs = descendants(srv.proc.pid)
+    marked = len(_marked(mark))  # the server itself and what it started so far
     srv.proc.send_signal(15)
     srv.proc.wait(60)
     # Workers spawned after the listing are children of the server too: list again from what is left.
     waited, left = wait_gone(procs, timeout=EXIT_WITHIN_S + 5)
     assert not left and waited <= EXIT_WITHIN_S, (waited, left)
-    print(f"{executor}: early SIGTERM, {len(procs)} descendants listed, gone {waited:.2f} s after the server's exit")
-    strays = [p for p in (Path(f"/proc/{e}") for e in os.listdir("/proc") if e.isdigit())
-              if _is_stray(p, str(srv.data_dir))]
+    print(f"{executor}: early SIGTERM, {len(procs)} descendants listed ({marked} marked processes), gone "
+          f"{waited:.2f} s after the server's exit")
+    t0 = time.monotonic()
+    while (strays := _marked(mark)) and time.monotonic() - t0 < EXIT_WITHIN_S:
+        time.sleep(0.1)
     assert not strays, strays
 
 
-def _is_stray(proc_dir: Path, data_dir: str) -> bool:
-    """A process still running that was started for this server's data dir (its environment names it)."""
-    try:
-        env = (proc_dir / "environ").read_bytes()
-        cmd = (proc_dir / "cmdline").read_bytes()
-    except OSError:
-        return False
-    return b"multiprocessing" in cmd and data_dir.encode() in env
+def _marked(mark: str) -> list[str]:
+    """Running processes (pid and command line) whose environment holds `mark`."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        proc = Path("/proc") / entry
+        try:
+            if mark.encode() not in (proc / "environ").read_bytes():
+                continue
+            stat = (proc / "stat").read_text()
+            cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if stat[stat.rindex(")") + 2] != "Z":
+            found.append(f"{entry} {cmd[:120]}")
+    return found
