@@ -18,6 +18,8 @@ from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
+from server.runs.precheck import infeasible_note, precheck_file
+
 if TYPE_CHECKING:  # imported where used: a spawned worker unpickles worker_init from this module, and must
     # install its parent-death watch at once, not after seconds of importing the engine on a loaded machine
     from rsv_engine.mission.scenario import Scenario
@@ -138,6 +140,15 @@ def run_batch(
     parent = os.getppid()
     _Orphan.idle.clear()
     try:
+        check = precheck_file(control, run_id)
+        if check.exists():  # the plan-time check was too costly for the request: here, before any step
+            check.unlink(missing_ok=True)
+            note = infeasible_note(scenario)
+            if note is not None:
+                for p in (stop_path, progress_path):
+                    p.unlink(missing_ok=True)
+                return {"error": note, "stopped": False, "sim_time_s": 0.0, "summary": None, "events": [],
+                        "n_edits": 0, "H": None}
         return _simulate(scenario, log_path, stop_path, progress_path, watch_parent, parent,
                          frame_path=_frame_file(control, run_id), run_id=run_id)
     finally:
@@ -359,18 +370,25 @@ class DaskExecutor(_FileControlled):
                     # Mutual TLS with a certificate made for this process alone: a local process that finds the
                     # scheduler's port cannot connect (a Dask client runs arbitrary code on the workers).
                     self.security = Security.temporary()
+                    # Workers forked from a forkserver that imported Dask once: a new worker watches its parent
+                    # at once, where a spawned one imports Dask for seconds first, outliving a killed server.
+                    # (Set for good: a restarted worker starts the same way.)
+                    dask.config.set({"distributed.worker.multiprocessing-method": "forkserver"})
                     with dask.config.set({"distributed.worker.profile.enabled": False}):  # see cluster.py
                         self._cluster = LocalCluster(
                             n_workers=self.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
                             scheduler_port=0, protocol="tls://", security=self.security,
-                            dashboard_address=LOOPBACK_ANY_PORT, worker_dashboard_address=LOOPBACK_ANY_PORT)
+                            dashboard_address=LOOPBACK_ANY_PORT, worker_dashboard_address=LOOPBACK_ANY_PORT,
+                            # Each worker dies with the server, its parent (server/runs/dask_watch.py).
+                            preload=["server.runs.dask_watch"])
                     self._client = Client(self._cluster, security=self.security)
             return self._client
 
     def submit(self, run_id: str, scenario: Scenario, log_path: Path) -> _DaskRunFuture:
         """Queue a batch run on the cluster."""
         args = self._args(run_id, scenario, log_path)
-        fut = self.client.submit(run_batch, *args, False, key=f"rsv-batch-{run_id}", pure=False)
+        # watch_parent: a worker whose parent (the server's nanny, or an external worker's own) dies stops the run.
+        fut = self.client.submit(run_batch, *args, True, key=f"rsv-batch-{run_id}", pure=False)
         return _DaskRunFuture(fut, _progress_file(self.control_dir, run_id), _stop_file(self.control_dir, run_id))
 
     def shutdown(self, *, wait: bool = True) -> None:

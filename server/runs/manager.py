@@ -24,6 +24,7 @@ from server.runs.frames import KEPT_EVENTS, FrameHub
 from server.runs.live import LiveRun
 from server.runs.logcap import cap_file, write_cap_file
 from server.runs.plans import PlanStore
+from server.runs.precheck import precheck_file
 from server.runs.registry import Registry, RunRecord, utcnow
 from server.runs.review import ReviewCache
 
@@ -290,11 +291,13 @@ class RunManager:
 
     def create(
         self, scenario: Scenario, *, mode: str = "live", speed: float = 1.0, name: str | None = None,
-        source: str | None = None,
+        source: str | None = None, precheck: bool = False,
     ) -> RunPublic:
         """Start a run (live: paced thread; batch: executor). Raises TooManyRuns, RunLimitError.
 
         `name` defaults to the scenario's; `source` says where it came from ("preset:paper", "plan:<id>", ...).
+        `precheck`: the run's thread or worker runs the plan-time check before simulating and fails the run with
+        the findings if the plan is infeasible (server/runs/precheck.py).
         """
         self.validate_scenario(scenario, loc=["body", "scenario"])
         if self._unrecorded:
@@ -335,11 +338,14 @@ class RunManager:
                         frame_rate_hz=self.settings.frame_rate_hz,
                         on_end=self._live_ended,
                         max_log_mb=self.settings.max_log_mb,
+                        precheck=precheck,
                     )
                     self._live[run_id] = run
                     run.start()
                 else:
                     write_cap_file(self.settings.control_dir, run_id, self.settings.max_log_mb)
+                    if precheck:
+                        precheck_file(self.settings.control_dir, run_id).touch()
                     fut = self.executor.submit(run_id, scenario, path)
                     self._batch[run_id] = fut
                     fut.add_done_callback(lambda f, rid=run_id: self._batch_ended(rid, f))
@@ -438,6 +444,7 @@ class RunManager:
         with self._lock:
             deleting = run_id in self._deleting
         cap_file(self.settings.control_dir, run_id).unlink(missing_ok=True)
+        precheck_file(self.settings.control_dir, run_id).unlink(missing_ok=True)
         try:
             if deleting:
                 self.log_path(run_id).unlink(missing_ok=True)
@@ -772,8 +779,22 @@ class RunManager:
             self.registry.update(run_id, speed=edit.speed)
         return new
 
+    def log_to_stream(self, run_id: str) -> tuple[Path, bool]:
+        """(path, is_active): the log and whether it is still being written (then served up to its last flush,
+        finished on the fly: `rsv_engine.log.logfile.readable_prefix`); no copy, whatever the clients."""
+        self._record(run_id)
+        path = self.log_path(run_id)
+        with self._lock:
+            active = run_id in self._live or run_id in self._batch
+        if not path.exists():
+            if active:
+                raise RunConflict("the run has not written its log yet")
+            raise RunNotFound("this run has no log")
+        return path, active
+
     def log_for_download(self, run_id: str) -> tuple[Path, bool]:
-        """(path, is_temporary): the finished log, or a recovered copy up to the last flush of an active run."""
+        """(path, is_temporary): the finished log, or a recovered copy up to the last flush of an active run (for
+        the review's index, which reads it whole; downloads stream instead: `log_to_stream`)."""
         rec = self._record(run_id)
         path = self.log_path(run_id)
         with self._lock:
