@@ -29,6 +29,49 @@ from rsv_engine.plant.battery import energy_rate, inside_station
 from rsv_engine.plant.disturbance import Disturbance
 from rsv_engine.plant.vessel import VesselParams, course, hidden_forces
 from rsv_engine.sim.metrics import PersistenceMetrics
+from rsv_engine.sim.state import (
+    CMD_DOT,
+    CMD_HAT,
+    ENERGY,
+    ERR_ESO,
+    ERR_TD,
+    ERR_TRACK,
+    F_BETA,
+    F_H,
+    F_H_EN,
+    F_PSI,
+    F_PSI_B,
+    F_RC,
+    F_SPEED,
+    F_TARGET_X,
+    F_TARGET_Y,
+    F_TAU_R,
+    F_TAU_U,
+    F_U,
+    F_UC,
+    F_V,
+    FLEET_Z_ROWS,
+    G_HAT,
+    GR_HAT,
+    GU_HAT,
+    H_B_CAP,
+    H_E_DOT,
+    H_H,
+    H_H_EN,
+    MEAS_HAT,
+    N_FLEET_ROWS,
+    N_STATES,
+    PSI_B,
+    R_HAT,
+    RC_HAT,
+    SURGE,
+    SWAY,
+    U_HAT,
+    UC_HAT,
+    YAW_RATE,
+    X,
+    Y,
+)
 from rsv_engine.world.density import build_density
 from rsv_engine.world.docks import Docks
 from rsv_engine.world.traffic import Traffic
@@ -38,13 +81,6 @@ __all__ = ["Event", "FleetState", "SimObserver", "SimObserverBase", "Simulation"
 
 FloatArray = npt.NDArray[np.float64]
 
-# Rows of the continuous state z, shape (15, N): plant, battery, then the U and r channels of the
-# differentiators and observers side by side, so both channels are one (2, N) slice.
-X, Y, PSI_B, SURGE, SWAY, YAW_RATE, ENERGY = range(7)
-UC_HAT, RC_HAT, UC_DOT, RC_DOT = range(7, 11)  # tracking differentiators (8)
-U_HAT, R_HAT, GU_HAT, GR_HAT = range(11, 15)  # fixed-time ESOs (10)
-CMD_HAT, CMD_DOT, MEAS_HAT, G_HAT = slice(7, 9), slice(9, 11), slice(11, 13), slice(13, 15)
-N_STATES = 15
 
 ESO_SETTLE_S = 20.0  # ESO error is monitored after this time (fixed-time bound of Lemma 2, with margin)
 MONITOR_EVERY_STEPS = 10  # ESO truth and distance-outside checks run at 10 Hz of sim time
@@ -79,11 +115,11 @@ class _Pre(NamedTuple):
 def complete_fleet_columns(cols: FloatArray) -> FloatArray:
     """Fill rows psi_b (wrapped), psi, beta and U of `Simulation.fleet_columns(derived=False)` arrays
     (..., 24, N) in place, from the raw psi_b, u and v rows (as `state()` computes them)."""
-    beta, U = course(cols[..., 5, :], cols[..., 6, :])
-    cols[..., 3, :] = wrap(cols[..., 2, :] + beta)
-    cols[..., 2, :] = wrap(cols[..., 2, :])
-    cols[..., 4, :] = beta
-    cols[..., 8, :] = U
+    beta, U = course(cols[..., F_U, :], cols[..., F_V, :])
+    cols[..., F_PSI, :] = wrap(cols[..., F_PSI_B, :] + beta)
+    cols[..., F_PSI_B, :] = wrap(cols[..., F_PSI_B, :])
+    cols[..., F_BETA, :] = beta
+    cols[..., F_SPEED, :] = U
     return cols
 
 
@@ -480,8 +516,7 @@ class Simulation:
         )
 
     # Rows of z in FLEET_SCALARS order (logfile.FLEET_SCALARS); -1 marks a row computed in fleet_columns.
-    _FLEET_Z_ROWS = np.array([X, Y, PSI_B, -1, -1, SURGE, SWAY, YAW_RATE, -1, ENERGY, -1, -1, -1, -1, -1, -1,
-                              UC_HAT, RC_HAT, U_HAT, GU_HAT, R_HAT, GR_HAT])  # fmt: skip
+    _FLEET_Z_ROWS = FLEET_Z_ROWS
     _FLEET_FROM_Z = np.flatnonzero(_FLEET_Z_ROWS >= 0)  # the rows of fleet_columns copied from z ...
     _FLEET_Z_TAKEN = _FLEET_Z_ROWS[_FLEET_FROM_Z]  # ... and the rows of z they are
 
@@ -490,11 +525,11 @@ class Simulation:
         target's x and y, and the mode codes (N,). With `derived=False` the rows psi_b, psi, beta and U are
         left for `complete_fleet_columns` (the recorder completes a whole batch of samples at once)."""
         z = self._z
-        out = np.empty((24, self.n))
+        out = np.empty((N_FLEET_ROWS, self.n))
         out[self._FLEET_FROM_Z] = z[self._FLEET_Z_TAKEN]
-        out[10], out[11] = self._h_en, self._h
-        out[12], out[13], out[14], out[15] = self._tau_u, self._tau_r, self._U_c, self._r_c
-        out[22:24] = self._target_now.T
+        out[F_H_EN], out[F_H] = self._h_en, self._h
+        out[F_TAU_U], out[F_TAU_R], out[F_UC], out[F_RC] = self._tau_u, self._tau_r, self._U_c, self._r_c
+        out[F_TARGET_X:F_TARGET_Y + 1] = self._target_now.T
         if derived:
             complete_fleet_columns(out)
         return out, self.modes.copy()
@@ -793,7 +828,7 @@ class Simulation:
         z = self._z
         p = z[[X, Y]].T
         hold = stepper.hold
-        h_en, h = hold[1].copy(), hold[2].copy()
+        h_en, h = hold[H_H_EN].copy(), hold[H_H].copy()
         self._h_en, self._h = h_en, h
         repartition = self.step_index % self._cvt_every == 0 or self._edit_forces_cvt
         self._edit_forces_cvt = False
@@ -805,7 +840,7 @@ class Simulation:
             self._monitor_invariants(z)
         # beta and psi as _discrete_phase computes them (the _Pre of this step)
         beta, _ = course(z[SURGE], z[SWAY])
-        return _Pre(p, z[ENERGY], beta, z[PSI_B] + beta, hold[0].copy(), h_en, stepper.hold_n.copy(), h)
+        return _Pre(p, z[ENERGY], beta, z[PSI_B] + beta, hold[H_E_DOT].copy(), h_en, stepper.hold_n.copy(), h)
 
     def _compiled_qp(self, stepper: Any) -> None:
         """The keep-in / keep-apart QPs of the step the kernel stopped in (NEED_QP): the rows of the boats it
@@ -817,7 +852,8 @@ class Simulation:
 
         idx = np.flatnonzero(stepper.cand)
         A, b_rows = safety_rows(self, idx)
-        q_star, alerts = self.safety.solve(stepper.qs, stepper.qc, stepper.hold_n, stepper.hold[3], A, b_rows, idx=idx)
+        q_star, alerts = self.safety.solve(stepper.qs, stepper.qc, stepper.hold_n, stepper.hold[H_B_CAP], A, b_rows,
+                                           idx=idx)
         self._safety_alerts(alerts)
         if q_star is not stepper.qs:
             stepper.qs[:] = q_star
@@ -837,9 +873,9 @@ class Simulation:
         meas[0] = U
         meas[1] = w[2]
         err = self._err  # (9, 2, N): ESO error x 5 exponents, tracking error x 2, TD error x 2
-        err[0:5] = z[MEAS_HAT] - meas
-        err[5:7] = meas - z[CMD_HAT]
-        err[7:9] = z[CMD_HAT] - cmd
+        err[ERR_ESO] = z[MEAS_HAT] - meas
+        err[ERR_TRACK] = meas - z[CMD_HAT]
+        err[ERR_TD] = z[CMD_HAT] - cmd
         s = sig(err, self._exps)
         # (13), (8), (10) in one product: rows tau (2), TD rates (4), ESO rates (4). einsum sums in column
         # order with plain multiply-adds, which the compiled step repeats exactly; BLAS's FMA kernels (matmul)
@@ -880,10 +916,10 @@ class Simulation:
         basis = np.eye(22)
         s, g_hat, cmd_dot, zero = basis[:18].reshape(9, 2, 22), basis[18:20], basis[20:22], np.zeros((2, 22))
         tau = kinetic_law(zero, zero, cmd_dot, g_hat, mass=k["mass"], k1=k["c1"], k2=k["c2"], a=k["ca"], b=k["cb"],
-                          sig_terms=s[5:7])
-        td_hat, td_dot = td_rates(zero, cmd_dot, zero, k1=k["d1"], k2=k["d2"], k3=k["d3"], sig_terms=s[7:9])
+                          sig_terms=s[ERR_TRACK])
+        td_hat, td_dot = td_rates(zero, cmd_dot, zero, k1=k["d1"], k2=k["d2"], k3=k["d3"], sig_terms=s[ERR_TD])
         eso_hat, eso_g = eso_rates(zero, g_hat, zero, tau * self._inv_mass2, k1=k["o1"], k2=k["o2"], k3=k["o3"],
-                                   k4=k["o4"], k0=k["o0"], a=k["oa"], b=k["ob"], sig_terms=s[0:5])
+                                   k4=k["o4"], k0=k["o0"], a=k["oa"], b=k["ob"], sig_terms=s[ERR_ESO])
         return np.concatenate([tau, td_hat, td_dot, eso_hat, eso_g])
 
     # ----------------------------------------------------------------------------------- helpers
