@@ -37,6 +37,102 @@ import numpy as np
 import numpy.typing as npt
 
 from rsv_engine import _jit
+from rsv_engine.control.modes import Mode
+from rsv_engine.sim.state import (
+    ENERGY,
+    ERR_ESO,
+    ERR_TRACK,
+    F_H,
+    F_H_EN,
+    F_RC,
+    F_TARGET_X,
+    F_TARGET_Y,
+    F_TAU_R,
+    F_TAU_U,
+    F_UC,
+    FLEET_Z_ROWS,
+    GR_HAT,
+    GU_HAT,
+    H_B_CAP,
+    H_BETA,
+    H_E_DOT,
+    H_H,
+    H_H_EN,
+    H_PSI,
+    H_SPEED,
+    L_RATES,
+    L_TAU_R,
+    L_TAU_U,
+    N_EXPONENTS,
+    N_FLEET_ROWS,
+    N_HOLD,
+    N_LAWS,
+    N_OUT,
+    N_PRM,
+    N_STATES,
+    N_STATS,
+    N_TERMS,
+    O_H,
+    O_H_EN,
+    O_RC,
+    O_TAU_R,
+    O_TAU_U,
+    O_UC,
+    P_ALPHA,
+    P_ALPHA_COL,
+    P_ALPHA_LAND,
+    P_COV_TOL,
+    P_COV_TOL_LOST,
+    P_D_SAFE,
+    P_DQ,
+    P_DR,
+    P_DT,
+    P_EMAX,
+    P_EMIN,
+    P_ESO_SETTLE,
+    P_FAC_D,
+    P_FAC_PC,
+    P_FULL,
+    P_HAS_LIMIT,
+    P_HOLD,
+    P_KCHG,
+    P_KDIS,
+    P_KQ,
+    P_KR,
+    P_M_R,
+    P_M_U,
+    P_MAX_SPEED,
+    P_RATE_MAX,
+    P_RES,
+    P_RMAX,
+    P_SLOPE,
+    P_TAU_D,
+    P_TAU_PC,
+    P_TRIG,
+    PSI_B,
+    R_HAT,
+    RC_DOT,
+    RC_HAT,
+    S_ESO_COUNT,
+    S_ESO_MAX_R,
+    S_ESO_MAX_U,
+    S_ESO_SQ_R,
+    S_ESO_SQ_U,
+    S_MAX_E,
+    S_MIN_E,
+    S_MIN_H,
+    S_MIN_H_EN,
+    SURGE,
+    SWAY,
+    T_CMD_DOT,
+    T_G_HAT,
+    U_HAT,
+    UC_DOT,
+    UC_HAT,
+    YAW_RATE,
+    X,
+    Y,
+)
 
 if TYPE_CHECKING:
     from rsv_engine.sim.simulation import Simulation
@@ -76,16 +172,12 @@ NEED_CVT = 4  # stopped before a CVT / monitor step without mode changes: E', h_
 NEED_QP = 3  # stopped inside a step: boats flagged in `cand` may violate a keep-in / keep-apart row (Python's QPs)
 CAND_MARGIN = 1e-10  # the kernel flags a row violated by more than 1e-9 - this; Python then decides exactly
 
-# Indices into the scalar parameter vector `prm`.
-(P_DT, P_KQ, P_DQ, P_RATE_MAX, P_MAX_SPEED, P_HOLD, P_KR, P_DR, P_RMAX, P_ALPHA, P_TRIG, P_FULL, P_EMIN, P_EMAX,
- P_RES, P_SLOPE, P_KDIS, P_KCHG, P_TAU_PC, P_TAU_D, P_FAC_PC, P_FAC_D, P_COV_TOL, P_ESO_SETTLE, P_HAS_LIMIT,
- P_COV_TOL_LOST, P_M_U, P_M_R, P_ALPHA_LAND, P_ALPHA_COL, P_D_SAFE) = range(31)
-N_PRM = 31
-# Indices into `stats` (the invariant monitors the kernel updates).
-S_MIN_E, S_MAX_E, S_MIN_H, S_MIN_H_EN, S_ESO_SQ_U, S_ESO_SQ_R, S_ESO_MAX_U, S_ESO_MAX_R, S_ESO_COUNT = range(9)
-N_STATS = 9
-# Rows of `out`: quantities of the last step, for snapshots.
-O_H_EN, O_H, O_UC, O_RC, O_TAU_U, O_TAU_R = range(6)
+# The kernel's own scratch layouts: the three distinct sig() errors (ebuf's rows), the first exponent row past
+# each, and where the laws' outputs hold the observers' U and r rates (the actuator saturation corrects them).
+_E_ESO, _E_TRACK, _E_TD = 0, 1, 2
+_ESO_END, _TRACK_END = ERR_ESO.stop, ERR_TRACK.stop
+_L_U_HAT, _L_R_HAT = L_RATES + U_HAT - UC_HAT, L_RATES + R_HAT - UC_HAT
+_COVER, _RETURN, _CHARGE, _LEAVE = int(Mode.COVER), int(Mode.RETURN), int(Mode.CHARGE), int(Mode.LEAVE)
 
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
@@ -214,8 +306,8 @@ def _abs_pow(ebuf: FloatArray, exps: FloatArray, pbuf: FloatArray, pw: npt.NDArr
     loop could not be obtained (pw[0] = 0; identical to numpy only with its SIMD dispatch off)."""
     n2 = pbuf.shape[1] * pbuf.shape[2]
     if pw[0] == 0:
-        for k in range(9):
-            src = 0 if k < 5 else (1 if k < 7 else 2)
+        for k in range(N_EXPONENTS):
+            src = _E_ESO if k < _ESO_END else (_E_TRACK if k < _TRACK_END else _E_TD)
             for c in range(2):
                 for i in range(pbuf.shape[2]):
                     pbuf[k, c, i] = ebuf[1, src, c, i] ** exps[k]
@@ -226,8 +318,8 @@ def _abs_pow(ebuf: FloatArray, exps: FloatArray, pbuf: FloatArray, pw: npt.NDArr
     call[5] = 0
     call[6] = 8
     base = call.ctypes.data
-    for k in range(9):
-        src = 0 if k < 5 else (1 if k < 7 else 2)
+    for k in range(N_EXPONENTS):
+        src = _E_ESO if k < _ESO_END else (_E_TRACK if k < _TRACK_END else _E_TD)
         if exps[k] == 0.0 and pw[3] != 0:  # the sign term: numpy's pow(x, 0) is 1 for every x (checked)
             pbuf[k, :, :] = 1.0
             continue
@@ -253,7 +345,7 @@ def _binary_loop(loop: npt.NDArray[np.uint64], a: FloatArray, b: FloatArray, out
 
 
 @_njit
-def _course_all(u: FloatArray, v: FloatArray, beta: FloatArray, U: FloatArray, xbuf: FloatArray,
+def _course(u: FloatArray, v: FloatArray, beta: FloatArray, U: FloatArray, xbuf: FloatArray,
                 abuf: FloatArray, at: npt.NDArray[np.uint64], call: npt.NDArray[np.int64]) -> None:
     """vessel.course for all boats: beta, U (N,) from u, v (N,); arctan2 by numpy's loop `at` (if any)."""
     n = u.shape[0]
@@ -282,54 +374,54 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
     """dz/dt of stage state z[zi] into dz (15, N), like Simulation._rates; tau into tau_out (2, N).
 
     U_in (N,): the total speed of z[zi] when `use_U_in` (the step's discrete part computed it from the same
-    state); else computed by `_course_all` (scratch cbuf (4, N), arctan2 loop `at`). [deviation] The sig()
+    state); else computed by `_course` (scratch cbuf (4, N), arctan2 loop `at`). [deviation] The sig()
     terms are evaluated in passes over all boats: the errors first, into ebuf (2, 3, 2, N) (signed, |.|; ESO,
     tracking, TD errors x 2 channels), then |e|^a at once into pbuf (9, 2, N) with numpy's own power loop
     (`pw`, see `_ufunc_loop`), then the laws (scratch sbuf (32, N)).
     """
     n = dz.shape[1]
     if not use_U_in:
-        _course_all(z[zi, 3], z[zi, 4], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, call)
+        _course(z[zi, SURGE], z[zi, SWAY], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, call)
         U_in = cbuf[1]
     for i in range(n):
         meas0 = U_in[i]
-        meas1 = z[zi, 5, i]
+        meas1 = z[zi, YAW_RATE, i]
         # err rows (9, 2): ESO error x 5 exponents, tracking error x 2, TD error x 2 (three distinct errors)
-        e0 = z[zi, 11, i] - meas0
-        e1 = z[zi, 12, i] - meas1
-        ebuf[0, 0, 0, i] = e0
-        ebuf[0, 0, 1, i] = e1
-        ebuf[1, 0, 0, i] = abs(e0)
-        ebuf[1, 0, 1, i] = abs(e1)
-        e0 = meas0 - z[zi, 7, i]
-        e1 = meas1 - z[zi, 8, i]
-        ebuf[0, 1, 0, i] = e0
-        ebuf[0, 1, 1, i] = e1
-        ebuf[1, 1, 0, i] = abs(e0)
-        ebuf[1, 1, 1, i] = abs(e1)
-        e0 = z[zi, 7, i] - u_c[i]
-        e1 = z[zi, 8, i] - r_c[i]
-        ebuf[0, 2, 0, i] = e0
-        ebuf[0, 2, 1, i] = e1
-        ebuf[1, 2, 0, i] = abs(e0)
-        ebuf[1, 2, 1, i] = abs(e1)
+        e0 = z[zi, U_HAT, i] - meas0
+        e1 = z[zi, R_HAT, i] - meas1
+        ebuf[0, _E_ESO, 0, i] = e0
+        ebuf[0, _E_ESO, 1, i] = e1
+        ebuf[1, _E_ESO, 0, i] = abs(e0)
+        ebuf[1, _E_ESO, 1, i] = abs(e1)
+        e0 = meas0 - z[zi, UC_HAT, i]
+        e1 = meas1 - z[zi, RC_HAT, i]
+        ebuf[0, _E_TRACK, 0, i] = e0
+        ebuf[0, _E_TRACK, 1, i] = e1
+        ebuf[1, _E_TRACK, 0, i] = abs(e0)
+        ebuf[1, _E_TRACK, 1, i] = abs(e1)
+        e0 = z[zi, UC_HAT, i] - u_c[i]
+        e1 = z[zi, RC_HAT, i] - r_c[i]
+        ebuf[0, _E_TD, 0, i] = e0
+        ebuf[0, _E_TD, 1, i] = e1
+        ebuf[1, _E_TD, 0, i] = abs(e0)
+        ebuf[1, _E_TD, 1, i] = abs(e1)
     _abs_pow(ebuf, exps, pbuf, pw, call)
     # The rest in passes over the boats (structure of arrays: the arithmetic passes vectorise across boats;
     # each element's operations are the per-boat ones, in the same order).
-    S = sbuf[0:22]  # the terms [sig (18), g_hat (2), cmd_dot (2)] (22, N)
-    O = sbuf[22:32]  # the laws' outputs [tau (2), TD rates (4), ESO rates (4)] (10, N)
-    for k in range(9):
-        src = 0 if k < 5 else (1 if k < 7 else 2)
+    S = sbuf[0:N_TERMS]  # the terms [sig (18), g_hat (2), cmd_dot (2)] (22, N)
+    O = sbuf[N_TERMS:N_TERMS + N_LAWS]  # the laws' outputs [tau (2), TD rates (4), ESO rates (4)] (10, N)
+    for k in range(N_EXPONENTS):
+        src = _E_ESO if k < _ESO_END else (_E_TRACK if k < _TRACK_END else _E_TD)
         for c in range(2):
             for i in range(n):
                 S[2 * k + c, i] = math.copysign(pbuf[k, c, i], ebuf[0, src, c, i])
     for i in range(n):
-        S[18, i] = z[zi, 13, i]
-        S[19, i] = z[zi, 14, i]
-        S[20, i] = z[zi, 9, i]
-        S[21, i] = z[zi, 10, i]
+        S[T_G_HAT, i] = z[zi, GU_HAT, i]
+        S[T_G_HAT + 1, i] = z[zi, GR_HAT, i]
+        S[T_CMD_DOT, i] = z[zi, UC_DOT, i]
+        S[T_CMD_DOT + 1, i] = z[zi, RC_DOT, i]
     # the linear laws, nonzero entries only, in column order (the reference's einsum order)
-    for row in range(10):
+    for row in range(N_LAWS):
         for i in range(n):
             O[row, i] = 0.0
         for j in range(law_nnz[row]):
@@ -339,29 +431,29 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
                 O[row, i] += val * S[col, i]
     if has_limit:
         for i in range(n):
-            tau0 = O[0, i]
-            tau1 = O[1, i]
+            tau0 = O[L_TAU_U, i]
+            tau1 = O[L_TAU_R, i]
             a0 = _nmin(_nmax(tau0, -limit[0]), limit[0])
             a1 = _nmin(_nmax(tau1, -limit[1]), limit[1])
-            O[6, i] += (a0 - tau0) * inv_mass2[0]
-            O[7, i] += (a1 - tau1) * inv_mass2[1]
-            O[0, i] = a0
-            O[1, i] = a1
+            O[_L_U_HAT, i] += (a0 - tau0) * inv_mass2[0]
+            O[_L_R_HAT, i] += (a1 - tau1) * inv_mass2[1]
+            O[L_TAU_U, i] = a0
+            O[L_TAU_R, i] = a1
     for i in range(n):
-        u = z[zi, 3, i]
-        v = z[zi, 4, i]
-        psi_b = z[zi, 2, i]
+        u = z[zi, SURGE, i]
+        v = z[zi, SWAY, i]
+        psi_b = z[zi, PSI_B, i]
         cps = math.cos(psi_b)
         sps = math.sin(psi_b)
-        dz[0, i] = u * cps - v * sps
-        dz[1, i] = u * sps + v * cps
+        dz[X, i] = u * cps - v * sps
+        dz[Y, i] = u * sps + v * cps
     for i in range(n):
-        u = z[zi, 3, i]
-        v = z[zi, 4, i]
-        r = z[zi, 5, i]
-        tau0 = O[0, i]
-        tau1 = O[1, i]
-        dz[2, i] = r
+        u = z[zi, SURGE, i]
+        v = z[zi, SWAY, i]
+        r = z[zi, YAW_RATE, i]
+        tau0 = O[L_TAU_U, i]
+        tau1 = O[L_TAU_R, i]
+        dz[PSI_B, i] = r
         # vessel.hidden_forces: coriolis - (lin + quad |w| + cub w w) w, then + tau_w and the inputs
         f0 = cor[0] * v * r - (lin[0] + quad[0] * abs(u) + cub[0] * u * u) * u
         f1 = cor[1] * u * r - (lin[1] + quad[1] * abs(v) + cub[1] * v * v) * v
@@ -371,15 +463,15 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
         f2 = f2 + tw[2, i]
         f0 += tau0
         f2 += tau1
-        dz[3, i] = f0 * inv_mass3[0]
-        dz[4, i] = f1 * inv_mass3[1]
-        dz[5, i] = f2 * inv_mass3[2]
-        dz[6, i] = e_dot[i]
+        dz[SURGE, i] = f0 * inv_mass3[0]
+        dz[SWAY, i] = f1 * inv_mass3[1]
+        dz[YAW_RATE, i] = f2 * inv_mass3[2]
+        dz[ENERGY, i] = e_dot[i]
         tau_out[0, i] = tau0
         tau_out[1, i] = tau1
-    for row in range(8):
+    for row in range(N_STATES - UC_HAT):
         for i in range(n):
-            dz[7 + row, i] = O[2 + row, i]
+            dz[UC_HAT + row, i] = O[L_RATES + row, i]
 
 
 @_njit
@@ -405,8 +497,314 @@ def _disturbance(t: float, const: FloatArray, amp: FloatArray, omega: FloatArray
             tw[c, i] = const[c] + tw[c, i]
 
 
+# ----------------------------------------------------------------------------------- the phases of a step
+# Each helper mirrors the numpy function it is named after, operation for operation
+# (tests/engine/test_compiled_phases.py holds each against it); `advance` strings them together as
+# Simulation._discrete_phase and _continuous_phase do.
+
+
 @_njit
-def advance(  # noqa: C901 - one flat loop mirrors one numpy step
+def _energy_barriers(z: FloatArray, station: FloatArray, radius: FloatArray, may_charge: npt.NDArray[np.bool_],
+                     anchor: FloatArray, offset: FloatArray, wait_mv: FloatArray, prm: FloatArray,
+                     inside: npt.NDArray[np.bool_], e_dot: FloatArray, h_en: FloatArray, h: FloatArray,
+                     n0: FloatArray, n1: FloatArray) -> None:
+    """The battery and energy-barrier part of Simulation._discrete_phase for all boats: inside (battery.
+    inside_station & docks.may_charge), E' (battery.energy_rate), h_en (EnergyBarrier.evaluate with the
+    geodesic anchor and offset, less the queue-aware reserve `wait_mv`), h and grad eps (n0, n1)."""
+    slope = prm[P_SLOPE]
+    for i in range(z.shape[1]):
+        px = z[X, i]
+        py = z[Y, i]
+        energy = z[ENERGY, i]
+        dx = px - station[i, 0]
+        dy = py - station[i, 1]
+        # in its dock's disk, and the dock would take it (docks.may_charge; held over the interval)
+        ins = dx * dx + dy * dy <= radius[i] * radius[i] and may_charge[i]
+        inside[i] = ins
+        if ins:
+            e_dot[i] = prm[P_KCHG] * (1.0 if energy < prm[P_EMAX] else 0.0)
+        else:
+            e_dot[i] = -prm[P_KDIS]
+        ax = px - anchor[i, 0]
+        ay = py - anchor[i, 1]
+        dist = math.hypot(ax, ay)
+        reach = dist + offset[i]
+        eps = prm[P_RES] + slope * _nmax(reach - radius[i], 0.0)
+        if reach > radius[i]:
+            m = _nmax(dist, 1e-12)
+            n0[i] = slope * ax / m
+            n1[i] = slope * ay / m
+        else:
+            n0[i] = 0.0
+            n1[i] = 0.0
+        he = (energy - prm[P_EMIN] - eps) - wait_mv[i]  # the queue-aware reserve (Simulation._wait_mv)
+        h_en[i] = he
+        h[i] = _nmin(he, prm[P_EMAX] - energy)
+
+
+@_njit
+def _next_mode(mode: int, h_en: float, energy: float, inside: bool, trigger_mv: float, full_mv: float) -> int:
+    """modes.next_modes for one boat."""
+    if mode == _COVER and h_en <= trigger_mv:
+        return _RETURN
+    if mode == _RETURN and inside:
+        return _CHARGE
+    if mode == _CHARGE:
+        if energy >= full_mv:
+            return _LEAVE
+        if not inside and energy < full_mv:
+            return _RETURN
+    if mode == _LEAVE and not inside:
+        return _COVER
+    return mode
+
+
+@_njit
+def _covered(z: FloatArray, targets: FloatArray, covered: bool, prm: FloatArray) -> bool:
+    """Simulation._check_coverage's test with every boat active: max |p - target| within the tolerance (its
+    hysteresis: once achieved, lost only beyond (1 + margin) x tolerance)."""
+    dmax = -np.inf
+    for i in range(z.shape[1]):
+        d = math.hypot(z[X, i] - targets[i, 0], z[Y, i] - targets[i, 1])
+        if d > dmax or d != d:
+            dmax = d
+    return dmax <= (prm[P_COV_TOL_LOST] if covered else prm[P_COV_TOL])
+
+
+@_njit
+def _dirty_derivative(s: float, xi: float, tau: float, factor: float) -> tuple[float, float]:
+    """guidance.DirtyDerivative.update for one value: (rate, new xi); `factor` is 1 - exp(-dt / tau)."""
+    d = s - xi
+    return d / tau, xi + d * factor
+
+
+@_njit
+def _dirty_derivative_angular(s: float, xi: float, tau: float, factor: float) -> tuple[float, float]:
+    """DirtyDerivative.update with angular=True (the difference wrapped) for one value: (rate, new xi)."""
+    d = _wrap(s - xi)
+    return d / tau, xi + d * factor
+
+
+@_njit
+def _saturate_norm(x: float, y: float, limit: float) -> tuple[float, float]:
+    """guidance.saturate_norm for one vector: scaled down to norm <= limit (limit 0: exact zeros)."""
+    f = limit / _nmax(math.hypot(x, y), limit if limit > 0 else _TINY)
+    return x * f, y * f
+
+
+@_njit
+def _nominal_velocity(px: float, py: float, gx: float, gy: float, ffx: float, ffy: float, use_ff: bool,
+                      k_q: float, delta_q: float) -> tuple[float, float]:
+    """guidance.nominal_velocity (4) for one boat: the saturated pull toward the goal plus the feed-forward."""
+    ex = px - gx
+    ey = py - gy
+    scale = k_q / math.sqrt(ex * ex + ey * ey + delta_q * delta_q)
+    act = 1.0 if use_ff else 0.0
+    return -scale * ex + ffx * act, -scale * ey + ffy * act
+
+
+@_njit
+def _project_single_constraint(qx: float, qy: float, n0: float, n1: float, bound: float) -> tuple[float, float]:
+    """barrier.project_single_constraint (the energy QP (5) in closed form) for one boat."""
+    nn = n0 * n0 + n1 * n1
+    viol = (n0 * qx + n1 * qy) - bound
+    lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
+    return qx - lam * n0, qy - lam * n1
+
+
+@_njit
+def _planned_rows_violated(i: int, qx: float, qy: float, z: FloatArray, seg: npt.NDArray[np.int64],
+                           nb: npt.NDArray[np.int64], segments: FloatArray, keep_clear: FloatArray,
+                           on_land: npt.NDArray[np.bool_], prm: FloatArray) -> bool:
+    """Boat i's planned keep-in and keep-apart rows (barrier.SafetyFilter.rows) at its position: may q
+    violate one (by more than SafetyFilter.solve's 1e-9, less CAND_MARGIN)? Python then decides exactly."""
+    c_i = False
+    px = z[X, i]
+    py = z[Y, i]
+    sign = -1.0 if on_land[i] else 1.0
+    for kk in range(seg.shape[1]):
+        sg = seg[i, kk]
+        if sg < 0:
+            continue
+        ddx, ddy = _segment_offset(px, py, segments, sg)
+        dist = math.hypot(ddx, ddy)
+        m = _nmax(dist, 1e-12)
+        bb = prm[P_ALPHA_LAND] * (sign * dist - keep_clear[i])
+        if (-(sign * ddx / m) * qx + -(sign * ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
+            c_i = True
+    for kk in range(nb.shape[1]):
+        j = nb[i, kk]
+        if j < 0:
+            continue
+        ddx = px - z[X, j]
+        ddy = py - z[Y, j]
+        dist = math.hypot(ddx, ddy)
+        m = _nmax(dist, 1e-12)
+        bb = 0.5 * prm[P_ALPHA_COL] * (dist - prm[P_D_SAFE])
+        if (-(ddx / m) * qx + -(ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
+            c_i = True
+    return c_i
+
+
+@_njit
+def _course_command(sat: FloatArray, psi_c: FloatArray, hold_speed: float, at: npt.NDArray[np.uint64],
+                    call: npt.NDArray[np.int64]) -> None:
+    """yaw.course_command: psi_c = atan2(q*_y, q*_x) (numpy's loop `at`, if any) where |q*| >= the hold speed,
+    else held; q* in sat[0:2] (2, N), its atan2 into sat[2]; psi_c (N,) updated in place."""
+    n = psi_c.shape[0]
+    if at[0] != 0:
+        _binary_loop(at, sat[1], sat[0], sat[2], call)
+    else:
+        for i in range(n):
+            sat[2, i] = math.atan2(sat[1, i], sat[0, i])
+    for i in range(n):
+        if math.hypot(sat[0, i], sat[1, i]) >= hold_speed:
+            psi_c[i] = sat[2, i]
+
+
+@_njit
+def _yaw_rate_command(psi: float, psi_c: float, beta_rate: float, psi_c_rate: float, k_r: float, delta_r: float,
+                      r_max: float) -> float:
+    """yaw.yaw_rate_command (6) for one boat."""
+    e = _wrap(psi - psi_c)
+    rc = -k_r * e / math.sqrt(e * e + delta_r * delta_r) - beta_rate + psi_c_rate
+    return _nmin(_nmax(rc, -r_max), r_max)
+
+
+@_njit
+def _rk4(z: FloatArray, zs: FloatArray, k1: FloatArray, k2: FloatArray, k3: FloatArray, k4: FloatArray,
+         t: float, tw: FloatArray, tw_end: FloatArray, tw_t: FloatArray, u_c: FloatArray, r_c: FloatArray,
+         e_dot: FloatArray, tau: FloatArray, tau1: FloatArray, U_now: FloatArray, prm: FloatArray,
+         d_const: FloatArray, d_amp: FloatArray, d_omega: FloatArray, d_phase: FloatArray,
+         d_chan: npt.NDArray[np.int64], d_uniform: npt.NDArray[np.bool_], law_nnz: npt.NDArray[np.int64],
+         law_col: npt.NDArray[np.int64], law_val: FloatArray, exps: FloatArray, inv_mass2: FloatArray,
+         inv_mass3: FloatArray, limit: FloatArray, vessel: FloatArray, ebuf: FloatArray, pbuf: FloatArray,
+         pw: npt.NDArray[np.uint64], call: npt.NDArray[np.int64], cbuf: FloatArray, at: npt.NDArray[np.uint64],
+         sbuf: FloatArray) -> None:
+    """The RK4 step of Simulation._continuous_phase (SPEC 11), guidance held over the step: z (15, N) at time t
+    to zs[1] (its energy clipped at E_max), the stages' rates k1 ... k4 and tau (2, N) at z. zs[0] is a copy
+    of z. tau_w is Disturbance.at_times at t, t + dt / 2 and t + dt (tw_end (3, N) keeps the last, tw_t (1,)
+    its time: the next step's t is most often the same double, then its tau_w is reused)."""
+    n = z.shape[1]
+    dt = prm[P_DT]
+    has_limit = prm[P_HAS_LIMIT] != 0.0
+    cor = vessel[0:3]
+    lin = vessel[3:6]
+    quad = vessel[6:9]
+    cub = vessel[9:12]
+    h2 = 0.5 * dt
+    if t + 0.0 == tw_t[0]:  # the same double as the last step's t + dt (most steps): the same tau_w
+        tw[:, :] = tw_end
+    else:
+        _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
+    zs[0, :, :] = z
+    _rates(zs, 0, k1, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+           limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, call, cbuf, at, sbuf)
+    _disturbance(t + h2, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
+    for j in range(N_STATES):
+        for i in range(n):
+            zs[1, j, i] = z[j, i] + h2 * k1[j, i]
+    _rates(zs, 1, k2, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+           limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, call, cbuf, at, sbuf)
+    for j in range(N_STATES):
+        for i in range(n):
+            zs[1, j, i] = z[j, i] + h2 * k2[j, i]
+    _rates(zs, 1, k3, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+           limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, call, cbuf, at, sbuf)
+    tw_t[0] = t + dt
+    _disturbance(tw_t[0], d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw_end)
+    for j in range(N_STATES):
+        for i in range(n):
+            zs[1, j, i] = z[j, i] + dt * k3[j, i]
+    _rates(zs, 1, k4, tw_end, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
+           limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, call, cbuf, at, sbuf)
+    w6 = dt / 6.0
+    for j in range(N_STATES):
+        for i in range(n):
+            zs[1, j, i] = z[j, i] + w6 * (k1[j, i] + 2.0 * (k2[j, i] + k3[j, i]) + k4[j, i])
+    e_max = prm[P_EMAX]
+    for i in range(n):
+        zs[1, ENERGY, i] = _nmin(zs[1, ENERGY, i], e_max)
+
+
+@_njit
+def _all_finite(z_new: FloatArray, tau: FloatArray) -> bool:
+    """np.isfinite(z_new).all() and np.isfinite(tau).all(), as one branch-free pass (x - x is 0 only for
+    finite x)."""
+    ok = True
+    for j in range(z_new.shape[0]):
+        for i in range(z_new.shape[1]):
+            ok &= z_new[j, i] - z_new[j, i] == 0.0
+    for c in range(tau.shape[0]):
+        for i in range(tau.shape[1]):
+            ok &= tau[c, i] - tau[c, i] == 0.0
+    return ok
+
+
+@_njit
+def _monitor_eso(z: FloatArray, k1: FloatArray, tau: FloatArray, U_now: FloatArray, prm: FloatArray,
+                 stats: FloatArray, sbuf: FloatArray, cbuf: FloatArray, at: npt.NDArray[np.uint64],
+                 call: npt.NDArray[np.int64]) -> None:
+    """Simulation._monitor_eso after the settling time: the ESOs' error against the truth (never fed back)
+    into stats. U at z is the step's U_now; U at z + h z' by _course (numpy's arctan2, as the monitor's)."""
+    n = z.shape[1]
+    sq_u = 0.0
+    sq_r = 0.0
+    mx_u = stats[S_ESO_MAX_U]
+    mx_r = stats[S_ESO_MAX_R]
+    for i in range(n):
+        sbuf[0, i] = z[SURGE, i] + _FD_H * k1[SURGE, i]
+        sbuf[1, i] = z[SWAY, i] + _FD_H * k1[SWAY, i]
+    _course(sbuf[0], sbuf[1], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, call)
+    for i in range(n):
+        U0 = U_now[i]
+        U1 = cbuf[1, i]
+        g_u = (U1 - U0) / _FD_H - tau[0, i] / prm[P_M_U]
+        g_r = k1[YAW_RATE, i] - tau[1, i] / prm[P_M_R]
+        eu = abs(z[GU_HAT, i] - g_u)
+        er = abs(z[GR_HAT, i] - g_r)
+        sq_u += eu * eu
+        sq_r += er * er
+        mx_u = _nmax(mx_u, eu)
+        mx_r = _nmax(mx_r, er)
+    stats[S_ESO_SQ_U] += sq_u
+    stats[S_ESO_SQ_R] += sq_r
+    stats[S_ESO_MAX_U] = mx_u
+    stats[S_ESO_MAX_R] = mx_r
+    stats[S_ESO_COUNT] += n
+
+
+@_njit
+def _record_step(z: FloatArray, h_en: FloatArray, h: FloatArray, u_c: FloatArray, r_c: FloatArray,
+                 tau: FloatArray, out: FloatArray, stats: FloatArray) -> None:
+    """The end of Simulation._continuous_phase: the step's quantities into out, the invariants' extremes of
+    the committed z (its energy) and of the step's h, h_en into stats."""
+    n = z.shape[1]
+    e_lo = z[ENERGY, 0]
+    e_hi = z[ENERGY, 0]
+    hmin = h[0]
+    hemin = h_en[0]
+    for i in range(n):
+        e_lo = min(e_lo, z[ENERGY, i])
+        e_hi = max(e_hi, z[ENERGY, i])
+        hmin = min(hmin, h[i])
+        hemin = min(hemin, h_en[i])
+        out[O_H_EN, i] = h_en[i]
+        out[O_H, i] = h[i]
+        out[O_UC, i] = u_c[i]
+        out[O_RC, i] = r_c[i]
+        out[O_TAU_U, i] = tau[0, i]
+        out[O_TAU_R, i] = tau[1, i]
+    stats[S_MIN_E] = min(stats[S_MIN_E], e_lo)
+    stats[S_MAX_E] = max(stats[S_MAX_E], e_hi)
+    if hmin < stats[S_MIN_H]:
+        stats[S_MIN_H] = hmin
+    if hmin < stats[S_MIN_H_EN]:  # h <= h_en, so only then can the minimum of h_en fall
+        stats[S_MIN_H_EN] = min(stats[S_MIN_H_EN], hemin)
+
+
+@_njit
+def advance(  # noqa: C901 - one loop over the steps, as Simulation._advance's
     step0: int, k_max: int, pre_done: bool, cvt_every: int, monitor_every: int, covered: bool,
     prm: FloatArray, z: FloatArray, work: FloatArray, modes: npt.NDArray[np.int8],
     active: npt.NDArray[np.bool_], direct: npt.NDArray[np.bool_], may_charge: npt.NDArray[np.bool_],
@@ -453,11 +851,6 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     """
     n = z.shape[1]
     dt = prm[P_DT]
-    has_limit = prm[P_HAS_LIMIT] != 0.0
-    cor = vessel[0:3]
-    lin = vessel[3:6]
-    quad = vessel[6:9]
-    cub = vessel[9:12]
     zs = work[0:2]  # zs[0] = z (copy), zs[1] = stage state
     k1 = work[2]
     k2 = work[3]
@@ -477,72 +870,41 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
     u_c = np.empty(n)
     r_c = np.empty(n)
     U_now = np.empty(n)  # total speed at the step's start (its discrete part and RK stage 1)
-    ebuf = np.empty((2, 3, 2, n))
-    pbuf = np.empty((9, 2, n))
+    ebuf = np.empty((2, 3, 2, n))  # the three errors, signed and |.|
+    pbuf = np.empty((N_EXPONENTS, 2, n))
     callbuf = np.empty(7, dtype=np.int64)
-    cbuf = np.empty((4, n))  # _course_all's scratch
-    sbuf = np.empty((32, n))  # _rates' terms and law outputs
+    cbuf = np.empty((4, n))  # _course's scratch
+    sbuf = np.empty((N_TERMS + N_LAWS, n))  # _rates' terms and law outputs
     sat = np.empty((3, n))  # saturated q* (x, y) and its atan2
     all_active = True
     for i in range(n):
         if not active[i]:
             all_active = False
-    slope = prm[P_SLOPE]
-    h2 = 0.5 * dt
-    t_offs1 = 0.5 * dt
     for k in range(k_max):
         s_idx = step0 + k
         # --- discrete-phase quantities: barrier, battery, course (the first step's from Python / a NEED_QP stop)
         if k == 0 and qstar_given:
             for i in range(n):
-                beta[i] = hold[4, i]
-                psi[i] = hold[5, i]
-                U_now[i] = hold[6, i]
+                beta[i] = hold[H_BETA, i]
+                psi[i] = hold[H_PSI, i]
+                U_now[i] = hold[H_SPEED, i]
         else:
-            _course_all(z[3], z[4], beta, U_now, cbuf[2], cbuf[3], at, callbuf)
+            _course(z[SURGE], z[SWAY], beta, U_now, cbuf[2], cbuf[3], at, callbuf)
             for i in range(n):
-                psi[i] = z[2, i] + beta[i]
-        for i in range(n):
-            if k == 0 and pre_done:
+                psi[i] = z[PSI_B, i] + beta[i]
+        if k == 0 and pre_done:
+            for i in range(n):
                 e_dot[i] = pre_e_dot[i]
                 h_en[i] = pre_h_en[i]
                 h[i] = pre_h[i]
                 n0[i] = pre_n[i, 0]
                 n1[i] = pre_n[i, 1]
-                continue
-            px = z[0, i]
-            py = z[1, i]
-            energy = z[6, i]
-            dx = px - station[i, 0]
-            dy = py - station[i, 1]
-            # in its dock's disk, and the dock would take it (docks.may_charge; held over the interval)
-            ins = dx * dx + dy * dy <= radius[i] * radius[i] and may_charge[i]
-            inside[i] = ins
-            if ins:
-                e_dot[i] = prm[P_KCHG] * (1.0 if energy < prm[P_EMAX] else 0.0)
-            else:
-                e_dot[i] = -prm[P_KDIS]
-            ax = px - anchor[i, 0]
-            ay = py - anchor[i, 1]
-            dist = math.hypot(ax, ay)
-            reach = dist + offset[i]
-            eps = prm[P_RES] + slope * _nmax(reach - radius[i], 0.0)
-            if reach > radius[i]:
-                m = _nmax(dist, 1e-12)
-                n0[i] = slope * ax / m
-                n1[i] = slope * ay / m
-            else:
-                n0[i] = 0.0
-                n1[i] = 0.0
-            he = (energy - prm[P_EMIN] - eps) - wait_mv[i]  # the queue-aware reserve (Simulation._wait_mv)
-            h_en[i] = he
-            h[i] = _nmin(he, prm[P_EMAX] - energy)
-        if k > 0 or not pre_done:
+        else:
+            _energy_barriers(z, station, radius, may_charge, anchor, offset, wait_mv, prm, inside, e_dot, h_en, h,
+                             n0, n1)
+            # --- what only Python does: mode changes and alerts, CVT updates and monitors, coverage events
             for i in range(n):
-                m_i = modes[i]
-                if ((m_i == 0 and h_en[i] <= prm[P_TRIG]) or (m_i == 1 and inside[i])
-                        or (m_i == 2 and (z[6, i] >= prm[P_FULL] or not inside[i]))
-                        or (m_i == 3 and not inside[i])):
+                if _next_mode(modes[i], h_en[i], z[ENERGY, i], inside[i], prm[P_TRIG], prm[P_FULL]) != modes[i]:
                     return k, NEED_PRE
                 if h[i] < -1.0 and not alerted[i]:
                     return k, NEED_PRE
@@ -551,226 +913,71 @@ def advance(  # noqa: C901 - one flat loop mirrors one numpy step
                 # (Simulation._cvt_phase) with this step's E', h_en, h and grad eps
                 _hold_barrier(hold, hold_n, e_dot, h_en, h, n0, n1)
                 return k, NEED_CVT
-            now_covered = False
-            if all_active:
-                dmax = -np.inf
-                for i in range(n):
-                    d = math.hypot(z[0, i] - targets[i, 0], z[1, i] - targets[i, 1])
-                    if d > dmax or d != d:
-                        dmax = d
-                # _check_coverage's hysteresis: once achieved, lost only beyond (1 + margin) x tolerance
-                now_covered = dmax <= (prm[P_COV_TOL_LOST] if covered else prm[P_COV_TOL])
+            now_covered = _covered(z, targets, covered, prm) if all_active else False
             if now_covered != covered:
                 return k, NEED_PRE
         # --- guidance (4), QP (5), saturation, yaw guidance (6)
         if not (k == 0 and qstar_given):  # (else: q* of this step from Python's QPs, the filter already run)
             flagged = False
             for i in range(n):
-                # centroid feed-forward: DirtyDerivative.update then saturate_norm
-                dxc = targets[i, 0] - pc_xi[i, 0]
-                dyc = targets[i, 1] - pc_xi[i, 1]
-                rx = dxc / prm[P_TAU_PC]
-                ry = dyc / prm[P_TAU_PC]
+                # the centroid's feed-forward: DirtyDerivative.update then saturate_norm
+                rx, pc_xi[i, 0] = _dirty_derivative(targets[i, 0], pc_xi[i, 0], prm[P_TAU_PC], prm[P_FAC_PC])
+                ry, pc_xi[i, 1] = _dirty_derivative(targets[i, 1], pc_xi[i, 1], prm[P_TAU_PC], prm[P_FAC_PC])
                 pc_rate[i, 0] = rx
                 pc_rate[i, 1] = ry
-                pc_xi[i, 0] = pc_xi[i, 0] + dxc * prm[P_FAC_PC]
-                pc_xi[i, 1] = pc_xi[i, 1] + dyc * prm[P_FAC_PC]
-                lim = prm[P_RATE_MAX]
-                f = lim / _nmax(math.hypot(rx, ry), lim if lim > 0 else _TINY)  # limit 0: exact zeros
-                ffx = rx * f
-                ffy = ry * f
-                ex = z[0, i] - goal[i, 0]
-                ey = z[1, i] - goal[i, 1]
-                scale = prm[P_KQ] / math.sqrt(ex * ex + ey * ey + prm[P_DQ] * prm[P_DQ])
-                act = 1.0 if active[i] and direct[i] else 0.0
-                qx = -scale * ex + ffx * act
-                qy = -scale * ey + ffy * act
+                ffx, ffy = _saturate_norm(rx, ry, prm[P_RATE_MAX])
+                qx, qy = _nominal_velocity(z[X, i], z[Y, i], goal[i, 0], goal[i, 1], ffx, ffy,
+                                           active[i] and direct[i], prm[P_KQ], prm[P_DQ])
                 qc[i, 0] = qx
                 qc[i, 1] = qy
-                # project_single_constraint
-                nn = n0[i] * n0[i] + n1[i] * n1[i]
                 b_en = e_dot[i] + prm[P_ALPHA] * (h_en[i] + row_mv[i])  # the trip's row (Simulation._row_mv)
-                viol = (n0[i] * qx + n1[i] * qy) - b_en
-                lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
-                q0[i, 0] = qx - lam * n0[i]
-                q0[i, 1] = qy - lam * n1[i]
+                q0[i, 0], q0[i, 1] = _project_single_constraint(qx, qy, n0[i], n1[i], b_en)
                 if not rows_on:
                     qs[i, 0] = q0[i, 0]
                     qs[i, 1] = q0[i, 1]
                     continue
                 # the capped energy row of the extra-constraint step, its projection and the planned rows
                 b_cap = _nmax(b_en, -math.hypot(n0[i], n1[i]) * prm[P_MAX_SPEED])
-                viol = (n0[i] * qx + n1[i] * qy) - b_cap
-                lam = _nmax(0.0, viol) / _nmax(nn, 1e-300) if nn > 0.0 else 0.0
-                qx = qx - lam * n0[i]
-                qy = qy - lam * n1[i]
+                qx, qy = _project_single_constraint(qx, qy, n0[i], n1[i], b_cap)
                 qs[i, 0] = qx
                 qs[i, 1] = qy
-                hold[3, i] = b_cap
-                c_i = False
-                px = z[0, i]
-                py = z[1, i]
-                sign = -1.0 if on_land[i] else 1.0
-                for kk in range(seg.shape[1]):
-                    sg = seg[i, kk]
-                    if sg < 0:
-                        continue
-                    ddx, ddy = _segment_offset(px, py, segments, sg)
-                    dist = math.hypot(ddx, ddy)
-                    m = _nmax(dist, 1e-12)
-                    bb = prm[P_ALPHA_LAND] * (sign * dist - keep_clear[i])
-                    if (-(sign * ddx / m) * qx + -(sign * ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
-                        c_i = True
-                for kk in range(nb.shape[1]):
-                    j = nb[i, kk]
-                    if j < 0:
-                        continue
-                    ddx = px - z[0, j]
-                    ddy = py - z[1, j]
-                    dist = math.hypot(ddx, ddy)
-                    m = _nmax(dist, 1e-12)
-                    bb = 0.5 * prm[P_ALPHA_COL] * (dist - prm[P_D_SAFE])
-                    if (-(ddx / m) * qx + -(ddy / m) * qy) - bb > 1e-9 - CAND_MARGIN:
-                        c_i = True
+                hold[H_B_CAP, i] = b_cap
+                c_i = _planned_rows_violated(i, qx, qy, z, seg, nb, segments, keep_clear, on_land, prm)
                 cand[i] = c_i
                 flagged = flagged or c_i
             if flagged:
                 _hold_barrier(hold, hold_n, e_dot, h_en, h, n0, n1)
                 for i in range(n):
-                    hold[4, i] = beta[i]
-                    hold[5, i] = psi[i]
-                    hold[6, i] = U_now[i]
+                    hold[H_BETA, i] = beta[i]
+                    hold[H_PSI, i] = psi[i]
+                    hold[H_SPEED, i] = U_now[i]
                 return k, NEED_QP
         for i in range(n):
-            qx = qs[i, 0]
-            qy = qs[i, 1]
-            lim = prm[P_MAX_SPEED]
-            f = lim / _nmax(math.hypot(qx, qy), lim if lim > 0 else _TINY)
-            qx = qx * f
-            qy = qy * f
+            # |q*| saturation, then U_c of (5) clamped at 0
+            qx, qy = _saturate_norm(qs[i, 0], qs[i, 1], prm[P_MAX_SPEED])
             sat[0, i] = qx
             sat[1, i] = qy
-            cpsi = math.cos(psi[i])
-            spsi = math.sin(psi[i])
-            u_c[i] = _nmax(0.0, qx * cpsi + qy * spsi)
-        # course_command's arctan2 of every boat's q* (numpy's loop), kept where |q*| >= the hold speed
-        if at[0] != 0:
-            _binary_loop(at, sat[1], sat[0], sat[2], callbuf)
-        else:
-            for i in range(n):
-                sat[2, i] = math.atan2(sat[1, i], sat[0, i])
+            u_c[i] = _nmax(0.0, qx * math.cos(psi[i]) + qy * math.sin(psi[i]))
+        _course_command(sat, psi_c, prm[P_HOLD], at, callbuf)
         for i in range(n):
-            if math.hypot(sat[0, i], sat[1, i]) >= prm[P_HOLD]:
-                psi_c[i] = sat[2, i]
-            # dirty derivatives of psi_c and beta (angular)
-            d = _wrap(psi_c[i] - psic_xi[i])
-            psic_rate = d / prm[P_TAU_D]
-            psic_xi[i] = psic_xi[i] + d * prm[P_FAC_D]
-            d = _wrap(beta[i] - beta_xi[i])
-            beta_rate = d / prm[P_TAU_D]
-            beta_xi[i] = beta_xi[i] + d * prm[P_FAC_D]
-            e = _wrap(psi[i] - psi_c[i])
-            rc = -prm[P_KR] * e / math.sqrt(e * e + prm[P_DR] * prm[P_DR]) - beta_rate + psic_rate
-            r_c[i] = _nmin(_nmax(rc, -prm[P_RMAX]), prm[P_RMAX])
+            psic_rate, psic_xi[i] = _dirty_derivative_angular(psi_c[i], psic_xi[i], prm[P_TAU_D], prm[P_FAC_D])
+            beta_rate, beta_xi[i] = _dirty_derivative_angular(beta[i], beta_xi[i], prm[P_TAU_D], prm[P_FAC_D])
+            r_c[i] = _yaw_rate_command(psi[i], psi_c[i], beta_rate, psic_rate, prm[P_KR], prm[P_DR], prm[P_RMAX])
         # --- RK4 (SPEC 11), guidance held over the step
         t = s_idx * dt
-        if t + 0.0 == tw_t[0]:  # the same double as the last step's t + dt (most steps): the same tau_w
-            tw[:, :] = tw_end
-        else:
-            _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
-        zs[0, :, :] = z
-        _rates(zs, 0, k1, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
-        _disturbance(t + t_offs1, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
-        for j in range(15):
-            for i in range(n):
-                zs[1, j, i] = z[j, i] + h2 * k1[j, i]
-        _rates(zs, 1, k2, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
-        for j in range(15):
-            for i in range(n):
-                zs[1, j, i] = z[j, i] + h2 * k2[j, i]
-        _rates(zs, 1, k3, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
-        tw_t[0] = t + dt
-        _disturbance(tw_t[0], d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw_end)
-        for j in range(15):
-            for i in range(n):
-                zs[1, j, i] = z[j, i] + dt * k3[j, i]
-        _rates(zs, 1, k4, tw_end, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-               limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
-        w6 = dt / 6.0
-        for j in range(15):
-            for i in range(n):
-                zs[1, j, i] = z[j, i] + w6 * (k1[j, i] + 2.0 * (k2[j, i] + k3[j, i]) + k4[j, i])
-        e_max = prm[P_EMAX]
-        for i in range(n):
-            zs[1, 6, i] = _nmin(zs[1, 6, i], e_max)
-        # finiteness of the new state and of tau as one branch-free pass (x - x is 0 only for finite x)
-        ok = True
-        for j in range(15):
-            for i in range(n):
-                ok &= zs[1, j, i] - zs[1, j, i] == 0.0
-        for c in range(2):
-            for i in range(n):
-                ok &= tau[c, i] - tau[c, i] == 0.0
-        finite = ok
-        if not finite:  # every step, before anything is committed (Simulation._fail_non_finite)
+        _rk4(z, zs, k1, k2, k3, k4, t, tw, tw_end, tw_t, u_c, r_c, e_dot, tau, tau1, U_now, prm, d_const, d_amp,
+             d_omega, d_phase, d_chan, d_uniform, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3, limit,
+             vessel, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
+        if not _all_finite(zs[1], tau):  # every step, before anything is committed (Simulation._fail_non_finite)
             for i in range(n):
                 out[O_TAU_U, i] = tau[0, i]
                 out[O_TAU_R, i] = tau[1, i]
             return k, NON_FINITE
-        if s_idx % monitor_every == 0:
-            if t >= prm[P_ESO_SETTLE]:
-                # Simulation._monitor: ESO error against the truth (never fed back)
-                sq_u = 0.0
-                sq_r = 0.0
-                mx_u = stats[S_ESO_MAX_U]
-                mx_r = stats[S_ESO_MAX_R]
-                # U at z is the step's U_now; U at z + h z' by _course_all (numpy's arctan2, as the monitor's)
-                for i in range(n):
-                    sbuf[0, i] = z[3, i] + _FD_H * k1[3, i]
-                    sbuf[1, i] = z[4, i] + _FD_H * k1[4, i]
-                _course_all(sbuf[0], sbuf[1], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, callbuf)
-                for i in range(n):
-                    U0 = U_now[i]
-                    U1 = cbuf[1, i]
-                    g_u = (U1 - U0) / _FD_H - tau[0, i] / prm[P_M_U]
-                    g_r = k1[5, i] - tau[1, i] / prm[P_M_R]
-                    eu = abs(z[13, i] - g_u)
-                    er = abs(z[14, i] - g_r)
-                    sq_u += eu * eu
-                    sq_r += er * er
-                    mx_u = _nmax(mx_u, eu)
-                    mx_r = _nmax(mx_r, er)
-                stats[S_ESO_SQ_U] += sq_u
-                stats[S_ESO_SQ_R] += sq_r
-                stats[S_ESO_MAX_U] = mx_u
-                stats[S_ESO_MAX_R] = mx_r
-                stats[S_ESO_COUNT] += n
+        if s_idx % monitor_every == 0 and t >= prm[P_ESO_SETTLE]:
+            _monitor_eso(z, k1, tau, U_now, prm, stats, sbuf, cbuf, at, callbuf)
         # --- commit
         z[:, :] = zs[1]
-        e_lo = z[6, 0]
-        e_hi = z[6, 0]
-        hmin = h[0]
-        hemin = h_en[0]
-        for i in range(n):
-            e_lo = min(e_lo, z[6, i])
-            e_hi = max(e_hi, z[6, i])
-            hmin = min(hmin, h[i])
-            hemin = min(hemin, h_en[i])
-            out[O_H_EN, i] = h_en[i]
-            out[O_H, i] = h[i]
-            out[O_UC, i] = u_c[i]
-            out[O_RC, i] = r_c[i]
-            out[O_TAU_U, i] = tau[0, i]
-            out[O_TAU_R, i] = tau[1, i]
-        stats[S_MIN_E] = min(stats[S_MIN_E], e_lo)
-        stats[S_MAX_E] = max(stats[S_MAX_E], e_hi)
-        if hmin < stats[S_MIN_H]:
-            stats[S_MIN_H] = hmin
-        if hmin < stats[S_MIN_H_EN]:
-            stats[S_MIN_H_EN] = min(stats[S_MIN_H_EN], hemin)
+        _record_step(z, h_en, h, u_c, r_c, tau, out, stats)
         j = smp_n[0]
         if j < smp_steps.shape[0] and smp_steps[j] == s_idx + 1:
             _fleet_sample(z, out, smp_rows, target_now, smp_buf[j])
@@ -783,9 +990,9 @@ def _hold_barrier(hold: FloatArray, hold_n: FloatArray, e_dot: FloatArray, h_en:
                   n0: FloatArray, n1: FloatArray) -> None:
     """The step's E', h_en, h (hold[0:3]) and grad eps (hold_n (N, 2)) for Python (NEED_CVT, NEED_QP)."""
     for i in range(e_dot.shape[0]):
-        hold[0, i] = e_dot[i]
-        hold[1, i] = h_en[i]
-        hold[2, i] = h[i]
+        hold[H_E_DOT, i] = e_dot[i]
+        hold[H_H_EN, i] = h_en[i]
+        hold[H_H, i] = h[i]
         hold_n[i, 0] = n0[i]
         hold_n[i, 1] = n1[i]
 
@@ -800,14 +1007,14 @@ def _fleet_sample(z: FloatArray, out: FloatArray, rows: npt.NDArray[np.int64], t
         for i in range(n):
             dst[r, i] = z[zr, i] if zr >= 0 else 0.0
     for i in range(n):
-        dst[10, i] = out[O_H_EN, i]
-        dst[11, i] = out[O_H, i]
-        dst[12, i] = out[O_TAU_U, i]
-        dst[13, i] = out[O_TAU_R, i]
-        dst[14, i] = out[O_UC, i]
-        dst[15, i] = out[O_RC, i]
-        dst[22, i] = target_now[i, 0]
-        dst[23, i] = target_now[i, 1]
+        dst[F_H_EN, i] = out[O_H_EN, i]
+        dst[F_H, i] = out[O_H, i]
+        dst[F_TAU_U, i] = out[O_TAU_U, i]
+        dst[F_TAU_R, i] = out[O_TAU_R, i]
+        dst[F_UC, i] = out[O_UC, i]
+        dst[F_RC, i] = out[O_RC, i]
+        dst[F_TARGET_X, i] = target_now[i, 0]
+        dst[F_TARGET_Y, i] = target_now[i, 1]
 
 
 @_njit
@@ -944,10 +1151,25 @@ def safety_rows(sim: Simulation, idx: npt.NDArray[np.intp]) -> tuple[FloatArray,
     saf = sim.safety
     segs = saf.segments if saf.segments.shape[0] else _NO_SEGMENTS
     z = sim._z
-    return _safety_rows(np.ascontiguousarray(idx, dtype=np.int64), z[0], z[1], saf._seg, saf._nb,
+    return _safety_rows(np.ascontiguousarray(idx, dtype=np.int64), z[X], z[Y], saf._seg, saf._nb,
                         np.ascontiguousarray(segs, dtype=float), np.ascontiguousarray(sim._keep_clear, dtype=float),
                         np.ascontiguousarray(sim._on_land), saf.alpha_land, 0.5 * saf.alpha_col, saf.d_safe,
                         _HYPOT_LOOP)
+
+
+@_njit
+def _layout() -> tuple[int, ...]:
+    """The state layout (rsv_engine.sim.state) as this compiled module froze it: numba's cache keys on this
+    file's source only, so a test compares it with `_layout.py_func()` (the layout now)."""
+    return (X, Y, PSI_B, SURGE, SWAY, YAW_RATE, ENERGY, UC_HAT, RC_HAT, UC_DOT, RC_DOT, U_HAT, R_HAT, GU_HAT,
+            GR_HAT, N_STATES, N_EXPONENTS, _ESO_END, _TRACK_END, T_G_HAT, T_CMD_DOT, N_TERMS, L_TAU_U, L_TAU_R,
+            L_RATES, N_LAWS, F_H_EN, F_H, F_TAU_U, F_TAU_R, F_UC, F_RC, F_TARGET_X, F_TARGET_Y, O_H_EN, O_H, O_UC,
+            O_RC, O_TAU_U, O_TAU_R, H_E_DOT, H_H_EN, H_H, H_B_CAP, H_BETA, H_PSI, H_SPEED, P_DT, P_KQ, P_DQ,
+            P_RATE_MAX, P_MAX_SPEED, P_HOLD, P_KR, P_DR, P_RMAX, P_ALPHA, P_TRIG, P_FULL, P_EMIN, P_EMAX, P_RES,
+            P_SLOPE, P_KDIS, P_KCHG, P_TAU_PC, P_TAU_D, P_FAC_PC, P_FAC_D, P_COV_TOL, P_ESO_SETTLE, P_HAS_LIMIT,
+            P_COV_TOL_LOST, P_M_U, P_M_R, P_ALPHA_LAND, P_ALPHA_COL, P_D_SAFE, S_MIN_E, S_MAX_E, S_MIN_H,
+            S_MIN_H_EN, S_ESO_SQ_U, S_ESO_SQ_R, S_ESO_MAX_U, S_ESO_MAX_R, S_ESO_COUNT, _COVER, _RETURN, _CHARGE,
+            _LEAVE)
 
 
 def available() -> bool:
@@ -1091,8 +1313,8 @@ class CompiledStep:
         nz = [np.flatnonzero(row) for row in laws]
         width = max(1, max(len(c) for c in nz))
         self.law_nnz = np.array([len(c) for c in nz], dtype=np.int64)
-        self.law_col = np.zeros((10, width), dtype=np.int64)
-        self.law_val = np.zeros((10, width))
+        self.law_col = np.zeros((N_LAWS, width), dtype=np.int64)
+        self.law_val = np.zeros((N_LAWS, width))
         for r, cols in enumerate(nz):
             self.law_col[r, : len(cols)] = cols
             self.law_val[r, : len(cols)] = laws[r, cols]
@@ -1110,15 +1332,15 @@ class CompiledStep:
             np.zeros(d.phase.shape[0], dtype=bool))
         self.d_chan = np.ascontiguousarray(np.argmax(d.select, axis=0).astype(np.int64)) if d.select.size else (
             np.zeros(0, dtype=np.int64))
-        self.work = np.empty((6, 15, sim.n))
-        self.out = np.zeros((6, sim.n))
+        self.work = np.empty((6, N_STATES, sim.n))
+        self.out = np.zeros((N_OUT, sim.n))
         self.q0 = np.zeros((sim.n, 2))
         # The keep-in / keep-apart hand-over (NEED_QP): q0 / q* (N, 2), q_c (N, 2), flagged boats (N,), the
         # step's E', h_en, h, b_cap, beta, psi, U (7, N) and grad eps (N, 2).
         self.qs = np.zeros((sim.n, 2))
         self.qc = np.zeros((sim.n, 2))
         self.cand = np.zeros(sim.n, dtype=bool)
-        self.hold = np.zeros((7, sim.n))
+        self.hold = np.zeros((N_HOLD, sim.n))
         self.hold_n = np.zeros((sim.n, 2))
         self.tw_end = np.zeros((3, sim.n))  # the disturbance at the last step's t + dt, and that t
         self.tw_t = np.full(1, np.nan)
@@ -1126,15 +1348,15 @@ class CompiledStep:
         self.stats = np.zeros(N_STATS)
         # Fleet samples taken inside the kernel (Simulation._plan_samples): their steps, columns and count.
         self.smp_steps = np.zeros(0, dtype=np.int64)
-        self.smp_buf = np.zeros((0, 24, sim.n))
+        self.smp_buf = np.zeros((0, N_FLEET_ROWS, sim.n))
         self.smp_n = np.zeros(1, dtype=np.int64)
-        self.smp_rows = np.ascontiguousarray(sim._FLEET_Z_ROWS, dtype=np.int64)
+        self.smp_rows = np.ascontiguousarray(FLEET_Z_ROWS, dtype=np.int64)
 
     def plan_samples(self, steps: list[int]) -> None:
         """The steps after which the kernel records the fleet's columns in this _advance (its calls share them)."""
         m = len(steps)
         if self.smp_buf.shape[0] < m:
-            self.smp_buf = np.empty((max(m, 8), 24, self.smp_buf.shape[2]))
+            self.smp_buf = np.empty((max(m, 8), N_FLEET_ROWS, self.smp_buf.shape[2]))
         self.smp_steps = np.array(steps, dtype=np.int64)
         self.smp_n[0] = 0
 
@@ -1159,7 +1381,7 @@ class CompiledStep:
         segs = saf.segments if saf.segments.shape[0] else _NO_SEGMENTS
         segs = c(segs, dtype=float)
         if qstar_given:
-            e_dot, h_en, h, n_grad = self.hold[0], self.hold[1], self.hold[2], self.hold_n
+            e_dot, h_en, h, n_grad = self.hold[H_E_DOT], self.hold[H_H_EN], self.hold[H_H], self.hold_n
         elif pre is None:
             e_dot = h_en = h = self.zeros
             n_grad = self.q0
