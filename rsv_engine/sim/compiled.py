@@ -12,14 +12,18 @@ the hidden plant with its disturbances, the battery, RK4) and returns where Pyth
 - NEED_QP, *inside* a step in which some boat's closed-form velocity may violate one of its planned keep-in
   or keep-apart rows (barrier.SafetyFilter): Python solves exactly those boats' QPs as the numpy step does
   (`Simulation._compiled_qp`) and the kernel finishes the step from their q*.
-It is then called again with `pre_done=True` (and `qstar_given` after NEED_QP). Dock queues run in the kernel
-too: the queue-aware reserve (`wait_mv`, `row_mv`) and the charging mask (`may_charge`) are its inputs.
+It is then called again with `flags.pre_done` (and `flags.qstar_given` after NEED_QP). Dock queues run in the
+kernel too: the queue-aware reserve (`Plan.wait_mv`, `row_mv`) and the charging mask (`may_charge`) are its
+inputs. Its arguments come in named groups (`Flags`, `Params`, `State`, `Plan`, `Safety`, `Pre`, `Handover`,
+`Samples`), its rows are sim/state.py's, and each phase of a step is a helper named like the numpy function it
+mirrors (see `advance`).
 
 The numpy path in `simulation.py` is the reference: the kernel mirrors its arithmetic operation by operation
-(tests/rsv_engine/test_compiled.py holds them within 1e-9 m). The sig() powers (most of the kernel's cost)
-and the arctan2s are numpy's own float64 loops called from the kernel (`_ufunc_loop`): bit for bit numpy's,
-SIMD or not; the other elementary functions are the C library's (as numpy's own sin/cos; numpy's SIMD hypot
-differs from it in the last bit, hence the oracle's NPY_DISABLE_CPU_FEATURES).
+(tests/engine/test_compiled.py holds them within 1e-9 m; test_compiled_phases.py holds each phase's helper to
+its numpy function). The sig() powers (most of the kernel's cost) and the arctan2s are numpy's own float64 loops
+called from the kernel (`_ufunc_loop`): bit for bit numpy's, SIMD or not; the other elementary functions are the
+C library's (as numpy's own sin/cos; numpy's SIMD hypot differs from it in the last bit, hence the oracle's
+NPY_DISABLE_CPU_FEATURES).
 
 Compilation is cached on disk (`cache=True`, in `__pycache__` next to this file or under NUMBA_CACHE_DIR);
 `warm_up()` fills it, `start_background_warm_up()` does so in a thread while a server starts, and
@@ -31,7 +35,7 @@ from __future__ import annotations
 import ctypes
 import math
 import threading
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -142,6 +146,14 @@ __all__ = [
     "NEED_PRE",
     "NON_FINITE",
     "CompiledStep",
+    "Flags",
+    "Handover",
+    "Params",
+    "Plan",
+    "Pre",
+    "Safety",
+    "Samples",
+    "State",
     "advance",
     "available",
     "cache_dir",
@@ -221,6 +233,120 @@ with np.errstate(all="ignore"):
     _POWER_LOOP = np.append(_POWER_LOOP, np.uint64(bool(np.all(np.power(_POW0, np.zeros(1)) == 1.0))))
 _ATAN2_LOOP, _ATAN2_LOOP_OWNER = _ufunc_loop(np.arctan2)
 _HYPOT_LOOP, _HYPOT_LOOP_OWNER = _ufunc_loop(np.hypot)  # the keep-in / keep-apart rows' distances
+
+
+# ----------------------------------------------------------------------------------- the kernel's arguments
+# `advance` takes its arrays in a few named groups (numba passes a NamedTuple of arrays as one argument and
+# reads its fields by name at no cost). CompiledStep builds those it owns once (Params, Handover, Samples)
+# and, at each call, those that view the Simulation's own arrays, which its discrete part may replace (State,
+# Plan, Safety, Pre).
+
+
+class Flags(NamedTuple):
+    """The call's switches."""
+
+    pre_done: bool  # the first step's discrete part ran in Python (its E', h_en, h, grad eps are in Pre)
+    qstar_given: bool  # continue the step NEED_QP stopped in, with q* in Handover.qs
+    rows_on: bool  # the SafetyFilter planned keep-in / keep-apart rows for this interval
+    covered: bool  # the coverage event's state (Simulation._covered)
+    cvt_every: int  # steps between CVT updates
+    monitor_every: int  # steps between the 10 Hz monitors
+
+
+class Params(NamedTuple):
+    """The parameters of one Simulation's closed loop (CompiledStep, rebuilt after every edit)."""
+
+    prm: FloatArray  # the scalars (N_PRM,), indexed by state.P_*
+    law_nnz: npt.NDArray[np.int64]  # the linear laws (10, 22) by rows: their nonzero entries' count,
+    law_col: npt.NDArray[np.int64]  # ... columns (10, W)
+    law_val: FloatArray  # ... and values (10, W), in column order
+    exps: FloatArray  # the sig() exponents (9,), one per error row (state.ERR_*)
+    inv_mass2: FloatArray  # 1 / (m_u, m_r), the observers' input gains
+    inv_mass3: FloatArray  # 1 / (m_u, m_v, m_r) of the plant
+    limit: FloatArray  # the actuators' limits (2,) (inf: none; prm[P_HAS_LIMIT])
+    vessel: FloatArray  # the hidden plant's coriolis, linear, quadratic, cubic coefficients (4 x 3,)
+    d_const: FloatArray  # Disturbance: the constant (3,) ...
+    d_amp: FloatArray  # ... the terms' amplitudes (T,), frequencies (T,) and phases (T, N),
+    d_omega: FloatArray
+    d_phase: FloatArray
+    d_chan: npt.NDArray[np.int64]  # ... the channel of each term (T,)
+    d_uniform: npt.NDArray[np.bool_]  # ... and whether its phase is one double for all boats (T,)
+    pw: npt.NDArray[np.uint64]  # numpy's power loop (see _ufunc_loop; zeros: the C library's)
+    at: npt.NDArray[np.uint64]  # numpy's arctan2 loop
+
+
+class State(NamedTuple):
+    """The Simulation's continuous state and filters, updated in place."""
+
+    z: FloatArray  # (15, N), rows state.X ... state.GR_HAT
+    pc_xi: FloatArray  # the centroid filter's state (N, 2) ...
+    pc_rate: FloatArray  # ... and rate (N, 2)
+    beta_xi: FloatArray  # the sideslip filter's state (N,)
+    psic_xi: FloatArray  # the course command filter's state (N,)
+    psi_c: FloatArray  # the course command (N,)
+    stats: FloatArray  # the invariant monitors (N_STATS,), state.S_*
+
+
+class Plan(NamedTuple):
+    """The discrete part's decisions, held by the kernel between them: modes, the partition's goals, the docks."""
+
+    modes: npt.NDArray[np.int8]  # (N,) Mode codes
+    active: npt.NDArray[np.bool_]  # (N,) in the partition (COVER, LEAVE)
+    direct: npt.NDArray[np.bool_]  # (N,) steering straight for the target (the feed-forward applies)
+    may_charge: npt.NDArray[np.bool_]  # (N,) its dock would take it (docks.may_charge)
+    alerted: npt.NDArray[np.bool_]  # (N,) the negative-margin alert was raised
+    targets: FloatArray  # (N, 2) the partition's targets
+    goal: FloatArray  # (N, 2) where the guidance steers (the target, the station or a path's vertex)
+    anchor: FloatArray  # (N, 2) the distance home's anchor (geodesic eps) ...
+    offset: FloatArray  # (N,) ... and the path's length beyond it
+    station: FloatArray  # (N, 2) the dock's position ...
+    radius: FloatArray  # (N,) ... and charging radius
+    wait_mv: FloatArray  # (N,) the queue-aware reserve (Simulation._wait_mv)
+    row_mv: FloatArray  # (N,) the trip's energy row (Simulation._row_mv)
+    target_now: FloatArray  # (N, 2) the target as the log shows it
+
+
+class Safety(NamedTuple):
+    """The SafetyFilter's plan for the interval (keep-in and keep-apart rows)."""
+
+    seg: npt.NDArray[np.int64]  # (N, K_LAND) coast segments, -1 unused
+    nb: npt.NDArray[np.int64]  # (N, K_NEIGHBOURS) neighbours, -1 unused
+    segments: FloatArray  # (S, 2, 2)
+    keep_clear: FloatArray  # (N,) clearance
+    on_land: npt.NDArray[np.bool_]  # (N,) the land normals flip
+
+
+class Pre(NamedTuple):
+    """The first step's barrier as Python evaluated it (with Flags.pre_done or qstar_given)."""
+
+    e_dot: FloatArray  # (N,)
+    h_en: FloatArray  # (N,)
+    h: FloatArray  # (N,)
+    n_grad: FloatArray  # (N, 2) grad eps
+
+
+class Handover(NamedTuple):
+    """What the kernel hands back, and keeps between calls (CompiledStep's own arrays)."""
+
+    work: FloatArray  # (6, 15, N) scratch: the copy of z, the stage state (the failed state on NON_FINITE), k1..k4
+    out: FloatArray  # (N_OUT, N) the last step's quantities, state.O_*
+    q0: FloatArray  # (N, 2) the velocity after the energy QP (before the |q*| saturation)
+    qs: FloatArray  # (N, 2) q* (NEED_QP: the kernel's q0 out, Python's q* in)
+    qc: FloatArray  # (N, 2) q_c of the step (NEED_QP)
+    cand: npt.NDArray[np.bool_]  # (N,) boats whose q0 may violate a planned row (NEED_QP)
+    hold: FloatArray  # (N_HOLD, N) the step held for Python, state.H_*
+    hold_n: FloatArray  # (N, 2) its grad eps
+    tw_end: FloatArray  # (3, N) the disturbance at the last step's t + dt ...
+    tw_t: FloatArray  # (1,) ... and that t (NaN: none)
+
+
+class Samples(NamedTuple):
+    """Fleet samples taken inside the kernel (Simulation._plan_samples)."""
+
+    steps: npt.NDArray[np.int64]  # (M,) sorted: after the step that makes the step index steps[n[0]] ...
+    buf: FloatArray  # (M, 24, N) ... its fleet columns go to buf[n[0]]
+    n: npt.NDArray[np.int64]  # (1,) and n[0] counts up
+    rows: npt.NDArray[np.int64]  # (22,) state.FLEET_Z_ROWS
 
 
 def _njit(fn: Any) -> Any:
@@ -365,20 +491,25 @@ def _course(u: FloatArray, v: FloatArray, beta: FloatArray, U: FloatArray, xbuf:
 
 @_njit
 def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArray, r_c: FloatArray,
-           e_dot: FloatArray, law_nnz: npt.NDArray[np.int64], law_col: npt.NDArray[np.int64], law_val: FloatArray,
-           exps: FloatArray, inv_mass2: FloatArray, inv_mass3: FloatArray,
-           limit: FloatArray, has_limit: bool, cor: FloatArray, lin: FloatArray, quad: FloatArray,
-           cub: FloatArray, tau_out: FloatArray, U_in: FloatArray, use_U_in: bool, ebuf: FloatArray,
-           pbuf: FloatArray, pw: npt.NDArray[np.uint64], call: npt.NDArray[np.int64], cbuf: FloatArray,
-           at: npt.NDArray[np.uint64], sbuf: FloatArray) -> None:
+           e_dot: FloatArray, params: Params, tau_out: FloatArray, U_in: FloatArray, use_U_in: bool,
+           scratch: tuple[Any, ...]) -> None:
     """dz/dt of stage state z[zi] into dz (15, N), like Simulation._rates; tau into tau_out (2, N).
 
     U_in (N,): the total speed of z[zi] when `use_U_in` (the step's discrete part computed it from the same
-    state); else computed by `_course` (scratch cbuf (4, N), arctan2 loop `at`). [deviation] The sig()
-    terms are evaluated in passes over all boats: the errors first, into ebuf (2, 3, 2, N) (signed, |.|; ESO,
-    tracking, TD errors x 2 channels), then |e|^a at once into pbuf (9, 2, N) with numpy's own power loop
-    (`pw`, see `_ufunc_loop`), then the laws (scratch sbuf (32, N)).
+    state); else computed by `_course`. [deviation] The sig() terms are evaluated in passes over all boats:
+    the errors first, into ebuf (2, 3, 2, N) (signed, |.|; ESO, tracking, TD errors x 2 channels), then |e|^a
+    at once into pbuf (9, 2, N) with numpy's own power loop (Params.pw, see `_ufunc_loop`), then the laws
+    (into sbuf (32, N)). scratch = (ebuf, pbuf, call, cbuf, sbuf), `advance`'s.
     """
+    ebuf, pbuf, call, cbuf, sbuf = scratch
+    law_nnz, law_col, law_val, limit = params.law_nnz, params.law_col, params.law_val, params.limit
+    inv_mass2, inv_mass3, at = params.inv_mass2, params.inv_mass3, params.at
+    has_limit = params.prm[P_HAS_LIMIT] != 0.0
+    vessel = params.vessel
+    cor = vessel[0:3]
+    lin = vessel[3:6]
+    quad = vessel[6:9]
+    cub = vessel[9:12]
     n = dz.shape[1]
     if not use_U_in:
         _course(z[zi, SURGE], z[zi, SWAY], cbuf[0], cbuf[1], cbuf[2], cbuf[3], at, call)
@@ -405,7 +536,7 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
         ebuf[0, _E_TD, 1, i] = e1
         ebuf[1, _E_TD, 0, i] = abs(e0)
         ebuf[1, _E_TD, 1, i] = abs(e1)
-    _abs_pow(ebuf, exps, pbuf, pw, call)
+    _abs_pow(ebuf, params.exps, pbuf, params.pw, call)
     # The rest in passes over the boats (structure of arrays: the arithmetic passes vectorise across boats;
     # each element's operations are the per-boat ones, in the same order).
     S = sbuf[0:N_TERMS]  # the terms [sig (18), g_hat (2), cmd_dot (2)] (22, N)
@@ -475,10 +606,11 @@ def _rates(z: FloatArray, zi: int, dz: FloatArray, tw: FloatArray, u_c: FloatArr
 
 
 @_njit
-def _disturbance(t: float, const: FloatArray, amp: FloatArray, omega: FloatArray, phase: FloatArray,
-                 chan: npt.NDArray[np.int64], uniform: npt.NDArray[np.bool_], tw: FloatArray) -> None:
+def _disturbance(t: float, params: Params, tw: FloatArray) -> None:
     """Disturbance.at_times for one time: tau_w (3, N). A term whose phase is the same double for every boat
-    (uniform (T,); per_vehicle_phase off) has the same sine for all: computed once."""
+    (Params.d_uniform; per_vehicle_phase off) has the same sine for all: computed once."""
+    const, amp, omega, phase = params.d_const, params.d_amp, params.d_omega, params.d_phase
+    chan, uniform = params.d_chan, params.d_uniform
     n = tw.shape[1]
     for c in range(3):
         for i in range(n):
@@ -504,13 +636,13 @@ def _disturbance(t: float, const: FloatArray, amp: FloatArray, omega: FloatArray
 
 
 @_njit
-def _energy_barriers(z: FloatArray, station: FloatArray, radius: FloatArray, may_charge: npt.NDArray[np.bool_],
-                     anchor: FloatArray, offset: FloatArray, wait_mv: FloatArray, prm: FloatArray,
-                     inside: npt.NDArray[np.bool_], e_dot: FloatArray, h_en: FloatArray, h: FloatArray,
-                     n0: FloatArray, n1: FloatArray) -> None:
+def _energy_barriers(z: FloatArray, plan: Plan, prm: FloatArray, inside: npt.NDArray[np.bool_], e_dot: FloatArray,
+                     h_en: FloatArray, h: FloatArray, n0: FloatArray, n1: FloatArray) -> None:
     """The battery and energy-barrier part of Simulation._discrete_phase for all boats: inside (battery.
     inside_station & docks.may_charge), E' (battery.energy_rate), h_en (EnergyBarrier.evaluate with the
     geodesic anchor and offset, less the queue-aware reserve `wait_mv`), h and grad eps (n0, n1)."""
+    station, radius, may_charge, anchor = plan.station, plan.radius, plan.may_charge, plan.anchor
+    offset, wait_mv = plan.offset, plan.wait_mv
     slope = prm[P_SLOPE]
     for i in range(z.shape[1]):
         px = z[X, i]
@@ -613,11 +745,10 @@ def _project_single_constraint(qx: float, qy: float, n0: float, n1: float, bound
 
 
 @_njit
-def _planned_rows_violated(i: int, qx: float, qy: float, z: FloatArray, seg: npt.NDArray[np.int64],
-                           nb: npt.NDArray[np.int64], segments: FloatArray, keep_clear: FloatArray,
-                           on_land: npt.NDArray[np.bool_], prm: FloatArray) -> bool:
+def _planned_rows_violated(i: int, qx: float, qy: float, z: FloatArray, safety: Safety, prm: FloatArray) -> bool:
     """Boat i's planned keep-in and keep-apart rows (barrier.SafetyFilter.rows) at its position: may q
     violate one (by more than SafetyFilter.solve's 1e-9, less CAND_MARGIN)? Python then decides exactly."""
+    seg, nb, segments, keep_clear, on_land = safety.seg, safety.nb, safety.segments, safety.keep_clear, safety.on_land
     c_i = False
     px = z[X, i]
     py = z[Y, i]
@@ -672,52 +803,44 @@ def _yaw_rate_command(psi: float, psi_c: float, beta_rate: float, psi_c_rate: fl
 
 
 @_njit
-def _rk4(z: FloatArray, zs: FloatArray, k1: FloatArray, k2: FloatArray, k3: FloatArray, k4: FloatArray,
-         t: float, tw: FloatArray, tw_end: FloatArray, tw_t: FloatArray, u_c: FloatArray, r_c: FloatArray,
-         e_dot: FloatArray, tau: FloatArray, tau1: FloatArray, U_now: FloatArray, prm: FloatArray,
-         d_const: FloatArray, d_amp: FloatArray, d_omega: FloatArray, d_phase: FloatArray,
-         d_chan: npt.NDArray[np.int64], d_uniform: npt.NDArray[np.bool_], law_nnz: npt.NDArray[np.int64],
-         law_col: npt.NDArray[np.int64], law_val: FloatArray, exps: FloatArray, inv_mass2: FloatArray,
-         inv_mass3: FloatArray, limit: FloatArray, vessel: FloatArray, ebuf: FloatArray, pbuf: FloatArray,
-         pw: npt.NDArray[np.uint64], call: npt.NDArray[np.int64], cbuf: FloatArray, at: npt.NDArray[np.uint64],
-         sbuf: FloatArray) -> None:
+def _rk4(z: FloatArray, handover: Handover, t: float, tw: FloatArray, u_c: FloatArray, r_c: FloatArray,
+         e_dot: FloatArray, tau: FloatArray, tau1: FloatArray, U_now: FloatArray, params: Params,
+         scratch: tuple[Any, ...]) -> None:
     """The RK4 step of Simulation._continuous_phase (SPEC 11), guidance held over the step: z (15, N) at time t
-    to zs[1] (its energy clipped at E_max), the stages' rates k1 ... k4 and tau (2, N) at z. zs[0] is a copy
-    of z. tau_w is Disturbance.at_times at t, t + dt / 2 and t + dt (tw_end (3, N) keeps the last, tw_t (1,)
-    its time: the next step's t is most often the same double, then its tau_w is reused)."""
+    to zs[1] (its energy clipped at E_max), with zs = work[0:2] (zs[0] a copy of z) and the stages' rates in
+    work[2:6]; tau (2, N) at z. tau_w is Disturbance.at_times at t, t + dt / 2 and t + dt (tw_end keeps the
+    last, tw_t its time: the next step's t is most often the same double, then its tau_w is reused)."""
+    work, tw_end, tw_t = handover.work, handover.tw_end, handover.tw_t
+    prm = params.prm
+    zs = work[0:2]
+    k1 = work[2]
+    k2 = work[3]
+    k3 = work[4]
+    k4 = work[5]
     n = z.shape[1]
     dt = prm[P_DT]
-    has_limit = prm[P_HAS_LIMIT] != 0.0
-    cor = vessel[0:3]
-    lin = vessel[3:6]
-    quad = vessel[6:9]
-    cub = vessel[9:12]
     h2 = 0.5 * dt
     if t + 0.0 == tw_t[0]:  # the same double as the last step's t + dt (most steps): the same tau_w
         tw[:, :] = tw_end
     else:
-        _disturbance(t + 0.0, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
+        _disturbance(t + 0.0, params, tw)
     zs[0, :, :] = z
-    _rates(zs, 0, k1, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-           limit, has_limit, cor, lin, quad, cub, tau, U_now, True, ebuf, pbuf, pw, call, cbuf, at, sbuf)
-    _disturbance(t + h2, d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw)
+    _rates(zs, 0, k1, tw, u_c, r_c, e_dot, params, tau, U_now, True, scratch)
+    _disturbance(t + h2, params, tw)
     for j in range(N_STATES):
         for i in range(n):
             zs[1, j, i] = z[j, i] + h2 * k1[j, i]
-    _rates(zs, 1, k2, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-           limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, call, cbuf, at, sbuf)
+    _rates(zs, 1, k2, tw, u_c, r_c, e_dot, params, tau1, U_now, False, scratch)
     for j in range(N_STATES):
         for i in range(n):
             zs[1, j, i] = z[j, i] + h2 * k2[j, i]
-    _rates(zs, 1, k3, tw, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-           limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, call, cbuf, at, sbuf)
+    _rates(zs, 1, k3, tw, u_c, r_c, e_dot, params, tau1, U_now, False, scratch)
     tw_t[0] = t + dt
-    _disturbance(tw_t[0], d_const, d_amp, d_omega, d_phase, d_chan, d_uniform, tw_end)
+    _disturbance(tw_t[0], params, tw_end)
     for j in range(N_STATES):
         for i in range(n):
             zs[1, j, i] = z[j, i] + dt * k3[j, i]
-    _rates(zs, 1, k4, tw_end, u_c, r_c, e_dot, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3,
-           limit, has_limit, cor, lin, quad, cub, tau1, U_now, False, ebuf, pbuf, pw, call, cbuf, at, sbuf)
+    _rates(zs, 1, k4, tw_end, u_c, r_c, e_dot, params, tau1, U_now, False, scratch)
     w6 = dt / 6.0
     for j in range(N_STATES):
         for i in range(n):
@@ -742,11 +865,12 @@ def _all_finite(z_new: FloatArray, tau: FloatArray) -> bool:
 
 
 @_njit
-def _monitor_eso(z: FloatArray, k1: FloatArray, tau: FloatArray, U_now: FloatArray, prm: FloatArray,
-                 stats: FloatArray, sbuf: FloatArray, cbuf: FloatArray, at: npt.NDArray[np.uint64],
-                 call: npt.NDArray[np.int64]) -> None:
+def _monitor_eso(z: FloatArray, k1: FloatArray, tau: FloatArray, U_now: FloatArray, params: Params,
+                 stats: FloatArray, scratch: tuple[Any, ...]) -> None:
     """Simulation._monitor_eso after the settling time: the ESOs' error against the truth (never fed back)
     into stats. U at z is the step's U_now; U at z + h z' by _course (numpy's arctan2, as the monitor's)."""
+    _, _, call, cbuf, sbuf = scratch
+    prm, at = params.prm, params.at
     n = z.shape[1]
     sq_u = 0.0
     sq_r = 0.0
@@ -805,57 +929,50 @@ def _record_step(z: FloatArray, h_en: FloatArray, h: FloatArray, u_c: FloatArray
 
 @_njit
 def advance(  # noqa: C901 - one loop over the steps, as Simulation._advance's
-    step0: int, k_max: int, pre_done: bool, cvt_every: int, monitor_every: int, covered: bool,
-    prm: FloatArray, z: FloatArray, work: FloatArray, modes: npt.NDArray[np.int8],
-    active: npt.NDArray[np.bool_], direct: npt.NDArray[np.bool_], may_charge: npt.NDArray[np.bool_],
-    alerted: npt.NDArray[np.bool_],
-    targets: FloatArray, goal: FloatArray, q0: FloatArray,
-    anchor: FloatArray, offset: FloatArray, station: FloatArray, radius: FloatArray, wait_mv: FloatArray,
-    row_mv: FloatArray, pc_xi: FloatArray,
-    pc_rate: FloatArray, beta_xi: FloatArray, psic_xi: FloatArray, psi_c: FloatArray, out: FloatArray,
-    d_const: FloatArray, d_amp: FloatArray, d_omega: FloatArray, d_phase: FloatArray,
-    d_chan: npt.NDArray[np.int64], law_nnz: npt.NDArray[np.int64], law_col: npt.NDArray[np.int64],
-    law_val: FloatArray, exps: FloatArray, inv_mass2: FloatArray,
-    inv_mass3: FloatArray, limit: FloatArray, vessel: FloatArray, stats: FloatArray, pre_e_dot: FloatArray,
-    pre_h_en: FloatArray, pre_h: FloatArray, pre_n: FloatArray,
-    rows_on: bool, qstar_given: bool, seg: npt.NDArray[np.int64], nb: npt.NDArray[np.int64], segments: FloatArray,
-    keep_clear: FloatArray, on_land: npt.NDArray[np.bool_], qs: FloatArray, qc: FloatArray,
-    cand: npt.NDArray[np.bool_], hold: FloatArray, hold_n: FloatArray, pw: npt.NDArray[np.uint64],
-    tw_end: FloatArray, tw_t: FloatArray, at: npt.NDArray[np.uint64], d_uniform: npt.NDArray[np.bool_],
-    smp_steps: npt.NDArray[np.int64], smp_buf: FloatArray, smp_n: npt.NDArray[np.int64],
-    smp_rows: npt.NDArray[np.int64], target_now: FloatArray,
+    step0: int, k_max: int, flags: Flags, params: Params, state: State, plan: Plan, safety: Safety, pre: Pre,
+    handover: Handover, samples: Samples,
 ) -> tuple[int, int]:
-    """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NON_FINITE).
+    """Advance up to `k_max` steps from step index `step0`; returns (steps done, DONE | NEED_PRE | NEED_CVT |
+    NEED_QP | NON_FINITE).
 
-    z (15, N) is updated in place, work (6, 15, N) is scratch, out (6, N) gets h_en, h, U_c, r_c, tau_u, tau_r of
-    the last step and q0 (N, 2) its velocity after the energy QP (before the |q*| saturation); the filter
-    states (pc_xi (N, 2), pc_rate (N, 2), beta_xi, psic_xi, psi_c (N,)) and `stats` are updated in place.
-    tw_end (3, N) keeps tau_w at the last step's t + dt, tw_t (1,) that time (NaN: none), across calls.
-    The first step's discrete part is skipped when `pre_done` (Python ran it); that step then uses Python's
-    E', h_en, h and grad eps (pre_* (N,), pre_n (N, 2)), evaluated before the discrete part moved any anchor.
+    Each step is Simulation._discrete_phase's barrier (`_energy_barriers`) and the checks of what only Python
+    does (`_next_mode`, the margin alert, CVT updates and monitors, `_covered`), then _continuous_phase:
+    guidance (4) (`_dirty_derivative`, `_saturate_norm`, `_nominal_velocity`), the energy QP (5)
+    (`_project_single_constraint`), the planned rows (`_planned_rows_violated`), the |q*| saturation, yaw
+    guidance (6) (`_course_command`, `_dirty_derivative_angular`, `_yaw_rate_command`), RK4 (`_rk4`, `_rates`,
+    `_disturbance`), the finiteness check, the ESO monitor and the invariants (`_record_step`).
 
-    Keep-in / keep-apart rows (`rows_on`: SafetyFilter planned some this interval; seg (N, K_LAND) and nb (N,
-    K_NEIGHBOURS) its plan, -1 unused, segments (S, 2, 2), keep_clear (N,), on_land (N,)): as in
+    State.z and the filters are updated in place; Handover.out gets the last step's h_en, h, U_c, r_c, tau
+    and Handover.q0 its velocity after the energy QP. The first step's discrete part is skipped when
+    `flags.pre_done` (Python ran it); that step then uses Python's E', h_en, h and grad eps (Pre), evaluated
+    before the discrete part moved any anchor.
+
+    Keep-in / keep-apart rows (`flags.rows_on`: the SafetyFilter planned some this interval, Safety): as in
     Simulation._continuous_phase the energy bound is capped (b_cap) and q0 = the closed-form projection under
-    it; each boat's planned rows are evaluated at p and a boat whose q0 may violate one is flagged in cand (N,).
-    If any is, the kernel returns NEED_QP *inside* that step (after the centroid filter's update, before
-    anything q*-dependent), with q_c in qc (N, 2), q0 in qs (N, 2), b_cap in hold[3], the step's E', h_en,
-    h in hold[0:3], beta, psi, U in hold[4:7] and grad eps in hold_n (N, 2). Python solves those boats' QPs
-    exactly as the numpy step does (SafetyFilter.solve) and calls again with `qstar_given` (q* in qs): the
-    step then continues from its q*. [deviation] The numpy step evaluates every boat's rows; here only
-    planned ones, and only to flag candidates (Python re-evaluates the flagged boats' rows itself).
+    it; each boat's planned rows are evaluated at p and a boat whose q0 may violate one is flagged in
+    Handover.cand. If any is, the kernel returns NEED_QP *inside* that step (after the centroid filter's
+    update, before anything q*-dependent), with q_c in qc, q0 in qs, and the step in hold (H_*) and hold_n.
+    Python solves those boats' QPs exactly as the numpy step does (SafetyFilter.solve) and calls again with
+    `flags.qstar_given` (q* in qs): the step then continues from its q*. [deviation] The numpy step
+    evaluates every boat's rows; here only planned ones, and only to flag candidates (Python re-evaluates the
+    flagged boats' rows itself).
 
-    Fleet samples without stopping: after the step that makes the step index smp_steps[smp_n[0]] (sorted
-    (M,)), its `Simulation.fleet_columns(derived=False)` goes to smp_buf[smp_n[0]] (M, 24, N) and smp_n[0]
-    counts up (smp_rows (22,): the z row of each FLEET_SCALARS row, -1 for a computed one; target_now (N, 2)).
+    Fleet samples without stopping (Samples): after the step that makes the step index steps[n[0]], its
+    `Simulation.fleet_columns(derived=False)` goes to buf[n[0]] and n[0] counts up.
     """
+    pre_done, qstar_given, rows_on, covered = flags.pre_done, flags.qstar_given, flags.rows_on, flags.covered
+    cvt_every, monitor_every = flags.cvt_every, flags.monitor_every
+    prm, at = params.prm, params.at
+    z, stats, psi_c = state.z, state.stats, state.psi_c
+    pc_xi, pc_rate, beta_xi, psic_xi = state.pc_xi, state.pc_rate, state.beta_xi, state.psic_xi
+    modes, active, direct, alerted = plan.modes, plan.active, plan.direct, plan.alerted
+    targets, goal, row_mv = plan.targets, plan.goal, plan.row_mv
+    out, q0, qs, qc, cand = handover.out, handover.q0, handover.qs, handover.qc, handover.cand
+    hold, hold_n = handover.hold, handover.hold_n
     n = z.shape[1]
     dt = prm[P_DT]
-    zs = work[0:2]  # zs[0] = z (copy), zs[1] = stage state
-    k1 = work[2]
-    k2 = work[3]
-    k3 = work[4]
-    k4 = work[5]
+    zs = handover.work[0:2]  # zs[0] = z (copy), zs[1] = the stage state, then the new state
+    k1 = handover.work[2]
     tw = np.empty((3, n))
     tau = np.empty((2, n))
     tau1 = np.empty((2, n))
@@ -876,6 +993,7 @@ def advance(  # noqa: C901 - one loop over the steps, as Simulation._advance's
     cbuf = np.empty((4, n))  # _course's scratch
     sbuf = np.empty((N_TERMS + N_LAWS, n))  # _rates' terms and law outputs
     sat = np.empty((3, n))  # saturated q* (x, y) and its atan2
+    scratch = (ebuf, pbuf, callbuf, cbuf, sbuf)
     all_active = True
     for i in range(n):
         if not active[i]:
@@ -894,14 +1012,13 @@ def advance(  # noqa: C901 - one loop over the steps, as Simulation._advance's
                 psi[i] = z[PSI_B, i] + beta[i]
         if k == 0 and pre_done:
             for i in range(n):
-                e_dot[i] = pre_e_dot[i]
-                h_en[i] = pre_h_en[i]
-                h[i] = pre_h[i]
-                n0[i] = pre_n[i, 0]
-                n1[i] = pre_n[i, 1]
+                e_dot[i] = pre.e_dot[i]
+                h_en[i] = pre.h_en[i]
+                h[i] = pre.h[i]
+                n0[i] = pre.n_grad[i, 0]
+                n1[i] = pre.n_grad[i, 1]
         else:
-            _energy_barriers(z, station, radius, may_charge, anchor, offset, wait_mv, prm, inside, e_dot, h_en, h,
-                             n0, n1)
+            _energy_barriers(z, plan, prm, inside, e_dot, h_en, h, n0, n1)
             # --- what only Python does: mode changes and alerts, CVT updates and monitors, coverage events
             for i in range(n):
                 if _next_mode(modes[i], h_en[i], z[ENERGY, i], inside[i], prm[P_TRIG], prm[P_FULL]) != modes[i]:
@@ -942,7 +1059,7 @@ def advance(  # noqa: C901 - one loop over the steps, as Simulation._advance's
                 qs[i, 0] = qx
                 qs[i, 1] = qy
                 hold[H_B_CAP, i] = b_cap
-                c_i = _planned_rows_violated(i, qx, qy, z, seg, nb, segments, keep_clear, on_land, prm)
+                c_i = _planned_rows_violated(i, qx, qy, z, safety, prm)
                 cand[i] = c_i
                 flagged = flagged or c_i
             if flagged:
@@ -965,23 +1082,21 @@ def advance(  # noqa: C901 - one loop over the steps, as Simulation._advance's
             r_c[i] = _yaw_rate_command(psi[i], psi_c[i], beta_rate, psic_rate, prm[P_KR], prm[P_DR], prm[P_RMAX])
         # --- RK4 (SPEC 11), guidance held over the step
         t = s_idx * dt
-        _rk4(z, zs, k1, k2, k3, k4, t, tw, tw_end, tw_t, u_c, r_c, e_dot, tau, tau1, U_now, prm, d_const, d_amp,
-             d_omega, d_phase, d_chan, d_uniform, law_nnz, law_col, law_val, exps, inv_mass2, inv_mass3, limit,
-             vessel, ebuf, pbuf, pw, callbuf, cbuf, at, sbuf)
+        _rk4(z, handover, t, tw, u_c, r_c, e_dot, tau, tau1, U_now, params, scratch)
         if not _all_finite(zs[1], tau):  # every step, before anything is committed (Simulation._fail_non_finite)
             for i in range(n):
                 out[O_TAU_U, i] = tau[0, i]
                 out[O_TAU_R, i] = tau[1, i]
             return k, NON_FINITE
         if s_idx % monitor_every == 0 and t >= prm[P_ESO_SETTLE]:
-            _monitor_eso(z, k1, tau, U_now, prm, stats, sbuf, cbuf, at, callbuf)
+            _monitor_eso(z, k1, tau, U_now, params, stats, scratch)
         # --- commit
         z[:, :] = zs[1]
         _record_step(z, h_en, h, u_c, r_c, tau, out, stats)
-        j = smp_n[0]
-        if j < smp_steps.shape[0] and smp_steps[j] == s_idx + 1:
-            _fleet_sample(z, out, smp_rows, target_now, smp_buf[j])
-            smp_n[0] = j + 1
+        j = samples.n[0]
+        if j < samples.steps.shape[0] and samples.steps[j] == s_idx + 1:
+            _fleet_sample(z, out, samples.rows, plan.target_now, samples.buf[j])
+            samples.n[0] = j + 1
     return k_max, DONE
 
 
@@ -1307,58 +1422,64 @@ class CompiledStep:
         prm[P_ALPHA_LAND], prm[P_ALPHA_COL], prm[P_D_SAFE] = saf.alpha_land, saf.alpha_col, saf.d_safe
         limit = k["limit"]
         prm[P_HAS_LIMIT] = 0.0 if limit is None else 1.0
-        self.prm = prm
-        self.limit = np.full(2, np.inf) if limit is None else np.ascontiguousarray(limit[:, 0], dtype=float)
         laws = sim._laws  # (10, 22): its nonzero entries per row, in column order
         nz = [np.flatnonzero(row) for row in laws]
         width = max(1, max(len(c) for c in nz))
-        self.law_nnz = np.array([len(c) for c in nz], dtype=np.int64)
-        self.law_col = np.zeros((N_LAWS, width), dtype=np.int64)
-        self.law_val = np.zeros((N_LAWS, width))
+        law_col = np.zeros((N_LAWS, width), dtype=np.int64)
+        law_val = np.zeros((N_LAWS, width))
         for r, cols in enumerate(nz):
-            self.law_col[r, : len(cols)] = cols
-            self.law_val[r, : len(cols)] = laws[r, cols]
-        self.exps = np.ascontiguousarray(sim._exps[:, 0, 0])
-        self.inv_mass2 = np.ascontiguousarray(sim._inv_mass2[:, 0])
-        self.inv_mass3 = np.ascontiguousarray(sim._inv_mass3[:, 0])
-        self.vessel = np.concatenate([vp.coriolis[:, 0], vp.linear[:, 0], vp.quadratic[:, 0], vp.cubic[:, 0]])
+            law_col[r, : len(cols)] = cols
+            law_val[r, : len(cols)] = laws[r, cols]
+        c = np.ascontiguousarray
         d = sim.disturbance
-        self.d_const = np.ascontiguousarray(d.constant[:, 0])
-        self.d_amp = np.ascontiguousarray(d.amplitude[:, 0])
-        self.d_omega = np.ascontiguousarray(d.omega[:, 0])
-        self.d_phase = np.ascontiguousarray(d.phase)
-        # terms whose phase is one double for all boats (no per-vehicle phase): one sine per time
-        self.d_uniform = np.ascontiguousarray(np.all(d.phase == d.phase[:, :1], axis=1)) if d.phase.size else (
-            np.zeros(d.phase.shape[0], dtype=bool))
-        self.d_chan = np.ascontiguousarray(np.argmax(d.select, axis=0).astype(np.int64)) if d.select.size else (
-            np.zeros(0, dtype=np.int64))
-        self.work = np.empty((6, N_STATES, sim.n))
-        self.out = np.zeros((N_OUT, sim.n))
-        self.q0 = np.zeros((sim.n, 2))
-        # The keep-in / keep-apart hand-over (NEED_QP): q0 / q* (N, 2), q_c (N, 2), flagged boats (N,), the
-        # step's E', h_en, h, b_cap, beta, psi, U (7, N) and grad eps (N, 2).
-        self.qs = np.zeros((sim.n, 2))
-        self.qc = np.zeros((sim.n, 2))
-        self.cand = np.zeros(sim.n, dtype=bool)
-        self.hold = np.zeros((N_HOLD, sim.n))
-        self.hold_n = np.zeros((sim.n, 2))
-        self.tw_end = np.zeros((3, sim.n))  # the disturbance at the last step's t + dt, and that t
-        self.tw_t = np.full(1, np.nan)
-        self.zeros = np.zeros(sim.n)
+        self.params = Params(
+            prm=prm, law_nnz=np.array([len(cols) for cols in nz], dtype=np.int64), law_col=law_col, law_val=law_val,
+            exps=c(sim._exps[:, 0, 0]), inv_mass2=c(sim._inv_mass2[:, 0]), inv_mass3=c(sim._inv_mass3[:, 0]),
+            limit=np.full(2, np.inf) if limit is None else c(limit[:, 0], dtype=float),
+            vessel=np.concatenate([vp.coriolis[:, 0], vp.linear[:, 0], vp.quadratic[:, 0], vp.cubic[:, 0]]),
+            d_const=c(d.constant[:, 0]), d_amp=c(d.amplitude[:, 0]), d_omega=c(d.omega[:, 0]), d_phase=c(d.phase),
+            d_chan=c(np.argmax(d.select, axis=0).astype(np.int64)) if d.select.size else np.zeros(0, dtype=np.int64),
+            # terms whose phase is one double for all boats (no per-vehicle phase): one sine per time
+            d_uniform=c(np.all(d.phase == d.phase[:, :1], axis=1)) if d.phase.size else (
+                np.zeros(d.phase.shape[0], dtype=bool)),
+            pw=_POWER_LOOP, at=_ATAN2_LOOP,
+        )
+        n = sim.n
+        self.handover = Handover(
+            work=np.empty((6, N_STATES, n)), out=np.zeros((N_OUT, n)), q0=np.zeros((n, 2)), qs=np.zeros((n, 2)),
+            qc=np.zeros((n, 2)), cand=np.zeros(n, dtype=bool), hold=np.zeros((N_HOLD, n)), hold_n=np.zeros((n, 2)),
+            tw_end=np.zeros((3, n)), tw_t=np.full(1, np.nan),
+        )
+        # what Simulation reads of them
+        ho = self.handover
+        self.work, self.out, self.q0, self.qs, self.qc, self.cand = ho.work, ho.out, ho.q0, ho.qs, ho.qc, ho.cand
+        self.hold, self.hold_n = ho.hold, ho.hold_n
         self.stats = np.zeros(N_STATS)
-        # Fleet samples taken inside the kernel (Simulation._plan_samples): their steps, columns and count.
-        self.smp_steps = np.zeros(0, dtype=np.int64)
-        self.smp_buf = np.zeros((0, N_FLEET_ROWS, sim.n))
-        self.smp_n = np.zeros(1, dtype=np.int64)
-        self.smp_rows = np.ascontiguousarray(FLEET_Z_ROWS, dtype=np.int64)
+        self._no_pre = Pre(np.zeros(n), np.zeros(n), np.zeros(n), np.zeros((n, 2)))
+        self._held_pre = Pre(ho.hold[H_E_DOT], ho.hold[H_H_EN], ho.hold[H_H], ho.hold_n)
+        self.samples = Samples(steps=np.zeros(0, dtype=np.int64), buf=np.zeros((0, N_FLEET_ROWS, n)),
+                               n=np.zeros(1, dtype=np.int64), rows=c(FLEET_Z_ROWS, dtype=np.int64))
+
+    @property
+    def smp_steps(self) -> npt.NDArray[np.int64]:
+        return self.samples.steps
+
+    @property
+    def smp_buf(self) -> FloatArray:
+        return self.samples.buf
+
+    @property
+    def smp_n(self) -> npt.NDArray[np.int64]:
+        return self.samples.n
 
     def plan_samples(self, steps: list[int]) -> None:
         """The steps after which the kernel records the fleet's columns in this _advance (its calls share them)."""
         m = len(steps)
-        if self.smp_buf.shape[0] < m:
-            self.smp_buf = np.empty((max(m, 8), N_FLEET_ROWS, self.smp_buf.shape[2]))
-        self.smp_steps = np.array(steps, dtype=np.int64)
-        self.smp_n[0] = 0
+        buf = self.samples.buf
+        if buf.shape[0] < m:
+            buf = np.empty((max(m, 8), N_FLEET_ROWS, buf.shape[2]))
+        self.samples = self.samples._replace(steps=np.array(steps, dtype=np.int64), buf=buf)
+        self.samples.n[0] = 0
 
     def call(self, sim: Simulation, *, k_max: int, pre: Any = None, rows_on: bool = False,
              qstar_given: bool = False) -> tuple[int, int]:
@@ -1379,30 +1500,25 @@ class CompiledStep:
                  eso_sq[1], eso_max[0], eso_max[1], sim._eso_count)
         saf = sim.safety
         segs = saf.segments if saf.segments.shape[0] else _NO_SEGMENTS
-        segs = c(segs, dtype=float)
         if qstar_given:
-            e_dot, h_en, h, n_grad = self.hold[H_E_DOT], self.hold[H_H_EN], self.hold[H_H], self.hold_n
+            pre_in = self._held_pre
         elif pre is None:
-            e_dot = h_en = h = self.zeros
-            n_grad = self.q0
+            pre_in = self._no_pre
         else:
-            e_dot, h_en, h, n_grad = c(pre.e_dot, dtype=float), c(pre.h_en), c(pre.h), c(pre.n_grad, dtype=float)
-        done, code = advance(
-            sim.step_index, k_max, pre is not None or qstar_given, sim._cvt_every, self.monitor_every, sim._covered,
-            self.prm, sim._z,
-            self.work, sim.modes, sim.active, c(sim._direct), c(sim.docks.may_charge()), sim._alerted,
-            c(sim._targets), c(sim._goal), self.q0,
-            c(sim._eps_anchor),
-            c(sim._eps_offset_m, dtype=float), sim._station, sim._radius, c(sim._wait_mv, dtype=float),
-            c(sim._row_mv, dtype=float), pc.xi, pc.rate, bf.xi, pf.xi,
-            sim._psi_c, self.out, self.d_const, self.d_amp, self.d_omega, self.d_phase, self.d_chan,
-            self.law_nnz, self.law_col, self.law_val,
-            self.exps, self.inv_mass2, self.inv_mass3, self.limit, self.vessel, st, e_dot, h_en, h, n_grad,
-            rows_on, qstar_given, saf._seg, saf._nb, segs, c(sim._keep_clear, dtype=float), c(sim._on_land), self.qs,
-            self.qc, self.cand, self.hold, self.hold_n, _POWER_LOOP, self.tw_end, self.tw_t,
-            _ATAN2_LOOP, self.d_uniform, self.smp_steps, self.smp_buf, self.smp_n, self.smp_rows,
-            c(sim._target_now, dtype=float),
-        )
+            pre_in = Pre(c(pre.e_dot, dtype=float), c(pre.h_en), c(pre.h), c(pre.n_grad, dtype=float))
+        flags = Flags(pre_done=pre is not None or qstar_given, qstar_given=qstar_given, rows_on=rows_on,
+                      covered=sim._covered, cvt_every=sim._cvt_every, monitor_every=self.monitor_every)
+        state = State(z=sim._z, pc_xi=pc.xi, pc_rate=pc.rate, beta_xi=bf.xi, psic_xi=pf.xi, psi_c=sim._psi_c,
+                      stats=st)
+        plan = Plan(modes=sim.modes, active=sim.active, direct=c(sim._direct), may_charge=c(sim.docks.may_charge()),
+                    alerted=sim._alerted, targets=c(sim._targets), goal=c(sim._goal), anchor=c(sim._eps_anchor),
+                    offset=c(sim._eps_offset_m, dtype=float), station=sim._station, radius=sim._radius,
+                    wait_mv=c(sim._wait_mv, dtype=float), row_mv=c(sim._row_mv, dtype=float),
+                    target_now=c(sim._target_now, dtype=float))
+        safety = Safety(seg=saf._seg, nb=saf._nb, segments=c(segs, dtype=float),
+                        keep_clear=c(sim._keep_clear, dtype=float), on_land=c(sim._on_land))
+        done, code = advance(sim.step_index, k_max, flags, self.params, state, plan, safety, pre_in, self.handover,
+                             self.samples)
         e_lo, e_hi, h_lo, h_en_lo, sq_u, sq_r, mx_u, mx_r, count = st.tolist()
         inv["min_energy_mv"], inv["max_energy_mv"], inv["min_h_mv"], inv["min_h_en_mv"] = e_lo, e_hi, h_lo, h_en_lo
         eso_sq[0], eso_sq[1], eso_max[0], eso_max[1] = sq_u, sq_r, mx_u, mx_r

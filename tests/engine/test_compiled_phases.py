@@ -78,7 +78,11 @@ def test_energy_barriers_mirror_the_battery_and_the_energy_barrier():
     prm[state.P_SLOPE] = bar.discharge_mv_per_s / bar.return_speed_m_per_s
 
     inside, e_dot, h_en, h, n0, n1 = (np.empty(n, dtype=bool), *(np.empty(n) for _ in range(5)))
-    compiled._energy_barriers(z, station, radius, may, anchor, offset, wait, prm, inside, e_dot, h_en, h, n0, n1)
+    unused_b, unused_f, unused_p = np.zeros(n, dtype=bool), np.zeros(n), np.zeros((n, 2))
+    plan = compiled.Plan(modes=np.zeros(n, dtype=np.int8), active=unused_b, direct=unused_b, may_charge=may,
+                         alerted=unused_b, targets=unused_p, goal=unused_p, anchor=anchor, offset=offset,
+                         station=station, radius=radius, wait_mv=wait, row_mv=unused_f, target_now=unused_p)
+    compiled._energy_barriers(z, plan, prm, inside, e_dot, h_en, h, n0, n1)
 
     p, energy = z[[state.X, state.Y]].T, z[state.ENERGY]
     ref_inside = inside_station(p, station, radius) & may
@@ -203,11 +207,11 @@ def test_course_mirrors_the_vessels_course():
 
 def test_disturbance_mirrors_disturbance_at_times(sim):
     d = sim.disturbance
-    step = compiled.CompiledStep(sim)
+    params = compiled.CompiledStep(sim).params
+    assert params.d_amp.size > 0  # the paper's disturbance has terms
     tw = np.empty((3, sim.n))
     for t in (0.0, 0.37, 12.5, 1234.56):
-        compiled._disturbance(t, step.d_const, step.d_amp, step.d_omega, step.d_phase, step.d_chan,
-                              step.d_uniform, tw)
+        compiled._disturbance(t, params, tw)
         np.testing.assert_allclose(tw, d.at_times(np.array([t]))[0], rtol=RTOL, atol=1e-15)
 
 
@@ -221,14 +225,10 @@ def test_rates_mirror_the_simulations_rates(sim):
     e_dot = rng.normal(size=n)
     ref_dz, ref_tau = sim._rates(z, tw, cmd, e_dot)
     dz, tau = np.empty_like(z), np.empty((2, n))
-    vessel = step.vessel
-    compiled._rates(z[None], 0, dz, tw, cmd[0].copy(), cmd[1].copy(), e_dot, step.law_nnz, step.law_col,
-                    step.law_val, step.exps, step.inv_mass2, step.inv_mass3, step.limit,
-                    step.prm[state.P_HAS_LIMIT] != 0,
-                    vessel[0:3], vessel[3:6], vessel[6:9], vessel[9:12], tau, np.zeros(n), False,
-                    np.empty((2, 3, 2, n)), np.empty((state.N_EXPONENTS, 2, n)), compiled._POWER_LOOP,
-                    np.empty(7, dtype=np.int64), np.empty((4, n)), compiled._ATAN2_LOOP,
-                    np.empty((state.N_TERMS + state.N_LAWS, n)))
+    scratch = (np.empty((2, 3, 2, n)), np.empty((state.N_EXPONENTS, 2, n)), np.empty(7, dtype=np.int64),
+               np.empty((4, n)), np.empty((state.N_TERMS + state.N_LAWS, n)))
+    compiled._rates(z[None], 0, dz, tw, cmd[0].copy(), cmd[1].copy(), e_dot, step.params, tau, np.zeros(n), False,
+                    scratch)
     np.testing.assert_allclose(tau, ref_tau, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(dz, ref_dz, rtol=1e-12, atol=1e-12)
 
@@ -251,12 +251,13 @@ def test_planned_rows_violated_flags_the_boats_whose_rows_q_violates():
         p = s._z[[state.X, state.Y]].T
         A, b = saf.rows(p, s._keep_clear, s._on_land)
         segs = np.ascontiguousarray(saf.segments if saf.segments.shape[0] else compiled._NO_SEGMENTS, dtype=float)
-        prm = compiled.CompiledStep(s).prm
+        prm = compiled.CompiledStep(s).params.prm
+        safety = compiled.Safety(seg=saf._seg, nb=saf._nb, segments=segs,
+                                 keep_clear=np.ascontiguousarray(s._keep_clear, dtype=float), on_land=s._on_land)
         q = rng.normal(scale=1.0, size=(s.n, 2))
         viol = (np.einsum("nkd,nd->nk", A, q) - b).max(axis=1)
         for i in range(s.n):
-            got = compiled._planned_rows_violated(i, q[i, 0], q[i, 1], s._z, saf._seg, saf._nb, segs,
-                                                  np.ascontiguousarray(s._keep_clear, dtype=float), s._on_land, prm)
+            got = compiled._planned_rows_violated(i, q[i, 0], q[i, 1], s._z, safety, prm)
             if abs(viol[i] - 1e-9) > 1e-6:  # away from the threshold, where the last bits cannot decide
                 assert got == (viol[i] > 1e-9), (i, viol[i])
             checked += 1
