@@ -16,9 +16,11 @@ __all__ = ["router"]
 router = APIRouter(prefix="/api/plan-docks", tags=["sweeps"])
 
 JobIdDep = Annotated[str, Path(pattern=r"^[0-9a-f]{32}$", description="dock plan id (uuid4 hex)")]
-NOT_FOUND = {404: {"model": Message, "description": "unknown dock plan"}}
-CONFLICT = {409: {"model": Message, "description": "no result yet, or the plan has ended"}}
-BAD_BODY = {
+NOT_FOUND: dict[int | str, dict[str, object]] = {404: {"model": Message, "description": "unknown dock plan"}}
+CONFLICT: dict[int | str, dict[str, object]] = {
+    409: {"model": Message, "description": "no result yet, or the plan has ended"}
+}
+BAD_BODY: dict[int | str, dict[str, object]] = {
     400: {"model": Message, "description": "the body could not be read (not UTF-8 JSON)"},
     413: {"model": Message, "description": "request body above RSV_MAX_BODY_BYTES"},
     429: {"model": Message, "description": "RSV_MAX_ACTIVE_DOCK_PLANS searches are running"},

@@ -29,10 +29,14 @@ router = APIRouter(prefix="/api/runs", tags=["review"])
 
 LIVE_REFRESH_S = 3.0  # an active run's index is rebuilt from a fresh copy of its log at most this often
 LIVE_REFRESH_MB_PER_S = 20.0  # ... and at most once per (log size / this) seconds
-NO_LOG = {409: {"model": Message, "description": "the run has no readable log (yet)"}}
+NO_LOG: dict[int | str, dict[str, object]] = {
+    409: {"model": Message, "description": "the run has no readable log (yet)"}
+}
 # Frames and series are large (a 200-boat frame is ~250 kB): encoded by msgspec straight to bytes, not through
 # pydantic's response validation and jsonable_encoder (tens of ms each).
-JSON_OBJECT = {200: {"description": "a JSON object", "content": {"application/json": {"schema": {"type": "object"}}}}}
+JSON_OBJECT: dict[int | str, dict[str, object]] = {
+    200: {"description": "a JSON object", "content": {"application/json": {"schema": {"type": "object"}}}}
+}
 
 
 def _json(obj: dict[str, Any]) -> Response:

@@ -38,8 +38,10 @@ router = APIRouter(prefix="/api/runs", tags=["runs"])
 # requests is 1 thread contending with the simulation threads for the GIL instead of 40. Routes that wait
 # (create, pause, stop, delete, edit validation of large fleets, log copies) stay in the pool.
 
-CONFLICT = {409: {"model": Message, "description": "not possible in the run's current state"}}
-TOO_LARGE = {
+CONFLICT: dict[int | str, dict[str, object]] = {
+    409: {"model": Message, "description": "not possible in the run's current state"}
+}
+TOO_LARGE: dict[int | str, dict[str, object]] = {
     400: {"model": Message, "description": "the body could not be read (not UTF-8 JSON)"},
     413: {"model": Message, "description": "request body above RSV_MAX_BODY_BYTES"},
 }

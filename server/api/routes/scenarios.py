@@ -48,7 +48,7 @@ class _PlanIdConvertor(Convertor[str]):
 register_url_convertor("plan_id", _PlanIdConvertor())
 
 PlanIdDep = Annotated[str, Path(pattern=PLAN_ID_RE, description="plan id (uuid4 hex)")]
-PLAN_NOT_FOUND = {404: {"model": Message, "description": "unknown plan"}}
+PLAN_NOT_FOUND: dict[int | str, dict[str, object]] = {404: {"model": Message, "description": "unknown plan"}}
 
 
 class PlanCheck(BaseModel):

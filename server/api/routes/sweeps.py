@@ -23,15 +23,17 @@ router = APIRouter(prefix="/api/sweeps", tags=["sweeps"])
 
 SweepIdDep = Annotated[str, Path(pattern=r"^[0-9a-f]{32}$", description="sweep id (uuid4 hex)")]
 IndexDep = Annotated[int, Path(ge=0, le=1_000_000, description="the run's row index in the table")]
-NOT_FOUND = {404: {"model": Message, "description": "unknown sweep"}}
-BAD_BODY = {
+NOT_FOUND: dict[int | str, dict[str, object]] = {404: {"model": Message, "description": "unknown sweep"}}
+BAD_BODY: dict[int | str, dict[str, object]] = {
     400: {"model": Message, "description": "the body could not be read (not UTF-8 JSON)"},
     413: {"model": Message, "description": "request body above RSV_MAX_BODY_BYTES"},
     409: {"model": Message, "description": "the server is shutting down"},
     429: {"model": Message, "description": "RSV_MAX_ACTIVE_SWEEPS sweeps are active"},
     507: {"model": Message, "description": "the data dir's free space is below RSV_MIN_FREE_MB"},
 }
-CONFLICT = {409: {"model": Message, "description": "not possible in the sweep's current state"}}
+CONFLICT: dict[int | str, dict[str, object]] = {
+    409: {"model": Message, "description": "not possible in the sweep's current state"}
+}
 
 
 class SweepPublic(BaseModel):
