@@ -196,7 +196,7 @@ def surge_cap(cpsi: FloatArray, spsi: FloatArray, A: FloatArray, b: FloatArray) 
     the energy row can lose, and the safety QP's alert names such boats.
     """
     ah = A[..., 0] * cpsi[:, None] + A[..., 1] * spsi[:, None]
-    cap = np.full(ah.shape, np.inf)
+    cap: FloatArray = np.full(ah.shape, np.inf)  # (N, K): numpy's stubs type it one-dimensional
     np.divide(np.maximum(b, 0.0), ah, out=cap, where=ah > SURGE_ROW_MIN)
     return cap.min(axis=1) if cap.shape[1] else np.full(len(cap), np.inf)
 
@@ -383,6 +383,7 @@ class SafetyFilter:
         q, Ax = -2.0 * q_c, np.concatenate([A[:, 0], A[:, 1]])
         ext = getattr(solver, "_solver", None) if _OSQP_INFTY is not None else None
         if ext is not None:
+            assert _OSQP_INFTY is not None  # ext is only looked up when it is set
             # What OSQP.update(q=, Ax=, u=) and OSQP.solve() hand the solver (the same calls in the same order,
             # so the same iterates), without the wrapper's derivative cache and result namespace (~16 of the
             # ~60 us of a boat's QP at 2 variables).

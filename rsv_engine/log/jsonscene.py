@@ -18,7 +18,7 @@ from __future__ import annotations
 import functools
 import re
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -505,7 +505,8 @@ def _warm_writers() -> None:
                   b"[1.0]", b"[1.0]")
     builder = foxglove.SceneBuilder([(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)], e_min_mv=0.0, e_max_mv=1.0,
                                     trigger_mv=0.1)
-    voronoi_json(tuple(builder._voronoi_parts(jsonfmt._encode)), [b"{}"], ring, lengths, [1], builder.decimals)
+    template = cast(tuple[bytes, bytes], tuple(builder._voronoi_parts(jsonfmt._encode)))  # split at its one stamp
+    voronoi_json(template, [b"{}"], ring, lengths, [1], builder.decimals)
     program = VehicleProgram(builder, ("A",))
     vehicles_json(program, [b"{}"], [b"a"], np.zeros((1, 1), dtype=np.int64), np.zeros((1, 1), dtype=np.int64),
                   np.zeros((1, 1, 13)))

@@ -97,7 +97,8 @@ class _ZstdAtLevel:
 
 
 if getattr(mcap.writer, "zstandard", None) is not None and not isinstance(mcap.writer.zstandard, _ZstdAtLevel):
-    mcap.writer.zstandard = _ZstdAtLevel(mcap.writer.zstandard)  # type: ignore[attr-defined]
+    # the wrapper stands in for the module (its one method used there), which mcap's stubs cannot say
+    mcap.writer.zstandard = _ZstdAtLevel(mcap.writer.zstandard)  # type: ignore[attr-defined,assignment]
 
 
 # MCAP Message record's head (31 B, packed): opcode, record length, channel, sequence, log time, publish time

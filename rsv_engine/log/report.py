@@ -22,7 +22,7 @@ MODE_SHADE = {"RETURN": "#f4a261", "CHARGE": "#2a9d8f", "LEAVE": "#8ecae6"}
 COLOURS = ["#d62828", "#1d3557", "#2a9d8f", "#e9c46a", "#6a4c93", "#f77f00"]
 
 
-def vehicle_colour(i: int) -> str:
+def vehicle_colour(i: int) -> str | tuple[float, float, float, float]:
     return COLOURS[i] if i < len(COLOURS) else plt.get_cmap("tab20")(i % 20)
 
 
@@ -65,8 +65,8 @@ def figure_coverage(sim: Simulation, history: History, path: Path) -> None:
         ax.plot(closed[:, 0], closed[:, 1], color="black", lw=1.5)
     if sim.partition is not None:
         for rings in sim.partition.cells:
-            for ring in rings:
-                closed = np.vstack([ring, ring[:1]])
+            for cell_ring in rings:
+                closed = np.vstack([cell_ring, cell_ring[:1]])
                 ax.plot(closed[:, 0], closed[:, 1], color="0.45", lw=0.9, ls="--")
         c = sim.partition.centroids
         ax.scatter(c[:, 0], c[:, 1], marker="x", s=60, color="black", zorder=5, label="centroids (final)")

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.cm import ScalarMappable
 
 __all__ = ["PLOTTED_METRICS", "pareto_front", "plot_sweep"]
 
@@ -76,6 +79,7 @@ def plot_sweep(rows: list[dict[str, Any]], axes: list[str], out: Path) -> list[P
         assert xa is not None and xb is not None and z is not None
         ua, ub = np.unique(xa), np.unique(xb)
         fig, ax = plt.subplots(figsize=(5.5, 4.5))
+        im: ScalarMappable  # an image over a grid, or coloured points
         if ua.size * ub.size <= 4 * len(ok):  # a grid: cells are the mean over the other axes
             grid = np.full((ub.size, ua.size), np.nan)
             for i, vb in enumerate(ub):

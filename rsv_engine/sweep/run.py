@@ -520,7 +520,7 @@ def _submit(pool: Any, fn: Callable[..., Any], *args: Any, key: str) -> Any:
     try:
         from distributed import Client
     except ImportError:  # pragma: no cover - a dependency
-        Client = ()  # noqa: N806
+        Client = ()  # type: ignore[misc,assignment]  # noqa: N806 - isinstance(x, ()) is False: no dask pool
     if isinstance(pool, Client):
         return pool.submit(fn, *args, key=key, pure=False)
     return pool.submit(fn, *args)
