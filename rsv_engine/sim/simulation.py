@@ -98,7 +98,7 @@ COVERAGE_LOST_MARGIN = 0.25
 
 
 def _finite_or_none(a: FloatArray) -> list[Any]:
-    return np.where(np.isfinite(a), a, None).tolist()
+    return np.where(np.isfinite(a), a, None).tolist()  # type: ignore[call-overload]  # None: an object array
 
 
 class _Pre(NamedTuple):
@@ -350,12 +350,12 @@ class Simulation:
         """(Re)derive every parameter array from the scenario; runs at start and after each live edit."""
         self._clear_until = -np.inf  # an edit may move docks or change gains: plan the constraints anew
         idx = sc.station_index()
-        self._station = np.array([sc.stations[idx[v.station]].position for v in sc.vehicles], dtype=float)
-        self._radius = np.array([sc.stations[idx[v.station]].radius_m for v in sc.vehicles], dtype=float)
+        self._station: FloatArray = np.array([sc.stations[idx[v.station]].position for v in sc.vehicles], dtype=float)
+        self._radius: FloatArray = np.array([sc.stations[idx[v.station]].radius_m for v in sc.vehicles], dtype=float)
         geometry = (tuple(sc.exterior()), tuple(tuple(h) for h in sc.holes()), sc.clearance_m)
         if geometry != self._geometry:  # the visibility graph is built once per geometry
             self._geometry = geometry
-            self.water = Water(self._region, clearance_m=sc.clearance_m)
+            self.water: Water = Water(self._region, clearance_m=sc.clearance_m)
             self.traffic = Traffic(self.water, sc.d_safe_m, len(sc.vehicles))
         home = np.array([idx[v.station] for v in sc.vehicles], dtype=np.intp)
         st_xy = np.array([s.position for s in sc.stations], dtype=float)
@@ -373,7 +373,7 @@ class Simulation:
         self.density = build_density(sc.density)
         b, gn = sc.battery, sc.gains
         self.battery = b
-        self.barrier = _barrier.EnergyBarrier(
+        self.barrier: _barrier.EnergyBarrier = _barrier.EnergyBarrier(
             b.e_min_mv, b.e_max_mv, b.reserve_mv, b.discharge_mv_per_s, b.return_speed_m_per_s
         )
         self.qp = _barrier.EnergyQP(self.n)
@@ -387,7 +387,7 @@ class Simulation:
         self._meas = np.empty((2, self.n))
         vp = VesselParams.from_spec(sc.vessel)
         col = np.array  # gains that differ between the U and r channels are (2, 1) columns
-        self._k = {
+        self._k: dict[str, Any] = {  # gains: (2, 1) columns, scalars, and the limit (2, 1) or None
             "mass": col([[vp.m_u], [vp.m_r]]), "c1": col([[c.k1], [c.k3]]), "c2": col([[c.k2], [c.k4]]),
             "ca": c.a, "cb": c.b,
             "limit": None if vp.tau_u_max is None and vp.tau_r_max is None else col(
@@ -507,7 +507,7 @@ class Simulation:
         z = self._z
         beta, U = course(z[SURGE], z[SWAY])
         return FleetState(
-            t_s=self.t_s, ids=self.ids, modes=tuple(Mode(m).name for m in self.modes),
+            t_s=self.t_s, ids=self.ids, modes=tuple(Mode(m).name for m in self.modes),  # type: ignore[arg-type]  # an int8 code is a Mode value
             x=z[X].copy(), y=z[Y].copy(), psi_b=wrap(z[PSI_B]), psi=wrap(z[PSI_B] + beta), beta=beta,
             u=z[SURGE].copy(), v=z[SWAY].copy(), r=z[YAW_RATE].copy(), U=U, E=z[ENERGY].copy(),
             h_en=self._h_en.copy(), h=self._h.copy(), target=self._target_now.copy(),
@@ -522,7 +522,7 @@ class Simulation:
     _FLEET_FROM_Z = np.flatnonzero(_FLEET_Z_ROWS >= 0)  # the rows of fleet_columns copied from z ...
     _FLEET_Z_TAKEN = _FLEET_Z_ROWS[_FLEET_FROM_Z]  # ... and the rows of z they are
 
-    def fleet_columns(self, *, derived: bool = True) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    def fleet_columns(self, *, derived: bool = True) -> tuple[FloatArray, npt.NDArray[np.int8]]:
         """What `state()` holds for the log, in a few us instead of ~40: (24, N) rows FLEET_SCALARS then the
         target's x and y, and the mode codes (N,). With `derived=False` the rows psi_b, psi, beta and U are
         left for `complete_fleet_columns` (the recorder completes a whole batch of samples at once)."""
@@ -1261,7 +1261,7 @@ class Simulation:
 
     def summary(self) -> dict[str, Any]:
         """The run's summary (summary.json): events, coverage intervals, invariants, final state."""
-        inv = dict(self._inv)
+        inv: dict[str, Any] = dict(self._inv)  # the float monitors, then lists, dicts and None
         inv["violations"] = list(self._violations)
         for key in ("min_h_mv", "min_h_en_mv", "min_separation_m"):
             if not np.isfinite(inv[key]):
@@ -1294,7 +1294,7 @@ class Simulation:
                 # None for a non-finite value (a run that failed numerically), so the summary stays valid JSON.
                 "positions": _finite_or_none(z[[X, Y]].T),
                 "energies_mv": _finite_or_none(z[ENERGY]),
-                "modes": [Mode(m).name for m in self.modes],
+                "modes": [Mode(m).name for m in self.modes],  # type: ignore[arg-type]  # int8 codes are Mode values
                 "H": None if self.partition is None else float(self.partition.H),
             },
         }
