@@ -176,7 +176,7 @@ try:
     from llvmlite import ir as _ir
     from numba.extending import intrinsic as _intrinsic
 except ImportError:  # pragma: no cover - numba is a dependency; the numpy path still works without it
-    numba = None
+    numba = None  # type: ignore[assignment]  # checked as `numba is not None` below
 
 # Return codes of `advance` (with the number of steps done).
 DONE = 0  # k_max steps done; the next step's discrete part has not been checked
@@ -455,7 +455,7 @@ def _abs_pow(ebuf: FloatArray, exps: FloatArray, pbuf: FloatArray, pw: npt.NDArr
         call[0] = ebuf[1, src].ctypes.data
         call[1] = exps[k:].ctypes.data
         call[2] = pbuf[k].ctypes.data
-        _call_strided_loop(pw[0], pw[1], base, base + 24, base + 32, pw[2])
+        _call_strided_loop(pw[0], pw[1], base, base + 24, base + 32, pw[2])  # type: ignore[call-arg]  # numba supplies typingctx
 
 
 @_njit
@@ -470,7 +470,7 @@ def _binary_loop(loop: npt.NDArray[np.uint64], a: FloatArray, b: FloatArray, out
     call[5] = 8
     call[6] = 8
     base = call.ctypes.data
-    _call_strided_loop(loop[0], loop[1], base, base + 24, base + 32, loop[2])
+    _call_strided_loop(loop[0], loop[1], base, base + 24, base + 32, loop[2])  # type: ignore[call-arg]  # numba supplies typingctx
 
 
 @_njit
