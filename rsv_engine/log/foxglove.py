@@ -6,7 +6,7 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from itertools import chain
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
@@ -295,8 +295,9 @@ class SceneBuilder:
         self._status_xy = (float(lo[0]), float(hi[1]) + 2.0 * L)
         ring = [{"x": float(x), "y": float(y), "z": 0.0} for x, y in pts]
         static: list[dict[str, Any]] = [
-            _entity(_STAMP_PLACEHOLDER, "region", lines=[_line(LINE_LOOP, ring, _REGION_COLOR, thickness_px=2.0)])
-        ]  # type: ignore[arg-type]
+            _entity(_STAMP_PLACEHOLDER, "region",  # type: ignore[arg-type]
+                    lines=[_line(LINE_LOOP, ring, _REGION_COLOR, thickness_px=2.0)])
+        ]
         if gaussians:
             w_max = max(g[4] for g in gaussians)
             discs = [
@@ -422,7 +423,8 @@ class SceneBuilder:
         return out
 
     def _vehicle_numbers(
-        self, x: Sequence[float], y: Sequence[float], psi_b: Sequence[float], energy_mv: Sequence[float]
+        self, x: Sequence[float] | np.ndarray, y: Sequence[float] | np.ndarray, psi_b: Sequence[float] | np.ndarray,
+        energy_mv: Sequence[float] | np.ndarray,
     ) -> np.ndarray:
         """Rows (N, 11) px, py, arrow x, arrow y, qz, qw, bar x, bar y, bar z, bar height, label z: drawn to
         `decimals` and 1e-3 of the unit quaternion (what a 3D view shows)."""
@@ -553,8 +555,8 @@ class SceneBuilder:
                          (np.concatenate([f[0] for f in flats] or [np.zeros((0, 2))]),
                           np.concatenate([f[1] for f in flats] or [np.zeros(0, dtype=np.int64)])))
         counts = [len(f[1]) for f in flats]
-        return jsonscene.voronoi_json(tuple(self._voronoi_parts(encode)), stamps_json, flat, lengths, counts,
-                                      self.decimals)
+        template = cast(tuple[bytes, bytes], tuple(self._voronoi_parts(encode)))  # split at its one stamp
+        return jsonscene.voronoi_json(template, stamps_json, flat, lengths, counts, self.decimals)
 
     def vehicles_json_batch(self, stamps_json: Sequence[bytes], encode: Callable[[Any], bytes], *,
                             ids: Sequence[str], modes: Any, x: Any, y: Any, psi_b: Any, energy_mv: Any,
@@ -623,7 +625,8 @@ class SceneBuilder:
                 parts.append(encode(path_entity(stamp, paths)))
             vor = vor_text
             if vor is None and raw is not None:
-                vor = (self.voronoi_json_batch([ts], encode, [flat_rings(raw)]) or [None])[0]
+                # [None]: no text where the kernel declines (the dict form below then)
+                vor = (self.voronoi_json_batch([ts], encode, [flat_rings(raw)]) or [None])[0]  # type: ignore[list-item]
             if vor is None:  # the kernel not loaded (or declining): the dict form, the same bytes
                 vor = encode(voronoi_entity(stamp, *(rounded if rounded is not None else
                                                      rounded_rings(raw, self.decimals))))
