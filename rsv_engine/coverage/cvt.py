@@ -723,6 +723,7 @@ def _circumcentres(tr: _Triangulation) -> FloatArray:
         return tr.cc
     out, ok = _circumcentre_values(tr)
     if not np.all(ok):
+        assert isinstance(tr.tri, Delaunay)  # a compiled triangulation comes with its cc
         eq = tr.tri.equations[~ok]
         out[~ok] = -eq[:, :2] / (2.0 * eq[:, 2:3] * tr.tri.paraboloid_scale)
     return out
@@ -1677,7 +1678,8 @@ def _warm_kernels() -> None:
         _USE_COMPILED = was
     region = shapely.box(0.0, 0.0, 10.0, 10.0)
     sites = np.array([[2.0, 3.0], [7.0, 6.0], [4.0, 8.0]])
-    bump = GaussianMixtureDensity(floor=1.0, means=[[5.0, 5.0]], sigmas=[[2.0, 2.0]], weights=[1.0])
+    # the lists become arrays in __post_init__
+    bump = GaussianMixtureDensity(floor=1.0, means=[[5.0, 5.0]], sigmas=[[2.0, 2.0]], weights=[1.0])  # type: ignore[arg-type]
     for dens in (UniformDensity(floor=1.0), bump):
         partition(sites, region, dens)
 
@@ -1698,7 +1700,7 @@ def warm_up() -> float:
 
 def tabulation_ready() -> bool:
     """The compiled tabulated pass is loaded in this process (a mixture partition will not compile)."""
-    ks = [_kernels.get(fn.__name__) for fn in (_table_edges_py, _table_pass_py)]
+    ks: list[Any] = [_kernels.get(fn.__name__) for fn in (_table_edges_py, _table_pass_py)]  # or None: not loaded
     return all(bool(k) and bool(k.signatures) for k in ks)
 
 
@@ -1974,7 +1976,7 @@ def partition(
 
         return _LazyRings(rings, n, centroids, targets, mom.mass, mom.second, float(mom.second.sum()),
                           lambda: _flat_exterior(cells, n))
-    rings, holes = _ring_tuples(cells, n)
+    cell_rings, holes = _ring_tuples(cells, n)
     local = np.empty(pts.shape[0], dtype=np.intp)
     local[reps] = np.arange(n)
     gi = local[group]
@@ -1984,7 +1986,7 @@ def partition(
     costs = (costs + np.einsum("ij,ij->i", shift, shift) * mom.mass[gi]) / mult
     gl = gi.tolist()
     return Partition(
-        cells=tuple(rings[g] for g in gl),
+        cells=tuple(cell_rings[g] for g in gl),
         holes=tuple(holes[g] for g in gl),
         centroids=centroids[gi],
         targets=targets[gi],
