@@ -63,6 +63,12 @@ from rsv_engine.sim.state import (
     MEAS_HAT,
     N_FLEET_ROWS,
     N_STATES,
+    O_H,
+    O_H_EN,
+    O_RC,
+    O_TAU_R,
+    O_TAU_U,
+    O_UC,
     PSI_B,
     R_HAT,
     RC_HAT,
@@ -767,18 +773,7 @@ class Simulation:
 
     def _compiled_steps(self, stepper: Any, k_max: int) -> int:
         # (k_max is already bounded by the observers' steps_until_due: _advance)
-        from rsv_engine.sim.compiled import (
-            NEED_CVT,
-            NEED_PRE,
-            NEED_QP,
-            NON_FINITE,
-            O_H,
-            O_H_EN,
-            O_RC,
-            O_TAU_R,
-            O_TAU_U,
-            O_UC,
-        )
+        from rsv_engine.sim.compiled import NEED_CVT, NEED_PRE, NEED_QP, NON_FINITE
 
         if self._scheduled:
             later = [s for s in self._scheduled if s > self.step_index]

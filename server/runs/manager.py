@@ -783,6 +783,10 @@ class RunManager:
         """(path, is_active): the log and whether it is still being written (then served up to its last flush,
         finished on the fly: `rsv_engine.log.logfile.readable_prefix`); no copy, whatever the clients."""
         self._record(run_id)
+        return self._log_and_state(run_id)
+
+    def _log_and_state(self, run_id: str) -> tuple[Path, bool]:
+        """The run's log path and whether the run is active; 409 while it has no log yet, 404 if it never will."""
         path = self.log_path(run_id)
         with self._lock:
             active = run_id in self._live or run_id in self._batch
@@ -796,13 +800,7 @@ class RunManager:
         """(path, is_temporary): the finished log, or a recovered copy up to the last flush of an active run (for
         the review's index, which reads it whole; downloads stream instead: `log_to_stream`)."""
         rec = self._record(run_id)
-        path = self.log_path(run_id)
-        with self._lock:
-            active = run_id in self._live or run_id in self._batch
-        if not path.exists():
-            if active:
-                raise RunConflict("the run has not written its log yet")
-            raise RunNotFound("this run has no log")
+        path, active = self._log_and_state(run_id)
         if not active:
             return path, False
         from rsv_engine.log.logfile import recover
