@@ -12,7 +12,6 @@ $(STAMP): pyproject.toml
 	@echo 'installing the package and its test dependencies into $(VENV)...'
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	$(BIN)/python -m rsv_engine.warmup  # every kernel group into numba's on-disk cache, two at a time, with progress
-	$(BIN)/python -m rsv_engine.world.navigation  # and the path search kernels
 	touch $(STAMP)
 
 install: $(STAMP)

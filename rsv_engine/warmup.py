@@ -23,6 +23,7 @@ GROUP_MODULES = {
     "control": "rsv_engine.sim.compiled",
     "partition": "rsv_engine.coverage.cvt",
     "log": "rsv_engine.log.jsonscene",
+    "navigation": "rsv_engine.world.navigation",
 }
 
 

@@ -31,12 +31,13 @@ vertices are then pushed `margin` further from land along each corner's bisector
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 import numpy.typing as npt
 import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.polygon import orient
+
+from rsv_engine import _jit
 
 __all__ = ["NavMesh", "field_chains"]
 
@@ -47,8 +48,7 @@ NUDGE = 1e-7  # a located point is moved this fraction of the way to its triangl
 EPS = 1e-9
 
 
-def _njit(fn):  # type: ignore[no-untyped-def]
-    return numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)(fn)
+_njit = _jit.njit  # the engine's one numba set-up (flags, on-disk cache); the group is registered below
 
 
 # ----------------------------------------------------------------------------------------- geometry kernels
@@ -800,6 +800,14 @@ def warm_up() -> None:
     cache = (np.full(len(mesh.T), -1, dtype=np.int64), np.zeros((len(mesh.T), 2)))
     first = mesh.first_corners(tp, pn, int(tg[0]), gn[0], field, cache, 1e-3)
     field_chains(field[1], np.maximum(first, 0))
+
+
+def _kernels() -> list[object]:
+    return [v for v in globals().values() if hasattr(v, "_cache") and hasattr(v, "py_func")]
+
+
+GROUP = _jit.group("navigation", warm_up, "the path search on the water's mesh (point location, walks, Polyanya)",
+                   kernels=_kernels)
 
 
 if __name__ == "__main__":

@@ -16,10 +16,11 @@ def test_each_compiled_module_registers_its_group_and_it_becomes_ready() -> None
     from rsv_engine.coverage import cvt
     from rsv_engine.log import jsonscene
     from rsv_engine.sim import compiled
+    from rsv_engine.world import navigation  # noqa: F401 - registers its group
 
     groups = _jit.groups()
-    assert {"partition", "log", "control"} <= set(groups)
-    for name in ("partition", "log", "control"):
+    assert {"partition", "log", "control", "navigation"} <= set(groups)
+    for name in ("partition", "log", "control", "navigation"):
         groups[name].warm()
         assert _jit.ready(name) and groups[name].ready()
         assert groups[name].warm() == 0.0, "warmed once per process"
