@@ -267,6 +267,9 @@ def test_scene_update_draws_boats_cells_stations_and_battery_bars(paper_run):
         assert len(ents["centroids"]["spheres"]) == n_active
 
 
+# A wall-clock latency bound (the recorder's writer thread must be scheduled within it): meaningful on a quiet
+# machine only, so in the timing tier. CI's crash-loss checks are the SIGKILL tests (recovered log, loss window).
+@pytest.mark.timing
 def test_timed_flush_bounds_what_a_crash_loses(tmp_path):
     """Without finishing the file, what is on disk lags the simulation by at most the flush interval."""
     path = tmp_path / "live.mcap"
