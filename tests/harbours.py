@@ -235,7 +235,7 @@ def crowd(rng: np.random.Generator, k: int, duration_s: float) -> Harbour:
         homes = [f"d{1 + i % 2}" for i in range(n)]
     else:
         dock_xy = [(6.0, side / 2)]
-        docks = [_dock("d1", dock_xy[0], capacity=5, radius=2.5)]
+        docks = [_dock("d1", dock_xy[0], capacity=5, radius=3.0)]  # five berths 3.17 m apart
         homes = ["d1"] * n
     boats = _free_points(rng, water, n, avoid=dock_xy, gap=D_SAFE_M + 4.0)
     sc = _scenario(f"crowd-{n}-{k}", water, docks, boats, homes, _energies(rng, n, 3620.0, 4200.0),

@@ -28,6 +28,7 @@ from shapely.geometry import MultiPolygon, Point, Polygon
 from shapely.ops import polylabel
 
 from rsv_engine.mission.scenario import Scenario
+from rsv_engine.world.docks import BERTH_EDGE_M, Docks, berth_gap_m
 from rsv_engine.world.water import Water
 
 __all__ = [
@@ -253,7 +254,9 @@ def _connectivity(scenario: Scenario, water: Water, pieces: list[Polygon],
 
 def _start_energy(scenario: Scenario, water: Water, pieces: list[Polygon],
                   station_piece: list[int | None]) -> list[Finding]:
-    """Each boat's E(0) against its geodesic reserve E_min + eps(p0)."""
+    """Each boat's E(0) against its geodesic reserve E_min + eps(p0) plus, on a dock with more boats than
+    places, K_dis x the wait the engine's line gives it at the start (world/docks.Docks.wait_s: the boats
+    lower in energy charge first), so a plan the engine would start below h_en = 0 is refused here."""
     b = scenario.battery
     idx = scenario.station_index()
     vs = [(k, v) for k, v in enumerate(scenario.vehicles) if v.station in idx]
@@ -264,22 +267,30 @@ def _start_energy(scenario: Scenario, water: Water, pieces: list[Polygon],
     length = water.route(p, st).length_m
     slope = b.discharge_mv_per_s / b.return_speed_m_per_s
     margin_mv = b.discharge_mv_per_s * START_MARGIN_S
+    wait = _start_waits(scenario, water, vs, length)
     out = []
-    for (k, v), dist in zip(vs, length, strict=True):
+    for (k, v), dist, w in zip(vs, length, wait, strict=True):
         s = scenario.stations[idx[v.station]]
         if _piece_of(pieces, v.position) != station_piece[idx[v.station]]:
             continue  # boat_cut_off says so
         trip_mv = slope * max(float(dist) - s.radius_m, 0.0)
-        need = b.e_min_mv + b.reserve_mv + trip_mv
+        wait_mv = b.discharge_mv_per_s * float(w)
+        need = b.e_min_mv + b.reserve_mv + trip_mv + wait_mv
         h_en = v.energy_mv - need
+        waits = (f" + {wait_mv:.0f} for {w:.0f} s waiting for a berth behind the boats of dock {s.id} lower in "
+                 "energy" if wait_mv > 0 else "")
         what = (f"boat {v.id} starts with {v.energy_mv:g} mV; getting home to dock {s.id} ({dist:.0f} m along the "
                 f"water) with its reserve needs {need:.0f} mV (E_min {b.e_min_mv:g} + reserve {b.reserve_mv:g} + "
-                f"{trip_mv:.0f} for the trip)")
+                f"{trip_mv:.0f} for the trip{waits})")
         if h_en < 0:
-            near = max(0.0, (v.energy_mv - b.e_min_mv - b.reserve_mv) / slope + s.radius_m)
+            if wait_mv > 0:
+                fix = (f"start it with at least {math.ceil(need):.0f} mV, raise dock {s.id}'s capacity, or start "
+                       "its boats with more energy (or more staggered energies)")
+            else:
+                near = max(0.0, (v.energy_mv - b.e_min_mv - b.reserve_mv) / slope + s.radius_m)
+                fix = f"start it with at least {math.ceil(need):.0f} mV, or within {near:.0f} m of its dock"
             out.append(Finding(
-                "infeasible", "start_below_reserve",
-                f"{what}: start it with at least {math.ceil(need):.0f} mV, or within {near:.0f} m of its dock",
+                "infeasible", "start_below_reserve", f"{what}: {fix}",
                 ("vehicles", k, "energy_mv"), subject=v.id, location=_xy(v.position)))
         elif h_en < margin_mv:
             out.append(Finding(
@@ -288,6 +299,26 @@ def _start_energy(scenario: Scenario, water: Water, pieces: list[Polygon],
                 f"start it with at least {math.ceil(need + margin_mv):.0f} mV",
                 ("vehicles", k, "energy_mv"), subject=v.id, location=_xy(v.position)))
     return out
+
+
+def _start_waits(scenario: Scenario, water: Water, vs: list[tuple[int, Any]], length_m: np.ndarray) -> np.ndarray:
+    """(len(vs),) the engine's wait reserve at t = 0 [s]: every boat covering, every place free."""
+    b = scenario.battery
+    idx = scenario.station_index()
+    home = np.array([idx[v.station] for _, v in vs], dtype=np.intp)
+    counts = np.bincount(home, minlength=len(scenario.stations))
+    cap = np.array([s.capacity for s in scenario.stations])
+    if not (counts > cap).any():
+        return np.zeros(len(vs))
+    st_xy = np.array([s.position for s in scenario.stations], dtype=float)
+    st_r = np.array([s.radius_m for s in scenario.stations], dtype=float)
+    docks = Docks(st_xy, st_r, cap, home, water=water, d_safe_m=scenario.d_safe_m)
+    travel = np.maximum(np.asarray(length_m, dtype=float) - st_r[home], 0.0) / b.return_speed_m_per_s
+    energy = np.array([v.energy_mv for _, v in vs], dtype=float)
+    none = np.zeros(len(vs), dtype=bool)
+    full_mv = b.e_max_mv - b.charge_mv_per_s / scenario.gains.barrier.alpha_per_s  # Simulation._full_mv
+    return docks.wait_s(travel, energy, none, none, full_mv=full_mv, charge_mv_per_s=b.charge_mv_per_s,
+                        discharge_mv_per_s=b.discharge_mv_per_s, return_speed_m_per_s=b.return_speed_m_per_s)
 
 
 def _narrow_channels(scenario: Scenario, water: Water) -> tuple[list[OneWaySegment], list[Finding]]:
@@ -415,6 +446,18 @@ def _docks(scenario: Scenario, water: Water) -> tuple[list[DockBudget], list[Fin
         budgets.append(DockBudget(s.id, s.capacity, n, sustain, round(util, 3), round(max_wait, 1),
                                   round(budget_s, 1), n_wait, tuple(sc.vehicles[i].id for i in stranded)))
         loc = ("stations", k, "capacity")
+        if s.capacity > 1:
+            # world/docks.Docks._berth_points: a ring of radius r - BERTH_EDGE_M
+            spacing = 2.0 * max(0.0, s.radius_m - BERTH_EDGE_M) * math.sin(math.pi / s.capacity)
+            need_m = berth_gap_m(s.capacity, sc.d_safe_m)
+            if spacing < need_m - 1e-9:
+                r_need = need_m / (2.0 * math.sin(math.pi / s.capacity)) + BERTH_EDGE_M
+                findings.append(Finding(
+                    "infeasible", "berths_too_close",
+                    f"dock {s.id}'s {s.capacity} berths fit its {s.radius_m:g} m disk only {spacing:.2f} m apart; "
+                    f"boats charging side by side need d_safe + {need_m - sc.d_safe_m:g} m = {need_m:g} m: raise its "
+                    f"radius_m to {math.ceil(r_need * 10) / 10:g} or lower its capacity",
+                    ("stations", k, "radius_m"), subject=s.id, location=_xy(s.position)))
         more = max(0, math.ceil(n / (1.0 + kchg / kdis)) - s.capacity) + s.capacity
         fix = (f"raise its capacity to {more}, raise battery.charge_mv_per_s, or assign "
                f"{n - sustain} of its boats to another dock")

@@ -140,8 +140,8 @@ class Event:
     """A mode transition, a coverage change or an alert."""
 
     t_s: float
-    kind: Literal["mode", "coverage_achieved", "coverage_lost", "alert", "queued", "dequeued", "blocked", "yield",
-                  "clear"]
+    kind: Literal["mode", "coverage_achieved", "coverage_lost", "alert", "queued", "dequeued", "called", "blocked",
+                  "yield", "clear"]
     vehicle: str | None = None
     from_mode: str | None = None
     to_mode: str | None = None
@@ -985,20 +985,35 @@ class Simulation:
 
     def _dock_transitions(self, old: npt.NDArray[np.int8], new: npt.NDArray[np.int8], h_en: FloatArray,
                           energy: FloatArray) -> None:
-        """Dock places: released on leaving (LEAVE -> COVER), requested on turning home (COVER -> RETURN)."""
-        # Priority by the margin without the wait (what each boat would have on arrival were it let in now);
-        # it falls at the same K_dis for every waiting boat, so their order holds while they wait.
-        margin = h_en + self._wait_mv
+        """Dock places: released on leaving (LEAVE -> COVER), requested on turning home (COVER -> RETURN); a
+        covering boat at the front of its dock's line is called in (COVER -> RETURN in `new`) once another
+        queues behind it (world/docks.Docks.fill)."""
+        dequeued: list[int] = []
+        called: list[int] = []
         for i in np.flatnonzero((old == Mode.LEAVE) & (new == Mode.COVER)):
-            for j in self.docks.release(int(i), margin):
-                self._emit(Event(self.t_s, "dequeued", self.ids[j], energy_mv=float(energy[j]),
-                                 message=f"{self.ids[j]}: dock {self.scenario.vehicles[j].station} free, "
-                                 f"heading in (h_en = {h_en[j]:.1f} mV)"))
+            d, c = self.docks.release(int(i), energy)
+            dequeued += d
+            called += c
         for i in np.flatnonzero((old == Mode.COVER) & (new == Mode.RETURN)):
-            if not self.docks.request(int(i)):
+            if not self.docks.request(int(i), energy):
                 self._emit(Event(self.t_s, "queued", self.ids[i], energy_mv=float(energy[i]),
                                  message=f"{self.ids[i]}: dock {self.scenario.vehicles[i].station} busy, "
                                  "waiting at its holding point"))
+                d, c = self.docks.fill(int(self.docks.home[i]), energy)
+                dequeued += d
+                called += c
+        for j in dequeued:
+            self._emit(Event(self.t_s, "dequeued", self.ids[j], energy_mv=float(energy[j]),
+                             message=f"{self.ids[j]}: dock {self.scenario.vehicles[j].station} free, "
+                             f"heading in (h_en = {h_en[j]:.1f} mV)"))
+        for j in called:
+            if new[j] == Mode.COVER:
+                new[j] = Mode.RETURN
+                self._emit(Event(self.t_s, "mode", self.ids[j], "COVER", "RETURN", float(energy[j]),
+                                 f"{self.ids[j]}: COVER -> RETURN at E = {energy[j]:.1f} mV"))
+            self._emit(Event(self.t_s, "called", self.ids[j], energy_mv=float(energy[j]),
+                             message=f"{self.ids[j]}: its place at dock {self.scenario.vehicles[j].station} is "
+                             f"free and boats wait behind it: called in (h_en = {h_en[j]:.1f} mV)"))
 
     def _refresh_guidance(self, p: FloatArray) -> None:
         """Goals, geodesic eps anchors and the extra-constraint flag for the next guidance interval.
@@ -1009,7 +1024,7 @@ class Simulation:
         eps's distance home. In convex water: goal = target, anchor = station, offset = 0 (the paper).
         """
         self._account_time()
-        home_goal = self.docks.goals()
+        home_goal = self.docks.goals(p)
         target = np.where(self.active[:, None], self._targets, home_goal)
         self._target_now = target
         if self.water.convex:
@@ -1068,11 +1083,11 @@ class Simulation:
         over = np.maximum(dist - self._radius, 0.0)
         travel = over / b.return_speed_m_per_s
         energy = self._z[ENERGY]
-        margin = energy - b.e_min_mv - b.reserve_mv - b.discharge_mv_per_s * travel
         inside = inside_station(p, self._station, self._radius)
-        wait = self.docks.wait_s(margin, travel, energy, (self.modes == Mode.CHARGE) & inside,
-                                 self.modes == Mode.LEAVE, full_mv=self._full_mv,
-                                 charge_mv_per_s=b.charge_mv_per_s, discharge_mv_per_s=b.discharge_mv_per_s)
+        wait = self.docks.wait_s(travel, energy, (self.modes == Mode.CHARGE) & inside, self.modes == Mode.LEAVE,
+                                 full_mv=self._full_mv, charge_mv_per_s=b.charge_mv_per_s,
+                                 discharge_mv_per_s=b.discharge_mv_per_s,
+                                 return_speed_m_per_s=b.return_speed_m_per_s)
         if self.traffic.active:
             wait = wait + self.traffic.crossing_wait_s(self.water, p, self._station, b.return_speed_m_per_s)
         self._wait_s = wait
@@ -1278,7 +1293,7 @@ class Simulation:
             "coverage_lost_s": [round(t, 3) for t in self._coverage_ends],
             "events": [e.to_dict() for e in self.events if e.kind == "mode"],
             "alerts": [e.to_dict() for e in self.events if e.kind == "alert"],
-            "dock_events": [e.to_dict() for e in self.events if e.kind in ("queued", "dequeued")],
+            "dock_events": [e.to_dict() for e in self.events if e.kind in ("queued", "dequeued", "called")],
             "traffic_events": [e.to_dict() for e in self.events if e.kind in ("blocked", "yield", "clear")],
             "traffic": self.traffic_summary(),
             "n_edits": len(self.edits),

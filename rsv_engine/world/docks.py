@@ -1,5 +1,5 @@
-"""Shared charging docks: berths, holding places outside the dock radius, a queue ordered by energy margin,
-and the wait a boat may have at its dock (the queue-aware part of the energy reserve)."""
+"""Shared charging docks: berths, holding places outside the dock radius, a line of the boats without a
+place ordered by energy, and the wait a boat may have at its dock (the queue-aware part of the energy reserve)."""
 
 from __future__ import annotations
 
@@ -26,6 +26,20 @@ BERTH_EDGE_M = 0.3  # a berth lies at least this far inside its dock's disk (a b
 # Spacing the berths keep (on top of d_safe): the keep-apart barrier's own margin (barrier.SEPARATION_MARGIN_M)
 # plus 0.1 m, so two boats on neighbouring berths do not hold each other's keep-apart row active.
 BERTH_GAP_M = 0.4
+# A ring of three or more berths puts each charging boat beside two others, and a boat holds its berth only
+# to within ~0.4 m (it drifts sideways at up to ~0.2 m/s in the disturbances, measured): such a ring keeps
+# its berths d_safe + BERTH_RING_GAP_M apart (five berths 2.59 m apart in a 2.5 m disk broke d_safe in the
+# crowd battery, three 2.94 m apart in a 2 m disk held it).
+BERTH_RING_GAP_M = 0.9
+# A boat on its berth or holding place is pulled only once it has drifted this far from it: with a pull of
+# K_q |e| / sqrt(|e|^2 + Delta_q^2) right down to the point, an underactuated boat overshoots its place, turns
+# at the yaw-rate limit and circles it, sliding sideways into the boats on the places beside it.
+PLACE_DEADBAND_M = 0.15
+
+
+def berth_gap_m(capacity: int, d_safe_m: float) -> float:
+    """The least distance between two berths of a dock of this capacity [m] (the plan check's bound)."""
+    return d_safe_m + (BERTH_RING_GAP_M if capacity >= 3 else BERTH_GAP_M)
 
 
 class Docks:
@@ -36,14 +50,16 @@ class Docks:
     stand in the way of the far one). A boat that turns for home (COVER -> RETURN) is admitted if its dock
     has a free place (it books that berth and steers for it), else it queues and steers for a holding place
     of its own outside the dock's charging disk (so it neither charges nor crowds the boats that do). A place
-    frees when its boat has left the disk again (LEAVE -> COVER); the queued boat with the smallest energy
-    margin is admitted next. Holding places lie on rings around the dock, at least d_safe + HOLD_GAP_M apart
+    frees when its boat has left the disk again (LEAVE -> COVER). Where a dock has more boats than places, the
+    boats without one form a line, lowest energy first (`line`), and a free place is the front's: a queued
+    front is admitted; a covering front is called in as soon as anybody queues behind it (so the place is
+    never held empty for a boat that may cover for an hour while others wait). Holding places lie on rings around the dock, at least d_safe + HOLD_GAP_M apart
     and outside the disk, in the water at least the clearance from land, off the approach corridor (the
     water path from the dock to the open water, which admitted boats need), nearest to the dock first; there
     are as many as the dock's boats can queue.
 
     [reading] The reserve counts the wait: `wait_s` bounds the time each boat would wait for a place at its
-    dock (a c-server schedule of the boats holding or queued for places, smallest margin first); the energy
+    dock (a c-server schedule of the boats holding places, then the line); the energy
     barrier adds K_dis times it to E_res (simulation.py), so a boat turns home early enough to wait as well.
     """
 
@@ -64,6 +80,7 @@ class Docks:
         self._slot = np.full(n, -1, dtype=np.intp)  # holding place of a queued boat
         self.berth = np.full(n, -1, dtype=np.intp)  # berth of an admitted boat
         self._n_homed = np.bincount(self.home, minlength=s)
+        self._over = self._n_homed > self.capacity  # (S,) more boats than places: they take turns (`line`)
         self.d_safe_m = float(d_safe_m)
         self._avoid = avoid  # water no holding place may take (the one-way narrows' keep-out zones)
         self.berths = [self._berth_points(k, water) for k in range(s)]
@@ -81,14 +98,14 @@ class Docks:
     def _berth_points(self, k: int, water: Water) -> FloatArray:
         """(capacity, 2) berths of dock k: the centre for one, else a ring across the seaward direction.
 
-        [reading] The disk must fit them: a ring of radius r - BERTH_EDGE_M holds k berths
-        2 (r - BERTH_EDGE_M) sin(pi / k) apart; where that is less than d_safe + BERTH_GAP_M they are as far
-        apart as the disk allows (`berth_spacing_m` says how far; the plan check reports such a dock)."""
+        [reading] As far apart as the disk allows: a ring of radius r - BERTH_EDGE_M holds k berths
+        2 (r - BERTH_EDGE_M) sin(pi / k) apart (`berth_spacing_m`), so boats holding them (within
+        PLACE_DEADBAND_M and what they drift) seldom meet each other's keep-apart rows; the plan check refuses a
+        dock whose berths are closer than `berth_gap_m`."""
         c, r, cap = self.station_xy[k], float(self.radius[k]), int(self.capacity[k])
         if cap <= 1:
             return c[None, :].copy()
-        need = (self.d_safe_m + BERTH_GAP_M) / (2.0 * math.sin(math.pi / cap))
-        rho = max(0.0, min(need, r - BERTH_EDGE_M))
+        rho = max(0.0, r - BERTH_EDGE_M)
         base = self._seaward(k, water) + math.pi / 2  # the first berth beside the approach, not in it
         ang = base + np.arange(cap) * (2.0 * math.pi / cap)
         return c + rho * np.column_stack([np.cos(ang), np.sin(ang)])
@@ -145,14 +162,28 @@ class Docks:
 
     # ------------------------------------------------------------------------------------- transitions
 
-    def request(self, i: int) -> bool:
-        """Boat i turns for home: True if admitted, False if it queues."""
+    def line(self, k: int, energy_mv: FloatArray) -> list[int]:
+        """The boats of dock k without a place (queued or still covering), lowest energy first.
+
+        [reading] Energy, not the margin, orders the line: every boat without a place drains at the same
+        K_dis, so the order never changes while they wait or cover, and no boat's place in the schedule (its
+        wait reserve) jumps back when another turns home first (ordered by margin, which moves with the trip
+        home, it did: h_en stepped down by a whole charge cycle)."""
+        idx = np.flatnonzero((self.home == k) & ~self.holds)
+        return sorted((int(b) for b in idx), key=lambda b: (float(energy_mv[b]), b))
+
+    def request(self, i: int, energy_mv: FloatArray | None = None) -> bool:
+        """Boat i turns for home: True if admitted, False if it queues.
+
+        On a dock with more boats than places a free place belongs to the front of the line (`line`): boat
+        i is admitted only if it is the front, else it queues (and `fill` calls the front in)."""
         k = int(self.home[i])
         if i in self.admitted[k]:
             return True
         if len(self.admitted[k]) < self.capacity[k] and not self.queue[k]:
-            self._admit(k, i)
-            return True
+            if energy_mv is None or not self._over[k] or self.line(k, energy_mv)[0] == i:
+                self._admit(k, i)
+                return True
         self.queue[k].append(i)
         self.queued[i] = True
         self._free[k] = False
@@ -160,23 +191,40 @@ class Docks:
         self._slot[i] = next(s for s in range(len(self.queue[k]) + 1) if s not in used)
         return False
 
-    def release(self, i: int, margin_mv: FloatArray) -> list[int]:
-        """Boat i has left its dock: free its place, admit queued boats (smallest margin first); returns them."""
+    def release(self, i: int, energy_mv: FloatArray) -> tuple[list[int], list[int]]:
+        """Boat i has left its dock: free its place and `fill` the dock; returns (admitted from the queue,
+        called in while covering)."""
         k = int(self.home[i])
         self.admitted[k].discard(i)
         self.holds[i] = False
         self.berth[i] = -1
         self._n_admitted[k] = len(self.admitted[k])
-        out = []
-        while self.queue[k] and len(self.admitted[k]) < self.capacity[k]:
-            j = min(self.queue[k], key=lambda b: (float(margin_mv[b]), b))
-            self.queue[k].remove(j)
-            self.queued[j] = False
-            self._slot[j] = -1
+        return self.fill(k, energy_mv)
+
+    def fill(self, k: int, energy_mv: FloatArray) -> tuple[list[int], list[int]]:
+        """Give dock k's free places to the front of its line: a queued boat is admitted; a covering boat
+        is called in (admitted; the caller turns it home) when somebody queues behind it, else the place
+        stays booked for it. Returns (admitted from the queue, called in)."""
+        dequeued: list[int] = []
+        called: list[int] = []
+        while len(self.admitted[k]) < self.capacity[k]:
+            line = self.line(k, energy_mv) if self._over[k] else sorted(
+                self.queue[k], key=lambda b: (float(energy_mv[b]), b))
+            if not line:
+                break
+            j = line[0]
+            if self.queued[j]:
+                self.queue[k].remove(j)
+                self.queued[j] = False
+                self._slot[j] = -1
+                dequeued.append(j)
+            elif self.queue[k]:
+                called.append(j)
+            else:
+                break
             self._admit(k, j)
-            out.append(j)
         self._free[k] = len(self.admitted[k]) < self.capacity[k] and not self.queue[k]
-        return out
+        return dequeued, called
 
     def _admit(self, k: int, i: int) -> None:
         used = {int(self.berth[j]) for j in self.admitted[k]}
@@ -201,30 +249,42 @@ class Docks:
 
     # ------------------------------------------------------------------------------------- goals
 
-    def goals(self) -> FloatArray:
-        """(N, 2) where each boat heads when going home: its berth, or its holding place while queued."""
+    def goals(self, p: FloatArray | None = None) -> FloatArray:
+        """(N, 2) where each boat heads when going home: its berth, or its holding place while queued.
+
+        With positions p (N, 2): on a shared dock (capacity > 1, or more boats than places) the goal of a boat
+        within PLACE_DEADBAND_M of its berth or holding place is where it is, and the nearest point of that
+        disk further out, so it holds its place instead of circling it [reading: the paper's one boat per
+        dock steers for the dock's centre, unchanged]."""
         g = self.station_xy[self.home].copy()
         for i in np.flatnonzero(self.holds):
             g[i] = self.berths[int(self.home[i])][int(self.berth[i])]
         for i in np.flatnonzero(self.queued):
             pts = self.hold_points[int(self.home[i])]
             g[i] = pts[min(int(self._slot[i]), len(pts) - 1)]
+        if p is not None:
+            shared = (self.capacity > 1) | (self._n_homed > self.capacity)
+            placed = (self.holds | self.queued) & shared[self.home]
+            if placed.any():
+                e = p[placed] - g[placed]
+                d = np.hypot(e[:, 0], e[:, 1])
+                g[placed] += e * (np.minimum(d, PLACE_DEADBAND_M) / np.maximum(d, 1e-12))[:, None]
         return g
 
     # ------------------------------------------------------------------------------------- waiting
 
-    def wait_s(self, margin_mv: FloatArray, travel_s: FloatArray, energy_mv: FloatArray, charging: BoolArray,
-               leaving: BoolArray, *, full_mv: float, charge_mv_per_s: float, discharge_mv_per_s: float,
+    def wait_s(self, travel_s: FloatArray, energy_mv: FloatArray, charging: BoolArray, leaving: BoolArray, *,
+               full_mv: float, charge_mv_per_s: float, discharge_mv_per_s: float, return_speed_m_per_s: float,
                ) -> FloatArray:
-        """(N,) a bound on how long each boat would wait at its dock for a place, were it to arrive now.
+        """(N,) a bound on how long each boat would wait at its dock for a place, were it to head home now.
 
         Per dock of capacity c, a c-server schedule: each place frees when its boat has reached it
         (`travel_s`, at v_ret), charged to `full_mv` (`charging` ones are charging now) and left the disk
-        (LEAVE ones: about to); the queued boats, smallest `margin_mv` (h_en without the wait) first, each
-        take the next place to free for their trip and charge. A queued boat waits until its place frees;
-        a boat that would turn home now waits for the first place free after the queue, less its trip (0
-        with a free place). The bound falls by a second per second as the schedule runs, so h_en holds while
-        a boat waits; it steps up when another boat joins the queue ahead. Zero for a dock with room for all
+        (LEAVE ones: about to); then the dock's line (`line`: queued and covering boats, lowest energy first,
+        the order in which places are given) each take the next place to free. A boat whose place frees at
+        f waits f less its trip to its holding place (which it makes meanwhile; the trip is in eps already),
+        and its place then frees after its last leg in, its charge and its exit. The bound falls by a second
+        per second as the schedule runs, so h_en holds while a boat waits. Zero for a dock with room for all
         its boats (the paper: one boat per dock).
         """
         n = len(self.home)
@@ -232,7 +292,7 @@ class Docks:
         kd, kc = discharge_mv_per_s, charge_mv_per_s
         for k in range(len(self.station_xy)):
             cap = int(self.capacity[k])
-            if self._n_homed[k] <= cap:
+            if not self._over[k]:
                 continue
             exit_s = 2.0 * float(self.radius[k]) + 2.0  # from the berth out of the disk at ~1 m/s, with margin
             free_at: list[float] = []
@@ -244,14 +304,18 @@ class Docks:
                 free_at.append(travel_s[j] + max(full_mv - e_arr, 0.0) / kc + exit_s)
             free_at.extend([0.0] * (cap - len(free_at)))
             heapq.heapify(free_at)
-            for b in sorted(self.queue[k], key=lambda b: (float(margin_mv[b]), b)):
+            pts = self.hold_points[k]
+            leg = (np.hypot(*(pts - self.station_xy[k]).T) - float(self.radius[k])) / return_speed_m_per_s
+            n_queued = len(self.queue[k])
+            for b in self.line(k, energy_mv):
                 f = heapq.heappop(free_at)
-                wait[b] = f
-                e_arr = energy_mv[b] - kd * (f + travel_s[b])
-                heapq.heappush(free_at, f + travel_s[b] + max(full_mv - e_arr, 0.0) / kc + exit_s)
-            # a boat that would turn home now: behind the queue, for the first place to free after it
-            others = np.flatnonzero((self.home == k) & ~self.queued & ~self.holds)
-            wait[others] = np.maximum(0.0, free_at[0] - travel_s[others])
+                # the last leg, from its holding place (the one it has, or would get) into the disk
+                slot = int(self._slot[b]) if self.queued[b] else n_queued
+                last = min(float(leg[min(slot, len(leg) - 1)]), float(travel_s[b]))
+                wait[b] = max(0.0, f - (travel_s[b] - last))
+                arrive = max(f + last, float(travel_s[b]))
+                e_arr = energy_mv[b] - kd * arrive
+                heapq.heappush(free_at, arrive + max(full_mv - e_arr, 0.0) / kc + exit_s)
         return wait
 
     def occupancy(self) -> list[dict[str, object]]:

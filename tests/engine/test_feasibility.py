@@ -45,7 +45,9 @@ def test_start_energy_is_checked_against_the_geodesic_reserve():
     need = 3000.0 + 524.0 + 0.4 * (geodesic - 1.5)
     vehicles = [{"id": "far", "position": [95.0, 50.0], "energy_mv": 3565.0, "station": "d1"},
                 {"id": "ok", "position": [95.0, 60.0], "energy_mv": 3600.0, "station": "d1"}]
-    report = check(scenario(region={"exterior": SQUARE, "holes": [BLOCK]}, vehicles=vehicles))
+    # (two berths: neither waits for the other, see the next test for the wait)
+    stations = [{"id": "d1", "position": [5.0, 50.0], "radius_m": 2.5, "capacity": 2}]
+    report = check(scenario(region={"exterior": SQUARE, "holes": [BLOCK]}, vehicles=vehicles, stations=stations))
     bad = [f for f in report.findings if f.code == "start_below_reserve"]
     assert [f.subject for f in bad] == ["far"]
     f = bad[0]
@@ -54,7 +56,40 @@ def test_start_energy_is_checked_against_the_geodesic_reserve():
     assert stated == pytest.approx(need, abs=2.0), f.message  # the path's rounded corners: within 5 m
     assert "start it with at least" in f.message
     # Without the island the straight line is the path: 3565 mV is plenty.
-    assert "start_below_reserve" not in codes(check(scenario(vehicles=vehicles)))
+    assert "start_below_reserve" not in codes(check(scenario(vehicles=vehicles, stations=stations)))
+
+
+def test_start_energy_counts_the_wait_behind_the_boats_lower_in_energy():
+    """Two boats on one berth: the fuller one waits, at the start, for the other's trip and charge (to
+    E_max - K_chg / alpha = 4179 mV at 2.1 mV/s), and its start energy must cover that wait too."""
+    vehicles = [{"id": "low", "position": [50.0, 50.0], "energy_mv": 3560.0, "station": "d1"},
+                {"id": "high", "position": [50.0, 60.0], "energy_mv": 3580.0, "station": "d1"}]
+    report = check(scenario(vehicles=vehicles))
+    bad = [f for f in report.findings if f.code == "start_below_reserve"]
+    assert [f.subject for f in bad] == ["high"]
+    travel = (math.hypot(45.0, 0.0) - 1.5) / 0.5
+    charge = (4200.0 - 2.1 / 0.5 - (3560.0 - 0.2 * travel)) / 2.1
+    exit_s = 2 * 1.5 + 2.0
+    wait = travel + charge + exit_s - (math.hypot(45.0, 10.0) - 1.5) / 0.5 + _leg_s()
+    stated = float(bad[0].message.split(" for ")[2].split(" s waiting")[0])
+    assert stated == pytest.approx(wait, abs=2.0), bad[0].message
+    assert "raise dock d1's capacity" in bad[0].message
+    # with a second berth nobody waits
+    two = [{"id": "d1", "position": [5.0, 50.0], "radius_m": 2.5, "capacity": 2}]
+    assert "start_below_reserve" not in codes(check(scenario(vehicles=vehicles, stations=two)))
+
+
+def _leg_s() -> float:
+    """The last leg of a boat queued at a capacity-1 dock's first holding place into the disk [s]."""
+    import numpy as np
+    from shapely.geometry import Polygon
+
+    from rsv_engine.world.docks import Docks
+    from rsv_engine.world.water import Water
+
+    d = Docks(np.array([[5.0, 50.0]]), np.array([1.5]), np.array([1]), np.zeros(2, dtype=np.intp),
+              water=Water(Polygon(SQUARE), clearance_m=2.0), d_safe_m=2.0)
+    return float((np.hypot(*(d.hold_points[0][0] - [5.0, 50.0])) - 1.5) / 0.5)
 
 
 def test_a_boat_just_above_its_reserve_is_doubtful():
@@ -132,3 +167,17 @@ def test_findings_serialise_for_the_service():
     d = report.to_dict()
     assert d["feasible"] is False and d["findings"][0]["code"] == "start_below_reserve"
     assert d["findings"][0]["loc"] == ["vehicles", 0, "energy_mv"] and d["docks"][0]["id"] == "d1"
+
+
+def test_a_dock_too_small_for_its_berths_is_refused_with_the_radius_it_needs():
+    """Five berths on a ring of radius r - 0.3 m are 2 (r - 0.3) sin(36 deg) apart: 1.76 m in a 1.8 m disk,
+    under the d_safe + 0.9 m a ring needs; 2.9 / (2 sin 36 deg) + 0.3 = 2.77 m is the radius that fits them."""
+    vehicles = [{"id": f"b{i}", "position": [50.0, 10.0 + 15.0 * i], "energy_mv": 4100.0, "station": "d1"}
+                for i in range(5)]
+    small = [{"id": "d1", "position": [5.0, 50.0], "radius_m": 1.8, "capacity": 5}]
+    report = check(scenario(vehicles=vehicles, stations=small))
+    (f,) = [f for f in report.findings if f.code == "berths_too_close"]
+    assert f.severity == "infeasible" and f.loc == ("stations", 0, "radius_m") and not report.feasible
+    assert "1.76 m apart" in f.message and "radius_m to 2.8" in f.message, f.message
+    big = [{"id": "d1", "position": [5.0, 50.0], "radius_m": 2.8, "capacity": 5}]
+    assert "berths_too_close" not in codes(check(scenario(vehicles=vehicles, stations=big)))

@@ -20,7 +20,7 @@ from rsv_engine.mission.harbours import HARBOURS, channel
 from rsv_engine.mission.presets import get_preset
 from rsv_engine.mission.scenario import Scenario, StationSpec, VehicleSpec
 from rsv_engine.sim.simulation import Simulation
-from rsv_engine.world.docks import Docks
+from rsv_engine.world.docks import PLACE_DEADBAND_M, Docks
 from rsv_engine.world.traffic import LANE_M, Traffic, clear_lanes, find_narrows
 from rsv_engine.world.water import Water
 
@@ -41,7 +41,7 @@ def test_two_boats_admitted_to_a_capacity_two_dock_get_distinct_berths_in_the_di
     assert (np.hypot(*(g - [6.0, 80.0]).T) <= 1.5 - 0.25).all()  # inside the charging disk
     # the berth freed by a leaving boat goes to the next one
     berth0 = docks.goals()[0].copy()
-    assert docks.release(0, np.zeros(4)) == [2]
+    assert docks.release(0, np.array([4195.0, 3600.0, 3500.0, 3550.0])) == ([2], [])  # the front of the line
     assert np.array_equal(docks.goals()[2], berth0)
 
 
@@ -81,9 +81,51 @@ def _wait_of_last(queue_len: int) -> float:
         docks.request(i)
     travel = np.full(n, 10.0)
     energy = np.full(n, 3600.0)
-    wait = docks.wait_s(np.full(n, 50.0), travel, energy, np.zeros(n, bool), np.zeros(n, bool), full_mv=4195.8,
-                        charge_mv_per_s=2.1, discharge_mv_per_s=0.2)
+    wait = docks.wait_s(travel, energy, np.zeros(n, bool), np.zeros(n, bool), full_mv=4195.8,
+                        charge_mv_per_s=2.1, discharge_mv_per_s=0.2, return_speed_m_per_s=1.0)
     return float(wait[-1])
+
+
+def test_a_boat_holds_its_berth_or_holding_place_within_the_deadband_and_is_pulled_back_beyond():
+    docks, _ = _docks(4, 2)
+    assert docks.request(0) and docks.request(1) and not docks.request(2)
+    places = docks.goals()
+    near = places + [[0.1, 0.0], [0.0, -0.05], [0.1, 0.1], [30.0, 0.0]]
+    g = docks.goals(near)
+    assert np.allclose(g[:3], near[:3])  # on its place: no pull, it does not circle it
+    far = places + [[1.0, 0.0], [0.0, 2.0], [-3.0, 4.0], [0.0, 0.0]]
+    g = docks.goals(far)
+    # pulled toward the edge of the deadband around its own place, never past it
+    off = g[:3] - places[:3]
+    assert np.allclose(np.hypot(*off.T), PLACE_DEADBAND_M)
+    assert np.allclose(off / PLACE_DEADBAND_M, (far - places)[:3] / np.hypot(*(far - places)[:3].T)[:, None])
+    # the paper's dock (one place, one boat) is not changed
+    one, _ = _docks(1, 1)
+    one.request(0)
+    assert np.array_equal(one.goals(np.array([[6.1, 80.0]])), [[6.0, 80.0]])
+
+
+def test_joining_the_queue_does_not_step_the_reserve_down():
+    """A boat that turns home to a full dock waits the same as it did the step before, while it was covering
+    (its trip runs while it waits), and so do the boats behind it in the line: counting the trip twice, or
+    putting a newcomer ahead of boats lower in energy, stepped h_en down at the switch."""
+    n = 4
+    docks, _ = _docks(n, 1)
+    assert docks.request(0)
+    travel = np.array([0.0, 60.0, 80.0, 20.0])
+    energy = np.array([3600.0, 3500.0, 3550.0, 3700.0])
+    args = (travel, energy, np.array([True, False, False, False]), np.zeros(n, bool))
+    kw = {"full_mv": 4195.8, "charge_mv_per_s": 2.1, "discharge_mv_per_s": 0.2, "return_speed_m_per_s": 1.0}
+    before = docks.wait_s(*args, **kw)
+    assert docks.line(0, energy) == [1, 2, 3]
+    assert 0.0 < before[1] < before[2] < before[3]  # each one charge further back
+    assert not docks.request(3, energy)  # the highest in energy turns home first (it is nearest)
+    after = docks.wait_s(*args, **kw)
+    assert docks.line(0, energy) == [1, 2, 3]  # it queues, but keeps its place in the line
+    assert after[:3] == pytest.approx(before[:3], abs=1e-9)
+    # once the dock frees, the front of the line is called in: somebody waits behind it
+    assert docks.release(0, energy) == ([], [1])
+    assert docks.holds[1] and docks.queued[3]
 
 
 def test_the_reserve_grows_with_the_queue():

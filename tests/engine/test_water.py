@@ -192,7 +192,7 @@ def test_shared_dock_queues_by_energy_margin_and_never_charges_two():
     assert inv["min_separation_m"] >= sc.d_safe_m - 0.1 and inv["min_h_en_mv"] >= -1.0 and inv["violations"] == []
 
 
-def test_queue_order_is_the_smallest_energy_margin_first():
+def test_queue_order_is_the_lowest_energy_first():
     from rsv_engine.world.docks import Docks
 
     w = Water(Polygon(SQUARE), clearance_m=2.0)
@@ -204,8 +204,9 @@ def test_queue_order_is_the_smallest_energy_margin_first():
     hold = docks.goals()[1:]
     assert (np.hypot(*(hold - [5.0, 50.0]).T) > 1.5).all() and len({tuple(h) for h in hold.tolist()}) == 3
     assert (shapely.distance(shapely.points(hold), Polygon(SQUARE).exterior) >= 2.0).all()
-    assert docks.release(0, np.array([0.0, 30.0, 10.0, 20.0])) == [2]
-    assert docks.release(2, np.array([0.0, 30.0, 0.0, 20.0])) == [3]
+    # the boat leaving is full; the lowest in energy of those waiting goes first
+    assert docks.release(0, np.array([4195.0, 3630.0, 3610.0, 3620.0])) == ([2], [])
+    assert docks.release(2, np.array([4195.0, 3630.0, 4195.0, 3620.0])) == ([3], [])
 
 
 @pytest.mark.parametrize(("name", "seconds"), [("harbour", 40.0), ("archipelago", 20.0)])
