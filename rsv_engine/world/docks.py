@@ -53,10 +53,10 @@ class Docks:
     frees when its boat has left the disk again (LEAVE -> COVER). Where a dock has more boats than places, the
     boats without one form a line, lowest energy first (`line`), and a free place is the front's: a queued
     front is admitted; a covering front is called in as soon as anybody queues behind it (so the place is
-    never held empty for a boat that may cover for an hour while others wait). Holding places lie on rings around the dock, at least d_safe + HOLD_GAP_M apart
-    and outside the disk, in the water at least the clearance from land, off the approach corridor (the
-    water path from the dock to the open water, which admitted boats need), nearest to the dock first; there
-    are as many as the dock's boats can queue.
+    never held empty for a boat that may cover for an hour while others wait). Holding places lie on rings
+    around the dock, at least d_safe + HOLD_GAP_M apart and outside the disk, in the water at least the
+    clearance from land, off the approach corridor (the water path from the dock to the open water, which
+    admitted boats need), nearest to the dock first; there are as many as the dock's boats can queue.
 
     [reading] The reserve counts the wait: `wait_s` bounds the time each boat would wait for a place at its
     dock (a c-server schedule of the boats holding places, then the line); the energy
