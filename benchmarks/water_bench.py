@@ -106,18 +106,29 @@ def nav_setup_row(n_vertices: int, n_islands: int, size_m: float, n_boats: int =
     t0 = time.process_time()
     w.route(p, home, with_paths=True)
     fields = time.process_time() - t0
-    hot = []
+    # the same queries through the goal-by-goal Python reference, on a Water of its own, interleaved
+    ref = Water(region, clearance_m=2.0)
+    assert ref.mesh is not None
+    ref._route_reference(p, home, with_paths=True)
+    ref._route_reference(p, home, with_paths=True)
+    hot, hot_ref = [], []
     step = rng.normal(size=(n_boats, 2))
     step *= 0.05 / np.hypot(*step.T)[:, None]
-    for k in range(1, 61):
-        q = p + k * step
-        t0 = time.process_time()
-        w.route(q, home, with_paths=True)
-        hot.append(time.process_time() - t0)
+    # in blocks of 10 queries (each block's queries back to back, as a run makes them), alternating
+    for k0 in range(1, 61, 10):
+        for k in range(k0, k0 + 10):
+            t0 = time.process_time()
+            w.route(p + k * step, home, with_paths=True)
+            hot.append(time.process_time() - t0)
+        for k in range(k0, k0 + 10):
+            t0 = time.process_time()
+            ref._route_reference(p + k * step, home, with_paths=True)
+            hot_ref.append(time.process_time() - t0)
     return {"case": f"{shapely.get_num_coordinates(region)} v / {len(region.interiors)} isl", "setup_s": wall,
             "setup_cpu_s": cpu, "peak_mb": peak / 1e6, "tri": len(w.mesh.T) if w.mesh else 0,
             "cold_ms": 1e3 * cold, "fields_ms": 1e3 * fields, "hot_ms": 1e3 * float(np.median(hot)),
-            "hot_p90_ms": 1e3 * float(np.percentile(hot, 90)), "bent": int((~r.direct).sum())}
+            "hot_p90_ms": 1e3 * float(np.percentile(hot, 90)), "ref_ms": 1e3 * float(np.median(hot_ref)),
+            "bent": int((~r.direct).sum())}
 
 
 def nav_accuracy_row(seed: int, n_vertices: int = 150, n_islands: int = 8, pairs: int = 40
@@ -146,12 +157,14 @@ def nav_accuracy_row(seed: int, n_vertices: int = 150, n_islands: int = 8, pairs
 
 def print_nav(setup: list[dict[str, float | str]], acc: list[dict[str, float | str]]) -> None:
     print("navigation at chart scale (N = 50 boats homing on 3 docks; clearance 2 m; set-up wall and CPU s, "
-          "queries CPU ms):")
+          "queries CPU ms; hot: median of 60 queries, boats moved 5 cm each; ref: the same queries goal by goal "
+          "in Python, Water._route_reference, in alternating blocks of 10):")
     print(f"{'coast':18s} {'tri':>6s} {'set-up s':>9s} {'cpu s':>6s} {'peak MB':>8s} {'1st ms':>8s} "
-          f"{'2nd ms':>8s} {'hot ms':>7s} {'p90 ms':>7s} {'bent':>5s}")
+          f"{'2nd ms':>8s} {'hot ms':>7s} {'p90 ms':>7s} {'ref ms':>7s} {'ratio':>6s} {'bent':>5s}")
     for r in setup:
         print(f"{r['case']!s:18s} {r['tri']:6d} {r['setup_s']:9.3f} {r['setup_cpu_s']:6.3f} {r['peak_mb']:8.1f} "
-              f"{r['cold_ms']:8.1f} {r['fields_ms']:8.1f} {r['hot_ms']:7.3f} {r['hot_p90_ms']:7.3f} {r['bent']:5d}")
+              f"{r['cold_ms']:8.1f} {r['fields_ms']:8.1f} {r['hot_ms']:7.3f} {r['hot_p90_ms']:7.3f} {r['ref_ms']:7.3f} "
+              f"{r['ref_ms'] / max(r['hot_ms'], 1e-9):6.1f} {r['bent']:5d}")
     print(f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3:.0f} MB")
     print("path length / exact shortest (pairwise visibility graph, same shrunk water):")
     print(f"{'water':26s} {'ref s':>6s} {'mesh min':>9s} {'mesh max':>9s} {'route mean':>11s} {'route max':>10s} "

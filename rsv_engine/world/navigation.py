@@ -31,6 +31,8 @@ vertices are then pushed `margin` further from land along each corner's bisector
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 import shapely
@@ -39,7 +41,7 @@ from shapely.geometry.polygon import orient
 
 from rsv_engine import _jit
 
-__all__ = ["NavMesh", "field_chains"]
+__all__ = ["FieldStore", "NavMesh", "assemble_paths", "field_chains"]
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -78,6 +80,10 @@ def _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, px, py):  # type: ign
         return -1
     c = iy * gnx + ix
     best, best_t = -1e300, -1
+    # A triangle holding the point deeper than the signed distances' rounding (~1e-16 of the coordinates) is
+    # the only one whose worst edge distance is positive (triangles do not overlap): it is the answer whatever
+    # the other candidates, so the scan stops there; and a candidate stops as soon as it cannot beat the best.
+    sure = 1e-9 * (1.0 + abs(px) + abs(py))
     for q in range(gstart[c], gstart[c + 1]):
         t = gtri[q]
         worst = 1e300
@@ -88,8 +94,12 @@ def _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, px, py):  # type: ign
             ln = np.sqrt(ex * ex + ey * ey)
             s = _cross(ex, ey, px - V[a, 0], py - V[a, 1]) / max(ln, 1e-300)  # signed distance, + inside
             worst = min(worst, s)
+            if worst <= best:
+                break
         if worst > best:
             best, best_t = worst, t
+            if best > sure:
+                break
     if best < -1e-6:
         return -1
     return best_t
@@ -113,22 +123,39 @@ def _locate_many(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, P):  # type: ign
 
 
 @_njit
+def _locate_pairs(V, T, NB, gx0, gy0, gcell, gnx, gny, gstart, gtri, P, G):  # type: ignore[no-untyped-def]
+    """_locate_many of the starts P and the goals G (N, 2), and _segments_free between them, in one call."""
+    tp, pn = _locate_many(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, P)
+    tg, gn = _locate_many(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, G)
+    return tp, pn, tg, gn, _segments_free(V, T, NB, tp, pn, tg, gn)
+
+
+@_njit
 def _segment_free(V, T, NB, tp, px, py, tg, gx, gy):  # type: ignore[no-untyped-def]
     """Whether p -> g stays in the mesh: walk the triangles the segment crosses from p's to g's."""
     if tp < 0 or tg < 0:
         return False
     dx, dy = gx - px, gy - py
     t, came = tp, -1
+    # each vertex's side of the line, computed once: a triangle shares two vertices with the one before it
+    pv0 = pv1 = pv2 = -1
+    ps0 = ps1 = ps2 = 0.0
     for _ in range(T.shape[0] + 1):
         if t == tg:
             return True
+        v0, v1, v2 = T[t, 0], T[t, 1], T[t, 2]
+        s0 = ps0 if v0 == pv0 else (ps1 if v0 == pv1 else (ps2 if v0 == pv2 else
+                                                               _cross(dx, dy, V[v0, 0] - px, V[v0, 1] - py)))
+        s1 = ps0 if v1 == pv0 else (ps1 if v1 == pv1 else (ps2 if v1 == pv2 else
+                                                               _cross(dx, dy, V[v1, 0] - px, V[v1, 1] - py)))
+        s2 = ps0 if v2 == pv0 else (ps1 if v2 == pv1 else (ps2 if v2 == pv2 else
+                                                               _cross(dx, dy, V[v2, 0] - px, V[v2, 1] - py)))
+        pv0, pv1, pv2, ps0, ps1, ps2 = v0, v1, v2, s0, s1, s2
         nxt = -1
         for k in range(3):
-            a = T[t, k]
-            b = T[t, (k + 1) % 3]
-            ca = _cross(dx, dy, V[a, 0] - px, V[a, 1] - py)
-            cb = _cross(dx, dy, V[b, 0] - px, V[b, 1] - py)
-            if ca <= 0.0 and cb > 0.0:  # the line leaves the CCW triangle through edge a -> b
+            ca = s0 if k == 0 else (s1 if k == 1 else s2)
+            cb = s1 if k == 0 else (s2 if k == 1 else s0)
+            if ca <= 0.0 and cb > 0.0:  # the line leaves the CCW triangle through edge T[k] -> T[k + 1]
                 n = NB[t, k]
                 if n != came or came < 0:
                     nxt = n
@@ -584,6 +611,112 @@ def _route_field(V, T, NB, NBJ, corner, gx0, gy0, gcell, gnx, gny, gstart, gtri,
 
 
 @_njit
+def _fleet_fields(V, T, NB, NBJ, corner, gx0, gy0, gcell, gnx, gny, gstart, gtri,  # type: ignore[no-untyped-def]
+                  bisector, rows, slot, P, tp, G, tg, dist, gpred, cache_v, cache_p, tail_at, tail_n, tail_rest,
+                  pool, reuse, nf, ni, rf, ri, hf, hi, best_g, touched, pred, first, at, cnt,
+                  ps, gs, goal, lookahead, anchor, next_xy, offset, direct, reachable):
+    """`_route_field` for a whole fleet whose goals have fields (slot (N,) the field of each row, its arrays
+    stacked: dist (F, nv) ...), and each first corner's checked tail looked up too: for each of `rows`, first
+    (N,) as _route_field's, and where the tail kept for that corner (tail_at, tail_n into pool) starts with a
+    leg the boat sees, at / cnt its place in pool and the row's route written (anchor, next_xy, offset as
+    Water.route: ps the starts, gs the goals moved into the water, goal the goals asked); else at = -1 (the
+    caller walks the field's chain). Unreachable goals (first -1) and goals in sight (-3) set direct /
+    reachable. Returns how many rows need the chain walked. The search's work arrays (nf ... pred) are the
+    caller's, best_g all inf (each search leaves it so)."""
+    walks = 0
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        f = slot[i]
+        t = tp[i]
+        at[i] = -1
+        if t < 0:
+            first[i] = -1
+            direct[i] = True
+            reachable[i] = False
+            continue
+        px, py = P[i, 0], P[i, 1]
+        v = cache_v[f, t]
+        fv = -1
+        if v >= 0:
+            moved = np.hypot(px - cache_p[f, t, 0], py - cache_p[f, t, 1])
+            vx, vy = V[v, 0], V[v, 1]
+            total = np.hypot(vx - px, vy - py) + dist[f, v]
+            if 2.0 * moved <= reuse * total:
+                qx, qy = vx + 1e-6 * bisector[v, 0], vy + 1e-6 * bisector[v, 1]
+                tq = _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, qx, qy)
+                if tq >= 0 and _segment_free(V, T, NB, t, px, py, tq, qx, qy):
+                    fv = v
+        if fv < 0:
+            ln, last, _, stt, _ = _search(V, T, NB, NBJ, corner, px, py, t, G[i, 0], G[i, 1], tg[i], nf, ni, rf, ri,
+                                          hf, hi, best_g, touched, dist[f], pred)
+            if stt != 0 or last <= 0:
+                first[i] = -1 if stt == 1 else (-2 if stt == 2 else -3)
+                if stt == 1:
+                    direct[i] = True
+                    reachable[i] = False
+                elif stt != 2:
+                    direct[i] = True
+                continue
+            r = last
+            while ri[r, 1] > 0:
+                r = ri[r, 1]
+            fv = ri[r, 0]
+            cache_v[f, t] = fv
+            cache_p[f, t, 0], cache_p[f, t, 1] = px, py
+        first[i] = fv
+        walks += 1
+        a = tail_at[f, fv]
+        if a < 0:
+            continue
+        # the tail's first bend, located and nudged as _locate_many does
+        bx, by = pool[a, 0], pool[a, 1]
+        tb = _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, bx, by)
+        if tb < 0:
+            continue
+        cx = (V[T[tb, 0], 0] + V[T[tb, 1], 0] + V[T[tb, 2], 0]) / 3.0
+        cy = (V[T[tb, 0], 1] + V[T[tb, 1], 1] + V[T[tb, 2], 1]) / 3.0
+        bx += NUDGE * (cx - pool[a, 0])
+        by += NUDGE * (cy - pool[a, 1])
+        if _segment_free(V, T, NB, t, px, py, tb, bx, by):
+            walks -= 1
+            k = tail_n[f, fv]
+            at[i] = a
+            cnt[i] = k
+            anchor[i, 0], anchor[i, 1] = pool[a, 0], pool[a, 1]
+            next_xy[i, 0], next_xy[i, 1] = pool[a, 0], pool[a, 1]
+            offset[i] = tail_rest[f, fv] + np.hypot(gs[i, 0] - goal[i, 0], gs[i, 1] - goal[i, 1])
+            if np.hypot(ps[i, 0] - pool[a, 0], ps[i, 1] - pool[a, 1]) < lookahead:
+                if k > 1:
+                    next_xy[i, 0], next_xy[i, 1] = pool[a + 1, 0], pool[a + 1, 1]
+                else:
+                    next_xy[i, 0], next_xy[i, 1] = goal[i, 0], goal[i, 1]
+    return walks
+
+
+@_njit
+def _assemble_paths(P, G, at, cnt, src, at2, cnt2, src2):  # type: ignore[no-untyped-def]
+    """Every row's path P[i] -> bends -> G[i] in one flat array with offsets (N + 1,): row i's bends are
+    src[at[i]:at[i] + cnt[i]] where at[i] >= 0, else src2[at2[i]:at2[i] + cnt2[i]] where at2[i] >= 0, else none."""
+    n = P.shape[0]
+    off = np.zeros(n + 1, dtype=np.int64)
+    for i in range(n):
+        off[i + 1] = off[i] + 2 + (cnt[i] if at[i] >= 0 else (cnt2[i] if at2[i] >= 0 else 0))
+    out = np.empty((off[n], 2))
+    for i in range(n):
+        o = off[i]
+        out[o, 0], out[o, 1] = P[i, 0], P[i, 1]
+        if at[i] >= 0:
+            for k in range(cnt[i]):
+                out[o + 1 + k, 0], out[o + 1 + k, 1] = src[at[i] + k, 0], src[at[i] + k, 1]
+        elif at2[i] >= 0:
+            for k in range(cnt2[i]):
+                out[o + 1 + k, 0], out[o + 1 + k, 1] = src2[at2[i] + k, 0], src2[at2[i] + k, 1]
+        e = off[i + 1] - 1
+        out[e, 0], out[e, 1] = G[i, 0], G[i, 1]
+    return out, off
+
+
+@_njit
 def field_chains(gpred, first):  # type: ignore[no-untyped-def]
     """The corners from each first corner to the goal along a field's chain, flattened, with offsets."""
     n = first.shape[0]
@@ -616,6 +749,86 @@ def _polys(geom: Polygon | MultiPolygon) -> list[Polygon]:
     return [g for g in getattr(geom, "geoms", []) if isinstance(g, Polygon) and not g.is_empty]
 
 
+class FieldStore:
+    """The distance fields of up to `capacity` goals in stacked arrays, one slot per goal, so that a fleet's
+    query is one kernel call whatever its goals: dist / pred (F, nv) as `NavMesh.field`; the per-triangle
+    cache of first corners cache_v (F, nt), cache_p (F, nt, 2) (see _route_field); and each first corner's
+    checked tail (its pushed bends and the length from there to the goal): tail_at / tail_n / tail_rest
+    (F, nv), the bends in `pool` (shared by all slots, compacted when full), tail_count (F,) tails per slot."""
+
+    POOL_POINTS = 1024  # the pool's first size, in bends
+
+    def __init__(self, nv: int, nt: int, capacity: int) -> None:
+        self.nv, self.nt, self.capacity = nv, nt, capacity
+        self.pool = np.empty((self.POOL_POINTS, 2))
+        self.used = 0
+        self._alloc(0)
+
+    def _alloc(self, f: int) -> None:
+        nv, nt = self.nv, self.nt
+        self.dist = np.full((f, nv), np.inf)
+        self.pred = np.full((f, nv), -1, dtype=np.int64)
+        self.cache_v = np.full((f, nt), -1, dtype=np.int64)
+        self.cache_p = np.zeros((f, nt, 2))
+        self.tail_at = np.full((f, nv), -1, dtype=np.int64)
+        self.tail_n = np.zeros((f, nv), dtype=np.int64)
+        self.tail_rest = np.zeros((f, nv))
+        self.tail_count = np.zeros(f, dtype=np.int64)
+
+    @property
+    def slots(self) -> int:
+        return len(self.tail_count)
+
+    def grow(self) -> None:
+        """Room for more slots (doubling, up to `capacity`); the fields kept stay in theirs."""
+        old = (self.dist, self.pred, self.cache_v, self.cache_p, self.tail_at, self.tail_n, self.tail_rest,
+               self.tail_count)
+        f = len(old[-1])
+        self._alloc(min(self.capacity, max(4, 2 * f)))
+        for new, was in zip((self.dist, self.pred, self.cache_v, self.cache_p, self.tail_at, self.tail_n,
+                             self.tail_rest, self.tail_count), old, strict=True):
+            new[:f] = was
+
+    def reset(self, f: int, dist: FloatArray, pred: IntArray) -> None:
+        """Slot f holds a new goal's field: no cached corner, no tail."""
+        self.dist[f], self.pred[f] = dist, pred
+        self.cache_v[f] = -1
+        self.clear_tails(f)
+
+    def clear_tails(self, f: int) -> None:
+        self.tail_at[f] = -1
+        self.tail_count[f] = 0
+
+    def put_tail(self, f: int, v: int, pts: FloatArray, rest: float, limit: int) -> None:
+        """Keep the tail `pts` (k, 2), `rest` m to the goal, of first corner v in slot f; a slot holding `limit`
+        tails drops them all first."""
+        if self.tail_count[f] >= limit:
+            self.clear_tails(f)
+        if self.tail_at[f, v] < 0:
+            self.tail_count[f] += 1
+        k = len(pts)
+        if self.used + k > len(self.pool):
+            self._compact(k)
+        self.pool[self.used:self.used + k] = pts
+        self.tail_at[f, v], self.tail_n[f, v], self.tail_rest[f, v] = self.used, k, rest
+        self.used += k
+
+    def _compact(self, need: int) -> None:
+        # the live tails moved to the front, in slot / corner order; the pool doubled if still short of room
+        fs, vs = np.nonzero(self.tail_at >= 0)
+        starts, lens = self.tail_at[fs, vs], self.tail_n[fs, vs]
+        live = int(lens.sum())
+        size = len(self.pool)
+        while live + need > size // 2:
+            size *= 2
+        new_at = np.cumsum(lens) - lens
+        src = np.repeat(starts - new_at, lens) + np.arange(live)
+        pool = np.empty((size, 2))
+        pool[:live] = self.pool[src]
+        self.pool, self.used = pool, live
+        self.tail_at[fs, vs] = new_at
+
+
 class NavMesh:
     """The constrained Delaunay triangulation of a (multi)polygon with its adjacency and a point-location grid.
 
@@ -633,6 +846,8 @@ class NavMesh:
         self.NBJ = np.zeros((0, 3), dtype=np.int64)
         self.reflex = np.zeros(0, dtype=bool)
         self.bisector = np.zeros((0, 2))
+        # the fleet search's work arrays, kept between queries (about 20 MB at 5 000 coast vertices)
+        self._work: tuple[npt.NDArray[Any], ...] | None = None
         if not polys:
             self._grid(np.zeros((0, 3, 2)))
             return
@@ -737,6 +952,13 @@ class NavMesh:
         return _locate_many(self.V, self.T, self.g0[0], self.g0[1], self.gcell, self.gnx, self.gny,
                             self.gstart, self.gtri, p)
 
+    def locate_pairs(self, p: FloatArray, g: FloatArray
+                     ) -> tuple[IntArray, FloatArray, IntArray, FloatArray, npt.NDArray[np.bool_]]:
+        """`locate` of p and of g (N, 2), and `segments_free` between the located points, in one call."""
+        return _locate_pairs(self.V, self.T, self.NB, self.g0[0], self.g0[1], self.gcell, self.gnx, self.gny,
+                             self.gstart, self.gtri, np.ascontiguousarray(p, dtype=float).reshape(-1, 2),
+                             np.ascontiguousarray(g, dtype=float).reshape(-1, 2))
+
     def segments_free(self, tp: IntArray, p: FloatArray, tg: IntArray, g: FloatArray) -> npt.NDArray[np.bool_]:
         """(N,) whether each segment p -> g (located and nudged points) stays in the mesh."""
         return _segments_free(self.V, self.T, self.NB, tp, p, tg, g)
@@ -766,6 +988,32 @@ class NavMesh:
                             tp, float(g[0]), float(g[1]), int(tg), gstar, gpred, cache[0], cache[1], reuse, cap,
                             rcap)
 
+    def fleet_first_corners(self, rows: IntArray, slot: IntArray, tp: IntArray, p: FloatArray, tg: IntArray,
+                            g: FloatArray, fields: FieldStore, reuse: float, first: IntArray, at: IntArray,
+                            cnt: IntArray, route: tuple[npt.NDArray[Any], ...], lookahead: float) -> int:
+        """`first_corners` for the rows `rows` of a fleet at once, row i searching field slot[i] of `fields`,
+        and the routes of those whose kept tail is seen written: see _fleet_fields (first, at, cnt, and
+        route = (ps, gs, goal, anchor, next_xy, offset, direct, reachable), updated in place). Returns how many
+        rows still need their field's chain walked."""
+        if not len(rows):
+            return 0
+        work, self._work = self._work, None  # one search at a time uses it (another thread allocates its own)
+        if work is None:
+            cap = max(4096, 8 * len(self.T))
+            rcap = max(1024, 2 * len(self.V))
+            nv = len(self.V)
+            work = (np.empty((cap, 4)), np.empty((cap, 5), dtype=np.int64), np.empty((rcap, 3)),
+                    np.empty((rcap, 2), dtype=np.int64), np.empty(cap), np.empty(cap, dtype=np.int64),
+                    np.full(nv, np.inf), np.empty(rcap, dtype=np.int64), np.full(nv, -1, dtype=np.int64))
+        ps, gs, goal, anchor, next_xy, offset, direct, reachable = route
+        walks = _fleet_fields(self.V, self.T, self.NB, self.NBJ, self.reflex, self.g0[0], self.g0[1], self.gcell,
+                              self.gnx, self.gny, self.gstart, self.gtri, self.bisector, rows, slot, p, tp, g, tg,
+                              fields.dist, fields.pred, fields.cache_v, fields.cache_p, fields.tail_at,
+                              fields.tail_n, fields.tail_rest, fields.pool, reuse, *work, first, at, cnt,
+                              ps, gs, goal, lookahead, anchor, next_xy, offset, direct, reachable)
+        self._work = work
+        return int(walks)
+
     def shortest(self, tp: IntArray, p: FloatArray, tg: IntArray, g: FloatArray,
                  field: tuple[FloatArray, IntArray] | None = None) -> tuple[FloatArray, list[IntArray]]:
         """Exact shortest paths in the mesh: lengths (N,) (inf: unreachable) and the vertex indices each
@@ -785,6 +1033,13 @@ class NavMesh:
                 break
             cap, rcap = cap * 4, rcap * 4
         return length, [verts[off[i]:off[i + 1]] for i in range(n)]
+
+
+def assemble_paths(p: FloatArray, g: FloatArray, at: IntArray, cnt: IntArray, src: FloatArray, at2: IntArray,
+                   cnt2: IntArray, src2: FloatArray) -> tuple[FloatArray, IntArray]:
+    """Each row's path p -> bends -> g, flat, with offsets (N + 1,) (see _assemble_paths)."""
+    return _assemble_paths(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(g, dtype=float), at, cnt,
+                           src, at2, cnt2, src2)
 
 
 def warm_up() -> None:

@@ -21,6 +21,7 @@ Caching, because the guidance re-plans every boat at 10 Hz while boats move a fe
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 
@@ -30,7 +31,7 @@ import shapely
 from shapely.geometry import MultiPolygon, Polygon
 from shapely.geometry.polygon import orient
 
-from rsv_engine.world.navigation import NavMesh, field_chains
+from rsv_engine.world.navigation import FieldStore, NavMesh, assemble_paths, field_chains
 
 __all__ = ["Route", "Water", "graph_size"]
 
@@ -140,8 +141,13 @@ class Water:
         self._mesh: NavMesh | None = None
         self._meshed = self.convex or nav.is_empty  # convex water routes straight: no mesh ever
         self._bend = np.zeros((0, 2))
-        self._fields: dict[tuple[float, float], _Field] = {}
+        # the fields of goals asked for FIELD_AFTER times: goal -> slot of the store (least recently used first)
+        self._fields: dict[tuple[float, float], int] = {}
         self._asked: dict[tuple[float, float], int] = {}
+        self._store: FieldStore | None = None
+        self._gen: list[int] = []  # per slot: how many goals it has held (a tail learned for an old one is dropped)
+        self._ref_fields: dict[tuple[float, float], _Field] = {}
+        self._ref_asked: dict[tuple[float, float], int] = {}
 
     @property
     def mesh(self) -> NavMesh | None:
@@ -199,26 +205,26 @@ class Water:
             out[bad] = shapely.get_coordinates(lines).reshape(-1, 2, 2)[:, 1]
         return out
 
-    def _field(self, tg: int, g: FloatArray) -> _Field | None:
+    def _field_reference(self, tg: int, g: FloatArray) -> _Field | None:
         """The distance field of goal g (located, nudged), once it has been asked for FIELD_AFTER times."""
         key = (float(g[0]), float(g[1]))
-        hit = self._fields.get(key)
+        hit = self._ref_fields.get(key)
         if hit is not None:
-            self._fields[key] = self._fields.pop(key)  # most recently used last
+            self._ref_fields[key] = self._ref_fields.pop(key)  # most recently used last
             return hit
-        n = self._asked.get(key, 0) + 1
-        if len(self._asked) > 4 * CACHE_GOALS:
-            self._asked.clear()
-        self._asked[key] = n
+        n = self._ref_asked.get(key, 0) + 1
+        if len(self._ref_asked) > 4 * CACHE_GOALS:
+            self._ref_asked.clear()
+        self._ref_asked[key] = n
         if n < FIELD_AFTER:
             return None
         mesh = self.mesh
         assert mesh is not None
         gstar, gpred = mesh.field(tg, g)
         f = _Field(gstar, gpred, np.full(len(mesh.T), -1, dtype=np.int64), np.zeros((len(mesh.T), 2)))
-        if len(self._fields) >= CACHE_GOALS:
-            self._fields.pop(next(iter(self._fields)))
-        self._fields[key] = f
+        if len(self._ref_fields) >= CACHE_GOALS:
+            self._ref_fields.pop(next(iter(self._ref_fields)))
+        self._ref_fields[key] = f
         return f
 
     def _locate(self, p: FloatArray) -> tuple[FloatArray, npt.NDArray[np.int64], FloatArray]:
@@ -236,13 +242,168 @@ class Water:
 
     # ------------------------------------------------------------------------------------- queries
 
+    def _slot(self, tg: int, g: FloatArray, before_evict: Callable[[int], None]) -> int:
+        """The field slot of goal g (located, nudged) once it has been asked for FIELD_AFTER times, else -1.
+        `before_evict(slot)` runs before the least recently used goal's slot is given to this one."""
+        key = (float(g[0]), float(g[1]))
+        hit = self._fields.get(key)
+        if hit is not None:
+            self._fields[key] = self._fields.pop(key)  # most recently used last
+            return hit
+        n = self._asked.get(key, 0) + 1
+        if len(self._asked) > 4 * CACHE_GOALS:
+            self._asked.clear()
+        self._asked[key] = n
+        if n < FIELD_AFTER:
+            return -1
+        mesh = self.mesh
+        assert mesh is not None
+        gstar, gpred = mesh.field(tg, g)
+        store = self._store
+        if store is None:
+            store = self._store = FieldStore(len(mesh.V), len(mesh.T), CACHE_GOALS)
+        if len(self._fields) >= CACHE_GOALS:
+            f = self._fields.pop(next(iter(self._fields)))
+            before_evict(f)
+        else:
+            f = len(self._fields)  # slots are only ever handed from one goal to the next: 0 .. len - 1 are taken
+            while f >= store.slots:
+                store.grow()
+                self._gen.extend([0] * (store.slots - len(self._gen)))
+        store.reset(f, gstar, gpred)
+        self._gen[f] += 1
+        self._fields[key] = f
+        return f
+
     def route(self, p: FloatArray, goal: FloatArray, *, with_paths: bool = False) -> Route:
         """Shortest routes from p (N, 2) to goal (N, 2) inside the shrunk water.
 
         A start outside the shrunk water (a boat in the clearance band, e.g. berthed) routes from its
         nearest point there; a goal outside it likewise. Unreachable goals (another piece of water) get the
         straight line (`reachable` False): the keep-in barrier still keeps the boat off the land.
+
+        The boats whose goal has a field go through one kernel call (navigation._fleet_fields: cached first
+        corners, searches, kept tails); the rest (goals without a field, tails not kept) as `_route_reference`
+        does, which gives the same routes (tests/engine/test_navigation.py checks it on random queries).
         """
+        p = np.ascontiguousarray(p, dtype=float)
+        goal = np.ascontiguousarray(goal, dtype=float)
+        n = len(p)
+        next_xy = goal.copy()
+        anchor = goal.copy()
+        offset = np.zeros(n)
+        direct = np.ones(n, dtype=bool)
+        reachable = np.ones(n, dtype=bool)
+        mesh = self.mesh
+        if mesh is None or not n:
+            length = np.hypot(*(p - anchor).T) + offset
+            pairs = np.stack([p, goal], axis=1)
+            return Route(next_xy, anchor, offset, length, direct, tuple(pairs) if with_paths else (), reachable)
+        ps, gs = p, goal
+        tp, pn, tg, gn, direct = mesh.locate_pairs(p, goal)
+        if (tp < 0).any() or (tg < 0).any():  # some start or goal outside the shrunk water (on its edge)
+            ps, tp, pn = self._locate(p)
+            gs, tg, gn = self._locate(goal)
+            direct = mesh.segments_free(tp, pn, tg, gn)
+            lost = ~direct & ((tp < 0) | (tg < 0))  # not on the mesh (numerically at its edge): shapely decides
+            if lost.any():
+                direct[lost] = self._visible(ps[lost], gs[lost])
+        todo = np.flatnonzero(~direct & (tp >= 0) & (tg >= 0))
+        slot = np.full(n, -1, dtype=np.int64)
+        first = np.full(n, -1, dtype=np.int64)
+        at = np.full(n, -1, dtype=np.int64)
+        cnt = np.zeros(n, dtype=np.int64)
+        row_gen = np.zeros(n, dtype=np.int64)
+        chain_rows: list[npt.NDArray[np.intp]] = []
+        chain_verts: list[npt.NDArray[np.int64]] = []
+        chain_off: list[npt.NDArray[np.int64]] = []
+        pending: list[npt.NDArray[np.intp]] = []
+        pending_slots: set[int] = set()
+
+        def run_pending(victim: int = -1) -> None:
+            # The rows of the fields asked so far, through the kernel, and all they need of their fields (the
+            # kept tails' lengths, the chains): before a slot of theirs is handed to another goal (only with
+            # more than CACHE_GOALS goals in one query), and at the end.
+            if (victim >= 0 and victim not in pending_slots) or not pending:
+                return
+            store = self._store
+            assert store is not None
+            rows = np.concatenate(pending) if len(pending) > 1 else pending[0]
+            rows.sort()
+            pending.clear()
+            pending_slots.clear()
+            walks = mesh.fleet_first_corners(rows, slot, tp, pn, tg, gn, store, REUSE_TOL, first, at, cnt,
+                                             (ps, gs, goal, anchor, next_xy, offset, direct, reachable),
+                                             LOOKAHEAD_M)
+            row_gen[rows] = [self._gen[k] for k in slot[rows].tolist()]
+            if not walks:
+                return
+            walk = rows[(first[rows] >= 0) & (at[rows] < 0)]  # the rest of the way along the field's chain
+            for k in np.unique(slot[walk]).tolist():
+                wr = walk[slot[walk] == k]
+                verts, off = field_chains(store.pred[k], first[wr])
+                chain_rows.append(wr)
+                chain_verts.append(verts)
+                chain_off.append(off)
+
+        no_field: list[npt.NDArray[np.intp]] = []
+        if len(todo):
+            groups: dict[tuple[float, float], list[int]] = {}
+            for r, key in zip(todo.tolist(), gn[todo].tolist(), strict=True):
+                groups.setdefault((key[0], key[1]), []).append(r)
+            for key in sorted(groups):  # the goals in np.unique's order, each goal's rows in order
+                ix = np.array(groups[key], dtype=np.intp)
+                f = self._slot(int(tg[ix[0]]), gn[ix[0]], run_pending)
+                if f < 0:
+                    no_field.append(ix)
+                    continue
+                slot[ix] = f
+                pending.append(ix)
+                pending_slots.add(f)
+            run_pending()
+        store = self._store
+        out_of_room = np.flatnonzero(first == -2)  # (only rows with a field: the others keep -1)
+        search = np.concatenate([*no_field, out_of_room]).astype(np.intp) if no_field or len(out_of_room) else ()
+        if len(search):  # point to point (no field yet, or out of search capacity with one)
+            length, chains = mesh.shortest(tp[search], pn[search], tg[search], gn[search])
+            found = np.array([np.isfinite(ln) and len(c) > 0 for ln, c in zip(length, chains, strict=True)])
+            direct[search[~found]] = True
+            reachable[search[~found]] = ~np.isinf(length[~found])
+            if found.any():
+                cs = [c for c, f in zip(chains, found, strict=True) if f]
+                chain_rows.append(search[found])
+                chain_verts.append(np.concatenate(cs))
+                chain_off.append(np.concatenate([[0], np.cumsum([len(c) for c in cs])]))
+        at2 = np.full(n, -1, dtype=np.int64)
+        cnt2 = np.zeros(n, dtype=np.int64)
+        poly = np.zeros((0, 2))
+        learned: list[tuple[int, int, int, int, int, float]] = []
+        if chain_rows:
+            rows = np.concatenate(chain_rows)
+            c2 = np.concatenate([np.diff(o) for o in chain_off])
+            poly, start, anchor[rows], offset[rows], next_xy[rows] = self._polylines(
+                rows, np.concatenate(chain_verts), c2, ps, gs, goal)
+            at2[rows], cnt2[rows] = start + 1, c2
+            learned = [(int(slot[i]), int(row_gen[i]), int(first[i]), int(start[j] + 1), int(c2[j]), float(offset[i]))
+                       for j, i in enumerate(rows.tolist()) if slot[i] >= 0 and first[i] >= 0]
+            offset[rows] += np.hypot(*(gs[rows] - goal[rows]).T)
+        paths: tuple[FloatArray, ...] = ()
+        if with_paths:
+            src = store.pool if store is not None else poly
+            flat, off = assemble_paths(p, goal, at, cnt, src, at2, cnt2, poly)
+            bounds = off.tolist()
+            paths = tuple(flat[bounds[i]:bounds[i + 1]] for i in range(n))
+        if learned:
+            assert store is not None
+            for f, gen, v, a0, k, rest in sorted(learned, key=lambda e: e[0]):  # (stable: a slot's rows in order)
+                if self._gen[f] == gen:  # (the slot was not handed to another goal meanwhile)
+                    store.put_tail(f, v, poly[a0:a0 + k], rest, TAILS_PER_FIELD)
+        length = np.hypot(*(p - anchor).T) + offset
+        return Route(next_xy, anchor, offset, length, direct, paths, reachable)
+
+    def _route_reference(self, p: FloatArray, goal: FloatArray, *, with_paths: bool = False) -> Route:
+        """`route` goal by goal in Python, with its own caches (the reference the fleet kernel is tested
+        against: the same routes for the same sequence of queries)."""
         p = np.asarray(p, dtype=float)
         goal = np.asarray(goal, dtype=float)
         n = len(p)
@@ -269,7 +430,7 @@ class Water:
             learn: list[tuple[_Field, npt.NDArray[np.intp], npt.NDArray[np.int64]]] = []
             for k in range(int(which.max()) + 1 if len(todo) else 0):
                 ix = todo[which == k]
-                field = self._field(int(tg[ix[0]]), gn[ix[0]])
+                field = self._field_reference(int(tg[ix[0]]), gn[ix[0]])
                 if field is not None:
                     first = mesh.first_corners(tp[ix], pn[ix], int(tg[ix[0]]), gn[ix[0]], (field.dist, field.pred),
                                                (field.cache_v, field.cache_p), REUSE_TOL)
@@ -377,10 +538,11 @@ class Water:
                 break
             poly[ends] = mesh.V[src[ends]]
             pushed[ends] = False
-        lens = np.hypot(*np.diff(poly, axis=0).T)
-        lens[~leg] = 0.0
-        cum = np.concatenate([[0.0], np.cumsum(lens)])
-        offset = cum[end] - cum[start + 1]
+        lens = np.append(np.hypot(*np.diff(poly, axis=0).T), 0.0)
+        # each row's legs summed on their own (a running sum over all rows would round each row's length by
+        # where it sits in the batch): the sums over [start + 1, end), every other segment of reduceat
+        cuts = np.column_stack([start + 1, end]).ravel()
+        offset = np.add.reduceat(lens, cuts)[0::2]
         first = poly[start + 1]
         nxt = first.copy()
         near = np.hypot(*(ps[rows] - first).T) < LOOKAHEAD_M

@@ -171,3 +171,41 @@ def test_a_charted_coast_of_5000_vertices_and_200_islands():
     assert shapely.covers(test, legs).all()
     again = w.route(p, dock, with_paths=True)  # the dock's distance field
     assert np.allclose(again.length_m, r.length_m, rtol=1e-9)
+
+
+def _same_routes(a, b) -> None:
+    for name in ("next_xy", "anchor", "offset_m", "length_m", "direct", "reachable"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert len(a.paths) == len(b.paths) and all(np.array_equal(x, y) for x, y in zip(a.paths, b.paths, strict=True))
+
+
+def _query_sequence(w_fast, w_ref, seed, n=30, queries=14):
+    """The same queries to the fleet kernel (`route`) and to the goal-by-goal reference: boats drifting,
+    goals drawn from a few docks (their fields, cached corners and kept tails) or fresh each time."""
+    rng = np.random.default_rng(seed)
+    p = _points(rng, w_fast.nav, n)
+    docks = _points(rng, w_fast.nav, 5)
+    for it in range(queries):
+        goal = _points(rng, w_fast.nav, n) if it % 4 == 0 else docks[rng.integers(0, 5, n)]
+        q = p + rng.normal(0.0, 0.04 * it, p.shape)  # some drift into the clearance band: routed from its edge
+        _same_routes(w_fast.route(q, goal, with_paths=True), w_ref._route_reference(q, goal, with_paths=True))
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_fleet_kernel_gives_the_routes_of_the_goal_by_goal_reference(seed):
+    region, clearance = random_water(seed)
+    _query_sequence(Water(region, clearance_m=clearance), Water(region, clearance_m=clearance), 300 + seed)
+
+
+def test_the_fleet_kernel_matches_the_reference_when_fields_tails_and_the_pool_overflow(monkeypatch):
+    # Two fields kept for five docks (slots handed over within one query), three tails per field, a pool of
+    # four bends (compacted and grown): the caches' bookkeeping, not only their hits.
+    from rsv_engine.world import navigation, water
+
+    monkeypatch.setattr(water, "CACHE_GOALS", 2)
+    monkeypatch.setattr(water, "TAILS_PER_FIELD", 3)
+    monkeypatch.setattr(navigation.FieldStore, "POOL_POINTS", 4)
+    for seed in (1, 4):
+        region, clearance = random_water(seed)
+        _query_sequence(Water(region, clearance_m=clearance), Water(region, clearance_m=clearance), 400 + seed,
+                        queries=20)
