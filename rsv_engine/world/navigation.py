@@ -1055,6 +1055,18 @@ def warm_up() -> None:
     cache = (np.full(len(mesh.T), -1, dtype=np.int64), np.zeros((len(mesh.T), 2)))
     first = mesh.first_corners(tp, pn, int(tg[0]), gn[0], field, cache, 1e-3)
     field_chains(field[1], np.maximum(first, 0))
+    # the fleet query's kernels (Water.route), with the argument types it passes
+    tp, pn, tg, gn, direct = mesh.locate_pairs(p, g)
+    store = FieldStore(len(mesh.V), len(mesh.T), 4)
+    store.grow()
+    store.reset(0, *field)
+    store.put_tail(0, int(np.flatnonzero(mesh.reflex)[0]), np.array([[30.0, 35.0]]), 1.0, 8)
+    n = len(p)
+    first, at, cnt = (np.full(n, -1, dtype=np.int64), np.full(n, -1, dtype=np.int64), np.zeros(n, dtype=np.int64))
+    route = (p, g, g.copy(), g.copy(), g.copy(), np.zeros(n), direct, np.ones(n, dtype=bool))
+    mesh.fleet_first_corners(np.arange(n), np.zeros(n, dtype=np.int64), tp, pn, tg, gn, store, 1e-3, first, at, cnt,
+                             route, 1.5)
+    assemble_paths(p, g, at, cnt, store.pool, at, cnt, np.zeros((0, 2)))
 
 
 def _kernels() -> list[object]:
