@@ -44,33 +44,57 @@ def _timed(obj: Any, name: str, acc: list[float]) -> None:
     setattr(obj, name, wrapper)
 
 
-def measure(name: str, sim_s: float) -> dict[str, float | str]:
+def measure(name: str, sim_s: float, *, reference_routes: bool = False) -> dict[str, float | str]:
+    """One run of a preset: real-time factor, the water-specific parts' share of the wall time, and the CPU
+    spent in Water.route per simulated second. `reference_routes`: routes goal by goal in Python
+    (Water._route_reference, what route was before its fleet kernel), for a before / after in one run."""
     sim = Simulation(get_preset(name).model_copy(update={"duration_s": sim_s}))
+    if not sim.water.convex:
+        assert sim.water.mesh is not None  # set-up (triangulation), not part of the steps
     acc = [0.0]
     for attr in ("_refresh_guidance", "_safety_alerts", "_record_violations"):
         _timed(sim, attr, acc)
     for attr in ("rows", "solve"):
         _timed(sim.safety, attr, acc)
-    t0 = time.perf_counter()
+    route_cpu = [0.0]
+    fn = sim.water._route_reference if reference_routes else sim.water.route
+
+    def route(*a: Any, **k: Any) -> Any:
+        c0 = time.process_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            route_cpu[0] += time.process_time() - c0
+
+    sim.water.route = route  # type: ignore[method-assign]
+    t0, c0 = time.perf_counter(), time.process_time()
     sim.run()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     steps = max(sim.step_index, 1)
-    return {"case": name, "n": sim.n, "sim_s": sim_s, "rtf": sim_s / wall,
-            "overhead_pct": 100.0 * acc[0] / max(wall - acc[0], 1e-9),
-            "qp_per_step": sim.safety.qp_solves / steps}
+    return {"case": name + (" (ref routes)" if reference_routes else ""), "n": sim.n, "sim_s": sim_s,
+            "rtf": sim_s / wall, "cpu_rtf": sim_s / cpu, "overhead_pct": 100.0 * acc[0] / max(wall - acc[0], 1e-9),
+            "route_ms": 1e3 * route_cpu[0] / sim_s, "qp_per_step": sim.safety.qp_solves / steps}
 
 
-def water_table(quick: bool = False) -> list[dict[str, float | str]]:
-    return [measure("paper", 30.0 if quick else 100.0), measure("harbour", 20.0 if quick else 60.0),
-            measure("archipelago", 10.0 if quick else 60.0)]
+def water_table(quick: bool = False, reference: bool = True) -> list[dict[str, float | str]]:
+    warm_up()  # the navigation kernels loaded once, before any timing
+    rows = [measure("paper", 30.0 if quick else 100.0)]
+    for name, sim_s in (("harbour", 20.0 if quick else 60.0), ("archipelago", 10.0 if quick else 60.0)):
+        rows.append(measure(name, sim_s))
+        if reference:
+            rows.append(measure(name, sim_s, reference_routes=True))
+    return rows
 
 
 def print_table(rows: list[dict[str, float | str]]) -> None:
-    print("real waters (paths + keep-in/keep-apart barriers):")
-    print(f"{'case':14s} {'N':>4s} {'sim s':>6s} {'real-time x':>12s} {'overhead %':>11s} {'QP solves/step':>15s}")
+    print("real waters (paths + keep-in/keep-apart barriers; overhead: their share of the wall time against the "
+          "rest of the step; route: CPU ms in Water.route per simulated second; ref routes: the goal-by-goal "
+          "Python reference instead of the fleet kernel, same run):")
+    print(f"{'case':26s} {'N':>4s} {'sim s':>6s} {'real-time x':>12s} {'cpu x':>7s} {'overhead %':>11s} "
+          f"{'route ms/s':>11s} {'QP solves/step':>15s}")
     for r in rows:
-        print(f"{r['case']!s:14s} {r['n']:4d} {r['sim_s']:6.1f} {r['rtf']:12.1f} {r['overhead_pct']:11.1f} "
-              f"{r['qp_per_step']:15.3f}")
+        print(f"{r['case']!s:26s} {r['n']:4d} {r['sim_s']:6.1f} {r['rtf']:12.1f} {r['cpu_rtf']:7.1f} "
+              f"{r['overhead_pct']:11.1f} {r['route_ms']:11.2f} {r['qp_per_step']:15.3f}")
 
 
 def _inside(w: Water, rng: np.random.Generator, k: int) -> np.ndarray:

@@ -309,6 +309,10 @@ class Water:
             if lost.any():
                 direct[lost] = self._visible(ps[lost], gs[lost])
         todo = np.flatnonzero(~direct & (tp >= 0) & (tg >= 0))
+        if not len(todo):  # every goal in sight (or lost): straight lines, nothing to search
+            length = np.hypot(*(p - anchor).T) + offset
+            pairs = np.stack([p, goal], axis=1)
+            return Route(next_xy, anchor, offset, length, direct, tuple(pairs) if with_paths else (), reachable)
         slot = np.full(n, -1, dtype=np.int64)
         first = np.full(n, -1, dtype=np.int64)
         at = np.full(n, -1, dtype=np.int64)
