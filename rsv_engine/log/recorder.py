@@ -270,7 +270,37 @@ def topic_schemas() -> dict[str, tuple[str, dict[str, Any]]]:
 def _due_steps(step0: int, dt: float, k: int, rate_hz: float, until: int) -> list[int]:
     """The steps s in (step0, until] at which sampling at `rate_hz` from sample index k takes a sample: the
     first s with s * dt * rate >= k - 1e-6, then k = floor(s * dt * rate + 1e-6) + 1, and so on (a tolerance:
-    sim.t_s = step * dt may land a hair below k / rate)."""
+    sim.t_s = step * dt may land a hair below k / rate).
+
+    Vectorised: the candidates are the steps where floor(s * dt * rate + 1e-6) goes up, each checked against
+    the rule above with the same float expressions (the step loop, `_due_steps_loop`, wherever one fails)."""
+    if until <= step0:
+        return []
+    s = np.arange(step0, until + 1)
+    x = s * dt * rate_hz  # elementwise as the loop's s * dt * rate_hz (int s: exact as a float)
+    m = np.maximum(np.floor(x + 1e-6), k - 1)
+    m[0] = k - 1
+    at = np.flatnonzero(np.diff(m) > 0) + 1  # indices into s of the candidates
+    if len(at):
+        ks = np.empty(len(at))
+        ks[0] = k
+        ks[1:] = np.floor(x[at[:-1]] + 1e-6) + 1
+        lower = np.empty(len(at), dtype=np.int64)
+        lower[0] = 1
+        lower[1:] = at[:-1] + 1
+        below = ks - 1e-6
+        # each candidate reaches its k, the step before it (if any since the last sample) does not
+        ok = (x[at] >= below).all() and (x[at - 1][at > lower] < below[at > lower]).all()
+        k_end = float(np.floor(x[at[-1]] + 1e-6) + 1)
+    else:
+        ok, k_end = True, float(k)
+    if ok and x[-1] < k_end - 1e-6 and (len(at) or x[-1] < k - 1e-6):
+        return (s[at]).tolist()
+    return _due_steps_loop(step0, dt, k, rate_hz, until)
+
+
+def _due_steps_loop(step0: int, dt: float, k: int, rate_hz: float, until: int) -> list[int]:
+    """_due_steps step by step (its reference)."""
     out: list[int] = []
     s = step0 + 1
     while True:

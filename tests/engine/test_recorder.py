@@ -618,3 +618,18 @@ def test_recorder_counts_the_messages_the_file_holds(tmp_path):
         summary = make_reader(f).get_summary()
     in_file = {c.topic: summary.statistics.channel_message_counts.get(c.id, 0) for c in summary.channels.values()}
     assert rec.message_counts == in_file and in_file["/fleet"] == 121 and in_file["/scene"] == 31
+
+
+def test_the_sample_schedule_is_the_step_loops_for_any_rate_and_step():
+    # The vectorised schedule (candidates where floor(s dt rate + 1e-6) goes up, each checked) against the
+    # step-by-step rule it stands for, over rates and steps that do and do not divide each other.
+    from rsv_engine.log.recorder import _due_steps, _due_steps_loop
+
+    rnd = random.Random(11)
+    for _ in range(3000):
+        dt = rnd.choice([0.01, 0.02, 0.05, 0.1, 0.001, rnd.uniform(0.001, 0.2)])
+        rate = rnd.choice([20.0, 5.0, 1.0, 3.0, 7.0, 1 / 0.3, rnd.uniform(0.1, 50.0)])
+        step0 = rnd.randint(0, 5000)
+        until = step0 + rnd.randint(0, 600)
+        k = math.floor(step0 * dt * rate + 1e-6) + rnd.choice([-1, 0, 1, 1, 2])
+        assert _due_steps(step0, dt, k, rate, until) == _due_steps_loop(step0, dt, k, rate, until)
