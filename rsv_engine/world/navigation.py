@@ -612,9 +612,9 @@ def _route_field(V, T, NB, NBJ, corner, gx0, gy0, gcell, gnx, gny, gstart, gtri,
 
 @_njit
 def _fleet_fields(V, T, NB, NBJ, corner, gx0, gy0, gcell, gnx, gny, gstart, gtri,  # type: ignore[no-untyped-def]
-                  bisector, rows, slot, P, tp, G, tg, dist, gpred, cache_v, cache_p, tail_at, tail_n, tail_rest,
-                  pool, reuse, nf, ni, rf, ri, hf, hi, best_g, touched, pred, first, at, cnt,
-                  ps, gs, goal, lookahead, anchor, next_xy, offset, direct, reachable):
+                  bisector, corner_tri, rows, slot, P, tp, G, tg, dist, gpred, cache_v, cache_p, tail_at, tail_n,
+                  tail_rest, pool, pool_tb, pool_q, reuse, nf, ni, rf, ri, hf, hi, best_g, touched, pred, first, at,
+                  cnt, ps, gs, goal, lookahead, anchor, next_xy, offset, direct, reachable):
     """`_route_field` for a whole fleet whose goals have fields (slot (N,) the field of each row, its arrays
     stacked: dist (F, nv) ...), and each first corner's checked tail looked up too: for each of `rows`, first
     (N,) as _route_field's, and where the tail kept for that corner (tail_at, tail_n into pool) starts with a
@@ -643,7 +643,9 @@ def _fleet_fields(V, T, NB, NBJ, corner, gx0, gy0, gcell, gnx, gny, gstart, gtri
             total = np.hypot(vx - px, vy - py) + dist[f, v]
             if 2.0 * moved <= reuse * total:
                 qx, qy = vx + 1e-6 * bisector[v, 0], vy + 1e-6 * bisector[v, 1]
-                tq = _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, qx, qy)
+                tq = corner_tri[v]  # (where that point lies, found once per corner: -2 not yet)
+                if tq == -2:
+                    tq = corner_tri[v] = _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, qx, qy)
                 if tq >= 0 and _segment_free(V, T, NB, t, px, py, tq, qx, qy):
                     fv = v
         if fv < 0:
@@ -668,16 +670,19 @@ def _fleet_fields(V, T, NB, NBJ, corner, gx0, gy0, gcell, gnx, gny, gstart, gtri
         a = tail_at[f, fv]
         if a < 0:
             continue
-        # the tail's first bend, located and nudged as _locate_many does
-        bx, by = pool[a, 0], pool[a, 1]
-        tb = _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, bx, by)
+        # the tail's first bend, located and nudged as _locate_many does (once per tail: pool_tb -2 not yet)
+        tb = pool_tb[a]
+        if tb == -2:
+            bx, by = pool[a, 0], pool[a, 1]
+            tb = pool_tb[a] = _locate(V, T, gx0, gy0, gcell, gnx, gny, gstart, gtri, bx, by)
+            if tb >= 0:
+                cx = (V[T[tb, 0], 0] + V[T[tb, 1], 0] + V[T[tb, 2], 0]) / 3.0
+                cy = (V[T[tb, 0], 1] + V[T[tb, 1], 1] + V[T[tb, 2], 1]) / 3.0
+                pool_q[a, 0] = bx + NUDGE * (cx - pool[a, 0])
+                pool_q[a, 1] = by + NUDGE * (cy - pool[a, 1])
         if tb < 0:
             continue
-        cx = (V[T[tb, 0], 0] + V[T[tb, 1], 0] + V[T[tb, 2], 0]) / 3.0
-        cy = (V[T[tb, 0], 1] + V[T[tb, 1], 1] + V[T[tb, 2], 1]) / 3.0
-        bx += NUDGE * (cx - pool[a, 0])
-        by += NUDGE * (cy - pool[a, 1])
-        if _segment_free(V, T, NB, t, px, py, tb, bx, by):
+        if _segment_free(V, T, NB, t, px, py, tb, pool_q[a, 0], pool_q[a, 1]):
             walks -= 1
             k = tail_n[f, fv]
             at[i] = a
@@ -761,6 +766,9 @@ class FieldStore:
     def __init__(self, nv: int, nt: int, capacity: int) -> None:
         self.nv, self.nt, self.capacity = nv, nt, capacity
         self.pool = np.empty((self.POOL_POINTS, 2))
+        # each bend's triangle and nudged point, found at the tail's first check (-2: not yet; see _fleet_fields)
+        self.pool_tb = np.full(self.POOL_POINTS, -2, dtype=np.int64)
+        self.pool_q = np.empty((self.POOL_POINTS, 2))
         self.used = 0
         self._alloc(0)
 
@@ -810,6 +818,7 @@ class FieldStore:
         if self.used + k > len(self.pool):
             self._compact(k)
         self.pool[self.used:self.used + k] = pts
+        self.pool_tb[self.used:self.used + k] = -2
         self.tail_at[f, v], self.tail_n[f, v], self.tail_rest[f, v] = self.used, k, rest
         self.used += k
 
@@ -823,9 +832,9 @@ class FieldStore:
             size *= 2
         new_at = np.cumsum(lens) - lens
         src = np.repeat(starts - new_at, lens) + np.arange(live)
-        pool = np.empty((size, 2))
-        pool[:live] = self.pool[src]
-        self.pool, self.used = pool, live
+        pool, pool_tb, pool_q = np.empty((size, 2)), np.full(size, -2, dtype=np.int64), np.empty((size, 2))
+        pool[:live], pool_tb[:live], pool_q[:live] = self.pool[src], self.pool_tb[src], self.pool_q[src]
+        self.pool, self.pool_tb, self.pool_q, self.used = pool, pool_tb, pool_q, live
         self.tail_at[fs, vs] = new_at
 
 
@@ -912,6 +921,8 @@ class NavMesh:
         self._grid(self.V[T])
 
     def _grid(self, tri_xy: FloatArray) -> None:
+        # where each corner's point 1e-6 m out along its bisector lies (-2: not looked up yet; see _fleet_fields)
+        self.corner_tri = np.full(len(self.V), -2, dtype=np.int64)
         nt = len(tri_xy)
         if nt == 0:
             self.g0 = (0.0, 0.0)
@@ -1007,9 +1018,10 @@ class NavMesh:
                     np.full(nv, np.inf), np.empty(rcap, dtype=np.int64), np.full(nv, -1, dtype=np.int64))
         ps, gs, goal, anchor, next_xy, offset, direct, reachable = route
         walks = _fleet_fields(self.V, self.T, self.NB, self.NBJ, self.reflex, self.g0[0], self.g0[1], self.gcell,
-                              self.gnx, self.gny, self.gstart, self.gtri, self.bisector, rows, slot, p, tp, g, tg,
-                              fields.dist, fields.pred, fields.cache_v, fields.cache_p, fields.tail_at,
-                              fields.tail_n, fields.tail_rest, fields.pool, reuse, *work, first, at, cnt,
+                              self.gnx, self.gny, self.gstart, self.gtri, self.bisector, self.corner_tri, rows, slot,
+                              p, tp, g, tg, fields.dist, fields.pred, fields.cache_v, fields.cache_p, fields.tail_at,
+                              fields.tail_n, fields.tail_rest, fields.pool, fields.pool_tb, fields.pool_q, reuse,
+                              *work, first, at, cnt,
                               ps, gs, goal, lookahead, anchor, next_xy, offset, direct, reachable)
         self._work = work
         return int(walks)
