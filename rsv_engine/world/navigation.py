@@ -1064,10 +1064,9 @@ def warm_up() -> None:
     mesh.segments_free(tp, pn, tg, gn)
     mesh.shortest(tp, pn, tg, gn)
     field = mesh.field(int(tg[0]), gn[0])
-    cache = (np.full(len(mesh.T), -1, dtype=np.int64), np.zeros((len(mesh.T), 2)))
-    first = mesh.first_corners(tp, pn, int(tg[0]), gn[0], field, cache, 1e-3)
-    field_chains(field[1], np.maximum(first, 0))
-    # the fleet query's kernels (Water.route), with the argument types it passes
+    field_chains(field[1], np.zeros(1, dtype=np.int64))
+    # the fleet query's kernels (Water.route), with the argument types it passes; not `first_corners`
+    # (_route_field), which only the goal-by-goal reference calls (tests, benchmarks): compiled at its first use
     tp, pn, tg, gn, direct = mesh.locate_pairs(p, g)
     store = FieldStore(len(mesh.V), len(mesh.T), 4)
     store.grow()
@@ -1082,7 +1081,7 @@ def warm_up() -> None:
 
 
 def _kernels() -> list[object]:
-    return [v for v in globals().values() if hasattr(v, "_cache") and hasattr(v, "py_func")]
+    return [v for v in globals().values() if hasattr(v, "_cache") and hasattr(v, "py_func") and v is not _route_field]
 
 
 GROUP = _jit.group("navigation", warm_up, "the path search on the water's mesh (point location, walks, Polyanya)",
