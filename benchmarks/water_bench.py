@@ -76,8 +76,19 @@ def measure(name: str, sim_s: float, *, reference_routes: bool = False) -> dict[
             "route_ms": 1e3 * route_cpu[0] / sim_s, "qp_per_step": sim.safety.qp_solves / steps}
 
 
+def _warm_reference() -> None:
+    """Compile (or load) the reference route's own kernel (make install leaves it out) before any timing."""
+    water = Water(shapely.Polygon([(0, 0), (60, 0), (60, 40), (0, 40)], [[(25, 10), (35, 10), (35, 30), (25, 30)]]),
+                  clearance_m=2.0)
+    p, g = np.array([[10.0, 20.0], [12.0, 5.0]]), np.array([[50.0, 20.0], [50.0, 20.0]])
+    for _ in range(3):
+        water._route_reference(p, g)
+
+
 def water_table(quick: bool = False, reference: bool = True) -> list[dict[str, float | str]]:
     warm_up()  # the navigation kernels loaded once, before any timing
+    if reference:
+        _warm_reference()
     rows = [measure("paper", 30.0 if quick else 100.0)]
     for name, sim_s in (("harbour", 20.0 if quick else 60.0), ("archipelago", 10.0 if quick else 60.0)):
         rows.append(measure(name, sim_s))
@@ -200,6 +211,7 @@ def print_nav(setup: list[dict[str, float | str]], acc: list[dict[str, float | s
 
 def nav_table(quick: bool = False) -> tuple[list[dict[str, float | str]], list[dict[str, float | str]]]:
     warm_up()
+    _warm_reference()
     sizes = [(1000, 40, 900.0), (5000, 200, 2000.0)] if quick else [(1000, 40, 900.0), (5000, 200, 2000.0),
                                                                    (10000, 400, 2800.0)]
     return ([nav_setup_row(*s) for s in sizes], [nav_accuracy_row(seed) for seed in range(2 if quick else 4)])
