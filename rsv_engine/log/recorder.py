@@ -290,11 +290,11 @@ def _due_steps(step0: int, dt: float, k: int, rate_hz: float, until: int) -> lis
         lower[1:] = at[:-1] + 1
         below = ks - 1e-6
         # each candidate reaches its k, the step before it (if any since the last sample) does not
-        ok = (x[at] >= below).all() and (x[at - 1][at > lower] < below[at > lower]).all()
+        ok = bool((x[at] >= below).all() and (x[at - 1][at > lower] < below[at > lower]).all())
         k_end = float(np.floor(x[at[-1]] + 1e-6) + 1)
     else:
         ok, k_end = True, float(k)
-    if ok and x[-1] < k_end - 1e-6 and (len(at) or x[-1] < k - 1e-6):
+    if ok and x[-1] < k_end - 1e-6:  # and nothing due after the last
         return (s[at]).tolist()
     return _due_steps_loop(step0, dt, k, rate_hz, until)
 
