@@ -856,7 +856,7 @@ class NavMesh:
         self.reflex = np.zeros(0, dtype=bool)
         self.bisector = np.zeros((0, 2))
         # the fleet search's work arrays, kept between queries (about 20 MB at 5 000 coast vertices)
-        self._work: tuple[npt.NDArray[Any], ...] | None = None
+        self._work: list[tuple[npt.NDArray[Any], ...]] = []
         if not polys:
             self._grid(np.zeros((0, 3, 2)))
             return
@@ -1008,8 +1008,9 @@ class NavMesh:
         rows still need their field's chain walked."""
         if not len(rows):
             return 0
-        work, self._work = self._work, None  # one search at a time uses it (another thread allocates its own)
-        if work is None:
+        try:  # one search at a time uses a set (list.pop is atomic: a concurrent query allocates its own)
+            work = self._work.pop()
+        except IndexError:
             cap = max(4096, 8 * len(self.T))
             rcap = max(1024, 2 * len(self.V))
             nv = len(self.V)
@@ -1023,7 +1024,8 @@ class NavMesh:
                               fields.tail_n, fields.tail_rest, fields.pool, fields.pool_tb, fields.pool_q, reuse,
                               *work, first, at, cnt,
                               ps, gs, goal, lookahead, anchor, next_xy, offset, direct, reachable)
-        self._work = work
+        if not self._work:
+            self._work.append(work)
         return int(walks)
 
     def shortest(self, tp: IntArray, p: FloatArray, tg: IntArray, g: FloatArray,

@@ -209,3 +209,9 @@ def test_the_fleet_kernel_matches_the_reference_when_fields_tails_and_the_pool_o
         region, clearance = random_water(seed)
         _query_sequence(Water(region, clearance_m=clearance), Water(region, clearance_m=clearance), 400 + seed,
                         queries=20)
+
+
+@pytest.mark.slow
+def test_the_fleet_kernel_gives_the_reference_routes_on_the_charted_coast():
+    region = coast_water(0)
+    _query_sequence(Water(region, clearance_m=2.0), Water(region, clearance_m=2.0), 500, n=50, queries=8)
