@@ -44,33 +44,68 @@ def _timed(obj: Any, name: str, acc: list[float]) -> None:
     setattr(obj, name, wrapper)
 
 
-def measure(name: str, sim_s: float) -> dict[str, float | str]:
+def measure(name: str, sim_s: float, *, reference_routes: bool = False) -> dict[str, float | str]:
+    """One run of a preset: real-time factor, the water-specific parts' share of the wall time, and the CPU
+    spent in Water.route per simulated second. `reference_routes`: routes goal by goal in Python
+    (Water._route_reference, what route was before its fleet kernel), for a before / after in one run."""
     sim = Simulation(get_preset(name).model_copy(update={"duration_s": sim_s}))
+    if not sim.water.convex:
+        assert sim.water.mesh is not None  # set-up (triangulation), not part of the steps
     acc = [0.0]
     for attr in ("_refresh_guidance", "_safety_alerts", "_record_violations"):
         _timed(sim, attr, acc)
     for attr in ("rows", "solve"):
         _timed(sim.safety, attr, acc)
-    t0 = time.perf_counter()
+    route_cpu = [0.0]
+    fn = sim.water._route_reference if reference_routes else sim.water.route
+
+    def route(*a: Any, **k: Any) -> Any:
+        c0 = time.process_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            route_cpu[0] += time.process_time() - c0
+
+    sim.water.route = route  # type: ignore[method-assign]
+    t0, c0 = time.perf_counter(), time.process_time()
     sim.run()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     steps = max(sim.step_index, 1)
-    return {"case": name, "n": sim.n, "sim_s": sim_s, "rtf": sim_s / wall,
-            "overhead_pct": 100.0 * acc[0] / max(wall - acc[0], 1e-9),
-            "qp_per_step": sim.safety.qp_solves / steps}
+    return {"case": name + (" (ref routes)" if reference_routes else ""), "n": sim.n, "sim_s": sim_s,
+            "rtf": sim_s / wall, "cpu_rtf": sim_s / cpu, "overhead_pct": 100.0 * acc[0] / max(wall - acc[0], 1e-9),
+            "route_ms": 1e3 * route_cpu[0] / sim_s, "qp_per_step": sim.safety.qp_solves / steps}
 
 
-def water_table(quick: bool = False) -> list[dict[str, float | str]]:
-    return [measure("paper", 30.0 if quick else 100.0), measure("harbour", 20.0 if quick else 60.0),
-            measure("archipelago", 10.0 if quick else 60.0)]
+def _warm_reference() -> None:
+    """Compile (or load) the reference route's own kernel (make install leaves it out) before any timing."""
+    water = Water(shapely.Polygon([(0, 0), (60, 0), (60, 40), (0, 40)], [[(25, 10), (35, 10), (35, 30), (25, 30)]]),
+                  clearance_m=2.0)
+    p, g = np.array([[10.0, 20.0], [12.0, 5.0]]), np.array([[50.0, 20.0], [50.0, 20.0]])
+    for _ in range(3):
+        water._route_reference(p, g)
+
+
+def water_table(quick: bool = False, reference: bool = True) -> list[dict[str, float | str]]:
+    warm_up()  # the navigation kernels loaded once, before any timing
+    if reference:
+        _warm_reference()
+    rows = [measure("paper", 30.0 if quick else 100.0)]
+    for name, sim_s in (("harbour", 20.0 if quick else 60.0), ("archipelago", 10.0 if quick else 60.0)):
+        rows.append(measure(name, sim_s))
+        if reference:
+            rows.append(measure(name, sim_s, reference_routes=True))
+    return rows
 
 
 def print_table(rows: list[dict[str, float | str]]) -> None:
-    print("real waters (paths + keep-in/keep-apart barriers):")
-    print(f"{'case':14s} {'N':>4s} {'sim s':>6s} {'real-time x':>12s} {'overhead %':>11s} {'QP solves/step':>15s}")
+    print("real waters (paths + keep-in/keep-apart barriers; overhead: their share of the wall time against the "
+          "rest of the step; route: CPU ms in Water.route per simulated second; ref routes: the goal-by-goal "
+          "Python reference instead of the fleet kernel, same run):")
+    print(f"{'case':26s} {'N':>4s} {'sim s':>6s} {'real-time x':>12s} {'cpu x':>7s} {'overhead %':>11s} "
+          f"{'route ms/s':>11s} {'QP solves/step':>15s}")
     for r in rows:
-        print(f"{r['case']!s:14s} {r['n']:4d} {r['sim_s']:6.1f} {r['rtf']:12.1f} {r['overhead_pct']:11.1f} "
-              f"{r['qp_per_step']:15.3f}")
+        print(f"{r['case']!s:26s} {r['n']:4d} {r['sim_s']:6.1f} {r['rtf']:12.1f} {r['cpu_rtf']:7.1f} "
+              f"{r['overhead_pct']:11.1f} {r['route_ms']:11.2f} {r['qp_per_step']:15.3f}")
 
 
 def _inside(w: Water, rng: np.random.Generator, k: int) -> np.ndarray:
@@ -106,18 +141,29 @@ def nav_setup_row(n_vertices: int, n_islands: int, size_m: float, n_boats: int =
     t0 = time.process_time()
     w.route(p, home, with_paths=True)
     fields = time.process_time() - t0
-    hot = []
+    # the same queries through the goal-by-goal Python reference, on a Water of its own, interleaved
+    ref = Water(region, clearance_m=2.0)
+    assert ref.mesh is not None
+    ref._route_reference(p, home, with_paths=True)
+    ref._route_reference(p, home, with_paths=True)
+    hot, hot_ref = [], []
     step = rng.normal(size=(n_boats, 2))
     step *= 0.05 / np.hypot(*step.T)[:, None]
-    for k in range(1, 61):
-        q = p + k * step
-        t0 = time.process_time()
-        w.route(q, home, with_paths=True)
-        hot.append(time.process_time() - t0)
+    # in blocks of 10 queries (each block's queries back to back, as a run makes them), alternating
+    for k0 in range(1, 61, 10):
+        for k in range(k0, k0 + 10):
+            t0 = time.process_time()
+            w.route(p + k * step, home, with_paths=True)
+            hot.append(time.process_time() - t0)
+        for k in range(k0, k0 + 10):
+            t0 = time.process_time()
+            ref._route_reference(p + k * step, home, with_paths=True)
+            hot_ref.append(time.process_time() - t0)
     return {"case": f"{shapely.get_num_coordinates(region)} v / {len(region.interiors)} isl", "setup_s": wall,
             "setup_cpu_s": cpu, "peak_mb": peak / 1e6, "tri": len(w.mesh.T) if w.mesh else 0,
             "cold_ms": 1e3 * cold, "fields_ms": 1e3 * fields, "hot_ms": 1e3 * float(np.median(hot)),
-            "hot_p90_ms": 1e3 * float(np.percentile(hot, 90)), "bent": int((~r.direct).sum())}
+            "hot_p90_ms": 1e3 * float(np.percentile(hot, 90)), "ref_ms": 1e3 * float(np.median(hot_ref)),
+            "bent": int((~r.direct).sum())}
 
 
 def nav_accuracy_row(seed: int, n_vertices: int = 150, n_islands: int = 8, pairs: int = 40
@@ -146,12 +192,14 @@ def nav_accuracy_row(seed: int, n_vertices: int = 150, n_islands: int = 8, pairs
 
 def print_nav(setup: list[dict[str, float | str]], acc: list[dict[str, float | str]]) -> None:
     print("navigation at chart scale (N = 50 boats homing on 3 docks; clearance 2 m; set-up wall and CPU s, "
-          "queries CPU ms):")
+          "queries CPU ms; hot: median of 60 queries, boats moved 5 cm each; ref: the same queries goal by goal "
+          "in Python, Water._route_reference, in alternating blocks of 10):")
     print(f"{'coast':18s} {'tri':>6s} {'set-up s':>9s} {'cpu s':>6s} {'peak MB':>8s} {'1st ms':>8s} "
-          f"{'2nd ms':>8s} {'hot ms':>7s} {'p90 ms':>7s} {'bent':>5s}")
+          f"{'2nd ms':>8s} {'hot ms':>7s} {'p90 ms':>7s} {'ref ms':>7s} {'ratio':>6s} {'bent':>5s}")
     for r in setup:
         print(f"{r['case']!s:18s} {r['tri']:6d} {r['setup_s']:9.3f} {r['setup_cpu_s']:6.3f} {r['peak_mb']:8.1f} "
-              f"{r['cold_ms']:8.1f} {r['fields_ms']:8.1f} {r['hot_ms']:7.3f} {r['hot_p90_ms']:7.3f} {r['bent']:5d}")
+              f"{r['cold_ms']:8.1f} {r['fields_ms']:8.1f} {r['hot_ms']:7.3f} {r['hot_p90_ms']:7.3f} {r['ref_ms']:7.3f} "
+              f"{r['ref_ms'] / max(r['hot_ms'], 1e-9):6.1f} {r['bent']:5d}")
     print(f"process max RSS {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3:.0f} MB")
     print("path length / exact shortest (pairwise visibility graph, same shrunk water):")
     print(f"{'water':26s} {'ref s':>6s} {'mesh min':>9s} {'mesh max':>9s} {'route mean':>11s} {'route max':>10s} "
@@ -163,6 +211,7 @@ def print_nav(setup: list[dict[str, float | str]], acc: list[dict[str, float | s
 
 def nav_table(quick: bool = False) -> tuple[list[dict[str, float | str]], list[dict[str, float | str]]]:
     warm_up()
+    _warm_reference()
     sizes = [(1000, 40, 900.0), (5000, 200, 2000.0)] if quick else [(1000, 40, 900.0), (5000, 200, 2000.0),
                                                                    (10000, 400, 2800.0)]
     return ([nav_setup_row(*s) for s in sizes], [nav_accuracy_row(seed) for seed in range(2 if quick else 4)])
