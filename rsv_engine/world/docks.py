@@ -98,14 +98,16 @@ class Docks:
     def _berth_points(self, k: int, water: Water) -> FloatArray:
         """(capacity, 2) berths of dock k: the centre for one, else a ring across the seaward direction.
 
-        [reading] As far apart as the disk allows: a ring of radius r - BERTH_EDGE_M holds k berths
-        2 (r - BERTH_EDGE_M) sin(pi / k) apart (`berth_spacing_m`), so boats holding them (within
+        [reading] `berth_gap_m` apart where the disk allows (a ring of radius r - BERTH_EDGE_M holds k berths
+        2 (r - BERTH_EDGE_M) sin(pi / k) apart, `berth_spacing_m`), so boats holding them (within
         PLACE_DEADBAND_M and what they drift) seldom meet each other's keep-apart rows; the plan check refuses a
-        dock whose berths are closer than `berth_gap_m`."""
+        dock whose berths would be closer."""
         c, r, cap = self.station_xy[k], float(self.radius[k]), int(self.capacity[k])
         if cap <= 1:
             return c[None, :].copy()
-        rho = max(0.0, r - BERTH_EDGE_M)
+        # no further out than the spacing needs, so a boat that drifts off its berth stays in the disk
+        need = berth_gap_m(cap, self.d_safe_m) / (2.0 * math.sin(math.pi / cap))
+        rho = max(0.0, min(need, r - BERTH_EDGE_M))
         base = self._seaward(k, water) + math.pi / 2  # the first berth beside the approach, not in it
         ang = base + np.arange(cap) * (2.0 * math.pi / cap)
         return c + rho * np.column_stack([np.cos(ang), np.sin(ang)])
