@@ -152,15 +152,21 @@ class VehicleSpec(_Model):
     station: Ident = Field(description="id of the vehicle's charging station")
 
 
+def _doc(default: Any, description: str, unit: str) -> Any:
+    """A field's default with its description and unit (the schema's `unit`, shown by the value; "—": no one unit,
+    a fixed-time gain's depends on its exponent)."""
+    return Field(default, description=description, json_schema_extra={"unit": unit})
+
+
 class BatterySpec(_Model):
     """SPEC section 2 and the reserve of section 5."""
 
-    e_max_mv: Energy = 4200.0
-    e_min_mv: Energy = 3000.0
-    discharge_mv_per_s: PerSecond = Field(0.2, description="K_dis, worst-case drain outside the station")
-    charge_mv_per_s: ChargeRate = Field(2.1, description="K_chg, charging rate inside the charging disk")
-    reserve_mv: NonNegEnergy = Field(524.0, description="E_res, energy kept in reserve on arrival")
-    return_speed_m_per_s: Speed = Field(0.5, description="v_ret, speed assumed for the trip home")
+    e_max_mv: Energy = _doc(4200.0, "E_max, a full battery", "mV")
+    e_min_mv: Energy = _doc(3000.0, "E_min, the empty battery (below it the boat stops)", "mV")
+    discharge_mv_per_s: PerSecond = _doc(0.2, "K_dis, worst-case drain outside the station", "mV/s")
+    charge_mv_per_s: ChargeRate = _doc(2.1, "K_chg, charging rate inside the charging disk", "mV/s")
+    reserve_mv: NonNegEnergy = _doc(524.0, "E_res, energy kept in reserve on arrival", "mV")
+    return_speed_m_per_s: Speed = _doc(0.5, "v_ret, speed assumed for the trip home", "m/s")
 
     @model_validator(mode="after")
     def _ordered(self) -> BatterySpec:
@@ -175,63 +181,63 @@ class BatterySpec(_Model):
 class GuidanceGains(_Model):
     """Position guidance (4) and yaw guidance (6)."""
 
-    k_q_m_per_s: Speed = 1.0
-    delta_q_m: Distance = 1.0
-    k_r_rad_per_s: AngularGain = 0.5
-    delta_r_rad: AngularGain = 1.0
-    r_max_rad_per_s: AngularGain = 1.0
-    centroid_tau_s: TimeConstant = Field(0.5, description="dirty-derivative time constant of p_c'")
-    centroid_rate_max_m_per_s: NonNegSpeed = Field(
-        0.5, description="saturation of the p_c' feed-forward (0 switches the feed-forward off)"
+    k_q_m_per_s: Speed = _doc(1.0, "k_q, speed of the position guidance far from the centroid", "m/s")
+    delta_q_m: Distance = _doc(1.0, "Delta_q, distance to the centroid below which the guidance slows down", "m")
+    k_r_rad_per_s: AngularGain = _doc(0.5, "k_r, yaw-rate gain of the heading guidance", "rad/s")
+    delta_r_rad: AngularGain = _doc(1.0, "Delta_r, heading error below which the yaw guidance eases off", "rad")
+    r_max_rad_per_s: AngularGain = _doc(1.0, "saturation of the commanded yaw rate r_c", "rad/s")
+    centroid_tau_s: TimeConstant = _doc(0.5, "dirty-derivative time constant of p_c'", "s")
+    centroid_rate_max_m_per_s: NonNegSpeed = _doc(
+        0.5, "saturation of the p_c' feed-forward (0 switches the feed-forward off)", "m/s"
     )
-    derivative_tau_s: TimeConstant = Field(0.2, description="dirty-derivative time constant of beta', psi_c'")
-    heading_hold_speed_m_per_s: NonNegSpeed = Field(0.2, description="psi_c is held below this |q*|")
-    max_speed_m_per_s: Speed = Field(
-        2.0, description="|q*| is saturated at this speed (a vehicle far below its energy reserve would otherwise "
-        "be asked for an unreachable speed home)"
+    derivative_tau_s: TimeConstant = _doc(0.2, "dirty-derivative time constant of beta', psi_c'", "s")
+    heading_hold_speed_m_per_s: NonNegSpeed = _doc(0.2, "psi_c is held below this |q*|", "m/s")
+    max_speed_m_per_s: Speed = _doc(
+        2.0, "|q*| is saturated at this speed (a vehicle far below its energy reserve would otherwise "
+        "be asked for an unreachable speed home)", "m/s"
     )
 
 
 class BarrierGains(_Model):
-    alpha_per_s: PerSecond = Field(0.5, description="CBF class-K gain alpha")
-    trigger_mv: NonNegEnergy = Field(1.0, description="h_trig: COVER -> RETURN when h_en <= h_trig")
-    land_alpha_per_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=100)] = Field(
-        2.0, description="class-K gain of the keep-in CBF (distance to land >= clearance)"
+    alpha_per_s: PerSecond = _doc(0.5, "CBF class-K gain alpha of the energy barrier", "1/s")
+    trigger_mv: NonNegEnergy = _doc(1.0, "h_trig: COVER -> RETURN when h_en <= h_trig", "mV")
+    land_alpha_per_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=100)] = _doc(
+        2.0, "class-K gain of the keep-in CBF (distance to land >= clearance)", "1/s"
     )
-    collision_alpha_per_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=100)] = Field(
-        1.0, description="class-K gain of the keep-apart CBF (boat separation >= d_safe)"
+    collision_alpha_per_s: Annotated[float, Field(strict=True, allow_inf_nan=False, gt=0, le=100)] = _doc(
+        1.0, "class-K gain of the keep-apart CBF (boat separation >= d_safe)", "1/s"
     )
 
 
 class DifferentiatorGains(_Model):
     """Tracking differentiator (8), used for both U_c and r_c."""
 
-    k1: Gain = 10.0
-    k2: Gain = 10.0
-    k3: TdExponent = 2.5
+    k1: Gain = _doc(10.0, "k1 of the tracking differentiator: pull of the filtered command", "—")
+    k2: Gain = _doc(10.0, "k2 of the tracking differentiator: pull of the command's rate", "—")
+    k3: TdExponent = _doc(2.5, "k3 (> 2): sets the exponents 1 - 1/k3 and 1 - 2/k3 of the differentiator", "1")
 
 
 class ObserverGains(_Model):
     """Fixed-time ESO (10), used for both the U and r channels."""
 
-    k1: Gain = 20.0
-    k2: Gain = 20.0
-    k3: Gain = 100.0
-    k4: Gain = 100.0
-    k0: NonNegGain = 0.05
-    a: EsoExponent = 0.9
-    b: SuperExponent = 1.1
+    k1: Gain = _doc(20.0, "k1 of the observer: state-error gain of the [x~]^a term", "—")
+    k2: Gain = _doc(20.0, "k2 of the observer: state-error gain of the [x~]^b term", "—")
+    k3: Gain = _doc(100.0, "k3 of the observer: disturbance gain of the [x~]^(2a-1) term", "—")
+    k4: Gain = _doc(100.0, "k4 of the observer: disturbance gain of the [x~]^(2b-1) term", "—")
+    k0: NonNegGain = _doc(0.05, "k0 of the observer: sign term against the disturbance's rate", "—")
+    a: EsoExponent = _doc(0.9, "exponent a (< 1) of the observer: the finite-time term near zero", "1")
+    b: SuperExponent = _doc(1.1, "exponent b (> 1) of the observer: the fast term far from zero", "1")
 
 
 class ControlGains(_Model):
     """Fixed-time kinetic laws (13): k1, k2 for surge, k3, k4 for yaw."""
 
-    k1: Gain = 1.0
-    k2: Gain = 1.0
-    k3: Gain = 1.0
-    k4: Gain = 1.0
-    a: FractionalExponent = 0.9
-    b: SuperExponent = 1.1
+    k1: Gain = _doc(1.0, "surge gain of the [e]^a term (speed error)", "—")
+    k2: Gain = _doc(1.0, "surge gain of the [e]^b term (speed error)", "—")
+    k3: Gain = _doc(1.0, "yaw gain of the [e]^a term (yaw-rate error)", "—")
+    k4: Gain = _doc(1.0, "yaw gain of the [e]^b term (yaw-rate error)", "—")
+    a: FractionalExponent = _doc(0.9, "exponent a (< 1) of the kinetic laws", "1")
+    b: SuperExponent = _doc(1.1, "exponent b (> 1) of the kinetic laws", "1")
 
 
 class Gains(_Model):

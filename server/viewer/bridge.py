@@ -83,6 +83,8 @@ class FleetViewer(_Panel, _Scene):
         )
         with contextlib.suppress(AttributeError):  # viser >= 1.1: the panel placement API
             server.gui.main_panel.dock_right()
+            # Minimized to its rail until asked for: open, it covers a third of a 3D tab embedded in the page.
+            server.gui.main_panel.minimize()
         server.scene.set_up_direction("+z")
         # No HDRI: under software WebGL its first render takes ~10 s, and it washes the vehicle colours out.
         server.scene.configure_environment_map(hdri=None)

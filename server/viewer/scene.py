@@ -4,6 +4,7 @@ the density image and the water, updated from `SceneFrame`s by the update thread
 from __future__ import annotations
 
 import contextlib
+import math
 from typing import Any
 
 import numpy as np
@@ -412,7 +413,7 @@ class _Scene(_ViewerBase):
             counts[m] = counts.get(m, 0) + 1
         modes = ", ".join(f"{k.lower()} {v}" for k, v in sorted(counts.items()))
         rid = (view.run_id or "")[:8]
-        text = f"**{sf.status or '?'}** · run {rid} · t = {sf.t_s:.1f} s · H = {sf.H:.4g}"
+        text = f"**{sf.status or '?'}** · run {rid} · t = {sf.t_s:.1f} s · {_h_text(view, sf)}"
         text += f"  \n{len(sf.ids)} boats: {modes}"
         if sf.edits:
             last = sf.edits[-1]
@@ -420,6 +421,21 @@ class _Scene(_ViewerBase):
             text += f"  \nlast applied edit (#{sf.n_edits}, t = {when:.1f} s): `{_short(last.get('edit'))}`"
         if view.gui["status"].content != text:
             view.gui["status"].content = text
+
+
+def _h_text(view: _ClientView, sf: SceneFrame) -> str:
+    """The coverage cost as the page shows it: a percentage of the first value seen (H's own unit, m⁴ x density,
+    means little to an operator)."""
+    h = float(sf.H) if sf.H is not None else math.nan
+    if not math.isfinite(h):
+        return "H = —"
+    if view.h_ref is None or view.h_ref[0] != view.run_id or sf.t_s < view.h_ref[1]:
+        view.h_ref = (view.run_id or "", float(sf.t_s), h)
+    _, t0, h0 = view.h_ref
+    if h0 <= 0:
+        return f"H = {h:.4g}"
+    since = "H(0)" if t0 < 0.5 else f"H(t = {t0:.0f} s)"
+    return f"H = {100.0 * h / h0:.1f} % of {since}"
 
 
 def _bbox_region(sf: SceneFrame) -> npt.NDArray[np.float64]:

@@ -113,6 +113,7 @@ class _ClientView:
         self.camera_set_for: str | None = None
         self.speed_known: float | None = None  # the run's speed as last seen or set
         self.gains_known: dict[str, float] = {}  # "group.name" -> value as last seen or set
+        self.h_ref: tuple[str, float, float] | None = None  # (run, t_s, H): the first coverage cost seen
 
 
 

@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 from rsv_web_testing import Server, free_port, wait_for
-from test_web_plan_review import axe_violations
+from test_web_plan_review import axe_violations, click_at
 
 from rsv_engine.mission.geo import GeoFrame
 
@@ -280,4 +280,56 @@ def test_run_map_draws_the_one_way_narrows_and_cards_show_time_waited(server: Se
     page.wait_for_function(f"document.querySelectorAll('.vehicle .wait').length === {n}", timeout=30_000)
     per = summary["traffic"]["per_vehicle"]
     assert page.evaluate("Object.keys(window.rsvDashboard.waits).sort()") == sorted(per)
+    page.close()
+
+
+def test_plan_editor_undo_redo_and_escape(server: Server, context: Any) -> None:
+    """Ctrl+Z / Ctrl+Shift+Z and the buttons step through the edits (a boat placed, a dock moved, a gain
+    typed); Escape drops an island being drawn and puts the tool down."""
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    page.goto(f"{server.url}/?viewer=off#plan")
+    page.wait_for_function("window.rsvPlan.sc && window.rsvPlan.boats.length > 0", timeout=30_000)
+    assert page.locator("#plan-undo").is_disabled() and page.locator("#plan-redo").is_disabled()
+    n = page.evaluate("window.rsvPlan.boats.length")
+    page.locator("#plan-tools [data-tool=boat]").click()
+    click_at(page, 50.0, 50.0)
+    page.wait_for_function(f"window.rsvPlan.boats.length === {n + 1}")
+    dock0 = page.evaluate("(() => { const p = window.rsvPlan.docks[0].mk.getLatLng(); return [p.lng, p.lat]; })()")
+    page.evaluate("""(() => { const d = window.rsvPlan.docks[0], p = d.mk.getLatLng();
+        d.mk.setLatLng([p.lat, p.lng + 5]); d.mk.fire('dragend'); })()""")
+    page.fill("#pf-gains-guidance-k_q_m_per_s", "1.7")
+    page.locator("#pf-gains-guidance-k_q_m_per_s").dispatch_event("change")
+    page.evaluate("document.activeElement.blur()")  # out of the field: Ctrl+Z is the editor's, not the field's
+    dock_x = "window.rsvPlan.docks[0].mk.getLatLng().lng"
+    gain = "document.querySelector('#pf-gains-guidance-k_q_m_per_s').value"
+    page.keyboard.press("Control+z")  # the gain
+    page.wait_for_function(f"{gain} !== '1.7'")
+    page.keyboard.press("Control+z")  # the dock
+    page.wait_for_function(f"Math.abs({dock_x} - {dock0[0]}) < 0.01")
+    page.locator("#plan-undo").click()  # the boat
+    page.wait_for_function(f"window.rsvPlan.boats.length === {n}")
+    assert page.locator("#plan-undo").is_disabled()
+    page.keyboard.press("Control+Shift+z")
+    page.wait_for_function(f"window.rsvPlan.boats.length === {n + 1}")
+    page.locator("#plan-redo").click()
+    page.wait_for_function(f"Math.abs({dock_x} - {dock0[0] + 5}) < 0.01")
+    page.keyboard.press("Control+Shift+z")
+    page.wait_for_function(f"{gain} === '1.7'")
+    assert page.locator("#plan-redo").is_disabled()
+    # Escape while drawing an island: nothing added, the tool is put down.
+    islands = page.evaluate("window.rsvPlan.islands.length")
+    page.locator("#plan-tools [data-tool=island]").click()
+    click_at(page, 40.0, 40.0)
+    click_at(page, 60.0, 40.0)
+    click_at(page, 60.0, 60.0)
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#plan-tools [data-tool=island][aria-pressed=false]")
+    click_at(page, 40.0, 40.0)  # a click after Escape draws nothing either
+    page.wait_for_timeout(300)
+    assert page.evaluate("window.rsvPlan.islands.length") == islands
+    assert page.evaluate("window.rsvPlan.m.map.pm.globalDrawModeEnabled()") is False
+    assert page.evaluate("window.rsvPlan.boats.length") == n + 1  # Escape undid nothing
+    assert not errors, errors
     page.close()

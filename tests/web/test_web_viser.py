@@ -104,6 +104,25 @@ def test_scene_renders_and_changes_as_the_boats_move(paper_tab: ViserTab, output
     assert paper_tab.external == [], f"the viser client fetched from outside: {paper_tab.external[:3]}"
 
 
+def test_panel_starts_minimized_and_shows_h_as_the_page_does(paper_tab: ViserTab) -> None:
+    """The control panel starts on its rail (the 3D canvas has nearly the whole tab), opens on demand, and its
+    status line gives H as the dashboard does: a percentage of its first value, not 3.0e+06."""
+    page = paper_tab.page
+    width = page.viewport_size["width"]
+    canvas = page.locator("canvas").first
+    box = canvas.bounding_box()
+    assert box is not None and box["width"] > 0.9 * width, (box, width)
+    status = page.get_by_text(f"run {paper_tab.run['id'][:8]} · t =").first
+    text = status.text_content() or ""
+    assert "% of H(" in text and "e+" not in text, text
+    pct = float(text.split("H = ")[1].split(" %")[0])
+    assert 0.0 < pct <= 200.0, text
+    page.locator("[aria-label^='Expand panel']").first.click()
+    wait_for(lambda: (canvas.bounding_box() or box)["width"] < box["width"] - 150, timeout=10, what="panel opened")
+    page.locator("[aria-label^='Collapse panel']").first.click()  # as it was, for the tests after this one
+    wait_for(lambda: (canvas.bounding_box() or {"width": 0})["width"] > 0.9 * width, timeout=10, what="panel closed")
+
+
 def test_a_hotspot_clicked_on_the_water_moves_a_centroid(server: Server, paper_tab: ViserTab, output_dir: Path) -> None:
     """Clicking the water adds a Gaussian (via manager.edit); the nearest cell's centroid moves toward it."""
     page, run_id = paper_tab.page, paper_tab.run["id"]

@@ -6,6 +6,7 @@ import { vehicleColor } from "./map2d.js";
 import { state, display, marginLevel, modeLabel, H_UNIT, fmtRaw } from "./state.js";
 import { renderPlots } from "./charts.js";
 import { renderEditList, renderEvents } from "./review.js";
+import { mapEditable, mapEditor } from "./mapedit.js";
 export function showH(H) {
   const box = $("#stat-h");
   if (H === null || H === undefined || !Number.isFinite(H)) { box.textContent = "—"; box.title = ""; return; }
@@ -49,7 +50,10 @@ export function renderFrame() {
   }
   renderInvariants(f);
   renderVehicles(f);
-  if (state.fleet && state.view === "2d") state.fleet.update(f, state.runScenario.get(state.selected));
+  if (state.fleet && state.view === "2d") {
+    state.fleet.setEditor(mapEditable(f) ? mapEditor : null);
+    state.fleet.update(f, state.runScenario.get(state.selected));
+  }
   renderPlots();
   renderEvents();
   if (f.edits && state.rv.mode === "live") renderEditList();

@@ -226,7 +226,7 @@ function boatShape(x, y, psi, size) {
 }
 
 /** Draws frames ({vehicles, cells, stations, trails?}) on `m` (from createMap); update(frame, scenario). */
-export function createFleetLayer(m) {
+export function createFleetLayer(m, opts = {}) {
   const map = m.map;
   const groups = {
     region: L.layerGroup().addTo(map),
@@ -247,12 +247,36 @@ export function createFleetLayer(m) {
   const routes = new Map();
   let densityKey = "";
   let centroidsKey = null;
+  // Live edits from the map (a live run's hotspots and docks): `editor` holds the callbacks while it may edit.
+  let editor = null;
+  let adding = false;
+  let lastFrame = null, lastScenario = null;
+  const editBar = opts.editBar || null; // the bar above the map: "Add hotspot", a hint, the last edit's answer
+  const EDIT_HINT = "drag a hotspot or dock to move it; click one for its values; right-click a hotspot to remove it";
+  if (editBar) editBar.querySelector(".add-hot").addEventListener("click", () => setAdding(!adding));
+  const setAdding = (on) => {
+    adding = on && !!editor;
+    const b = editBar && editBar.querySelector(".add-hot");
+    if (b) b.setAttribute("aria-pressed", String(adding));
+    if (editBar) editBar.querySelector(".edit-hint").textContent = adding ? "click (tap) the water to place the hotspot" : editor ? EDIT_HINT : "map edits: a live run only";
+    map.getContainer().classList.toggle("placing", adding);
+  };
+  map.on("click", (e) => {
+    if (!editor || !adding) return;
+    setAdding(false);
+    editor.addHotspot(xy(e.latlng));
+  });
+  const editIcon = (kind, label, title) => L.divIcon({ className: `pm-${kind} live-edit`, html: `<span style="--c:${kind === "dock" ? "#2ecc71" : "#ffb300"}" title="${title}">${label}</span>`, iconSize: [22, 22], iconAnchor: [11, 11] });
+  const numField = (label, value, cls) => `<label>${label} <input type="number" step="any" class="${cls}" value="${value}" aria-label="${label}"></label>`;
   const legend = L.control({ position: "topright" });
   legend.onAdd = () => {
-    const box = L.DomUtil.create("div", "map-legend small");
+    const box = L.DomUtil.create("details", "map-legend small");
     L.DomEvent.disableClickPropagation(box);
+    L.DomEvent.disableScrollPropagation(box);
+    // Open on a wide map; on a phone it would cover the map, so it starts closed (its summary stays).
+    box.open = map.getContainer().clientWidth >= 600;
     const row = (swatch, text) => `<div><span class="sw" style="${swatch}"></span>${text}</div>`;
-    box.innerHTML = display.modes.map((m) => row(`border:2px solid ${display.mode_colors[m]}`, modeLabel(m))).join("")
+    box.innerHTML = "<summary>legend</summary>" + display.modes.map((m) => row(`border:2px solid ${display.mode_colors[m]}`, modeLabel(m))).join("")
       + row("background:#2ecc71;border-radius:50%", "dock (charging disk)")
       + row("border:1px dashed #ffb300;border-radius:50%", "density hotspot (1 σ)")
       + row("border-top:2px dashed #c9d6e3;height:0", "planned route")
@@ -319,6 +343,8 @@ export function createFleetLayer(m) {
   }
 
   function update(frame, scenario) {
+    lastFrame = frame;
+    if (scenario) lastScenario = scenario;
     if (scenario) drawRegion(scenario);
     const index = new Map(frame.vehicles.map((v, i) => [v.id, i]));
     // Cells (they change at the CVT rate: redrawn only when they changed).
@@ -340,8 +366,23 @@ export function createFleetLayer(m) {
       groups.stations.clearLayers();
       for (const s of stations) {
         const p = s.position;
-        groups.stations.addLayer(L.circle(ll(p), { radius: Math.max(s.radius_m || 1, 0.2), color: "#2ecc71", weight: 2, fillOpacity: 0.15 })
-          .bindTooltip(`dock ${s.id}${s.capacity ? ` (${s.capacity})` : ""}`, { direction: "top", permanent: true, className: "map-label" }));
+        const disk = L.circle(ll(p), { radius: Math.max(s.radius_m || 1, 0.2), color: "#2ecc71", weight: 2, fillOpacity: 0.15, interactive: !editor })
+          .bindTooltip(`dock ${s.id}${s.capacity ? ` (${s.capacity})` : ""}`, { direction: "top", permanent: true, className: "map-label" });
+        groups.stations.addLayer(disk);
+        if (!editor) continue;
+        const mk = L.marker(ll(p), { draggable: true, keyboard: true, title: `dock ${s.id}`, icon: editIcon("dock", "⚓", `dock ${s.id}`), autoPan: true });
+        mk.on("drag", () => disk.setLatLng(mk.getLatLng()));
+        mk.on("dragend", () => editor && editor.moveDock(s.id, xy(mk.getLatLng())));
+        const pop = L.DomUtil.create("div", "edit-pop");
+        pop.innerHTML = `<b>dock ${s.id}</b>${numField("x (m)", p[0], "x")}${numField("y (m)", p[1], "y")}${numField("radius (m)", s.radius_m ?? 1, "r")}`
+          + '<div class="pop-buttons"><button type="button" class="btn btn-small apply">Move dock</button></div>';
+        pop.querySelector(".apply").addEventListener("click", () => {
+          const v = (c) => { const raw = pop.querySelector(c).value; return raw === "" || Number.isNaN(Number(raw)) ? raw : Number(raw); };
+          map.closePopup();
+          editor && editor.moveDock(s.id, [v(".x"), v(".y")], v(".r"));
+        });
+        mk.bindPopup(pop, { minWidth: 180 });
+        groups.stations.addLayer(mk);
       }
     }
     // Density hotspots (centre and 1-sigma ellipse), when the density changed.
@@ -350,13 +391,31 @@ export function createFleetLayer(m) {
     if (dkey !== densityKey) {
       densityKey = dkey;
       groups.density.clearLayers();
-      for (const g of (density && density.components) || []) {
+      ((density && density.components) || []).forEach((g, k) => {
         const pts = [];
         for (let k = 0; k < 48; k++) { const a = (2 * Math.PI * k) / 48; pts.push(ll([g.mean[0] + g.sigma[0] * Math.cos(a), g.mean[1] + g.sigma[1] * Math.sin(a)])); }
         groups.density.addLayer(L.polygon(pts, { color: "#ffb300", weight: 1, dashArray: "3 3", fillColor: "#ffb300", fillOpacity: 0.06 + 0.1 * Math.min(1, g.weight ?? 1), interactive: false }));
-        groups.density.addLayer(L.circleMarker(ll(g.mean), { radius: 4, color: "#ffb300", weight: 2, fillOpacity: 0.9 })
-          .bindTooltip(`hotspot · weight ${fmt1(g.weight ?? 1)} · σ ${fmt1(g.sigma[0])} × ${fmt1(g.sigma[1])} m`, { direction: "top" }));
-      }
+        const tip = `hotspot #${k} · weight ${fmt1(g.weight ?? 1)} · σ ${fmt1(g.sigma[0])} × ${fmt1(g.sigma[1])} m`;
+        if (!editor) {
+          groups.density.addLayer(L.circleMarker(ll(g.mean), { radius: 4, color: "#ffb300", weight: 2, fillOpacity: 0.9 }).bindTooltip(tip, { direction: "top" }));
+          return;
+        }
+        const mk = L.marker(ll(g.mean), { draggable: true, keyboard: true, title: `hotspot #${k}`, icon: editIcon("hot", "✦", `hotspot #${k}`), autoPan: true });
+        mk.bindTooltip(tip, { direction: "top" });
+        mk.on("dragend", () => editor && editor.moveHotspot(k, xy(mk.getLatLng())));
+        mk.on("contextmenu", () => editor && editor.removeHotspot(k));
+        const pop = L.DomUtil.create("div", "edit-pop");
+        pop.innerHTML = `<b>hotspot #${k}</b>${numField("weight", g.weight ?? 1, "w")}${numField("σx (m)", g.sigma[0], "sx")}${numField("σy (m)", g.sigma[1], "sy")}`
+          + '<div class="pop-buttons"><button type="button" class="btn btn-small apply">Apply</button><button type="button" class="btn btn-small btn-danger remove">Remove hotspot</button></div>';
+        pop.querySelector(".apply").addEventListener("click", () => {
+          const v = (c) => { const raw = pop.querySelector(c).value; return raw === "" || Number.isNaN(Number(raw)) ? raw : Number(raw); };
+          map.closePopup();
+          editor && editor.setHotspot(k, { mean: g.mean, sigma: [v(".sx"), v(".sy")], weight: v(".w") });
+        });
+        pop.querySelector(".remove").addEventListener("click", () => { map.closePopup(); editor && editor.removeHotspot(k); });
+        mk.bindPopup(pop, { minWidth: 180 });
+        groups.density.addLayer(mk);
+      });
     }
     // One-way narrows (world/traffic.py): outline, and who holds each now.
     const narrows = frame.narrows || [];
@@ -423,7 +482,34 @@ export function createFleetLayer(m) {
     for (const g of Object.values(groups)) g.clearLayers();
     boats.clear(); trails.clear(); routes.clear(); regionKey = ""; cellsKey = null; stationsKey = ""; narrowsKey = ""; densityKey = ""; centroidsKey = null;
   }
-  return { update, clear, get size() { return size; } };
+  /** Redraw the hotspots and docks as they are (after a refused edit: the dragged marker goes back). */
+  function resetEdits() {
+    densityKey = ""; stationsKey = "";
+    if (lastFrame) update(lastFrame, lastScenario);
+  }
+
+  /** Let the map edit a live run (`ed`: {addHotspot(p), moveHotspot(k, p), setHotspot(k, g), removeHotspot(k),
+   * moveDock(id, p, r?)}), or stop (null). */
+  function setEditor(ed) {
+    if (!!ed === !!editor) { editor = ed; return; }
+    editor = ed;
+    if (editBar) editBar.querySelector(".add-hot").disabled = !ed;
+    setAdding(false);
+    resetEdits();
+  }
+
+  /** What became of an edit, shown on the map: {ok, text} (text may be a DOM node). */
+  function showEditResult(ok, body) {
+    const box = editBar && editBar.querySelector(".edit-result");
+    if (!box) return;
+    box.className = `edit-result ${ok ? "ok" : "err"}`;
+    box.replaceChildren(body);
+    box.hidden = false;
+    clearTimeout(showEditResult.timer);
+    showEditResult.timer = setTimeout(() => { box.hidden = true; }, ok ? 5000 : 12000);
+  }
+
+  return { update, clear, setEditor, resetEdits, showEditResult, get editing() { return !!editor; }, get size() { return size; } };
 }
 
 const fmt0 = (x) => (Number.isFinite(x) ? x.toFixed(0) : "—");

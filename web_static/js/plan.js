@@ -7,6 +7,7 @@ import { $, el, api, ApiError, errorNode, errorText, fieldOf, toast, download, s
 import { chartLonLat, createMap, ll, xy, regionRings, round2 } from "./map2d.js";
 
 const CHECK_DEBOUNCE_MS = 350;
+const HISTORY_MAX = 200; // undo steps kept (each a scenario as JSON: a few kB for a harbour plan)
 export const BLANK = "__blank__"; // "New from preset": an empty map with the paper preset's parameters
 const EDIT_OPTS = { allowSelfIntersection: false, removeVertexOn: "contextmenu", snappable: false, draggable: false };
 const AREA_STYLE = { color: "#4aa3ff", weight: 2, fillColor: "#0b3a66", fillOpacity: 0.35 };
@@ -31,6 +32,7 @@ const P = {
   ready: false, m: null, schema: null, id: null, name: "", sc: null, dirty: false, tool: null,
   area: null, islands: [], docks: [], boats: [], hotspots: [], marks: null, checkTimer: null, checkSeq: 0,
   onRun: null, onSaved: null, warnings: [],
+  undo: [], redo: [], now: null, // the editor's history: scenarios as JSON, `now` the one shown
 };
 
 export const planState = P; // for the browser tests
@@ -65,6 +67,9 @@ export async function initPlan({ onRun, onSaved }) {
   $("#plan-coast").addEventListener("change", importCoast);
   $("#plan-run-live").addEventListener("click", () => runPlan("live"));
   $("#plan-run-batch").addEventListener("click", () => runPlan("batch"));
+  $("#plan-undo").addEventListener("click", undo);
+  $("#plan-redo").addEventListener("click", redo);
+  document.addEventListener("keydown", onKey);
   $("#plan-basemap").value = localStorage.getItem("rsv.basemap") || "";
   $("#plan-basemap").addEventListener("change", (e) => {
     const url = e.target.value.trim();
@@ -84,6 +89,64 @@ export function planVisible() {
 
 function fileName() {
   return ($("#plan-name").value.trim() || "plan").replace(/[^A-Za-z0-9_.-]+/g, "_");
+}
+
+function onKey(e) {
+  if ($("#plan-view").hidden) return;
+  const typing = e.target instanceof HTMLElement && (e.target.matches("input, textarea, select") || e.target.isContentEditable);
+  if (e.key === "Escape") {
+    if (P.tool) { e.preventDefault(); cancelTool(); }
+    return;
+  }
+  if (typing || !(e.ctrlKey || e.metaKey) || e.altKey) return; // a field's own undo stays the field's
+  const k = e.key.toLowerCase();
+  if (k === "z" && !e.shiftKey) { e.preventDefault(); undo(); } else if ((k === "z" && e.shiftKey) || k === "y") { e.preventDefault(); redo(); }
+}
+
+/** Escape: the drawing under way is dropped (nothing was added), the tool is put down. */
+function cancelTool() {
+  if (!P.tool) return;
+  setTool(P.tool);
+  $("#plan-tool-hint").textContent = "Cancelled. Drag vertices to move them, drag a mid-edge handle to insert one, right-click a vertex to delete it.";
+}
+
+function historyButtons() {
+  $("#plan-undo").disabled = !P.undo.length;
+  $("#plan-redo").disabled = !P.redo.length;
+}
+
+/** Record the editor's scenario after a change (nothing if it is the same). */
+function remember() {
+  let now;
+  try { now = JSON.stringify(buildScenario()); } catch { return; }
+  if (now === P.now) return;
+  if (P.now !== null) P.undo.push(P.now);
+  if (P.undo.length > HISTORY_MAX) P.undo.shift();
+  P.redo = [];
+  P.now = now;
+  historyButtons();
+}
+
+function restore(json) {
+  P.now = json;
+  const keep = { id: P.id, name: $("#plan-name").value };
+  loadScenario(JSON.parse(json), { ...keep, keepView: true, keepHistory: true });
+  P.dirty = true;
+  historyButtons();
+}
+
+export function undo() {
+  if (P.tool) cancelTool();
+  if (!P.undo.length) return;
+  P.redo.push(P.now);
+  restore(P.undo.pop());
+}
+
+export function redo() {
+  if (P.tool) cancelTool();
+  if (!P.redo.length) return;
+  P.undo.push(P.now);
+  restore(P.redo.pop());
 }
 
 function setTool(tool) {
@@ -196,7 +259,7 @@ function clearLayers() {
 }
 
 /** Show `scenario` in the editor (`id`: the saved plan it is, if any). */
-export function loadScenario(scenario, { id = null, name = "" } = {}) {
+export function loadScenario(scenario, { id = null, name = "", keepView = false, keepHistory = false } = {}) {
   P.sc = structuredClone(scenario);
   P.id = id;
   P.name = name || scenario.name || "plan";
@@ -216,9 +279,12 @@ export function loadScenario(scenario, { id = null, name = "" } = {}) {
   $("#plan-geo").textContent = P.sc.geo ? `geographic origin ${P.sc.geo.lat_deg.toFixed(5)}°, ${P.sc.geo.lon_deg.toFixed(5)}° (${P.sc.geo.projection})` : "local metres (no geographic origin)";
   renderForm();
   renderLists();
-  P.m.fitRings(rings);
-  geoReady.then(() => P.m.fitRings(rings));
+  if (!keepView) {
+    P.m.fitRings(rings);
+    geoReady.then(() => P.m.fitRings(rings));
+  }
   P.dirty = false;
+  if (!keepHistory) { P.undo = []; P.redo = []; P.now = JSON.stringify(buildScenario()); historyButtons(); }
   scheduleCheck();
 }
 
@@ -282,6 +348,7 @@ function uniqueId(prefix, taken) {
 
 function changed() {
   P.dirty = true;
+  remember();
   renderLists();
   scheduleCheck();
 }
@@ -447,7 +514,7 @@ function renderForm() {
     const fs = el("fieldset", { class: "schema-group" }, el("legend", { text: title }));
     for (const f of rows) {
       const p = f.prop;
-      const unit = unitOf(f.name);
+      const unit = p.unit === "—" ? "" : p.unit || unitOf(f.name); // the schema's unit, else the name's suffix
       const value = getPath(P.sc, f.path);
       const id = `pf-${f.path.replaceAll(".", "-")}`;
       const input = el("input", {
@@ -456,7 +523,7 @@ function renderForm() {
         min: p.minimum ?? null, max: p.maximum ?? null, title: p.description || null,
       });
       input.addEventListener("change", changed);
-      const hint = `default ${p.default ?? "none"} · range ${rangeText(p)}${unit ? ` ${unit}` : ""}`;
+      const hint = `${p.description ? `${p.description} · ` : ""}default ${p.default ?? "none"} · range ${rangeText(p)}${unit ? ` ${unit}` : ""}`;
       fs.append(el("div", { class: "schema-field", "data-field": f.path },
         el("label", { for: id }, el("code", { text: f.name }), unit ? el("span", { class: "unit", text: ` (${unit})` }) : ""),
         input,
@@ -678,11 +745,12 @@ async function importCoast(ev) {
   toast("Coastline imported", `${res.n_vertices} vertices, ${res.region.holes.length} islands${res.notes.length ? ` · ${res.notes.join(" · ")}` : ""}`, "ok");
   try {
     const checked = await api("/api/scenarios/check", { method: "POST", body: { scenario: sc } });
-    loadScenario(checked.scenario, { id: P.id, name: P.name });
+    loadScenario(checked.scenario, { id: P.id, name: P.name, keepHistory: true });
   } catch (err) {
-    loadScenario(sc, { id: P.id, name: P.name });
+    loadScenario(sc, { id: P.id, name: P.name, keepHistory: true });
     showErrors(err, $("#plan-errors"));
   }
+  remember(); // an import is one step back
   P.dirty = true;
 }
 

@@ -320,7 +320,7 @@ export function renderRunHead(run) {
 function ensureRunMap() {
   if (state.map) return;
   state.map = createMap($("#run-map"));
-  state.fleet = createFleetLayer(state.map);
+  state.fleet = createFleetLayer(state.map, { editBar: $("#map-edit") });
 }
 
 export function setView(view) {
