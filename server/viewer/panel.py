@@ -55,9 +55,14 @@ class _Panel(_ViewerBase):
     def _build_gui(self, view: _ClientView) -> None:
         gui = view.client.gui
         g = view.gui
+        # The status line in a small window of its own: it stays in view while the control panel is on its rail.
+        status = gui.add_panel(order=0)
+        with status.add_tab("Status", viser.Icon.INFO_CIRCLE):
+            g["status"] = gui.add_markdown("_waiting for a run_")
+        status.float(x=12, y=12, width=380)
+        g["status_panel"] = status
         with gui.add_folder("Run", order=0):
             g["run"] = gui.add_dropdown("Run", ["(no runs)"], initial_value="(no runs)", hint="Run shown in this tab")
-            g["status"] = gui.add_markdown("_waiting for a run_")
             g["play"] = gui.add_button_group("Playback", ["Pause", "Resume"])
             g["speed"] = gui.add_slider("Speed (x real time)", 0.0, 20.0, 0.5, 1.0, hint="0 = as fast as possible")
         with gui.add_folder("Gains", order=1, expand_by_default=False):

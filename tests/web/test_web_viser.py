@@ -105,8 +105,9 @@ def test_scene_renders_and_changes_as_the_boats_move(paper_tab: ViserTab, output
 
 
 def test_panel_starts_minimized_and_shows_h_as_the_page_does(paper_tab: ViserTab) -> None:
-    """The control panel starts on its rail (the 3D canvas has nearly the whole tab), opens on demand, and its
-    status line gives H as the dashboard does: a percentage of its first value, not 3.0e+06."""
+    """The control panel starts on its rail (the 3D canvas has nearly the whole tab) and opens on demand; the
+    status line stays in view in a small window of its own and gives H as the dashboard does: a percentage of
+    its first value, not 3.0e+06."""
     page = paper_tab.page
     width = page.viewport_size["width"]
     canvas = page.locator("canvas").first
@@ -117,9 +118,9 @@ def test_panel_starts_minimized_and_shows_h_as_the_page_does(paper_tab: ViserTab
     assert "% of H(" in text and "e+" not in text, text
     pct = float(text.split("H = ")[1].split(" %")[0])
     assert 0.0 < pct <= 200.0, text
-    page.locator("[aria-label^='Expand panel']").first.click()
+    page.locator("[aria-label='Expand column']").click()
     wait_for(lambda: (canvas.bounding_box() or box)["width"] < box["width"] - 150, timeout=10, what="panel opened")
-    page.locator("[aria-label^='Collapse panel']").first.click()  # as it was, for the tests after this one
+    page.locator("[aria-label='Collapse panel area']").click()  # as it was, for the tests after this one
     wait_for(lambda: (canvas.bounding_box() or {"width": 0})["width"] > 0.9 * width, timeout=10, what="panel closed")
 
 
