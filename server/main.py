@@ -162,12 +162,18 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
     @app.get("/docs", include_in_schema=False)
     async def docs() -> HTMLResponse:
-        return get_swagger_ui_html(
+        page = get_swagger_ui_html(
             openapi_url=app.openapi_url or "/openapi.json", title=f"{app.title} API",
             swagger_js_url="/vendor/swagger-ui/swagger-ui-bundle.js",
             swagger_css_url="/vendor/swagger-ui/swagger-ui.css",
             swagger_favicon_url="/favicon.svg",
+            # No deep links: Swagger puts them as links inside each operation's button (axe: nested-interactive).
+            swagger_ui_parameters={"deepLinking": False},
         )
+        # A language and colours with enough contrast (axe: html-has-lang, colour-contrast).
+        html = bytes(page.body).decode().replace("<html>", '<html lang="en">', 1)
+        html = html.replace("</head>", '<link rel="stylesheet" href="/css/docs.css">\n</head>', 1)
+        return HTMLResponse(html)
 
     app.include_router(stream.router)  # checks the key itself (header or ?api_key=)
     app.include_router(viewer.router)  # /viser/: the 3D viewer, same key and Origin checks as the stream

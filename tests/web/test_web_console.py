@@ -333,3 +333,36 @@ def test_plan_editor_undo_redo_and_escape(server: Server, context: Any) -> None:
     assert page.evaluate("window.rsvPlan.boats.length") == n + 1  # Escape undid nothing
     assert not errors, errors
     page.close()
+
+
+def test_every_page_passes_axe_on_desktop_and_phone(server: Server, browser: Any) -> None:
+    """axe-core finds no serious or critical violation on the sweeps page and /docs (vendored Swagger UI) at
+    1440x900 and 390x844, nor on the run page's status pills in every state (failed, disconnected included)."""
+    for viewport in ({"width": 1440, "height": 900}, {"width": 390, "height": 844}):
+        ctx = browser.new_context(viewport=viewport, has_touch=viewport["width"] < 500)
+        try:
+            page = ctx.new_page()
+            page.goto(f"{server.url}/sweeps.html")
+            page.wait_for_selector("#base option", state="attached", timeout=20_000)
+            assert axe_violations(page) == [], ("sweeps", viewport)
+            page.goto(f"{server.url}/docs")
+            page.wait_for_selector(".opblock-summary-control", timeout=20_000)
+            assert axe_violations(page) == [], ("docs", viewport)
+            assert page.locator(".opblock-summary-control a[href]").count() == 0  # no link inside a button
+        finally:
+            ctx.close()
+    ctx = browser.new_context(viewport={"width": 1440, "height": 900})
+    try:
+        page = ctx.new_page()
+        run_id = server.start_run("paper", speed=1.0, name="pills")["id"]
+        page.goto(f"{server.url}/?viewer=off#run={run_id}")
+        page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=60_000)
+        server.api("POST", f"/api/runs/{run_id}/stop")
+        page.wait_for_function("document.querySelector('#stream-pill').textContent.includes('ended')", timeout=20_000)
+        for cls in ("pill-ok", "pill-wait", "pill-warn", "pill-bad"):
+            page.evaluate(f"""(() => {{ for (const id of ['#stream-pill', '#server-pill', '#rv-mode'])
+                {{ const p = document.querySelector(id); if (p) {{ p.hidden = false; p.className = 'pill {cls}';
+                   p.textContent = 'disconnected'; }} }} }})()""")
+            assert axe_violations(page) == [], cls
+    finally:
+        ctx.close()
