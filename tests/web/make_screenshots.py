@@ -1,4 +1,5 @@
-"""Make the README screenshots (docs/img/{dashboard,viser,plan,review}.png) from a real server and chromium.
+"""Make the README screenshots (docs/img/{dashboard,viser,plan,review,map-edits,phone}.png) from a real server
+and chromium.
 
 Usage: `.venv/bin/python tests/web/make_screenshots.py [--only plan,review]` (a few minutes; not part of the
 test suite). A paper run is played fast until a vehicle heads home, a hotspot is added, then the dashboard and
@@ -47,6 +48,29 @@ def plan_and_review(srv: Server, browser: object) -> None:
     page.wait_for_timeout(800)
     page.screenshot(path=str(IMG / "review.png"), full_page=True)
     page.close()
+
+
+def map_edits(srv: Server, browser: object, rid: str) -> None:
+    """docs/img/map-edits.png (a live run's 2D map, a hotspot's pop-up open) and docs/img/phone.png (the plan
+    page at 390x844)."""
+    page = browser.new_page(viewport={"width": 1440, "height": 900})  # type: ignore[attr-defined]
+    page.goto(f"{srv.url}/?viewer=off#run={rid}")
+    page.wait_for_selector("#map-edit .add-hot:enabled", timeout=60_000)
+    page.wait_for_selector("#run-map .pm-hot.live-edit", timeout=20_000)
+    page.wait_for_timeout(1500)
+    page.locator("#run-map .pm-hot.live-edit").first.click()
+    page.wait_for_timeout(500)
+    page.locator("#run-map").scroll_into_view_if_needed()
+    page.screenshot(path=str(IMG / "map-edits.png"))
+    page.close()
+    ctx = browser.new_context(viewport={"width": 390, "height": 844}, has_touch=True, is_mobile=True,  # type: ignore[attr-defined]
+                              device_scale_factor=2)
+    page = ctx.new_page()
+    page.goto(f"{srv.url}/?viewer=off#plan")
+    page.wait_for_function("window.rsvPlan.sc && window.rsvPlan.boats.length > 0", timeout=30_000)
+    page.wait_for_timeout(1200)
+    page.screenshot(path=str(IMG / "phone.png"))
+    ctx.close()
 
 
 def main() -> int:
@@ -108,6 +132,7 @@ def main() -> int:
                 page.wait_for_timeout(1000)
                 page.screenshot(path=str(IMG / "dashboard.png"), full_page=True)
                 page.close()
+                map_edits(srv, browser, rid)
                 plan_and_review(srv, browser)
                 browser.close()
         finally:

@@ -225,6 +225,7 @@ export function selectRun(id) {
   $("#events").replaceChildren();
   $("#edits").replaceChildren();
   $("#gain-result").hidden = true;
+  $("#map-edit .edit-result").hidden = true;
   $("#alert-banner").hidden = true;
   for (const s of ["#stat-sep", "#stat-land", "#stat-h"]) $(s).textContent = "—";
   history.replaceState(null, "", `${location.search}${id ? `#run=${id}` : "#"}`);
