@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import threading
 import time
 from collections import deque
@@ -193,6 +194,7 @@ def build_frame(
         "status": status,
         "t_s": round(float(st.t_s), 6),
         "H": None if part is None else float(part.H),
+        "H0": _h0(sim),
         "vehicles": vehicles,
         "cells": cache.cells,
         "centroids": cache.centroids,
@@ -210,6 +212,12 @@ def build_frame(
         "n_edits": n_edits,
         "edits": list(edits)[-FRAME_EVENTS:],
     }
+
+
+def _h0(sim: Simulation) -> float | None:
+    """The run's first coverage cost: the 100 % the pages show H against."""
+    h0 = getattr(getattr(sim, "_metrics", None), "h0", None)
+    return float(h0) if h0 is not None and math.isfinite(h0) else None
 
 
 def _traffic(sim: Simulation, vehicles: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -213,6 +213,7 @@ class SceneFrame:
     density_key: str
     edits: list[dict[str, Any]] = field(default_factory=list)
     n_edits: int = 0
+    H0: float | None = None  # the run's first coverage cost (the 100 % of the page's H)
 
     @classmethod
     def from_frame(cls, frame: dict[str, Any], seq: int) -> SceneFrame:
@@ -234,6 +235,7 @@ class SceneFrame:
             t_s=float(frame.get("t_s", 0.0)),
             status=str(frame.get("status", "")),
             H=float(frame.get("H") or 0.0),
+            H0=float(frame["H0"]) if isinstance(frame.get("H0"), int | float) else None,
             ids=[str(v["id"]) for v in vs],
             modes=[str(v.get("mode", "")) for v in vs],
             xy=xy,

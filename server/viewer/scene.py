@@ -429,7 +429,9 @@ def _h_text(view: _ClientView, sf: SceneFrame) -> str:
     h = float(sf.H) if sf.H is not None else math.nan
     if not math.isfinite(h):
         return "H = —"
-    if view.h_ref is None or view.h_ref[0] != view.run_id or sf.t_s < view.h_ref[1]:
+    if sf.H0 is not None and math.isfinite(sf.H0):  # the run's own first value (live frames carry it)
+        view.h_ref = (view.run_id or "", 0.0, sf.H0)
+    elif view.h_ref is None or view.h_ref[0] != view.run_id or sf.t_s < view.h_ref[1]:
         view.h_ref = (view.run_id or "", float(sf.t_s), h)
     _, t0, h0 = view.h_ref
     if h0 <= 0:

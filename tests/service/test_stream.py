@@ -10,7 +10,7 @@ from rsv_server_testing import wait_status
 
 VEHICLE_KEYS = {"id", "x", "y", "psi_b", "psi", "U", "E", "mode", "h_en", "target", "station"}
 FRAME_KEYS = {
-    "type", "run_id", "status", "t_s", "H", "vehicles", "cells", "centroids", "stations", "density", "battery",
+    "type", "run_id", "status", "t_s", "H", "H0", "vehicles", "cells", "centroids", "stations", "density", "battery",
     "n_events", "events", "n_edits", "edits",
 }  # fmt: skip
 
@@ -31,6 +31,12 @@ def test_frames_follow_the_contract_at_about_20_hz(client: TestClient) -> None:
     assert last["stations"][0]["id"] == "base1" and last["density"]["kind"] == "uniform"
     assert [f["t_s"] for f in frames] == sorted(f["t_s"] for f in frames)
     assert 12.0 < rate < 30.0, rate
+    # H0, the 100 % the pages show H against, is the run's first coverage cost, the same in every frame.
+    h0 = {f["H0"] for f in frames}
+    assert len(h0) == 1 and next(iter(h0)) > 0, h0
+    wait_status(client, rid, {"stopped"})
+    series = client.get(f"/api/runs/{rid}/series?max_points=50").json()
+    assert series["H0"] == next(iter(h0))
 
 
 def test_stream_ends_with_the_status(client: TestClient) -> None:

@@ -51,6 +51,16 @@ def test_live_paper_run_cards_edits_errors_and_log(server: Server, context: Any,
 
     # A gain edit is accepted, then echoed by the stream as an applied edit.
     page.select_option("#gain-name", "guidance.k_q_m_per_s")
+    # Each gain with its description, unit, range and default, from the scenario's JSON schema.
+    page.wait_for_function("document.querySelector('#gain-hint').textContent.includes('position guidance')")
+    schema = server.api("GET", "/api/scenarios/schema").json()["$defs"]["GuidanceGains"]["properties"]["k_q_m_per_s"]
+    hint = page.inner_text("#gain-hint")
+    assert schema["description"] in hint and "in m/s" in hint and "default 1" in hint, hint
+    assert page.inner_text("#gain-unit") == "m/s"
+    assert page.locator("#gain-name option[value='guidance.k_q_m_per_s']").inner_text() == "guidance.k_q_m_per_s (m/s)"
+    page.select_option("#gain-name", "observer.k1")
+    assert "no single unit" in page.inner_text("#gain-hint")
+    page.select_option("#gain-name", "guidance.k_q_m_per_s")
     page.fill("#gain-value", "1.5")
     page.click("#gain-apply")
     page.wait_for_selector("#gain-result.ok")

@@ -124,6 +124,8 @@ def test_map_edits_with_touch_on_a_phone(server: Server, browser: Any) -> None:
     try:
         run_id = _open_run(server, page)
         page.locator("#run-map").scroll_into_view_if_needed()
+        # The legend starts folded on a phone (open, it covers the map and takes the taps).
+        assert page.locator("#run-map details.map-legend").get_attribute("open") is None
         n0 = len(_hotspots(server, run_id))
         page.locator("#map-edit .add-hot").tap()
         page.touchscreen.tap(*_px(page, 50.0, 50.0))
@@ -143,7 +145,12 @@ def test_map_edits_with_touch_on_a_phone(server: Server, browser: Any) -> None:
         page.locator("#run-map .pm-hot.live-edit").nth(n0).tap()
         page.locator("#run-map .leaflet-popup .edit-pop button.remove").tap()
         wait_for(lambda: len(_hotspots(server, run_id)) == n0, timeout=10, what="hotspot removed")
-        # A dock typed onto land: refused, the refusal on the map.
+        # A dock typed onto land: refused, the refusal on the map. (The pop-ups panned the map to show
+        # themselves and two quick taps zoom it: once it settles, the area is fitted again, as the operator
+        # would pan back.)
+        page.wait_for_timeout(800)
+        page.evaluate("window.rsvDashboard.map.fitRings([[[0, 0], [100, 0], [100, 100], [0, 100]]])")
+        page.wait_for_timeout(300)
         before = _scenario(server, run_id)["stations"][1]["position"]
         page.locator("#run-map .pm-dock.live-edit").nth(1).tap()
         pop = page.locator("#run-map .leaflet-popup .edit-pop")

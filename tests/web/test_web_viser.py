@@ -115,7 +115,7 @@ def test_panel_starts_minimized_and_shows_h_as_the_page_does(paper_tab: ViserTab
     assert box is not None and box["width"] > 0.9 * width, (box, width)
     status = page.get_by_text(f"run {paper_tab.run['id'][:8]} · t =").first
     text = status.text_content() or ""
-    assert "% of H(" in text and "e+" not in text, text
+    assert "% of H(0)" in text and "e+" not in text, text  # against the run's own H0, which frames carry
     pct = float(text.split("H = ")[1].split(" %")[0])
     assert 0.0 < pct <= 200.0, text
     page.locator("[aria-label='Expand column']").click()

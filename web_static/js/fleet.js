@@ -34,6 +34,7 @@ export function renderFrame() {
   const f = state.shown;
   if (!f) return;
   $("#stat-t").textContent = `${fmt(f.t_s, 1)} s`;
+  if (Number.isFinite(f.H0) && f.H0 > 0) state.H0 = f.H0; // the run's own first H (live frames carry it)
   showH(f.H);
   if (state.runDuration) $("#run-progress").style.width = `${Math.min(100, (100 * f.t_s) / state.runDuration)}%`;
   const counts = {};

@@ -273,8 +273,8 @@ export function createFleetLayer(m, opts = {}) {
     const box = L.DomUtil.create("details", "map-legend small");
     L.DomEvent.disableClickPropagation(box);
     L.DomEvent.disableScrollPropagation(box);
-    // Open on a wide map; on a phone it would cover the map, so it starts closed (its summary stays).
-    box.open = map.getContainer().clientWidth >= 600;
+    // Open on a wide screen; on a phone it would cover the map, so it starts closed (its summary stays).
+    box.open = !window.matchMedia("(max-width: 700px)").matches;
     const row = (swatch, text) => `<div><span class="sw" style="${swatch}"></span>${text}</div>`;
     box.innerHTML = "<summary>legend</summary>" + display.modes.map((m) => row(`border:2px solid ${display.mode_colors[m]}`, modeLabel(m))).join("")
       + row("background:#2ecc71;border-radius:50%", "dock (charging disk)")
