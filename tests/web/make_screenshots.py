@@ -58,6 +58,8 @@ def map_edits(srv: Server, browser: object, rid: str) -> None:
     page.wait_for_selector("#map-edit .add-hot:enabled", timeout=60_000)
     page.wait_for_selector("#run-map .pm-hot.live-edit", timeout=20_000)
     page.wait_for_timeout(1500)
+    page.locator("#run-map details.map-legend summary").click()  # folded: the pop-up opens where it was
+    page.wait_for_timeout(300)
     page.locator("#run-map .pm-hot.live-edit").first.click()
     page.wait_for_timeout(500)
     page.locator("#run-map").scroll_into_view_if_needed()
