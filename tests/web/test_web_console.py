@@ -337,7 +337,8 @@ def test_plan_editor_undo_redo_and_escape(server: Server, context: Any) -> None:
 
 def test_every_page_passes_axe_on_desktop_and_phone(server: Server, browser: Any) -> None:
     """axe-core finds no serious or critical violation on the sweeps page and /docs (vendored Swagger UI) at
-    1440x900 and 390x844, nor on the run page's status pills in every state (failed, disconnected included)."""
+    1440x900 and 390x844, nor on the run page's status pills in every state (failed, disconnected included);
+    at 360 px nothing is wider than the screen."""
     for viewport in ({"width": 1440, "height": 900}, {"width": 390, "height": 844}):
         ctx = browser.new_context(viewport=viewport, has_touch=viewport["width"] < 500)
         try:
@@ -357,6 +358,12 @@ def test_every_page_passes_axe_on_desktop_and_phone(server: Server, browser: Any
         run_id = server.start_run("paper", speed=1.0, name="pills")["id"]
         page.goto(f"{server.url}/?viewer=off#run={run_id}")
         page.wait_for_function("document.querySelectorAll('.vehicle').length === 6", timeout=60_000)
+        # Nothing wider than the narrowest phone (360 px): the live run page (its review bar wraps), and below
+        # the plan page.
+        page.set_viewport_size({"width": 360, "height": 740})
+        page.wait_for_timeout(800)
+        assert page.evaluate("document.documentElement.scrollWidth") <= 360
+        page.set_viewport_size({"width": 1440, "height": 900})
         server.api("POST", f"/api/runs/{run_id}/stop")
         page.wait_for_function("document.querySelector('#stream-pill').textContent.includes('ended')", timeout=20_000)
         for cls in ("pill-ok", "pill-wait", "pill-warn", "pill-bad"):
@@ -364,5 +371,9 @@ def test_every_page_passes_axe_on_desktop_and_phone(server: Server, browser: Any
                 {{ const p = document.querySelector(id); if (p) {{ p.hidden = false; p.className = 'pill {cls}';
                    p.textContent = 'disconnected'; }} }} }})()""")
             assert axe_violations(page) == [], cls
+        page.set_viewport_size({"width": 360, "height": 740})
+        page.goto(f"{server.url}/?viewer=off#plan")
+        page.wait_for_function("window.rsvPlan.sc && window.rsvPlan.boats.length > 0", timeout=30_000)
+        assert page.evaluate("document.documentElement.scrollWidth") <= 360
     finally:
         ctx.close()
