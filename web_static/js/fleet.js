@@ -6,6 +6,7 @@ import { vehicleColor } from "./map2d.js";
 import { state, display, marginLevel, modeLabel, H_UNIT, fmtRaw } from "./state.js";
 import { renderPlots } from "./charts.js";
 import { renderEditList, renderEvents } from "./review.js";
+import { mapEditable, mapEditor } from "./mapedit.js";
 export function showH(H) {
   const box = $("#stat-h");
   if (H === null || H === undefined || !Number.isFinite(H)) { box.textContent = "—"; box.title = ""; return; }
@@ -33,6 +34,7 @@ export function renderFrame() {
   const f = state.shown;
   if (!f) return;
   $("#stat-t").textContent = `${fmt(f.t_s, 1)} s`;
+  if (Number.isFinite(f.H0) && f.H0 > 0) state.H0 = f.H0; // the run's own first H (live frames carry it)
   showH(f.H);
   if (state.runDuration) $("#run-progress").style.width = `${Math.min(100, (100 * f.t_s) / state.runDuration)}%`;
   const counts = {};
@@ -49,7 +51,10 @@ export function renderFrame() {
   }
   renderInvariants(f);
   renderVehicles(f);
-  if (state.fleet && state.view === "2d") state.fleet.update(f, state.runScenario.get(state.selected));
+  if (state.fleet && state.view === "2d") {
+    state.fleet.setEditor(mapEditable(f) ? mapEditor : null);
+    state.fleet.update(f, state.runScenario.get(state.selected));
+  }
   renderPlots();
   renderEvents();
   if (f.edits && state.rv.mode === "live") renderEditList();

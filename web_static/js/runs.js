@@ -225,6 +225,7 @@ export function selectRun(id) {
   $("#events").replaceChildren();
   $("#edits").replaceChildren();
   $("#gain-result").hidden = true;
+  $("#map-edit .edit-result").hidden = true;
   $("#alert-banner").hidden = true;
   for (const s of ["#stat-sep", "#stat-land", "#stat-h"]) $(s).textContent = "—";
   history.replaceState(null, "", `${location.search}${id ? `#run=${id}` : "#"}`);
@@ -320,7 +321,7 @@ export function renderRunHead(run) {
 function ensureRunMap() {
   if (state.map) return;
   state.map = createMap($("#run-map"));
-  state.fleet = createFleetLayer(state.map);
+  state.fleet = createFleetLayer(state.map, { editBar: $("#map-edit") });
 }
 
 export function setView(view) {
