@@ -971,8 +971,10 @@ class Simulation:
         self._targets = p.copy()
         # [reading] A centroid in a one-way narrow (or at its mouth) is moved out of it: a covering boat never
         # parks where others must pass (world/traffic.py).
-        self._targets[idx] = self.traffic.out_of_narrows(self.water, part.targets, p[idx]) if self.traffic.active \
+        targets = self.traffic.out_of_narrows(self.water, part.targets, p[idx]) if self.traffic.active \
             else part.targets
+        # ... and out of shared docks, where boats charge and come and go (world/docks.Docks.clear_of_docks)
+        self._targets[idx] = self.docks.clear_of_docks(targets, self.water)
         self.partition = part
         self.partition_ids = tuple(self.ids[i] for i in idx)
         self._metrics.on_partition(self.t_s, float(part.H))

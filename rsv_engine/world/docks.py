@@ -83,6 +83,7 @@ class Docks:
         self._over = self._n_homed > self.capacity  # (S,) more boats than places: they take turns (`line`)
         self.d_safe_m = float(d_safe_m)
         self._avoid = avoid  # water no holding place may take (the one-way narrows' keep-out zones)
+        self._seaward_cache = [self._seaward(k, water) for k in range(s)]
         self.berths = [self._berth_points(k, water) for k in range(s)]
         self.hold_points = [self._holding_points(k, water) for k in range(s)]
 
@@ -246,10 +247,36 @@ class Docks:
         self.station_xy[k] = xy
         self.radius[k] = radius_m
         self.d_safe_m = float(d_safe_m)
+        self._seaward_cache[k] = self._seaward(k, water)
         self.berths[k] = self._berth_points(k, water)
         self.hold_points[k] = self._holding_points(k, water)
 
     # ------------------------------------------------------------------------------------- goals
+
+    def clear_of_docks(self, targets: FloatArray, water: Water) -> FloatArray:
+        """(M, 2) covering targets moved out of the shared docks: a target within r + d_safe + HOLD_GAP_M of
+        a dock with more than one place or more boats than places goes radially out to that circle (where it
+        is navigable water), so no covering boat parks among the boats charging there. The paper's docks
+        (one boat, one place) keep their targets."""
+        shared = np.flatnonzero((self.capacity > 1) | self._over)
+        if shared.size == 0 or len(targets) == 0:
+            return targets
+        out = np.array(targets, dtype=float, copy=True)
+        for k in shared:
+            c = self.station_xy[k]
+            reach = float(self.radius[k]) + self.d_safe_m + HOLD_GAP_M
+            e = out - c
+            d = np.hypot(e[:, 0], e[:, 1])
+            near = np.flatnonzero(d < reach)
+            if near.size == 0:
+                continue
+            away = np.where(d[near, None] > 1e-9, e[near] / np.maximum(d[near], 1e-9)[:, None],
+                            np.array([math.cos(self._seaward_cache[k]), math.sin(self._seaward_cache[k])]))
+            moved = c + reach * away
+            ok = water.in_nav(moved)
+            out[near[ok]] = moved[ok]
+        return out
+
 
     def goals(self, p: FloatArray | None = None) -> FloatArray:
         """(N, 2) where each boat heads when going home: its berth, or its holding place while queued.

@@ -105,6 +105,19 @@ def test_a_boat_holds_its_berth_or_holding_place_within_the_deadband_and_is_pull
     assert np.array_equal(one.goals(np.array([[6.1, 80.0]])), [[6.0, 80.0]])
 
 
+def test_covering_targets_keep_out_of_a_shared_dock_and_not_of_the_papers():
+    docks, w = _docks(4, 2)
+    reach = 1.5 + 2.0 + 1.0  # r + d_safe + HOLD_GAP_M
+    t = np.array([[6.5, 80.0], [6.0, 83.0], [40.0, 40.0], [6.0, 80.0]])
+    out = docks.clear_of_docks(t, w)
+    assert np.allclose(np.hypot(*(out[[0, 1, 3]] - [6.0, 80.0]).T), reach)
+    assert np.allclose(out[0], [6.0 + reach, 80.0]) and np.allclose(out[1], [6.0, 80.0 + reach])  # radially
+    assert np.array_equal(out[2], t[2])  # far away: unchanged
+    assert w.in_nav(out).all()
+    one, w1 = _docks(1, 1)
+    assert np.array_equal(one.clear_of_docks(t, w1), t)
+
+
 def test_joining_the_queue_does_not_step_the_reserve_down():
     """A boat that turns home to a full dock waits the same as it did the step before, while it was covering
     (its trip runs while it waits), and so do the boats behind it in the line: counting the trip twice, or
