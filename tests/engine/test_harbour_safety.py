@@ -1,8 +1,8 @@
 """Run-time guarantees in hard harbours: berths, holding places, the queue-aware reserve, one-way narrows.
 
-The short tests check each mechanism on its own (each would fail without it); the `slow` ones run whole
-harbours (rsv_engine/mission/harbours.py) for 900 s and check separation, depth on land and the energy
-margin both from the engine's monitors and, independently, from every /fleet sample of the run log.
+The short tests check each mechanism on its own (each would fail without it); the stress harbours of
+rsv_engine/mission/harbours.py are refused by the plan check (their boats cannot wait their turn); whole
+runs of feasible hard harbours are the battery's (tests/engine/test_harbour_battery.py).
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ import itertools
 import numpy as np
 import pytest
 import shapely
-from scipy.spatial import cKDTree
 from shapely.geometry import Polygon
 
 from rsv_engine.control.modes import Mode, next_modes
@@ -231,33 +230,20 @@ def test_covering_targets_give_way_to_a_route_home():
 # --------------------------------------------------------------------------------------------- long runs
 
 
-def _log_invariants(path) -> tuple[float, float]:
-    from rsv_engine.log.logfile import load_log
-
-    log = load_log(path)
-    reg = log.scenario["region"]
-    poly = Polygon(reg["exterior"], reg.get("holes") or []) if isinstance(reg, dict) else Polygon(reg)
-    pos = log.positions()
-    sep = min(float(cKDTree(f).query(f, k=2)[0][:, 1].min()) for f in pos)
-    depth = shapely.distance(shapely.points(pos.reshape(-1, 2)), poly)
-    return sep, float(depth.max())
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(3600)
-@pytest.mark.parametrize("name", ["channel7", "island_dock", "crowd24"])
-def test_hard_harbours_keep_separation_and_stay_off_land(name, tmp_path):
-    from rsv_engine.log.recorder import McapRecorder
+@pytest.mark.parametrize("name", sorted(HARBOURS))
+def test_the_stress_harbours_are_refused_by_the_check_naming_the_wait_in_line(name):
+    """Their boats start a little above the trip's reserve on a crowded dock: counting the wait in the dock's
+    line, some start below h_en = 0, and the check says which and why before anything runs (the engine would
+    report the same h_en at t = 0). The whole runs of feasible harbours are the battery's (test_harbour_battery)."""
+    from rsv_engine.sim.feasibility import check
 
     sc = HARBOURS[name]()
-    sim = Simulation(sc, observers=[McapRecorder(tmp_path / "run.mcap")])
-    s = sim.run()
-    inv = s["invariants"]
-    assert inv["min_separation_m"] >= sc.d_safe_m - 0.1
-    assert inv["max_outside_m"] <= 0.1
-    sep, depth = _log_invariants(tmp_path / "run.mcap")
-    assert sep >= sc.d_safe_m - 0.1 and depth <= 0.1
-    assert set(s["traffic"]["per_vehicle"]) == set(sim.ids)
+    report = check(sc)
+    assert not report.feasible
+    below = [f for f in report.infeasible if f.code == "start_below_reserve"]
+    assert below and all("waiting for a berth" in f.message for f in below), [f.message for f in below]
+    sim = Simulation(sc.model_copy(update={"duration_s": 0.1, "engine": "numpy"}))
+    assert {sc.vehicles[f.loc[1]].id for f in below} == {sim.ids[i] for i in np.flatnonzero(sim._h_en < 0)}
 
 
 def _crossing(engine: str) -> Scenario:
