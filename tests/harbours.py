@@ -127,7 +127,10 @@ def _energies(rng: np.random.Generator, n: int, lo: float = 3600.0, hi: float = 
     return [float(x) for x in e]
 
 
-def _dock(id_: str, xy: tuple[float, float], capacity: int = 1, radius: float = 1.5) -> dict[str, Any]:
+def _dock(id_: str, xy: tuple[float, float], capacity: int = 1, radius: float | None = None) -> dict[str, Any]:
+    if radius is None:  # 1.5 m, or the disk that fits the berths d_safe + 0.9 m apart (rsv check's bound)
+        radius = 1.5 if capacity <= 1 else max(1.5, math.ceil(
+            ((D_SAFE_M + 0.9) / (2.0 * math.sin(math.pi / capacity)) + 0.3) * 10.0) / 10.0)
     return {"id": id_, "position": [round(xy[0], 3), round(xy[1], 3)], "radius_m": radius, "capacity": capacity}
 
 

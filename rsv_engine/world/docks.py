@@ -24,13 +24,10 @@ N_HOLD_CANDIDATES = 24  # candidate holding points per ring (more on the outer r
 MAX_HOLD_RINGS = 60  # rings searched for holding places (a pocket of water may hold fewer than asked)
 BERTH_EDGE_M = 0.3  # a berth lies at least this far inside its dock's disk (a boat on it is in the disk)
 # Spacing the berths keep (on top of d_safe): the keep-apart barrier's own margin (barrier.SEPARATION_MARGIN_M)
-# plus 0.1 m, so two boats on neighbouring berths do not hold each other's keep-apart row active.
-BERTH_GAP_M = 0.4
-# A ring of three or more berths puts each charging boat beside two others, and a boat holds its berth only
-# to within ~0.4 m (it drifts sideways at up to ~0.2 m/s in the disturbances, measured): such a ring keeps
-# its berths d_safe + BERTH_RING_GAP_M apart (five berths 2.59 m apart in a 2.5 m disk broke d_safe in the
-# crowd battery, three 2.94 m apart in a 2 m disk held it).
-BERTH_RING_GAP_M = 0.9
+# plus what two boats drift off their berths: a boat holds its berth only to within ~0.3 m (it drifts
+# sideways at up to ~0.2 m/s in the disturbances, measured). Measured on the crowd battery: five berths
+# 2.59 m apart and two 2.4 m apart broke d_safe (min 1.55 m, 1.89 m), three 2.94 m apart held it.
+BERTH_GAP_M = 0.9
 # A boat on its berth or holding place is pulled only once it has drifted this far from it: with a pull of
 # K_q |e| / sqrt(|e|^2 + Delta_q^2) right down to the point, an underactuated boat overshoots its place, turns
 # at the yaw-rate limit and circles it, sliding sideways into the boats on the places beside it.
@@ -38,8 +35,8 @@ PLACE_DEADBAND_M = 0.15
 
 
 def berth_gap_m(capacity: int, d_safe_m: float) -> float:
-    """The least distance between two berths of a dock of this capacity [m] (the plan check's bound)."""
-    return d_safe_m + (BERTH_RING_GAP_M if capacity >= 3 else BERTH_GAP_M)
+    """The least distance between two berths of a dock [m] (the plan check's bound; one berth: 0)."""
+    return d_safe_m + BERTH_GAP_M if capacity > 1 else 0.0
 
 
 class Docks:
