@@ -163,10 +163,11 @@ def test_a_boat_returning_around_a_corner_stays_in_the_water_with_the_geodesic_r
 
 
 def test_shared_dock_queues_by_energy_margin_and_never_charges_two():
-    # b starts with just enough to wait for a's charge as well (the queue-aware reserve): it turns home when a
-    # has taken the dock, and queues.
+    # b starts with just enough to wait for a's charge as well: second in the dock's line (lower in energy than
+    # c), its reserve counts that wait from the start, so it covers until its turn nears, turns home while a
+    # is still leaving, queues, and goes in once a is out.
     sc = Scenario.model_validate({
-        "name": "dock", "region": [[0, 0], [60, 0], [60, 60], [0, 60]], "duration_s": 45.0,
+        "name": "dock", "region": [[0, 0], [60, 0], [60, 60], [0, 60]], "duration_s": 60.0,
         "battery": {"charge_mv_per_s": 50.0},
         "stations": [{"id": "d", "position": [5.0, 30.0], "radius_m": 1.5}],
         "vehicles": [{"id": "a", "position": [12.0, 30.0], "energy_mv": 3528.0, "station": "d"},
